@@ -1,0 +1,323 @@
+//! One AUV agent: its vehicle, its layer-1 observer and its layer-2 controller, and
+//! [`Agent::step`], the only code that advances an agent. The in-process runner and the
+//! agent process both call it, so both produce the same bits.
+//!
+//! Contract of a step k (model-decisions §16–17): given the [`Coupling`] built from the
+//! estimates its in-neighbours published at t_k, the agent integrates (η, ν, χ̂, Â, Ŵ) from
+//! t_k to t_{k+1} with `substeps` RK4 substeps, holding the coupling fixed; adds Ŵ(t_{k+1})
+//! into its W̄ window if t_{k+1} is in it (learning); checks the new state for divergence
+//! (model-decisions §15); and reports the quantities at t_k. The agent reads no clock, no
+//! global information and nothing of its neighbours but the coupling.
+
+use sha2::Digest;
+
+use crate::controller::{Gains, Mode};
+use crate::integration::{self, Dynamics, Scratch, Small};
+use crate::observer::{Coupling, Estimate, ObserverGains};
+use crate::plant::Plant;
+use crate::rbf::{Lattice, LatticeSpec};
+use crate::scenario::Scenario;
+use crate::weights::{Knowledge, WindowMean};
+use crate::{Mat6, Vec3};
+
+/// Why an agent stopped.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum AgentError {
+    /// The state became non-finite or absurdly large.
+    #[error("agent {agent} diverged at t = {t_s} s: {quantity} = {value:e} {why}")]
+    Diverged {
+        /// The agent.
+        agent: u32,
+        /// Simulated time of the state found, s.
+        t_s: f64,
+        /// Which quantity, e.g. `nu[2] (r, rad/s)`.
+        quantity: String,
+        /// Its value.
+        value: f64,
+        /// "is not finite" or "exceeds divergence_limit = …".
+        why: String,
+    },
+}
+
+/// What an agent reports for the start t_k of a step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepReport {
+    /// k.
+    pub step: u64,
+    /// t_k, s.
+    pub t_s: f64,
+    /// η(t_k).
+    pub eta: Vec3,
+    /// ν(t_k).
+    pub nu: Vec3,
+    /// χ̂(t_k) (the estimate of the leader's state).
+    pub chi_hat: nalgebra::Vector6<f64>,
+    /// η̂_d(t_k) = η̂ + dᵢ*, the reference the controller tracks.
+    pub eta_ref: Vec3,
+    /// α(t_k).
+    pub alpha: Vec3,
+    /// τ(t_k).
+    pub tau: Vec3,
+    /// ŴᵀS(Z(t_k)) (learning) or W̄ᵀS(Z(t_k)) (recall).
+    pub nn: Vec3,
+    /// Σ|Ŵₖ| at t_k, per output.
+    pub w_abs_sum: Vec3,
+}
+
+/// One agent.
+#[derive(Debug, Clone)]
+pub struct Agent {
+    id: u32,
+    dynamics: Dynamics,
+    dt: f64,
+    substeps: u32,
+    divergence_limit: f64,
+    step: u64,
+    x: Small,
+    w: Vec<f64>,
+    w_abs_sum: Vec3,
+    window: Option<WindowMean>,
+    window_s: [f64; 2],
+    scratch: Scratch,
+}
+
+impl Agent {
+    /// Agent `id` of a validated `scenario` at t = 0 with the paper's initial conditions
+    /// (zero observer, Ŵ = 0 when learning). `recall` must be given in recall mode (W̄,
+    /// checked by [`Knowledge::load`]) and is ignored when learning.
+    ///
+    /// # Panics
+    /// If the scenario has no vehicle `id`, or recall mode lacks knowledge.
+    pub fn new(scenario: &Scenario, id: u32, mode: Mode, recall: Option<&Knowledge>) -> Self {
+        let v = scenario
+            .vehicle(id)
+            .unwrap_or_else(|| panic!("scenario has no vehicle {id}"));
+        let lattice = Lattice::new(LatticeSpec::from(&scenario.lattice));
+        let len = 3 * lattice.neurons();
+        let (w, window) = match mode {
+            Mode::Learn => (
+                vec![0.0; len],
+                Some(WindowMean::for_window(
+                    scenario.learning_window_s(),
+                    scenario.dt_s,
+                    len,
+                )),
+            ),
+            Mode::Recall => {
+                let k = recall.expect("recall mode needs W-bar");
+                assert_eq!(k.weights.len(), len, "W-bar has the lattice's size");
+                (k.weights.clone(), None)
+            }
+        };
+        let scratch = Scratch::new(&lattice);
+        let mut agent = Self {
+            id,
+            dynamics: Dynamics {
+                plant: Plant::new(v),
+                observer: ObserverGains {
+                    beta1: scenario.observer.beta1,
+                    beta2: scenario.observer.beta2,
+                },
+                gains: Gains::from(&scenario.controller),
+                offset: Vec3::from(v.offset),
+                lattice,
+                mode,
+            },
+            dt: scenario.dt_s,
+            substeps: scenario.substeps,
+            divergence_limit: scenario.divergence_limit,
+            step: 0,
+            x: Small {
+                eta: Vec3::from(v.eta0),
+                nu: Vec3::from(v.nu0),
+                est: Estimate::zero(),
+            },
+            w,
+            w_abs_sum: Vec3::zeros(),
+            window,
+            window_s: scenario.learning_window_s(),
+            scratch,
+        };
+        let n = agent.dynamics.lattice.neurons();
+        agent.w_abs_sum =
+            Vec3::from_fn(|k, _| agent.w[k * n..(k + 1) * n].iter().map(|x| x.abs()).sum());
+        if let Some(win) = agent.window.as_mut() {
+            win.add(0, &agent.w);
+        }
+        agent
+    }
+
+    /// The agent id.
+    pub fn id(&self) -> u32 {
+        self.id
+    }
+
+    /// The current step k (the state is at t_k).
+    pub fn current_step(&self) -> u64 {
+        self.step
+    }
+
+    /// Learning or recall.
+    pub fn mode(&self) -> Mode {
+        self.dynamics.mode
+    }
+
+    /// The simulated vehicle (for evaluation; the controller never uses it).
+    pub fn plant(&self) -> &Plant {
+        &self.dynamics.plant
+    }
+
+    /// The lattice.
+    pub fn lattice(&self) -> &Lattice {
+        &self.dynamics.lattice
+    }
+
+    /// The formation offset dᵢ*.
+    pub fn offset(&self) -> Vec3 {
+        self.dynamics.offset
+    }
+
+    /// The estimate this agent publishes at the current step: (χ̂(t_k), Â(t_k)).
+    pub fn estimate(&self) -> Estimate {
+        self.x.est
+    }
+
+    /// η(t_k).
+    pub fn eta(&self) -> Vec3 {
+        self.x.eta
+    }
+
+    /// ν(t_k).
+    pub fn nu(&self) -> Vec3 {
+        self.x.nu
+    }
+
+    /// Ŵ (learning) or W̄ (recall), output-major.
+    pub fn weights(&self) -> &[f64] {
+        &self.w
+    }
+
+    /// Advances the agent from t_k to t_{k+1} (see the module docs).
+    pub fn step(&mut self, coupling: &Coupling) -> Result<StepReport, AgentError> {
+        let h = self.dt / f64::from(self.substeps);
+        let k = self.step;
+        let before = self.x;
+        let abs_before = self.w_abs_sum;
+        let mut first = None;
+        for sub in 0..self.substeps {
+            let accumulate = if sub + 1 == self.substeps {
+                self.window.as_mut().and_then(|win| win.slot(k + 1))
+            } else {
+                None
+            };
+            let (stage, abs) = integration::substep(
+                &self.dynamics,
+                &mut self.x,
+                &mut self.w,
+                coupling,
+                h,
+                &mut self.scratch,
+                accumulate,
+            );
+            if let Some(abs) = abs {
+                self.w_abs_sum = abs;
+            }
+            if sub == 0 {
+                first = Some(stage);
+            }
+        }
+        self.step = k + 1;
+        self.check_divergence()?;
+        let stage = first.expect("at least one substep");
+        Ok(StepReport {
+            step: k,
+            t_s: k as f64 * self.dt,
+            eta: before.eta,
+            nu: before.nu,
+            chi_hat: before.est.chi,
+            eta_ref: stage.eta_ref,
+            alpha: stage.backstep.alpha,
+            tau: stage.tau,
+            nn: stage.nn,
+            w_abs_sum: abs_before,
+        })
+    }
+
+    fn check_divergence(&self) -> Result<(), AgentError> {
+        const ETA: [&str; 3] = ["x, m", "y, m", "psi, rad"];
+        const NU: [&str; 3] = ["u, m/s", "v, m/s", "r, rad/s"];
+        let limit = self.divergence_limit;
+        let t_s = self.step as f64 * self.dt;
+        let fail = |quantity: String, value: f64| {
+            let why = if value.is_finite() {
+                format!("exceeds divergence_limit = {limit:e}")
+            } else {
+                "is not finite".to_string()
+            };
+            Err(AgentError::Diverged {
+                agent: self.id,
+                t_s,
+                quantity,
+                value,
+                why,
+            })
+        };
+        let bad = |v: f64| !(v.abs() <= limit);
+        for i in 0..3 {
+            if bad(self.x.eta[i]) {
+                return fail(format!("eta[{i}] ({})", ETA[i]), self.x.eta[i]);
+            }
+        }
+        for i in 0..3 {
+            if bad(self.x.nu[i]) {
+                return fail(format!("nu[{i}] ({})", NU[i]), self.x.nu[i]);
+            }
+        }
+        for i in 0..6 {
+            if bad(self.x.est.chi[i]) {
+                return fail(format!("chi_hat[{i}]"), self.x.est.chi[i]);
+            }
+        }
+        for (i, v) in self.x.est.a.iter().enumerate() {
+            if bad(*v) {
+                return fail(format!("a_hat[{}][{}]", i % 6, i / 6), *v);
+            }
+        }
+        for k in 0..3 {
+            // Σ|Ŵₖ| is NaN or ∞ as soon as one weight is.
+            if !self.w_abs_sum[k].is_finite() {
+                return fail(format!("w_hat[{k}] (sum of |weights|)"), self.w_abs_sum[k]);
+            }
+        }
+        Ok(())
+    }
+
+    /// W̄ from the learning window, or `None` in recall mode or if no step fell in the
+    /// window.
+    pub fn knowledge(&self) -> Option<Knowledge> {
+        let win = self.window.as_ref()?;
+        Some(Knowledge {
+            agent: self.id,
+            lattice: *self.dynamics.lattice.spec(),
+            window_s: self.window_s,
+            samples: win.count(),
+            weights: win.mean()?,
+        })
+    }
+
+    /// Feeds the final-state digest: the little-endian bytes of η, ν, χ̂, Â (row-major)
+    /// and Ŵ (output-major), in that order.
+    pub fn hash_state(&self, hasher: &mut sha2::Sha256) {
+        let mut put = |v: f64| hasher.update(v.to_le_bytes());
+        self.x.eta.iter().for_each(|v| put(*v));
+        self.x.nu.iter().for_each(|v| put(*v));
+        self.x.est.chi.iter().for_each(|v| put(*v));
+        let a: &Mat6 = &self.x.est.a;
+        for r in 0..6 {
+            for c in 0..6 {
+                put(a[(r, c)]);
+            }
+        }
+        self.w.iter().for_each(|v| put(*v));
+    }
+}

@@ -1,0 +1,305 @@
+//! Time integration of one agent over one communication step: classical RK4 substeps
+//! with the neighbours' estimates held at their t_k values (model-decisions §16).
+//!
+//! The state of an agent is (η, ν, χ̂, Â, Ŵ). The first four are small (48 numbers) and are
+//! integrated plainly. Ŵ (3·P³ numbers) is never copied per stage: every RK4 stage's
+//! weights are written as
+//!
+//! ```text
+//! Ŵ_s = p_s Ŵ + Σ_{r<s} S_r q_{s,r}ᵀ           (p_s ∈ ℝ, q_{s,r} ∈ ℝ³)
+//! ```
+//! because each stage derivative −Γ(S_s z₂,ₛᵀ + σŴ_s) is a multiple of the previous stage
+//! weights plus one rank-1 term. So a stage's Ŵ_sᵀS_s is p_s ŴᵀS_s + Σ q_{s,r}(S_rᵀS_s), one
+//! contraction of Ŵ plus separable inner products ([`crate::rbf::Activation::inner`]), and the
+//! step ends with one pass over Ŵ: Ŵ ← PŴ + Σ_r S_r Q_rᵀ. This is algebraically the same
+//! RK4 as the dense form ([`reference_substep`], used by the tests), with a different
+//! rounding. The pass also returns Σ|Ŵₖ| and can add Ŵ into the W̄ accumulator.
+//!
+//! Nothing here allocates: all buffers live in [`Scratch`].
+
+use crate::Vec3;
+use crate::controller::{self, Backstep, Gains, Mode};
+use crate::observer::{self, Coupling, Estimate, ObserverGains};
+use crate::plant::Plant;
+use crate::rbf::{Activation, Lattice};
+
+/// Butcher weights of classical RK4: stage s+1 starts at x + A[s]·h·k_s.
+const A: [f64; 3] = [0.5, 0.5, 1.0];
+/// Final weights b_s (×1/6).
+const B: [f64; 4] = [1.0, 2.0, 2.0, 1.0];
+
+/// Everything constant about one agent that its dynamics need.
+#[derive(Debug, Clone)]
+pub struct Dynamics {
+    /// The simulated vehicle (only the plant derivative uses it).
+    pub plant: Plant,
+    /// Layer-1 gains.
+    pub observer: ObserverGains,
+    /// Layer-2 gains.
+    pub gains: Gains,
+    /// The formation offset dᵢ*.
+    pub offset: Vec3,
+    /// The RBF lattice.
+    pub lattice: Lattice,
+    /// Learning or recall.
+    pub mode: Mode,
+}
+
+/// The small part of the state: (η, ν, χ̂, Â).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Small {
+    /// η = (x, y, ψ).
+    pub eta: Vec3,
+    /// ν = (u, v, r).
+    pub nu: Vec3,
+    /// The observer's estimate (χ̂, Â).
+    pub est: Estimate,
+}
+
+impl Small {
+    fn add_scaled(&self, d: &Small, h: f64) -> Small {
+        Small {
+            eta: self.eta + d.eta * h,
+            nu: self.nu + d.nu * h,
+            est: Estimate {
+                chi: self.est.chi + d.est.chi * h,
+                a: self.est.a + d.est.a * h,
+            },
+        }
+    }
+}
+
+/// What one evaluation of the right-hand side yields.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Stage {
+    /// d/dt of (η, ν, χ̂, Â).
+    pub deriv: Small,
+    /// η̂_d = η̂ + dᵢ*.
+    pub eta_ref: Vec3,
+    /// z₁, α, z₂.
+    pub backstep: Backstep,
+    /// τ.
+    pub tau: Vec3,
+    /// The network output ŴᵀS(Z) (or W̄ᵀS(Z)) that entered τ.
+    pub nn: Vec3,
+}
+
+/// The right-hand side of the small state, given the network output `nn` at this stage.
+pub fn stage_rhs(d: &Dynamics, x: &Small, coupling: &Coupling, nn: Vec3) -> Stage {
+    let est_dot = observer::derivative(&d.observer, &x.est, coupling);
+    let eta_hat = x.est.chi.fixed_rows::<3>(0).into_owned();
+    let eta_ref = eta_hat + d.offset;
+    let eta_ref_dot = est_dot.chi.fixed_rows::<3>(0).into_owned();
+    let b = controller::backstep(&d.gains, &x.eta, &x.nu, &eta_ref, &eta_ref_dot);
+    let tau = controller::torque(&d.gains, x.eta.z, &b, &nn);
+    let (eta_dot, nu_dot) = d.plant.derivative(&x.eta, &x.nu, &tau);
+    Stage {
+        deriv: Small {
+            eta: eta_dot,
+            nu: nu_dot,
+            est: est_dot,
+        },
+        eta_ref,
+        backstep: b,
+        tau,
+        nn,
+    }
+}
+
+/// Preallocated buffers for [`substep`].
+#[derive(Debug, Clone)]
+pub struct Scratch {
+    acts: [Activation; 4],
+}
+
+impl Scratch {
+    /// Buffers for this lattice.
+    pub fn new(lattice: &Lattice) -> Self {
+        Self {
+            acts: std::array::from_fn(|_| lattice.activation()),
+        }
+    }
+}
+
+/// One RK4 substep of length `h` of the whole agent state, the Ŵ part in low-rank form.
+///
+/// `w` is Ŵ (learning) or W̄ (recall, left untouched). Returns the first stage (the
+/// quantities at the start of the substep) and Σ|Ŵₖ| after it. If `accumulate` is given
+/// (learning only), the new Ŵ is added into it.
+pub fn substep(
+    d: &Dynamics,
+    x: &mut Small,
+    w: &mut [f64],
+    coupling: &Coupling,
+    h: f64,
+    scratch: &mut Scratch,
+    accumulate: Option<&mut [f64]>,
+) -> (Stage, Option<Vec3>) {
+    let n = d.lattice.neurons();
+    let learn = d.mode == Mode::Learn;
+    let c = d.gains.gamma * d.gains.sigma;
+    let x0 = *x;
+    let mut xs = x0;
+    let mut p = [1.0f64; 4];
+    let mut q = [[Vec3::zeros(); 4]; 4];
+    let mut kp = [0.0f64; 4];
+    let mut kq = [[Vec3::zeros(); 4]; 4];
+    let mut sum = Small {
+        eta: Vec3::zeros(),
+        nu: Vec3::zeros(),
+        est: Estimate::zero(),
+    };
+    let mut first = None;
+    for s in 0..4 {
+        d.lattice.activate(&xs.nu, &mut scratch.acts[s]);
+        let act = &scratch.acts[s];
+        let mut nn = Vec3::from_fn(|k, _| act.dot(&w[k * n..(k + 1) * n]));
+        if learn {
+            nn *= p[s];
+            for r in 0..s {
+                nn += q[s][r] * scratch.acts[r].inner(act);
+            }
+        }
+        let stage = stage_rhs(d, &xs, coupling, nn);
+        sum = sum.add_scaled(&stage.deriv, B[s]);
+        if learn {
+            kp[s] = -c * p[s];
+            for r in 0..s {
+                kq[s][r] = q[s][r] * -c;
+            }
+            kq[s][s] = stage.backstep.z2 * -d.gains.gamma;
+        }
+        if s < 3 {
+            xs = x0.add_scaled(&stage.deriv, A[s] * h);
+            if learn {
+                p[s + 1] = 1.0 + A[s] * h * kp[s];
+                for r in 0..=s {
+                    q[s + 1][r] = kq[s][r] * (A[s] * h);
+                }
+            }
+        }
+        if s == 0 {
+            first = Some(stage);
+        }
+    }
+    *x = x0.add_scaled(&sum, h / 6.0);
+    let first = first.expect("four stages ran");
+    if !learn {
+        return (first, None);
+    }
+    let big_p = 1.0 + h / 6.0 * (0..4).map(|s| B[s] * kp[s]).sum::<f64>();
+    let big_q: [Vec3; 4] = std::array::from_fn(|r| {
+        (r..4).fold(Vec3::zeros(), |acc, s| acc + kq[s][r] * B[s]) * (h / 6.0)
+    });
+    let abs = low_rank_update(&d.lattice, w, big_p, &big_q, &scratch.acts, accumulate);
+    (first, Some(abs))
+}
+
+/// Ŵ ← PŴ + Σ_r S_r Q_rᵀ in one pass, returning Σ|Ŵₖ| and adding Ŵ into `accumulate`.
+fn low_rank_update(
+    lattice: &Lattice,
+    w: &mut [f64],
+    big_p: f64,
+    big_q: &[Vec3; 4],
+    acts: &[Activation; 4],
+    mut accumulate: Option<&mut [f64]>,
+) -> Vec3 {
+    let p = lattice.points_per_axis();
+    let n = p * p * p;
+    let f: [&[Vec<f64>; 3]; 4] = std::array::from_fn(|r| acts[r].factors());
+    let mut abs = Vec3::zeros();
+    for k in 0..3 {
+        let wk = &mut w[k * n..(k + 1) * n];
+        let mut acc_k = accumulate
+            .as_deref_mut()
+            .map(|a| &mut a[k * n..(k + 1) * n]);
+        let mut total = 0.0;
+        for (row_idx, row) in wk.chunks_exact_mut(p).enumerate() {
+            let (i, j) = (row_idx / p, row_idx % p);
+            let cr: [f64; 4] = std::array::from_fn(|r| f[r][0][i] * f[r][1][j] * big_q[r][k]);
+            let (e0, e1, e2, e3) = (&f[0][2][..p], &f[1][2][..p], &f[2][2][..p], &f[3][2][..p]);
+            let mut row_abs = 0.0;
+            for l in 0..p {
+                let v = big_p * row[l]
+                    + (cr[0] * e0[l] + cr[1] * e1[l])
+                    + (cr[2] * e2[l] + cr[3] * e3[l]);
+                row[l] = v;
+                row_abs += v.abs();
+            }
+            total += row_abs;
+            if let Some(acc) = acc_k.as_deref_mut() {
+                for (a, v) in acc[row_idx * p..(row_idx + 1) * p]
+                    .iter_mut()
+                    .zip(row.iter())
+                {
+                    *a += v;
+                }
+            }
+        }
+        abs[k] = total;
+    }
+    abs
+}
+
+/// The same RK4 substep in its plain form: each stage's Ŵ and S(Z) materialised densely.
+/// The reference for tests and benchmarks (it allocates; the simulator never calls it).
+pub fn reference_substep(
+    d: &Dynamics,
+    x: &mut Small,
+    w: &mut [f64],
+    coupling: &Coupling,
+    h: f64,
+) -> Stage {
+    let n = d.lattice.neurons();
+    let learn = d.mode == Mode::Learn;
+    let mut act = d.lattice.activation();
+    let mut s_dense = vec![0.0; n];
+    let x0 = *x;
+    let w0 = w.to_vec();
+    let (mut xs, mut ws) = (x0, w0.clone());
+    let mut sum_x = Small {
+        eta: Vec3::zeros(),
+        nu: Vec3::zeros(),
+        est: Estimate::zero(),
+    };
+    let mut sum_w = vec![0.0; 3 * n];
+    let mut kw = vec![0.0; 3 * n];
+    let mut first = None;
+    for s in 0..4 {
+        d.lattice.activate(&xs.nu, &mut act);
+        act.fill_dense(&mut s_dense);
+        let nn = Vec3::from_fn(|k, _| {
+            ws[k * n..(k + 1) * n]
+                .iter()
+                .zip(&s_dense)
+                .map(|(a, b)| a * b)
+                .sum()
+        });
+        let stage = stage_rhs(d, &xs, coupling, nn);
+        sum_x = sum_x.add_scaled(&stage.deriv, B[s]);
+        if learn {
+            controller::weight_rate(&d.gains, &s_dense, &stage.backstep.z2, &ws, &mut kw);
+            for (acc, k) in sum_w.iter_mut().zip(&kw) {
+                *acc += B[s] * k;
+            }
+        }
+        if s < 3 {
+            xs = x0.add_scaled(&stage.deriv, A[s] * h);
+            if learn {
+                for ((wsi, w0i), k) in ws.iter_mut().zip(&w0).zip(&kw) {
+                    *wsi = w0i + A[s] * h * k;
+                }
+            }
+        }
+        if s == 0 {
+            first = Some(stage);
+        }
+    }
+    *x = x0.add_scaled(&sum_x, h / 6.0);
+    if learn {
+        for ((wi, w0i), k) in w.iter_mut().zip(&w0).zip(&sum_w) {
+            *wi = w0i + h / 6.0 * k;
+        }
+    }
+    first.expect("four stages ran")
+}

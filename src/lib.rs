@@ -1,0 +1,46 @@
+//! shoal: a simulator for cooperative AUV formation learning control.
+//!
+//! The library implements the two-layer framework of Jandaghi, Zhou, Stegagno and Yuan,
+//! *Adaptive Formation Learning Control for Cooperative AUVs under Complete Uncertainty*
+//! (`../shared/paper/adaptive-formation-learning-auv.tex`), with the readings fixed in
+//! `docs/model-decisions.md`:
+//!
+//! * [`plant`]: the Fossen 3-DOF vehicle model of eq. (auvdynamics), Table 1 and Δᵢ;
+//! * [`leader`]: the virtual leader χ̇₀ = A₀χ₀ (eq. leaderdynamics);
+//! * [`topology`]: the communication graph, its adjacency matrix and Assumption 2;
+//! * [`observer`]: layer 1, the cooperative estimator (eqs. DAO and adaptation law);
+//! * [`rbf`]: the Gaussian RBF network on a lattice, evaluated separably;
+//! * [`controller`]: layer 2, the DDL backstepping law with σ-modification and the
+//!   constant-W̄ law of eq. (42);
+//! * [`integration`]: classical RK4 substeps with neighbour values held;
+//! * [`agent`]: one vehicle with its two layers, and [`agent::Agent::step`], the only code
+//!   that advances an agent;
+//! * [`weights`]: W̄ averaging (eq. 34) and the knowledge files;
+//! * [`scenario`]: the typed scenario configuration;
+//! * [`metrics`]: the evaluation of a run (tracking, observer and approximation errors);
+//! * [`runner`]: the in-process lockstep runner and the run outputs.
+//!
+//! The library's math never reads the clock and never draws random numbers: the same
+//! scenario gives the same bits.
+
+pub mod agent;
+pub mod controller;
+pub mod integration;
+pub mod leader;
+pub mod metrics;
+pub mod observer;
+pub mod plant;
+pub mod rbf;
+pub mod runner;
+pub mod scenario;
+pub mod topology;
+pub mod weights;
+
+/// A 3-vector of `f64` (η, ν, τ, …).
+pub type Vec3 = nalgebra::Vector3<f64>;
+/// A 6-vector of `f64` (χ = col(η, ν)).
+pub type Vec6 = nalgebra::Vector6<f64>;
+/// A 3×3 matrix of `f64`.
+pub type Mat3 = nalgebra::Matrix3<f64>;
+/// A 6×6 matrix of `f64` (A₀ and its estimates Âᵢ).
+pub type Mat6 = nalgebra::Matrix6<f64>;

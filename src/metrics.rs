@@ -1,0 +1,216 @@
+//! Evaluation of a run: what `summary.json` reports per agent.
+//!
+//! * Tracking ([`TrackingStats`]): over the metrics window (default the last 20 % of the
+//!   run), the planar distance ‖(x, y) − (x₀ + dₓ, y₀ + d_y)‖ to the *true* reference
+//!   η₀(t) + dᵢ* (RMS and max, m) and the heading error |ψ − (ψ₀ + d_ψ)| (RMS, rad), at every
+//!   step boundary in the window, the final state included.
+//! * Observer: `observer_error_final` = maxₘ |χ̂ᵢ,ₘ − χ₀,ₘ| at the end of the run (∞-norm).
+//! * Approximation ([`FunctionProbe`]): the true unknown function of eq. (nonlinearfunc),
+//!   F = M α̇ + C(ν)ν + D(ν)ν + Δ, along the run's own trajectory, with α̇ by central
+//!   differences of α over the step boundaries (one-sided at the ends). The controller never
+//!   sees F. `approx_rel_rms[k]` = RMS(W̄ₖᵀS(Z) − fₖ) / RMS(fₖ) over the samples taken every
+//!   `approx_sample_interval_s` in the metrics window, with W̄ the run's learned mean (learning)
+//!   or the loaded one (recall). Theorem 4 says this is small for a converged learner.
+//!
+//! The tracking and observer errors need the leader, so they are computed where the leader
+//! is known (the runner, later the supervisor); the probe needs the plant, so it lives beside
+//! the agent that simulates it.
+
+use serde::{Deserialize, Serialize};
+
+use crate::agent::StepReport;
+use crate::plant::Plant;
+use crate::rbf::Lattice;
+use crate::{Vec3, Vec6};
+
+/// Tracking statistics of one agent over the metrics window.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrackingStats {
+    first: u64,
+    last: u64,
+    count: u64,
+    sum_sq: f64,
+    max: f64,
+    sum_sq_heading: f64,
+}
+
+impl TrackingStats {
+    /// Statistics over steps `first..=last`.
+    pub fn new((first, last): (u64, u64)) -> Self {
+        Self {
+            first,
+            last,
+            count: 0,
+            sum_sq: 0.0,
+            max: 0.0,
+            sum_sq_heading: 0.0,
+        }
+    }
+
+    /// Adds the state η at step k against the leader's η₀(t_k) and the offset dᵢ*.
+    pub fn add(&mut self, k: u64, eta: &Vec3, leader_eta: &Vec3, offset: &Vec3) {
+        if !(self.first..=self.last).contains(&k) {
+            return;
+        }
+        let e = eta - (leader_eta + offset);
+        let planar_sq = e.x * e.x + e.y * e.y;
+        self.count += 1;
+        self.sum_sq += planar_sq;
+        self.max = self.max.max(planar_sq.sqrt());
+        self.sum_sq_heading += e.z * e.z;
+    }
+
+    /// (RMS planar error m, max planar error m, RMS heading error rad); NaN if empty.
+    pub fn result(&self) -> (f64, f64, f64) {
+        if self.count == 0 {
+            return (f64::NAN, f64::NAN, f64::NAN);
+        }
+        let n = self.count as f64;
+        (
+            (self.sum_sq / n).sqrt(),
+            self.max,
+            (self.sum_sq_heading / n).sqrt(),
+        )
+    }
+}
+
+/// max over components of |χ̂ − χ₀|.
+pub fn observer_error(chi_hat: &Vec6, chi0: &Vec6) -> f64 {
+    (chi_hat - chi0).amax()
+}
+
+/// The planar distance of η to η₀ + d.
+pub fn planar_error(eta: &Vec3, leader_eta: &Vec3, offset: &Vec3) -> f64 {
+    let e = eta - (leader_eta + offset);
+    e.x.hypot(e.y)
+}
+
+/// A step report with the true F at its time.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Evaluated {
+    /// The report at t_k.
+    pub report: StepReport,
+    /// F(t_k).
+    pub f: Vec3,
+}
+
+/// Evaluates F along an agent's reports (one step late: F at t_k needs α(t_{k+1})) and
+/// keeps the samples of (Z, F) that the approximation error is taken over.
+#[derive(Debug, Clone)]
+pub struct FunctionProbe {
+    plant: Plant,
+    dt: f64,
+    window: (u64, u64),
+    every: u64,
+    before: Option<Vec3>,
+    pending: Option<StepReport>,
+    samples: Vec<(Vec3, Vec3)>,
+}
+
+impl FunctionProbe {
+    /// A probe for `plant` with step `dt`, sampling every `every` steps within `window`.
+    pub fn new(plant: Plant, dt: f64, window: (u64, u64), every: u64) -> Self {
+        Self {
+            plant,
+            dt,
+            window,
+            every: every.max(1),
+            before: None,
+            pending: None,
+            samples: Vec::new(),
+        }
+    }
+
+    /// Takes the report of step k; returns step k − 1 evaluated (`None` for the first).
+    pub fn push(&mut self, report: StepReport) -> Option<Evaluated> {
+        let out = self.pending.take().map(|prev| {
+            let alpha_dot = match self.before {
+                Some(a) => (report.alpha - a) / (2.0 * self.dt),
+                None => (report.alpha - prev.alpha) / self.dt,
+            };
+            self.evaluate(prev, alpha_dot)
+        });
+        if let Some(ev) = &out {
+            self.before = Some(ev.report.alpha);
+        }
+        self.pending = Some(report);
+        out
+    }
+
+    /// Evaluates the last report (backward difference) at the end of the run.
+    pub fn finish(&mut self) -> Option<Evaluated> {
+        let last = self.pending.take()?;
+        let before = self.before?;
+        Some(self.evaluate(last, (last.alpha - before) / self.dt))
+    }
+
+    fn evaluate(&mut self, report: StepReport, alpha_dot: Vec3) -> Evaluated {
+        let f = self.plant.unknown_f(&report.nu, &alpha_dot);
+        let k = report.step;
+        if (self.window.0..=self.window.1).contains(&k) && (k - self.window.0) % self.every == 0 {
+            self.samples.push((report.nu, f));
+        }
+        Evaluated { report, f }
+    }
+
+    /// Number of (Z, F) samples kept.
+    pub fn samples(&self) -> usize {
+        self.samples.len()
+    }
+
+    /// RMS(wₖᵀS(Z) − fₖ)/RMS(fₖ) over the samples, for weights `w` (output-major).
+    pub fn approx_rel_rms(&self, lattice: &Lattice, w: &[f64]) -> [f64; 3] {
+        let n = lattice.neurons();
+        let mut act = lattice.activation();
+        let (mut err, mut norm) = ([0.0f64; 3], [0.0f64; 3]);
+        for (z, f) in &self.samples {
+            lattice.activate(z, &mut act);
+            for k in 0..3 {
+                let e = act.dot(&w[k * n..(k + 1) * n]) - f[k];
+                err[k] += e * e;
+                norm[k] += f[k] * f[k];
+            }
+        }
+        std::array::from_fn(|k| (err[k] / norm[k]).sqrt())
+    }
+}
+
+/// One agent's line of `summary.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AgentSummary {
+    /// Agent id.
+    pub id: u32,
+    /// RMS planar distance to η₀ + dᵢ* over the metrics window, m.
+    pub tracking_rms_m: f64,
+    /// Max planar distance over the metrics window, m.
+    pub tracking_max_m: f64,
+    /// RMS of ψ − (ψ₀ + d_ψ) over the metrics window, rad.
+    pub heading_rms_rad: f64,
+    /// max |χ̂ᵢ − χ₀| at the end.
+    pub observer_error_final: f64,
+    /// RMS(W̄ₖᵀS − fₖ)/RMS(fₖ), k = 1..3.
+    pub approx_rel_rms: [f64; 3],
+}
+
+/// `summary.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Summary {
+    /// `"learn"` or `"recall"`.
+    pub mode: String,
+    /// The topology file as given.
+    pub topology: String,
+    /// Simulated duration, s.
+    pub duration_s: f64,
+    /// Communication step h, s.
+    pub dt_s: f64,
+    /// RK4 substeps per step.
+    pub substeps: u32,
+    /// Wall-clock time of the simulation, s.
+    pub wall_s: f64,
+    /// The metrics window [a, b], s.
+    pub metrics_window_s: [f64; 2],
+    /// Per agent, in id order.
+    pub agents: Vec<AgentSummary>,
+    /// SHA-256 of every agent's final η, ν, χ̂, Â, Ŵ (see [`crate::agent::Agent::hash_state`]).
+    pub final_state_sha256: String,
+}

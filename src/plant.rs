@@ -1,0 +1,254 @@
+//! The plant: Fossen's 3-DOF horizontal-plane AUV (eq. auvdynamics, simulation section,
+//! Table 1), with the corrections of model-decisions §1–§4:
+//!
+//! ```text
+//! η̇ = R(ψ) ν,      R(ψ) = [[cos ψ, −sin ψ, 0], [sin ψ, cos ψ, 0], [0, 0, 1]]   (§1)
+//! M ν̇ + C(ν)ν + D(ν)ν + g + Δ(χ) = τ,  g = 0
+//! M = [[m11, 0, 0], [0, m22, m23], [0, m23, m33]]
+//! C = [[0, 0, −m22 v − m23 r], [0, 0, m11 u], [m22 v + m23 r, −m11 u, 0]]       (§2)
+//! D = [[d11, 0, 0], [0, d22, d23], [0, d32, d33]]                                (§3)
+//! ```
+//! η = (x, y, ψ) in the earth frame, ν = (u, v, r) in the body frame, SI units and
+//! radians, heading never wrapped (§4). The controller never sees anything in this module:
+//! it is the "completely unknown" dynamics, used only to simulate and to evaluate F.
+
+use crate::scenario::{DeltaKind, VehicleConfig};
+use crate::{Mat3, Vec3};
+
+/// R(ψ), the body-to-earth rotation (Fossen; model-decisions §1). The controller's J is the
+/// same matrix.
+pub fn rotation(psi: f64) -> Mat3 {
+    let (s, c) = psi.sin_cos();
+    Mat3::new(c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0)
+}
+
+/// The entries of M (Table 1: m11 = m − X_u̇, m22 = m − Y_v̇, m23 = m x_g − Y_ṙ,
+/// m33 = I_z − N_ṙ).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MassMatrix {
+    /// m11, kg.
+    pub m11: f64,
+    /// m22, kg.
+    pub m22: f64,
+    /// m23, kg·m.
+    pub m23: f64,
+    /// m33, kg·m².
+    pub m33: f64,
+}
+
+impl MassMatrix {
+    /// M from a vehicle's Table 1 parameters.
+    pub fn from_config(v: &VehicleConfig) -> Self {
+        Self {
+            m11: v.mass_kg - v.x_udot,
+            m22: v.mass_kg - v.y_vdot,
+            m23: v.mass_kg * v.x_g_m - v.y_rdot,
+            m33: v.iz_kg_m2 - v.n_rdot,
+        }
+    }
+
+    /// M as a matrix.
+    pub fn matrix(&self) -> Mat3 {
+        Mat3::new(
+            self.m11, 0.0, 0.0, 0.0, self.m22, self.m23, 0.0, self.m23, self.m33,
+        )
+    }
+}
+
+/// One simulated vehicle's dynamics.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Plant {
+    mass: MassMatrix,
+    m_inv: Mat3,
+    // Damping coefficients (Fossen's hydrodynamic derivatives).
+    x_u: f64,
+    x_uu: f64,
+    y_v: f64,
+    y_vv: f64,
+    y_rv: f64,
+    y_r: f64,
+    y_vr: f64,
+    y_rr: f64,
+    n_v: f64,
+    n_vv: f64,
+    n_rv: f64,
+    n_r: f64,
+    n_vr: f64,
+    n_rr: f64,
+    delta: DeltaKind,
+}
+
+impl Plant {
+    /// The plant of a (validated) vehicle configuration.
+    pub fn new(v: &VehicleConfig) -> Self {
+        let mass = MassMatrix::from_config(v);
+        let m_inv = mass
+            .matrix()
+            .try_inverse()
+            .expect("a validated mass matrix is positive definite");
+        Self {
+            mass,
+            m_inv,
+            x_u: v.x_u,
+            x_uu: v.x_uu,
+            y_v: v.y_v,
+            y_vv: v.y_vv,
+            y_rv: v.y_rv,
+            y_r: v.y_r,
+            y_vr: v.y_vr,
+            y_rr: v.y_rr,
+            n_v: v.n_v,
+            n_vv: v.n_vv,
+            n_rv: v.n_rv,
+            n_r: v.n_r,
+            n_vr: v.n_vr,
+            n_rr: v.n_rr,
+            delta: v.delta,
+        }
+    }
+
+    /// The same vehicle with Δ = 0 (for tests of the rigid-body part).
+    pub fn without_delta(mut self) -> Self {
+        self.delta = DeltaKind::None;
+        self
+    }
+
+    /// M.
+    pub fn mass(&self) -> &MassMatrix {
+        &self.mass
+    }
+
+    /// C(ν)ν (model-decisions §2).
+    pub fn coriolis(&self, nu: &Vec3) -> Vec3 {
+        let MassMatrix { m11, m22, m23, .. } = self.mass;
+        let (u, v, r) = (nu.x, nu.y, nu.z);
+        let a = m22 * v + m23 * r;
+        Vec3::new(-a * r, m11 * u * r, a * u - m11 * u * v)
+    }
+
+    /// D(ν)ν (Table 1 damping entries; |·| is the absolute value).
+    pub fn damping(&self, nu: &Vec3) -> Vec3 {
+        let (u, v, r) = (nu.x, nu.y, nu.z);
+        let (au, av, ar) = (u.abs(), v.abs(), r.abs());
+        let d11 = -(self.x_u + self.x_uu * au);
+        let d22 = -(self.y_v + self.y_vv * av + self.y_rv * ar);
+        let d23 = -(self.y_r + self.y_vr * av + self.y_rr * ar);
+        let d32 = -(self.n_v + self.n_vv * av + self.n_rv * ar);
+        let d33 = -(self.n_r + self.n_vr * av + self.n_rr * ar);
+        Vec3::new(d11 * u, d22 * v + d23 * r, d32 * v + d33 * r)
+    }
+
+    /// Δᵢ(χᵢ) of the simulation section (depends on ν only for the paper's choices).
+    pub fn delta(&self, nu: &Vec3) -> Vec3 {
+        let (u, v, r) = (nu.x, nu.y, nu.z);
+        match self.delta {
+            DeltaKind::None => Vec3::zeros(),
+            DeltaKind::Auv2 => Vec3::new(0.2 * u * u + 0.3 * v, -0.95, 0.33 * r.abs()),
+            DeltaKind::Auv3 => Vec3::new(-0.58 + v.cos(), 0.23 * r * r * r, 0.74 * u * u),
+            DeltaKind::Auv4 => Vec3::new(-0.31, 0.0, 0.38 * u * u + v * v * v),
+            DeltaKind::Auv5 => Vec3::new(v.sin(), (u + r).cos(), -0.65),
+        }
+    }
+
+    /// C(ν)ν + D(ν)ν + g + Δ(χ): every force on the vehicle except τ and inertia.
+    pub fn internal_forces(&self, nu: &Vec3) -> Vec3 {
+        self.coriolis(nu) + self.damping(nu) + self.delta(nu)
+    }
+
+    /// (η̇, ν̇) for the given state and control τ.
+    pub fn derivative(&self, eta: &Vec3, nu: &Vec3, tau: &Vec3) -> (Vec3, Vec3) {
+        let eta_dot = rotation(eta.z) * nu;
+        let nu_dot = self.m_inv * (tau - self.internal_forces(nu));
+        (eta_dot, nu_dot)
+    }
+
+    /// The true unknown function of eq. (nonlinearfunc), F = M α̇ + C(ν)ν + D(ν)ν + g + Δ,
+    /// given α̇ (evaluation only: the controller never calls this).
+    pub fn unknown_f(&self, nu: &Vec3, alpha_dot: &Vec3) -> Vec3 {
+        self.mass.matrix() * alpha_dot + self.internal_forces(nu)
+    }
+
+    /// Kinetic energy ½ νᵀ M ν, J.
+    pub fn kinetic_energy(&self, nu: &Vec3) -> f64 {
+        0.5 * nu.dot(&(self.mass.matrix() * nu))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scenario::Scenario;
+
+    fn rk4(p: &Plant, eta: &mut Vec3, nu: &mut Vec3, h: f64) {
+        let tau = Vec3::zeros();
+        let f = |e: &Vec3, n: &Vec3| p.derivative(e, n, &tau);
+        let (a1, b1) = f(eta, nu);
+        let (a2, b2) = f(&(*eta + a1 * (h / 2.0)), &(*nu + b1 * (h / 2.0)));
+        let (a3, b3) = f(&(*eta + a2 * (h / 2.0)), &(*nu + b2 * (h / 2.0)));
+        let (a4, b4) = f(&(*eta + a3 * h), &(*nu + b3 * h));
+        *eta += (a1 + a2 * 2.0 + a3 * 2.0 + a4) * (h / 6.0);
+        *nu += (b1 + b2 * 2.0 + b3 * 2.0 + b4) * (h / 6.0);
+    }
+
+    #[test]
+    fn rotation_is_fossens_and_orthogonal() {
+        let r = rotation(0.3);
+        // Surge along the body x-axis moves the vehicle along (cos ψ, sin ψ).
+        let v = r * Vec3::new(1.0, 0.0, 0.0);
+        assert!((v.x - 0.3f64.cos()).abs() < 1e-15 && (v.y - 0.3f64.sin()).abs() < 1e-15);
+        assert!((r * r.transpose() - Mat3::identity()).norm() < 1e-15);
+    }
+
+    #[test]
+    fn coriolis_does_no_work() {
+        let p = Plant::new(&Scenario::paper().vehicles[3]);
+        for nu in [Vec3::new(1.0, -2.0, 0.5), Vec3::new(-30.0, 12.0, 3.0)] {
+            assert!(nu.dot(&p.coriolis(&nu)).abs() < 1e-10 * nu.norm_squared());
+        }
+    }
+
+    #[test]
+    fn unforced_plant_without_delta_loses_kinetic_energy() {
+        for v in &Scenario::paper().vehicles {
+            let p = Plant::new(v).without_delta();
+            let (mut eta, mut nu) = (Vec3::new(1.0, 2.0, 0.1), Vec3::new(3.0, -1.5, 0.4));
+            let e0 = p.kinetic_energy(&nu);
+            let mut max_e = e0;
+            for _ in 0..20_000 {
+                rk4(&p, &mut eta, &mut nu, 1e-3);
+                max_e = max_e.max(p.kinetic_energy(&nu));
+            }
+            let e1 = p.kinetic_energy(&nu);
+            assert!(
+                max_e <= e0 * (1.0 + 1e-12),
+                "vehicle {}: energy rose to {max_e} from {e0}",
+                v.id
+            );
+            assert!(
+                e1 < 0.5 * e0,
+                "vehicle {}: only {e0} -> {e1} J in 20 s",
+                v.id
+            );
+        }
+    }
+
+    #[test]
+    fn delta_matches_the_paper() {
+        let mut s = Scenario::paper();
+        let nu = Vec3::new(2.0, -0.5, 0.3);
+        let want = [
+            Vec3::zeros(),
+            Vec3::new(0.2 * 4.0 - 0.15, -0.95, 0.33 * 0.3),
+            Vec3::new(-0.58 + (-0.5f64).cos(), 0.23 * 0.027, 0.74 * 4.0),
+            Vec3::new(-0.31, 0.0, 0.38 * 4.0 - 0.125),
+            Vec3::new((-0.5f64).sin(), 2.3f64.cos(), -0.65),
+        ];
+        for (v, w) in s.vehicles.iter_mut().zip(want) {
+            assert!(
+                (Plant::new(v).delta(&nu) - w).norm() < 1e-15,
+                "vehicle {}",
+                v.id
+            );
+        }
+    }
+}

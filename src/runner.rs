@@ -1,0 +1,499 @@
+//! The in-process runner: every agent in one process, in exactly the lockstep of
+//! model-decisions §16–17, and the run's outputs.
+//!
+//! A run is prepared first ([`Plan::new`]): scenario and topology validated against each
+//! other and, in recall mode, every agent's W̄ loaded and checked. Only then is anything
+//! written, so bad input leaves the output directory untouched.
+//!
+//! Step k: node 0 publishes (χ₀(t_k), A₀), every agent publishes (χ̂ᵢ(t_k), Âᵢ(t_k)); then each
+//! agent builds its [`Coupling`] from its in-neighbours' published values (ascending j) and
+//! calls [`Agent::step`]. Because every agent reads only t_k values, the order in which agents
+//! step does not matter, and a multi-process run gives the same bits.
+//!
+//! Outputs in `OUT/` (one run per directory; a new run replaces the previous run's files):
+//! * `resolved.toml`: the scenario and topology actually used (written first);
+//! * `telemetry.csv`: one row per agent every `output.telemetry_interval_s` (columns in
+//!   [`TELEMETRY_COLUMNS`]), flushed even when the run stops on divergence;
+//! * `weights/agent-<i>.wbar`: W̄ per agent (learning runs that complete);
+//! * `summary.json`: the [`Summary`] (runs that complete).
+//!
+//! Files other than the telemetry are written atomically (temporary file and rename).
+
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use serde::Serialize;
+use sha2::{Digest, Sha256};
+
+use crate::agent::{Agent, AgentError, StepReport};
+use crate::controller::Mode;
+use crate::leader::{LeaderTrajectory, a0_matrix};
+use crate::metrics::{
+    AgentSummary, Evaluated, FunctionProbe, Summary, TrackingStats, observer_error, planar_error,
+};
+use crate::observer::{Coupling, Estimate};
+use crate::rbf::LatticeSpec;
+use crate::scenario::{Scenario, ScenarioError, Warning, whole_steps, window_steps};
+use crate::topology::{Topology, TopologyError, TopologyFile};
+use crate::weights::{Knowledge, WeightsError, write_atomic};
+use crate::{Vec3, Vec6};
+
+/// Columns of `telemetry.csv`, in order, with units.
+pub const TELEMETRY_COLUMNS: [(&str, &str); 33] = [
+    ("t_s", "simulated time t_k, s"),
+    ("agent", "agent id i"),
+    ("x_m", "x, earth frame, m"),
+    ("y_m", "y, earth frame, m"),
+    ("psi_rad", "heading psi, rad (not wrapped)"),
+    ("u_m_s", "surge velocity u, m/s"),
+    ("v_m_s", "sway velocity v, m/s"),
+    ("r_rad_s", "yaw rate r, rad/s"),
+    ("est_x_m", "observer estimate of the leader's x0, m"),
+    ("est_y_m", "observer estimate of the leader's y0, m"),
+    ("est_psi_rad", "observer estimate of the leader's psi0, rad"),
+    ("ref_x_m", "tracked reference eta_hat_d = eta_hat + d: x, m"),
+    ("ref_y_m", "tracked reference: y, m"),
+    ("ref_psi_rad", "tracked reference: psi, rad"),
+    ("leader_x_m", "true leader x0, m"),
+    ("leader_y_m", "true leader y0, m"),
+    ("leader_psi_rad", "true leader psi0, rad"),
+    ("tau_u_n", "control surge force, N"),
+    ("tau_v_n", "control sway force, N"),
+    ("tau_r_nm", "control yaw moment, N m"),
+    ("alpha_u_m_s", "virtual control alpha_1, m/s"),
+    ("alpha_v_m_s", "virtual control alpha_2, m/s"),
+    ("alpha_r_rad_s", "virtual control alpha_3, rad/s"),
+    (
+        "nn_1",
+        "network output W^T S(Z), k = 1 (N); W_hat learning, W_bar recall",
+    ),
+    ("nn_2", "network output, k = 2 (N)"),
+    ("nn_3", "network output, k = 3 (N m)"),
+    (
+        "f_1",
+        "true unknown F_1 = (M alpha_dot + C nu + D nu + Delta)_1, N",
+    ),
+    ("f_2", "true F_2, N"),
+    ("f_3", "true F_3, N m"),
+    ("w_abs_sum_1", "sum of |W_hat_1|"),
+    ("w_abs_sum_2", "sum of |W_hat_2|"),
+    ("w_abs_sum_3", "sum of |W_hat_3|"),
+    (
+        "tracking_error_m",
+        "planar distance to the true reference eta0 + d, m",
+    ),
+];
+
+/// Why a run did not complete.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// Bad scenario.
+    #[error(transparent)]
+    Scenario(#[from] ScenarioError),
+    /// Bad topology.
+    #[error(transparent)]
+    Topology(#[from] TopologyError),
+    /// Scenario and topology do not fit together.
+    #[error(
+        "{scenario} does not fit {topology}:{}",
+        crate::scenario::bullet_list(problems)
+    )]
+    Mismatch {
+        /// The scenario source.
+        scenario: String,
+        /// The topology source.
+        topology: String,
+        /// What does not fit.
+        problems: Vec<String>,
+    },
+    /// A weights file is missing or unusable.
+    #[error(transparent)]
+    Weights(#[from] WeightsError),
+    /// Inconsistent options.
+    #[error("{0}")]
+    Usage(String),
+    /// An agent diverged; the outputs written so far are kept.
+    #[error("{source} (telemetry up to this point is in {out})", out = out.display())]
+    Diverged {
+        /// What diverged.
+        source: AgentError,
+        /// The output directory.
+        out: PathBuf,
+    },
+    /// Writing an output failed.
+    #[error("{file}: {source}", file = file.display())]
+    Output {
+        /// The file.
+        file: PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+}
+
+impl RunError {
+    /// The process exit code for this error: 2 for bad input (nothing was written), 3 for
+    /// divergence, 1 for failures while writing.
+    pub fn exit_code(&self) -> i32 {
+        match self {
+            RunError::Scenario(_)
+            | RunError::Topology(_)
+            | RunError::Mismatch { .. }
+            | RunError::Weights(_)
+            | RunError::Usage(_) => 2,
+            RunError::Diverged { .. } => 3,
+            RunError::Output { .. } => 1,
+        }
+    }
+}
+
+/// A validated run, ready to go: nothing has been written yet.
+#[derive(Debug, Clone)]
+pub struct Plan {
+    /// The scenario (with overrides applied).
+    pub scenario: Scenario,
+    /// Where the scenario came from.
+    pub scenario_source: String,
+    /// The topology.
+    pub topology: Topology,
+    /// The topology file as given.
+    pub topology_source: String,
+    /// Learning or recall.
+    pub mode: Mode,
+    /// W̄ per agent (recall), index i − 1.
+    pub knowledge: Vec<Knowledge>,
+    /// Non-fatal remarks on the scenario.
+    pub warnings: Vec<Warning>,
+}
+
+impl Plan {
+    /// Validates everything and loads W̄ in recall mode (`weights_dir` required then, and
+    /// rejected when learning).
+    pub fn new(
+        scenario: Scenario,
+        scenario_source: &str,
+        topology: Topology,
+        topology_source: &str,
+        mode: Mode,
+        weights_dir: Option<&Path>,
+    ) -> Result<Self, RunError> {
+        let warnings = scenario.validate(scenario_source)?;
+        let n = topology.agents();
+        let mut problems = Vec::new();
+        for i in 1..=n {
+            if scenario.vehicle(i).is_none() {
+                problems.push(format!(
+                    "agent {i} of the topology has no entry in vehicles"
+                ));
+            }
+        }
+        for (idx, v) in scenario.vehicles.iter().enumerate() {
+            if v.id > n {
+                problems.push(format!(
+                    "vehicles[{idx}].id = {} is not an agent of the topology (agents are 1..={n})",
+                    v.id
+                ));
+            }
+        }
+        if !problems.is_empty() {
+            return Err(RunError::Mismatch {
+                scenario: scenario_source.to_string(),
+                topology: topology_source.to_string(),
+                problems,
+            });
+        }
+        let knowledge = match (mode, weights_dir) {
+            (Mode::Learn, None) => Vec::new(),
+            (Mode::Learn, Some(_)) => {
+                return Err(RunError::Usage(
+                    "--weights is only used with --mode recall (a learning run starts from W = 0)"
+                        .into(),
+                ));
+            }
+            (Mode::Recall, None) => {
+                return Err(RunError::Usage(
+                    "--mode recall needs --weights DIR (the weights/ directory of a learning run)"
+                        .into(),
+                ));
+            }
+            (Mode::Recall, Some(dir)) => {
+                let spec = LatticeSpec::from(&scenario.lattice);
+                (1..=n)
+                    .map(|i| Knowledge::load(dir, i, &spec))
+                    .collect::<Result<_, _>>()?
+            }
+        };
+        Ok(Self {
+            scenario,
+            scenario_source: scenario_source.to_string(),
+            topology,
+            topology_source: topology_source.to_string(),
+            mode,
+            knowledge,
+            warnings,
+        })
+    }
+
+    /// The agents at t = 0, in id order.
+    pub fn agents(&self) -> Vec<Agent> {
+        (1..=self.topology.agents())
+            .map(|i| {
+                Agent::new(
+                    &self.scenario,
+                    i,
+                    self.mode,
+                    self.knowledge.get(i as usize - 1),
+                )
+            })
+            .collect()
+    }
+}
+
+/// `resolved.toml`: what a run actually used.
+#[derive(Debug, Serialize)]
+struct Resolved<'a> {
+    mode: &'a str,
+    scenario_source: &'a str,
+    topology_source: &'a str,
+    scenario: &'a Scenario,
+    topology: &'a TopologyFile,
+}
+
+fn out_err(file: &Path) -> impl FnOnce(std::io::Error) -> RunError + '_ {
+    move |source| RunError::Output {
+        file: file.to_path_buf(),
+        source,
+    }
+}
+
+/// Removes the files a previous run left in `out` that this run will replace, so the
+/// directory never mixes two runs.
+fn clear_previous_run(out: &Path, mode: Mode) -> Result<(), RunError> {
+    for name in ["summary.json", "telemetry.csv", "resolved.toml"] {
+        let p = out.join(name);
+        if p.exists() {
+            std::fs::remove_file(&p).map_err(out_err(&p))?;
+        }
+    }
+    let wdir = out.join("weights");
+    if mode == Mode::Learn && wdir.is_dir() {
+        for e in std::fs::read_dir(&wdir).map_err(out_err(&wdir))? {
+            let p = e.map_err(out_err(&wdir))?.path();
+            if p.extension().is_some_and(|x| x == "wbar") {
+                std::fs::remove_file(&p).map_err(out_err(&p))?;
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Writes `telemetry.csv` rows.
+struct Telemetry {
+    file: PathBuf,
+    w: BufWriter<File>,
+    every: u64,
+}
+
+impl Telemetry {
+    fn create(file: PathBuf, every: u64) -> Result<Self, RunError> {
+        let f = File::create(&file).map_err(out_err(&file))?;
+        let mut t = Self {
+            w: BufWriter::with_capacity(1 << 16, f),
+            file,
+            every,
+        };
+        let header: Vec<&str> = TELEMETRY_COLUMNS.iter().map(|(c, _)| *c).collect();
+        writeln!(t.w, "{}", header.join(",")).map_err(out_err(&t.file))?;
+        Ok(t)
+    }
+
+    fn row(
+        &mut self,
+        id: u32,
+        e: &Evaluated,
+        leader: &Vec6,
+        offset: &Vec3,
+    ) -> Result<(), RunError> {
+        let r: &StepReport = &e.report;
+        if r.step % self.every != 0 {
+            return Ok(());
+        }
+        let leader_eta = leader.fixed_rows::<3>(0).into_owned();
+        let mut line = format!("{},{}", r.t_s, id);
+        let groups: [&[f64]; 10] = [
+            r.eta.as_slice(),
+            r.nu.as_slice(),
+            &r.chi_hat.as_slice()[..3],
+            r.eta_ref.as_slice(),
+            leader_eta.as_slice(),
+            r.tau.as_slice(),
+            r.alpha.as_slice(),
+            r.nn.as_slice(),
+            e.f.as_slice(),
+            r.w_abs_sum.as_slice(),
+        ];
+        for v in groups.iter().flat_map(|g| g.iter()) {
+            line.push(',');
+            line.push_str(&v.to_string());
+        }
+        line.push(',');
+        line.push_str(&planar_error(&r.eta, &leader_eta, offset).to_string());
+        writeln!(self.w, "{line}").map_err(out_err(&self.file))
+    }
+
+    fn finish(mut self) -> Result<(), RunError> {
+        self.w.flush().map_err(out_err(&self.file))?;
+        self.w.get_ref().sync_all().map_err(out_err(&self.file))
+    }
+}
+
+/// Runs a plan in-process, writing the outputs into `out`. Returns the summary (also
+/// written as `out/summary.json`).
+pub fn run_in_process(plan: &Plan, out: &Path) -> Result<Summary, RunError> {
+    let s = &plan.scenario;
+    std::fs::create_dir_all(out).map_err(out_err(out))?;
+    clear_previous_run(out, plan.mode)?;
+    let resolved = Resolved {
+        mode: plan.mode.as_str(),
+        scenario_source: &plan.scenario_source,
+        topology_source: &plan.topology_source,
+        scenario: s,
+        topology: plan.topology.file(),
+    };
+    let resolved_path = out.join("resolved.toml");
+    let text = toml::to_string(&resolved).expect("the resolved run serialises");
+    write_atomic(&resolved_path, text.as_bytes()).map_err(out_err(&resolved_path))?;
+
+    let dt = s.dt_s;
+    let steps = s.steps();
+    let metrics_window = s.metrics_window_s();
+    let msteps = window_steps(metrics_window, dt);
+    let every = |v: f64| whole_steps(v, dt).expect("validated interval");
+    let mut telemetry = Telemetry::create(
+        out.join("telemetry.csv"),
+        every(s.output.telemetry_interval_s),
+    )?;
+
+    let mut agents = plan.agents();
+    let n = agents.len();
+    let a0 = a0_matrix(&s.leader.a0);
+    let mut leader = LeaderTrajectory::new(a0, Vec6::from(s.leader.chi0), dt);
+    let mut tracking = vec![TrackingStats::new(msteps); n];
+    let approx_every = every(s.metrics.approx_sample_interval_s);
+    let mut probes: Vec<FunctionProbe> = agents
+        .iter()
+        .map(|a| FunctionProbe::new(a.plant().clone(), dt, msteps, approx_every))
+        .collect();
+    let offsets: Vec<Vec3> = agents.iter().map(Agent::offset).collect();
+    let neighbours: Vec<Vec<(usize, f64)>> = (1..=n as u32)
+        .map(|i| {
+            plan.topology
+                .in_neighbours(i)
+                .iter()
+                .map(|&(j, w)| (j as usize, w))
+                .collect()
+        })
+        .collect();
+    let mut published = vec![Estimate::zero(); n + 1];
+    let mut previous_leader = *leader.state();
+
+    let started = Instant::now();
+    for _ in 0..steps {
+        published[0] = Estimate {
+            chi: *leader.state(),
+            a: a0,
+        };
+        for (slot, a) in published[1..].iter_mut().zip(&agents) {
+            *slot = a.estimate();
+        }
+        let k = leader.step();
+        let leader_eta = leader.state().fixed_rows::<3>(0).into_owned();
+        for (idx, agent) in agents.iter_mut().enumerate() {
+            let coupling = Coupling::zoh(neighbours[idx].iter().map(|&(j, w)| (w, &published[j])));
+            let report = match agent.step(&coupling) {
+                Ok(r) => r,
+                Err(source) => {
+                    telemetry.finish()?;
+                    return Err(RunError::Diverged {
+                        source,
+                        out: out.to_path_buf(),
+                    });
+                }
+            };
+            tracking[idx].add(k, &report.eta, &leader_eta, &offsets[idx]);
+            if let Some(ev) = probes[idx].push(report) {
+                telemetry.row(agent.id(), &ev, &previous_leader, &offsets[idx])?;
+            }
+        }
+        previous_leader = *leader.state();
+        leader.advance();
+    }
+    for (idx, probe) in probes.iter_mut().enumerate() {
+        if let Some(ev) = probe.finish() {
+            telemetry.row(agents[idx].id(), &ev, &previous_leader, &offsets[idx])?;
+        }
+    }
+    let wall_s = started.elapsed().as_secs_f64();
+    telemetry.finish()?;
+
+    // The final state t_K counts in the tracking window.
+    let k_end = leader.step();
+    let leader_eta = leader.state().fixed_rows::<3>(0).into_owned();
+    let mut hasher = Sha256::new();
+    let mut summaries = Vec::with_capacity(n);
+    let mut learned = Vec::new();
+    for (idx, agent) in agents.iter().enumerate() {
+        tracking[idx].add(k_end, &agent.eta(), &leader_eta, &offsets[idx]);
+        agent.hash_state(&mut hasher);
+        let wbar = match plan.mode {
+            Mode::Learn => {
+                let k = agent.knowledge().ok_or_else(|| {
+                    RunError::Usage(format!(
+                        "learning.window_s {:?} contains no step of this run",
+                        s.learning_window_s()
+                    ))
+                })?;
+                let w = k.weights.clone();
+                learned.push(k);
+                w
+            }
+            Mode::Recall => agent.weights().to_vec(),
+        };
+        let (rms, max, heading) = tracking[idx].result();
+        summaries.push(AgentSummary {
+            id: agent.id(),
+            tracking_rms_m: rms,
+            tracking_max_m: max,
+            heading_rms_rad: heading,
+            observer_error_final: observer_error(&agent.estimate().chi, leader.state()),
+            approx_rel_rms: probes[idx].approx_rel_rms(agent.lattice(), &wbar),
+        });
+    }
+    if !learned.is_empty() {
+        let wdir = out.join("weights");
+        std::fs::create_dir_all(&wdir).map_err(out_err(&wdir))?;
+        for k in &learned {
+            k.save(&wdir)?;
+        }
+    }
+    let summary = Summary {
+        mode: plan.mode.as_str().to_string(),
+        topology: plan.topology_source.clone(),
+        duration_s: s.duration_s,
+        dt_s: dt,
+        substeps: s.substeps,
+        wall_s,
+        metrics_window_s: metrics_window,
+        agents: summaries,
+        final_state_sha256: hex(&hasher.finalize()),
+    };
+    let path = out.join("summary.json");
+    let json = serde_json::to_string_pretty(&summary).expect("the summary serialises");
+    write_atomic(&path, format!("{json}\n").as_bytes()).map_err(out_err(&path))?;
+    Ok(summary)
+}
+
+fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
