@@ -1,1 +1,41 @@
-fn main() {}
+//! S(Z) direct vs separable, and the network products, on the paper's 16³ lattice and
+//! on 8³ and 24³ (`cargo bench --bench rbf`).
+
+use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
+use shoal::Vec3;
+use shoal::rbf::{Lattice, LatticeSpec};
+use std::hint::black_box;
+
+fn lattice(p: u32) -> Lattice {
+    Lattice::new(LatticeSpec {
+        points_per_axis: p,
+        lower: [-100.0; 3],
+        upper: [100.0; 3],
+        width: 60.0,
+    })
+}
+
+fn bench(c: &mut Criterion) {
+    let z = Vec3::new(61.0, -23.5, 1.2);
+    for p in [8u32, 16, 24] {
+        let l = lattice(p);
+        let n = l.neurons();
+        let w: Vec<f64> = (0..3 * n).map(|i| (i as f64 * 0.37).sin()).collect();
+        let mut act = l.activation();
+        let mut g = c.benchmark_group(format!("rbf/{p}^3"));
+        g.bench_function(BenchmarkId::new("S(Z) direct", n), |b| {
+            b.iter(|| black_box(l.direct(black_box(&z))))
+        });
+        g.bench_function(BenchmarkId::new("S(Z) separable", n), |b| {
+            b.iter(|| l.activate(black_box(&z), &mut act))
+        });
+        l.activate(&z, &mut act);
+        g.bench_function(BenchmarkId::new("W^T S (3 outputs)", n), |b| {
+            b.iter(|| black_box(act.dot3(black_box(&w))))
+        });
+        g.finish();
+    }
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

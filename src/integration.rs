@@ -21,7 +21,7 @@ use crate::Vec3;
 use crate::controller::{self, Backstep, Gains, Mode};
 use crate::observer::{self, Coupling, Estimate, ObserverGains};
 use crate::plant::Plant;
-use crate::rbf::{Activation, Lattice};
+use crate::rbf::{Activation, Lattice, accumulate_row, finish_rows, with_row_len};
 
 /// Butcher weights of classical RK4: stage s+1 starts at x + A[s]·h·k_s.
 const A: [f64; 3] = [0.5, 0.5, 1.0];
@@ -106,10 +106,14 @@ pub fn stage_rhs(d: &Dynamics, x: &Small, coupling: &Coupling, nn: Vec3) -> Stag
     }
 }
 
-/// Preallocated buffers for [`substep`].
+/// Preallocated buffers for [`substep`], and the next substep's first-stage network output,
+/// computed during this substep's weight pass.
 #[derive(Debug, Clone)]
 pub struct Scratch {
     acts: [Activation; 4],
+    next: Activation,
+    /// (ν, Ŵᵀ S(ν)) for the state and weights the last substep ended with.
+    cached: Option<(Vec3, Vec3)>,
 }
 
 impl Scratch {
@@ -117,7 +121,15 @@ impl Scratch {
     pub fn new(lattice: &Lattice) -> Self {
         Self {
             acts: std::array::from_fn(|_| lattice.activation()),
+            next: lattice.activation(),
+            cached: None,
         }
+    }
+
+    /// Forgets the cached first-stage output (call whenever the state or the weights are
+    /// changed other than by [`substep`]).
+    pub fn invalidate(&mut self) {
+        self.cached = None;
     }
 }
 
@@ -135,7 +147,6 @@ pub fn substep(
     scratch: &mut Scratch,
     accumulate: Option<&mut [f64]>,
 ) -> (Stage, Option<Vec3>) {
-    let n = d.lattice.neurons();
     let learn = d.mode == Mode::Learn;
     let c = d.gains.gamma * d.gains.sigma;
     let x0 = *x;
@@ -151,9 +162,20 @@ pub fn substep(
     };
     let mut first = None;
     for s in 0..4 {
-        d.lattice.activate(&xs.nu, &mut scratch.acts[s]);
+        // Stage 1 starts where the previous substep ended: its weight pass already formed
+        // ŴᵀS(ν) (bit for bit what dot3 gives), unless the state was changed since.
+        let cached = if s == 0 { scratch.cached.take() } else { None };
+        let mut nn = match cached {
+            Some((nu, nn)) if nu == xs.nu => {
+                std::mem::swap(&mut scratch.acts[0], &mut scratch.next);
+                nn
+            }
+            _ => {
+                d.lattice.activate(&xs.nu, &mut scratch.acts[s]);
+                scratch.acts[s].dot3(w)
+            }
+        };
         let act = &scratch.acts[s];
-        let mut nn = Vec3::from_fn(|k, _| act.dot(&w[k * n..(k + 1) * n]));
         if learn {
             nn *= p[s];
             for r in 0..s {
@@ -191,54 +213,112 @@ pub fn substep(
     let big_q: [Vec3; 4] = std::array::from_fn(|r| {
         (r..4).fold(Vec3::zeros(), |acc, s| acc + kq[s][r] * B[s]) * (h / 6.0)
     });
-    let abs = low_rank_update(&d.lattice, w, big_p, &big_q, &scratch.acts, accumulate);
+    d.lattice.activate(&x.nu, &mut scratch.next);
+    let (abs, next_nn) = low_rank_update(
+        &d.lattice,
+        w,
+        big_p,
+        &big_q,
+        &scratch.acts,
+        &scratch.next,
+        accumulate,
+    );
+    scratch.cached = Some((x.nu, next_nn));
     (first, Some(abs))
 }
 
-/// Ŵ ← PŴ + Σ_r S_r Q_rᵀ in one pass, returning Σ|Ŵₖ| and adding Ŵ into `accumulate`.
+/// Ŵ ← PŴ + Σ_r S_r Q_rᵀ in one pass, returning Σ|Ŵₖ| and Ŵᵀ`next` (for the next
+/// substep's first stage), and adding Ŵ into `accumulate`.
 fn low_rank_update(
     lattice: &Lattice,
     w: &mut [f64],
     big_p: f64,
     big_q: &[Vec3; 4],
     acts: &[Activation; 4],
-    mut accumulate: Option<&mut [f64]>,
-) -> Vec3 {
+    next: &Activation,
+    accumulate: Option<&mut [f64]>,
+) -> (Vec3, Vec3) {
     let p = lattice.points_per_axis();
-    let n = p * p * p;
-    let f: [&[Vec<f64>; 3]; 4] = std::array::from_fn(|r| acts[r].factors());
-    let mut abs = Vec3::zeros();
+    with_row_len!(
+        p,
+        P,
+        update_rows::<P>(w, big_p, big_q, acts, next, accumulate)
+    )
+}
+
+#[inline(never)]
+fn update_rows<const P: usize>(
+    w: &mut [f64],
+    big_p: f64,
+    big_q: &[Vec3; 4],
+    acts: &[Activation; 4],
+    next: &Activation,
+    mut accumulate: Option<&mut [f64]>,
+) -> (Vec3, Vec3) {
+    let n = P * P * P;
+    let uv: [&[f64]; 4] = std::array::from_fn(|r| acts[r].row_factors());
+    let er: [&[f64; P]; 4] =
+        std::array::from_fn(|r| acts[r].factors()[2][..P].try_into().expect("P factors"));
+    let next_uv = next.row_factors();
+    let next_er = &next.factors()[2];
+    let (mut abs, mut next_nn) = (Vec3::zeros(), Vec3::zeros());
     for k in 0..3 {
         let wk = &mut w[k * n..(k + 1) * n];
-        let mut acc_k = accumulate
-            .as_deref_mut()
-            .map(|a| &mut a[k * n..(k + 1) * n]);
-        let mut total = 0.0;
-        for (row_idx, row) in wk.chunks_exact_mut(p).enumerate() {
-            let (i, j) = (row_idx / p, row_idx % p);
-            let cr: [f64; 4] = std::array::from_fn(|r| f[r][0][i] * f[r][1][j] * big_q[r][k]);
-            let (e0, e1, e2, e3) = (&f[0][2][..p], &f[1][2][..p], &f[2][2][..p], &f[3][2][..p]);
-            let mut row_abs = 0.0;
-            for l in 0..p {
-                let v = big_p * row[l]
-                    + (cr[0] * e0[l] + cr[1] * e1[l])
-                    + (cr[2] * e2[l] + cr[3] * e3[l]);
-                row[l] = v;
-                row_abs += v.abs();
-            }
-            total += row_abs;
-            if let Some(acc) = acc_k.as_deref_mut() {
-                for (a, v) in acc[row_idx * p..(row_idx + 1) * p]
-                    .iter_mut()
-                    .zip(row.iter())
-                {
-                    *a += v;
-                }
+        let coeff: [f64; 4] = std::array::from_fn(|r| big_q[r][k]);
+        let c_of = |ij: usize| -> [f64; 4] { std::array::from_fn(|r| uv[r][ij] * coeff[r]) };
+        // Per-lane partial sums of |Ŵ| (a scalar running sum would serialise the loop).
+        let mut lanes = [0.0f64; P];
+        // Row (i, j) into accumulator (i·P + j) mod 4: the order of rbf's dot, so the
+        // cached next-stage output is bit-identical to computing it afresh.
+        let mut dot_acc = [[0.0f64; P]; 4];
+        let mut quads = wk.chunks_exact_mut(4 * P);
+        for (m, quad) in quads.by_ref().enumerate() {
+            for (g, row) in quad.chunks_exact_mut(P).enumerate() {
+                let ij = 4 * m + g;
+                let row: &mut [f64; P] = row.try_into().expect("rows of P");
+                update_row::<P>(row, big_p, &c_of(ij), &er, &mut lanes);
+                accumulate_row::<P>(&mut dot_acc[g], next_uv[ij], row);
             }
         }
-        abs[k] = total;
+        let tail = quads.into_remainder();
+        let first_tail_row = P * P - tail.len() / P;
+        for (t, row) in tail.chunks_exact_mut(P).enumerate() {
+            let ij = first_tail_row + t;
+            let row: &mut [f64; P] = row.try_into().expect("rows of P");
+            update_row::<P>(row, big_p, &c_of(ij), &er, &mut lanes);
+            accumulate_row::<P>(&mut dot_acc[ij % 4], next_uv[ij], row);
+        }
+        if let Some(acc) = accumulate.as_deref_mut() {
+            for (a, v) in acc[k * n..(k + 1) * n].iter_mut().zip(wk.iter()) {
+                *a += v;
+            }
+        }
+        abs[k] = lanes.iter().sum();
+        next_nn[k] = finish_rows::<P>(&dot_acc, next_er);
     }
-    abs
+    (abs, next_nn)
+}
+
+/// row ← P·row + Σ_r c_r e_r (fused), and |row| into the lanes.
+#[inline(always)]
+fn update_row<const P: usize>(
+    row: &mut [f64; P],
+    big_p: f64,
+    c: &[f64; 4],
+    er: &[&[f64; P]; 4],
+    lanes: &mut [f64; P],
+) {
+    for l in 0..P {
+        let v = c[3].mul_add(
+            er[3][l],
+            c[2].mul_add(
+                er[2][l],
+                c[1].mul_add(er[1][l], c[0].mul_add(er[0][l], big_p * row[l])),
+            ),
+        );
+        row[l] = v;
+        lanes[l] += v.abs();
+    }
 }
 
 /// The same RK4 substep in its plain form: each stage's Ŵ and S(Z) materialised densely.

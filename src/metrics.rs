@@ -160,13 +160,13 @@ impl FunctionProbe {
 
     /// RMS(wₖᵀS(Z) − fₖ)/RMS(fₖ) over the samples, for weights `w` (output-major).
     pub fn approx_rel_rms(&self, lattice: &Lattice, w: &[f64]) -> [f64; 3] {
-        let n = lattice.neurons();
         let mut act = lattice.activation();
         let (mut err, mut norm) = ([0.0f64; 3], [0.0f64; 3]);
         for (z, f) in &self.samples {
             lattice.activate(z, &mut act);
+            let y = act.dot3(w);
             for k in 0..3 {
-                let e = act.dot(&w[k * n..(k + 1) * n]) - f[k];
+                let e = y[k] - f[k];
                 err[k] += e * e;
                 norm[k] += f[k] * f[k];
             }

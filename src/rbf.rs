@@ -93,15 +93,22 @@ impl Lattice {
         Activation {
             p: self.p,
             e: [vec![0.0; self.p], vec![0.0; self.p], vec![0.0; self.p]],
+            uv: vec![0.0; self.p * self.p],
         }
     }
 
-    /// Evaluates S(z) into `out` (3P exponentials, no allocation).
+    /// Evaluates S(z) into `out` (3P exponentials and P² products, no allocation).
     pub fn activate(&self, z: &Vec3, out: &mut Activation) {
         for a in 0..3 {
             for (e, c) in out.e[a].iter_mut().zip(&self.centres[a]) {
                 let d = z[a] - c;
                 *e = (-d * d * self.inv_width_sq).exp();
+            }
+        }
+        let (eu, ev) = (&out.e[0], &out.e[1]);
+        for (row, u) in out.uv.chunks_exact_mut(self.p).zip(eu) {
+            for (o, v) in row.iter_mut().zip(ev) {
+                *o = u * v;
             }
         }
     }
@@ -115,12 +122,16 @@ impl Lattice {
     }
 }
 
-/// S(Z) in separable form: three per-axis factor vectors.
+/// S(Z) in separable form: three per-axis factor vectors, and the P² products e_u[i]·e_v[j].
 #[derive(Debug, Clone, PartialEq)]
 pub struct Activation {
     p: usize,
     e: [Vec<f64>; 3],
+    uv: Vec<f64>,
 }
+
+/// The largest supported P (lattice points per axis).
+pub const MAX_POINTS_PER_AXIS: usize = 64;
 
 impl Activation {
     /// The per-axis factors (e_u, e_v, e_r).
@@ -128,20 +139,29 @@ impl Activation {
         &self.e
     }
 
-    /// wᵀS for one output's weights `w` (length P³): Σᵢ e_u[i] Σⱼ e_v[j] Σₗ e_r[l] w[n].
+    /// The products e_u[i]·e_v[j] at index i·P + j: the factor of row (i, j) of the lattice.
+    pub fn row_factors(&self) -> &[f64] {
+        &self.uv
+    }
+
+    /// wᵀS for one output's weights `w` (length P³), as Σₗ e_r[l] Σ_(i,j) (e_u[i]e_v[j]) w[(i,j),l]:
+    /// the inner sum runs along whole rows of P contiguous weights (it vectorises), and the
+    /// summation order is fixed, so results are reproducible.
     pub fn dot(&self, w: &[f64]) -> f64 {
         let p = self.p;
         debug_assert_eq!(w.len(), p * p * p);
-        let (eu, ev, er) = (&self.e[0], &self.e[1], &self.e[2]);
-        let mut total = 0.0;
-        for (i, plane) in w.chunks_exact(p * p).enumerate() {
-            let mut acc_i = 0.0;
-            for (j, row) in plane.chunks_exact(p).enumerate() {
-                acc_i += ev[j] * dot(row, er);
-            }
-            total += eu[i] * acc_i;
-        }
-        total
+        let er = &self.e[2];
+        with_row_len!(p, P, dot_rows::<P>(w, &self.uv, er))
+    }
+
+    /// WₖᵀS for the three outputs of output-major weights `w` (length 3P³).
+    pub fn dot3(&self, w: &[f64]) -> Vec3 {
+        let n = self.p * self.p * self.p;
+        Vec3::new(
+            self.dot(&w[..n]),
+            self.dot(&w[n..2 * n]),
+            self.dot(&w[2 * n..3 * n]),
+        )
     }
 
     /// S(Z)ᵀS(Z') = Πₐ (e_a · e'_a): 3P multiply-adds instead of P³.
@@ -151,19 +171,322 @@ impl Activation {
 
     /// Writes the dense S(Z) (P³ values) into `out`.
     pub fn fill_dense(&self, out: &mut [f64]) {
-        let p = self.p;
-        let (eu, ev, er) = (&self.e[0], &self.e[1], &self.e[2]);
-        for (n, row) in out.chunks_exact_mut(p).enumerate() {
-            let uv = eu[n / p] * ev[n % p];
-            for (o, e) in row.iter_mut().zip(er) {
+        for (row, uv) in out.chunks_exact_mut(self.p).zip(&self.uv) {
+            for (o, e) in row.iter_mut().zip(&self.e[2]) {
                 *o = uv * e;
             }
         }
     }
 }
 
-/// Σ aₖbₖ with four independent accumulators (lets the compiler vectorise; the order is
-/// fixed, so results are reproducible).
+/// Calls `$body` with the const `$P` equal to the row length `$p` (2..=64, the range the
+/// scenario allows): compile-time row lengths keep per-lane accumulators in registers.
+macro_rules! with_row_len {
+    ($p:expr, $P:ident, $body:expr) => {
+        match $p {
+            2 => {
+                const $P: usize = 2;
+                $body
+            }
+            3 => {
+                const $P: usize = 3;
+                $body
+            }
+            4 => {
+                const $P: usize = 4;
+                $body
+            }
+            5 => {
+                const $P: usize = 5;
+                $body
+            }
+            6 => {
+                const $P: usize = 6;
+                $body
+            }
+            7 => {
+                const $P: usize = 7;
+                $body
+            }
+            8 => {
+                const $P: usize = 8;
+                $body
+            }
+            9 => {
+                const $P: usize = 9;
+                $body
+            }
+            10 => {
+                const $P: usize = 10;
+                $body
+            }
+            11 => {
+                const $P: usize = 11;
+                $body
+            }
+            12 => {
+                const $P: usize = 12;
+                $body
+            }
+            13 => {
+                const $P: usize = 13;
+                $body
+            }
+            14 => {
+                const $P: usize = 14;
+                $body
+            }
+            15 => {
+                const $P: usize = 15;
+                $body
+            }
+            16 => {
+                const $P: usize = 16;
+                $body
+            }
+            17 => {
+                const $P: usize = 17;
+                $body
+            }
+            18 => {
+                const $P: usize = 18;
+                $body
+            }
+            19 => {
+                const $P: usize = 19;
+                $body
+            }
+            20 => {
+                const $P: usize = 20;
+                $body
+            }
+            21 => {
+                const $P: usize = 21;
+                $body
+            }
+            22 => {
+                const $P: usize = 22;
+                $body
+            }
+            23 => {
+                const $P: usize = 23;
+                $body
+            }
+            24 => {
+                const $P: usize = 24;
+                $body
+            }
+            25 => {
+                const $P: usize = 25;
+                $body
+            }
+            26 => {
+                const $P: usize = 26;
+                $body
+            }
+            27 => {
+                const $P: usize = 27;
+                $body
+            }
+            28 => {
+                const $P: usize = 28;
+                $body
+            }
+            29 => {
+                const $P: usize = 29;
+                $body
+            }
+            30 => {
+                const $P: usize = 30;
+                $body
+            }
+            31 => {
+                const $P: usize = 31;
+                $body
+            }
+            32 => {
+                const $P: usize = 32;
+                $body
+            }
+            33 => {
+                const $P: usize = 33;
+                $body
+            }
+            34 => {
+                const $P: usize = 34;
+                $body
+            }
+            35 => {
+                const $P: usize = 35;
+                $body
+            }
+            36 => {
+                const $P: usize = 36;
+                $body
+            }
+            37 => {
+                const $P: usize = 37;
+                $body
+            }
+            38 => {
+                const $P: usize = 38;
+                $body
+            }
+            39 => {
+                const $P: usize = 39;
+                $body
+            }
+            40 => {
+                const $P: usize = 40;
+                $body
+            }
+            41 => {
+                const $P: usize = 41;
+                $body
+            }
+            42 => {
+                const $P: usize = 42;
+                $body
+            }
+            43 => {
+                const $P: usize = 43;
+                $body
+            }
+            44 => {
+                const $P: usize = 44;
+                $body
+            }
+            45 => {
+                const $P: usize = 45;
+                $body
+            }
+            46 => {
+                const $P: usize = 46;
+                $body
+            }
+            47 => {
+                const $P: usize = 47;
+                $body
+            }
+            48 => {
+                const $P: usize = 48;
+                $body
+            }
+            49 => {
+                const $P: usize = 49;
+                $body
+            }
+            50 => {
+                const $P: usize = 50;
+                $body
+            }
+            51 => {
+                const $P: usize = 51;
+                $body
+            }
+            52 => {
+                const $P: usize = 52;
+                $body
+            }
+            53 => {
+                const $P: usize = 53;
+                $body
+            }
+            54 => {
+                const $P: usize = 54;
+                $body
+            }
+            55 => {
+                const $P: usize = 55;
+                $body
+            }
+            56 => {
+                const $P: usize = 56;
+                $body
+            }
+            57 => {
+                const $P: usize = 57;
+                $body
+            }
+            58 => {
+                const $P: usize = 58;
+                $body
+            }
+            59 => {
+                const $P: usize = 59;
+                $body
+            }
+            60 => {
+                const $P: usize = 60;
+                $body
+            }
+            61 => {
+                const $P: usize = 61;
+                $body
+            }
+            62 => {
+                const $P: usize = 62;
+                $body
+            }
+            63 => {
+                const $P: usize = 63;
+                $body
+            }
+            64 => {
+                const $P: usize = 64;
+                $body
+            }
+            other => panic!("lattice points per axis must be in 2..=64 (got {other})"),
+        }
+    };
+}
+pub(crate) use with_row_len;
+
+/// Σ_(i,j) uv[(i,j)] · w[(i,j), ·] over rows of P weights, then the dot with `er`.
+///
+/// Row (i, j) goes into accumulator (i·P + j) mod 4 (four chains break the add latency),
+/// the four are combined as (a₀ + a₁) + (a₂ + a₃), and every multiply-add is fused
+/// (`mul_add`: one rounding, the same bits with or without hardware FMA).
+/// [`crate::integration`]'s weight update computes the same sum in the same order.
+#[inline(never)]
+fn dot_rows<const P: usize>(w: &[f64], uv: &[f64], er: &[f64]) -> f64 {
+    let mut acc = [[0.0f64; P]; 4];
+    let quads = w.chunks_exact(4 * P);
+    let first_tail_row = (w.len() - quads.remainder().len()) / P;
+    for (quad, c) in quads.clone().zip(uv.chunks_exact(4)) {
+        for g in 0..4 {
+            let row = quad[g * P..(g + 1) * P].try_into().expect("rows of P");
+            accumulate_row::<P>(&mut acc[g], c[g], row);
+        }
+    }
+    for (t, row) in quads.remainder().chunks_exact(P).enumerate() {
+        let ij = first_tail_row + t;
+        accumulate_row::<P>(&mut acc[ij % 4], uv[ij], row.try_into().expect("rows of P"));
+    }
+    finish_rows::<P>(&acc, er)
+}
+
+/// acc += c · row, fused.
+#[inline(always)]
+pub(crate) fn accumulate_row<const P: usize>(acc: &mut [f64; P], c: f64, row: &[f64; P]) {
+    for l in 0..P {
+        acc[l] = c.mul_add(row[l], acc[l]);
+    }
+}
+
+/// ((a₀ + a₁) + (a₂ + a₃)) · er, the last step of [`dot_rows`].
+#[inline(always)]
+pub(crate) fn finish_rows<const P: usize>(acc: &[[f64; P]; 4], er: &[f64]) -> f64 {
+    let mut total = 0.0;
+    for l in 0..P {
+        let a = (acc[0][l] + acc[1][l]) + (acc[2][l] + acc[3][l]);
+        total = a.mul_add(er[l], total);
+    }
+    total
+}
+
+/// Σ aₖbₖ with four independent fused accumulators (the order is fixed, so results are
+/// reproducible).
 #[inline]
 pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
     let mut acc = [0.0f64; 4];
@@ -171,12 +494,12 @@ pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
     let (ra, rb) = (ca.remainder(), cb.remainder());
     for (x, y) in ca.zip(cb) {
         for k in 0..4 {
-            acc[k] += x[k] * y[k];
+            acc[k] = x[k].mul_add(y[k], acc[k]);
         }
     }
     let mut tail = 0.0;
     for (x, y) in ra.iter().zip(rb) {
-        tail += x * y;
+        tail = x.mul_add(*y, tail);
     }
     (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
 }
