@@ -16,7 +16,7 @@ fn bench(c: &mut Criterion) {
     let mut leader = LeaderTrajectory::new(a0, Vec6::from(s.leader.chi0), s.dt_s);
     // Agent 1 hears the leader; warm it up for 2 s so the weights are not all zero.
     let mut agent = Agent::new(&s, 1, Mode::Learn, None);
-    let mut coupling = |l: &LeaderTrajectory| {
+    let coupling = |l: &LeaderTrajectory| {
         let e = Estimate {
             chi: *l.state(),
             a: a0,

@@ -263,14 +263,14 @@ impl Agent {
             })
         };
         let bad = |v: f64| !(v.abs() <= limit);
-        for i in 0..3 {
-            if bad(self.x.eta[i]) {
-                return fail(format!("eta[{i}] ({})", ETA[i]), self.x.eta[i]);
+        for (i, (v, name)) in self.x.eta.iter().zip(ETA).enumerate() {
+            if bad(*v) {
+                return fail(format!("eta[{i}] ({name})"), *v);
             }
         }
-        for i in 0..3 {
-            if bad(self.x.nu[i]) {
-                return fail(format!("nu[{i}] ({})", NU[i]), self.x.nu[i]);
+        for (i, (v, name)) in self.x.nu.iter().zip(NU).enumerate() {
+            if bad(*v) {
+                return fail(format!("nu[{i}] ({name})"), *v);
             }
         }
         for i in 0..6 {

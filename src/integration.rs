@@ -178,8 +178,8 @@ pub fn substep(
         let act = &scratch.acts[s];
         if learn {
             nn *= p[s];
-            for r in 0..s {
-                nn += q[s][r] * scratch.acts[r].inner(act);
+            for (qr, ar) in q[s][..s].iter().zip(&scratch.acts) {
+                nn += qr * ar.inner(act);
             }
         }
         let stage = stage_rhs(d, &xs, coupling, nn);

@@ -23,6 +23,10 @@
 //! The library's math never reads the clock and never draws random numbers: the same
 //! scenario gives the same bits.
 
+// Validation and divergence checks are written `!(x > 0.0)` on purpose: the negation is
+// what makes them reject NaN.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 pub mod agent;
 pub mod controller;
 pub mod integration;

@@ -147,7 +147,9 @@ impl FunctionProbe {
     fn evaluate(&mut self, report: StepReport, alpha_dot: Vec3) -> Evaluated {
         let f = self.plant.unknown_f(&report.nu, &alpha_dot);
         let k = report.step;
-        if (self.window.0..=self.window.1).contains(&k) && (k - self.window.0) % self.every == 0 {
+        if (self.window.0..=self.window.1).contains(&k)
+            && (k - self.window.0).is_multiple_of(self.every)
+        {
             self.samples.push((report.nu, f));
         }
         Evaluated { report, f }

@@ -529,7 +529,7 @@ mod tests {
         let mut dense = vec![0.0; l.neurons()];
         // Deterministic pseudo-random weights and inputs (no RNG dependency needed).
         let w: Vec<f64> = (0..l.neurons())
-            .map(|n| ((n as f64 * 0.7311).sin() * 3.0))
+            .map(|n| (n as f64 * 0.7311).sin() * 3.0)
             .collect();
         for z in [
             Vec3::new(0.0, 0.0, 0.0),

@@ -38,7 +38,7 @@ use crate::rbf::LatticeSpec;
 use crate::scenario::{Scenario, ScenarioError, Warning, whole_steps, window_steps};
 use crate::topology::{Topology, TopologyError, TopologyFile};
 use crate::weights::{Knowledge, WeightsError, write_atomic};
-use crate::{Vec3, Vec6};
+use crate::{Mat6, Vec3, Vec6};
 
 /// Columns of `telemetry.csv`, in order, with units.
 pub const TELEMETRY_COLUMNS: [(&str, &str); 33] = [
@@ -316,7 +316,7 @@ impl Telemetry {
         offset: &Vec3,
     ) -> Result<(), RunError> {
         let r: &StepReport = &e.report;
-        if r.step % self.every != 0 {
+        if !r.step.is_multiple_of(self.every) {
             return Ok(());
         }
         let leader_eta = leader.fixed_rows::<3>(0).into_owned();
@@ -348,6 +348,91 @@ impl Telemetry {
     }
 }
 
+/// Every node of a run in one process, advanced one lockstep step at a time.
+#[derive(Debug, Clone)]
+pub struct Lockstep {
+    a0: Mat6,
+    leader: LeaderTrajectory,
+    agents: Vec<Agent>,
+    /// In-neighbours (j, aᵢⱼ) of agent index i − 1, ascending j.
+    neighbours: Vec<Vec<(usize, f64)>>,
+    /// What each node published at the current step (index = node).
+    published: Vec<Estimate>,
+}
+
+impl Lockstep {
+    /// All nodes of `plan` at t = 0.
+    pub fn new(plan: &Plan) -> Self {
+        let s = &plan.scenario;
+        let a0 = a0_matrix(&s.leader.a0);
+        let agents = plan.agents();
+        let neighbours = (1..=agents.len() as u32)
+            .map(|i| {
+                plan.topology
+                    .in_neighbours(i)
+                    .iter()
+                    .map(|&(j, w)| (j as usize, w))
+                    .collect()
+            })
+            .collect();
+        Self {
+            a0,
+            leader: LeaderTrajectory::new(a0, Vec6::from(s.leader.chi0), s.dt_s),
+            published: vec![Estimate::zero(); agents.len() + 1],
+            agents,
+            neighbours,
+        }
+    }
+
+    /// The leader (its state is χ₀ at the current step).
+    pub fn leader(&self) -> &LeaderTrajectory {
+        &self.leader
+    }
+
+    /// The agents, in id order.
+    pub fn agents(&self) -> &[Agent] {
+        &self.agents
+    }
+
+    /// Step k: every node publishes its t_k estimate, then every agent steps on its
+    /// in-neighbours' published values. `on_report(index, agent, report, leader χ₀(t_k))`
+    /// sees each agent's report for t_k. On divergence the step stops at that agent.
+    pub fn step(
+        &mut self,
+        mut on_report: impl FnMut(usize, &Agent, StepReport, &Vec6) -> Result<(), RunError>,
+    ) -> Result<(), StepError> {
+        self.published[0] = Estimate {
+            chi: *self.leader.state(),
+            a: self.a0,
+        };
+        for (slot, a) in self.published[1..].iter_mut().zip(&self.agents) {
+            *slot = a.estimate();
+        }
+        let chi0 = *self.leader.state();
+        for (idx, agent) in self.agents.iter_mut().enumerate() {
+            let published = &self.published;
+            let coupling = Coupling::zoh(
+                self.neighbours[idx]
+                    .iter()
+                    .map(|&(j, w)| (w, &published[j])),
+            );
+            let report = agent.step(&coupling).map_err(StepError::Agent)?;
+            on_report(idx, agent, report, &chi0).map_err(StepError::Run)?;
+        }
+        self.leader.advance();
+        Ok(())
+    }
+}
+
+/// Why [`Lockstep::step`] stopped.
+#[derive(Debug)]
+pub enum StepError {
+    /// An agent diverged.
+    Agent(AgentError),
+    /// The report callback failed.
+    Run(RunError),
+}
+
 /// Runs a plan in-process, writing the outputs into `out`. Returns the summary (also
 /// written as `out/summary.json`).
 pub fn run_in_process(plan: &Plan, out: &Path) -> Result<Summary, RunError> {
@@ -366,7 +451,6 @@ pub fn run_in_process(plan: &Plan, out: &Path) -> Result<Summary, RunError> {
     write_atomic(&resolved_path, text.as_bytes()).map_err(out_err(&resolved_path))?;
 
     let dt = s.dt_s;
-    let steps = s.steps();
     let metrics_window = s.metrics_window_s();
     let msteps = window_steps(metrics_window, dt);
     let every = |v: f64| whole_steps(v, dt).expect("validated interval");
@@ -375,75 +459,60 @@ pub fn run_in_process(plan: &Plan, out: &Path) -> Result<Summary, RunError> {
         every(s.output.telemetry_interval_s),
     )?;
 
-    let mut agents = plan.agents();
-    let n = agents.len();
-    let a0 = a0_matrix(&s.leader.a0);
-    let mut leader = LeaderTrajectory::new(a0, Vec6::from(s.leader.chi0), dt);
+    let mut lockstep = Lockstep::new(plan);
+    let n = lockstep.agents().len();
     let mut tracking = vec![TrackingStats::new(msteps); n];
     let approx_every = every(s.metrics.approx_sample_interval_s);
-    let mut probes: Vec<FunctionProbe> = agents
+    let mut probes: Vec<FunctionProbe> = lockstep
+        .agents()
         .iter()
         .map(|a| FunctionProbe::new(a.plant().clone(), dt, msteps, approx_every))
         .collect();
-    let offsets: Vec<Vec3> = agents.iter().map(Agent::offset).collect();
-    let neighbours: Vec<Vec<(usize, f64)>> = (1..=n as u32)
-        .map(|i| {
-            plan.topology
-                .in_neighbours(i)
-                .iter()
-                .map(|&(j, w)| (j as usize, w))
-                .collect()
-        })
-        .collect();
-    let mut published = vec![Estimate::zero(); n + 1];
-    let mut previous_leader = *leader.state();
+    let offsets: Vec<Vec3> = lockstep.agents().iter().map(Agent::offset).collect();
+    // The probe returns step k − 1 evaluated, so the telemetry row needs χ₀(t_{k−1}).
+    let mut previous_leader = *lockstep.leader().state();
 
     let started = Instant::now();
-    for _ in 0..steps {
-        published[0] = Estimate {
-            chi: *leader.state(),
-            a: a0,
-        };
-        for (slot, a) in published[1..].iter_mut().zip(&agents) {
-            *slot = a.estimate();
-        }
-        let k = leader.step();
-        let leader_eta = leader.state().fixed_rows::<3>(0).into_owned();
-        for (idx, agent) in agents.iter_mut().enumerate() {
-            let coupling = Coupling::zoh(neighbours[idx].iter().map(|&(j, w)| (w, &published[j])));
-            let report = match agent.step(&coupling) {
-                Ok(r) => r,
-                Err(source) => {
-                    telemetry.finish()?;
-                    return Err(RunError::Diverged {
-                        source,
-                        out: out.to_path_buf(),
-                    });
-                }
-            };
-            tracking[idx].add(k, &report.eta, &leader_eta, &offsets[idx]);
-            if let Some(ev) = probes[idx].push(report) {
-                telemetry.row(agent.id(), &ev, &previous_leader, &offsets[idx])?;
+    for _ in 0..s.steps() {
+        let mut this_leader = previous_leader;
+        let result = lockstep.step(|idx, agent, report, chi0| {
+            this_leader = *chi0;
+            let leader_eta = chi0.fixed_rows::<3>(0).into_owned();
+            tracking[idx].add(report.step, &report.eta, &leader_eta, &offsets[idx]);
+            match probes[idx].push(report) {
+                Some(ev) => telemetry.row(agent.id(), &ev, &previous_leader, &offsets[idx]),
+                None => Ok(()),
+            }
+        });
+        match result {
+            Ok(()) => previous_leader = this_leader,
+            Err(StepError::Run(e)) => return Err(e),
+            Err(StepError::Agent(source)) => {
+                telemetry.finish()?;
+                return Err(RunError::Diverged {
+                    source,
+                    out: out.to_path_buf(),
+                });
             }
         }
-        previous_leader = *leader.state();
-        leader.advance();
     }
     for (idx, probe) in probes.iter_mut().enumerate() {
         if let Some(ev) = probe.finish() {
-            telemetry.row(agents[idx].id(), &ev, &previous_leader, &offsets[idx])?;
+            let id = lockstep.agents()[idx].id();
+            telemetry.row(id, &ev, &previous_leader, &offsets[idx])?;
         }
     }
     let wall_s = started.elapsed().as_secs_f64();
     telemetry.finish()?;
 
     // The final state t_K counts in the tracking window.
+    let leader = lockstep.leader();
     let k_end = leader.step();
     let leader_eta = leader.state().fixed_rows::<3>(0).into_owned();
     let mut hasher = Sha256::new();
     let mut summaries = Vec::with_capacity(n);
     let mut learned = Vec::new();
-    for (idx, agent) in agents.iter().enumerate() {
+    for (idx, agent) in lockstep.agents().iter().enumerate() {
         tracking[idx].add(k_end, &agent.eta(), &leader_eta, &offsets[idx]);
         agent.hash_state(&mut hasher);
         let wbar = match plan.mode {

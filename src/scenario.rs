@@ -477,7 +477,7 @@ pub fn whole_steps(span: f64, dt: f64) -> Option<u64> {
         return None;
     }
     let n = (span / dt).round();
-    if n < 1.0 || n > 1e15 || ((n * dt - span).abs() > 1e-9 * span.max(dt)) {
+    if !(1.0..=1e15).contains(&n) || ((n * dt - span).abs() > 1e-9 * span.max(dt)) {
         return None;
     }
     Some(n as u64)

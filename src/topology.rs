@@ -7,7 +7,7 @@
 //!
 //! Contract of [`Topology::validate`] (run by [`Topology::from_toml`]): every node index is in
 //! 0..=N, no edge enters the leader, no self-loops or duplicate edges, weights finite and
-//! > 0, and G has a directed spanning tree rooted at 0 (Assumption 2); an error names the
+//! positive, and G has a directed spanning tree rooted at 0 (Assumption 2); an error names the
 //! unreachable agents.
 //!
 //! File format (TOML, unknown keys rejected):
@@ -258,9 +258,9 @@ impl Topology {
         reached[0] = true;
         let mut frontier = vec![0u32];
         while let Some(j) = frontier.pop() {
-            for i in 1..=n {
-                if !reached[i] && self.in_neighbours[i].iter().any(|(k, _)| *k == j) {
-                    reached[i] = true;
+            for (i, seen) in reached.iter_mut().enumerate().skip(1) {
+                if !*seen && self.in_neighbours[i].iter().any(|(k, _)| *k == j) {
+                    *seen = true;
                     frontier.push(i as u32);
                 }
             }

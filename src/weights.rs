@@ -87,9 +87,9 @@ pub enum WeightsError {
         /// The file.
         file: PathBuf,
         /// This scenario's lattice.
-        expected: LatticeSpec,
+        expected: Box<LatticeSpec>,
         /// The file's lattice.
-        found: LatticeSpec,
+        found: Box<LatticeSpec>,
     },
 }
 
@@ -264,8 +264,8 @@ impl Knowledge {
         if k.lattice != *lattice {
             return Err(WeightsError::WrongLattice {
                 file: path,
-                expected: *lattice,
-                found: k.lattice,
+                expected: Box::new(*lattice),
+                found: Box::new(k.lattice),
             });
         }
         Ok(k)
