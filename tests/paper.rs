@@ -8,6 +8,8 @@ use std::path::Path;
 use shoal::agent::AgentError;
 use shoal::controller::Mode;
 use shoal::metrics::Summary;
+use shoal::rbf::LatticeSpec;
+use shoal::weights::Knowledge;
 use shoal::runner::{RunError, run_in_process};
 use shoal::scenario::Scenario;
 
@@ -121,6 +123,26 @@ fn learning_then_recall_on_the_ring() {
             assert!(*x < 0.2, "recall agent {} output {}: {x}", r.id, k + 1);
         }
     }
+
+    // The criterion can fail: recall with W̄ = 0 (no knowledge) misses it badly.
+    let zero_dir = dir.path().join("zero");
+    std::fs::create_dir_all(&zero_dir).unwrap();
+    for i in 1..=5u32 {
+        let mut k = Knowledge::load(&learn_dir.join("weights"), i, &LatticeSpec::from(&Scenario::paper().lattice)).unwrap();
+        k.weights.iter_mut().for_each(|w| *w = 0.0);
+        k.save(&zero_dir).unwrap();
+    }
+    let mut s = Scenario::paper();
+    s.duration_s = 120.0;
+    let plan = common::plan(s, "ring", Mode::Recall, Some(&zero_dir));
+    let ignorant = run_in_process(&plan, &dir.path().join("ignorant")).unwrap();
+    let misses = ignorant
+        .agents
+        .iter()
+        .zip(&learned.agents)
+        .filter(|(r, l)| r.tracking_rms_m > 2.0 * l.tracking_rms_m)
+        .count();
+    assert!(misses >= 3, "W = 0 should track much worse: {:?}", ignorant.agents);
 }
 
 #[test]
