@@ -9,9 +9,9 @@ use shoal::agent::AgentError;
 use shoal::controller::Mode;
 use shoal::metrics::Summary;
 use shoal::rbf::LatticeSpec;
-use shoal::weights::Knowledge;
 use shoal::runner::{RunError, run_in_process};
 use shoal::scenario::Scenario;
+use shoal::weights::Knowledge;
 
 /// RMS of `tracking_error_m` per agent over t in [a, b], from telemetry.csv.
 fn telemetry_rms(out: &Path, a: f64, b: f64) -> Vec<f64> {
@@ -128,7 +128,12 @@ fn learning_then_recall_on_the_ring() {
     let zero_dir = dir.path().join("zero");
     std::fs::create_dir_all(&zero_dir).unwrap();
     for i in 1..=5u32 {
-        let mut k = Knowledge::load(&learn_dir.join("weights"), i, &LatticeSpec::from(&Scenario::paper().lattice)).unwrap();
+        let mut k = Knowledge::load(
+            &learn_dir.join("weights"),
+            i,
+            &LatticeSpec::from(&Scenario::paper().lattice),
+        )
+        .unwrap();
         k.weights.iter_mut().for_each(|w| *w = 0.0);
         k.save(&zero_dir).unwrap();
     }
@@ -142,7 +147,11 @@ fn learning_then_recall_on_the_ring() {
         .zip(&learned.agents)
         .filter(|(r, l)| r.tracking_rms_m > 2.0 * l.tracking_rms_m)
         .count();
-    assert!(misses >= 3, "W = 0 should track much worse: {:?}", ignorant.agents);
+    assert!(
+        misses >= 3,
+        "W = 0 should track much worse: {:?}",
+        ignorant.agents
+    );
 }
 
 #[test]

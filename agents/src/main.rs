@@ -11,7 +11,7 @@ use std::process::ExitCode;
 use clap::Parser;
 use shoal::controller::Mode;
 use shoal::runner::{Plan, RunError};
-use shoal::scenario::{Scenario, PAPER_SOURCE};
+use shoal::scenario::{PAPER_SOURCE, Scenario};
 use shoal::topology::Topology;
 
 /// One AUV agent of a shoal run.
@@ -47,7 +47,14 @@ fn run(cli: &Cli) -> Result<(), RunError> {
         Some(p) => (Scenario::load(p)?, p.display().to_string()),
         None => (Scenario::paper(), PAPER_SOURCE.to_string()),
     };
-    let plan = Plan::new(scenario, &source, topology, &topology_source, Mode::Learn, None)?;
+    let plan = Plan::new(
+        scenario,
+        &source,
+        topology,
+        &topology_source,
+        Mode::Learn,
+        None,
+    )?;
     if cli.id == 0 || cli.id > plan.topology.agents() {
         return Err(RunError::Usage(format!(
             "--id {} is not an agent of {topology_source} (agents are 1..={})",
@@ -60,7 +67,13 @@ fn run(cli: &Cli) -> Result<(), RunError> {
         .topology
         .in_neighbours(cli.id)
         .iter()
-        .map(|(j, w)| if *j == 0 { format!("leader (a={w})") } else { format!("agent {j} (a={w})") })
+        .map(|(j, w)| {
+            if *j == 0 {
+                format!("leader (a={w})")
+            } else {
+                format!("agent {j} (a={w})")
+            }
+        })
         .collect();
     println!(
         "agent {}: m = {} kg, delta = {:?}, eta0 = {:?}, offset = {:?}; hears {}",
