@@ -21,7 +21,7 @@ use crate::Vec3;
 use crate::controller::{self, Backstep, Gains, Mode};
 use crate::observer::{self, Coupling, Estimate, ObserverGains};
 use crate::plant::Plant;
-use crate::rbf::{Activation, Lattice, accumulate_row, finish_rows, with_row_len};
+use crate::rbf::{Activation, Lattice, with_row_len};
 
 /// Butcher weights of classical RK4: stage s+1 starts at x + A[s]·h·k_s.
 const A: [f64; 3] = [0.5, 0.5, 1.0];
@@ -106,14 +106,10 @@ pub fn stage_rhs(d: &Dynamics, x: &Small, coupling: &Coupling, nn: Vec3) -> Stag
     }
 }
 
-/// Preallocated buffers for [`substep`], and the next substep's first-stage network output,
-/// computed during this substep's weight pass.
+/// Preallocated buffers for [`substep`].
 #[derive(Debug, Clone)]
 pub struct Scratch {
     acts: [Activation; 4],
-    next: Activation,
-    /// (ν, Ŵᵀ S(ν)) for the state and weights the last substep ended with.
-    cached: Option<(Vec3, Vec3)>,
 }
 
 impl Scratch {
@@ -121,15 +117,7 @@ impl Scratch {
     pub fn new(lattice: &Lattice) -> Self {
         Self {
             acts: std::array::from_fn(|_| lattice.activation()),
-            next: lattice.activation(),
-            cached: None,
         }
-    }
-
-    /// Forgets the cached first-stage output (call whenever the state or the weights are
-    /// changed other than by [`substep`]).
-    pub fn invalidate(&mut self) {
-        self.cached = None;
     }
 }
 
@@ -162,20 +150,9 @@ pub fn substep(
     };
     let mut first = None;
     for s in 0..4 {
-        // Stage 1 starts where the previous substep ended: its weight pass already formed
-        // ŴᵀS(ν) (bit for bit what dot3 gives), unless the state was changed since.
-        let cached = if s == 0 { scratch.cached.take() } else { None };
-        let mut nn = match cached {
-            Some((nu, nn)) if nu == xs.nu => {
-                std::mem::swap(&mut scratch.acts[0], &mut scratch.next);
-                nn
-            }
-            _ => {
-                d.lattice.activate(&xs.nu, &mut scratch.acts[s]);
-                scratch.acts[s].dot3(w)
-            }
-        };
+        d.lattice.activate(&xs.nu, &mut scratch.acts[s]);
         let act = &scratch.acts[s];
+        let mut nn = act.dot3(w);
         if learn {
             nn *= p[s];
             for (qr, ar) in q[s][..s].iter().zip(&scratch.acts) {
@@ -213,37 +190,21 @@ pub fn substep(
     let big_q: [Vec3; 4] = std::array::from_fn(|r| {
         (r..4).fold(Vec3::zeros(), |acc, s| acc + kq[s][r] * B[s]) * (h / 6.0)
     });
-    d.lattice.activate(&x.nu, &mut scratch.next);
-    let (abs, next_nn) = low_rank_update(
-        &d.lattice,
-        w,
-        big_p,
-        &big_q,
-        &scratch.acts,
-        &scratch.next,
-        accumulate,
-    );
-    scratch.cached = Some((x.nu, next_nn));
+    let abs = low_rank_update(&d.lattice, w, big_p, &big_q, &scratch.acts, accumulate);
     (first, Some(abs))
 }
 
-/// Ŵ ← PŴ + Σ_r S_r Q_rᵀ in one pass, returning Σ|Ŵₖ| and Ŵᵀ`next` (for the next
-/// substep's first stage), and adding Ŵ into `accumulate`.
+/// Ŵ ← PŴ + Σ_r S_r Q_rᵀ in one pass, returning Σ|Ŵₖ| and adding Ŵ into `accumulate`.
 fn low_rank_update(
     lattice: &Lattice,
     w: &mut [f64],
     big_p: f64,
     big_q: &[Vec3; 4],
     acts: &[Activation; 4],
-    next: &Activation,
     accumulate: Option<&mut [f64]>,
-) -> (Vec3, Vec3) {
+) -> Vec3 {
     let p = lattice.points_per_axis();
-    with_row_len!(
-        p,
-        P,
-        update_rows::<P>(w, big_p, big_q, acts, next, accumulate)
-    )
+    with_row_len!(p, P, update_rows::<P>(w, big_p, big_q, acts, accumulate))
 }
 
 #[inline(never)]
@@ -252,72 +213,81 @@ fn update_rows<const P: usize>(
     big_p: f64,
     big_q: &[Vec3; 4],
     acts: &[Activation; 4],
-    next: &Activation,
-    mut accumulate: Option<&mut [f64]>,
-) -> (Vec3, Vec3) {
-    let n = P * P * P;
+    accumulate: Option<&mut [f64]>,
+) -> Vec3 {
+    match accumulate {
+        Some(acc) => update_all::<P, true>(w, acc, big_p, big_q, acts),
+        None => update_all::<P, false>(w, &mut [], big_p, big_q, acts),
+    }
+}
+
+/// The weight pass; with `ACC` the new Ŵ is also added into `acc` (same layout as `w`).
+#[inline(always)]
+fn update_all<const P: usize, const ACC: bool>(
+    w: &mut [f64],
+    acc: &mut [f64],
+    big_p: f64,
+    big_q: &[Vec3; 4],
+    acts: &[Activation; 4],
+) -> Vec3 {
     let uv: [&[f64]; 4] = std::array::from_fn(|r| acts[r].row_factors());
     let er: [&[f64; P]; 4] =
         std::array::from_fn(|r| acts[r].factors()[2][..P].try_into().expect("P factors"));
-    let next_uv = next.row_factors();
-    let next_er = &next.factors()[2];
-    let (mut abs, mut next_nn) = (Vec3::zeros(), Vec3::zeros());
+    let rows = P * P;
+    let mut abs = Vec3::zeros();
     for k in 0..3 {
-        let wk = &mut w[k * n..(k + 1) * n];
         let coeff: [f64; 4] = std::array::from_fn(|r| big_q[r][k]);
         let c_of = |ij: usize| -> [f64; 4] { std::array::from_fn(|r| uv[r][ij] * coeff[r]) };
         // Per-lane partial sums of |Ŵ| (a scalar running sum would serialise the loop).
         let mut lanes = [0.0f64; P];
-        // Row (i, j) into accumulator (i·P + j) mod 4: the order of rbf's dot, so the
-        // cached next-stage output is bit-identical to computing it afresh.
-        let mut dot_acc = [[0.0f64; P]; 4];
-        let mut quads = wk.chunks_exact_mut(4 * P);
-        for (m, quad) in quads.by_ref().enumerate() {
-            for (g, row) in quad.chunks_exact_mut(P).enumerate() {
-                let ij = 4 * m + g;
-                let row: &mut [f64; P] = row.try_into().expect("rows of P");
-                update_row::<P>(row, big_p, &c_of(ij), &er, &mut lanes);
-                accumulate_row::<P>(&mut dot_acc[g], next_uv[ij], row);
-            }
-        }
-        let tail = quads.into_remainder();
-        let first_tail_row = P * P - tail.len() / P;
-        for (t, row) in tail.chunks_exact_mut(P).enumerate() {
-            let ij = first_tail_row + t;
-            let row: &mut [f64; P] = row.try_into().expect("rows of P");
-            update_row::<P>(row, big_p, &c_of(ij), &er, &mut lanes);
-            accumulate_row::<P>(&mut dot_acc[ij % 4], next_uv[ij], row);
-        }
-        if let Some(acc) = accumulate.as_deref_mut() {
-            for (a, v) in acc[k * n..(k + 1) * n].iter_mut().zip(wk.iter()) {
-                *a += v;
-            }
+        // Rows in groups of four (then the rest), each group out of line.
+        let mut ij = 0;
+        while ij < rows {
+            let g = (rows - ij).min(4);
+            let span = (k * rows + ij) * P..(k * rows + ij + g) * P;
+            let c: [[f64; 4]; 4] =
+                std::array::from_fn(|t| if t < g { c_of(ij + t) } else { [0.0; 4] });
+            let acc_rows: &mut [f64] = if ACC { &mut acc[span.clone()] } else { &mut [] };
+            update_group::<P, ACC>(&mut w[span], acc_rows, big_p, &c, &er, &mut lanes);
+            ij += g;
         }
         abs[k] = lanes.iter().sum();
-        next_nn[k] = finish_rows::<P>(&dot_acc, next_er);
     }
-    (abs, next_nn)
+    abs
 }
 
-/// row ← P·row + Σ_r c_r e_r (fused), and |row| into the lanes.
-#[inline(always)]
-fn update_row<const P: usize>(
-    row: &mut [f64; P],
+/// Up to four consecutive rows: row ← P·row + Σ_r c_r e_r (fused), |row| into the lanes,
+/// and (with `ACC`) row into `acc`. Out of line so the compiler vectorises along the rows
+/// (contiguous) rather than across them.
+#[inline(never)]
+fn update_group<const P: usize, const ACC: bool>(
+    rows: &mut [f64],
+    acc: &mut [f64],
     big_p: f64,
-    c: &[f64; 4],
+    c: &[[f64; 4]; 4],
     er: &[&[f64; P]; 4],
     lanes: &mut [f64; P],
 ) {
-    for l in 0..P {
-        let v = c[3].mul_add(
-            er[3][l],
-            c[2].mul_add(
-                er[2][l],
-                c[1].mul_add(er[1][l], c[0].mul_add(er[0][l], big_p * row[l])),
-            ),
-        );
-        row[l] = v;
-        lanes[l] += v.abs();
+    for (t, row) in rows.chunks_exact_mut(P).enumerate() {
+        let row: &mut [f64; P] = row.try_into().expect("rows of P");
+        let c = &c[t];
+        for l in 0..P {
+            let v = c[3].mul_add(
+                er[3][l],
+                c[2].mul_add(
+                    er[2][l],
+                    c[1].mul_add(er[1][l], c[0].mul_add(er[0][l], big_p * row[l])),
+                ),
+            );
+            row[l] = v;
+            lanes[l] += v.abs();
+        }
+        if ACC {
+            let a: &mut [f64; P] = (&mut acc[t * P..(t + 1) * P]).try_into().expect("P");
+            for l in 0..P {
+                a[l] += row[l];
+            }
+        }
     }
 }
 

@@ -47,6 +47,10 @@ pub struct Lattice {
     p: usize,
     centres: [Vec<f64>; 3],
     inv_width_sq: f64,
+    /// Centre spacing Δ per axis.
+    spacing: [f64; 3],
+    /// exp(−2Δ²/γ²) per axis: the step of the factor ratios.
+    decay: [f64; 3],
 }
 
 impl Lattice {
@@ -59,11 +63,17 @@ impl Lattice {
                 .map(|i| lo + (hi - lo) * i as f64 / (p - 1) as f64)
                 .collect()
         };
+        let centres = [axis(0), axis(1), axis(2)];
+        let inv_width_sq = 1.0 / (spec.width * spec.width);
+        let spacing: [f64; 3] = std::array::from_fn(|a| centres[a][1] - centres[a][0]);
+        let decay = spacing.map(|d| (-2.0 * d * d * inv_width_sq).exp());
         Self {
             spec,
             p,
-            centres: [axis(0), axis(1), axis(2)],
-            inv_width_sq: 1.0 / (spec.width * spec.width),
+            centres,
+            inv_width_sq,
+            spacing,
+            decay,
         }
     }
 
@@ -98,11 +108,29 @@ impl Lattice {
     }
 
     /// Evaluates S(z) into `out` (3P exponentials and P² products, no allocation).
+    ///
+    /// Along an axis with spacing Δ the factors satisfy e[i+1] = e[i]·ρᵢ with
+    /// ρᵢ = exp((2(z − cᵢ)Δ − Δ²)/γ²) and ρᵢ₊₁ = ρᵢ·exp(−2Δ²/γ²), so each axis needs three
+    /// exponentials (the peak at the centre nearest z and the two ratios next to it); walking
+    /// away from the peak every factor only shrinks, so nothing overflows. The result agrees
+    /// with the definition to ~1e-13 relative (tested against [`Lattice::direct`]).
     pub fn activate(&self, z: &Vec3, out: &mut Activation) {
+        let p = self.p;
         for a in 0..3 {
-            for (e, c) in out.e[a].iter_mut().zip(&self.centres[a]) {
-                let d = z[a] - c;
-                *e = (-d * d * self.inv_width_sq).exp();
+            let (c, e) = (&self.centres[a], &mut out.e[a]);
+            let (delta, q) = (self.spacing[a], self.decay[a]);
+            let m = (((z[a] - c[0]) / delta).round().max(0.0) as usize).min(p - 1);
+            let d = z[a] - c[m];
+            e[m] = (-d * d * self.inv_width_sq).exp();
+            let mut up = ((2.0 * d - delta) * delta * self.inv_width_sq).exp();
+            for i in m + 1..p {
+                e[i] = e[i - 1] * up;
+                up *= q;
+            }
+            let mut down = ((-2.0 * d - delta) * delta * self.inv_width_sq).exp();
+            for i in (0..m).rev() {
+                e[i] = e[i + 1] * down;
+                down *= q;
             }
         }
         let (eu, ev) = (&out.e[0], &out.e[1]);
