@@ -21,7 +21,7 @@ use crate::Vec3;
 use crate::controller::{self, Backstep, Gains, Mode};
 use crate::observer::{self, Coupling, Estimate, ObserverGains};
 use crate::plant::Plant;
-use crate::rbf::{Activation, Lattice, with_row_len};
+use crate::rbf::{Activation, Lattice, accumulate_row, finish_rows, with_row_len};
 
 /// Butcher weights of classical RK4: stage s+1 starts at x + A[s]·h·k_s.
 const A: [f64; 3] = [0.5, 0.5, 1.0];
@@ -106,10 +106,14 @@ pub fn stage_rhs(d: &Dynamics, x: &Small, coupling: &Coupling, nn: Vec3) -> Stag
     }
 }
 
-/// Preallocated buffers for [`substep`].
+/// Preallocated buffers for [`substep`], and the next substep's first-stage network output,
+/// formed during this substep's weight pass.
 #[derive(Debug, Clone)]
 pub struct Scratch {
     acts: [Activation; 4],
+    next: Activation,
+    /// (ν, ŴᵀS(ν)) for the state and weights the last learning substep ended with.
+    cached: Option<(Vec3, Vec3)>,
 }
 
 impl Scratch {
@@ -117,7 +121,15 @@ impl Scratch {
     pub fn new(lattice: &Lattice) -> Self {
         Self {
             acts: std::array::from_fn(|_| lattice.activation()),
+            next: lattice.activation(),
+            cached: None,
         }
+    }
+
+    /// Forgets the cached first-stage output. Call it whenever the state or the weights
+    /// change other than through [`substep`].
+    pub fn invalidate(&mut self) {
+        self.cached = None;
     }
 }
 
@@ -150,9 +162,19 @@ pub fn substep(
     };
     let mut first = None;
     for s in 0..4 {
-        d.lattice.activate(&xs.nu, &mut scratch.acts[s]);
+        // Stage 1 starts where the previous substep ended, whose weight pass already formed
+        // ŴᵀS(ν) (bit for bit what dot3 gives) unless the state changed since.
+        let mut nn = match (s, scratch.cached.take()) {
+            (0, Some((nu, nn))) if nu == xs.nu => {
+                std::mem::swap(&mut scratch.acts[0], &mut scratch.next);
+                nn
+            }
+            _ => {
+                d.lattice.activate(&xs.nu, &mut scratch.acts[s]);
+                scratch.acts[s].dot3(w)
+            }
+        };
         let act = &scratch.acts[s];
-        let mut nn = act.dot3(w);
         if learn {
             nn *= p[s];
             for (qr, ar) in q[s][..s].iter().zip(&scratch.acts) {
@@ -190,21 +212,37 @@ pub fn substep(
     let big_q: [Vec3; 4] = std::array::from_fn(|r| {
         (r..4).fold(Vec3::zeros(), |acc, s| acc + kq[s][r] * B[s]) * (h / 6.0)
     });
-    let abs = low_rank_update(&d.lattice, w, big_p, &big_q, &scratch.acts, accumulate);
+    d.lattice.activate(&x.nu, &mut scratch.next);
+    let (abs, next_nn) = low_rank_update(
+        &d.lattice,
+        w,
+        big_p,
+        &big_q,
+        &scratch.acts,
+        &scratch.next,
+        accumulate,
+    );
+    scratch.cached = Some((x.nu, next_nn));
     (first, Some(abs))
 }
 
-/// Ŵ ← PŴ + Σ_r S_r Q_rᵀ in one pass, returning Σ|Ŵₖ| and adding Ŵ into `accumulate`.
+/// Ŵ ← PŴ + Σ_r S_r Q_rᵀ in one pass, returning Σ|Ŵₖ| and Ŵᵀ`next` (the next substep's
+/// first network output), and adding Ŵ into `accumulate`.
 fn low_rank_update(
     lattice: &Lattice,
     w: &mut [f64],
     big_p: f64,
     big_q: &[Vec3; 4],
     acts: &[Activation; 4],
+    next: &Activation,
     accumulate: Option<&mut [f64]>,
-) -> Vec3 {
+) -> (Vec3, Vec3) {
     let p = lattice.points_per_axis();
-    with_row_len!(p, P, update_rows::<P>(w, big_p, big_q, acts, accumulate))
+    with_row_len!(
+        p,
+        P,
+        update_rows::<P>(w, big_p, big_q, acts, next, accumulate)
+    )
 }
 
 #[inline(never)]
@@ -213,11 +251,12 @@ fn update_rows<const P: usize>(
     big_p: f64,
     big_q: &[Vec3; 4],
     acts: &[Activation; 4],
+    next: &Activation,
     accumulate: Option<&mut [f64]>,
-) -> Vec3 {
+) -> (Vec3, Vec3) {
     match accumulate {
-        Some(acc) => update_all::<P, true>(w, acc, big_p, big_q, acts),
-        None => update_all::<P, false>(w, &mut [], big_p, big_q, acts),
+        Some(acc) => update_all::<P, true>(w, acc, big_p, big_q, acts, next),
+        None => update_all::<P, false>(w, &mut [], big_p, big_q, acts, next),
     }
 }
 
@@ -229,36 +268,55 @@ fn update_all<const P: usize, const ACC: bool>(
     big_p: f64,
     big_q: &[Vec3; 4],
     acts: &[Activation; 4],
-) -> Vec3 {
+    next: &Activation,
+) -> (Vec3, Vec3) {
     let uv: [&[f64]; 4] = std::array::from_fn(|r| acts[r].row_factors());
     let er: [&[f64; P]; 4] =
         std::array::from_fn(|r| acts[r].factors()[2][..P].try_into().expect("P factors"));
+    let next_uv = next.row_factors();
+    let next_er = &next.factors()[2];
     let rows = P * P;
-    let mut abs = Vec3::zeros();
+    let (mut abs, mut next_nn) = (Vec3::zeros(), Vec3::zeros());
     for k in 0..3 {
         let coeff: [f64; 4] = std::array::from_fn(|r| big_q[r][k]);
         let c_of = |ij: usize| -> [f64; 4] { std::array::from_fn(|r| uv[r][ij] * coeff[r]) };
         // Per-lane partial sums of |Ŵ| (a scalar running sum would serialise the loop).
         let mut lanes = [0.0f64; P];
-        // Rows in groups of four (then the rest), each group out of line.
+        // Row ij of the next dot goes into accumulator ij mod 4: rbf's order, so the cached
+        // output is bit-identical to computing it afresh.
+        let mut dot_acc = [[0.0f64; P]; 4];
+        // Rows in groups of four (the last group may be shorter), each group out of line.
         let mut ij = 0;
         while ij < rows {
             let g = (rows - ij).min(4);
             let span = (k * rows + ij) * P..(k * rows + ij + g) * P;
             let c: [[f64; 4]; 4] =
                 std::array::from_fn(|t| if t < g { c_of(ij + t) } else { [0.0; 4] });
+            let nuv: [f64; 4] = std::array::from_fn(|t| if t < g { next_uv[ij + t] } else { 0.0 });
             let acc_rows: &mut [f64] = if ACC { &mut acc[span.clone()] } else { &mut [] };
-            update_group::<P, ACC>(&mut w[span], acc_rows, big_p, &c, &er, &mut lanes);
+            update_group::<P, ACC>(
+                &mut w[span],
+                acc_rows,
+                big_p,
+                &c,
+                &er,
+                &mut lanes,
+                &nuv,
+                &mut dot_acc,
+            );
             ij += g;
         }
         abs[k] = lanes.iter().sum();
+        next_nn[k] = finish_rows::<P>(&dot_acc, next_er);
     }
-    abs
+    (abs, next_nn)
 }
 
-/// Up to four consecutive rows: row ← P·row + Σ_r c_r e_r (fused), |row| into the lanes,
-/// and (with `ACC`) row into `acc`. Out of line so the compiler vectorises along the rows
-/// (contiguous) rather than across them.
+/// Up to four consecutive rows (a group starts at a row index divisible by 4): row ←
+/// P·row + Σ_r c_r e_r (fused), |row| into the lanes, row t into `dot_acc[t]` with weight
+/// `nuv[t]`, and (with `ACC`) row into `acc`. Out of line so the compiler vectorises along
+/// the rows (contiguous) rather than across them.
+#[allow(clippy::too_many_arguments)]
 #[inline(never)]
 fn update_group<const P: usize, const ACC: bool>(
     rows: &mut [f64],
@@ -267,6 +325,8 @@ fn update_group<const P: usize, const ACC: bool>(
     c: &[[f64; 4]; 4],
     er: &[&[f64; P]; 4],
     lanes: &mut [f64; P],
+    nuv: &[f64; 4],
+    dot_acc: &mut [[f64; P]; 4],
 ) {
     for (t, row) in rows.chunks_exact_mut(P).enumerate() {
         let row: &mut [f64; P] = row.try_into().expect("rows of P");
@@ -282,6 +342,7 @@ fn update_group<const P: usize, const ACC: bool>(
             row[l] = v;
             lanes[l] += v.abs();
         }
+        accumulate_row::<P>(&mut dot_acc[t], nuv[t], row);
         if ACC {
             let a: &mut [f64; P] = (&mut acc[t * P..(t + 1) * P]).try_into().expect("P");
             for l in 0..P {
