@@ -285,17 +285,47 @@ fn update_all<const P: usize, const ACC: bool>(
         // Row ij of the next dot goes into accumulator ij mod 4: rbf's order, so the cached
         // output is bit-identical to computing it afresh.
         let mut dot_acc = [[0.0f64; P]; 4];
+        let wk = &mut w[k * rows * P..(k + 1) * rows * P];
+        let acc_k: &mut [f64] = if ACC {
+            &mut acc[k * rows * P..(k + 1) * rows * P]
+        } else {
+            &mut []
+        };
+        #[cfg(target_arch = "x86_64")]
+        if P.is_multiple_of(4) && simd::available() {
+            // SAFETY: `available` checked that this CPU has AVX2 and FMA.
+            unsafe {
+                simd::update_slab::<P, ACC>(
+                    wk,
+                    acc_k,
+                    big_p,
+                    &coeff,
+                    &uv,
+                    &er,
+                    next_uv,
+                    &mut lanes,
+                    &mut dot_acc,
+                )
+            };
+            abs[k] = lanes.iter().sum();
+            next_nn[k] = finish_rows::<P>(&dot_acc, next_er);
+            continue;
+        }
         // Rows in groups of four (the last group may be shorter), each group out of line.
         let mut ij = 0;
         while ij < rows {
             let g = (rows - ij).min(4);
-            let span = (k * rows + ij) * P..(k * rows + ij + g) * P;
+            let span = ij * P..(ij + g) * P;
             let c: [[f64; 4]; 4] =
                 std::array::from_fn(|t| if t < g { c_of(ij + t) } else { [0.0; 4] });
             let nuv: [f64; 4] = std::array::from_fn(|t| if t < g { next_uv[ij + t] } else { 0.0 });
-            let acc_rows: &mut [f64] = if ACC { &mut acc[span.clone()] } else { &mut [] };
+            let acc_rows: &mut [f64] = if ACC {
+                &mut acc_k[span.clone()]
+            } else {
+                &mut []
+            };
             update_group::<P, ACC>(
-                &mut w[span],
+                &mut wk[span],
                 acc_rows,
                 big_p,
                 &c,
@@ -347,6 +377,147 @@ fn update_group<const P: usize, const ACC: bool>(
             let a: &mut [f64; P] = (&mut acc[t * P..(t + 1) * P]).try_into().expect("P");
             for l in 0..P {
                 a[l] += row[l];
+            }
+        }
+    }
+}
+
+/// The weight pass in explicit AVX2/FMA vectors: exactly the arithmetic of
+/// [`update_group`] (the same fused operations in the same order per lane), so it gives the
+/// same bits; it only keeps the per-lane sums in registers, which the compiler's own
+/// vectorisation of the scalar code does not.
+#[cfg(target_arch = "x86_64")]
+mod simd {
+    use std::arch::x86_64::*;
+
+    /// Whether this CPU can run [`update_slab`] (checked once, then cached by std).
+    pub fn available() -> bool {
+        is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma")
+    }
+
+    /// One output's weights `wk` (P² rows of P, P a multiple of 4): each row ij ←
+    /// P·row + Σ_r (uv_r[ij]·coeff_r)·er_r, then |row| into `lanes`, row into
+    /// `dot_acc[ij mod 4]` with weight `next_uv[ij]`, and (with `ACC`) row into `acc`.
+    ///
+    /// # Safety
+    /// The CPU must support AVX2 and FMA ([`available`]).
+    #[allow(clippy::too_many_arguments)]
+    #[target_feature(enable = "avx2,fma")]
+    pub unsafe fn update_slab<const P: usize, const ACC: bool>(
+        wk: &mut [f64],
+        acc: &mut [f64],
+        big_p: f64,
+        coeff: &[f64; 4],
+        uv: &[&[f64]; 4],
+        er: &[&[f64; P]; 4],
+        next_uv: &[f64],
+        lanes: &mut [f64; P],
+        dot_acc: &mut [[f64; P]; 4],
+    ) {
+        const MAX_VECTORS: usize = super::super::rbf::MAX_POINTS_PER_AXIS / 4;
+        let q = P / 4;
+        let rows = P * P;
+        assert!(P.is_multiple_of(4) && wk.len() == rows * P && (!ACC || acc.len() == rows * P));
+        assert!(uv.iter().all(|u| u.len() >= rows) && next_uv.len() >= rows);
+        let pv = _mm256_set1_pd(big_p);
+        let sign = _mm256_set1_pd(-0.0);
+        let mut absv = [_mm256_setzero_pd(); MAX_VECTORS];
+        // Four separately named accumulator sets, so that they stay in registers.
+        let mut d = [[_mm256_setzero_pd(); MAX_VECTORS]; 4];
+        let [d0, d1, d2, d3] = &mut d;
+        let wp = wk.as_mut_ptr();
+        let ap = acc.as_mut_ptr();
+        // One row: the update, |row| into absv, row into dg with weight next_uv[ij].
+        #[inline(always)]
+        unsafe fn row<const P: usize, const ACC: bool>(
+            ij: usize,
+            wp: *mut f64,
+            ap: *mut f64,
+            pv: __m256d,
+            sign: __m256d,
+            c: [__m256d; 4],
+            nv: __m256d,
+            er: &[&[f64; P]; 4],
+            absv: &mut [__m256d; MAX_VECTORS],
+            dg: &mut [__m256d; MAX_VECTORS],
+        ) {
+            for t in 0..P / 4 {
+                // SAFETY (caller): ij·P + 4t + 3 < the length of wk (and of acc with ACC);
+                // 4t + 3 < P = er[r].len(); unaligned loads and stores are allowed.
+                unsafe {
+                    let at = ij * P + 4 * t;
+                    let x = _mm256_loadu_pd(wp.add(at));
+                    let mut v = _mm256_mul_pd(pv, x);
+                    for (r, cr) in c.iter().enumerate() {
+                        v = _mm256_fmadd_pd(*cr, _mm256_loadu_pd(er[r].as_ptr().add(4 * t)), v);
+                    }
+                    _mm256_storeu_pd(wp.add(at), v);
+                    absv[t] = _mm256_add_pd(absv[t], _mm256_andnot_pd(sign, v));
+                    dg[t] = _mm256_fmadd_pd(nv, v, dg[t]);
+                    if ACC {
+                        let a = _mm256_loadu_pd(ap.add(at));
+                        _mm256_storeu_pd(ap.add(at), _mm256_add_pd(a, v));
+                    }
+                }
+            }
+        }
+        let coeffs = |ij: usize| -> [__m256d; 4] {
+            std::array::from_fn(|r| _mm256_set1_pd(uv[r][ij] * coeff[r]))
+        };
+        for quad in 0..rows / 4 {
+            let ij = 4 * quad;
+            // SAFETY: ij + 3 < rows, so every row touched lies inside wk (asserted above).
+            unsafe {
+                let n0 = _mm256_set1_pd(next_uv[ij]);
+                row::<P, ACC>(ij, wp, ap, pv, sign, coeffs(ij), n0, er, &mut absv, d0);
+                let n1 = _mm256_set1_pd(next_uv[ij + 1]);
+                row::<P, ACC>(
+                    ij + 1,
+                    wp,
+                    ap,
+                    pv,
+                    sign,
+                    coeffs(ij + 1),
+                    n1,
+                    er,
+                    &mut absv,
+                    d1,
+                );
+                let n2 = _mm256_set1_pd(next_uv[ij + 2]);
+                row::<P, ACC>(
+                    ij + 2,
+                    wp,
+                    ap,
+                    pv,
+                    sign,
+                    coeffs(ij + 2),
+                    n2,
+                    er,
+                    &mut absv,
+                    d2,
+                );
+                let n3 = _mm256_set1_pd(next_uv[ij + 3]);
+                row::<P, ACC>(
+                    ij + 3,
+                    wp,
+                    ap,
+                    pv,
+                    sign,
+                    coeffs(ij + 3),
+                    n3,
+                    er,
+                    &mut absv,
+                    d3,
+                );
+            }
+        }
+        for t in 0..q {
+            // SAFETY: 4t + 3 < P, the length of `lanes` and of each `dot_acc[g]`.
+            unsafe {
+                _mm256_storeu_pd(lanes.as_mut_ptr().add(4 * t), absv[t]);
+                for (g, dg) in [&*d0, &*d1, &*d2, &*d3].into_iter().enumerate() {
+                    _mm256_storeu_pd(dot_acc[g].as_mut_ptr().add(4 * t), dg[t]);
+                }
             }
         }
     }
@@ -413,4 +584,92 @@ pub fn reference_substep(
         }
     }
     first.expect("four stages ran")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rbf::LatticeSpec;
+
+    /// The explicit-vector weight pass and the portable one give the same bits.
+    #[test]
+    #[cfg(target_arch = "x86_64")]
+    fn simd_weight_pass_is_bit_identical_to_the_portable_one() {
+        // The project's machines have both; on one without, this fails loudly rather than
+        // passing without comparing anything.
+        assert!(
+            simd::available(),
+            "this CPU lacks AVX2/FMA: the explicit pass is untested here"
+        );
+        fn check<const P: usize>() {
+            let lattice = Lattice::new(LatticeSpec {
+                points_per_axis: P as u32,
+                lower: [-100.0; 3],
+                upper: [100.0; 3],
+                width: 60.0,
+            });
+            let rows = P * P;
+            let mut acts: [Activation; 4] = std::array::from_fn(|_| lattice.activation());
+            for (r, a) in acts.iter_mut().enumerate() {
+                lattice.activate(&Vec3::new(10.0 * r as f64 - 7.0, 3.0, 0.5 * r as f64), a);
+            }
+            let mut next = lattice.activation();
+            lattice.activate(&Vec3::new(1.0, -2.0, 0.3), &mut next);
+            let uv: [&[f64]; 4] = std::array::from_fn(|r| acts[r].row_factors());
+            let er: [&[f64; P]; 4] =
+                std::array::from_fn(|r| acts[r].factors()[2][..P].try_into().unwrap());
+            let coeff = [0.3, -1.7, 2.9, -0.05];
+            let w0: Vec<f64> = (0..rows * P).map(|i| (i as f64 * 0.77).sin()).collect();
+            let acc0: Vec<f64> = (0..rows * P).map(|i| (i as f64 * 0.31).cos()).collect();
+            // Portable.
+            let (mut wa, mut acc_a) = (w0.clone(), acc0.clone());
+            let (mut lanes_a, mut dot_a) = ([0.0f64; P], [[0.0f64; P]; 4]);
+            for ij0 in (0..rows).step_by(4) {
+                let c: [[f64; 4]; 4] =
+                    std::array::from_fn(|t| std::array::from_fn(|r| uv[r][ij0 + t] * coeff[r]));
+                let nuv: [f64; 4] = std::array::from_fn(|t| next.row_factors()[ij0 + t]);
+                let span = ij0 * P..(ij0 + 4) * P;
+                update_group::<P, true>(
+                    &mut wa[span.clone()],
+                    &mut acc_a[span],
+                    0.999,
+                    &c,
+                    &er,
+                    &mut lanes_a,
+                    &nuv,
+                    &mut dot_a,
+                );
+            }
+            // Explicit vectors.
+            let (mut wb, mut acc_b) = (w0, acc0);
+            let (mut lanes_b, mut dot_b) = ([0.0f64; P], [[0.0f64; P]; 4]);
+            // SAFETY: checked above.
+            unsafe {
+                simd::update_slab::<P, true>(
+                    &mut wb,
+                    &mut acc_b,
+                    0.999,
+                    &coeff,
+                    &uv,
+                    &er,
+                    next.row_factors(),
+                    &mut lanes_b,
+                    &mut dot_b,
+                )
+            };
+            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&wa), bits(&wb), "P = {P}: weights");
+            assert_eq!(bits(&acc_a), bits(&acc_b), "P = {P}: window sum");
+            assert_eq!(bits(&lanes_a), bits(&lanes_b), "P = {P}: |W| lanes");
+            assert_eq!(
+                bits(dot_a.as_flattened()),
+                bits(dot_b.as_flattened()),
+                "P = {P}: next dot"
+            );
+        }
+        check::<4>();
+        check::<8>();
+        check::<16>();
+        check::<24>();
+    }
 }

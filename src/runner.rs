@@ -320,7 +320,12 @@ impl Telemetry {
             return Ok(());
         }
         let leader_eta = leader.fixed_rows::<3>(0).into_owned();
-        let mut line = format!("{},{}", r.t_s, id);
+        let mut num = ryu::Buffer::new();
+        let mut line = String::with_capacity(640);
+        line.push_str(num.format(r.t_s));
+        line.push(',');
+        line.push_str(&id.to_string());
+        let w_abs_sum = &r.w_abs_sum;
         let groups: [&[f64]; 10] = [
             r.eta.as_slice(),
             r.nu.as_slice(),
@@ -331,14 +336,13 @@ impl Telemetry {
             r.alpha.as_slice(),
             r.nn.as_slice(),
             e.f.as_slice(),
-            r.w_abs_sum.as_slice(),
+            w_abs_sum.as_slice(),
         ];
-        for v in groups.iter().flat_map(|g| g.iter()) {
+        let planar = planar_error(&r.eta, &leader_eta, offset);
+        for v in groups.iter().flat_map(|g| g.iter()).chain([&planar]) {
             line.push(',');
-            line.push_str(&v.to_string());
+            line.push_str(num.format(*v));
         }
-        line.push(',');
-        line.push_str(&planar_error(&r.eta, &leader_eta, offset).to_string());
         writeln!(self.w, "{line}").map_err(out_err(&self.file))
     }
 
