@@ -1,0 +1,53 @@
+//! The per-step path allocates nothing: a counting global allocator around lockstep steps.
+
+mod common;
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use shoal::controller::Mode;
+use shoal::runner::Lockstep;
+use shoal::scenario::Scenario;
+
+struct Counting;
+
+static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
+
+// SAFETY: forwards to the system allocator, only counting calls.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        // SAFETY: same contract as the caller's.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: same contract as the caller's.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+#[test]
+fn lockstep_steps_do_not_allocate() {
+    for (mode, substeps) in [(Mode::Learn, 1), (Mode::Learn, 3)] {
+        let mut s = Scenario::paper();
+        s.substeps = substeps;
+        // Make the W̄ window cover the steps measured, so its accumulation is included.
+        s.duration_s = 1.0;
+        s.learning.window_s = Some([0.0, 1.0]);
+        let plan = common::plan(s, "ring", mode, None);
+        let mut ls = Lockstep::new(&plan);
+        ls.step(|_, _, _, _| Ok(())).unwrap();
+        let before = ALLOCATIONS.load(Ordering::Relaxed);
+        for _ in 0..200 {
+            ls.step(|_, _, _, _| Ok(())).unwrap();
+        }
+        let during = ALLOCATIONS.load(Ordering::Relaxed) - before;
+        assert_eq!(
+            during, 0,
+            "{mode:?} with {substeps} substeps: {during} allocations in 200 steps"
+        );
+    }
+}
