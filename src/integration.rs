@@ -464,6 +464,8 @@ mod simd {
         let coeffs = |ij: usize| -> [__m256d; 4] {
             std::array::from_fn(|r| _mm256_set1_pd(uv[r][ij] * coeff[r]))
         };
+        // The four rows of a quad are spelled out (not a loop or a closure): that is what
+        // keeps each row's accumulators d0..d3 and absv in registers.
         for quad in 0..rows / 4 {
             let ij = 4 * quad;
             // SAFETY: ij + 3 < rows, so every row touched lies inside wk (asserted above).
