@@ -305,19 +305,39 @@ impl Agent {
         })
     }
 
-    /// Feeds the final-state digest: the little-endian bytes of η, ν, χ̂, Â (row-major)
-    /// and Ŵ (output-major), in that order.
-    pub fn hash_state(&self, hasher: &mut sha2::Sha256) {
-        let mut put = |v: f64| hasher.update(v.to_le_bytes());
-        self.x.eta.iter().for_each(|v| put(*v));
-        self.x.nu.iter().for_each(|v| put(*v));
-        self.x.est.chi.iter().for_each(|v| put(*v));
+    /// The final-state vector: η, ν, χ̂, Â (row-major) and Ŵ (output-major), in that order.
+    /// `final_state_sha256` is the SHA-256 of the little-endian bytes of these vectors,
+    /// agents in order ([`hash_final_states`]).
+    pub fn final_state(&self) -> Vec<f64> {
+        let mut v = Vec::with_capacity(48 + self.w.len());
+        v.extend(self.x.eta.iter());
+        v.extend(self.x.nu.iter());
+        v.extend(self.x.est.chi.iter());
         let a: &Mat6 = &self.x.est.a;
         for r in 0..6 {
             for c in 0..6 {
-                put(a[(r, c)]);
+                v.push(a[(r, c)]);
             }
         }
-        self.w.iter().for_each(|v| put(*v));
+        v.extend(self.w.iter());
+        v
     }
+}
+
+/// The length of the small part of [`Agent::final_state`] (η, ν, χ̂, Â).
+pub const FINAL_STATE_HEAD: usize = 3 + 3 + 6 + 36;
+
+/// SHA-256 (hex) of the little-endian bytes of the agents' final-state vectors, in order.
+pub fn hash_final_states<'a>(states: impl IntoIterator<Item = &'a [f64]>) -> String {
+    let mut hasher = sha2::Sha256::new();
+    for s in states {
+        for v in s {
+            hasher.update(v.to_le_bytes());
+        }
+    }
+    hasher
+        .finalize()
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
 }

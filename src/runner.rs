@@ -24,16 +24,16 @@ use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use serde::Serialize;
-use sha2::{Digest, Sha256};
+use serde::{Deserialize, Serialize};
 
-use crate::agent::{Agent, AgentError, StepReport};
+use crate::agent::{Agent, AgentError, StepReport, hash_final_states};
 use crate::controller::Mode;
 use crate::leader::{LeaderTrajectory, a0_matrix};
 use crate::metrics::{
     AgentSummary, Evaluated, FunctionProbe, Summary, TrackingStats, observer_error, planar_error,
 };
 use crate::observer::{Coupling, Estimate};
+use crate::plant::Plant;
 use crate::rbf::LatticeSpec;
 use crate::scenario::{Scenario, ScenarioError, Warning, whole_steps, window_steps};
 use crate::topology::{Topology, TopologyError, TopologyFile};
@@ -250,14 +250,53 @@ impl Plan {
     }
 }
 
-/// `resolved.toml`: what a run actually used.
-#[derive(Debug, Serialize)]
-struct Resolved<'a> {
-    mode: &'a str,
-    scenario_source: &'a str,
-    topology_source: &'a str,
-    scenario: &'a Scenario,
-    topology: &'a TopologyFile,
+/// `resolved.toml`: what a run actually used. Agent processes read their configuration
+/// from it, so every process of a run sees exactly the same scenario.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Resolved {
+    /// `"learn"` or `"recall"`.
+    pub mode: Mode,
+    /// Where the scenario came from.
+    pub scenario_source: String,
+    /// The topology file as given.
+    pub topology_source: String,
+    /// The scenario, overrides applied.
+    pub scenario: Scenario,
+    /// The topology as written.
+    pub topology: TopologyFile,
+}
+
+impl Resolved {
+    /// What `plan` runs.
+    pub fn of(plan: &Plan) -> Self {
+        Self {
+            mode: plan.mode,
+            scenario_source: plan.scenario_source.clone(),
+            topology_source: plan.topology_source.clone(),
+            scenario: plan.scenario.clone(),
+            topology: plan.topology.file().clone(),
+        }
+    }
+
+    /// Reads `resolved.toml` and validates its topology.
+    pub fn load(path: &Path) -> Result<(Self, Topology), RunError> {
+        let file = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| {
+            RunError::Scenario(ScenarioError::Read {
+                file: file.clone(),
+                source,
+            })
+        })?;
+        let r: Resolved = toml::from_str(&text).map_err(|e| {
+            RunError::Scenario(ScenarioError::Parse {
+                file: file.clone(),
+                message: e.to_string().trim_end().to_string(),
+            })
+        })?;
+        let topology = Topology::new(r.topology.clone(), &file)?;
+        Ok((r, topology))
+    }
 }
 
 fn out_err(file: &Path) -> impl FnOnce(std::io::Error) -> RunError + '_ {
@@ -437,136 +476,209 @@ pub enum StepError {
     Run(RunError),
 }
 
+/// One agent at the end of a run, as the outputs need it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FinalAgent {
+    /// [`Agent::final_state`].
+    pub state: Vec<f64>,
+    /// The W̄ the approximation error is taken with: the learned mean (learning) or the
+    /// loaded one (recall).
+    pub wbar: Vec<f64>,
+}
+
+/// Everything a run writes, fed step by step. The in-process and the multi-process runner
+/// both drive one, so they write the same outputs from the same reports.
+pub struct Recorder {
+    plan_mode: Mode,
+    out: PathBuf,
+    telemetry: Telemetry,
+    tracking: Vec<TrackingStats>,
+    probes: Vec<FunctionProbe>,
+    offsets: Vec<Vec3>,
+    lattice: crate::rbf::Lattice,
+    /// χ₀ of the previous step: the probe returns step k − 1 evaluated.
+    previous_leader: Vec6,
+    this_leader: Vec6,
+    started: Instant,
+}
+
+impl Recorder {
+    /// Prepares `out` (replacing a previous run's files), writes `resolved.toml` and the
+    /// telemetry header. Starts the wall clock.
+    pub fn create(plan: &Plan, out: &Path) -> Result<Self, RunError> {
+        let s = &plan.scenario;
+        std::fs::create_dir_all(out).map_err(out_err(out))?;
+        clear_previous_run(out, plan.mode)?;
+        let resolved_path = out.join("resolved.toml");
+        let text = toml::to_string(&Resolved::of(plan)).expect("the resolved run serialises");
+        write_atomic(&resolved_path, text.as_bytes()).map_err(out_err(&resolved_path))?;
+        let dt = s.dt_s;
+        let msteps = window_steps(s.metrics_window_s(), dt);
+        let every = |v: f64| whole_steps(v, dt).expect("validated interval");
+        let telemetry = Telemetry::create(
+            out.join("telemetry.csv"),
+            every(s.output.telemetry_interval_s),
+        )?;
+        let vehicles: Vec<&crate::scenario::VehicleConfig> = (1..=plan.topology.agents())
+            .map(|i| s.vehicle(i).expect("validated"))
+            .collect();
+        let approx_every = every(s.metrics.approx_sample_interval_s);
+        let chi0 = Vec6::from(s.leader.chi0);
+        Ok(Self {
+            plan_mode: plan.mode,
+            out: out.to_path_buf(),
+            telemetry,
+            tracking: vec![TrackingStats::new(msteps); vehicles.len()],
+            probes: vehicles
+                .iter()
+                .map(|v| FunctionProbe::new(Plant::new(v), dt, msteps, approx_every))
+                .collect(),
+            offsets: vehicles.iter().map(|v| Vec3::from(v.offset)).collect(),
+            lattice: crate::rbf::Lattice::new(LatticeSpec::from(&s.lattice)),
+            previous_leader: chi0,
+            this_leader: chi0,
+            started: Instant::now(),
+        })
+    }
+
+    /// Agent index `idx`'s report for step k, with the leader's χ₀(t_k).
+    pub fn record(
+        &mut self,
+        idx: usize,
+        id: u32,
+        report: StepReport,
+        chi0: &Vec6,
+    ) -> Result<(), RunError> {
+        self.this_leader = *chi0;
+        let leader_eta = chi0.fixed_rows::<3>(0).into_owned();
+        self.tracking[idx].add(report.step, &report.eta, &leader_eta, &self.offsets[idx]);
+        match self.probes[idx].push(report) {
+            Some(ev) => self
+                .telemetry
+                .row(id, &ev, &self.previous_leader, &self.offsets[idx]),
+            None => Ok(()),
+        }
+    }
+
+    /// Closes a step whose every report was recorded.
+    pub fn end_step(&mut self) {
+        self.previous_leader = self.this_leader;
+    }
+
+    /// The run stopped on divergence: flush the telemetry and build the error.
+    pub fn diverged(self, source: AgentError) -> RunError {
+        match self.telemetry.finish() {
+            Ok(()) => RunError::Diverged {
+                source,
+                out: self.out,
+            },
+            Err(e) => e,
+        }
+    }
+
+    /// Ends the run: the last telemetry rows, the metrics with the final states (agents in
+    /// id order) and the leader at the end, `weights/` (learning; from `learned`) and
+    /// `summary.json`.
+    pub fn finish(
+        mut self,
+        plan: &Plan,
+        k_end: u64,
+        chi0_end: &Vec6,
+        finals: &[FinalAgent],
+        learned: &[Knowledge],
+    ) -> Result<Summary, RunError> {
+        let s = &plan.scenario;
+        for idx in 0..self.probes.len() {
+            if let Some(ev) = self.probes[idx].finish() {
+                let previous = self.previous_leader;
+                self.telemetry
+                    .row(idx as u32 + 1, &ev, &previous, &self.offsets[idx])?;
+            }
+        }
+        let wall_s = self.started.elapsed().as_secs_f64();
+        self.telemetry.finish()?;
+        let leader_eta = chi0_end.fixed_rows::<3>(0).into_owned();
+        let mut summaries = Vec::with_capacity(finals.len());
+        for (idx, f) in finals.iter().enumerate() {
+            let eta = Vec3::from_column_slice(&f.state[0..3]);
+            let chi_hat = Vec6::from_column_slice(&f.state[6..12]);
+            self.tracking[idx].add(k_end, &eta, &leader_eta, &self.offsets[idx]);
+            let (rms, max, heading) = self.tracking[idx].result();
+            summaries.push(AgentSummary {
+                id: idx as u32 + 1,
+                tracking_rms_m: rms,
+                tracking_max_m: max,
+                heading_rms_rad: heading,
+                observer_error_final: observer_error(&chi_hat, chi0_end),
+                approx_rel_rms: self.probes[idx].approx_rel_rms(&self.lattice, &f.wbar),
+            });
+        }
+        if self.plan_mode == Mode::Learn {
+            let wdir = self.out.join("weights");
+            std::fs::create_dir_all(&wdir).map_err(out_err(&wdir))?;
+            for k in learned {
+                k.save(&wdir)?;
+            }
+        }
+        let summary = Summary {
+            mode: plan.mode.as_str().to_string(),
+            topology: plan.topology_source.clone(),
+            duration_s: s.duration_s,
+            dt_s: s.dt_s,
+            substeps: s.substeps,
+            wall_s,
+            metrics_window_s: s.metrics_window_s(),
+            agents: summaries,
+            final_state_sha256: hash_final_states(finals.iter().map(|f| f.state.as_slice())),
+        };
+        let path = self.out.join("summary.json");
+        let json = serde_json::to_string_pretty(&summary).expect("the summary serialises");
+        write_atomic(&path, format!("{json}\n").as_bytes()).map_err(out_err(&path))?;
+        Ok(summary)
+    }
+}
+
 /// Runs a plan in-process, writing the outputs into `out`. Returns the summary (also
 /// written as `out/summary.json`).
 pub fn run_in_process(plan: &Plan, out: &Path) -> Result<Summary, RunError> {
-    let s = &plan.scenario;
-    std::fs::create_dir_all(out).map_err(out_err(out))?;
-    clear_previous_run(out, plan.mode)?;
-    let resolved = Resolved {
-        mode: plan.mode.as_str(),
-        scenario_source: &plan.scenario_source,
-        topology_source: &plan.topology_source,
-        scenario: s,
-        topology: plan.topology.file(),
-    };
-    let resolved_path = out.join("resolved.toml");
-    let text = toml::to_string(&resolved).expect("the resolved run serialises");
-    write_atomic(&resolved_path, text.as_bytes()).map_err(out_err(&resolved_path))?;
-
-    let dt = s.dt_s;
-    let metrics_window = s.metrics_window_s();
-    let msteps = window_steps(metrics_window, dt);
-    let every = |v: f64| whole_steps(v, dt).expect("validated interval");
-    let mut telemetry = Telemetry::create(
-        out.join("telemetry.csv"),
-        every(s.output.telemetry_interval_s),
-    )?;
-
+    let mut recorder = Recorder::create(plan, out)?;
     let mut lockstep = Lockstep::new(plan);
-    let n = lockstep.agents().len();
-    let mut tracking = vec![TrackingStats::new(msteps); n];
-    let approx_every = every(s.metrics.approx_sample_interval_s);
-    let mut probes: Vec<FunctionProbe> = lockstep
-        .agents()
-        .iter()
-        .map(|a| FunctionProbe::new(a.plant().clone(), dt, msteps, approx_every))
-        .collect();
-    let offsets: Vec<Vec3> = lockstep.agents().iter().map(Agent::offset).collect();
-    // The probe returns step k − 1 evaluated, so the telemetry row needs χ₀(t_{k−1}).
-    let mut previous_leader = *lockstep.leader().state();
-
-    let started = Instant::now();
-    for _ in 0..s.steps() {
-        let mut this_leader = previous_leader;
-        let result = lockstep.step(|idx, agent, report, chi0| {
-            this_leader = *chi0;
-            let leader_eta = chi0.fixed_rows::<3>(0).into_owned();
-            tracking[idx].add(report.step, &report.eta, &leader_eta, &offsets[idx]);
-            match probes[idx].push(report) {
-                Some(ev) => telemetry.row(agent.id(), &ev, &previous_leader, &offsets[idx]),
-                None => Ok(()),
-            }
-        });
+    for _ in 0..plan.scenario.steps() {
+        let result = lockstep
+            .step(|idx, agent, report, chi0| recorder.record(idx, agent.id(), report, chi0));
         match result {
-            Ok(()) => previous_leader = this_leader,
+            Ok(()) => recorder.end_step(),
             Err(StepError::Run(e)) => return Err(e),
-            Err(StepError::Agent(source)) => {
-                telemetry.finish()?;
-                return Err(RunError::Diverged {
-                    source,
-                    out: out.to_path_buf(),
-                });
-            }
+            Err(StepError::Agent(source)) => return Err(recorder.diverged(source)),
         }
     }
-    for (idx, probe) in probes.iter_mut().enumerate() {
-        if let Some(ev) = probe.finish() {
-            let id = lockstep.agents()[idx].id();
-            telemetry.row(id, &ev, &previous_leader, &offsets[idx])?;
-        }
-    }
-    let wall_s = started.elapsed().as_secs_f64();
-    telemetry.finish()?;
-
-    // The final state t_K counts in the tracking window.
-    let leader = lockstep.leader();
-    let k_end = leader.step();
-    let leader_eta = leader.state().fixed_rows::<3>(0).into_owned();
-    let mut hasher = Sha256::new();
-    let mut summaries = Vec::with_capacity(n);
     let mut learned = Vec::new();
-    for (idx, agent) in lockstep.agents().iter().enumerate() {
-        tracking[idx].add(k_end, &agent.eta(), &leader_eta, &offsets[idx]);
-        agent.hash_state(&mut hasher);
+    let mut finals = Vec::new();
+    for agent in lockstep.agents() {
         let wbar = match plan.mode {
             Mode::Learn => {
-                let k = agent.knowledge().ok_or_else(|| {
-                    RunError::Usage(format!(
-                        "learning.window_s {:?} contains no step of this run",
-                        s.learning_window_s()
-                    ))
-                })?;
+                let k = agent
+                    .knowledge()
+                    .ok_or_else(|| no_window_step(&plan.scenario))?;
                 let w = k.weights.clone();
                 learned.push(k);
                 w
             }
             Mode::Recall => agent.weights().to_vec(),
         };
-        let (rms, max, heading) = tracking[idx].result();
-        summaries.push(AgentSummary {
-            id: agent.id(),
-            tracking_rms_m: rms,
-            tracking_max_m: max,
-            heading_rms_rad: heading,
-            observer_error_final: observer_error(&agent.estimate().chi, leader.state()),
-            approx_rel_rms: probes[idx].approx_rel_rms(agent.lattice(), &wbar),
+        finals.push(FinalAgent {
+            state: agent.final_state(),
+            wbar,
         });
     }
-    if !learned.is_empty() {
-        let wdir = out.join("weights");
-        std::fs::create_dir_all(&wdir).map_err(out_err(&wdir))?;
-        for k in &learned {
-            k.save(&wdir)?;
-        }
-    }
-    let summary = Summary {
-        mode: plan.mode.as_str().to_string(),
-        topology: plan.topology_source.clone(),
-        duration_s: s.duration_s,
-        dt_s: dt,
-        substeps: s.substeps,
-        wall_s,
-        metrics_window_s: metrics_window,
-        agents: summaries,
-        final_state_sha256: hex(&hasher.finalize()),
-    };
-    let path = out.join("summary.json");
-    let json = serde_json::to_string_pretty(&summary).expect("the summary serialises");
-    write_atomic(&path, format!("{json}\n").as_bytes()).map_err(out_err(&path))?;
-    Ok(summary)
+    let leader = lockstep.leader();
+    recorder.finish(plan, leader.step(), leader.state(), &finals, &learned)
 }
 
-fn hex(bytes: &[u8]) -> String {
-    bytes.iter().map(|b| format!("{b:02x}")).collect()
+/// The error for a W̄ window that holds no step.
+pub fn no_window_step(s: &Scenario) -> RunError {
+    RunError::Usage(format!(
+        "learning.window_s {:?} contains no step of this run",
+        s.learning_window_s()
+    ))
 }
