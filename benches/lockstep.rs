@@ -3,7 +3,8 @@
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use shoal::controller::Mode;
-use shoal::runner::{Lockstep, Plan};
+use shoal::lockstep::Lockstep;
+use shoal::runner::Plan;
 use shoal::scenario::{PAPER_SOURCE, Scenario};
 use shoal::topology::Topology;
 

@@ -18,7 +18,9 @@
 //! * [`weights`]: W̄ averaging (eq. 34) and the knowledge files;
 //! * [`scenario`]: the typed scenario configuration;
 //! * [`metrics`]: the evaluation of a run (tracking, observer and approximation errors);
-//! * [`runner`]: the in-process lockstep runner and the run outputs.
+//! * [`lockstep`]: the lockstep, in one process or one process per agent over iceoryx2;
+//! * [`wire`]: the `#[repr(C)]` zero-copy payloads of the multi-process lockstep;
+//! * [`runner`]: planning a run and writing its outputs.
 //!
 //! The library's math never reads the clock and never draws random numbers: the same
 //! scenario gives the same bits.
@@ -31,6 +33,7 @@ pub mod agent;
 pub mod controller;
 pub mod integration;
 pub mod leader;
+pub mod lockstep;
 pub mod metrics;
 pub mod observer;
 pub mod plant;
@@ -39,6 +42,7 @@ pub mod runner;
 pub mod scenario;
 pub mod topology;
 pub mod weights;
+pub mod wire;
 
 /// A 3-vector of `f64` (η, ν, τ, …).
 pub type Vec3 = nalgebra::Vector3<f64>;

@@ -28,17 +28,16 @@ use serde::{Deserialize, Serialize};
 
 use crate::agent::{Agent, AgentError, StepReport, hash_final_states};
 use crate::controller::Mode;
-use crate::leader::{LeaderTrajectory, a0_matrix};
+use crate::lockstep::{Lockstep, StepError};
 use crate::metrics::{
     AgentSummary, Evaluated, FunctionProbe, Summary, TrackingStats, observer_error, planar_error,
 };
-use crate::observer::{Coupling, Estimate};
 use crate::plant::Plant;
 use crate::rbf::LatticeSpec;
 use crate::scenario::{Scenario, ScenarioError, Warning, whole_steps, window_steps};
 use crate::topology::{Topology, TopologyError, TopologyFile};
 use crate::weights::{Knowledge, WeightsError, write_atomic};
-use crate::{Mat6, Vec3, Vec6};
+use crate::{Vec3, Vec6};
 
 /// Columns of `telemetry.csv`, in order, with units.
 pub const TELEMETRY_COLUMNS: [(&str, &str); 33] = [
@@ -389,91 +388,6 @@ impl Telemetry {
         self.w.flush().map_err(out_err(&self.file))?;
         self.w.get_ref().sync_all().map_err(out_err(&self.file))
     }
-}
-
-/// Every node of a run in one process, advanced one lockstep step at a time.
-#[derive(Debug, Clone)]
-pub struct Lockstep {
-    a0: Mat6,
-    leader: LeaderTrajectory,
-    agents: Vec<Agent>,
-    /// In-neighbours (j, aᵢⱼ) of agent index i − 1, ascending j.
-    neighbours: Vec<Vec<(usize, f64)>>,
-    /// What each node published at the current step (index = node).
-    published: Vec<Estimate>,
-}
-
-impl Lockstep {
-    /// All nodes of `plan` at t = 0.
-    pub fn new(plan: &Plan) -> Self {
-        let s = &plan.scenario;
-        let a0 = a0_matrix(&s.leader.a0);
-        let agents = plan.agents();
-        let neighbours = (1..=agents.len() as u32)
-            .map(|i| {
-                plan.topology
-                    .in_neighbours(i)
-                    .iter()
-                    .map(|&(j, w)| (j as usize, w))
-                    .collect()
-            })
-            .collect();
-        Self {
-            a0,
-            leader: LeaderTrajectory::new(a0, Vec6::from(s.leader.chi0), s.dt_s),
-            published: vec![Estimate::zero(); agents.len() + 1],
-            agents,
-            neighbours,
-        }
-    }
-
-    /// The leader (its state is χ₀ at the current step).
-    pub fn leader(&self) -> &LeaderTrajectory {
-        &self.leader
-    }
-
-    /// The agents, in id order.
-    pub fn agents(&self) -> &[Agent] {
-        &self.agents
-    }
-
-    /// Step k: every node publishes its t_k estimate, then every agent steps on its
-    /// in-neighbours' published values. `on_report(index, agent, report, leader χ₀(t_k))`
-    /// sees each agent's report for t_k. On divergence the step stops at that agent.
-    pub fn step(
-        &mut self,
-        mut on_report: impl FnMut(usize, &Agent, StepReport, &Vec6) -> Result<(), RunError>,
-    ) -> Result<(), StepError> {
-        self.published[0] = Estimate {
-            chi: *self.leader.state(),
-            a: self.a0,
-        };
-        for (slot, a) in self.published[1..].iter_mut().zip(&self.agents) {
-            *slot = a.estimate();
-        }
-        let chi0 = *self.leader.state();
-        for (idx, agent) in self.agents.iter_mut().enumerate() {
-            let published = &self.published;
-            let coupling = Coupling::zoh(
-                self.neighbours[idx]
-                    .iter()
-                    .map(|&(j, w)| (w, &published[j])),
-            );
-            let report = agent.step(&coupling).map_err(StepError::Agent)?;
-            on_report(idx, agent, report, &chi0).map_err(StepError::Run)?;
-        }
-        self.leader.advance();
-        Ok(())
-    }
-}
-
-/// Why [`Lockstep::step`] stopped.
-#[derive(Debug)]
-pub enum StepError {
-    /// An agent diverged.
-    Agent(AgentError),
-    /// The report callback failed.
-    Run(RunError),
 }
 
 /// One agent at the end of a run, as the outputs need it.

@@ -6,7 +6,7 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use shoal::controller::Mode;
-use shoal::runner::Lockstep;
+use shoal::lockstep::Lockstep;
 use shoal::scenario::Scenario;
 
 struct Counting;

@@ -4,8 +4,8 @@ mod common;
 
 use shoal::controller::Mode;
 use shoal::leader::{a0_matrix, exact_state};
+use shoal::lockstep::Lockstep;
 use shoal::observer::{Coupling, Estimate, ObserverGains, derivative};
-use shoal::runner::Lockstep;
 use shoal::scenario::Scenario;
 use shoal::topology::Topology;
 use shoal::{Mat6, Vec6};
