@@ -121,6 +121,10 @@ pub enum RunError {
         /// The output directory.
         out: PathBuf,
     },
+    /// The multi-process machinery failed (an agent died, timed out, or iceoryx2 failed);
+    /// the outputs written so far are kept.
+    #[error(transparent)]
+    Ipc(#[from] crate::lockstep::ipc::IpcError),
     /// Writing an output failed.
     #[error("{file}: {source}", file = file.display())]
     Output {
@@ -142,7 +146,13 @@ impl RunError {
             | RunError::Weights(_)
             | RunError::Usage(_) => 2,
             RunError::Diverged { .. } => 3,
-            RunError::Output { .. } => 1,
+            RunError::Ipc(crate::lockstep::ipc::IpcError::Agent { reason, .. })
+                if reason.starts_with("diverged") =>
+            {
+                3
+            }
+            RunError::Ipc(crate::lockstep::ipc::IpcError::Interrupted { .. }) => 130,
+            RunError::Ipc(_) | RunError::Output { .. } => 1,
         }
     }
 }
@@ -477,6 +487,14 @@ impl Recorder {
     /// Closes a step whose every report was recorded.
     pub fn end_step(&mut self) {
         self.previous_leader = self.this_leader;
+    }
+
+    /// The run stopped on `error`: flush the telemetry and pass the error on.
+    pub fn failed(self, error: RunError) -> RunError {
+        match self.telemetry.finish() {
+            Ok(()) => error,
+            Err(e) => e,
+        }
     }
 
     /// The run stopped on divergence: flush the telemetry and build the error.

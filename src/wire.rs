@@ -55,10 +55,13 @@ pub mod command {
     pub const PUBLISH: u32 = 0;
     /// Do step `step`, publish the estimate at t_{k+1}, telemetry and record, acknowledge.
     pub const STEP: u32 = 1;
-    /// The run is over: publish the final state (and write W̄ when learning), acknowledge, exit.
+    /// The run is over: publish the final state (and write W̄ when learning), acknowledge.
     pub const FINISH: u32 = 2;
     /// The run is aborted: exit now.
     pub const ABORT: u32 = 3;
+    /// The supervisor has everything: exit (after FINISH; a publisher that exits takes its
+    /// unread samples with it, so agents wait for this).
+    pub const EXIT: u32 = 4;
 }
 
 /// Per-step telemetry of one agent: `shoal/<run-id>/agent/<i>/telemetry`, type name

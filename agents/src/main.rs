@@ -1,88 +1,64 @@
-//! `agent`: one AUV's onboard computer (its observer and controller). Argument parsing and
-//! process plumbing only; the agent itself is `shoal::agent::Agent`.
-//!
-//! In this build the supervisor runs agents in-process (`supervisor --in-process`); this
-//! binary checks an agent's configuration and prints what it would run: its vehicle, its
-//! law and the nodes it hears.
+//! `agent`: one AUV's onboard computer (its observer and controller) in a multi-process run.
+//! Started by `supervisor`; argument parsing and process plumbing only, the agent itself is
+//! `shoal::agent::Agent` and its protocol `shoal::lockstep::ipc`.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Parser;
-use shoal::controller::Mode;
-use shoal::runner::{Plan, RunError};
-use shoal::scenario::{PAPER_SOURCE, Scenario};
-use shoal::topology::Topology;
+use shoal::lockstep::ipc::{AgentProcess, AgentProcessError, IpcOptions, run_agent_process};
 
-/// One AUV agent of a shoal run.
+/// One AUV agent of a shoal run (started by the supervisor).
 #[derive(Debug, Parser)]
 #[command(version, about, long_about = None)]
 struct Cli {
     /// This agent's id (1..=N).
     #[arg(long)]
     id: u32,
-    /// Communication graph (TOML).
+    /// The run's resolved.toml (scenario, topology and mode), written by the supervisor.
     #[arg(long, value_name = "FILE")]
-    topology: PathBuf,
-    /// Scenario (TOML). Default: the built-in paper scenario.
-    #[arg(long, value_name = "FILE")]
-    scenario: Option<PathBuf>,
+    resolved: PathBuf,
+    /// The run's output directory (learned W̄ goes to OUT/weights/).
+    #[arg(long, value_name = "DIR")]
+    out: PathBuf,
+    /// Directory with agent-<i>.wbar (recall mode).
+    #[arg(long, value_name = "DIR")]
+    weights: Option<PathBuf>,
+    /// The run id: services are named shoal/<run-id>/...
+    #[arg(long)]
+    run_id: String,
+    /// iceoryx2 shared-memory prefix (default: iceoryx2's).
+    #[arg(long)]
+    iox_prefix: Option<String>,
+    /// iceoryx2 root path (default: iceoryx2's).
+    #[arg(long, value_name = "DIR")]
+    iox_root: Option<PathBuf>,
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    match run(&cli) {
+    let a = AgentProcess {
+        id: cli.id,
+        resolved: cli.resolved,
+        out: cli.out,
+        weights_dir: cli.weights,
+        ipc: IpcOptions {
+            run_id: cli.run_id,
+            prefix: cli.iox_prefix,
+            root: cli.iox_root,
+        },
+    };
+    match run_agent_process(&a) {
         Ok(()) => ExitCode::SUCCESS,
+        Err(AgentProcessError::Aborted) => ExitCode::from(1),
         Err(e) => {
-            eprintln!("agent: error: {e}");
-            ExitCode::from(e.exit_code() as u8)
+            eprintln!("agent {}: error: {e}", a.id);
+            let code = match &e {
+                AgentProcessError::Diverged(_) => 3,
+                AgentProcessError::Run(r) => r.exit_code(),
+                _ => 1,
+            };
+            ExitCode::from(code as u8)
         }
     }
-}
-
-fn run(cli: &Cli) -> Result<(), RunError> {
-    let topology_source = cli.topology.display().to_string();
-    let topology = Topology::load(&cli.topology)?;
-    let (scenario, source) = match &cli.scenario {
-        Some(p) => (Scenario::load(p)?, p.display().to_string()),
-        None => (Scenario::paper(), PAPER_SOURCE.to_string()),
-    };
-    let plan = Plan::new(
-        scenario,
-        &source,
-        topology,
-        &topology_source,
-        Mode::Learn,
-        None,
-    )?;
-    if cli.id == 0 || cli.id > plan.topology.agents() {
-        return Err(RunError::Usage(format!(
-            "--id {} is not an agent of {topology_source} (agents are 1..={})",
-            cli.id,
-            plan.topology.agents()
-        )));
-    }
-    let v = plan.scenario.vehicle(cli.id).expect("validated");
-    let hears: Vec<String> = plan
-        .topology
-        .in_neighbours(cli.id)
-        .iter()
-        .map(|(j, w)| {
-            if *j == 0 {
-                format!("leader (a={w})")
-            } else {
-                format!("agent {j} (a={w})")
-            }
-        })
-        .collect();
-    println!(
-        "agent {}: m = {} kg, delta = {:?}, eta0 = {:?}, offset = {:?}; hears {}",
-        cli.id,
-        v.mass_kg,
-        v.delta,
-        v.eta0,
-        v.offset,
-        hears.join(", ")
-    );
-    Ok(())
 }

@@ -3,9 +3,11 @@
 
 use std::path::PathBuf;
 use std::process::ExitCode;
+use std::time::Duration;
 
 use clap::{Parser, ValueEnum};
 use shoal::controller::Mode;
+use shoal::lockstep::ipc::{IpcOptions, MultiProcess, run_multi_process};
 use shoal::runner::{Plan, RunError, run_in_process};
 use shoal::scenario::{PAPER_SOURCE, Scenario};
 use shoal::topology::Topology;
@@ -23,9 +25,25 @@ enum ModeArg {
 #[derive(Debug, Parser)]
 #[command(version, about, long_about = None)]
 struct Cli {
-    /// Run every agent inside this process (the reference lockstep runner).
+    /// Run every agent inside this process (the reference lockstep runner) instead of one
+    /// `agent` process per vehicle.
     #[arg(long)]
     in_process: bool,
+    /// The `agent` binary (default: the one beside this executable).
+    #[arg(long, value_name = "FILE")]
+    agent_bin: Option<PathBuf>,
+    /// Names the run's iceoryx2 services shoal/<run-id>/... (default: <topology>-<pid>).
+    #[arg(long)]
+    run_id: Option<String>,
+    /// iceoryx2 shared-memory prefix, to isolate runs (default: iceoryx2's).
+    #[arg(long)]
+    iox_prefix: Option<String>,
+    /// iceoryx2 root path, to isolate runs (default: iceoryx2's).
+    #[arg(long, value_name = "DIR")]
+    iox_root: Option<PathBuf>,
+    /// An agent that does not finish a step within this many seconds stops the run.
+    #[arg(long, value_name = "S", default_value = "10")]
+    step_timeout_s: f64,
     /// Communication graph (TOML): node 0 is the leader, edge j->i means i hears j.
     #[arg(long, value_name = "FILE")]
     topology: PathBuf,
@@ -90,22 +108,60 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
     for w in &plan.warnings {
         eprintln!("supervisor: warning: {w}");
     }
-    if !cli.in_process {
-        return Err(RunError::Usage(
-            "multi-process runs are not in this build yet: add --in-process to run every agent in this process".into(),
-        )
-        .into());
-    }
-    let out = cli.out.clone().unwrap_or_else(|| {
-        let stem = cli
-            .topology
-            .file_stem()
-            .map_or_else(|| "run".into(), |s| s.to_string_lossy().into_owned());
-        PathBuf::from("runs").join(format!("{stem}-{}", mode.as_str()))
-    });
+    let stem = cli
+        .topology
+        .file_stem()
+        .map_or_else(|| "run".into(), |s| s.to_string_lossy().into_owned());
+    let out = cli
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("runs").join(format!("{stem}-{}", mode.as_str())));
+    let multi = if cli.in_process {
+        None
+    } else {
+        if !(cli.step_timeout_s > 0.0 && cli.step_timeout_s.is_finite()) {
+            return Err(RunError::Usage(format!(
+                "--step-timeout-s must be > 0 (got {})",
+                cli.step_timeout_s
+            ))
+            .into());
+        }
+        let agent_bin = match &cli.agent_bin {
+            Some(p) => p.clone(),
+            None => std::env::current_exe()?
+                .parent()
+                .map(|d| d.join("agent"))
+                .unwrap_or_else(|| PathBuf::from("agent")),
+        };
+        if !agent_bin.is_file() {
+            return Err(RunError::Usage(format!(
+                "the agent binary {} does not exist: build it with `cargo build --release` (it is placed beside the supervisor), or give --agent-bin",
+                agent_bin.display()
+            ))
+            .into());
+        }
+        let run_id = cli
+            .run_id
+            .clone()
+            .unwrap_or_else(|| format!("{stem}-{}", std::process::id()));
+        Some(MultiProcess {
+            agent_bin,
+            ipc: IpcOptions {
+                run_id,
+                prefix: cli.iox_prefix.clone(),
+                root: cli.iox_root.clone(),
+            },
+            step_timeout: Duration::from_secs_f64(cli.step_timeout_s),
+            weights_dir: cli.weights.clone(),
+        })
+    };
     if !cli.quiet {
+        let how = match &multi {
+            None => "in-process".to_string(),
+            Some(m) => format!("multi-process, run id {}", m.ipc.run_id),
+        };
         eprintln!(
-            "supervisor: {} run of {} on {} ({} agents, {} s, h = {} s x {} substeps) -> {}",
+            "supervisor: {how} {} run of {} on {} ({} agents, {} s, h = {} s x {} substeps) -> {}",
             mode.as_str(),
             plan.scenario_source,
             plan.topology_source,
@@ -116,7 +172,10 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
             out.display()
         );
     }
-    let summary = run_in_process(&plan, &out)?;
+    let summary = match &multi {
+        None => run_in_process(&plan, &out)?,
+        Some(m) => run_multi_process(&plan, &out, m)?,
+    };
     if !cli.quiet {
         println!(
             "{:>5} {:>14} {:>14} {:>15} {:>14}  approx_rel_rms",

@@ -152,10 +152,6 @@ fn bad_input_exits_2_and_writes_nothing() {
             ],
             vec!["duration_s must be > 0".into()],
         ),
-        (
-            vec!["--topology", "topologies/ring.toml", "--out", o_str],
-            vec!["--in-process".into()],
-        ),
     ];
     for (args, needles) in cases {
         let o = supervisor(&args);
