@@ -82,14 +82,8 @@ impl Iox {
 
 impl Drop for Iox {
     fn drop(&mut self) {
-        let cfg = self.opts.config().unwrap();
-        // SAFETY: every process of this prefix has exited.
-        let removed = unsafe {
-            iceoryx2::testing::remove_global_mgmt_segment::<iceoryx2::prelude::ipc::Service>(&cfg)
-        };
-        if !std::thread::panicking() {
-            removed.expect("remove the prefix's management segment");
-        }
+        // A failed test may leave its run's segments: remove them (the run is over).
+        let _ = self.opts.remove_isolated_leftovers();
     }
 }
 
@@ -122,6 +116,164 @@ fn same_bits(topo: &str, substeps: u32, tag: &str) {
         Vec::<String>::new(),
         "{topo}: iceoryx2 resources left behind"
     );
+}
+
+fn in_iox<T>(tag: &str, f: impl FnOnce(&Iox) -> T) -> T {
+    let iox = Iox::new(tag);
+    let r = f(&iox);
+    assert_eq!(
+        iox.leftovers(),
+        Vec::<String>::new(),
+        "{tag}: iceoryx2 resources left behind"
+    );
+    r
+}
+
+#[test]
+fn an_agent_that_diverges_stops_the_run_with_exit_code_3() {
+    let mut s = Scenario::load(&root().join("scenarios/paper-unguarded.toml")).unwrap();
+    s.duration_s = 1.0;
+    let p = plan(s, "ring");
+    let dir = tempfile::tempdir().unwrap();
+    let err = in_iox("diverge", |iox| {
+        run_multi_process(&p, dir.path(), &iox.mp()).unwrap_err()
+    });
+    let msg = err.to_string();
+    assert!(msg.contains("agent 3") && msg.contains("diverged"), "{msg}");
+    assert_eq!(err.exit_code(), 3, "{msg}");
+    assert!(dir.path().join("telemetry.csv").is_file());
+    assert!(!dir.path().join("summary.json").exists());
+}
+
+#[test]
+fn a_stalled_agent_is_named_after_the_step_timeout() {
+    let mut s = Scenario::paper();
+    s.duration_s = 60.0;
+    let p = plan(s, "chain");
+    let dir = tempfile::tempdir().unwrap();
+    let err = in_iox("stall", |iox| {
+        let mut mp = iox.mp();
+        mp.step_timeout = Duration::from_millis(700);
+        let out = dir.path().to_path_buf();
+        let run = std::thread::spawn(move || run_multi_process(&p, &out, &mp));
+        // Stop agent 2 (SIGSTOP) once the agents run: the lockstep stalls at that step.
+        let pid = loop {
+            let found = std::process::Command::new("pgrep")
+                .args([
+                    "-f",
+                    &format!("agent --id 2 .*--run-id {}", iox.opts.run_id),
+                ])
+                .output()
+                .unwrap();
+            let text = String::from_utf8_lossy(&found.stdout).trim().to_string();
+            if let Some(pid) = text.lines().next().and_then(|l| l.parse::<i32>().ok()) {
+                break pid;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        };
+        std::thread::sleep(Duration::from_millis(300));
+        std::process::Command::new("kill")
+            .args(["-STOP", &pid.to_string()])
+            .status()
+            .unwrap();
+        let r = run.join().unwrap();
+        let _ = std::process::Command::new("kill")
+            .args(["-CONT", &pid.to_string()])
+            .status();
+        r.unwrap_err()
+    });
+    let msg = err.to_string();
+    assert!(
+        msg.contains("agent 2, step ") && msg.contains("step timeout"),
+        "{msg}"
+    );
+    assert_eq!(err.exit_code(), 1);
+    assert!(dir.path().join("telemetry.csv").is_file());
+}
+
+#[test]
+fn each_estimate_service_is_heard_exactly_by_the_out_neighbours() {
+    let mut s = Scenario::paper();
+    s.duration_s = 3.0;
+    for topo in ["ring", "star"] {
+        let p = plan(s.clone(), topo);
+        let dir = tempfile::tempdir().unwrap();
+        in_iox(&format!("subs-{topo}"), |iox| {
+            let mp = iox.mp();
+            let cfg = iox.opts.config().unwrap();
+            let (p2, out) = (p.clone(), dir.path().to_path_buf());
+            let run = std::thread::spawn(move || run_multi_process(&p2, &out, &mp));
+            // iceoryx2's own view of the running services, from an outside node.
+            let node = iceoryx2::prelude::NodeBuilder::new()
+                .config(&cfg)
+                .create::<iceoryx2::prelude::ipc::Service>()
+                .unwrap();
+            let n = p.topology.agents();
+            let counts = |node: &iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>| -> Option<Vec<usize>> {
+                (0..=n)
+                    .map(|j| {
+                        let name = iox.opts.estimate_service(j);
+                        let svc = node
+                            .service_builder(&name.as_str().try_into().ok()?)
+                            .publish_subscribe::<shoal::wire::EstimateMsg>()
+                            .open()
+                            .ok()?;
+                        use iceoryx2::prelude::PortFactory;
+                        Some(svc.dynamic_config().number_of_subscribers())
+                    })
+                    .collect()
+            };
+            let want: Vec<usize> = (0..=n)
+                .map(|j| p.topology.out_neighbours(j).len())
+                .collect();
+            let mut seen = None;
+            for _ in 0..200 {
+                if let Some(c) = counts(&node)
+                    && c == want
+                {
+                    seen = Some(c);
+                    break;
+                }
+                std::thread::sleep(Duration::from_millis(10));
+            }
+            drop(node);
+            run.join().unwrap().unwrap();
+            assert_eq!(
+                seen,
+                Some(want),
+                "{topo}: subscribers per node's estimate service"
+            );
+        });
+    }
+}
+
+#[test]
+fn a_generated_20_agent_ring_runs() {
+    let n = 20u32;
+    let mut edges = String::from("[[edges]]\nfrom = 0\nto = 1\n");
+    for i in 1..=n {
+        edges.push_str(&format!("[[edges]]\nfrom = {i}\nto = {}\n", i % n + 1));
+    }
+    let t = Topology::from_toml(&format!("agents = {n}\n{edges}"), "ring20").unwrap();
+    let mut s = Scenario::paper();
+    s.duration_s = 0.3;
+    let base = s.vehicles.clone();
+    s.vehicles = (0..n as usize)
+        .map(|k| {
+            let mut v = base[k % 5].clone();
+            v.id = k as u32 + 1;
+            v.offset = [3.0 * k as f64, -2.0 * k as f64, 0.0];
+            v
+        })
+        .collect();
+    let p = Plan::new(s, "20 vehicles", t, "ring20", Mode::Learn, None).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let inproc = run_in_process(&p, &dir.path().join("in")).unwrap();
+    let multi = in_iox("ring20", |iox| {
+        run_multi_process(&p, &dir.path().join("multi"), &iox.mp()).unwrap()
+    });
+    assert_eq!(multi.agents.len(), 20);
+    assert_eq!(multi.final_state_sha256, inproc.final_state_sha256);
 }
 
 #[test]

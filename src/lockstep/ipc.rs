@@ -138,6 +138,36 @@ impl IpcOptions {
         Ok(cfg)
     }
 
+    /// After a run with its own prefix: if no iceoryx2 node of this prefix and root is left,
+    /// removes the prefix's management segment in /dev/shm and the empty `services/` and
+    /// `nodes/` folders under the root, so the run leaves nothing behind. With iceoryx2's
+    /// default prefix (shared by every iceoryx2 application) nothing is touched.
+    pub fn remove_isolated_leftovers(&self) -> Result<(), IpcError> {
+        if self.prefix.is_none() {
+            return Ok(());
+        }
+        let cfg = self.config()?;
+        let mut nodes = 0usize;
+        Node::<Svc>::list(&cfg, |_| {
+            nodes += 1;
+            CallbackProgression::Continue
+        })
+        .map_err(iox("list nodes"))?;
+        if nodes > 0 {
+            return Ok(());
+        }
+        // SAFETY: no node of this prefix exists any more, so no process uses the segment.
+        unsafe { iceoryx2::testing::remove_global_mgmt_segment::<Svc>(&cfg) }
+            .map_err(iox("remove the prefix's management segment"))?;
+        if let Some(root) = &self.root {
+            for sub in ["services", "nodes"] {
+                let _ = std::fs::remove_dir(root.join(sub));
+            }
+            let _ = std::fs::remove_dir(root);
+        }
+        Ok(())
+    }
+
     /// The arguments that give an agent process these options.
     fn agent_args(&self) -> Vec<String> {
         let mut a = vec!["--run-id".to_string(), self.run_id.clone()];
@@ -516,11 +546,14 @@ pub fn run_multi_process(
     mp: &MultiProcess,
 ) -> Result<crate::metrics::Summary, RunError> {
     let mut recorder = Recorder::create(plan, out)?;
-    let mut sup = Supervisor::new(plan, &mp.ipc)?;
+    let mut sup = match Supervisor::new(plan, &mp.ipc) {
+        Ok(s) => s,
+        Err(e) => return Err(recorder.failed(e.into())),
+    };
     let result = drive(plan, out, mp, &mut sup, &mut recorder);
-    match result {
+    let outcome = match result {
         Ok((k_end, chi0, finals)) => {
-            // Every agent has exited by now; reap them.
+            // Every agent has been told to exit; reap them.
             for c in sup.children.iter_mut().flatten() {
                 let _ = c.wait();
             }
@@ -532,10 +565,16 @@ pub fn run_multi_process(
             sup.abort();
             drop(sup);
             Err(match e {
-                DriveError::Run(r) => r,
+                DriveError::Run(r) => recorder.failed(r),
                 DriveError::Ipc(i) => recorder.failed(i.into()),
             })
         }
+    };
+    let cleaned = mp.ipc.remove_isolated_leftovers();
+    match (outcome, cleaned) {
+        (Ok(summary), Ok(())) => Ok(summary),
+        (Ok(_), Err(e)) => Err(e.into()),
+        (Err(e), _) => Err(e),
     }
 }
 
