@@ -137,7 +137,8 @@ pub enum RunError {
 
 impl RunError {
     /// The process exit code for this error: 2 for bad input (nothing was written), 3 for
-    /// divergence, 1 for failures while writing.
+    /// divergence, 130/143 for SIGINT/SIGTERM, 1 for other failures (an agent that died or
+    /// timed out, iceoryx2, writing).
     pub fn exit_code(&self) -> i32 {
         match self {
             RunError::Scenario(_)
@@ -151,7 +152,9 @@ impl RunError {
             {
                 3
             }
-            RunError::Ipc(crate::lockstep::ipc::IpcError::Interrupted { .. }) => 130,
+            RunError::Ipc(crate::lockstep::ipc::IpcError::Interrupted { signal, .. }) => {
+                if *signal == "SIGTERM" { 143 } else { 130 }
+            }
             RunError::Ipc(_) | RunError::Output { .. } => 1,
         }
     }

@@ -86,11 +86,15 @@ pub enum IpcError {
         /// What happened.
         reason: String,
     },
-    /// Interrupted by a signal.
-    #[error("interrupted by a signal at step {step}")]
+    /// Stopped by SIGINT or SIGTERM.
+    #[error(
+        "stopped by {signal} at step {step}; the agents were stopped and the outputs so far kept"
+    )]
     Interrupted {
         /// The step.
         step: u64,
+        /// `"SIGINT"` or `"SIGTERM"`.
+        signal: &'static str,
     },
 }
 
@@ -233,7 +237,9 @@ fn send<T: std::fmt::Debug + ZeroCopySend + Copy>(
 /// The supervisor's side of a multi-process run.
 struct Supervisor {
     opts: IpcOptions,
-    node: Node<Svc>,
+    /// The supervisor's iceoryx2 node (owns the services; also installs the SIGINT/SIGTERM
+    /// handler the waits report).
+    _node: Node<Svc>,
     n: usize,
     leader_pub: Publisher<Svc, EstimateMsg, ()>,
     tick_pub: Publisher<Svc, Tick, ()>,
@@ -382,7 +388,7 @@ impl Supervisor {
         keep.push(Box::new(done_svc));
         Ok(Self {
             opts: opts.clone(),
-            node,
+            _node: node,
             n,
             leader_pub: leader_pub.expect("node 0 exists"),
             tick_pub,
@@ -489,12 +495,29 @@ impl Supervisor {
                     }
                     let slice = (deadline - now).min(Duration::from_millis(50));
                     let acks = &mut self.acks;
-                    self.done
-                        .timed_wait(|ev| acks.push(ev.id.as_value()), slice)
-                        .map_err(iox("wait for acknowledgements"))?;
-                    if self.node.wait(Duration::ZERO).is_err() {
-                        return Err(IpcError::Interrupted { step });
+                    let waited = self
+                        .done
+                        .timed_wait(|ev| acks.push(ev.id.as_value()), slice);
+                    // A signal interrupts the wait (iceoryx2's handler recorded which one).
+                    use iceoryx2_bb_posix::signal::{
+                        NonFatalFetchableSignal as Sig, SignalHandler,
+                    };
+                    match SignalHandler::last_signal() {
+                        Some(Sig::Interrupt) => {
+                            return Err(IpcError::Interrupted {
+                                step,
+                                signal: "SIGINT",
+                            });
+                        }
+                        Some(Sig::Terminate) => {
+                            return Err(IpcError::Interrupted {
+                                step,
+                                signal: "SIGTERM",
+                            });
+                        }
+                        _ => {}
                     }
+                    waited.map_err(iox("wait for acknowledgements"))?;
                 }
             }
         }

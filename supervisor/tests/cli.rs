@@ -193,3 +193,153 @@ fn divergence_exits_3_naming_agent_time_and_quantity() {
     assert!(out.join("telemetry.csv").is_file());
     assert!(!out.join("summary.json").exists());
 }
+
+/// An isolated iceoryx2 prefix and root for one multi-process CLI run.
+fn iox_args(tag: &str, root: &Path) -> Vec<String> {
+    vec![
+        "--iox-prefix".into(),
+        format!("shoal_cli{}_{tag}_", std::process::id()),
+        "--iox-root".into(),
+        root.join("iox").display().to_string(),
+        "--run-id".into(),
+        format!("cli-{tag}"),
+    ]
+}
+
+fn shm_files(prefix: &str) -> Vec<String> {
+    std::fs::read_dir("/dev/shm")
+        .unwrap()
+        .filter_map(|e| e.ok().map(|e| e.file_name().to_string_lossy().into_owned()))
+        .filter(|n| n.starts_with(prefix))
+        .collect()
+}
+
+/// The `agent` binary is found beside the supervisor (the workspace build puts it there).
+fn assert_agent_built() {
+    let agent = Path::new(env!("CARGO_BIN_EXE_supervisor")).with_file_name("agent");
+    assert!(
+        agent.is_file(),
+        "{} is missing: run the workspace's tests (cargo nextest run --workspace)",
+        agent.display()
+    );
+}
+
+#[test]
+fn multi_process_run_writes_the_outputs_and_leaves_nothing_behind() {
+    assert_agent_built();
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("mp");
+    let mut args: Vec<String> = [
+        "--topology",
+        "topologies/chain.toml",
+        "--duration-s",
+        "0.3",
+        "--out",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    args.push(out.display().to_string());
+    args.extend(iox_args("run", dir.path()));
+    let o = supervisor(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("multi-process, run id cli-run"),
+        "{}",
+        stderr(&o)
+    );
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["agents"].as_array().unwrap().len(), 5);
+    assert!(out.join("weights/agent-5.wbar").is_file());
+    assert_eq!(
+        shm_files(&format!("shoal_cli{}_run_", std::process::id())),
+        Vec::<String>::new()
+    );
+    assert!(
+        !dir.path().join("iox").exists(),
+        "the iceoryx2 root is left"
+    );
+}
+
+#[test]
+fn a_missing_agent_binary_is_a_clear_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("never");
+    let o = supervisor(&[
+        "--topology",
+        "topologies/ring.toml",
+        "--agent-bin",
+        "/nonexistent/agent",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("/nonexistent/agent") && stderr(&o).contains("cargo build --release"),
+        "{}",
+        stderr(&o)
+    );
+    assert!(!out.exists());
+}
+
+#[test]
+fn sigint_and_sigterm_stop_every_agent_and_keep_the_outputs() {
+    assert_agent_built();
+    for (sig, code) in [("INT", 130), ("TERM", 143)] {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("sig");
+        let tag = format!("sig{sig}");
+        let mut args: Vec<String> = [
+            "--topology",
+            "topologies/ring.toml",
+            "--duration-s",
+            "300",
+            "--out",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        args.push(out.display().to_string());
+        args.extend(iox_args(&tag, dir.path()));
+        let mut child = Command::new(env!("CARGO_BIN_EXE_supervisor"))
+            .current_dir(root())
+            .args(&args)
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        // Let it run a moment, then signal the supervisor alone.
+        let run_id = format!("cli-{tag}");
+        let agents = || -> usize {
+            let o = Command::new("pgrep")
+                .args(["-f", &format!("agent --id .*--run-id {run_id}")])
+                .output()
+                .unwrap();
+            String::from_utf8_lossy(&o.stdout).lines().count()
+        };
+        let t0 = std::time::Instant::now();
+        while agents() < 5 && t0.elapsed().as_secs() < 20 {
+            std::thread::sleep(std::time::Duration::from_millis(50));
+        }
+        std::thread::sleep(std::time::Duration::from_millis(500));
+        Command::new("kill")
+            .args([&format!("-{sig}"), &child.id().to_string()])
+            .status()
+            .unwrap();
+        let o = child.wait_with_output().unwrap();
+        assert_eq!(o.status.code(), Some(code), "SIG{sig}: {}", stderr(&o));
+        assert!(
+            stderr(&o).contains(&format!("stopped by SIG{sig}")),
+            "{}",
+            stderr(&o)
+        );
+        assert_eq!(agents(), 0, "SIG{sig}: agents still running");
+        let telemetry = std::fs::read_to_string(out.join("telemetry.csv")).unwrap();
+        assert!(telemetry.lines().count() > 1, "SIG{sig}: telemetry kept");
+        assert!(!out.join("summary.json").exists());
+        assert_eq!(
+            shm_files(&format!("shoal_cli{}_{tag}_", std::process::id())),
+            Vec::<String>::new()
+        );
+    }
+}
