@@ -302,7 +302,7 @@ fn sigint_and_sigterm_stop_every_agent_and_keep_the_outputs() {
         .collect();
         args.push(out.display().to_string());
         args.extend(iox_args(&tag, dir.path()));
-        let mut child = Command::new(env!("CARGO_BIN_EXE_supervisor"))
+        let child = Command::new(env!("CARGO_BIN_EXE_supervisor"))
             .current_dir(root())
             .args(&args)
             .stderr(std::process::Stdio::piped())
