@@ -3,6 +3,7 @@
 mod common;
 
 use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use shoal::controller::Mode;
@@ -13,10 +14,18 @@ struct Counting;
 
 static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
 
+thread_local! {
+    /// Counting is on only in the thread under test (the harness's own threads allocate
+    /// now and then).
+    static COUNTING: Cell<bool> = const { Cell::new(false) };
+}
+
 // SAFETY: forwards to the system allocator, only counting calls.
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        if COUNTING.with(Cell::get) {
+            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        }
         // SAFETY: same contract as the caller's.
         unsafe { System.alloc(layout) }
     }
@@ -41,9 +50,11 @@ fn lockstep_steps_do_not_allocate() {
         let mut ls = Lockstep::new(&plan);
         ls.step(|_, _, _, _| Ok(())).unwrap();
         let before = ALLOCATIONS.load(Ordering::Relaxed);
+        COUNTING.with(|c| c.set(true));
         for _ in 0..200 {
             ls.step(|_, _, _, _| Ok(())).unwrap();
         }
+        COUNTING.with(|c| c.set(false));
         let during = ALLOCATIONS.load(Ordering::Relaxed) - before;
         assert_eq!(
             during, 0,

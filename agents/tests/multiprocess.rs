@@ -139,7 +139,12 @@ fn an_agent_that_diverges_stops_the_run_with_exit_code_3() {
         run_multi_process(&p, dir.path(), &iox.mp()).unwrap_err()
     });
     let msg = err.to_string();
-    assert!(msg.contains("agent 3") && msg.contains("diverged"), "{msg}");
+    // AUVs 3 and 4 (the cubic uncertainties) both leave the bounds in the first step; each
+    // agent process finds its own, and the supervisor names one of them.
+    assert!(
+        (msg.contains("agent 3,") || msg.contains("agent 4,")) && msg.contains("diverged"),
+        "{msg}"
+    );
     assert_eq!(err.exit_code(), 3, "{msg}");
     assert!(dir.path().join("telemetry.csv").is_file());
     assert!(!dir.path().join("summary.json").exists());

@@ -440,8 +440,9 @@ impl Supervisor {
         Ok(())
     }
 
-    /// An agent whose process has exited, if any.
-    fn exited(&mut self) -> Option<(u32, String)> {
+    /// The agent processes that have exited since the last call (reaped), with why.
+    fn exited(&mut self) -> Vec<(u32, Option<i32>, String)> {
+        let mut gone = Vec::new();
         for (idx, c) in self.children.iter_mut().enumerate() {
             if let Some(child) = c
                 && let Ok(Some(status)) = child.try_wait()
@@ -452,10 +453,32 @@ impl Supervisor {
                     Some(code) => format!("exited with status {code}"),
                     None => format!("was killed ({status})"),
                 };
-                return Some((idx as u32 + 1, why));
+                gone.push((idx as u32 + 1, status.code(), why));
             }
         }
-        None
+        gone
+    }
+
+    /// When agents stop, the first to go is not always the cause (an agent whose neighbour
+    /// died loses that neighbour's unread samples and stops too): collect the exits for a
+    /// moment and name a divergence, else a killed agent, else the first.
+    fn first_failure(&mut self, first: Vec<(u32, Option<i32>, String)>) -> (u32, String) {
+        let mut all = first;
+        let until = Instant::now() + Duration::from_millis(200);
+        while Instant::now() < until && self.children.iter().any(Option::is_some) {
+            std::thread::sleep(Duration::from_millis(10));
+            all.extend(self.exited());
+        }
+        let rank = |code: Option<i32>| match code {
+            Some(3) => 0,
+            None => 1,
+            _ => 2,
+        };
+        let (agent, _, why) = all
+            .into_iter()
+            .min_by_key(|(agent, code, _)| (rank(*code), *agent))
+            .expect("at least one exit");
+        (agent, why)
     }
 
     /// Sleeps on `done` until `complete` holds, checking children and the deadline.
@@ -470,12 +493,13 @@ impl Supervisor {
             match complete(self)? {
                 None => return Ok(()),
                 Some(missing) => {
-                    if let Some((agent, reason)) = self.exited() {
-                        // What it sent before exiting may have arrived since (an agent exits
-                        // right after acknowledging FINISH).
+                    let gone = self.exited();
+                    if !gone.is_empty() {
+                        // What it sent before exiting may have arrived since.
                         if complete(self)?.is_none() {
                             return Ok(());
                         }
+                        let (agent, reason) = self.first_failure(gone);
                         return Err(IpcError::Agent {
                             agent,
                             step,
