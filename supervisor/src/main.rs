@@ -70,6 +70,9 @@ struct Cli {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    // iceoryx2 logs warnings (e.g. while it cleans up after a dead process) to stderr;
+    // shoal reports what matters itself. IOX2_LOG_LEVEL overrides.
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
     match run(&cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
