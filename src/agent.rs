@@ -64,6 +64,24 @@ pub struct StepReport {
     pub w_abs_sum: Vec3,
 }
 
+impl StepReport {
+    /// An all-zero report for step `step` at `t_s` (benchmarks with trivial agents).
+    pub fn zero(step: u64, t_s: f64) -> Self {
+        Self {
+            step,
+            t_s,
+            eta: Vec3::zeros(),
+            nu: Vec3::zeros(),
+            chi_hat: nalgebra::Vector6::zeros(),
+            eta_ref: Vec3::zeros(),
+            alpha: Vec3::zeros(),
+            tau: Vec3::zeros(),
+            nn: Vec3::zeros(),
+            w_abs_sum: Vec3::zeros(),
+        }
+    }
+}
+
 /// One agent.
 #[derive(Debug, Clone)]
 pub struct Agent {

@@ -515,6 +515,23 @@ impl Scenario {
         Self::from_toml(PAPER_TOML, PAPER_SOURCE).expect("the built-in scenario parses")
     }
 
+    /// The paper's scenario with `n` vehicles: Table 1's five vehicles repeated in turn, agent
+    /// i offset by (3(i − 1), −2(i − 1), 0) m (for scale tests and benchmarks).
+    pub fn paper_fleet(n: u32) -> Self {
+        let mut s = Self::paper();
+        let base = s.vehicles.clone();
+        s.vehicles = (0..n as usize)
+            .map(|k| {
+                let mut v = base[k % base.len()].clone();
+                v.id = k as u32 + 1;
+                v.offset = [3.0 * k as f64, -2.0 * k as f64, 0.0];
+                v
+            })
+            .collect();
+        s.name = format!("paper-fleet-{n}");
+        s
+    }
+
     /// Number of communication steps in the run.
     pub fn steps(&self) -> u64 {
         whole_steps(self.duration_s, self.dt_s).unwrap_or(0)

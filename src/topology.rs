@@ -191,6 +191,31 @@ impl Topology {
         Ok(topo)
     }
 
+    /// A directed ring of `n` agents with the leader feeding agent 1 (the default topology
+    /// generalised): edges 0→1, i→i+1, n→1, weights 1.
+    pub fn ring(n: u32) -> Self {
+        let mut edges = vec![Edge {
+            from: 0,
+            to: 1,
+            weight: 1.0,
+        }];
+        edges.extend(
+            (1..=n)
+                .map(|i| Edge {
+                    from: i,
+                    to: i % n + 1,
+                    weight: 1.0,
+                })
+                .filter(|e| e.from != e.to),
+        );
+        let file = TopologyFile {
+            name: Some(format!("ring-{n}")),
+            agents: n,
+            edges,
+        };
+        Self::new(file, &format!("<generated ring of {n}>")).expect("a ring is a valid topology")
+    }
+
     /// N, the number of agents.
     pub fn agents(&self) -> u32 {
         self.file.agents

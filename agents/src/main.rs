@@ -33,6 +33,9 @@ struct Cli {
     /// iceoryx2 root path (default: iceoryx2's).
     #[arg(long, value_name = "DIR")]
     iox_root: Option<PathBuf>,
+    /// Benchmarks only: take part in the protocol without the dynamics.
+    #[arg(long, hide = true)]
+    trivial: bool,
 }
 
 fn main() -> ExitCode {
@@ -50,6 +53,7 @@ fn main() -> ExitCode {
             prefix: cli.iox_prefix,
             root: cli.iox_root,
         },
+        trivial: cli.trivial,
     };
     match run_agent_process(&a) {
         Ok(()) => ExitCode::SUCCESS,

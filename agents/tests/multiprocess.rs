@@ -55,6 +55,7 @@ impl Iox {
             ipc: self.opts.clone(),
             step_timeout: Duration::from_secs(20),
             weights_dir: None,
+            trivial_agents: false,
         }
     }
 
@@ -254,23 +255,9 @@ fn each_estimate_service_is_heard_exactly_by_the_out_neighbours() {
 
 #[test]
 fn a_generated_20_agent_ring_runs() {
-    let n = 20u32;
-    let mut edges = String::from("[[edges]]\nfrom = 0\nto = 1\n");
-    for i in 1..=n {
-        edges.push_str(&format!("[[edges]]\nfrom = {i}\nto = {}\n", i % n + 1));
-    }
-    let t = Topology::from_toml(&format!("agents = {n}\n{edges}"), "ring20").unwrap();
-    let mut s = Scenario::paper();
+    let mut s = Scenario::paper_fleet(20);
     s.duration_s = 0.3;
-    let base = s.vehicles.clone();
-    s.vehicles = (0..n as usize)
-        .map(|k| {
-            let mut v = base[k % 5].clone();
-            v.id = k as u32 + 1;
-            v.offset = [3.0 * k as f64, -2.0 * k as f64, 0.0];
-            v
-        })
-        .collect();
+    let t = Topology::ring(20);
     let p = Plan::new(s, "20 vehicles", t, "ring20", Mode::Learn, None).unwrap();
     let dir = tempfile::tempdir().unwrap();
     let inproc = run_in_process(&p, &dir.path().join("in")).unwrap();

@@ -404,7 +404,13 @@ impl Supervisor {
         })
     }
 
-    fn spawn(&mut self, bin: &Path, out: &Path, weights: Option<&Path>) -> Result<(), IpcError> {
+    fn spawn(
+        &mut self,
+        bin: &Path,
+        out: &Path,
+        weights: Option<&Path>,
+        trivial: bool,
+    ) -> Result<(), IpcError> {
         for i in 1..=self.n {
             let mut cmd = Command::new(bin);
             cmd.arg("--id")
@@ -417,6 +423,9 @@ impl Supervisor {
                 .stdin(Stdio::null());
             if let Some(w) = weights {
                 cmd.arg("--weights").arg(w);
+            }
+            if trivial {
+                cmd.arg("--trivial");
             }
             let child = cmd.spawn().map_err(|source| IpcError::Spawn {
                 bin: bin.to_path_buf(),
@@ -583,6 +592,21 @@ pub struct MultiProcess {
     pub step_timeout: Duration,
     /// Where the agents load W̄ from (recall).
     pub weights_dir: Option<PathBuf>,
+    /// Benchmarks only: agents skip the dynamics and only take part in the protocol (their
+    /// reports are zeros), so a run measures the lockstep itself.
+    pub trivial_agents: bool,
+}
+
+/// [`run_multi_process`], also returning the wall time of every step (from publishing
+/// its tick to the last agent's report arriving).
+pub fn run_multi_process_timed(
+    plan: &Plan,
+    out: &Path,
+    mp: &MultiProcess,
+) -> Result<(crate::metrics::Summary, Vec<Duration>), RunError> {
+    let mut times = Vec::with_capacity(plan.scenario.steps() as usize);
+    let summary = run(plan, out, mp, &mut times)?;
+    Ok((summary, times))
 }
 
 /// Runs `plan` with one process per agent, writing the same outputs as
@@ -592,12 +616,21 @@ pub fn run_multi_process(
     out: &Path,
     mp: &MultiProcess,
 ) -> Result<crate::metrics::Summary, RunError> {
+    run(plan, out, mp, &mut Vec::new())
+}
+
+fn run(
+    plan: &Plan,
+    out: &Path,
+    mp: &MultiProcess,
+    times: &mut Vec<Duration>,
+) -> Result<crate::metrics::Summary, RunError> {
     let mut recorder = Recorder::create(plan, out)?;
     let mut sup = match Supervisor::new(plan, &mp.ipc) {
         Ok(s) => s,
         Err(e) => return Err(recorder.failed(e.into())),
     };
-    let result = drive(plan, out, mp, &mut sup, &mut recorder);
+    let result = drive(plan, out, mp, &mut sup, &mut recorder, times);
     let outcome = match result {
         Ok((k_end, chi0, finals)) => {
             // Every agent has been told to exit; reap them.
@@ -642,10 +675,16 @@ fn drive(
     mp: &MultiProcess,
     sup: &mut Supervisor,
     recorder: &mut Recorder,
+    times: &mut Vec<Duration>,
 ) -> Result<(u64, Vec6, Vec<FinalAgent>), DriveError> {
     let s = &plan.scenario;
     let n = sup.n;
-    sup.spawn(&mp.agent_bin, out, mp.weights_dir.as_deref())?;
+    sup.spawn(
+        &mp.agent_bin,
+        out,
+        mp.weights_dir.as_deref(),
+        mp.trivial_agents,
+    )?;
     // Ready, then the initial estimates: acknowledged by event id (one each).
     for phase in 0..2 {
         if phase == 1 {
@@ -672,6 +711,7 @@ fn drive(
     let mut tel: Vec<Option<Telemetry>> = vec![None; n];
     let mut rec: Vec<Option<Record>> = vec![None; n];
     for k in 0..s.steps() {
+        let started = Instant::now();
         let chi0 = *leader.state();
         send(
             &sup.leader_pub,
@@ -704,6 +744,7 @@ fn drive(
                 .collect();
             Ok((!missing.is_empty()).then_some(missing))
         })?;
+        times.push(started.elapsed());
         for i in 0..n {
             let (t, r) = (
                 tel[i].take().expect("complete"),
@@ -750,6 +791,7 @@ fn drive(
         let id = idx as u32 + 1;
         let state = st.expect("complete");
         let wbar = match plan.mode {
+            Mode::Learn if mp.trivial_agents => vec![0.0; state.len() - FINAL_STATE_HEAD],
             Mode::Learn => {
                 Knowledge::load(&out.join("weights"), id, &spec)
                     .map_err(|e| DriveError::Run(e.into()))?
@@ -775,6 +817,8 @@ pub struct AgentProcess {
     pub weights_dir: Option<PathBuf>,
     /// Names and isolates the run.
     pub ipc: IpcOptions,
+    /// Benchmarks only: take part in the protocol without the dynamics (zero reports).
+    pub trivial: bool,
 }
 
 /// Why an agent process stopped early.
@@ -928,6 +972,7 @@ pub fn run_agent_process(a: &AgentProcess) -> Result<(), AgentProcessError> {
     let mut held: Vec<Estimate> = vec![Estimate::zero(); hears.len()];
     done.notify().map_err(iox("notify ready"))?;
     let mut handled = 0u64;
+    let mut trivial_step = 0u64;
     loop {
         // Sleep until woken (or a second passes: then check that the supervisor lives).
         waitset
@@ -958,14 +1003,16 @@ pub fn run_agent_process(a: &AgentProcess) -> Result<(), AgentProcessError> {
             }
             command::STEP => {
                 let k = t.step;
-                if k != agent.current_step() {
+                let at = if a.trivial {
+                    trivial_step
+                } else {
+                    agent.current_step()
+                };
+                if k != at {
                     return Err(IpcError::Agent {
                         agent: id,
                         step: k,
-                        reason: format!(
-                            "asked for step {k} while at step {}",
-                            agent.current_step()
-                        ),
+                        reason: format!("asked for step {k} while at step {at}"),
                     }
                     .into());
                 }
@@ -988,12 +1035,14 @@ pub fn run_agent_process(a: &AgentProcess) -> Result<(), AgentProcessError> {
                     }
                 }
                 let coupling = Coupling::zoh(hears.iter().zip(&held).map(|(&(_, w), e)| (w, e)));
-                let r = agent.step(&coupling).map_err(AgentProcessError::Diverged)?;
-                send(
-                    &est_pub,
-                    estimate_msg(k + 1, id, &agent.estimate()),
-                    "estimate",
-                )?;
+                let (r, est) = if a.trivial {
+                    trivial_step += 1;
+                    (StepReport::zero(k, k as f64 * s.dt_s), Estimate::zero())
+                } else {
+                    let r = agent.step(&coupling).map_err(AgentProcessError::Diverged)?;
+                    (r, agent.estimate())
+                };
+                send(&est_pub, estimate_msg(k + 1, id, &est), "estimate")?;
                 send(
                     &tel_pub,
                     Telemetry {
@@ -1021,7 +1070,7 @@ pub fn run_agent_process(a: &AgentProcess) -> Result<(), AgentProcessError> {
                 )?;
             }
             command::FINISH => {
-                if resolved.mode == Mode::Learn {
+                if resolved.mode == Mode::Learn && !a.trivial {
                     let k = agent
                         .knowledge()
                         .ok_or_else(|| crate::runner::no_window_step(s))?;

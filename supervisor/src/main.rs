@@ -156,6 +156,7 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
             },
             step_timeout: Duration::from_secs_f64(cli.step_timeout_s),
             weights_dir: cli.weights.clone(),
+            trivial_agents: false,
         })
     };
     if !cli.quiet {
