@@ -343,3 +343,67 @@ fn sigint_and_sigterm_stop_every_agent_and_keep_the_outputs() {
         );
     }
 }
+
+#[test]
+fn live_telemetry_reaches_an_outside_python_client() {
+    assert_agent_built();
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("live");
+    let tag = "live";
+    let mut args: Vec<String> = [
+        "--topology",
+        "topologies/ring.toml",
+        "--duration-s",
+        "120",
+        "--quiet",
+        "--out",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    args.push(out.display().to_string());
+    let iox = iox_args(tag, dir.path());
+    args.extend(iox.clone());
+    let sup = Command::new(env!("CARGO_BIN_EXE_supervisor"))
+        .current_dir(root())
+        .args(&args)
+        .spawn()
+        .unwrap();
+    // The iceoryx2 Python package (installed by the README's test command) with this run's
+    // prefix and root.
+    let client = Command::new("python3")
+        .current_dir(root())
+        .args([
+            "examples/live_telemetry.py",
+            "cli-live",
+            "--agent",
+            "3",
+            "--prefix",
+            &iox[1],
+            "--root",
+            &iox[3],
+        ])
+        .output()
+        .expect("python3 runs");
+    Command::new("kill")
+        .args(["-INT", &sup.id().to_string()])
+        .status()
+        .unwrap();
+    let status = sup.wait_with_output().unwrap().status;
+    let text = String::from_utf8_lossy(&client.stdout);
+    assert!(
+        client.status.success(),
+        "client: {text}\n{}",
+        String::from_utf8_lossy(&client.stderr)
+    );
+    // Five samples of agent 3, in learning mode, with increasing steps.
+    let rows: Vec<&str> = text.lines().filter(|l| l.starts_with('(')).collect();
+    assert_eq!(rows.len(), 5, "{text}");
+    let steps: Vec<u64> = rows
+        .iter()
+        .map(|r| r[1..].split(',').next().unwrap().trim().parse().unwrap())
+        .collect();
+    assert!(steps.windows(2).all(|w| w[0] < w[1]), "{steps:?}");
+    assert!(rows.iter().all(|r| r.contains(", 3, 0, [")), "{text}");
+    assert_eq!(status.code(), Some(130));
+}
