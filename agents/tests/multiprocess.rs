@@ -282,3 +282,33 @@ fn chain_gives_the_same_bits_as_in_process() {
 fn star_with_substeps_gives_the_same_bits_as_in_process() {
     same_bits("star", 4, "star");
 }
+
+#[test]
+fn recall_with_learned_weights_gives_the_same_bits_as_in_process() {
+    let mut s = Scenario::paper();
+    s.duration_s = 0.5;
+    let dir = tempfile::tempdir().unwrap();
+    // Learn once (in-process), then recall both ways from those weights.
+    run_in_process(&plan(s.clone(), "ring"), &dir.path().join("learn")).unwrap();
+    let weights = dir.path().join("learn/weights");
+    let path = root().join("topologies/ring.toml");
+    let t = Topology::load(&path).unwrap();
+    let p = Plan::new(
+        s,
+        PAPER_SOURCE,
+        t,
+        &path.display().to_string(),
+        Mode::Recall,
+        Some(&weights),
+    )
+    .unwrap();
+    let inproc = run_in_process(&p, &dir.path().join("in")).unwrap();
+    let multi = in_iox("recall", |iox| {
+        let mut mp = iox.mp();
+        mp.weights_dir = Some(weights.clone());
+        run_multi_process(&p, &dir.path().join("multi"), &mp).unwrap()
+    });
+    assert_eq!(multi.mode, "recall");
+    assert_eq!(multi.final_state_sha256, inproc.final_state_sha256);
+    assert_eq!(multi.agents, inproc.agents);
+}

@@ -22,6 +22,12 @@
 //!    ends the agents (a publisher that exits takes its unread samples with it) and the
 //!    supervisor writes the outputs.
 //!
+//! Rejoining (for restarts): every estimate carries its step, every tick a sequence number
+//! and a command, and PUBLISH asks agents to re-publish their current estimate. A restarted
+//! agent process can therefore join at a step boundary k: it opens the same services (its
+//! estimate service keeps `max_publishers(1)`), takes its vehicle's state at t_k, publishes
+//! its estimate for k and acknowledges; the lockstep then carries on with tick k.
+//!
 //! Agents sleep in a WaitSet on the `wake` listener (with a timeout to notice a dead
 //! supervisor) and never busy-poll. The supervisor sleeps on the `done` listener in slices of
 //! at most 50 ms, checking its children between them; an agent that exits, or does not
