@@ -262,6 +262,42 @@ struct Supervisor {
     _services: Vec<Box<dyn std::any::Any>>,
 }
 
+type PubSub<T> = iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, T, ()>;
+type SlicePubSub = iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, [f64], ()>;
+
+/// Creates the run's one-publisher publish-subscribe service `tail`, sized for
+/// `subscribers` subscribers and `nodes` nodes.
+fn create_pubsub<T: std::fmt::Debug + ZeroCopySend + 'static>(
+    node: &Node<Svc>,
+    opts: &IpcOptions,
+    tail: &str,
+    subscribers: usize,
+    nodes: usize,
+) -> Result<PubSub<T>, IpcError> {
+    node.service_builder(&opts.name(tail)?)
+        .publish_subscribe::<T>()
+        .max_publishers(1)
+        .max_subscribers(subscribers.max(1))
+        .max_nodes(nodes)
+        .history_size(0)
+        .subscriber_max_buffer_size(BUFFER)
+        .enable_safe_overflow(true)
+        .create()
+        .map_err(iox(format!("create shoal/{}/{tail}", opts.run_id)))
+}
+
+/// Opens the run's publish-subscribe service `tail` (created by the supervisor).
+fn open_pubsub<T: std::fmt::Debug + ZeroCopySend + 'static>(
+    node: &Node<Svc>,
+    opts: &IpcOptions,
+    tail: &str,
+) -> Result<PubSub<T>, IpcError> {
+    node.service_builder(&opts.name(tail)?)
+        .publish_subscribe::<T>()
+        .open()
+        .map_err(open_err(format!("shoal/{}/{tail}", opts.run_id)))
+}
+
 impl Supervisor {
     fn new(plan: &Plan, opts: &IpcOptions) -> Result<Self, IpcError> {
         let cfg = opts.config()?;
@@ -277,17 +313,13 @@ impl Supervisor {
         let mut leader_pub = None;
         for j in 0..=n as u32 {
             let subs = plan.topology.out_neighbours(j).len() + SPARE;
-            let svc = node
-                .service_builder(&opts.name(&format!("node/{j}/estimate"))?)
-                .publish_subscribe::<EstimateMsg>()
-                .max_publishers(1)
-                .max_subscribers(subs.max(1))
-                .max_nodes(nodes)
-                .history_size(0)
-                .subscriber_max_buffer_size(BUFFER)
-                .enable_safe_overflow(true)
-                .create()
-                .map_err(iox(opts.estimate_service(j)))?;
+            let svc = create_pubsub::<EstimateMsg>(
+                &node,
+                opts,
+                &format!("node/{j}/estimate"),
+                subs,
+                nodes,
+            )?;
             if j == 0 {
                 leader_pub = Some(
                     svc.publisher_builder()
@@ -297,16 +329,7 @@ impl Supervisor {
             }
             keep.push(Box::new(svc));
         }
-        let tick = node
-            .service_builder(&opts.name("tick")?)
-            .publish_subscribe::<Tick>()
-            .max_publishers(1)
-            .max_subscribers(n + SPARE)
-            .max_nodes(nodes)
-            .subscriber_max_buffer_size(BUFFER)
-            .enable_safe_overflow(true)
-            .create()
-            .map_err(iox("tick service"))?;
+        let tick = create_pubsub::<Tick>(&node, opts, "tick", n + SPARE, nodes)?;
         let tick_pub = tick
             .publisher_builder()
             .create()
@@ -337,53 +360,48 @@ impl Supervisor {
             .create()
             .map_err(iox("done listener"))?;
         let (mut telemetry, mut records, mut finals) = (Vec::new(), Vec::new(), Vec::new());
+        let sub_err = |what: &'static str| iox(format!("{what} subscriber"));
         for i in 1..=n as u32 {
-            let t = node
-                .service_builder(&opts.name(&format!("agent/{i}/telemetry"))?)
-                .publish_subscribe::<Telemetry>()
-                .max_publishers(1)
-                .max_subscribers(1 + SPARE)
-                .max_nodes(nodes)
-                .subscriber_max_buffer_size(BUFFER)
-                .enable_safe_overflow(true)
-                .create()
-                .map_err(iox(opts.telemetry_service(i)))?;
+            let t = create_pubsub::<Telemetry>(
+                &node,
+                opts,
+                &format!("agent/{i}/telemetry"),
+                1 + SPARE,
+                nodes,
+            )?;
             telemetry.push(
                 t.subscriber_builder()
                     .buffer_size(BUFFER)
                     .create()
-                    .map_err(iox("telemetry subscriber"))?,
+                    .map_err(sub_err("telemetry"))?,
             );
-            let r = node
-                .service_builder(&opts.name(&format!("agent/{i}/record"))?)
-                .publish_subscribe::<Record>()
-                .max_publishers(1)
-                .max_subscribers(1 + SPARE)
-                .max_nodes(nodes)
-                .subscriber_max_buffer_size(BUFFER)
-                .enable_safe_overflow(true)
-                .create()
-                .map_err(iox("record service"))?;
+            let r = create_pubsub::<Record>(
+                &node,
+                opts,
+                &format!("agent/{i}/record"),
+                1 + SPARE,
+                nodes,
+            )?;
             records.push(
                 r.subscriber_builder()
                     .buffer_size(BUFFER)
                     .create()
-                    .map_err(iox("record subscriber"))?,
+                    .map_err(sub_err("record"))?,
             );
-            let f = node
+            let f: SlicePubSub = node
                 .service_builder(&opts.name(&format!("agent/{i}/final"))?)
                 .publish_subscribe::<[f64]>()
                 .max_publishers(1)
                 .max_subscribers(1 + SPARE)
                 .max_nodes(nodes)
-                .subscriber_max_buffer_size(2)
+                .subscriber_max_buffer_size(BUFFER)
                 .create()
-                .map_err(iox("final-state service"))?;
+                .map_err(iox("create the final-state service"))?;
             finals.push(
                 f.subscriber_builder()
-                    .buffer_size(2)
+                    .buffer_size(BUFFER)
                     .create()
-                    .map_err(iox("final subscriber"))?,
+                    .map_err(sub_err("final-state"))?,
             );
             keep.push(Box::new(t));
             keep.push(Box::new(r));
@@ -877,36 +895,20 @@ pub fn run_agent_process(a: &AgentProcess) -> Result<(), AgentProcessError> {
     let hears: Vec<(u32, f64)> = topology.in_neighbours(id).to_vec();
     let mut subs = BTreeMap::new();
     for &(j, _) in &hears {
-        let svc = node
-            .service_builder(&opts.name(&format!("node/{j}/estimate"))?)
-            .publish_subscribe::<EstimateMsg>()
-            .open()
-            .map_err(open_err(opts.estimate_service(j)))?;
-        subs.insert(
-            j,
-            (
-                svc.subscriber_builder()
-                    .buffer_size(BUFFER)
-                    .create()
-                    .map_err(iox("estimate subscriber"))?,
-                svc,
-            ),
-        );
+        let svc = open_pubsub::<EstimateMsg>(&node, opts, &format!("node/{j}/estimate"))?;
+        let sub = svc
+            .subscriber_builder()
+            .buffer_size(BUFFER)
+            .create()
+            .map_err(iox("estimate subscriber"))?;
+        subs.insert(j, (sub, svc));
     }
-    let own = node
-        .service_builder(&opts.name(&format!("node/{id}/estimate"))?)
-        .publish_subscribe::<EstimateMsg>()
-        .open()
-        .map_err(open_err(opts.estimate_service(id)))?;
+    let own = open_pubsub::<EstimateMsg>(&node, opts, &format!("node/{id}/estimate"))?;
     let est_pub = own
         .publisher_builder()
         .create()
         .map_err(iox("estimate publisher"))?;
-    let tick_svc = node
-        .service_builder(&opts.name("tick")?)
-        .publish_subscribe::<Tick>()
-        .open()
-        .map_err(open_err("tick".into()))?;
+    let tick_svc = open_pubsub::<Tick>(&node, opts, "tick")?;
     let tick_sub = tick_svc
         .subscriber_builder()
         .buffer_size(BUFFER)
@@ -931,25 +933,17 @@ pub fn run_agent_process(a: &AgentProcess) -> Result<(), AgentProcessError> {
         .default_event_id(EventId::new(id as usize))
         .create()
         .map_err(iox("done notifier"))?;
-    let tel_svc = node
-        .service_builder(&opts.name(&format!("agent/{id}/telemetry"))?)
-        .publish_subscribe::<Telemetry>()
-        .open()
-        .map_err(open_err(opts.telemetry_service(id)))?;
+    let tel_svc = open_pubsub::<Telemetry>(&node, opts, &format!("agent/{id}/telemetry"))?;
     let tel_pub = tel_svc
         .publisher_builder()
         .create()
         .map_err(iox("telemetry publisher"))?;
-    let rec_svc = node
-        .service_builder(&opts.name(&format!("agent/{id}/record"))?)
-        .publish_subscribe::<Record>()
-        .open()
-        .map_err(open_err("record".into()))?;
+    let rec_svc = open_pubsub::<Record>(&node, opts, &format!("agent/{id}/record"))?;
     let rec_pub = rec_svc
         .publisher_builder()
         .create()
         .map_err(iox("record publisher"))?;
-    let fin_svc = node
+    let fin_svc: SlicePubSub = node
         .service_builder(&opts.name(&format!("agent/{id}/final"))?)
         .publish_subscribe::<[f64]>()
         .open()
