@@ -194,6 +194,18 @@ fn divergence_exits_3_naming_agent_time_and_quantity() {
     assert!(!out.join("summary.json").exists());
 }
 
+/// Arguments of a multi-process run of `topology` for `duration_s` into `out`, isolated
+/// with its own iceoryx2 prefix and root (under `root`) and run id `cli-<tag>`.
+fn mp_args(topology: &str, duration_s: &str, out: &Path, tag: &str, root: &Path) -> Vec<String> {
+    let mut a: Vec<String> = ["--topology", topology, "--duration-s", duration_s, "--out"]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+    a.push(out.display().to_string());
+    a.extend(iox_args(tag, root));
+    a
+}
+
 /// An isolated iceoryx2 prefix and root for one multi-process CLI run.
 fn iox_args(tag: &str, root: &Path) -> Vec<String> {
     vec![
@@ -229,18 +241,7 @@ fn multi_process_run_writes_the_outputs_and_leaves_nothing_behind() {
     assert_agent_built();
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("mp");
-    let mut args: Vec<String> = [
-        "--topology",
-        "topologies/chain.toml",
-        "--duration-s",
-        "0.3",
-        "--out",
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect();
-    args.push(out.display().to_string());
-    args.extend(iox_args("run", dir.path()));
+    let args = mp_args("topologies/chain.toml", "0.3", &out, "run", dir.path());
     let o = supervisor(&args.iter().map(String::as_str).collect::<Vec<_>>());
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(
@@ -290,18 +291,7 @@ fn sigint_and_sigterm_stop_every_agent_and_keep_the_outputs() {
         let dir = tempfile::tempdir().unwrap();
         let out = dir.path().join("sig");
         let tag = format!("sig{sig}");
-        let mut args: Vec<String> = [
-            "--topology",
-            "topologies/ring.toml",
-            "--duration-s",
-            "300",
-            "--out",
-        ]
-        .iter()
-        .map(|s| s.to_string())
-        .collect();
-        args.push(out.display().to_string());
-        args.extend(iox_args(&tag, dir.path()));
+        let args = mp_args("topologies/ring.toml", "300", &out, &tag, dir.path());
         let child = Command::new(env!("CARGO_BIN_EXE_supervisor"))
             .current_dir(root())
             .args(&args)
@@ -350,20 +340,9 @@ fn live_telemetry_reaches_an_outside_python_client() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("live");
     let tag = "live";
-    let mut args: Vec<String> = [
-        "--topology",
-        "topologies/ring.toml",
-        "--duration-s",
-        "120",
-        "--quiet",
-        "--out",
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect();
-    args.push(out.display().to_string());
+    let mut args = mp_args("topologies/ring.toml", "120", &out, tag, dir.path());
+    args.push("--quiet".into());
     let iox = iox_args(tag, dir.path());
-    args.extend(iox.clone());
     let sup = Command::new(env!("CARGO_BIN_EXE_supervisor"))
         .current_dir(root())
         .args(&args)
