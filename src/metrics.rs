@@ -213,6 +213,6 @@ pub struct Summary {
     pub metrics_window_s: [f64; 2],
     /// Per agent, in id order.
     pub agents: Vec<AgentSummary>,
-    /// SHA-256 of every agent's final η, ν, χ̂, Â, Ŵ (see [`crate::agent::Agent::hash_state`]).
+    /// SHA-256 of every agent's final η, ν, χ̂, Â, Ŵ (see [`crate::agent::Agent::final_state`]).
     pub final_state_sha256: String,
 }

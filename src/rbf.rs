@@ -109,7 +109,7 @@ impl Lattice {
 
     /// Evaluates S(z) into `out` (3P exponentials and P² products, no allocation).
     ///
-    /// Along an axis with spacing Δ the factors satisfy e[i+1] = e[i]·ρᵢ with
+    /// Along an axis with spacing Δ the factors satisfy `e[i+1] = e[i]·ρᵢ` with
     /// ρᵢ = exp((2(z − cᵢ)Δ − Δ²)/γ²) and ρᵢ₊₁ = ρᵢ·exp(−2Δ²/γ²), so each axis needs three
     /// exponentials (the peak at the centre nearest z and the two ratios next to it); walking
     /// away from the peak every factor only shrinks, so nothing overflows. The result agrees
@@ -150,7 +150,7 @@ impl Lattice {
     }
 }
 
-/// S(Z) in separable form: three per-axis factor vectors, and the P² products e_u[i]·e_v[j].
+/// S(Z) in separable form: three per-axis factor vectors, and the P² products `e_u[i]·e_v[j]`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Activation {
     p: usize,
@@ -167,12 +167,12 @@ impl Activation {
         &self.e
     }
 
-    /// The products e_u[i]·e_v[j] at index i·P + j: the factor of row (i, j) of the lattice.
+    /// The products `e_u[i]·e_v[j]` at index i·P + j: the factor of row (i, j) of the lattice.
     pub fn row_factors(&self) -> &[f64] {
         &self.uv
     }
 
-    /// wᵀS for one output's weights `w` (length P³), as Σₗ e_r[l] Σ_(i,j) (e_u[i]e_v[j]) w[(i,j),l]:
+    /// wᵀS for one output's weights `w` (length P³), as `Σₗ e_r[l] Σ_(i,j) (e_u[i]e_v[j]) w[(i,j),l]`:
     /// the inner sum runs along whole rows of P contiguous weights (it vectorises), and the
     /// summation order is fixed, so results are reproducible.
     pub fn dot(&self, w: &[f64]) -> f64 {

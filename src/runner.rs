@@ -1,14 +1,12 @@
-//! The in-process runner: every agent in one process, in exactly the lockstep of
-//! model-decisions §16–17, and the run's outputs.
+//! Planning a run and writing its outputs, and the in-process runner.
 //!
 //! A run is prepared first ([`Plan::new`]): scenario and topology validated against each
 //! other and, in recall mode, every agent's W̄ loaded and checked. Only then is anything
 //! written, so bad input leaves the output directory untouched.
 //!
-//! Step k: node 0 publishes (χ₀(t_k), A₀), every agent publishes (χ̂ᵢ(t_k), Âᵢ(t_k)); then each
-//! agent builds its [`Coupling`] from its in-neighbours' published values (ascending j) and
-//! calls [`Agent::step`]. Because every agent reads only t_k values, the order in which agents
-//! step does not matter, and a multi-process run gives the same bits.
+//! [`run_in_process`] advances a [`crate::lockstep::Lockstep`] (every agent in this process);
+//! [`crate::lockstep::ipc::run_multi_process`] runs one process per agent. Both feed the same
+//! [`Recorder`] with the same step reports, so they write the same files.
 //!
 //! Outputs in `OUT/` (one run per directory; a new run replaces the previous run's files):
 //! * `resolved.toml`: the scenario and topology actually used (written first);

@@ -5,7 +5,7 @@
 //! estimate enters i's observer (eqs. DAO and adaptation law). This is the only
 //! communication in the system.
 //!
-//! Contract of [`Topology::validate`] (run by [`Topology::from_toml`]): every node index is in
+//! Contract of [`Topology::new`] (run by [`Topology::from_toml`]): every node index is in
 //! 0..=N, no edge enters the leader, no self-loops or duplicate edges, weights finite and
 //! positive, and G has a directed spanning tree rooted at 0 (Assumption 2); an error names the
 //! unreachable agents.
