@@ -522,11 +522,14 @@ impl Supervisor {
         mut complete: impl FnMut(&mut Self) -> Result<Option<Vec<u32>>, IpcError>,
     ) -> Result<(), IpcError> {
         let deadline = Instant::now() + timeout;
+        // Children are checked only after a wait slice that brought no acknowledgement (a
+        // dead agent acknowledges nothing), not on every wakeup of a running step.
+        let mut quiet = false;
         loop {
             match complete(self)? {
                 None => return Ok(()),
                 Some(missing) => {
-                    let gone = self.exited();
+                    let gone = if quiet { self.exited() } else { Vec::new() };
                     if !gone.is_empty() {
                         // What it sent before exiting may have arrived since.
                         if complete(self)?.is_none() {
@@ -574,7 +577,7 @@ impl Supervisor {
                         }
                         _ => {}
                     }
-                    waited.map_err(iox("wait for acknowledgements"))?;
+                    quiet = waited.map_err(iox("wait for acknowledgements"))? == 0;
                 }
             }
         }
