@@ -30,7 +30,7 @@
 //!
 //! Agents sleep in a WaitSet on the `wake` listener (with a timeout to notice a dead
 //! supervisor) and never busy-poll. The supervisor sleeps on the `done` listener in slices of
-//! at most 50 ms, checking its children between them; an agent that exits, or does not
+//! at most 50 ms and checks its children after a slice that brought no acknowledgement; an agent that exits, or does not
 //! finish a step within the step timeout, stops the run with an error that names it and the
 //! step, after the other agents are told to abort.
 
