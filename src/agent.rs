@@ -165,6 +165,30 @@ impl Agent {
         agent
     }
 
+    /// Agent `id` restarted at step boundary `step` (docs: [`crate::faults`]): its vehicle at
+    /// η, ν, its observer at `estimate`, and the constant-W̄ law of eq. (42) with `knowledge`,
+    /// whatever the run's mode. Everything else an agent remembers is gone.
+    ///
+    /// # Panics
+    /// As [`Agent::new`].
+    pub fn rejoin(
+        scenario: &Scenario,
+        id: u32,
+        knowledge: &Knowledge,
+        step: u64,
+        (eta, nu): (Vec3, Vec3),
+        estimate: Estimate,
+    ) -> Self {
+        let mut agent = Self::new(scenario, id, Mode::Recall, Some(knowledge));
+        agent.step = step;
+        agent.x = Small {
+            eta,
+            nu,
+            est: estimate,
+        };
+        agent
+    }
+
     /// The agent id.
     pub fn id(&self) -> u32 {
         self.id

@@ -20,6 +20,7 @@
 //! * [`metrics`]: the evaluation of a run (tracking, observer and approximation errors);
 //! * [`lockstep`]: the lockstep, in one process or one process per agent over iceoryx2;
 //! * [`wire`]: the `#[repr(C)]` zero-copy payloads of the multi-process lockstep;
+//! * [`faults`]: planned kills, restarts and how a restarted agent rejoins;
 //! * [`runner`]: planning a run and writing its outputs.
 //!
 //! The library's math never reads the clock and never draws random numbers: the same
@@ -31,6 +32,7 @@
 
 pub mod agent;
 pub mod controller;
+pub mod faults;
 pub mod integration;
 pub mod leader;
 pub mod lockstep;

@@ -12,6 +12,12 @@
 //!   `approx_sample_interval_s` in the metrics window, with W̄ the run's learned mean (learning)
 //!   or the loaded one (recall). Theorem 4 says this is small for a converged learner.
 //!
+//! * Recovery ([`Recovery`]): after a restart (docs: [`crate::faults`]), per agent, the
+//!   peak planar error to the true reference from the rejoin step until the next rejoin (or
+//!   the end), and `recovery_s`, the simulated time from the rejoin until the error is back
+//!   under `metrics.recovery_threshold_m` for good (within that span); 0 if it never left,
+//!   `null` if it was still above at the end of the span.
+//!
 //! The tracking and observer errors need the leader, so they are computed where the leader
 //! is known (the runner, later the supervisor); the probe needs the plant, so it lives beside
 //! the agent that simulates it.
@@ -19,6 +25,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::agent::StepReport;
+use crate::faults::{Reason, RejoinObserver};
 use crate::plant::Plant;
 use crate::rbf::Lattice;
 use crate::{Vec3, Vec6};
@@ -105,6 +112,8 @@ pub struct FunctionProbe {
     before: Option<Vec3>,
     pending: Option<StepReport>,
     samples: Vec<(Vec3, Vec3)>,
+    /// A restart happened between `pending` and the next report.
+    broken: bool,
 }
 
 impl FunctionProbe {
@@ -118,23 +127,33 @@ impl FunctionProbe {
             before: None,
             pending: None,
             samples: Vec::new(),
+            broken: false,
         }
     }
 
     /// Takes the report of step k; returns step k − 1 evaluated (`None` for the first).
     pub fn push(&mut self, report: StepReport) -> Option<Evaluated> {
+        let broken = std::mem::take(&mut self.broken);
         let out = self.pending.take().map(|prev| {
-            let alpha_dot = match self.before {
-                Some(a) => (report.alpha - a) / (2.0 * self.dt),
-                None => (report.alpha - prev.alpha) / self.dt,
+            let alpha_dot = match (self.before, broken) {
+                (Some(a), false) => (report.alpha - a) / (2.0 * self.dt),
+                (Some(a), true) => (prev.alpha - a) / self.dt,
+                (None, false) => (report.alpha - prev.alpha) / self.dt,
+                (None, true) => Vec3::zeros(),
             };
             self.evaluate(prev, alpha_dot)
         });
         if let Some(ev) = &out {
-            self.before = Some(ev.report.alpha);
+            self.before = (!broken).then_some(ev.report.alpha);
         }
         self.pending = Some(report);
         out
+    }
+
+    /// The agent restarted before its next report: α jumps there, so the pending report is
+    /// evaluated with a backward difference and the next one starts afresh.
+    pub fn restart(&mut self) {
+        self.broken = true;
     }
 
     /// Evaluates the last report (backward difference) at the end of the run.
@@ -192,6 +211,168 @@ pub struct AgentSummary {
     pub observer_error_final: f64,
     /// RMS(W̄ₖᵀS − fₖ)/RMS(fₖ), k = 1..3.
     pub approx_rel_rms: [f64; 3],
+    /// How often this agent was restarted.
+    #[serde(default)]
+    pub restarts: u32,
+    /// Over this agent's own restarts, the longest time from rejoin until its tracking error
+    /// was back under the recovery threshold, simulated s; `null` without restarts or if it
+    /// did not recover before the next restart or the end (see `restarts`).
+    #[serde(default)]
+    pub recovery_s: Option<f64>,
+    /// Over this agent's own restarts, the largest planar tracking error after a rejoin, m.
+    #[serde(default)]
+    pub peak_error_after_rejoin_m: Option<f64>,
+}
+
+/// One restart of `summary.json`'s `restarts`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RestartRecord {
+    /// The agent.
+    pub agent: u32,
+    /// The step boundary k it rejoined at.
+    pub step: u64,
+    /// t_k, s.
+    pub t_s: f64,
+    /// `"scheduled"` (a `--kill`) or `"crashed"`.
+    pub reason: Reason,
+    /// Wall time from the kill (or the detected death) until the agent had rejoined, ms.
+    pub downtime_wall_ms: f64,
+    /// Processes started until one rejoined.
+    pub attempts: u32,
+    /// How its observer restarted.
+    pub rejoin_observer: RejoinObserver,
+    /// Every agent's error from this rejoin until the next one (or the end).
+    pub effects: Vec<Effect>,
+}
+
+/// One agent's error after a rejoin.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Effect {
+    /// The agent.
+    pub agent: u32,
+    /// The largest planar distance to the true reference, m.
+    pub peak_error_m: f64,
+    /// Simulated s until the error is back under the threshold for good; `null` if it was
+    /// still above at the end of the span.
+    pub recovery_s: Option<f64>,
+}
+
+/// The errors after each rejoin (see the module docs).
+#[derive(Debug, Clone)]
+pub struct Recovery {
+    threshold_m: f64,
+    dt: f64,
+    rounds: Vec<Round>,
+}
+
+#[derive(Debug, Clone)]
+struct Round {
+    step: u64,
+    restarts: Vec<RestartRecord>,
+    peak: Vec<f64>,
+    last_bad: Vec<Option<u64>>,
+}
+
+impl Recovery {
+    /// A tracker with `threshold_m`, steps of `dt`.
+    pub fn new(threshold_m: f64, dt: f64) -> Self {
+        Self {
+            threshold_m,
+            dt,
+            rounds: Vec::new(),
+        }
+    }
+
+    /// Agents rejoined at step `k` (one round: `restarts`' `effects` are filled in at the
+    /// end), for a run of `agents` agents.
+    pub fn rejoined(&mut self, k: u64, agents: usize, restarts: Vec<RestartRecord>) {
+        match self.rounds.last_mut() {
+            Some(r) if r.step == k => r.restarts.extend(restarts),
+            _ => self.rounds.push(Round {
+                step: k,
+                restarts,
+                peak: vec![0.0; agents],
+                last_bad: vec![None; agents],
+            }),
+        }
+    }
+
+    /// Agent index `idx`'s planar error at step k.
+    pub fn add(&mut self, idx: usize, k: u64, error_m: f64) {
+        if let Some(r) = self.rounds.last_mut() {
+            r.peak[idx] = r.peak[idx].max(error_m);
+            if !(error_m < self.threshold_m) {
+                r.last_bad[idx] = Some(k);
+            }
+        }
+    }
+
+    /// Whether any agent restarted.
+    pub fn any(&self) -> bool {
+        !self.rounds.is_empty()
+    }
+
+    /// The restarts with their effects, for a run whose last recorded step is `k_end`;
+    /// and per agent index what [`AgentSummary`] reports of them.
+    pub fn finish(self, k_end: u64) -> (Vec<RestartRecord>, Vec<AgentRecovery>) {
+        let agents = self.rounds.first().map_or(0, |r| r.peak.len());
+        let mut per_agent: Vec<(u32, Option<f64>, Option<f64>, bool)> =
+            vec![(0, None, None, true); agents];
+        let mut all = Vec::new();
+        for (i, r) in self.rounds.iter().enumerate() {
+            let last = self.rounds.get(i + 1).map_or(k_end, |n| n.step - 1);
+            let effects: Vec<Effect> = (0..agents)
+                .map(|idx| Effect {
+                    agent: idx as u32 + 1,
+                    peak_error_m: r.peak[idx],
+                    recovery_s: match r.last_bad[idx] {
+                        None => Some(0.0),
+                        Some(b) if b >= last => None,
+                        Some(b) => Some((b + 1 - r.step) as f64 * self.dt),
+                    },
+                })
+                .collect();
+            for rs in &r.restarts {
+                let idx = rs.agent as usize - 1;
+                let e = &effects[idx];
+                let a = &mut per_agent[idx];
+                a.0 += 1;
+                a.2 = Some(a.2.map_or(e.peak_error_m, |p: f64| p.max(e.peak_error_m)));
+                match (e.recovery_s, a.3) {
+                    (Some(t), true) => a.1 = Some(a.1.map_or(t, |p: f64| p.max(t))),
+                    _ => {
+                        a.1 = None;
+                        a.3 = false;
+                    }
+                }
+                let mut rec = rs.clone();
+                rec.effects = effects.clone();
+                all.push(rec);
+            }
+        }
+        (
+            all,
+            per_agent
+                .into_iter()
+                .map(|(restarts, recovery_s, peak, _)| AgentRecovery {
+                    restarts,
+                    recovery_s,
+                    peak_error_after_rejoin_m: peak,
+                })
+                .collect(),
+        )
+    }
+}
+
+/// One agent's restarts, as [`AgentSummary`] reports them.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AgentRecovery {
+    /// [`AgentSummary::restarts`].
+    pub restarts: u32,
+    /// [`AgentSummary::recovery_s`].
+    pub recovery_s: Option<f64>,
+    /// [`AgentSummary::peak_error_after_rejoin_m`].
+    pub peak_error_after_rejoin_m: Option<f64>,
 }
 
 /// `summary.json`.
@@ -215,4 +396,10 @@ pub struct Summary {
     pub agents: Vec<AgentSummary>,
     /// SHA-256 of every agent's final η, ν, χ̂, Â, Ŵ (see [`crate::agent::Agent::final_state`]).
     pub final_state_sha256: String,
+    /// The planar error under which an agent counts as recovered after a rejoin, m.
+    #[serde(default)]
+    pub recovery_threshold_m: f64,
+    /// Every restart, in order.
+    #[serde(default)]
+    pub restarts: Vec<RestartRecord>,
 }

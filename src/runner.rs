@@ -26,15 +26,19 @@ use serde::{Deserialize, Serialize};
 
 use crate::agent::{Agent, AgentError, StepReport, hash_final_states};
 use crate::controller::Mode;
+use crate::faults::{FaultError, Faults, Reason};
 use crate::lockstep::{Lockstep, StepError};
 use crate::metrics::{
-    AgentSummary, Evaluated, FunctionProbe, Summary, TrackingStats, observer_error, planar_error,
+    AgentSummary, Evaluated, FunctionProbe, Recovery, RestartRecord, Summary, TrackingStats,
+    observer_error, planar_error,
 };
 use crate::plant::Plant;
 use crate::rbf::LatticeSpec;
 use crate::scenario::{Scenario, ScenarioError, Warning, whole_steps, window_steps};
 use crate::topology::{Topology, TopologyError, TopologyFile};
-use crate::weights::{Knowledge, WeightsError, write_atomic};
+use crate::weights::{
+    Knowledge, STAGING_DIR, WeightsError, discard_staged, publish_staged, write_atomic,
+};
 use crate::{Vec3, Vec6};
 
 /// Columns of `telemetry.csv`, in order, with units.
@@ -111,6 +115,9 @@ pub enum RunError {
     /// Inconsistent options.
     #[error("{0}")]
     Usage(String),
+    /// Bad fault options.
+    #[error(transparent)]
+    Faults(#[from] FaultError),
     /// An agent diverged; the outputs written so far are kept.
     #[error("{source} (telemetry up to this point is in {out})", out = out.display())]
     Diverged {
@@ -135,7 +142,8 @@ pub enum RunError {
 
 impl RunError {
     /// The process exit code for this error: 2 for bad input (nothing was written), 3 for
-    /// divergence, 130/143 for SIGINT/SIGTERM, 1 for other failures (an agent that died or
+    /// divergence, 4 for crashes beyond the restart budget, 130/143 for SIGINT/SIGTERM, 1
+    /// for other failures (an agent that died or
     /// timed out, iceoryx2, writing).
     pub fn exit_code(&self) -> i32 {
         match self {
@@ -143,7 +151,8 @@ impl RunError {
             | RunError::Topology(_)
             | RunError::Mismatch { .. }
             | RunError::Weights(_)
-            | RunError::Usage(_) => 2,
+            | RunError::Usage(_)
+            | RunError::Faults(_) => 2,
             RunError::Diverged { .. } => 3,
             RunError::Ipc(crate::lockstep::ipc::IpcError::Agent { reason, .. })
                 if reason.starts_with("diverged") =>
@@ -153,6 +162,7 @@ impl RunError {
             RunError::Ipc(crate::lockstep::ipc::IpcError::Interrupted { signal, .. }) => {
                 if *signal == "SIGTERM" { 143 } else { 130 }
             }
+            RunError::Ipc(crate::lockstep::ipc::IpcError::RestartBudget { .. }) => 4,
             RunError::Ipc(_) | RunError::Output { .. } => 1,
         }
     }
@@ -171,15 +181,18 @@ pub struct Plan {
     pub topology_source: String,
     /// Learning or recall.
     pub mode: Mode,
-    /// W̄ per agent (recall), index i − 1.
+    /// W̄ per agent, index i − 1: what recall runs on, and what an agent that restarts
+    /// reloads (both modes; empty in a learning run without `--weights`).
     pub knowledge: Vec<Knowledge>,
     /// Non-fatal remarks on the scenario.
     pub warnings: Vec<Warning>,
+    /// Planned kills, rejoin and restart budget ([`Plan::with_faults`]).
+    pub faults: Faults,
 }
 
 impl Plan {
-    /// Validates everything and loads W̄ in recall mode (`weights_dir` required then, and
-    /// rejected when learning).
+    /// Validates everything and loads W̄ from `weights_dir` (required in recall mode; in a
+    /// learning run it is the knowledge restarted agents reload).
     pub fn new(
         scenario: Scenario,
         scenario_source: &str,
@@ -215,19 +228,14 @@ impl Plan {
         }
         let knowledge = match (mode, weights_dir) {
             (Mode::Learn, None) => Vec::new(),
-            (Mode::Learn, Some(_)) => {
-                return Err(RunError::Usage(
-                    "--weights is only used with --mode recall (a learning run starts from W = 0)"
-                        .into(),
-                ));
-            }
             (Mode::Recall, None) => {
                 return Err(RunError::Usage(
                     "--mode recall needs --weights DIR (the weights/ directory of a learning run)"
                         .into(),
                 ));
             }
-            (Mode::Recall, Some(dir)) => {
+            // Recall runs on it; a learning run reloads it into agents that restart.
+            (_, Some(dir)) => {
                 let spec = LatticeSpec::from(&scenario.lattice);
                 (1..=n)
                     .map(|i| Knowledge::load(dir, i, &spec))
@@ -242,7 +250,29 @@ impl Plan {
             mode,
             knowledge,
             warnings,
+            faults: Faults::default(),
         })
+    }
+
+    /// The plan with fault options, checked against it: every kill must fit the run and
+    /// needs W̄ to restart with (`--weights`).
+    pub fn with_faults(mut self, faults: Faults) -> Result<Self, RunError> {
+        let s = &self.scenario;
+        faults.validate(self.topology.agents(), s.steps(), s.dt_s)?;
+        if let Some(k) = faults.kills.first()
+            && self.knowledge.is_empty()
+        {
+            return Err(RunError::Usage(format!(
+                "--kill {k} needs --weights DIR: a restarted agent reloads its W-bar from there"
+            )));
+        }
+        self.faults = faults;
+        Ok(self)
+    }
+
+    /// The W̄ agent `id` restarts with, if the run has any.
+    pub fn restart_knowledge(&self, id: u32) -> Option<&Knowledge> {
+        self.knowledge.get(id as usize - 1)
     }
 
     /// The agents at t = 0, in id order.
@@ -325,6 +355,7 @@ fn clear_previous_run(out: &Path, mode: Mode) -> Result<(), RunError> {
             std::fs::remove_file(&p).map_err(out_err(&p))?;
         }
     }
+    discard_staged(out);
     let wdir = out.join("weights");
     if mode == Mode::Learn && wdir.is_dir() {
         for e in std::fs::read_dir(&wdir).map_err(out_err(&wdir))? {
@@ -424,6 +455,7 @@ pub struct Recorder {
     /// χ₀ of the previous step: the probe returns step k − 1 evaluated.
     previous_leader: Vec6,
     this_leader: Vec6,
+    recovery: Recovery,
     started: Instant,
 }
 
@@ -462,6 +494,7 @@ impl Recorder {
             lattice: crate::rbf::Lattice::new(LatticeSpec::from(&s.lattice)),
             previous_leader: chi0,
             this_leader: chi0,
+            recovery: Recovery::new(s.metrics.recovery_threshold_m, dt),
             started: Instant::now(),
         })
     }
@@ -477,12 +510,25 @@ impl Recorder {
         self.this_leader = *chi0;
         let leader_eta = chi0.fixed_rows::<3>(0).into_owned();
         self.tracking[idx].add(report.step, &report.eta, &leader_eta, &self.offsets[idx]);
+        if self.recovery.any() {
+            let e = planar_error(&report.eta, &leader_eta, &self.offsets[idx]);
+            self.recovery.add(idx, report.step, e);
+        }
         match self.probes[idx].push(report) {
             Some(ev) => self
                 .telemetry
                 .row(id, &ev, &self.previous_leader, &self.offsets[idx]),
             None => Ok(()),
         }
+    }
+
+    /// Agents rejoined at step boundary `k`, before that step's reports (one call per
+    /// round; `effects` are filled in at the end).
+    pub fn restarted(&mut self, k: u64, restarts: Vec<RestartRecord>) {
+        for r in &restarts {
+            self.probes[r.agent as usize - 1].restart();
+        }
+        self.recovery.rejoined(k, self.probes.len(), restarts);
     }
 
     /// Closes a step whose every report was recorded.
@@ -492,6 +538,7 @@ impl Recorder {
 
     /// The run stopped on `error`: flush the telemetry and pass the error on.
     pub fn failed(self, error: RunError) -> RunError {
+        discard_staged(&self.out);
         match self.telemetry.finish() {
             Ok(()) => error,
             Err(e) => e,
@@ -500,6 +547,7 @@ impl Recorder {
 
     /// The run stopped on divergence: flush the telemetry and build the error.
     pub fn diverged(self, source: AgentError) -> RunError {
+        discard_staged(&self.out);
         match self.telemetry.finish() {
             Ok(()) => RunError::Diverged {
                 source,
@@ -536,6 +584,10 @@ impl Recorder {
             let eta = Vec3::from_column_slice(&f.state[0..3]);
             let chi_hat = Vec6::from_column_slice(&f.state[6..12]);
             self.tracking[idx].add(k_end, &eta, &leader_eta, &self.offsets[idx]);
+            if self.recovery.any() {
+                let e = planar_error(&eta, &leader_eta, &self.offsets[idx]);
+                self.recovery.add(idx, k_end, e);
+            }
             let (rms, max, heading) = self.tracking[idx].result();
             summaries.push(AgentSummary {
                 id: idx as u32 + 1,
@@ -544,14 +596,27 @@ impl Recorder {
                 heading_rms_rad: heading,
                 observer_error_final: observer_error(&chi_hat, chi0_end),
                 approx_rel_rms: self.probes[idx].approx_rel_rms(&self.lattice, &f.wbar),
+                restarts: 0,
+                recovery_s: None,
+                peak_error_after_rejoin_m: None,
             });
         }
+        let recovery = std::mem::replace(&mut self.recovery, Recovery::new(0.0, s.dt_s));
+        let (restarts, per_agent) = recovery.finish(k_end);
+        for (a, r) in summaries.iter_mut().zip(per_agent) {
+            a.restarts = r.restarts;
+            a.recovery_s = r.recovery_s;
+            a.peak_error_after_rejoin_m = r.peak_error_after_rejoin_m;
+        }
         if self.plan_mode == Mode::Learn {
-            let wdir = self.out.join("weights");
-            std::fs::create_dir_all(&wdir).map_err(out_err(&wdir))?;
+            // Every W̄ goes into the staging directory first (an agent process has written
+            // its own there already), then the whole set becomes weights/ at once.
+            let staging = self.out.join(STAGING_DIR);
+            std::fs::create_dir_all(&staging).map_err(out_err(&staging))?;
             for k in learned {
-                k.save(&wdir)?;
+                k.save(&staging)?;
             }
+            publish_staged(&self.out).map_err(out_err(&self.out.join("weights")))?;
         }
         let summary = Summary {
             mode: plan.mode.as_str().to_string(),
@@ -563,6 +628,8 @@ impl Recorder {
             metrics_window_s: s.metrics_window_s(),
             agents: summaries,
             final_state_sha256: hash_final_states(finals.iter().map(|f| f.state.as_slice())),
+            recovery_threshold_m: s.metrics.recovery_threshold_m,
+            restarts,
         };
         let path = self.out.join("summary.json");
         let json = serde_json::to_string_pretty(&summary).expect("the summary serialises");
@@ -576,7 +643,24 @@ impl Recorder {
 pub fn run_in_process(plan: &Plan, out: &Path) -> Result<Summary, RunError> {
     let mut recorder = Recorder::create(plan, out)?;
     let mut lockstep = Lockstep::new(plan);
-    for _ in 0..plan.scenario.steps() {
+    let s = &plan.scenario;
+    let schedule = plan.faults.schedule(s.dt_s);
+    for k in 0..s.steps() {
+        if let Some(ids) = schedule.get(&k) {
+            let started = Instant::now();
+            lockstep.restart(s, ids, plan.faults.rejoin_observer, |id| {
+                plan.restart_knowledge(id)
+                    .expect("checked by Plan::with_faults")
+            });
+            let downtime_wall_ms = started.elapsed().as_secs_f64() * 1e3;
+            let records = ids
+                .iter()
+                .map(|&agent| {
+                    restart_record(plan, agent, k, Reason::Scheduled, downtime_wall_ms, 1)
+                })
+                .collect();
+            recorder.restarted(k, records);
+        }
         let result = lockstep
             .step(|idx, agent, report, chi0| recorder.record(idx, agent.id(), report, chi0));
         match result {
@@ -588,7 +672,8 @@ pub fn run_in_process(plan: &Plan, out: &Path) -> Result<Summary, RunError> {
     let mut learned = Vec::new();
     let mut finals = Vec::new();
     for agent in lockstep.agents() {
-        let wbar = match plan.mode {
+        // A restarted agent runs its reloaded W̄ (recall) and has learned nothing to save.
+        let wbar = match agent.mode() {
             Mode::Learn => {
                 let k = agent
                     .knowledge()
@@ -606,6 +691,28 @@ pub fn run_in_process(plan: &Plan, out: &Path) -> Result<Summary, RunError> {
     }
     let leader = lockstep.leader();
     recorder.finish(plan, leader.step(), leader.state(), &finals, &learned)
+}
+
+/// The `summary.json` entry of a restart of `agent` at boundary `k` (effects filled in by
+/// the [`Recorder`]).
+pub fn restart_record(
+    plan: &Plan,
+    agent: u32,
+    k: u64,
+    reason: Reason,
+    downtime_wall_ms: f64,
+    attempts: u32,
+) -> RestartRecord {
+    RestartRecord {
+        agent,
+        step: k,
+        t_s: k as f64 * plan.scenario.dt_s,
+        reason,
+        downtime_wall_ms,
+        attempts,
+        rejoin_observer: plan.faults.rejoin_observer,
+        effects: Vec::new(),
+    }
 }
 
 /// The error for a W̄ window that holds no step.

@@ -198,6 +198,11 @@ pub struct MetricsConfig {
     /// of steps). Default 0.01.
     #[serde(default = "default_approx_interval")]
     pub approx_sample_interval_s: f64,
+    /// After a restart, an agent has recovered once its planar distance to the true
+    /// reference η₀ + dᵢ* is back under this, m (docs/model-decisions.md B9). Default 0.5,
+    /// above the ≈0.4 m the ring keeps from the zero-order hold's lag.
+    #[serde(default = "default_recovery_threshold")]
+    pub recovery_threshold_m: f64,
 }
 
 /// What the run writes.
@@ -364,6 +369,9 @@ fn default_width() -> f64 {
 fn default_approx_interval() -> f64 {
     0.01
 }
+fn default_recovery_threshold() -> f64 {
+    0.5
+}
 fn default_telemetry_interval() -> f64 {
     0.01
 }
@@ -416,6 +424,7 @@ impl Default for MetricsConfig {
         Self {
             window_s: None,
             approx_sample_interval_s: default_approx_interval(),
+            recovery_threshold_m: default_recovery_threshold(),
         }
     }
 }
@@ -641,6 +650,10 @@ impl Scenario {
                 ));
             }
         }
+        p.positive(
+            "metrics.recovery_threshold_m",
+            self.metrics.recovery_threshold_m,
+        );
         for (key, v) in [
             (
                 "metrics.approx_sample_interval_s",

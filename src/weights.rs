@@ -209,6 +209,13 @@ impl Knowledge {
         if !rest.is_empty() {
             return Err(corrupt(format!("{} unexpected trailing bytes", rest.len())));
         }
+        let [a, b] = k.window_s;
+        if !(a.is_finite() && b.is_finite() && 0.0 <= a && a <= b) || k.samples == 0 {
+            return Err(corrupt(format!(
+                "learning window [{a}, {b}] s with {} samples is not a window W-bar was averaged over",
+                k.samples
+            )));
+        }
         let p = k.lattice.points_per_axis as usize;
         if k.weights.len() != 3 * p * p * p {
             return Err(corrupt(format!(
@@ -296,6 +303,37 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
         let _ = std::fs::remove_file(&tmp);
     }
     result
+}
+
+/// The directory inside a run's `OUT/` that a learning run's W̄ files are written into
+/// before the run completes. Only a run that completes turns it into `OUT/weights/`
+/// ([`publish_staged`]), so an interrupted run leaves either no new weights or all of them.
+pub const STAGING_DIR: &str = "weights.partial";
+
+/// Makes `OUT/weights.partial/` the run's `OUT/weights/`: one rename of the directory if
+/// `weights/` is absent or empty, else file by file (each rename atomic), then fsync.
+pub fn publish_staged(out: &Path) -> std::io::Result<()> {
+    let staged = out.join(STAGING_DIR);
+    let dst = out.join("weights");
+    if dst.is_dir() && std::fs::remove_dir(&dst).is_err() {
+        // weights/ holds other files: move ours in one by one.
+        for e in std::fs::read_dir(&staged)? {
+            let p = e?.path();
+            if let Some(name) = p.file_name() {
+                std::fs::rename(&p, dst.join(name))?;
+            }
+        }
+        std::fs::remove_dir(&staged)?;
+        File::open(&dst)?.sync_all()?;
+    } else {
+        std::fs::rename(&staged, &dst)?;
+    }
+    File::open(out)?.sync_all()
+}
+
+/// Removes `OUT/weights.partial/` (a run that did not complete), if present.
+pub fn discard_staged(out: &Path) {
+    let _ = std::fs::remove_dir_all(out.join(STAGING_DIR));
 }
 
 #[cfg(test)]

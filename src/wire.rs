@@ -51,7 +51,8 @@ pub struct Tick {
 
 /// [`Tick::command`] values.
 pub mod command {
-    /// Publish your current estimate (at start-up), then acknowledge.
+    /// Publish (again) your estimate for step `step`, then acknowledge (control id). Sent at
+    /// start-up and around a rejoin; an agent restarted and not yet joined publishes nothing.
     pub const PUBLISH: u32 = 0;
     /// Do step `step`, publish the estimate at t_{k+1}, telemetry and record, acknowledge.
     pub const STEP: u32 = 1;
@@ -62,6 +63,15 @@ pub mod command {
     /// The supervisor has everything: exit (after FINISH; a publisher that exits takes its
     /// unread samples with it, so agents wait for this).
     pub const EXIT: u32 = 4;
+    /// A restarted agent not yet joined takes its in-neighbours' estimates for `step` that
+    /// have arrived (its observer's restart value); every agent acknowledges (control id).
+    pub const JOIN: u32 = 5;
+}
+
+/// The `done` event id an agent acknowledges control ticks (ready, PUBLISH, JOIN) with:
+/// `agents + id`, apart from the step acknowledgements (`id`).
+pub fn control_ack(agents: u32, id: u32) -> usize {
+    (agents + id) as usize
 }
 
 /// Per-step telemetry of one agent: `shoal/<run-id>/agent/<i>/telemetry`, type name
@@ -103,4 +113,8 @@ pub struct Record {
     pub alpha: [f64; 3],
     /// The network output at t_k.
     pub nn: [f64; 3],
+    /// η(t_{k+1}): the vehicle after the step, kept by the supervisor for a restart.
+    pub eta_end: [f64; 3],
+    /// ν(t_{k+1}).
+    pub nu_end: [f64; 3],
 }

@@ -164,11 +164,12 @@ fn scenario_must_cover_exactly_the_topologys_agents() {
 }
 
 #[test]
-fn recall_needs_weights_and_learning_refuses_them() {
+fn recall_needs_weights_and_learning_checks_them() {
     let (t, tsrc) = common::topology("ring");
     let e = Plan::new(Scenario::paper(), "p", t.clone(), &tsrc, Mode::Recall, None).unwrap_err();
     assert!(e.to_string().contains("--weights"), "{e}");
     let dir = tempfile::tempdir().unwrap();
+    // A learning run's --weights is what restarted agents reload: checked up front too.
     let e = Plan::new(
         Scenario::paper(),
         "p",
@@ -178,11 +179,17 @@ fn recall_needs_weights_and_learning_refuses_them() {
         Some(dir.path()),
     )
     .unwrap_err();
-    assert!(
-        e.to_string()
-            .contains("--weights is only used with --mode recall"),
-        "{e}"
-    );
+    assert!(e.to_string().contains("agent-1.wbar"), "{e}");
+    // A kill needs weights to restart with.
+    let e = Plan::new(Scenario::paper(), "p", t.clone(), &tsrc, Mode::Learn, None)
+        .unwrap()
+        .with_faults(shoal::faults::Faults {
+            kills: vec!["2@1".parse().unwrap()],
+            ..Default::default()
+        })
+        .unwrap_err();
+    assert!(e.to_string().contains("--kill 2@1 needs --weights"), "{e}");
+    assert_eq!(e.exit_code(), 2);
     // An empty weights directory: agent 1's file is missing, named.
     let e = Plan::new(
         Scenario::paper(),

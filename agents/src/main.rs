@@ -6,7 +6,10 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Parser;
-use shoal::lockstep::ipc::{AgentProcess, AgentProcessError, IpcOptions, run_agent_process};
+use shoal::faults::RejoinObserver;
+use shoal::lockstep::ipc::{
+    AgentProcess, AgentProcessError, IpcOptions, Rejoin, run_agent_process,
+};
 
 /// One AUV agent of a shoal run (started by the supervisor).
 #[derive(Debug, Parser)]
@@ -18,10 +21,10 @@ struct Cli {
     /// The run's resolved.toml (scenario, topology and mode), written by the supervisor.
     #[arg(long, value_name = "FILE")]
     resolved: PathBuf,
-    /// The run's output directory (learned W̄ goes to OUT/weights/).
+    /// The run's output directory (learned W̄ goes to OUT/weights.partial/).
     #[arg(long, value_name = "DIR")]
     out: PathBuf,
-    /// Directory with agent-<i>.wbar (recall mode).
+    /// Directory with agent-<i>.wbar (recall mode, and restarts).
     #[arg(long, value_name = "DIR")]
     weights: Option<PathBuf>,
     /// The run id: services are named shoal/<run-id>/...
@@ -36,6 +39,17 @@ struct Cli {
     /// Benchmarks only: take part in the protocol without the dynamics.
     #[arg(long, hide = true)]
     trivial: bool,
+    /// A restart (given by the supervisor): join the lockstep at this step boundary k,
+    /// with the constant-W̄ law and W̄ from --weights.
+    #[arg(long, value_name = "K", requires_all = ["rejoin_state", "rejoin_observer"])]
+    rejoin_step: Option<u64>,
+    /// The vehicle's x,y,psi,u,v,r at t_k (with --rejoin-step).
+    #[arg(long, value_name = "X,Y,PSI,U,V,R", value_parser = Rejoin::parse_state, requires = "rejoin_step")]
+    rejoin_state: Option<([f64; 3], [f64; 3])>,
+    /// How the observer restarts: zero, or the mean of the in-neighbours' estimates (with
+    /// --rejoin-step).
+    #[arg(long, value_name = "HOW", requires = "rejoin_step")]
+    rejoin_observer: Option<RejoinObserver>,
 }
 
 fn main() -> ExitCode {
@@ -54,6 +68,15 @@ fn main() -> ExitCode {
             root: cli.iox_root,
         },
         trivial: cli.trivial,
+        rejoin: match (cli.rejoin_step, cli.rejoin_state, cli.rejoin_observer) {
+            (Some(step), Some((eta, nu)), Some(observer)) => Some(Rejoin {
+                step,
+                eta,
+                nu,
+                observer,
+            }),
+            _ => None,
+        },
     };
     match run_agent_process(&a) {
         Ok(()) => ExitCode::SUCCESS,

@@ -10,9 +10,12 @@
 pub mod ipc;
 
 use crate::agent::{Agent, AgentError, StepReport};
+use crate::faults::{RejoinObserver, rejoin_estimate};
 use crate::leader::{LeaderTrajectory, a0_matrix};
 use crate::observer::{Coupling, Estimate};
 use crate::runner::{Plan, RunError};
+use crate::scenario::Scenario;
+use crate::weights::Knowledge;
 use crate::{Mat6, Vec6};
 
 /// Every node of a run in one process, advanced one lockstep step at a time.
@@ -59,6 +62,36 @@ impl Lockstep {
     /// The agents, in id order.
     pub fn agents(&self) -> &[Agent] {
         &self.agents
+    }
+
+    /// Restarts agents `ids` at the current step boundary k (docs: [`crate::faults`]): each
+    /// starts afresh from its vehicle's η(t_k), ν(t_k) with the W̄ `knowledge(id)` and an
+    /// observer from `how` over its in-neighbours that are not restarting.
+    pub fn restart<'k>(
+        &mut self,
+        scenario: &Scenario,
+        ids: &[u32],
+        how: RejoinObserver,
+        knowledge: impl Fn(u32) -> &'k Knowledge,
+    ) {
+        let k = self.leader.step();
+        let mut current: Vec<Estimate> = Vec::with_capacity(self.agents.len() + 1);
+        current.push(Estimate {
+            chi: *self.leader.state(),
+            a: self.a0,
+        });
+        current.extend(self.agents.iter().map(Agent::estimate));
+        for &id in ids {
+            let idx = id as usize - 1;
+            let up = self.neighbours[idx]
+                .iter()
+                .filter(|(j, _)| !ids.contains(&(*j as u32)))
+                .map(|&(j, _)| &current[j]);
+            let est = rejoin_estimate(how, up);
+            let old = &self.agents[idx];
+            let vehicle = (old.eta(), old.nu());
+            self.agents[idx] = Agent::rejoin(scenario, id, knowledge(id), k, vehicle, est);
+        }
     }
 
     /// Step k: every node publishes its t_k estimate, then every agent steps on its

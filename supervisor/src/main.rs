@@ -7,6 +7,7 @@ use std::time::Duration;
 
 use clap::{Parser, ValueEnum};
 use shoal::controller::Mode;
+use shoal::faults::{DEFAULT_MAX_RESTARTS, DEFAULT_RESTART_WINDOW_S, Faults, Kill, RejoinObserver};
 use shoal::lockstep::ipc::{IpcOptions, MultiProcess, run_multi_process};
 use shoal::runner::{Plan, RunError, run_in_process};
 use shoal::scenario::{PAPER_SOURCE, Scenario};
@@ -56,9 +57,26 @@ struct Cli {
     /// Learning (DDL) or recall (constant W̄, eq. 42).
     #[arg(long, value_enum, default_value = "learn")]
     mode: ModeArg,
-    /// Directory holding agent-<i>.wbar files (recall mode), e.g. runs/ring-learn/weights.
+    /// Directory holding agent-<i>.wbar files, e.g. runs/ring-learn/weights: what recall
+    /// runs on, and what an agent that restarts reloads (either mode).
     #[arg(long, value_name = "DIR")]
     weights: Option<PathBuf>,
+    /// Kill agent AGENT's process (SIGKILL) at the first step boundary at or after T
+    /// simulated seconds, and restart it with W̄ from --weights. Repeatable. In-process
+    /// runs replace the agent at that boundary the same way.
+    #[arg(long, value_name = "AGENT@T")]
+    kill: Vec<Kill>,
+    /// How a restarted agent's observer starts: from zero, or from the mean of its
+    /// in-neighbours' current estimates.
+    #[arg(long, value_name = "HOW", default_value = "neighbours")]
+    rejoin_observer: RejoinObserver,
+    /// Unplanned restarts (crashed agents) allowed within --restart-window-s; one more stops
+    /// the run (exit status 4). Planned kills do not count.
+    #[arg(long, value_name = "N", default_value_t = DEFAULT_MAX_RESTARTS)]
+    max_restarts: u32,
+    /// The restart budget's window, wall-clock seconds.
+    #[arg(long, value_name = "S", default_value_t = DEFAULT_RESTART_WINDOW_S)]
+    restart_window_s: f64,
     /// Output directory. Default: runs/<topology name>-<mode>. A new run replaces the
     /// previous run's files there.
     #[arg(long, value_name = "DIR")]
@@ -107,7 +125,13 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
         &topology_source,
         mode,
         cli.weights.as_deref(),
-    )?;
+    )?
+    .with_faults(Faults {
+        kills: cli.kill.clone(),
+        rejoin_observer: cli.rejoin_observer,
+        max_restarts: cli.max_restarts,
+        restart_window_s: cli.restart_window_s,
+    })?;
     for w in &plan.warnings {
         eprintln!("supervisor: warning: {w}");
     }
@@ -196,6 +220,26 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
                 a.approx_rel_rms[0],
                 a.approx_rel_rms[1],
                 a.approx_rel_rms[2]
+            );
+        }
+        for r in &summary.restarts {
+            let own = &r.effects[r.agent as usize - 1];
+            println!(
+                "restart: agent {} at t = {:.3} s ({}, {} attempt(s), down {:.0} ms wall): peak error {:.3} m, recovered {}",
+                r.agent,
+                r.t_s,
+                if r.reason == shoal::faults::Reason::Scheduled {
+                    "scheduled"
+                } else {
+                    "crashed"
+                },
+                r.attempts,
+                r.downtime_wall_ms,
+                own.peak_error_m,
+                own.recovery_s
+                    .map_or("not within the span".to_string(), |t| format!(
+                        "after {t:.3} s"
+                    )),
             );
         }
         println!(
