@@ -165,8 +165,9 @@ impl IpcOptions {
         Ok(cfg)
     }
 
-    /// After a run with its own prefix: if no iceoryx2 node of this prefix and root is left,
-    /// removes the prefix's management segment in /dev/shm and the empty `services/` and
+    /// After a run with its own prefix: removes what dead nodes left (also of processes
+    /// killed while they created their node); then, if no iceoryx2 node of this prefix and
+    /// root is alive, removes the prefix's management segment in /dev/shm and the empty `services/` and
     /// `nodes/` folders under the root, so the run leaves nothing behind. With iceoryx2's
     /// default prefix (shared by every iceoryx2 application) nothing is touched.
     pub fn remove_isolated_leftovers(&self) -> Result<(), IpcError> {
@@ -174,16 +175,40 @@ impl IpcOptions {
             return Ok(());
         }
         let cfg = self.config()?;
-        let mut nodes = 0usize;
-        Node::<Svc>::list(&cfg, |_| {
-            nodes += 1;
+        let mut alive = 0usize;
+        Node::<Svc>::list(&cfg, |state| {
+            match state {
+                NodeState::Alive(_) => alive += 1,
+                NodeState::Dead(view) => {
+                    let _ = view.try_remove_stale_resources();
+                }
+                _ => {}
+            }
             CallbackProgression::Continue
         })
         .map_err(iox("list nodes"))?;
-        if nodes > 0 {
+        if alive > 0 {
             return Ok(());
         }
-        // SAFETY: no node of this prefix exists any more, so no process uses the segment.
+        if let (Some(root), Some(prefix)) = (&self.root, &self.prefix) {
+            // A process killed while it created its node leaves files iceoryx2 reports as
+            // already cleaned up: `nodes/<prefix><id>.*` and `nodes/<id>/<prefix>…`.
+            let nodes = root.join("nodes");
+            let ours = |e: &std::fs::DirEntry| e.file_name().to_string_lossy().starts_with(prefix);
+            for e in std::fs::read_dir(&nodes).into_iter().flatten().flatten() {
+                if e.path().is_dir() {
+                    for f in std::fs::read_dir(e.path()).into_iter().flatten().flatten() {
+                        if ours(&f) {
+                            let _ = std::fs::remove_file(f.path());
+                        }
+                    }
+                    let _ = std::fs::remove_dir(e.path());
+                } else if ours(&e) {
+                    let _ = std::fs::remove_file(e.path());
+                }
+            }
+        }
+        // SAFETY: no node of this prefix is alive any more, so no process uses the segment.
         unsafe { iceoryx2::testing::remove_global_mgmt_segment::<Svc>(&cfg) }
             .map_err(iox("remove the prefix's management segment"))?;
         if let Some(root) = &self.root {
@@ -604,6 +629,7 @@ impl Supervisor {
                 *c = None;
                 let why = match status.code() {
                     Some(3) => "diverged (exit status 3; its message is above)".to_string(),
+                    Some(2) => "exited with status 2 (bad input, its message is above)".into(),
                     Some(code) => format!("exited with status {code}"),
                     None => format!("was killed ({status})"),
                 };
@@ -832,6 +858,8 @@ impl Supervisor {
         for c in &mut self.children {
             *c = None;
         }
+        // Agents killed here or before leave their nodes behind.
+        self.sweep_dead_nodes();
     }
 }
 

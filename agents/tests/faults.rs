@@ -1,0 +1,347 @@
+//! Fault injection with real `agent` processes and real signals: planned kills, kill -9
+//! from outside, many restarts, the restart budget, and weights that go bad. Each test has
+//! its own iceoryx2 prefix and root, checked empty afterwards.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use common::{Iox, root};
+use shoal::controller::Mode;
+use shoal::faults::{Faults, Reason, RejoinObserver};
+use shoal::lockstep::ipc::{IpcError, run_multi_process};
+use shoal::metrics::Summary;
+use shoal::runner::{Plan, RunError, run_in_process};
+use shoal::scenario::{PAPER_SOURCE, Scenario};
+use shoal::topology::Topology;
+
+/// W̄ of a 1 s learning run on the ring (in-process), in `dir/learn/weights`.
+fn learned(dir: &Path) -> PathBuf {
+    let mut s = Scenario::paper();
+    s.duration_s = 1.0;
+    let p = common::plan(s, "ring");
+    run_in_process(&p, &dir.join("learn")).unwrap();
+    dir.join("learn/weights")
+}
+
+/// A recall plan on the ring of `duration_s` with these kills.
+fn recall(
+    duration_s: f64,
+    weights: &Path,
+    kills: &[String],
+    rejoin_observer: RejoinObserver,
+) -> Plan {
+    faulty(Mode::Recall, duration_s, weights, kills, rejoin_observer)
+}
+
+/// A plan on the ring in `mode` with `weights` (what restarted agents reload) and kills.
+fn faulty(
+    mode: Mode,
+    duration_s: f64,
+    weights: &Path,
+    kills: &[String],
+    rejoin_observer: RejoinObserver,
+) -> Plan {
+    let mut s = Scenario::paper();
+    s.duration_s = duration_s;
+    let path = root().join("topologies/ring.toml");
+    Plan::new(
+        s,
+        PAPER_SOURCE,
+        Topology::load(&path).unwrap(),
+        &path.display().to_string(),
+        mode,
+        Some(weights),
+    )
+    .unwrap()
+    .with_faults(Faults {
+        kills: kills.iter().map(|k| k.parse().unwrap()).collect(),
+        rejoin_observer,
+        ..Faults::default()
+    })
+    .unwrap()
+}
+
+/// Rows of `telemetry.csv` per agent (index i − 1).
+fn rows_per_agent(out: &Path) -> Vec<usize> {
+    let text = std::fs::read_to_string(out.join("telemetry.csv")).unwrap();
+    let mut n = vec![0; 5];
+    for line in text.lines().skip(1) {
+        let agent: usize = line.split(',').nth(1).unwrap().parse().unwrap();
+        n[agent - 1] += 1;
+    }
+    n
+}
+
+/// The pid of agent `id`'s process in run `run_id`, a child of this process.
+fn agent_pid(run_id: &str, id: u32) -> Option<u32> {
+    let me = std::process::id().to_string();
+    for e in std::fs::read_dir("/proc").ok()?.flatten() {
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else {
+            continue;
+        };
+        // pid (comm) state ppid …; comm may hold spaces, so split after the last ')'.
+        let after = &stat[stat.rfind(')').map_or(0, |i| i + 1)..];
+        let mut f = after.split_whitespace();
+        let (state, ppid) = (f.next(), f.next());
+        if ppid != Some(me.as_str()) || state == Some("Z") {
+            continue;
+        }
+        let cmd = std::fs::read(format!("/proc/{pid}/cmdline")).unwrap_or_default();
+        let args: Vec<String> = cmd
+            .split(|b| *b == 0)
+            .map(|a| String::from_utf8_lossy(a).into_owned())
+            .collect();
+        let has = |flag: &str, v: &str| args.windows(2).any(|w| w[0] == flag && w[1] == v);
+        if has("--id", &id.to_string()) && has("--run-id", run_id) {
+            return Some(pid);
+        }
+    }
+    None
+}
+
+/// Waits until the run in `out` is well into its steps (its telemetry has been flushed once).
+fn wait_for_steps(out: &Path) {
+    let t0 = Instant::now();
+    while std::fs::metadata(out.join("telemetry.csv")).map_or(0, |m| m.len()) < 70_000 {
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "the run never got going"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// Waits for agent `id` to run with a pid other than `not`, then SIGKILLs it.
+fn kill_9(run_id: &str, id: u32, not: Option<u32>) -> u32 {
+    let t0 = Instant::now();
+    loop {
+        if let Some(pid) = agent_pid(run_id, id).filter(|p| Some(*p) != not) {
+            let st = std::process::Command::new("kill")
+                .args(["-9", &pid.to_string()])
+                .status()
+                .unwrap();
+            assert!(st.success());
+            return pid;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "agent {id} never ran"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+#[test]
+fn planned_kills_give_the_same_bits_every_time_and_in_process() {
+    let dir = tempfile::tempdir().unwrap();
+    let w = learned(dir.path());
+    let kills: Vec<String> = ["3@0.3", "5@0.55", "1@0.55"].map(String::from).to_vec();
+    let p = recall(1.0, &w, &kills, RejoinObserver::Neighbours);
+    let inproc = run_in_process(&p, &dir.path().join("in")).unwrap();
+    let iox = Iox::new("planned");
+    let mut mp = iox.mp();
+    mp.weights_dir = Some(w.clone());
+    let a = run_multi_process(&p, &dir.path().join("a"), &mp).unwrap();
+    let b = run_multi_process(&p, &dir.path().join("b"), &mp).unwrap();
+    assert_eq!(a.final_state_sha256, b.final_state_sha256, "twice");
+    assert_eq!(
+        a.final_state_sha256, inproc.final_state_sha256,
+        "in-process"
+    );
+    assert_eq!(a.agents, inproc.agents, "the same metrics");
+    let ta = std::fs::read(dir.path().join("a/telemetry.csv")).unwrap();
+    let ti = std::fs::read(dir.path().join("in/telemetry.csv")).unwrap();
+    assert!(ta == ti, "telemetry.csv differs");
+    // The restarts: where, why, and what they did.
+    let got: Vec<(u32, u64, Reason, u32)> = a
+        .restarts
+        .iter()
+        .map(|r| (r.agent, r.step, r.reason, r.attempts))
+        .collect();
+    assert_eq!(
+        got,
+        vec![
+            (3, 300, Reason::Scheduled, 1),
+            (1, 550, Reason::Scheduled, 1),
+            (5, 550, Reason::Scheduled, 1)
+        ]
+    );
+    for r in &a.restarts {
+        assert!(r.downtime_wall_ms > 0.0, "{r:?}");
+        assert_eq!(r.effects.len(), 5);
+        assert!(r.t_s == r.step as f64 * 0.001);
+    }
+    let restarts: Vec<u32> = a.agents.iter().map(|x| x.restarts).collect();
+    assert_eq!(restarts, vec![1, 0, 1, 0, 1]);
+    assert!(a.agents[2].peak_error_after_rejoin_m.unwrap() > 0.0);
+    assert!(a.agents[1].peak_error_after_rejoin_m.is_none());
+    assert_eq!(rows_per_agent(&dir.path().join("a")), vec![100; 5]);
+    assert_eq!(iox.leftovers(), Vec::<String>::new());
+}
+
+#[test]
+fn twenty_kills_in_one_run_are_all_survived_and_no_step_is_lost() {
+    let dir = tempfile::tempdir().unwrap();
+    let w = learned(dir.path());
+    let kills: Vec<String> = (0..20)
+        .map(|i| format!("{}@{}", i % 5 + 1, 0.05 + 0.09 * i as f64))
+        .collect();
+    let p = recall(2.0, &w, &kills, RejoinObserver::Zero);
+    let iox = Iox::new("twenty");
+    let mut mp = iox.mp();
+    mp.weights_dir = Some(w.clone());
+    let multi = run_multi_process(&p, &dir.path().join("multi"), &mp).unwrap();
+    assert_eq!(multi.restarts.len(), 20);
+    assert!(multi.restarts.iter().all(|r| r.attempts == 1));
+    assert_eq!(
+        multi.agents.iter().map(|a| a.restarts).collect::<Vec<_>>(),
+        vec![4; 5]
+    );
+    // Every step of every agent is in the telemetry (one row every 10 steps).
+    assert_eq!(rows_per_agent(&dir.path().join("multi")), vec![200; 5]);
+    let inproc = run_in_process(&p, &dir.path().join("in")).unwrap();
+    assert_eq!(multi.final_state_sha256, inproc.final_state_sha256);
+    assert_eq!(iox.leftovers(), Vec::<String>::new());
+}
+
+#[test]
+fn an_agent_killed_from_outside_is_restarted_and_the_run_completes() {
+    let dir = tempfile::tempdir().unwrap();
+    let w = learned(dir.path());
+    let p = recall(10.0, &w, &[], RejoinObserver::Neighbours);
+    let iox = Iox::new("kill9");
+    let mut mp = iox.mp();
+    mp.weights_dir = Some(w.clone());
+    let run_id = mp.ipc.run_id.clone();
+    let out = dir.path().join("multi");
+    let summary: Summary = std::thread::scope(|sc| {
+        let run = sc.spawn(|| run_multi_process(&p, &out, &mp));
+        wait_for_steps(&out);
+        kill_9(&run_id, 2, None);
+        run.join().unwrap()
+    })
+    .unwrap();
+    assert_eq!(summary.restarts.len(), 1, "{:?}", summary.restarts);
+    let r = &summary.restarts[0];
+    assert_eq!((r.agent, r.reason), (2, Reason::Crashed));
+    assert!(r.step < 10_000 && r.downtime_wall_ms > 0.0, "{r:?}");
+    assert_eq!(summary.agents[1].restarts, 1);
+    assert_eq!(rows_per_agent(&out), vec![1000; 5]);
+    assert_eq!(iox.leftovers(), Vec::<String>::new());
+}
+
+#[test]
+fn crashes_beyond_the_budget_stop_the_run_cleanly() {
+    let dir = tempfile::tempdir().unwrap();
+    let w = learned(dir.path());
+    let mut p = recall(60.0, &w, &[], RejoinObserver::Neighbours);
+    p.faults.max_restarts = 1;
+    let iox = Iox::new("budget");
+    let mut mp = iox.mp();
+    mp.weights_dir = Some(w.clone());
+    let run_id = mp.ipc.run_id.clone();
+    let out = dir.path().join("multi");
+    let err = std::thread::scope(|sc| {
+        let run = sc.spawn(|| run_multi_process(&p, &out, &mp));
+        wait_for_steps(&out);
+        let first = kill_9(&run_id, 2, None);
+        kill_9(&run_id, 2, Some(first));
+        run.join().unwrap()
+    })
+    .unwrap_err();
+    assert_eq!(err.exit_code(), 4, "{err}");
+    assert!(
+        matches!(
+            err,
+            RunError::Ipc(IpcError::RestartBudget {
+                agent: 2,
+                max: 1,
+                ..
+            })
+        ),
+        "{err}"
+    );
+    let msg = err.to_string();
+    assert!(msg.contains("--max-restarts 1"), "{msg}");
+    // The telemetry so far is flushed whole; nothing else is written.
+    let t = std::fs::read_to_string(out.join("telemetry.csv")).unwrap();
+    assert!(t.lines().count() > 1 && t.ends_with('\n'));
+    assert!(!out.join("summary.json").exists());
+    assert_eq!(iox.leftovers(), Vec::<String>::new());
+}
+
+#[test]
+fn a_learning_run_with_a_kill_saves_the_weights_of_the_others() {
+    let dir = tempfile::tempdir().unwrap();
+    let w = learned(dir.path());
+    let p = faulty(
+        Mode::Learn,
+        1.0,
+        &w,
+        &["3@0.5".into()],
+        RejoinObserver::Neighbours,
+    );
+    let iox = Iox::new("learnkill");
+    let mut mp = iox.mp();
+    mp.weights_dir = Some(w.clone());
+    let multi = run_multi_process(&p, &dir.path().join("multi"), &mp).unwrap();
+    let inproc = run_in_process(&p, &dir.path().join("in")).unwrap();
+    assert_eq!(multi.final_state_sha256, inproc.final_state_sha256);
+    for out in ["multi", "in"] {
+        let wdir = dir.path().join(out).join("weights");
+        let mut names: Vec<String> = std::fs::read_dir(&wdir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        names.sort();
+        // Agent 3's learning died with its process; it ran on the reloaded W̄ after.
+        assert_eq!(
+            names,
+            [
+                "agent-1.wbar",
+                "agent-2.wbar",
+                "agent-4.wbar",
+                "agent-5.wbar"
+            ],
+            "{out}"
+        );
+        assert!(!dir.path().join(out).join("weights.partial").exists());
+    }
+    assert_eq!(iox.leftovers(), Vec::<String>::new());
+}
+
+#[test]
+fn a_weights_file_that_goes_bad_before_a_restart_stops_the_run_naming_the_agent() {
+    let dir = tempfile::tempdir().unwrap();
+    let w = learned(dir.path());
+    // Learning: agent 3 reads its W̄ only when it restarts.
+    let p = faulty(
+        Mode::Learn,
+        1.0,
+        &w,
+        &["3@0.2".into()],
+        RejoinObserver::Neighbours,
+    );
+    // The plan checked the file; it is truncated before the restart reads it again.
+    let f = w.join("agent-3.wbar");
+    let bytes = std::fs::read(&f).unwrap();
+    std::fs::write(&f, &bytes[..bytes.len() / 2]).unwrap();
+    let iox = Iox::new("badw");
+    let mut mp = iox.mp();
+    mp.weights_dir = Some(w.clone());
+    let out = dir.path().join("multi");
+    let err = run_multi_process(&p, &out, &mp).unwrap_err();
+    let msg = err.to_string();
+    assert!(
+        msg.contains("agent 3, step 200") && msg.contains("status 2"),
+        "{msg}"
+    );
+    assert!(!out.join("summary.json").exists());
+    assert!(!out.join("weights").exists() && !out.join("weights.partial").exists());
+    assert_eq!(iox.leftovers(), Vec::<String>::new());
+}
