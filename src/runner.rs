@@ -305,6 +305,9 @@ pub struct Resolved {
     pub scenario: Scenario,
     /// The topology as written.
     pub topology: TopologyFile,
+    /// Planned kills, rejoin and restart budget.
+    #[serde(default)]
+    pub faults: Faults,
 }
 
 impl Resolved {
@@ -316,6 +319,7 @@ impl Resolved {
             topology_source: plan.topology_source.clone(),
             scenario: plan.scenario.clone(),
             topology: plan.topology.file().clone(),
+            faults: plan.faults.clone(),
         }
     }
 

@@ -236,6 +236,37 @@ fn an_agent_killed_from_outside_is_restarted_and_the_run_completes() {
 }
 
 #[test]
+fn a_restarted_agent_that_dies_again_is_started_again() {
+    let dir = tempfile::tempdir().unwrap();
+    let w = learned(dir.path());
+    let p = recall(10.0, &w, &[], RejoinObserver::Neighbours);
+    let iox = Iox::new("again");
+    let mut mp = iox.mp();
+    mp.weights_dir = Some(w.clone());
+    let run_id = mp.ipc.run_id.clone();
+    let out = dir.path().join("multi");
+    let summary = std::thread::scope(|sc| {
+        let run = sc.spawn(|| run_multi_process(&p, &out, &mp));
+        wait_for_steps(&out);
+        let first = kill_9(&run_id, 4, None);
+        // Its replacement, as soon as it shows up (while it starts, or just after).
+        kill_9(&run_id, 4, Some(first));
+        run.join().unwrap()
+    })
+    .unwrap();
+    let spawned: u32 = summary
+        .restarts
+        .iter()
+        .filter(|r| r.agent == 4)
+        .map(|r| r.attempts)
+        .sum();
+    assert_eq!(spawned, 2, "{:?}", summary.restarts);
+    assert!(summary.restarts.iter().all(|r| r.reason == Reason::Crashed));
+    assert_eq!(rows_per_agent(&out), vec![1000; 5]);
+    assert_eq!(iox.leftovers(), Vec::<String>::new());
+}
+
+#[test]
 fn crashes_beyond_the_budget_stop_the_run_cleanly() {
     let dir = tempfile::tempdir().unwrap();
     let w = learned(dir.path());

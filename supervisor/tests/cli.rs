@@ -386,3 +386,201 @@ fn live_telemetry_reaches_an_outside_python_client() {
     assert!(rows.iter().all(|r| r.contains(", 3, 0, [")), "{text}");
     assert_eq!(status.code(), Some(130));
 }
+
+/// Learns for 0.5 s in-process and returns the weights directory.
+fn learn_weights(dir: &Path) -> PathBuf {
+    let out = dir.join("learn");
+    let o = supervisor(&[
+        "--in-process",
+        "--topology",
+        "topologies/ring.toml",
+        "--duration-s",
+        "0.5",
+        "--out",
+        out.to_str().unwrap(),
+        "--quiet",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    out.join("weights")
+}
+
+#[test]
+fn a_planned_kill_restarts_the_agent_and_reports_it() {
+    assert_agent_built();
+    let dir = tempfile::tempdir().unwrap();
+    let w = learn_weights(dir.path());
+    let out = dir.path().join("kill");
+    let mut args = mp_args("topologies/ring.toml", "0.5", &out, "kill", dir.path());
+    args.extend(
+        [
+            "--mode",
+            "recall",
+            "--weights",
+            w.to_str().unwrap(),
+            "--kill",
+            "3@0.2",
+            "--rejoin-observer",
+            "zero",
+        ]
+        .map(String::from),
+    );
+    let o = supervisor(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        stdout.contains("restart: agent 3 at t = 0.200 s (scheduled, 1 attempt(s)"),
+        "{stdout}"
+    );
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let r = &summary["restarts"][0];
+    assert_eq!(r["agent"], 3);
+    assert_eq!(r["step"], 200);
+    assert_eq!(r["reason"], "scheduled");
+    assert_eq!(r["rejoin_observer"], "zero");
+    assert!(r["downtime_wall_ms"].as_f64().unwrap() > 0.0);
+    assert_eq!(summary["agents"][2]["restarts"], 1);
+    assert!(
+        summary["agents"][2]["peak_error_after_rejoin_m"]
+            .as_f64()
+            .unwrap()
+            > 0.0
+    );
+    assert!(summary["agents"][0]["recovery_s"].is_null());
+    assert_eq!(summary["recovery_threshold_m"], 0.5);
+    // The run's faults are part of what it used.
+    let resolved = std::fs::read_to_string(out.join("resolved.toml")).unwrap();
+    assert!(resolved.contains("[faults]"), "{resolved}");
+    assert_eq!(
+        shm_files(&format!("shoal_cli{}_kill_", std::process::id())),
+        Vec::<String>::new()
+    );
+}
+
+#[test]
+fn kills_with_unusable_weights_are_refused_before_the_run_starts() {
+    let dir = tempfile::tempdir().unwrap();
+    let w = learn_weights(dir.path());
+    let f = w.join("agent-3.wbar");
+    let good = std::fs::read(&f).unwrap();
+    let mut corrupt = good.clone();
+    let mid = corrupt.len() / 2;
+    corrupt[mid] ^= 0x55;
+    // Agent 3's knowledge from an 8-point lattice.
+    let mut k = shoal::weights::Knowledge::load(
+        &w,
+        3,
+        &shoal::rbf::LatticeSpec::from(&shoal::scenario::Scenario::paper().lattice),
+    )
+    .unwrap();
+    k.lattice.points_per_axis = 8;
+    k.weights.truncate(3 * 512);
+    let other = k.to_bytes();
+    let out = dir.path().join("never");
+    let cases: [(&str, Vec<u8>, &str); 3] = [
+        ("corrupt", corrupt, "checksum mismatch"),
+        (
+            "truncated",
+            good[..good.len() / 3].to_vec(),
+            "checksum mismatch",
+        ),
+        ("wrong lattice", other, "learned on lattice"),
+    ];
+    for (what, bytes, needle) in cases {
+        std::fs::write(&f, &bytes).unwrap();
+        for mode in ["learn", "recall"] {
+            let mut args = mp_args("topologies/ring.toml", "0.5", &out, "badw", dir.path());
+            args.extend(
+                [
+                    "--mode",
+                    mode,
+                    "--weights",
+                    w.to_str().unwrap(),
+                    "--kill",
+                    "3@0.2",
+                ]
+                .map(String::from),
+            );
+            let o = supervisor(&args.iter().map(String::as_str).collect::<Vec<_>>());
+            assert_eq!(o.status.code(), Some(2), "{what}, {mode}: {}", stderr(&o));
+            assert!(
+                stderr(&o).contains("agent-3.wbar") && stderr(&o).contains(needle),
+                "{what}, {mode}: {}",
+                stderr(&o)
+            );
+            assert!(!out.exists(), "{what}, {mode}: wrote {out:?}");
+        }
+    }
+    // A kill needs weights at all, and must fit the run.
+    for (kill, needle) in [
+        ("3@0.2", "needs --weights"),
+        ("9@0.2", "agents are 1..=5"),
+        ("3@0.5", "not before the end of the run"),
+        ("3", "expected AGENT@SECONDS"),
+    ] {
+        let o = supervisor(&[
+            "--in-process",
+            "--topology",
+            "topologies/ring.toml",
+            "--duration-s",
+            "0.5",
+            "--kill",
+            kill,
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert_eq!(o.status.code(), Some(2), "{kill}: {}", stderr(&o));
+        assert!(stderr(&o).contains(needle), "{kill}: {}", stderr(&o));
+        assert!(!out.exists());
+    }
+    assert_eq!(
+        shm_files(&format!("shoal_cli{}_badw_", std::process::id())),
+        Vec::<String>::new()
+    );
+}
+
+#[test]
+fn a_learning_run_stopped_by_sigint_leaves_no_weights_or_all_of_them() {
+    assert_agent_built();
+    // SIGINT at different moments of a short learning run, the end included.
+    for delay_ms in [150u64, 300, 450, 600, 750, 900] {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("int");
+        let tag = format!("int{delay_ms}");
+        let args = mp_args("topologies/ring.toml", "0.3", &out, &tag, dir.path());
+        let child = Command::new(env!("CARGO_BIN_EXE_supervisor"))
+            .current_dir(root())
+            .args(&args)
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        std::thread::sleep(std::time::Duration::from_millis(delay_ms));
+        Command::new("kill")
+            .args(["-INT", &child.id().to_string()])
+            .status()
+            .unwrap();
+        let o = child.wait_with_output().unwrap();
+        let wdir = out.join("weights");
+        assert!(
+            !out.join("weights.partial").exists(),
+            "{delay_ms} ms: staging left"
+        );
+        if o.status.success() {
+            assert!(out.join("summary.json").is_file());
+        } else {
+            assert_eq!(o.status.code(), Some(130), "{delay_ms} ms: {}", stderr(&o));
+        }
+        if wdir.exists() {
+            let spec = shoal::rbf::LatticeSpec::from(&shoal::scenario::Scenario::paper().lattice);
+            for i in 1..=5 {
+                shoal::weights::Knowledge::load(&wdir, i, &spec)
+                    .unwrap_or_else(|e| panic!("{delay_ms} ms: {e}"));
+            }
+        }
+        assert_eq!(
+            shm_files(&format!("shoal_cli{}_{tag}_", std::process::id())),
+            Vec::<String>::new()
+        );
+    }
+}
