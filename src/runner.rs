@@ -12,8 +12,11 @@
 //! * `resolved.toml`: the scenario and topology actually used (written first);
 //! * `telemetry.csv`: one row per agent every `output.telemetry_interval_s` (columns in
 //!   [`TELEMETRY_COLUMNS`]), flushed even when the run stops on divergence;
-//! * `weights/agent-<i>.wbar`: W̄ per agent (learning runs that complete);
-//! * `summary.json`: the [`Summary`] (runs that complete).
+//! * `weights/agent-<i>.wbar`: W̄ per agent (learning runs that complete; an agent that was
+//!   restarted has learned nothing of its own and writes none). They are written into
+//!   `weights.partial/` first, which becomes `weights/` only when the run completes, so an
+//!   interrupted run leaves no new weights or all of them;
+//! * `summary.json`: the [`Summary`] (runs that complete), with every restart.
 //!
 //! Files other than the telemetry are written atomically (temporary file and rename).
 

@@ -1,38 +1,53 @@
 //! The multi-process lockstep over iceoryx2: a supervisor process steps simulated time and
-//! every agent is its own process (services and payloads: [`crate::wire`]).
+//! every agent is its own process (services and payloads: [`crate::wire`]), and agents that
+//! die are restarted and rejoin (semantics: [`crate::faults`]).
 //!
 //! Protocol (one wakeup and one acknowledgement per agent per step; completion is decided by
-//! the step numbers carried in the samples, never by counting events):
+//! the step numbers carried in the samples, never by counting events). Agents acknowledge a
+//! step or FINISH with `done` event id i and a control tick (ready, PUBLISH, JOIN) with id
+//! N + i ([`crate::wire::control_ack`]), so the two never mix:
 //!
 //! 1. The supervisor creates every service, sized from the topology, writes
-//!    `OUT/resolved.toml` and spawns `agent --id i …` for every agent.
+//!    `OUT/resolved.toml` and spawns `agent --id i …` for every agent (each in its own
+//!    process group).
 //! 2. Each agent reads `resolved.toml`, opens its ports (a subscriber for each node it hears,
-//!    nothing else), and notifies `done` with its id: ready.
-//! 3. Tick PUBLISH: every agent publishes its estimate at t_0 and notifies `done`.
+//!    nothing else), and acknowledges: ready.
+//! 3. Tick PUBLISH: every agent publishes its estimate at t_0 and acknowledges.
 //! 4. Step k: the supervisor publishes the leader's (χ₀(t_k), A₀) on `node/0/estimate`, a
 //!    STEP tick, and notifies `wake` once (every agent's listener wakes). Each agent takes, from
 //!    every in-neighbour, the sample with `step == k` (it may also find that neighbour's
 //!    k + 1, which it keeps for the next step), calls [`crate::agent::Agent::step`], publishes
-//!    its estimate at t_{k+1}, its telemetry and record for k, and notifies `done`. The
-//!    supervisor counts agent i done when its telemetry and record for step k have arrived.
-//!    No agent publishes k + 2 before every agent has consumed k, so two samples per
-//!    subscriber suffice; the buffers hold four.
+//!    its estimate at t_{k+1}, its telemetry and record for k (with its vehicle at t_{k+1}),
+//!    and acknowledges. An agent that lacks a neighbour's sample (that neighbour died before
+//!    it was read) waits for it instead. The supervisor counts agent i done when its
+//!    telemetry and record for step k have arrived. No agent publishes k + 2 before every
+//!    agent has consumed k, so two samples per subscriber suffice; a rejoin re-sends some
+//!    (the buffers hold eight, and the oldest duplicates may go).
 //! 5. Tick FINISH: every agent publishes its final-state vector, writes its W̄ (learning) to
-//!    `OUT/weights/` and notifies `done`; once the supervisor has every final state, tick EXIT
-//!    ends the agents (a publisher that exits takes its unread samples with it) and the
-//!    supervisor writes the outputs.
+//!    `OUT/weights.partial/` and acknowledges; once the supervisor has every final state,
+//!    tick EXIT ends the agents (a publisher that exits takes its unread samples with it) and
+//!    the supervisor writes the outputs (`weights.partial/` becomes `weights/`).
 //!
-//! Rejoining (for restarts): every estimate carries its step, every tick a sequence number
-//! and a command, and PUBLISH asks agents to re-publish their current estimate. A restarted
-//! agent process can therefore join at a step boundary k: it opens the same services (its
-//! estimate service keeps `max_publishers(1)`), takes its vehicle's state at t_k, publishes
-//! its estimate for k and acknowledges; the lockstep then carries on with tick k.
+//! Restarts. The supervisor notices a dead agent by its child's exit status and by iceoryx2's
+//! dead-node list, whose stale resources it removes, after any 50 ms wait slice that brought
+//! no acknowledgement. It restarts the agent at the current step boundary k (a planned
+//! `--kill` SIGKILLs it at its boundary first): `agent … --rejoin-step k --rejoin-state
+//! η,ν --rejoin-observer zero|neighbours`, with η, ν(t_k) from the records and W̄ from
+//! `--weights`. If the agent had finished step k, that report is dropped and it does the
+//! step again. The rejoin round: wait until the new process is ready; the leader's estimate
+//! for k; PUBLISH k (every running agent re-sends its estimates for k and, if it has finished
+//! step k, k + 1, which the new subscribers missed; a restarted agent sends nothing yet);
+//! JOIN k (a restarted agent sets its observer from the samples for k that have arrived, or
+//! to zero); PUBLISH k (now the restarted agents' estimates too); then STEP k again (agents
+//! that finished it ignore it; waiting ones carry on). An agent that dies during the round
+//! joins it and the round starts over, after a back-off and within the restart budget.
+//! Exit statuses 2 (bad input) and 3 (divergence) are not restarted; nor is an agent that
+//! fails before the first step.
 //!
 //! Agents sleep in a WaitSet on the `wake` listener (with a timeout to notice a dead
 //! supervisor) and never busy-poll. The supervisor sleeps on the `done` listener in slices of
-//! at most 50 ms and checks its children after a slice that brought no acknowledgement; an agent that exits, or does not
-//! finish a step within the step timeout, stops the run with an error that names it and the
-//! step, after the other agents are told to abort.
+//! at most 50 ms. An agent that does not finish a step within the step timeout stops the run
+//! with an error that names it and the step, after the other agents are told to abort.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
