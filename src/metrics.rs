@@ -403,3 +403,71 @@ pub struct Summary {
     #[serde(default)]
     pub restarts: Vec<RestartRecord>,
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn restart(agent: u32, step: u64) -> RestartRecord {
+        RestartRecord {
+            agent,
+            step,
+            t_s: step as f64 * 0.1,
+            reason: Reason::Scheduled,
+            downtime_wall_ms: 1.0,
+            attempts: 1,
+            rejoin_observer: RejoinObserver::Zero,
+            effects: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn recovery_is_measured_per_rejoin_until_the_next() {
+        let mut r = Recovery::new(1.0, 0.1);
+        assert!(!r.any());
+        // Agent 1 restarts at step 10: agent 1 is above the threshold at 10..=12, agent 2
+        // never.
+        r.rejoined(10, 2, vec![restart(1, 10)]);
+        for k in 10..20 {
+            r.add(0, k, if k <= 12 { 3.0 } else { 0.2 });
+            r.add(1, k, 0.5);
+        }
+        // Agent 2 restarts at step 20 and is still above at the end (step 25).
+        r.rejoined(20, 2, vec![restart(2, 20)]);
+        for k in 20..=25 {
+            r.add(0, k, 0.1);
+            r.add(1, k, 2.0 + k as f64);
+        }
+        let (all, per) = r.finish(25);
+        assert_eq!(all.len(), 2);
+        let e = &all[0].effects;
+        assert_eq!((e[0].peak_error_m, e[1].peak_error_m), (3.0, 0.5));
+        assert!((e[0].recovery_s.unwrap() - 0.3).abs() < 1e-12);
+        assert_eq!(e[1].recovery_s, Some(0.0));
+        let e = &all[1].effects;
+        assert_eq!(e[1].peak_error_m, 27.0);
+        assert_eq!(e[1].recovery_s, None);
+        assert_eq!(per[0].restarts, 1);
+        assert!((per[0].recovery_s.unwrap() - 0.3).abs() < 1e-12);
+        assert_eq!(per[1].recovery_s, None);
+        assert_eq!(per[1].peak_error_after_rejoin_m, Some(27.0));
+    }
+
+    #[test]
+    fn the_probe_does_not_difference_alpha_across_a_restart() {
+        let plant = Plant::new(&crate::scenario::Scenario::paper().vehicles[0]);
+        let mut p = FunctionProbe::new(plant, 0.1, (0, 100), 1);
+        let report = |step: u64, a: f64| {
+            let mut r = StepReport::zero(step, step as f64 * 0.1);
+            r.alpha = Vec3::repeat(a);
+            r
+        };
+        assert!(p.push(report(0, 0.0)).is_none());
+        p.push(report(1, 1.0)).unwrap();
+        p.restart();
+        // Step 2's α jumps to 100 after the restart; step 1 is evaluated backwards (α̇ = 10).
+        let ev = p.push(report(2, 100.0)).unwrap();
+        let expected = p.plant.unknown_f(&Vec3::zeros(), &Vec3::repeat(10.0));
+        assert_eq!(ev.f, expected);
+    }
+}

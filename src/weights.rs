@@ -443,6 +443,53 @@ mod tests {
             named(Knowledge::load(dir.path(), 2, &k.lattice).unwrap_err()),
             WeightsError::UnsupportedVersion { found: 2, .. }
         ));
+        // An intact file whose learning window holds no sample, or is no window.
+        for (window_s, samples) in [([8.0, 10.0], 0), ([10.0, 8.0], 5), ([f64::NAN, 1.0], 5)] {
+            let bad = Knowledge {
+                window_s,
+                samples,
+                ..k.clone()
+            };
+            std::fs::write(&path, bad.to_bytes()).unwrap();
+            let e = named(Knowledge::load(dir.path(), 2, &k.lattice).unwrap_err());
+            assert!(
+                matches!(&e, WeightsError::Corrupt { reason, .. } if reason.contains("learning window")),
+                "{e}"
+            );
+        }
+    }
+
+    #[test]
+    fn staged_weights_become_the_weights_directory_whole() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path();
+        let staging = out.join(STAGING_DIR);
+        std::fs::create_dir_all(&staging).unwrap();
+        for a in 1..=3 {
+            sample(a).save(&staging).unwrap();
+        }
+        // An empty weights/ (a previous run's files cleared) is replaced in one rename.
+        std::fs::create_dir_all(out.join("weights")).unwrap();
+        publish_staged(out).unwrap();
+        assert!(!staging.exists());
+        for a in 1..=3 {
+            assert_eq!(
+                Knowledge::load(&out.join("weights"), a, &sample(a).lattice).unwrap(),
+                sample(a)
+            );
+        }
+        // A weights/ holding other files: ours are moved in beside them.
+        std::fs::write(out.join("weights/notes.txt"), "mine").unwrap();
+        std::fs::create_dir_all(&staging).unwrap();
+        sample(4).save(&staging).unwrap();
+        publish_staged(out).unwrap();
+        assert!(
+            out.join("weights/notes.txt").is_file() && out.join("weights/agent-4.wbar").is_file()
+        );
+        // An interrupted run's staging is discarded.
+        std::fs::create_dir_all(&staging).unwrap();
+        discard_staged(out);
+        assert!(!staging.exists());
     }
 
     #[test]
