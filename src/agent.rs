@@ -62,7 +62,15 @@ pub struct StepReport {
     pub nn: Vec3,
     /// Σ|Ŵₖ| at t_k, per output.
     pub w_abs_sum: Vec3,
+    /// A sample of individual weights at t_k: Ŵₖ (or W̄ₖ) at the [`WEIGHT_SAMPLE`] neurons
+    /// [`Agent::sampled_neurons`], index 8(k − 1) + m.
+    pub w_sample: [f64; WEIGHT_SAMPLE_LEN],
 }
+
+/// Neurons per output in [`StepReport::w_sample`].
+pub const WEIGHT_SAMPLE: usize = 8;
+/// Length of [`StepReport::w_sample`] (three outputs).
+pub const WEIGHT_SAMPLE_LEN: usize = 3 * WEIGHT_SAMPLE;
 
 impl StepReport {
     /// An all-zero report for step `step` at `t_s` (benchmarks with trivial agents).
@@ -78,6 +86,7 @@ impl StepReport {
             tau: Vec3::zeros(),
             nn: Vec3::zeros(),
             w_abs_sum: Vec3::zeros(),
+            w_sample: [0.0; WEIGHT_SAMPLE_LEN],
         }
     }
 }
@@ -97,6 +106,7 @@ pub struct Agent {
     window: Option<WindowMean>,
     window_s: [f64; 2],
     scratch: Scratch,
+    sampled: [usize; WEIGHT_SAMPLE],
 }
 
 impl Agent {
@@ -128,6 +138,7 @@ impl Agent {
             }
         };
         let scratch = Scratch::new(&lattice);
+        let sampled = lattice.neurons_around(&Vec3::zeros());
         let mut agent = Self {
             id,
             dynamics: Dynamics {
@@ -155,6 +166,7 @@ impl Agent {
             window,
             window_s: scenario.learning_window_s(),
             scratch,
+            sampled,
         };
         let n = agent.dynamics.lattice.neurons();
         agent.w_abs_sum =
@@ -239,12 +251,22 @@ impl Agent {
         &self.w
     }
 
+    /// The neurons whose weights [`StepReport::w_sample`] holds: the 2×2×2 around Z = 0
+    /// ([`Lattice::neurons_around`]).
+    pub fn sampled_neurons(&self) -> [usize; WEIGHT_SAMPLE] {
+        self.sampled
+    }
+
     /// Advances the agent from t_k to t_{k+1} (see the module docs).
     pub fn step(&mut self, coupling: &Coupling) -> Result<StepReport, AgentError> {
         let h = self.dt / f64::from(self.substeps);
         let k = self.step;
         let before = self.x;
         let abs_before = self.w_abs_sum;
+        let n = self.dynamics.lattice.neurons();
+        let w_sample = std::array::from_fn(|i| {
+            self.w[(i / WEIGHT_SAMPLE) * n + self.sampled[i % WEIGHT_SAMPLE]]
+        });
         let mut first = None;
         for sub in 0..self.substeps {
             let accumulate = if sub + 1 == self.substeps {
@@ -282,6 +304,7 @@ impl Agent {
             tau: stage.tau,
             nn: stage.nn,
             w_abs_sum: abs_before,
+            w_sample,
         })
     }
 

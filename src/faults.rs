@@ -299,6 +299,16 @@ pub enum Reason {
     Crashed,
 }
 
+impl Reason {
+    /// `"scheduled"` or `"crashed"`, as in `summary.json`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Reason::Scheduled => "scheduled",
+            Reason::Crashed => "crashed",
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

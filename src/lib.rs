@@ -21,7 +21,8 @@
 //! * [`lockstep`]: the lockstep, in one process or one process per agent over iceoryx2;
 //! * [`wire`]: the `#[repr(C)]` zero-copy payloads of the multi-process lockstep;
 //! * [`faults`]: planned kills, restarts and how a restarted agent rejoins;
-//! * [`runner`]: planning a run and writing its outputs.
+//! * [`runner`]: planning a run and writing its outputs;
+//! * [`figures`] and [`report`]: the paper's figures and `report.md` from a run directory.
 //!
 //! The library's math never reads the clock and never draws random numbers: the same
 //! scenario gives the same bits.
@@ -33,6 +34,7 @@
 pub mod agent;
 pub mod controller;
 pub mod faults;
+pub mod figures;
 pub mod integration;
 pub mod leader;
 pub mod lockstep;
@@ -40,6 +42,7 @@ pub mod metrics;
 pub mod observer;
 pub mod plant;
 pub mod rbf;
+pub mod report;
 pub mod runner;
 pub mod scenario;
 pub mod topology;

@@ -98,6 +98,24 @@ impl Lattice {
         Vec3::new(self.centres[0][i], self.centres[1][j], self.centres[2][l])
     }
 
+    /// The 8 neurons at the corners of the lattice cell that holds `z` (clamped into the
+    /// lattice), ascending: the ones a trajectory near `z` excites most. For P = 16 on
+    /// [−100, 100]³ and z = 0 these are the centres at ±6.67 on every axis.
+    pub fn neurons_around(&self, z: &Vec3) -> [usize; 8] {
+        let p = self.p;
+        let cell = |a: usize| -> usize {
+            let f = (z[a] - self.centres[a][0]) / self.spacing[a];
+            (f.floor().max(0.0) as usize).min(p - 2)
+        };
+        let (i, j, l) = (cell(0), cell(1), cell(2));
+        let mut out = [0; 8];
+        for (m, o) in out.iter_mut().enumerate() {
+            let (di, dj, dl) = (m >> 2, (m >> 1) & 1, m & 1);
+            *o = ((i + di) * p + (j + dj)) * p + (l + dl);
+        }
+        out
+    }
+
     /// An activation buffer for this lattice (allocate once, reuse every step).
     pub fn activation(&self) -> Activation {
         Activation {

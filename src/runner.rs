@@ -12,6 +12,8 @@
 //! * `resolved.toml`: the scenario and topology actually used (written first);
 //! * `telemetry.csv`: one row per agent every `output.telemetry_interval_s` (columns in
 //!   [`TELEMETRY_COLUMNS`]), flushed even when the run stops on divergence;
+//! * `weights_sample.csv`: eight individual weights per output and agent (the neurons around
+//!   Z = 0, [`weights_sample_header`]) every `output.weights_sample_interval_s`;
 //! * `weights/agent-<i>.wbar`: W̄ per agent (learning runs that complete; an agent that was
 //!   restarted has learned nothing of its own and writes none). They are written into
 //!   `weights.partial/` first, which becomes `weights/` only when the run completes, so an
@@ -356,13 +358,28 @@ fn out_err(file: &Path) -> impl FnOnce(std::io::Error) -> RunError + '_ {
 /// Removes the files a previous run left in `out` that this run will replace, so the
 /// directory never mixes two runs.
 fn clear_previous_run(out: &Path, mode: Mode) -> Result<(), RunError> {
-    for name in ["summary.json", "telemetry.csv", "resolved.toml"] {
+    for name in [
+        "summary.json",
+        "telemetry.csv",
+        "weights_sample.csv",
+        "resolved.toml",
+        "report.md",
+    ] {
         let p = out.join(name);
         if p.exists() {
             std::fs::remove_file(&p).map_err(out_err(&p))?;
         }
     }
     discard_staged(out);
+    let fdir = out.join("figures");
+    if fdir.is_dir() {
+        for e in std::fs::read_dir(&fdir).map_err(out_err(&fdir))? {
+            let p = e.map_err(out_err(&fdir))?.path();
+            if p.extension().is_some_and(|x| x == "png" || x == "svg") {
+                std::fs::remove_file(&p).map_err(out_err(&p))?;
+            }
+        }
+    }
     let wdir = out.join("weights");
     if mode == Mode::Learn && wdir.is_dir() {
         for e in std::fs::read_dir(&wdir).map_err(out_err(&wdir))? {
@@ -375,58 +392,44 @@ fn clear_previous_run(out: &Path, mode: Mode) -> Result<(), RunError> {
     Ok(())
 }
 
-/// Writes `telemetry.csv` rows.
-struct Telemetry {
+/// A CSV output written as the run goes: a row every `every` steps, flushed and synced at
+/// the end (also when the run stops early).
+struct CsvOut {
     file: PathBuf,
     w: BufWriter<File>,
     every: u64,
 }
 
-impl Telemetry {
-    fn create(file: PathBuf, every: u64) -> Result<Self, RunError> {
+impl CsvOut {
+    fn create(file: PathBuf, every: u64, header: &[String]) -> Result<Self, RunError> {
         let f = File::create(&file).map_err(out_err(&file))?;
         let mut t = Self {
             w: BufWriter::with_capacity(1 << 16, f),
             file,
             every,
         };
-        let header: Vec<&str> = TELEMETRY_COLUMNS.iter().map(|(c, _)| *c).collect();
         writeln!(t.w, "{}", header.join(",")).map_err(out_err(&t.file))?;
         Ok(t)
     }
 
-    fn row(
+    /// Whether step `k` gets a row.
+    fn due(&self, k: u64) -> bool {
+        k.is_multiple_of(self.every)
+    }
+
+    /// A row: t_k, the agent id, then `values`.
+    fn row<'a>(
         &mut self,
+        t_s: f64,
         id: u32,
-        e: &Evaluated,
-        leader: &Vec6,
-        offset: &Vec3,
+        values: impl IntoIterator<Item = &'a f64>,
     ) -> Result<(), RunError> {
-        let r: &StepReport = &e.report;
-        if !r.step.is_multiple_of(self.every) {
-            return Ok(());
-        }
-        let leader_eta = leader.fixed_rows::<3>(0).into_owned();
         let mut num = ryu::Buffer::new();
         let mut line = String::with_capacity(640);
-        line.push_str(num.format(r.t_s));
+        line.push_str(num.format(t_s));
         line.push(',');
         line.push_str(&id.to_string());
-        let w_abs_sum = &r.w_abs_sum;
-        let groups: [&[f64]; 10] = [
-            r.eta.as_slice(),
-            r.nu.as_slice(),
-            &r.chi_hat.as_slice()[..3],
-            r.eta_ref.as_slice(),
-            leader_eta.as_slice(),
-            r.tau.as_slice(),
-            r.alpha.as_slice(),
-            r.nn.as_slice(),
-            e.f.as_slice(),
-            w_abs_sum.as_slice(),
-        ];
-        let planar = planar_error(&r.eta, &leader_eta, offset);
-        for v in groups.iter().flat_map(|g| g.iter()).chain([&planar]) {
+        for v in values {
             line.push(',');
             line.push_str(num.format(*v));
         }
@@ -437,6 +440,63 @@ impl Telemetry {
         self.w.flush().map_err(out_err(&self.file))?;
         self.w.get_ref().sync_all().map_err(out_err(&self.file))
     }
+}
+
+/// Writes `telemetry.csv` rows.
+struct Telemetry(CsvOut);
+
+impl Telemetry {
+    fn create(file: PathBuf, every: u64) -> Result<Self, RunError> {
+        let header: Vec<String> = TELEMETRY_COLUMNS
+            .iter()
+            .map(|(c, _)| c.to_string())
+            .collect();
+        Ok(Self(CsvOut::create(file, every, &header)?))
+    }
+
+    fn row(
+        &mut self,
+        id: u32,
+        e: &Evaluated,
+        leader: &Vec6,
+        offset: &Vec3,
+    ) -> Result<(), RunError> {
+        let r: &StepReport = &e.report;
+        if !self.0.due(r.step) {
+            return Ok(());
+        }
+        let leader_eta = leader.fixed_rows::<3>(0).into_owned();
+        let groups: [&[f64]; 10] = [
+            r.eta.as_slice(),
+            r.nu.as_slice(),
+            &r.chi_hat.as_slice()[..3],
+            r.eta_ref.as_slice(),
+            leader_eta.as_slice(),
+            r.tau.as_slice(),
+            r.alpha.as_slice(),
+            r.nn.as_slice(),
+            e.f.as_slice(),
+            r.w_abs_sum.as_slice(),
+        ];
+        let planar = planar_error(&r.eta, &leader_eta, offset);
+        let values = groups.iter().flat_map(|g| g.iter()).chain([&planar]);
+        self.0.row(r.t_s, id, values)
+    }
+
+    fn finish(self) -> Result<(), RunError> {
+        self.0.finish()
+    }
+}
+
+/// The header of `weights_sample.csv`: `t_s`, `agent`, then `w<k>_n<neuron>` for the
+/// sampled neurons of output k = 1..3 (the same neurons for every agent).
+pub fn weights_sample_header(lattice: &crate::rbf::Lattice) -> Vec<String> {
+    let neurons = lattice.neurons_around(&Vec3::zeros());
+    let mut h = vec!["t_s".to_string(), "agent".to_string()];
+    for k in 1..=3 {
+        h.extend(neurons.iter().map(|n| format!("w{k}_n{n}")));
+    }
+    h
 }
 
 /// One agent at the end of a run, as the outputs need it.
@@ -455,6 +515,7 @@ pub struct Recorder {
     plan_mode: Mode,
     out: PathBuf,
     telemetry: Telemetry,
+    weights_sample: CsvOut,
     tracking: Vec<TrackingStats>,
     probes: Vec<FunctionProbe>,
     offsets: Vec<Vec3>,
@@ -487,18 +548,25 @@ impl Recorder {
             .map(|i| s.vehicle(i).expect("validated"))
             .collect();
         let approx_every = every(s.metrics.approx_sample_interval_s);
+        let lattice = crate::rbf::Lattice::new(LatticeSpec::from(&s.lattice));
+        let weights_sample = CsvOut::create(
+            out.join("weights_sample.csv"),
+            every(s.output.weights_sample_interval_s),
+            &weights_sample_header(&lattice),
+        )?;
         let chi0 = Vec6::from(s.leader.chi0);
         Ok(Self {
             plan_mode: plan.mode,
             out: out.to_path_buf(),
             telemetry,
+            weights_sample,
             tracking: vec![TrackingStats::new(msteps); vehicles.len()],
             probes: vehicles
                 .iter()
                 .map(|v| FunctionProbe::new(Plant::new(v), dt, msteps, approx_every))
                 .collect(),
             offsets: vehicles.iter().map(|v| Vec3::from(v.offset)).collect(),
-            lattice: crate::rbf::Lattice::new(LatticeSpec::from(&s.lattice)),
+            lattice,
             previous_leader: chi0,
             this_leader: chi0,
             recovery: Recovery::new(s.metrics.recovery_threshold_m, dt),
@@ -520,6 +588,10 @@ impl Recorder {
         if self.recovery.any() {
             let e = planar_error(&report.eta, &leader_eta, &self.offsets[idx]);
             self.recovery.add(idx, report.step, e);
+        }
+        if self.weights_sample.due(report.step) {
+            self.weights_sample
+                .row(report.t_s, id, report.w_sample.iter())?;
         }
         match self.probes[idx].push(report) {
             Some(ev) => self
@@ -546,20 +618,24 @@ impl Recorder {
     /// The run stopped on `error`: flush the telemetry and pass the error on.
     pub fn failed(self, error: RunError) -> RunError {
         discard_staged(&self.out);
-        match self.telemetry.finish() {
+        match self.flush() {
             Ok(()) => error,
             Err(e) => e,
         }
     }
 
+    fn flush(self) -> Result<(), RunError> {
+        let t = self.telemetry.finish();
+        self.weights_sample.finish()?;
+        t
+    }
+
     /// The run stopped on divergence: flush the telemetry and build the error.
     pub fn diverged(self, source: AgentError) -> RunError {
         discard_staged(&self.out);
-        match self.telemetry.finish() {
-            Ok(()) => RunError::Diverged {
-                source,
-                out: self.out,
-            },
+        let out = self.out.clone();
+        match self.flush() {
+            Ok(()) => RunError::Diverged { source, out },
             Err(e) => e,
         }
     }
@@ -585,6 +661,7 @@ impl Recorder {
         }
         let wall_s = self.started.elapsed().as_secs_f64();
         self.telemetry.finish()?;
+        self.weights_sample.finish()?;
         let leader_eta = chi0_end.fixed_rows::<3>(0).into_owned();
         let mut summaries = Vec::with_capacity(finals.len());
         for (idx, f) in finals.iter().enumerate() {
@@ -648,6 +725,16 @@ impl Recorder {
 /// Runs a plan in-process, writing the outputs into `out`. Returns the summary (also
 /// written as `out/summary.json`).
 pub fn run_in_process(plan: &Plan, out: &Path) -> Result<Summary, RunError> {
+    run_in_process_with(plan, out, &mut |_| {})
+}
+
+/// [`run_in_process`], calling `progress(k)` after every completed step k (the caller's
+/// progress display; the run itself reads no clock).
+pub fn run_in_process_with(
+    plan: &Plan,
+    out: &Path,
+    progress: &mut dyn FnMut(u64),
+) -> Result<Summary, RunError> {
     let mut recorder = Recorder::create(plan, out)?;
     let mut lockstep = Lockstep::new(plan);
     let s = &plan.scenario;
@@ -675,6 +762,7 @@ pub fn run_in_process(plan: &Plan, out: &Path) -> Result<Summary, RunError> {
             Err(StepError::Run(e)) => return Err(e),
             Err(StepError::Agent(source)) => return Err(recorder.diverged(source)),
         }
+        progress(k);
     }
     let mut learned = Vec::new();
     let mut finals = Vec::new();

@@ -213,6 +213,10 @@ pub struct OutputConfig {
     /// Default 0.01.
     #[serde(default = "default_telemetry_interval")]
     pub telemetry_interval_s: f64,
+    /// Interval between rows of `weights_sample.csv` (eight weights per output and agent),
+    /// seconds (a whole number of steps). Default 0.1.
+    #[serde(default = "default_weights_sample_interval")]
+    pub weights_sample_interval_s: f64,
 }
 
 /// The uncertainty Δᵢ(χᵢ) of a vehicle (simulation section of the paper).
@@ -375,6 +379,9 @@ fn default_recovery_threshold() -> f64 {
 fn default_telemetry_interval() -> f64 {
     0.01
 }
+fn default_weights_sample_interval() -> f64 {
+    0.1
+}
 fn default_xg() -> f64 {
     0.05
 }
@@ -432,6 +439,7 @@ impl Default for OutputConfig {
     fn default() -> Self {
         Self {
             telemetry_interval_s: default_telemetry_interval(),
+            weights_sample_interval_s: default_weights_sample_interval(),
         }
     }
 }
@@ -662,6 +670,10 @@ impl Scenario {
             (
                 "output.telemetry_interval_s",
                 self.output.telemetry_interval_s,
+            ),
+            (
+                "output.weights_sample_interval_s",
+                self.output.weights_sample_interval_s,
             ),
         ] {
             if self.dt_s > 0.0 && whole_steps(v, self.dt_s).is_none() {

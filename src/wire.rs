@@ -117,4 +117,6 @@ pub struct Record {
     pub eta_end: [f64; 3],
     /// ν(t_{k+1}).
     pub nu_end: [f64; 3],
+    /// [`crate::agent::StepReport::w_sample`].
+    pub w_sample: [f64; crate::agent::WEIGHT_SAMPLE_LEN],
 }

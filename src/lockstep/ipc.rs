@@ -910,7 +910,7 @@ pub fn run_multi_process_timed(
     mp: &MultiProcess,
 ) -> Result<(crate::metrics::Summary, Vec<Duration>), RunError> {
     let mut times = Vec::with_capacity(plan.scenario.steps() as usize);
-    let summary = run(plan, out, mp, &mut times)?;
+    let summary = run(plan, out, mp, &mut times, &mut |_| {})?;
     Ok((summary, times))
 }
 
@@ -921,7 +921,17 @@ pub fn run_multi_process(
     out: &Path,
     mp: &MultiProcess,
 ) -> Result<crate::metrics::Summary, RunError> {
-    run(plan, out, mp, &mut Vec::new())
+    run(plan, out, mp, &mut Vec::new(), &mut |_| {})
+}
+
+/// [`run_multi_process`], calling `progress(k)` after every completed step k.
+pub fn run_multi_process_with(
+    plan: &Plan,
+    out: &Path,
+    mp: &MultiProcess,
+    progress: &mut dyn FnMut(u64),
+) -> Result<crate::metrics::Summary, RunError> {
+    run(plan, out, mp, &mut Vec::new(), progress)
 }
 
 fn run(
@@ -929,13 +939,14 @@ fn run(
     out: &Path,
     mp: &MultiProcess,
     times: &mut Vec<Duration>,
+    progress: &mut dyn FnMut(u64),
 ) -> Result<crate::metrics::Summary, RunError> {
     let mut recorder = Recorder::create(plan, out)?;
     let mut sup = match Supervisor::new(plan, &mp.ipc) {
         Ok(s) => s,
         Err(e) => return Err(recorder.failed(e.into())),
     };
-    let result = drive(plan, out, mp, &mut sup, &mut recorder, times);
+    let result = drive(plan, out, mp, &mut sup, &mut recorder, times, progress);
     let outcome = match result {
         Ok((k_end, chi0, finals)) => {
             // Every agent has been told to exit; reap them.
@@ -1147,6 +1158,7 @@ fn drive(
     sup: &mut Supervisor,
     recorder: &mut Recorder,
     times: &mut Vec<Duration>,
+    progress: &mut dyn FnMut(u64),
 ) -> Result<(u64, Vec6, Vec<FinalAgent>), DriveError> {
     let s = &plan.scenario;
     let n = sup.n;
@@ -1308,6 +1320,7 @@ fn drive(
                 tau: Vec3::from(t.tau),
                 nn: Vec3::from(r.nn),
                 w_abs_sum: Vec3::from(t.w_abs_sum),
+                w_sample: r.w_sample,
             };
             recorder
                 .record(i, i as u32 + 1, report, &chi0)
@@ -1315,6 +1328,7 @@ fn drive(
         }
         recorder.end_step();
         leader.advance();
+        progress(k);
     }
     let k_end = leader.step();
     sup.tick(k_end, command::FINISH)?;
@@ -1757,6 +1771,7 @@ pub fn run_agent_process(a: &AgentProcess) -> Result<(), AgentProcessError> {
                 nn: r.nn.into(),
                 eta_end: agent.eta().into(),
                 nu_end: agent.nu().into(),
+                w_sample: r.w_sample,
             },
             "record",
         )?;

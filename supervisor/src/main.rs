@@ -1,15 +1,18 @@
 //! `supervisor`: runs a shoal scenario. Argument parsing and process plumbing only; all the
 //! work is in the `shoal` library (`shoal::runner`).
 
-use std::path::PathBuf;
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use clap::{Parser, ValueEnum};
 use shoal::controller::Mode;
 use shoal::faults::{DEFAULT_MAX_RESTARTS, DEFAULT_RESTART_WINDOW_S, Faults, Kill, RejoinObserver};
-use shoal::lockstep::ipc::{IpcOptions, MultiProcess, run_multi_process};
-use shoal::runner::{Plan, RunError, run_in_process};
+use shoal::figures::{FigureError, Run, compare_figure, render};
+use shoal::lockstep::ipc::{IpcOptions, MultiProcess, run_multi_process_with};
+use shoal::report::figures_and_report;
+use shoal::runner::{Plan, RunError, run_in_process_with};
 use shoal::scenario::{PAPER_SOURCE, Scenario};
 use shoal::topology::Topology;
 
@@ -22,10 +25,42 @@ enum ModeArg {
 }
 
 /// Simulate N AUVs following a virtual leader in formation (two-layer cooperative
-/// estimator + deterministic-learning controller).
+/// estimator + deterministic-learning controller). Every run writes the paper's figures to
+/// OUT/figures/ and a report to OUT/report.md.
 #[derive(Debug, Parser)]
-#[command(version, about, long_about = None)]
+#[command(version, about, long_about = None, subcommand_negates_reqs = true)]
 struct Cli {
+    #[command(subcommand)]
+    cmd: Option<Cmd>,
+    #[command(flatten)]
+    run: RunArgs,
+}
+
+#[derive(Debug, clap::Subcommand)]
+enum Cmd {
+    /// Draw the figures (OUT/figures/) and report.md of a run directory again.
+    Plot {
+        /// A run's output directory (with resolved.toml and telemetry.csv).
+        run_dir: PathBuf,
+        /// The agent of the weight-trajectory and function-approximation figures.
+        #[arg(long, default_value_t = 1)]
+        agent: u32,
+    },
+    /// Overlay the tracking errors of a learning and a recall run (Fig. 10) and print both
+    /// runs' metrics side by side.
+    Compare {
+        /// The learning run's directory.
+        learn_dir: PathBuf,
+        /// The recall run's directory.
+        recall_dir: PathBuf,
+        /// Where the figure goes. Default: RECALL_DIR/figures/.
+        #[arg(long, value_name = "DIR")]
+        out: Option<PathBuf>,
+    },
+}
+
+#[derive(Debug, clap::Args)]
+struct RunArgs {
     /// Run every agent inside this process (the reference lockstep runner) instead of one
     /// `agent` process per vehicle.
     #[arg(long)]
@@ -46,8 +81,8 @@ struct Cli {
     #[arg(long, value_name = "S", default_value = "10")]
     step_timeout_s: f64,
     /// Communication graph (TOML): node 0 is the leader, edge j->i means i hears j.
-    #[arg(long, value_name = "FILE")]
-    topology: PathBuf,
+    #[arg(long, value_name = "FILE", required = true)]
+    topology: Option<PathBuf>,
     /// Scenario (TOML). Default: the built-in paper scenario (scenarios/paper.toml).
     #[arg(long, value_name = "FILE")]
     scenario: Option<PathBuf>,
@@ -81,33 +116,63 @@ struct Cli {
     /// previous run's files there.
     #[arg(long, value_name = "DIR")]
     out: Option<PathBuf>,
-    /// Print nothing but errors.
+    /// The agent of the weight-trajectory and function-approximation figures.
+    #[arg(long, default_value_t = 1)]
+    agent: u32,
+    /// Print nothing but errors (no progress either).
     #[arg(long)]
     quiet: bool,
+    /// When stderr is not a terminal, a progress line every this many seconds.
+    #[arg(long, value_name = "S", default_value_t = 5.0)]
+    progress_interval_s: f64,
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    // iceoryx2 logs warnings (e.g. while it cleans up after a dead process) to stderr;
-    // shoal reports what matters itself. IOX2_LOG_LEVEL overrides.
-    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
-    match run(&cli) {
+    let result = match &cli.cmd {
+        None => run(&cli.run),
+        Some(Cmd::Plot { run_dir, agent }) => plot(run_dir, *agent),
+        Some(Cmd::Compare {
+            learn_dir,
+            recall_dir,
+            out,
+        }) => compare(learn_dir, recall_dir, out.as_deref()),
+    };
+    match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("supervisor: error: {e}");
-            let code = e.downcast_ref::<RunError>().map_or(1, RunError::exit_code);
+            let code = match (
+                e.downcast_ref::<RunError>(),
+                e.downcast_ref::<FigureError>(),
+            ) {
+                (Some(r), _) => r.exit_code(),
+                (_, Some(f)) => f.exit_code(),
+                _ => 1,
+            };
             ExitCode::from(code as u8)
         }
     }
 }
 
-fn run(cli: &Cli) -> anyhow::Result<()> {
+fn run(cli: &RunArgs) -> anyhow::Result<()> {
+    // iceoryx2 logs warnings (e.g. while it cleans up after a dead process) to stderr;
+    // shoal reports what matters itself. IOX2_LOG_LEVEL overrides.
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
+    let topology_path = cli.topology.as_ref().expect("clap requires --topology");
+    if !(cli.progress_interval_s >= 0.0 && cli.progress_interval_s.is_finite()) {
+        return Err(RunError::Usage(format!(
+            "--progress-interval-s must be >= 0 (got {})",
+            cli.progress_interval_s
+        ))
+        .into());
+    }
     let mode = match cli.mode {
         ModeArg::Learn => Mode::Learn,
         ModeArg::Recall => Mode::Recall,
     };
-    let topology_source = cli.topology.display().to_string();
-    let topology = Topology::load(&cli.topology).map_err(RunError::from)?;
+    let topology_source = topology_path.display().to_string();
+    let topology = Topology::load(topology_path).map_err(RunError::from)?;
     let (mut scenario, scenario_source) = match &cli.scenario {
         Some(p) => (
             Scenario::load(p).map_err(RunError::from)?,
@@ -135,8 +200,7 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
     for w in &plan.warnings {
         eprintln!("supervisor: warning: {w}");
     }
-    let stem = cli
-        .topology
+    let stem = topology_path
         .file_stem()
         .map_or_else(|| "run".into(), |s| s.to_string_lossy().into_owned());
     let out = cli
@@ -200,10 +264,14 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
             out.display()
         );
     }
+    let mut progress = Progress::new(&plan, cli.quiet, cli.progress_interval_s);
+    let mut tick = |k: u64| progress.step(k);
     let summary = match &multi {
-        None => run_in_process(&plan, &out)?,
-        Some(m) => run_multi_process(&plan, &out, m)?,
+        None => run_in_process_with(&plan, &out, &mut tick)?,
+        Some(m) => run_multi_process_with(&plan, &out, m, &mut tick)?,
     };
+    progress.finish();
+    let files = figures_and_report(&out, cli.agent)?;
     if !cli.quiet {
         println!(
             "{:>5} {:>14} {:>14} {:>15} {:>14}  approx_rel_rms",
@@ -242,14 +310,153 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
                     )),
             );
         }
+        println!("final_state_sha256 {}", summary.final_state_sha256);
         println!(
-            "wall {:.2} s for {} simulated s ({:.1} ms per simulated s); final_state_sha256 {}",
+            "outputs in {} ({} figure files, report.md)",
+            out.display(),
+            files.len() - 1
+        );
+        eprintln!(
+            "supervisor: wall {:.2} s for {} simulated s ({:.1} ms per simulated s, {:.1}x real time)",
             summary.wall_s,
             summary.duration_s,
             1e3 * summary.wall_s / summary.duration_s,
-            summary.final_state_sha256
+            summary.duration_s / summary.wall_s
         );
-        println!("outputs in {}", out.display());
     }
     Ok(())
+}
+
+/// `supervisor plot RUN_DIR`.
+fn plot(dir: &Path, agent: u32) -> anyhow::Result<()> {
+    let files = figures_and_report(dir, agent)?;
+    for f in &files {
+        println!("{}", f.display());
+    }
+    Ok(())
+}
+
+/// `supervisor compare LEARN_DIR RECALL_DIR`.
+fn compare(learn: &Path, recall: &Path, out: Option<&Path>) -> anyhow::Result<()> {
+    let (l, r) = (Run::load(learn)?, Run::load(recall)?);
+    let (Some(ls), Some(rs)) = (&l.summary, &r.summary) else {
+        anyhow::bail!(
+            "{}: compare needs two completed runs (with summary.json)",
+            if l.summary.is_none() { learn } else { recall }.display()
+        );
+    };
+    if l.telemetry.agents() != r.telemetry.agents() {
+        anyhow::bail!(
+            "{} and {} have different agents",
+            learn.display(),
+            recall.display()
+        );
+    }
+    let dir = out.map_or_else(|| recall.join("figures"), Path::to_path_buf);
+    let files = render(&compare_figure(&l, &r), &dir)?;
+    println!(
+        "{:>5}  {:>23}  {:>23}  {:>23}  {:>31}",
+        "agent",
+        "tracking_rms_m L / R",
+        "tracking_max_m L / R",
+        "observer_err L / R",
+        "approx_rel_rms (mean of 3) L / R"
+    );
+    let mean = |a: &[f64; 3]| (a[0] + a[1] + a[2]) / 3.0;
+    for (a, b) in ls.agents.iter().zip(&rs.agents) {
+        println!(
+            "{:>5}  {:>11.3e} {:>11.3e}  {:>11.3e} {:>11.3e}  {:>11.3e} {:>11.3e}  {:>15.4} {:>15.4}",
+            a.id,
+            a.tracking_rms_m,
+            b.tracking_rms_m,
+            a.tracking_max_m,
+            b.tracking_max_m,
+            a.observer_error_final,
+            b.observer_error_final,
+            mean(&a.approx_rel_rms),
+            mean(&b.approx_rel_rms)
+        );
+    }
+    println!(
+        "L = {} ({}), R = {} ({})",
+        learn.display(),
+        ls.mode,
+        recall.display(),
+        rs.mode
+    );
+    for f in &files {
+        println!("{}", f.display());
+    }
+    Ok(())
+}
+
+/// Progress on stderr: a bar on a terminal, a plain line every 5 s otherwise, nothing
+/// with --quiet.
+struct Progress {
+    bar: Option<indicatif::ProgressBar>,
+    plain: bool,
+    steps: u64,
+    dt: f64,
+    started: Instant,
+    last_line: Instant,
+    every: Duration,
+}
+
+impl Progress {
+    fn new(plan: &Plan, quiet: bool, every_s: f64) -> Self {
+        let steps = plan.scenario.steps();
+        let terminal = std::io::stderr().is_terminal();
+        let bar = (!quiet && terminal).then(|| {
+            let b = indicatif::ProgressBar::new(steps);
+            b.set_style(
+                indicatif::ProgressStyle::with_template(
+                    "{bar:30.cyan/blue} {msg}, {per_sec}, ETA {eta}",
+                )
+                .expect("a valid template")
+                .progress_chars("=> "),
+            );
+            b
+        });
+        Self {
+            bar,
+            plain: !quiet && !terminal,
+            steps,
+            dt: plan.scenario.dt_s,
+            started: Instant::now(),
+            last_line: Instant::now(),
+            every: Duration::from_secs_f64(every_s.max(0.0)),
+        }
+    }
+
+    fn step(&mut self, k: u64) {
+        if !k.is_multiple_of(64) && k + 1 != self.steps {
+            return;
+        }
+        let done = k + 1;
+        let sim = done as f64 * self.dt;
+        let wall = self.started.elapsed().as_secs_f64();
+        let rtf = sim / wall.max(1e-9);
+        if let Some(b) = &self.bar {
+            b.set_position(done);
+            b.set_message(format!(
+                "t = {sim:.1}/{:.0} s, {rtf:.1}x real time",
+                self.steps as f64 * self.dt
+            ));
+        } else if self.plain && self.last_line.elapsed() >= self.every {
+            self.last_line = Instant::now();
+            let eta = (self.steps - done) as f64 * self.dt / rtf;
+            eprintln!(
+                "supervisor: t = {sim:.1}/{:.0} s ({:.0} %), {:.0} steps/s, {rtf:.1}x real time, ETA {eta:.0} s",
+                self.steps as f64 * self.dt,
+                100.0 * done as f64 / self.steps as f64,
+                done as f64 / wall.max(1e-9),
+            );
+        }
+    }
+
+    fn finish(&self) {
+        if let Some(b) = &self.bar {
+            b.finish_and_clear();
+        }
+    }
 }

@@ -584,3 +584,192 @@ fn a_learning_run_stopped_by_sigint_leaves_no_weights_or_all_of_them() {
         );
     }
 }
+
+/// The figure files of a run directory: (name, bytes), sorted.
+fn figure_files(out: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut v: Vec<(String, Vec<u8>)> = std::fs::read_dir(out.join("figures"))
+        .unwrap()
+        .map(|e| {
+            let p = e.unwrap().path();
+            (
+                p.file_name().unwrap().to_string_lossy().into_owned(),
+                std::fs::read(&p).unwrap(),
+            )
+        })
+        .collect();
+    v.sort();
+    v
+}
+
+#[test]
+fn every_run_writes_the_figures_and_a_report_and_plot_redraws_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let o = supervisor(&[
+        "--in-process",
+        "--topology",
+        "topologies/ring.toml",
+        "--duration-s",
+        "2",
+        "--agent",
+        "3",
+        "--out",
+        out.to_str().unwrap(),
+        "--progress-interval-s",
+        "0",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    // Not a terminal: plain progress lines, and one last line with the real-time factor.
+    let err = stderr(&o);
+    assert!(
+        err.contains("supervisor: t = ") && err.contains("x real time, ETA"),
+        "{err}"
+    );
+    assert!(err.contains("x real time)"), "{err}");
+    let files = figure_files(&out);
+    let names: Vec<&str> = files.iter().map(|(n, _)| n.as_str()).collect();
+    for stem in [
+        "estimator",
+        "tracking",
+        "formation",
+        "weights_norm",
+        "weights_agent3",
+        "approximation_agent3",
+        "tracking_error",
+    ] {
+        for ext in ["png", "svg"] {
+            assert!(
+                names.contains(&format!("{stem}.{ext}").as_str()),
+                "{stem}.{ext} in {names:?}"
+            );
+        }
+    }
+    assert_eq!(files.len(), 14, "{names:?}");
+    for (name, bytes) in &files {
+        assert!(bytes.len() > 20_000, "{name}: only {} bytes", bytes.len());
+        if name.ends_with(".png") {
+            assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "{name}");
+            let width = u32::from_be_bytes(bytes[16..20].try_into().unwrap());
+            assert!(width >= 1000, "{name}: {width} px wide");
+        } else {
+            let text = String::from_utf8_lossy(bytes);
+            assert!(text.starts_with("<svg") && text.contains("<text"), "{name}");
+            assert!(
+                text.contains("t (s)") || text.contains("x (m)"),
+                "{name}: axis labels"
+            );
+        }
+    }
+    let report = std::fs::read_to_string(out.join("report.md")).unwrap();
+    for needle in [
+        "| mode | learn |",
+        "## Metrics",
+        "![estimator](figures/estimator.png)",
+        "Model decisions that apply",
+        "degrees",
+    ] {
+        assert!(report.contains(needle), "{needle:?} not in report.md");
+    }
+    // `plot` draws the same files again, byte for byte.
+    std::fs::remove_dir_all(out.join("figures")).unwrap();
+    let o = supervisor(&["plot", out.to_str().unwrap(), "--agent", "3"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        figure_files(&out) == files,
+        "plot differs from the run's figures"
+    );
+}
+
+#[test]
+fn plot_and_compare_refuse_what_is_not_a_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = supervisor(&["plot", dir.path().to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("not a shoal run directory (it has no resolved.toml)"),
+        "{}",
+        stderr(&o)
+    );
+    let o = supervisor(&["plot", "/nonexistent/run"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("no such directory"), "{}", stderr(&o));
+    // A run directory whose telemetry is damaged: named with the line.
+    let out = dir.path().join("run");
+    let o = supervisor(&[
+        "--in-process",
+        "--topology",
+        "topologies/ring.toml",
+        "--duration-s",
+        "0.2",
+        "--out",
+        out.to_str().unwrap(),
+        "--quiet",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = supervisor(&["plot", out.to_str().unwrap(), "--agent", "7"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        stderr(&o).contains("--agent 7 is not an agent"),
+        "{}",
+        stderr(&o)
+    );
+    let t = out.join("telemetry.csv");
+    let text = std::fs::read_to_string(&t).unwrap();
+    std::fs::write(&t, text.replacen("\n0.01,", "\n0.01x,", 1)).unwrap();
+    let o = supervisor(&["plot", out.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        stderr(&o).contains("telemetry.csv: line") && stderr(&o).contains("not a number"),
+        "{}",
+        stderr(&o)
+    );
+    let o = supervisor(&[
+        "compare",
+        out.to_str().unwrap(),
+        dir.path().to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+}
+
+#[test]
+fn compare_overlays_a_learning_and_a_recall_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let w = learn_weights(dir.path());
+    let learn = dir.path().join("learn");
+    let recall = dir.path().join("recall");
+    let o = supervisor(&[
+        "--in-process",
+        "--topology",
+        "topologies/ring.toml",
+        "--duration-s",
+        "0.5",
+        "--mode",
+        "recall",
+        "--weights",
+        w.to_str().unwrap(),
+        "--out",
+        recall.to_str().unwrap(),
+        "--quiet",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = supervisor(&["compare", learn.to_str().unwrap(), recall.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains("tracking_rms_m L / R"), "{stdout}");
+    assert_eq!(
+        stdout
+            .lines()
+            .filter(|l| l.trim_start().starts_with(char::is_numeric))
+            .count(),
+        5,
+        "{stdout}"
+    );
+    assert!(
+        stdout.contains("(learn)") && stdout.contains("(recall)"),
+        "{stdout}"
+    );
+    for ext in ["png", "svg"] {
+        let f = recall.join(format!("figures/compare_tracking_error.{ext}"));
+        assert!(std::fs::metadata(&f).unwrap().len() > 20_000, "{f:?}");
+    }
+}

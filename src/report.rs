@@ -1,0 +1,225 @@
+//! `OUT/report.md`: a run at a glance. Its configuration in one table, the metrics of
+//! `summary.json` per agent, the restarts, the figures inlined, and the model decisions
+//! (docs/model-decisions.md) that apply to it.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use crate::controller::Mode;
+use crate::figures::{FigureError, Run};
+
+fn fmt_f(v: f64) -> String {
+    if v.is_nan() {
+        "–".into()
+    } else if v == 0.0 || (1e-3..1e5).contains(&v.abs()) {
+        format!("{v:.4}")
+            .trim_end_matches('0')
+            .trim_end_matches('.')
+            .to_string()
+    } else {
+        format!("{v:.3e}")
+    }
+}
+
+fn opt(v: Option<f64>) -> String {
+    v.map_or("–".into(), fmt_f)
+}
+
+/// The text of `report.md` for `run`, with `figures` (paths inside `run.dir`).
+pub fn report(run: &Run, figures: &[PathBuf]) -> String {
+    let r = &run.resolved;
+    let s = &r.scenario;
+    let mut md = String::new();
+    let _ = writeln!(
+        md,
+        "# shoal run: {} on {}\n",
+        r.mode.as_str(),
+        r.topology_source
+    );
+    let status = match &run.summary {
+        Some(x) => format!(
+            "Completed: {} s simulated in {:.2} s wall ({:.1}x real time); `final_state_sha256` `{}`.",
+            x.duration_s,
+            x.wall_s,
+            x.duration_s / x.wall_s,
+            x.final_state_sha256
+        ),
+        None => {
+            "The run did not complete (no `summary.json`): the figures show the telemetry it wrote."
+                .into()
+        }
+    };
+    let _ = writeln!(md, "{status}\n\n## Configuration\n");
+    let c = &s.controller;
+    let l = &s.lattice;
+    let window = |w: [f64; 2]| format!("[{}, {}] s", fmt_f(w[0]), fmt_f(w[1]));
+    let mut rows: Vec<(&str, String)> = vec![
+        ("mode", r.mode.as_str().into()),
+        ("scenario", r.scenario_source.clone()),
+        ("topology", r.topology_source.clone()),
+        ("agents", s.vehicles.len().to_string()),
+        ("duration", format!("{} s", s.duration_s)),
+        ("step h, substeps", format!("{} s, {}", s.dt_s, s.substeps)),
+        ("leader χ₀(0)", format!("{:?}", s.leader.chi0)),
+        (
+            "observer β₁, β₂",
+            format!("{}, {} 1/s", s.observer.beta1, s.observer.beta2),
+        ),
+        ("K₁, K₂", format!("{:?}, {:?}", c.k1, c.k2)),
+        ("Γ, σ", format!("{}, {}", c.gamma, c.sigma)),
+        (
+            "virtual-control guard",
+            format!("{} (units of ν)", c.virtual_control_limit),
+        ),
+        (
+            "RBF lattice",
+            format!(
+                "{p}³ = {} neurons per output on {:?}..{:?}, width γ = {}",
+                l.points_per_axis.pow(3),
+                l.lower,
+                l.upper,
+                l.width,
+                p = l.points_per_axis
+            ),
+        ),
+        ("W̄ window", window(s.learning_window_s())),
+        ("metrics window", window(s.metrics_window_s())),
+    ];
+    let f = &r.faults;
+    if !f.kills.is_empty() {
+        let kills: Vec<String> = f.kills.iter().map(ToString::to_string).collect();
+        rows.push(("kills", kills.join(", ")));
+    }
+    rows.push((
+        "restarts",
+        format!(
+            "rejoin observer {}, budget {} in {} s",
+            f.rejoin_observer.as_str(),
+            f.max_restarts,
+            f.restart_window_s
+        ),
+    ));
+    md.push_str("| setting | value |\n|---|---|\n");
+    for (k, v) in rows {
+        let _ = writeln!(md, "| {k} | {} |", v.replace('|', "\\|"));
+    }
+    if let Some(x) = &run.summary {
+        let _ = writeln!(
+            md,
+            "\n## Metrics (`summary.json`, window {})\n",
+            window(x.metrics_window_s)
+        );
+        md.push_str("| agent | tracking RMS (m) | tracking max (m) | heading RMS (rad) | observer error | approx. rel. RMS k = 1, 2, 3 | restarts | recovery (s) | peak after rejoin (m) |\n|---|---|---|---|---|---|---|---|---|\n");
+        for a in &x.agents {
+            let _ = writeln!(
+                md,
+                "| {} | {} | {} | {} | {} | {}, {}, {} | {} | {} | {} |",
+                a.id,
+                fmt_f(a.tracking_rms_m),
+                fmt_f(a.tracking_max_m),
+                fmt_f(a.heading_rms_rad),
+                fmt_f(a.observer_error_final),
+                fmt_f(a.approx_rel_rms[0]),
+                fmt_f(a.approx_rel_rms[1]),
+                fmt_f(a.approx_rel_rms[2]),
+                a.restarts,
+                opt(a.recovery_s),
+                opt(a.peak_error_after_rejoin_m)
+            );
+        }
+        if !x.restarts.is_empty() {
+            let _ = writeln!(
+                md,
+                "\n## Restarts (recovered: back under {} m)\n",
+                fmt_f(x.recovery_threshold_m)
+            );
+            md.push_str("| agent | t (s) | reason | attempts | down (wall ms) | own peak error (m) | own recovery (s) |\n|---|---|---|---|---|---|---|\n");
+            for rs in &x.restarts {
+                let own = &rs.effects[rs.agent as usize - 1];
+                let _ = writeln!(
+                    md,
+                    "| {} | {} | {} | {} | {:.1} | {} | {} |",
+                    rs.agent,
+                    fmt_f(rs.t_s),
+                    rs.reason.as_str(),
+                    rs.attempts,
+                    rs.downtime_wall_ms,
+                    fmt_f(own.peak_error_m),
+                    opt(own.recovery_s)
+                );
+            }
+        }
+    }
+    md.push_str("\n## Figures\n\n");
+    for f in figures
+        .iter()
+        .filter(|f| f.extension().is_some_and(|e| e == "png"))
+    {
+        let rel = f.strip_prefix(&run.dir).unwrap_or(f);
+        let name = f
+            .file_stem()
+            .map_or_else(String::new, |n| n.to_string_lossy().into_owned());
+        let _ = writeln!(md, "![{name}]({})\n", rel.display());
+    }
+    md.push_str("## Model decisions that apply (docs/model-decisions.md)\n\n");
+    let mut d: Vec<String> = vec![
+        "§1–§3, §10–§11: the Fossen 3-DOF plant with the sign fixes, Z = ν, s(Z) = exp(−‖Z − μ‖²/γ²).".into(),
+        "§16–§17, B1: estimates are held over each step (zero-order hold); on the ring this lag is most of the true-reference tracking error.".into(),
+        "B4: tracking is measured against the *true* reference η₀ + dᵢ; F for the approximation error uses central differences of α.".into(),
+    ];
+    let a = s.leader.chi0[5];
+    d.push(if (a - 80f64.to_radians()).abs() < 1e-12 {
+        "§5a, B8: the leader's heading amplitude is read in degrees (80° = 1.396 rad/s).".into()
+    } else {
+        format!("§5a, B8: the leader's yaw rate amplitude is {a} rad/s (not the degrees reading).")
+    });
+    d.push(if c.virtual_control_limit.is_finite() {
+        format!(
+            "§13–§14: the printed scenario diverges; α is clamped to ±{} (shoal's one guard).",
+            c.virtual_control_limit
+        )
+    } else {
+        "§13, B2: no guard (`virtual_control_limit = inf`): the printed scenario, which diverges."
+            .into()
+    });
+    match r.mode {
+        Mode::Learn => {
+            d.push("§12, B5: W̄ is the discrete mean of Ŵ(t_k) over the W̄ window.".into())
+        }
+        Mode::Recall => {
+            d.push("eq. (42): the constant-W̄ law with W̄ loaded from the knowledge files.".into())
+        }
+    }
+    if run.summary.as_ref().is_some_and(|x| !x.restarts.is_empty()) {
+        d.push("B9–B10: restarts at a step boundary from the vehicle's state and W̄; recovery against `metrics.recovery_threshold_m`.".into());
+    }
+    for line in d {
+        let _ = writeln!(md, "- {line}");
+    }
+    md
+}
+
+/// Writes `run.dir/report.md` (atomically); returns its path.
+pub fn write_report(run: &Run, figures: &[PathBuf]) -> Result<PathBuf, FigureError> {
+    let path = run.dir.join("report.md");
+    crate::weights::write_atomic(&path, report(run, figures).as_bytes()).map_err(|source| {
+        FigureError::Read {
+            file: path.clone(),
+            source,
+        }
+    })?;
+    Ok(path)
+}
+
+/// Draws the figures of the run in `dir` and writes its report; returns the files.
+pub fn figures_and_report(dir: &Path, agent: u32) -> Result<Vec<PathBuf>, FigureError> {
+    let run = Run::load(dir)?;
+    let out = dir.join("figures");
+    let mut files = Vec::new();
+    for fig in crate::figures::paper_figures(&run, agent)? {
+        files.extend(crate::figures::render(&fig, &out)?);
+    }
+    let report = write_report(&run, &files)?;
+    files.push(report);
+    Ok(files)
+}
