@@ -349,7 +349,7 @@ pub fn decimate_path(x: &[f64], y: &[f64]) -> Vec<(f64, f64)> {
     let n = x.len().min(y.len());
     let stride = n.div_ceil(MAX_POINTS).max(1);
     let mut out: Vec<(f64, f64)> = (0..n).step_by(stride).map(|i| (x[i], y[i])).collect();
-    if n > 0 && (n - 1) % stride != 0 {
+    if n > 0 && !(n - 1).is_multiple_of(stride) {
         out.push((x[n - 1], y[n - 1]));
     }
     out
