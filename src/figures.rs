@@ -839,17 +839,32 @@ fn bounds(p: &Panel) -> ((f64, f64), (f64, f64)) {
     }
 }
 
+/// An axis tick: plain for moderate values, else scientific.
+fn tick(v: f64) -> String {
+    let a = v.abs();
+    if v == 0.0 {
+        "0".into()
+    } else if !(1e-3..1e5).contains(&a) {
+        format!("{v:.1e}")
+    } else {
+        let s = format!("{v:.3}");
+        s.trim_end_matches('0').trim_end_matches('.').to_string()
+    }
+}
+
 macro_rules! draw_panel {
     ($area:expr, $p:expr, $xr:expr, $yr:expr, $ylo:expr, $yhi:expr) => {{
         let mut chart = ChartBuilder::on($area)
             .caption(&$p.title, ("sans-serif", 18))
             .margin(8)
             .x_label_area_size(40)
-            .y_label_area_size(70)
+            .y_label_area_size(80)
             .build_cartesian_2d($xr, $yr)
             .map_err(|e| e.to_string())?;
         chart
             .configure_mesh()
+            .x_label_formatter(&|v| tick(*v))
+            .y_label_formatter(&|v| tick(*v))
             .x_desc($p.x_label.as_str())
             .y_desc($p.y_label.as_str())
             .label_style(("sans-serif", 14))
