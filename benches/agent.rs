@@ -6,7 +6,7 @@ use shoal::Vec6;
 use shoal::agent::Agent;
 use shoal::controller::Mode;
 use shoal::leader::{LeaderTrajectory, a0_matrix};
-use shoal::observer::{Coupling, Estimate};
+use shoal::observer::Estimate;
 use shoal::scenario::Scenario;
 use shoal::weights::Knowledge;
 
@@ -16,15 +16,12 @@ fn bench(c: &mut Criterion) {
     let mut leader = LeaderTrajectory::new(a0, Vec6::from(s.leader.chi0), s.dt_s);
     // Agent 1 hears the leader; warm it up for 2 s so the weights are not all zero.
     let mut agent = Agent::new(&s, 1, Mode::Learn, None);
-    let coupling = |l: &LeaderTrajectory| {
-        let e = Estimate {
-            chi: *l.state(),
-            a: a0,
-        };
-        Coupling::zoh([(1.0, &e)])
+    let estimate = |l: &LeaderTrajectory| Estimate {
+        chi: *l.state(),
+        a: a0,
     };
     for _ in 0..2000 {
-        agent.step(&coupling(&leader)).unwrap();
+        agent.step([(1.0, &estimate(&leader))]).unwrap();
         leader.advance();
     }
     let knowledge = Knowledge {
@@ -35,10 +32,10 @@ fn bench(c: &mut Criterion) {
         weights: agent.weights().to_vec(),
     };
     let mut recall = Agent::new(&s, 1, Mode::Recall, Some(&knowledge));
-    let cpl = coupling(&leader);
+    let e = estimate(&leader);
     let mut g = c.benchmark_group("agent-step/16^3");
-    g.bench_function("learn", |b| b.iter(|| agent.step(&cpl).unwrap()));
-    g.bench_function("recall", |b| b.iter(|| recall.step(&cpl).unwrap()));
+    g.bench_function("learn", |b| b.iter(|| agent.step([(1.0, &e)]).unwrap()));
+    g.bench_function("recall", |b| b.iter(|| recall.step([(1.0, &e)]).unwrap()));
     g.finish();
 }
 

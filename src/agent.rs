@@ -2,9 +2,10 @@
 //! [`Agent::step`], the only code that advances an agent. The in-process runner and the
 //! agent process both call it, so both produce the same bits.
 //!
-//! Contract of a step k (model-decisions §16–17): given the [`Coupling`] built from the
-//! estimates its in-neighbours published at t_k, the agent integrates (η, ν, χ̂, Â, Ŵ) from
-//! t_k to t_{k+1} with `substeps` RK4 substeps, holding the coupling fixed; adds Ŵ(t_{k+1})
+//! Contract of a step k (model-decisions §16–17): given the estimates its in-neighbours
+//! published at t_k, the agent integrates (η, ν, χ̂, Â, Ŵ) from t_k to t_{k+1} with
+//! `substeps` RK4 substeps, holding the neighbours' values fixed (`neighbour_hold = "zoh"`)
+//! or propagating each χ̂ⱼ with its own Âⱼ (`"model"`, decision B11); adds Ŵ(t_{k+1})
 //! into its W̄ window if t_{k+1} is in it (learning); checks the new state for divergence
 //! (model-decisions §15); and reports the quantities at t_k. The agent reads no clock, no
 //! global information and nothing of its neighbours but the coupling.
@@ -16,7 +17,7 @@ use crate::integration::{self, Dynamics, Scratch, Small};
 use crate::observer::{Coupling, Estimate, ObserverGains};
 use crate::plant::Plant;
 use crate::rbf::{Lattice, LatticeSpec};
-use crate::scenario::Scenario;
+use crate::scenario::{NeighbourHold, Scenario};
 use crate::weights::{Knowledge, WindowMean};
 use crate::{Mat6, Vec3};
 
@@ -107,6 +108,9 @@ pub struct Agent {
     window_s: [f64; 2],
     scratch: Scratch,
     sampled: [usize; WEIGHT_SAMPLE],
+    hold: NeighbourHold,
+    /// The couplings at every half substep (model hold), reused every step.
+    sched: Vec<Coupling>,
 }
 
 impl Agent {
@@ -167,6 +171,13 @@ impl Agent {
             window_s: scenario.learning_window_s(),
             scratch,
             sampled,
+            hold: scenario.neighbour_hold,
+            sched: match scenario.neighbour_hold {
+                NeighbourHold::Zoh => Vec::new(),
+                NeighbourHold::Model => {
+                    vec![Coupling::zoh(std::iter::empty()); 2 * scenario.substeps as usize + 1]
+                }
+            },
         };
         let n = agent.dynamics.lattice.neurons();
         agent.w_abs_sum =
@@ -257,8 +268,49 @@ impl Agent {
         self.sampled
     }
 
-    /// Advances the agent from t_k to t_{k+1} (see the module docs).
-    pub fn step(&mut self, coupling: &Coupling) -> Result<StepReport, AgentError> {
+    /// Advances the agent from t_k to t_{k+1} (see the module docs), from its
+    /// in-neighbours' estimates published at t_k, `(aᵢⱼ, estimate of j)` in ascending j,
+    /// held over the step as the scenario's `neighbour_hold` says.
+    pub fn step<'a>(
+        &mut self,
+        neighbours: impl IntoIterator<Item = (f64, &'a Estimate)>,
+    ) -> Result<StepReport, AgentError> {
+        match self.hold {
+            NeighbourHold::Zoh => {
+                let c = Coupling::zoh(neighbours);
+                self.advance(|_| [&c; 3])
+            }
+            NeighbourHold::Model => {
+                // The coupling at every half substep: Σⱼ aᵢⱼ e^{Âⱼτ} χ̂ⱼ(t_k), τ = m·h_s/2.
+                let mut sched = std::mem::take(&mut self.sched);
+                let half = self.dt / f64::from(self.substeps) / 2.0;
+                for c in sched.iter_mut() {
+                    *c = Coupling::zoh(std::iter::empty());
+                }
+                for (w, e) in neighbours {
+                    let phi = (e.a * half).exp();
+                    let mut chi = e.chi;
+                    for c in sched.iter_mut() {
+                        c.chi_sum += chi * w;
+                        c.a_sum += e.a * w;
+                        c.degree += w;
+                        chi = phi * chi;
+                    }
+                }
+                let r = self.advance(|sub| {
+                    let m = 2 * sub as usize;
+                    [&sched[m], &sched[m + 1], &sched[m + 2]]
+                });
+                self.sched = sched;
+                r
+            }
+        }
+    }
+
+    fn advance<'c>(
+        &mut self,
+        coupling: impl Fn(u32) -> integration::SubstepCoupling<'c>,
+    ) -> Result<StepReport, AgentError> {
         let h = self.dt / f64::from(self.substeps);
         let k = self.step;
         let before = self.x;
@@ -278,7 +330,7 @@ impl Agent {
                 &self.dynamics,
                 &mut self.x,
                 &mut self.w,
-                coupling,
+                coupling(sub),
                 h,
                 &mut self.scratch,
                 accumulate,

@@ -133,6 +133,14 @@ impl Scratch {
     }
 }
 
+/// The neighbours' coupling at the start, the middle and the end of one substep (RK4's
+/// stage 1 uses the first, stages 2 and 3 the second, stage 4 the third). A zero-order hold
+/// passes the same coupling three times.
+pub type SubstepCoupling<'a> = [&'a Coupling; 3];
+
+/// Which of a substep's three couplings RK4 stage s uses.
+const STAGE_COUPLING: [usize; 4] = [0, 1, 1, 2];
+
 /// One RK4 substep of length `h` of the whole agent state, the Ŵ part in low-rank form.
 ///
 /// `w` is Ŵ (learning) or W̄ (recall, left untouched). Returns the first stage (the
@@ -142,7 +150,7 @@ pub fn substep(
     d: &Dynamics,
     x: &mut Small,
     w: &mut [f64],
-    coupling: &Coupling,
+    coupling: SubstepCoupling<'_>,
     h: f64,
     scratch: &mut Scratch,
     accumulate: Option<&mut [f64]>,
@@ -181,7 +189,7 @@ pub fn substep(
                 nn += qr * ar.inner(act);
             }
         }
-        let stage = stage_rhs(d, &xs, coupling, nn);
+        let stage = stage_rhs(d, &xs, coupling[STAGE_COUPLING[s]], nn);
         sum = sum.add_scaled(&stage.deriv, B[s]);
         if learn {
             kp[s] = -c * p[s];
@@ -531,7 +539,7 @@ pub fn reference_substep(
     d: &Dynamics,
     x: &mut Small,
     w: &mut [f64],
-    coupling: &Coupling,
+    coupling: SubstepCoupling<'_>,
     h: f64,
 ) -> Stage {
     let n = d.lattice.neurons();
@@ -559,7 +567,7 @@ pub fn reference_substep(
                 .map(|(a, b)| a * b)
                 .sum()
         });
-        let stage = stage_rhs(d, &xs, coupling, nn);
+        let stage = stage_rhs(d, &xs, coupling[STAGE_COUPLING[s]], nn);
         sum_x = sum_x.add_scaled(&stage.deriv, B[s]);
         if learn {
             controller::weight_rate(&d.gains, &s_dense, &stage.backstep.z2, &ws, &mut kw);

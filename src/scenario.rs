@@ -79,6 +79,11 @@ pub struct Scenario {
     /// Default 1.
     #[serde(default = "default_substeps")]
     pub substeps: u32,
+    /// How an agent holds its in-neighbours' estimates between messages: `"zoh"` (the value
+    /// at t_k, model-decisions §16) or `"model"` (each χ̂ⱼ propagated with its own Âⱼ,
+    /// χ̂ⱼ(t) ≈ e^{Âⱼ(t − t_k)} χ̂ⱼ(t_k), exact at consensus; decision B11). Default `"zoh"`.
+    #[serde(default)]
+    pub neighbour_hold: NeighbourHold,
     /// A state component (η, ν, χ̂, Â) whose magnitude exceeds this, in SI units, counts as
     /// divergence and stops the run (model-decisions §15). Default 1e6.
     #[serde(default = "default_divergence_limit")]
@@ -106,6 +111,17 @@ pub struct Scenario {
     pub output: OutputConfig,
     /// The vehicles, one per agent of the topology (ids 1..=N, any order).
     pub vehicles: Vec<VehicleConfig>,
+}
+
+/// How neighbours' estimates are held over a communication step ([`Scenario::neighbour_hold`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum NeighbourHold {
+    /// Zero-order hold: the value published at t_k.
+    #[default]
+    Zoh,
+    /// Propagated with the neighbour's own Âⱼ.
+    Model,
 }
 
 /// The virtual leader χ̇₀ = A₀χ₀ (eq. leaderdynamics), χ₀ = col(x, y, ψ, u, v, r).

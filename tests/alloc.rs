@@ -40,9 +40,15 @@ static GLOBAL: Counting = Counting;
 
 #[test]
 fn lockstep_steps_do_not_allocate() {
-    for (mode, substeps) in [(Mode::Learn, 1), (Mode::Learn, 3)] {
+    use shoal::scenario::NeighbourHold::{Model, Zoh};
+    for (mode, substeps, hold) in [
+        (Mode::Learn, 1, Zoh),
+        (Mode::Learn, 3, Zoh),
+        (Mode::Learn, 3, Model),
+    ] {
         let mut s = Scenario::paper();
         s.substeps = substeps;
+        s.neighbour_hold = hold;
         // Make the W̄ window cover the steps measured, so its accumulation is included.
         s.duration_s = 1.0;
         s.learning.window_s = Some([0.0, 1.0]);
@@ -58,7 +64,7 @@ fn lockstep_steps_do_not_allocate() {
         let during = ALLOCATIONS.load(Ordering::Relaxed) - before;
         assert_eq!(
             during, 0,
-            "{mode:?} with {substeps} substeps: {during} allocations in 200 steps"
+            "{mode:?} with {substeps} substeps, {hold:?} hold: {during} allocations in 200 steps"
         );
     }
 }

@@ -66,8 +66,8 @@ fn compare(mode: Mode, substeps: usize) {
             } else {
                 None
             };
-            let (fa, abs) = substep(&d, &mut xa, &mut wa, &c, h, &mut scratch, acc_slot);
-            let fb = reference_substep(&d, &mut xb, &mut wb, &c, h);
+            let (fa, abs) = substep(&d, &mut xa, &mut wa, [&c; 3], h, &mut scratch, acc_slot);
+            let fb = reference_substep(&d, &mut xb, &mut wb, [&c; 3], h);
             assert!((fa.tau - fb.tau).norm() <= 1e-9 * (1.0 + fb.tau.norm()));
             if let Some(abs) = abs {
                 let want: f64 = wa[..n / 3].iter().map(|x| x.abs()).sum();

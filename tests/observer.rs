@@ -3,7 +3,7 @@
 mod common;
 
 use shoal::controller::Mode;
-use shoal::leader::{a0_matrix, exact_state};
+use shoal::leader::{LeaderTrajectory, a0_matrix, exact_state};
 use shoal::lockstep::Lockstep;
 use shoal::observer::{Coupling, Estimate, ObserverGains, derivative};
 use shoal::scenario::Scenario;
@@ -158,5 +158,49 @@ fn lockstep_state_lag_is_the_zero_order_hold_and_shrinks_with_h() {
     assert!(
         e1 > 0.3 * 0.5e-3 * chi_dot && e1 < 1.5 * 0.5e-3 * chi_dot,
         "lag {e1:e}"
+    );
+}
+
+/// At consensus (an agent whose observer already equals the leader's χ₀, A₀, hearing only
+/// the leader), the model hold is exact: one 20 ms step of 20 substeps keeps χ̂ on the
+/// leader's trajectory to rounding, where the zero-order hold falls ≈ h·|χ̇₀|/2 behind.
+#[test]
+fn the_model_hold_is_exact_at_consensus() {
+    use shoal::agent::Agent;
+    use shoal::scenario::NeighbourHold;
+    use shoal::weights::Knowledge;
+    let mut s = Scenario::paper();
+    s.dt_s = 0.02;
+    s.substeps = 20;
+    let a0 = a0_matrix(&s.leader.a0);
+    let leader = LeaderTrajectory::new(a0, Vec6::from(s.leader.chi0), s.dt_s);
+    let n = 3 * (s.lattice.points_per_axis as usize).pow(3);
+    let k = Knowledge {
+        agent: 1,
+        lattice: shoal::rbf::LatticeSpec::from(&s.lattice),
+        window_s: [0.0, 1.0],
+        samples: 1,
+        weights: vec![0.0; n],
+    };
+    let mut miss = Vec::new();
+    for hold in [NeighbourHold::Model, NeighbourHold::Zoh] {
+        s.neighbour_hold = hold;
+        let start = Estimate {
+            chi: *leader.state(),
+            a: a0,
+        };
+        let v = s.vehicle(1).unwrap();
+        let vehicle = (v.eta0.into(), v.nu0.into());
+        let mut agent = Agent::rejoin(&s, 1, &k, 0, vehicle, start);
+        agent.step([(1.0, &start)]).unwrap();
+        let mut next = leader.clone();
+        next.advance();
+        miss.push((agent.estimate().chi - next.state()).amax());
+    }
+    assert!(miss[0] < 1e-9, "model hold misses by {:e}", miss[0]);
+    assert!(
+        miss[1] > 1e-2,
+        "zero-order hold misses by only {:e}",
+        miss[1]
     );
 }

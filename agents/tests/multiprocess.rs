@@ -16,6 +16,11 @@ fn same_bits(topo: &str, substeps: u32, tag: &str) {
     let mut s = Scenario::paper();
     s.duration_s = 0.5;
     s.substeps = substeps;
+    same_bits_of(s, topo, tag);
+}
+
+fn same_bits_of(s: Scenario, topo: &str, tag: &str) {
+    let substeps = s.substeps;
     let p = plan(s, topo);
     let dir = tempfile::tempdir().unwrap();
     let inproc = run_in_process(&p, &dir.path().join("in")).unwrap();
@@ -205,6 +210,16 @@ fn chain_gives_the_same_bits_as_in_process() {
 #[test]
 fn star_with_substeps_gives_the_same_bits_as_in_process() {
     same_bits("star", 4, "star");
+}
+
+#[test]
+fn the_model_hold_with_a_long_communication_step_gives_the_same_bits_as_in_process() {
+    let mut s = Scenario::paper();
+    s.duration_s = 0.5;
+    s.dt_s = 0.005;
+    s.substeps = 5;
+    s.neighbour_hold = shoal::scenario::NeighbourHold::Model;
+    same_bits_of(s, "ring", "model");
 }
 
 #[test]

@@ -65,7 +65,7 @@ use crate::controller::Mode;
 use crate::faults::{Reason, RejoinObserver, RestartBudget, backoff, rejoin_estimate};
 use crate::leader::{LeaderTrajectory, a0_matrix};
 use crate::metrics::RestartRecord;
-use crate::observer::{Coupling, Estimate};
+use crate::observer::Estimate;
 use crate::rbf::LatticeSpec;
 use crate::runner::{FinalAgent, Plan, Recorder, Resolved, RunError, restart_record};
 use crate::weights::{Knowledge, STAGING_DIR};
@@ -1736,12 +1736,14 @@ pub fn run_agent_process(a: &AgentProcess) -> Result<(), AgentProcessError> {
             continue;
         }
         pending = None;
-        let coupling = Coupling::zoh(hears.iter().zip(&held).map(|(&(_, w), e)| (w, e)));
+        let neighbours = hears.iter().zip(&held).map(|(&(_, w), e)| (w, e));
         let (r, est) = if a.trivial {
             trivial_step += 1;
             (StepReport::zero(k, k as f64 * s.dt_s), Estimate::zero())
         } else {
-            let r = agent.step(&coupling).map_err(AgentProcessError::Diverged)?;
+            let r = agent
+                .step(neighbours)
+                .map_err(AgentProcessError::Diverged)?;
             (r, agent.estimate())
         };
         let m = estimate_msg(k + 1, id, &est);

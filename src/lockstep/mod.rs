@@ -12,7 +12,7 @@ pub mod ipc;
 use crate::agent::{Agent, AgentError, StepReport};
 use crate::faults::{RejoinObserver, rejoin_estimate};
 use crate::leader::{LeaderTrajectory, a0_matrix};
-use crate::observer::{Coupling, Estimate};
+use crate::observer::Estimate;
 use crate::runner::{Plan, RunError};
 use crate::scenario::Scenario;
 use crate::weights::Knowledge;
@@ -111,12 +111,10 @@ impl Lockstep {
         let chi0 = *self.leader.state();
         for (idx, agent) in self.agents.iter_mut().enumerate() {
             let published = &self.published;
-            let coupling = Coupling::zoh(
-                self.neighbours[idx]
-                    .iter()
-                    .map(|&(j, w)| (w, &published[j])),
-            );
-            let report = agent.step(&coupling).map_err(StepError::Agent)?;
+            let neighbours = self.neighbours[idx]
+                .iter()
+                .map(|&(j, w)| (w, &published[j]));
+            let report = agent.step(neighbours).map_err(StepError::Agent)?;
             on_report(idx, agent, report, &chi0).map_err(StepError::Run)?;
         }
         self.leader.advance();
