@@ -402,6 +402,10 @@ pub struct Summary {
     /// Every restart, in order.
     #[serde(default)]
     pub restarts: Vec<RestartRecord>,
+    /// Multi-process runs: each agent process's peak resident memory (VmHWM), KiB, read
+    /// when the run ended (a restarted agent's last process); empty in-process.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub agent_peak_rss_kib: Vec<u64>,
 }
 
 #[cfg(test)]

@@ -524,6 +524,7 @@ pub struct Recorder {
     previous_leader: Vec6,
     this_leader: Vec6,
     recovery: Recovery,
+    agent_peak_rss_kib: Vec<u64>,
     started: Instant,
 }
 
@@ -570,6 +571,7 @@ impl Recorder {
             previous_leader: chi0,
             this_leader: chi0,
             recovery: Recovery::new(s.metrics.recovery_threshold_m, dt),
+            agent_peak_rss_kib: Vec::new(),
             started: Instant::now(),
         })
     }
@@ -608,6 +610,11 @@ impl Recorder {
             self.probes[r.agent as usize - 1].restart();
         }
         self.recovery.rejoined(k, self.probes.len(), restarts);
+    }
+
+    /// The agent processes' peak resident memory, KiB (multi-process runs), for the summary.
+    pub fn agent_memory(&mut self, peak_rss_kib: Vec<u64>) {
+        self.agent_peak_rss_kib = peak_rss_kib;
     }
 
     /// Closes a step whose every report was recorded.
@@ -714,6 +721,7 @@ impl Recorder {
             final_state_sha256: hash_final_states(finals.iter().map(|f| f.state.as_slice())),
             recovery_threshold_m: s.metrics.recovery_threshold_m,
             restarts,
+            agent_peak_rss_kib: std::mem::take(&mut self.agent_peak_rss_kib),
         };
         let path = self.out.join("summary.json");
         let json = serde_json::to_string_pretty(&summary).expect("the summary serialises");

@@ -1,9 +1,11 @@
-//! Lockstep latency: the wall time of one lockstep step with trivial agents (no dynamics,
-//! the protocol only), shoal's iceoryx2 lockstep against a plain Unix-datagram-socket
-//! lockstep with the same protocol, measured the same way in the same run; and the paper run
-//! multi-process against in-process.
+//! Lockstep latency: the wall time of one lockstep step (1 ms simulated) for N agents on a
+//! directed ring, with trivial agents (no dynamics, the protocol only) and with the paper's
+//! agents (learning, 16³ lattice), measured the same way in the same run: the in-process
+//! runner (no IPC; paper agents only), shoal's iceoryx2 lockstep, and a plain
+//! Unix-datagram-socket lockstep with the same protocol (the baseline a user would write).
+//! Then the paper run multi-process against in-process.
 //!
-//! `cargo bench -p shoal-agent --bench lockstep_latency -- --agents 5,20 --steps 5000`
+//! `cargo bench -p shoal-agent --bench lockstep_latency -- --agents 5,10,20,50,100 --steps 2000`
 //!
 //! The protocol in both: the supervisor sends every agent a tick; each agent takes its
 //! in-neighbours' estimates for step k, sends its k + 1 estimate to its out-neighbours and
@@ -16,17 +18,25 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use clap::Parser;
+use shoal::agent::Agent;
 use shoal::controller::Mode;
+use shoal::leader::{LeaderTrajectory, a0_matrix};
+use shoal::lockstep::Lockstep;
 use shoal::lockstep::ipc::{IpcOptions, MultiProcess, run_multi_process, run_multi_process_timed};
+use shoal::observer::Estimate;
 use shoal::runner::{Plan, run_in_process};
 use shoal::scenario::Scenario;
 use shoal::topology::Topology;
+use shoal::{Mat6, Vec6};
 
 #[derive(Debug, Parser)]
 struct Args {
     /// Agent counts to measure.
     #[arg(long, value_delimiter = ',', default_value = "5,20")]
     agents: Vec<u32>,
+    /// Which agents: `trivial` (protocol only), `paper` (the real dynamics), or both.
+    #[arg(long, value_delimiter = ',', default_value = "trivial,paper")]
+    kinds: Vec<String>,
     /// Steps per measurement (after the warm-up steps).
     #[arg(long, default_value_t = 5000)]
     steps: u64,
@@ -45,6 +55,9 @@ struct Args {
     /// Internal: the Unix-socket agent count.
     #[arg(long, hide = true)]
     uds_n: Option<u32>,
+    /// Internal: the Unix-socket agents run the paper's dynamics.
+    #[arg(long, hide = true)]
+    uds_paper: bool,
 }
 
 const WARMUP: u64 = 200;
@@ -66,6 +79,23 @@ fn msg(kind: u8, from: u32, step: u64, payload: usize) -> Vec<u8> {
     m
 }
 
+/// An estimate message carrying (χ̂, Â).
+fn estimate_msg(from: u32, step: u64, e: &Estimate) -> Vec<u8> {
+    let mut m = msg(ESTIMATE, from, step, ESTIMATE_BYTES);
+    for (k, v) in e.chi.iter().chain(e.a.iter()).enumerate() {
+        m[13 + 8 * k..21 + 8 * k].copy_from_slice(&v.to_le_bytes());
+    }
+    m
+}
+
+fn estimate_of(m: &[u8]) -> Estimate {
+    let v = |k: usize| f64::from_le_bytes(m[13 + 8 * k..21 + 8 * k].try_into().unwrap());
+    Estimate {
+        chi: Vec6::from_fn(|r, _| v(r)),
+        a: Mat6::from_fn(|r, c| v(6 + c * 6 + r)),
+    }
+}
+
 fn parse(m: &[u8]) -> (u8, u32, u64) {
     (
         m[0],
@@ -78,34 +108,51 @@ fn sock(dir: &Path, i: u32) -> PathBuf {
     dir.join(format!("a{i}.sock"))
 }
 
-/// A Unix-socket agent of the ring: hears i − 1 (agent 1: the leader and agent n).
-fn uds_child(i: u32, dir: &Path, n: u32) {
+/// A Unix-socket agent of the ring: hears i − 1 (agent 1: the leader and agent n). With
+/// `paper` it steps agent i of `Scenario::paper_fleet(n)` on the estimates it receives.
+fn uds_child(i: u32, dir: &Path, n: u32, paper: bool) {
     let me = UnixDatagram::bind(sock(dir, i)).unwrap();
     let sup = dir.join("sup.sock");
     let next = sock(dir, i % n + 1);
     let hears: Vec<u32> = if i == 1 { vec![0, n] } else { vec![i - 1] };
+    let s = Scenario::paper_fleet(n);
+    let mut agent = paper.then(|| Agent::new(&s, i, Mode::Learn, None));
+    let own = |a: &Option<Agent>| a.as_ref().map_or(Estimate::zero(), Agent::estimate);
     me.send_to(&msg(READY, i, 0, 0), &sup).unwrap();
     let mut buf = vec![0u8; 4096];
-    let mut have: Vec<(u32, u64)> = Vec::new();
+    let mut have: Vec<(u32, u64, Estimate)> = Vec::new();
     loop {
         let len = me.recv(&mut buf).unwrap();
         let (kind, from, step) = parse(&buf[..len]);
         match kind {
             PUBLISH => {
-                me.send_to(&msg(ESTIMATE, i, 0, ESTIMATE_BYTES), &next)
+                me.send_to(&estimate_msg(i, 0, &own(&agent)), &next)
                     .unwrap();
                 me.send_to(&msg(REPORT, i, u64::MAX, 0), &sup).unwrap();
             }
-            ESTIMATE => have.push((from, step)),
+            ESTIMATE => have.push((from, step, estimate_of(&buf[..len]))),
             TICK => {
-                while !hears.iter().all(|j| have.contains(&(*j, step))) {
+                while !hears
+                    .iter()
+                    .all(|j| have.iter().any(|h| (h.0, h.1) == (*j, step)))
+                {
                     let len = me.recv(&mut buf).unwrap();
                     let (kind, from, s) = parse(&buf[..len]);
                     assert_eq!(kind, ESTIMATE, "agent {i}: expected an estimate");
-                    have.push((from, s));
+                    have.push((from, s, estimate_of(&buf[..len])));
                 }
-                have.retain(|(_, s)| *s > step);
-                me.send_to(&msg(ESTIMATE, i, step + 1, ESTIMATE_BYTES), &next)
+                if let Some(a) = agent.as_mut() {
+                    let held: Vec<(f64, Estimate)> = hears
+                        .iter()
+                        .map(|j| {
+                            let h = have.iter().find(|h| (h.0, h.1) == (*j, step)).unwrap();
+                            (1.0, h.2)
+                        })
+                        .collect();
+                    a.step(held.iter().map(|(w, e)| (*w, e))).unwrap();
+                }
+                have.retain(|h| h.1 > step);
+                me.send_to(&estimate_msg(i, step + 1, &own(&agent)), &next)
                     .unwrap();
                 me.send_to(&msg(REPORT, i, step, REPORT_BYTES), &sup)
                     .unwrap();
@@ -117,7 +164,7 @@ fn uds_child(i: u32, dir: &Path, n: u32) {
 }
 
 /// The Unix-socket lockstep: per-step wall times.
-fn uds_run(n: u32, steps: u64) -> Vec<Duration> {
+fn uds_run(n: u32, steps: u64, paper: bool) -> Vec<Duration> {
     let dir = tempfile::tempdir().unwrap();
     let sup = UnixDatagram::bind(dir.path().join("sup.sock")).unwrap();
     let exe = std::env::current_exe().unwrap();
@@ -132,6 +179,7 @@ fn uds_run(n: u32, steps: u64) -> Vec<Duration> {
                     "--uds-dir",
                 ])
                 .arg(dir.path())
+                .args(paper.then_some("--uds-paper"))
                 .stdin(Stdio::null())
                 .spawn()
                 .unwrap()
@@ -160,9 +208,16 @@ fn uds_run(n: u32, steps: u64) -> Vec<Duration> {
         }
     }
     let mut times = Vec::with_capacity(steps as usize);
+    let s = Scenario::paper_fleet(n);
+    let a0 = a0_matrix(&s.leader.a0);
+    let mut leader = LeaderTrajectory::new(a0, Vec6::from(s.leader.chi0), s.dt_s);
     for k in 0..WARMUP + steps {
         let t0 = Instant::now();
-        sup.send_to(&msg(ESTIMATE, 0, k, ESTIMATE_BYTES), sock(dir.path(), 1))
+        let e = Estimate {
+            chi: *leader.state(),
+            a: a0,
+        };
+        sup.send_to(&estimate_msg(0, k, &e), sock(dir.path(), 1))
             .unwrap();
         to_all(TICK, k);
         let mut done = 0;
@@ -176,6 +231,7 @@ fn uds_run(n: u32, steps: u64) -> Vec<Duration> {
         if k >= WARMUP {
             times.push(t0.elapsed());
         }
+        leader.advance();
     }
     to_all(STOP, 0);
     for mut c in children {
@@ -198,11 +254,10 @@ fn mp(tag: &str, root: &Path, trivial: bool) -> MultiProcess {
     }
 }
 
-/// The iceoryx2 lockstep with trivial agents: per-step wall times.
-fn iox_run(n: u32, steps: u64) -> Vec<Duration> {
+fn fleet_plan(n: u32, steps: u64) -> Plan {
     let mut s = Scenario::paper_fleet(n);
     s.duration_s = (WARMUP + steps) as f64 * s.dt_s;
-    let plan = Plan::new(
+    Plan::new(
         s,
         "paper fleet",
         Topology::ring(n),
@@ -210,12 +265,36 @@ fn iox_run(n: u32, steps: u64) -> Vec<Duration> {
         Mode::Learn,
         None,
     )
-    .unwrap();
+    .unwrap()
+}
+
+/// The iceoryx2 lockstep: per-step wall times, and the agents' peak memory (KiB).
+fn iox_run(n: u32, steps: u64, paper: bool) -> (Vec<Duration>, Vec<u64>) {
+    let plan = fleet_plan(n, steps);
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("out");
-    let (_, times) =
-        run_multi_process_timed(&plan, &out, &mp(&format!("n{n}"), dir.path(), true)).unwrap();
-    times[WARMUP as usize..].to_vec()
+    let tag = format!("n{n}{}", if paper { "p" } else { "t" });
+    let (summary, times) =
+        run_multi_process_timed(&plan, &out, &mp(&tag, dir.path(), !paper)).unwrap();
+    (
+        times[WARMUP as usize..].to_vec(),
+        summary.agent_peak_rss_kib,
+    )
+}
+
+/// The in-process runner: per-step wall times of `Lockstep::step` (no outputs).
+fn in_process_run(n: u32, steps: u64) -> Vec<Duration> {
+    let plan = fleet_plan(n, steps);
+    let mut ls = Lockstep::new(&plan);
+    let mut times = Vec::with_capacity(steps as usize);
+    for k in 0..WARMUP + steps {
+        let t0 = Instant::now();
+        ls.step(|_, _, _, _| Ok(())).unwrap();
+        if k >= WARMUP {
+            times.push(t0.elapsed());
+        }
+    }
+    times
 }
 
 /// (p50, p99, max) in µs and steps/s.
@@ -235,31 +314,52 @@ fn stats(t: &[Duration]) -> (f64, f64, f64, f64) {
 fn main() {
     let args = Args::parse();
     if let (Some(i), Some(dir), Some(n)) = (args.uds_child, &args.uds_dir, args.uds_n) {
-        uds_child(i, dir, n);
+        uds_child(i, dir, n, args.uds_paper);
         return;
     }
     let cpus = std::thread::available_parallelism().map_or(0, |n| n.get());
     println!(
-        "lockstep latency, trivial agents, directed ring; {cpus} CPUs; {} steps after {WARMUP} warm-up",
+        "lockstep latency, directed ring, one 1 ms step; {cpus} CPUs; {} steps after {WARMUP} warm-up",
         args.steps
     );
     println!(
-        "{:>4} {:<24} {:>9} {:>9} {:>9} {:>9}",
-        "N", "mechanism", "p50 us", "p99 us", "max us", "steps/s"
+        "{:>4} {:<8} {:<24} {:>9} {:>9} {:>9} {:>9} {:>12}",
+        "N", "agents", "mechanism", "p50 us", "p99 us", "max us", "steps/s", "peak KiB/agent"
     );
     for &n in &args.agents {
-        let iox = stats(&iox_run(n, args.steps));
-        let uds = stats(&uds_run(n, args.steps));
-        for (name, (p50, p99, max, rate)) in
-            [("iceoryx2 (shoal)", iox), ("unix datagram sockets", uds)]
-        {
-            println!("{n:>4} {name:<24} {p50:>9.1} {p99:>9.1} {max:>9.1} {rate:>9.0}");
+        for kind in &args.kinds {
+            let paper = match kind.as_str() {
+                "paper" => true,
+                "trivial" => false,
+                other => panic!("--kinds: {other:?} is not trivial or paper"),
+            };
+            let (iox_t, mem) = iox_run(n, args.steps, paper);
+            let iox = stats(&iox_t);
+            let uds = stats(&uds_run(n, args.steps, paper));
+            let mut rows = vec![("iceoryx2 (shoal)", iox), ("unix datagram sockets", uds)];
+            if paper {
+                rows.insert(
+                    0,
+                    ("in-process (no IPC)", stats(&in_process_run(n, args.steps))),
+                );
+            }
+            for (name, (p50, p99, max, rate)) in rows {
+                let m = match name {
+                    "iceoryx2 (shoal)" => {
+                        format!("{}", mem.iter().max().copied().unwrap_or(0))
+                    }
+                    _ => String::new(),
+                };
+                println!(
+                    "{n:>4} {kind:<8} {name:<24} {p50:>9.1} {p99:>9.1} {max:>9.1} {rate:>9.0} {m:>12}"
+                );
+            }
+            println!(
+                "{n:>4} {kind:<8} {:<24} {:>9.2}",
+                "p50 ratio iceoryx2/uds",
+                iox.0 / uds.0
+            );
         }
-        println!(
-            "{n:>4} {:<24} {:>9.2}",
-            "p50 ratio iceoryx2/uds",
-            iox.0 / uds.0
-        );
     }
     if args.paper_s > 0.0 {
         let mut s = Scenario::paper();

@@ -886,6 +886,13 @@ impl Drop for Supervisor {
     }
 }
 
+/// VmHWM of process `pid`, KiB (Linux `/proc`), if readable.
+fn peak_rss_kib(pid: u32) -> Option<u64> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    line.split_whitespace().nth(1)?.parse().ok()
+}
+
 /// Options of [`run_multi_process`].
 #[derive(Debug, Clone)]
 pub struct MultiProcess {
@@ -1348,6 +1355,13 @@ fn drive(
     if let Waited::Gone(gone) = waited {
         return Err(sup.first_failure(k_end, gone).into());
     }
+    // Every agent waits for EXIT now: read its peak memory while it is alive.
+    recorder.agent_memory(
+        sup.children
+            .iter()
+            .map(|c| c.as_ref().and_then(|c| peak_rss_kib(c.id())).unwrap_or(0))
+            .collect(),
+    );
     sup.tick(k_end, command::EXIT)?;
     let spec = LatticeSpec::from(&s.lattice);
     let staging = out.join(STAGING_DIR);
