@@ -706,15 +706,18 @@ impl Supervisor {
     }
 
     /// Sleeps on `done` for at most `slice`, collecting event ids into `self.acks`; `true`
-    /// if anything arrived.
+    /// if the slice passed quietly: nothing arrived for all of it (a wait can also return
+    /// early without events, which is not quiet).
     fn wait_slice(&mut self, step: u64, slice: Duration) -> Result<bool, IpcError> {
         let acks = &mut self.acks;
+        let started = Instant::now();
         let waited = self
             .done
             .timed_wait(|ev| acks.push(ev.id.as_value()), slice);
         // A signal interrupts the wait (iceoryx2's handler recorded which one).
         Self::check_signal(step)?;
-        Ok(waited.map_err(iox("wait for acknowledgements"))? > 0)
+        let got = waited.map_err(iox("wait for acknowledgements"))? > 0;
+        Ok(!got && started.elapsed() >= slice)
     }
 
     /// Sleeps for `d`, still noticing SIGINT and SIGTERM.
@@ -791,7 +794,7 @@ impl Supervisor {
                     ),
                 });
             }
-            quiet = !self.wait_slice(step, (deadline - now).min(Duration::from_millis(50)))?;
+            quiet = self.wait_slice(step, (deadline - now).min(Duration::from_millis(50)))?;
         }
     }
 
@@ -830,7 +833,7 @@ impl Supervisor {
                     late: missing,
                 });
             }
-            quiet = !self.wait_slice(step, (deadline - now).min(Duration::from_millis(50)))?;
+            quiet = self.wait_slice(step, (deadline - now).min(Duration::from_millis(50)))?;
         }
     }
 
