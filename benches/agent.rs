@@ -1,42 +1,98 @@
-//! One agent-step (1 ms, one RK4 substep) of the paper's agent 1, learning vs recall
-//! (`cargo bench --bench agent`).
+//! One agent-step (1 ms, one RK4 substep) of the paper's agent 1, learning vs recall, on
+//! lattices of 8³, 16³ (the paper's) and 24³ neurons per output; the same with the model
+//! neighbour hold; and one observer derivative (`cargo bench --bench agent`).
+//!
+//! Floating-point work of a learning agent-step (N = P³ neurons, 3 outputs, 3N weights): three
+//! stage contractions ŴᵀS (the first stage's comes from the previous weight pass), 6N flops
+//! each, and one fused pass of 12 flops per weight (p·w + four stage terms, |w|, the next
+//! contraction), 54N flops in all plus ≈ 8 kflop for the rest (activations, plant,
+//! controller, observer); a recall step does four contractions, 24N flops. The bench prints
+//! those counts so achieved GFLOP/s = flops / time.
 
-use criterion::{Criterion, criterion_group, criterion_main};
+use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use shoal::Vec6;
 use shoal::agent::Agent;
 use shoal::controller::Mode;
 use shoal::leader::{LeaderTrajectory, a0_matrix};
-use shoal::observer::Estimate;
-use shoal::scenario::Scenario;
+use shoal::observer::{Coupling, Estimate, ObserverGains, derivative};
+use shoal::scenario::{NeighbourHold, Scenario};
 use shoal::weights::Knowledge;
+use std::hint::black_box;
 
 fn bench(c: &mut Criterion) {
+    for p in [8u32, 16, 24] {
+        for hold in [NeighbourHold::Zoh, NeighbourHold::Model] {
+            let mut s = Scenario::paper();
+            s.lattice.points_per_axis = p;
+            s.neighbour_hold = hold;
+            let a0 = a0_matrix(&s.leader.a0);
+            let mut leader = LeaderTrajectory::new(a0, Vec6::from(s.leader.chi0), s.dt_s);
+            // Agent 1 hears the leader; warm it up for 2 s so the weights are not all zero.
+            let mut agent = Agent::new(&s, 1, Mode::Learn, None);
+            let estimate = |l: &LeaderTrajectory| Estimate {
+                chi: *l.state(),
+                a: a0,
+            };
+            for _ in 0..2000 {
+                agent.step([(1.0, &estimate(&leader))]).unwrap();
+                leader.advance();
+            }
+            let knowledge = Knowledge {
+                agent: 1,
+                lattice: *agent.lattice().spec(),
+                window_s: [0.0, 2.0],
+                samples: 1,
+                weights: agent.weights().to_vec(),
+            };
+            let mut recall = Agent::rejoin(
+                &s,
+                1,
+                &knowledge,
+                agent.current_step(),
+                (agent.eta(), agent.nu()),
+                agent.estimate(),
+            );
+            let e = estimate(&leader);
+            let n = (p as u64).pow(3);
+            if hold == NeighbourHold::Zoh {
+                println!(
+                    "agent-step/{p}^3: learning ≈ {} flops, recall ≈ {} flops",
+                    54 * n + 8000,
+                    24 * n + 8000
+                );
+            }
+            let name = match hold {
+                NeighbourHold::Zoh => format!("agent-step/{p}^3"),
+                NeighbourHold::Model => format!("agent-step/{p}^3/model-hold"),
+            };
+            let mut g = c.benchmark_group(name);
+            g.bench_function(BenchmarkId::new("learn", n), |b| {
+                b.iter(|| agent.step([(1.0, &e)]).unwrap())
+            });
+            g.bench_function(BenchmarkId::new("recall", n), |b| {
+                b.iter(|| recall.step([(1.0, &e)]).unwrap())
+            });
+            g.finish();
+        }
+    }
     let s = Scenario::paper();
+    let gains = ObserverGains {
+        beta1: s.observer.beta1,
+        beta2: s.observer.beta2,
+    };
     let a0 = a0_matrix(&s.leader.a0);
-    let mut leader = LeaderTrajectory::new(a0, Vec6::from(s.leader.chi0), s.dt_s);
-    // Agent 1 hears the leader; warm it up for 2 s so the weights are not all zero.
-    let mut agent = Agent::new(&s, 1, Mode::Learn, None);
-    let estimate = |l: &LeaderTrajectory| Estimate {
-        chi: *l.state(),
+    let own = Estimate {
+        chi: Vec6::repeat(0.5),
+        a: a0 * 0.9,
+    };
+    let leader = Estimate {
+        chi: Vec6::from(s.leader.chi0),
         a: a0,
     };
-    for _ in 0..2000 {
-        agent.step([(1.0, &estimate(&leader))]).unwrap();
-        leader.advance();
-    }
-    let knowledge = Knowledge {
-        agent: 1,
-        lattice: *agent.lattice().spec(),
-        window_s: [0.0, 2.0],
-        samples: 1,
-        weights: agent.weights().to_vec(),
-    };
-    let mut recall = Agent::new(&s, 1, Mode::Recall, Some(&knowledge));
-    let e = estimate(&leader);
-    let mut g = c.benchmark_group("agent-step/16^3");
-    g.bench_function("learn", |b| b.iter(|| agent.step([(1.0, &e)]).unwrap()));
-    g.bench_function("recall", |b| b.iter(|| recall.step([(1.0, &e)]).unwrap()));
-    g.finish();
+    let coupling = Coupling::zoh([(1.0, &leader), (1.0, &own)]);
+    c.bench_function("observer/derivative", |b| {
+        b.iter(|| black_box(derivative(&gains, black_box(&own), black_box(&coupling))))
+    });
 }
 
 criterion_group!(benches, bench);
