@@ -72,16 +72,17 @@ pub struct Scenario {
     #[serde(default = "default_duration_s")]
     pub duration_s: f64,
     /// Communication (lockstep) step h, seconds: every node publishes its estimate once per
-    /// step and neighbours' values are held over it (model-decisions §16). Default 0.001.
+    /// step and neighbours' values are held over it (model-decisions §16, B11). Default 0.02.
     #[serde(default = "default_dt_s")]
     pub dt_s: f64,
     /// Classical RK4 substeps per communication step (each of length `dt_s / substeps`).
-    /// Default 1.
+    /// Default 20 (1 ms substeps).
     #[serde(default = "default_substeps")]
     pub substeps: u32,
     /// How an agent holds its in-neighbours' estimates between messages: `"zoh"` (the value
     /// at t_k, model-decisions §16) or `"model"` (each χ̂ⱼ propagated with its own Âⱼ,
-    /// χ̂ⱼ(t) ≈ e^{Âⱼ(t − t_k)} χ̂ⱼ(t_k), exact at consensus; decision B11). Default `"zoh"`.
+    /// χ̂ⱼ(t) ≈ e^{Âⱼ(t − t_k)} χ̂ⱼ(t_k), exact at consensus; decision B11). Default
+    /// `"model"`.
     #[serde(default)]
     pub neighbour_hold: NeighbourHold,
     /// A state component (η, ν, χ̂, Â) whose magnitude exceeds this, in SI units, counts as
@@ -117,10 +118,10 @@ pub struct Scenario {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum NeighbourHold {
-    /// Zero-order hold: the value published at t_k.
-    #[default]
+    /// Zero-order hold: the value published at t_k (§16).
     Zoh,
-    /// Propagated with the neighbour's own Âⱼ.
+    /// Propagated with the neighbour's own Âⱼ (the default, B11).
+    #[default]
     Model,
 }
 
@@ -211,12 +212,13 @@ pub struct MetricsConfig {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub window_s: Option<[f64; 2]>,
     /// Sampling interval of the approximation error W̄ᵀS(Z) − F(Z), seconds (a whole number
-    /// of steps). Default 0.01.
+    /// of steps). Default 0.02.
     #[serde(default = "default_approx_interval")]
     pub approx_sample_interval_s: f64,
     /// After a restart, an agent has recovered once its planar distance to the true
-    /// reference η₀ + dᵢ* is back under this, m (docs/model-decisions.md B9). Default 0.5,
-    /// above the ≈0.4 m the ring keeps from the zero-order hold's lag.
+    /// reference η₀ + dᵢ* is back under this, m (docs/model-decisions.md B10). Default 0.05,
+    /// ten times the ≤ 4 mm the ring keeps with the model hold (with the zero-order hold,
+    /// whose lag leaves ≈0.4 m, `scenarios/paper-zoh.toml` uses 0.5).
     #[serde(default = "default_recovery_threshold")]
     pub recovery_threshold_m: f64,
 }
@@ -226,7 +228,7 @@ pub struct MetricsConfig {
 #[serde(deny_unknown_fields)]
 pub struct OutputConfig {
     /// Interval between rows of `telemetry.csv`, seconds (a whole number of steps).
-    /// Default 0.01.
+    /// Default 0.02.
     #[serde(default = "default_telemetry_interval")]
     pub telemetry_interval_s: f64,
     /// Interval between rows of `weights_sample.csv` (eight weights per output and agent),
@@ -335,10 +337,10 @@ fn default_duration_s() -> f64 {
     300.0
 }
 fn default_dt_s() -> f64 {
-    0.001
+    0.02
 }
 fn default_substeps() -> u32 {
-    1
+    20
 }
 fn default_divergence_limit() -> f64 {
     1e6
@@ -387,13 +389,13 @@ fn default_width() -> f64 {
     60.0
 }
 fn default_approx_interval() -> f64 {
-    0.01
+    0.02
 }
 fn default_recovery_threshold() -> f64 {
-    0.5
+    0.05
 }
 fn default_telemetry_interval() -> f64 {
-    0.01
+    0.02
 }
 fn default_weights_sample_interval() -> f64 {
     0.1

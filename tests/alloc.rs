@@ -43,11 +43,14 @@ fn lockstep_steps_do_not_allocate() {
     use shoal::scenario::NeighbourHold::{Model, Zoh};
     for (mode, substeps, hold) in [
         (Mode::Learn, 1, Zoh),
-        (Mode::Learn, 3, Zoh),
-        (Mode::Learn, 3, Model),
+        (Mode::Learn, 4, Zoh),
+        (Mode::Learn, 4, Model),
     ] {
-        let mut s = Scenario::paper();
+        let mut s = common::zoh_1ms(Scenario::paper());
         s.substeps = substeps;
+        s.dt_s = 0.001 * f64::from(substeps);
+        s.output.telemetry_interval_s = s.dt_s;
+        s.metrics.approx_sample_interval_s = s.dt_s;
         s.neighbour_hold = hold;
         // Make the W̄ window cover the steps measured, so its accumulation is included.
         s.duration_s = 1.0;

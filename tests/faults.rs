@@ -44,7 +44,7 @@ fn rejoining_from_the_neighbours_disturbs_the_formation_far_less_than_from_zero(
         );
     }
     assert_eq!(nb.agents[2].peak_error_after_rejoin_m, Some(peak(&nb, 3)));
-    assert_eq!(nb.restarts[0].step, 20_000);
+    assert_eq!(nb.restarts[0].step, 1000);
     // From zero, the observer of agent 3 has to converge again: agent 4, which hears it,
     // inherits its error.
     assert!(peak(&zero, 4) > 10.0, "{}", peak(&zero, 4));

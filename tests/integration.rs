@@ -1,5 +1,7 @@
 //! The low-rank RK4 of `shoal::integration` against the plain dense RK4.
 
+mod common;
+
 use shoal::controller::Gains;
 use shoal::controller::Mode;
 use shoal::integration::{Dynamics, Scratch, Small, reference_substep, substep};
@@ -34,7 +36,8 @@ fn rel(a: &[f64], b: &[f64]) -> f64 {
 /// Both forms from the same state for 3 s of agent 3 (the cubic-uncertainty vehicle) with
 /// the leader as its only neighbour: the states agree to floating-point accuracy.
 fn compare(mode: Mode, substeps: usize) {
-    let s = Scenario::paper();
+    let mut s = common::zoh_1ms(Scenario::paper());
+    s.dt_s = 0.001 * substeps as f64;
     let d = dynamics(&s, 2, mode);
     let a0 = a0_matrix(&s.leader.a0);
     let mut leader = LeaderTrajectory::new(a0, Vec6::from(s.leader.chi0), s.dt_s);

@@ -77,7 +77,7 @@ fn chain_observer_converges_by_ten_seconds() {
 
 /// Â's error in the simulator's own lockstep, all agents stacked.
 fn lockstep_a_errors(topo: &str, times_s: &[f64]) -> Vec<f64> {
-    let mut s = Scenario::paper();
+    let mut s = common::zoh_1ms(Scenario::paper());
     s.duration_s = *times_s.last().unwrap();
     let plan = common::plan(s.clone(), topo, Mode::Learn, None);
     let a0: Mat6 = a0_matrix(&s.leader.a0);
@@ -135,7 +135,7 @@ fn lockstep_state_lag_is_the_zero_order_hold_and_shrinks_with_h() {
     // Holding neighbours' χ̂ over a step delays them by about h/2 on average: the lockstep's
     // χ̂ settles at an O(h) distance from χ₀ (docs/model-decisions.md, "sampled-data lag").
     let err_at = |dt: f64| {
-        let mut s = Scenario::paper();
+        let mut s = common::zoh_1ms(Scenario::paper());
         s.dt_s = dt;
         s.duration_s = 12.0;
         let plan = common::plan(s, "chain", Mode::Learn, None);

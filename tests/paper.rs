@@ -204,9 +204,12 @@ fn unguarded_scenario_is_reported_as_divergence_not_nan() {
 fn same_scenario_same_bits() {
     let dir = tempfile::tempdir().unwrap();
     for (topo, substeps) in [("ring", 1), ("chain", 1), ("star", 4)] {
-        let mut s = Scenario::paper();
+        let mut s = common::zoh_1ms(Scenario::paper());
         s.duration_s = 2.0;
         s.substeps = substeps;
+        s.dt_s = 0.001 * f64::from(substeps);
+        s.output.telemetry_interval_s = s.dt_s;
+        s.metrics.approx_sample_interval_s = s.dt_s;
         let a = run_in_process(
             &common::plan(s.clone(), topo, Mode::Learn, None),
             &dir.path().join("a"),
@@ -229,7 +232,7 @@ fn same_scenario_same_bits() {
         &dir.path().join("c"),
     )
     .unwrap();
-    s.duration_s = 2.001;
+    s.duration_s = 2.02;
     let b = run_in_process(
         &common::plan(s, "ring", Mode::Learn, None),
         &dir.path().join("d"),

@@ -22,7 +22,7 @@ fn problems(s: Scenario) -> Vec<String> {
 
 #[test]
 fn shipped_scenarios_are_valid() {
-    for name in ["paper", "paper-radians", "paper-unguarded"] {
+    for name in ["paper", "paper-zoh", "paper-radians", "paper-unguarded"] {
         let path = common::root()
             .join("scenarios")
             .join(format!("{name}.toml"));

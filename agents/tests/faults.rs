@@ -166,21 +166,22 @@ fn planned_kills_give_the_same_bits_every_time_and_in_process() {
     assert_eq!(
         got,
         vec![
-            (3, 300, Reason::Scheduled, 1),
-            (1, 550, Reason::Scheduled, 1),
-            (5, 550, Reason::Scheduled, 1)
+            (3, 15, Reason::Scheduled, 1),
+            (1, 28, Reason::Scheduled, 1),
+            (5, 28, Reason::Scheduled, 1)
         ]
     );
     for r in &a.restarts {
         assert!(r.downtime_wall_ms > 0.0, "{r:?}");
         assert_eq!(r.effects.len(), 5);
-        assert!(r.t_s == r.step as f64 * 0.001);
+        assert!(r.t_s == r.step as f64 * 0.02);
     }
     let restarts: Vec<u32> = a.agents.iter().map(|x| x.restarts).collect();
     assert_eq!(restarts, vec![1, 0, 1, 0, 1]);
     assert!(a.agents[2].peak_error_after_rejoin_m.unwrap() > 0.0);
     assert!(a.agents[1].peak_error_after_rejoin_m.is_none());
-    assert_eq!(rows_per_agent(&dir.path().join("a")), vec![100; 5]);
+    // One telemetry row per 20 ms step.
+    assert_eq!(rows_per_agent(&dir.path().join("a")), vec![50; 5]);
     assert_eq!(iox.leftovers(), Vec::<String>::new());
 }
 
@@ -202,8 +203,8 @@ fn twenty_kills_in_one_run_are_all_survived_and_no_step_is_lost() {
         multi.agents.iter().map(|a| a.restarts).collect::<Vec<_>>(),
         vec![4; 5]
     );
-    // Every step of every agent is in the telemetry (one row every 10 steps).
-    assert_eq!(rows_per_agent(&dir.path().join("multi")), vec![200; 5]);
+    // Every step of every agent is in the telemetry (one row per 20 ms step).
+    assert_eq!(rows_per_agent(&dir.path().join("multi")), vec![100; 5]);
     let inproc = run_in_process(&p, &dir.path().join("in")).unwrap();
     assert_eq!(multi.final_state_sha256, inproc.final_state_sha256);
     assert_eq!(iox.leftovers(), Vec::<String>::new());
@@ -229,9 +230,9 @@ fn an_agent_killed_from_outside_is_restarted_and_the_run_completes() {
     assert_eq!(summary.restarts.len(), 1, "{:?}", summary.restarts);
     let r = &summary.restarts[0];
     assert_eq!((r.agent, r.reason), (2, Reason::Crashed));
-    assert!(r.step < 10_000 && r.downtime_wall_ms > 0.0, "{r:?}");
+    assert!(r.step < 500 && r.downtime_wall_ms > 0.0, "{r:?}");
     assert_eq!(summary.agents[1].restarts, 1);
-    assert_eq!(rows_per_agent(&out), vec![1000; 5]);
+    assert_eq!(rows_per_agent(&out), vec![500; 5]);
     assert_eq!(iox.leftovers(), Vec::<String>::new());
 }
 
@@ -262,7 +263,7 @@ fn a_restarted_agent_that_dies_again_is_started_again() {
         .sum();
     assert_eq!(spawned, 2, "{:?}", summary.restarts);
     assert!(summary.restarts.iter().all(|r| r.reason == Reason::Crashed));
-    assert_eq!(rows_per_agent(&out), vec![1000; 5]);
+    assert_eq!(rows_per_agent(&out), vec![500; 5]);
     assert_eq!(iox.leftovers(), Vec::<String>::new());
 }
 
@@ -369,7 +370,7 @@ fn a_weights_file_that_goes_bad_before_a_restart_stops_the_run_naming_the_agent(
     let err = run_multi_process(&p, &out, &mp).unwrap_err();
     let msg = err.to_string();
     assert!(
-        msg.contains("agent 3, step 200") && msg.contains("status 2"),
+        msg.contains("agent 3, step 10") && msg.contains("status 2"),
         "{msg}"
     );
     assert!(!out.join("summary.json").exists());

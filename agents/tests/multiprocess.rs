@@ -13,9 +13,12 @@ use shoal::scenario::{PAPER_SOURCE, Scenario};
 use shoal::topology::Topology;
 
 fn same_bits(topo: &str, substeps: u32, tag: &str) {
+    // §16's lockstep, 1 ms substeps.
     let mut s = Scenario::paper();
     s.duration_s = 0.5;
     s.substeps = substeps;
+    s.dt_s = 0.001 * f64::from(substeps);
+    s.neighbour_hold = shoal::scenario::NeighbourHold::Zoh;
     same_bits_of(s, topo, tag);
 }
 

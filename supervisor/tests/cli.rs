@@ -435,7 +435,7 @@ fn a_planned_kill_restarts_the_agent_and_reports_it() {
         serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
     let r = &summary["restarts"][0];
     assert_eq!(r["agent"], 3);
-    assert_eq!(r["step"], 200);
+    assert_eq!(r["step"], 10);
     assert_eq!(r["reason"], "scheduled");
     assert_eq!(r["rejoin_observer"], "zero");
     assert!(r["downtime_wall_ms"].as_f64().unwrap() > 0.0);
@@ -447,7 +447,7 @@ fn a_planned_kill_restarts_the_agent_and_reports_it() {
             > 0.0
     );
     assert!(summary["agents"][0]["recovery_s"].is_null());
-    assert_eq!(summary["recovery_threshold_m"], 0.5);
+    assert_eq!(summary["recovery_threshold_m"], 0.05);
     // The run's faults are part of what it used.
     let resolved = std::fs::read_to_string(out.join("resolved.toml")).unwrap();
     assert!(resolved.contains("[faults]"), "{resolved}");
@@ -715,7 +715,7 @@ fn plot_and_compare_refuse_what_is_not_a_run() {
     );
     let t = out.join("telemetry.csv");
     let text = std::fs::read_to_string(&t).unwrap();
-    std::fs::write(&t, text.replacen("\n0.01,", "\n0.01x,", 1)).unwrap();
+    std::fs::write(&t, text.replacen("\n0.02,", "\n0.02x,", 1)).unwrap();
     let o = supervisor(&["plot", out.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(2));
     assert!(

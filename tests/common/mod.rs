@@ -27,3 +27,15 @@ pub fn plan(scenario: Scenario, topo: &str, mode: Mode, weights: Option<&Path>) 
     let (t, tsrc) = topology(topo);
     Plan::new(scenario, PAPER_SOURCE, t, &tsrc, mode, weights).expect("valid plan")
 }
+
+/// `s` with §16's lockstep as first decided (`scenarios/paper-zoh.toml`): one 1 ms step of
+/// one substep, zero-order hold, outputs every 10 ms. For tests of the lockstep's own
+/// mechanics at h = 1 ms.
+pub fn zoh_1ms(mut s: Scenario) -> Scenario {
+    s.dt_s = 0.001;
+    s.substeps = 1;
+    s.neighbour_hold = shoal::scenario::NeighbourHold::Zoh;
+    s.output.telemetry_interval_s = 0.01;
+    s.metrics.approx_sample_interval_s = 0.01;
+    s
+}
