@@ -22,7 +22,10 @@ use std::hint::black_box;
 fn bench(c: &mut Criterion) {
     for p in [8u32, 16, 24] {
         for hold in [NeighbourHold::Zoh, NeighbourHold::Model] {
+            // One 1 ms step of one substep (§16's step).
             let mut s = Scenario::paper();
+            s.dt_s = 0.001;
+            s.substeps = 1;
             s.lattice.points_per_axis = p;
             s.neighbour_hold = hold;
             let a0 = a0_matrix(&s.leader.a0);

@@ -11,15 +11,13 @@ use shoal::topology::Topology;
 fn bench(c: &mut Criterion) {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
     let topo = Topology::load(&root.join("topologies/ring.toml")).unwrap();
-    let plan = Plan::new(
-        Scenario::paper(),
-        PAPER_SOURCE,
-        topo,
-        "ring",
-        Mode::Learn,
-        None,
-    )
-    .unwrap();
+    // One 1 ms step of one substep (§16's step), outputs every 10 ms.
+    let mut s = Scenario::paper();
+    s.dt_s = 0.001;
+    s.substeps = 1;
+    s.output.telemetry_interval_s = 0.01;
+    s.metrics.approx_sample_interval_s = 0.01;
+    let plan = Plan::new(s, PAPER_SOURCE, topo, "ring", Mode::Learn, None).unwrap();
     let mut ls = Lockstep::new(&plan);
     for _ in 0..2000 {
         ls.step(|_, _, _, _| Ok(())).unwrap();

@@ -300,6 +300,26 @@ fn update_all<const P: usize, const ACC: bool>(
             &mut []
         };
         #[cfg(target_arch = "x86_64")]
+        if P.is_multiple_of(8) && simd::available512() {
+            // SAFETY: `available512` checked that this CPU has AVX-512F.
+            unsafe {
+                simd::update_slab512::<P, ACC>(
+                    wk,
+                    acc_k,
+                    big_p,
+                    &coeff,
+                    &uv,
+                    &er,
+                    next_uv,
+                    &mut lanes,
+                    &mut dot_acc,
+                )
+            };
+            abs[k] = lanes.iter().sum();
+            next_nn[k] = finish_rows::<P>(&dot_acc, next_er);
+            continue;
+        }
+        #[cfg(target_arch = "x86_64")]
         if P.is_multiple_of(4) && simd::available() {
             // SAFETY: `available` checked that this CPU has AVX2 and FMA.
             unsafe {
@@ -531,6 +551,85 @@ mod simd {
             }
         }
     }
+
+    /// Whether this CPU can run [`update_slab512`].
+    pub fn available512() -> bool {
+        is_x86_feature_detected!("avx512f")
+    }
+
+    /// [`update_slab`] with 512-bit vectors, for P a multiple of 8: the same operations on
+    /// the same elements in the same order (lane l of the sums is still element l of a
+    /// row), so the same bits, with the four stage factor vectors held in registers (AVX-512
+    /// has 32 of them, AVX2 16, too few for the accumulators and the factors).
+    ///
+    /// # Safety
+    /// The CPU must support AVX-512F ([`available512`]).
+    #[allow(clippy::too_many_arguments)]
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn update_slab512<const P: usize, const ACC: bool>(
+        wk: &mut [f64],
+        acc: &mut [f64],
+        big_p: f64,
+        coeff: &[f64; 4],
+        uv: &[&[f64]; 4],
+        er: &[&[f64; P]; 4],
+        next_uv: &[f64],
+        lanes: &mut [f64; P],
+        dot_acc: &mut [[f64; P]; 4],
+    ) {
+        const MAX_VECTORS: usize = super::super::rbf::MAX_POINTS_PER_AXIS / 8;
+        let q = P / 8;
+        let rows = P * P;
+        assert!(P.is_multiple_of(8) && wk.len() == rows * P && (!ACC || acc.len() == rows * P));
+        assert!(uv.iter().all(|u| u.len() >= rows) && next_uv.len() >= rows);
+        let pv = _mm512_set1_pd(big_p);
+        let mut absv = [_mm512_setzero_pd(); MAX_VECTORS];
+        let mut d = [[_mm512_setzero_pd(); MAX_VECTORS]; 4];
+        // SAFETY: 8t + 7 < P = er[r].len().
+        let e: [[__m512d; MAX_VECTORS]; 4] = std::array::from_fn(|r| {
+            std::array::from_fn(|t| {
+                if t < q {
+                    unsafe { _mm512_loadu_pd(er[r].as_ptr().add(8 * t)) }
+                } else {
+                    _mm512_setzero_pd()
+                }
+            })
+        });
+        let wp = wk.as_mut_ptr();
+        let ap = acc.as_mut_ptr();
+        for ij in 0..rows {
+            let c: [__m512d; 4] = std::array::from_fn(|r| _mm512_set1_pd(uv[r][ij] * coeff[r]));
+            let nv = _mm512_set1_pd(next_uv[ij]);
+            let dg = &mut d[ij % 4];
+            for t in 0..q {
+                // SAFETY: ij·P + 8t + 7 < the length of wk (and of acc with ACC), asserted.
+                unsafe {
+                    let at = ij * P + 8 * t;
+                    let x = _mm512_loadu_pd(wp.add(at));
+                    let mut v = _mm512_mul_pd(pv, x);
+                    for r in 0..4 {
+                        v = _mm512_fmadd_pd(c[r], e[r][t], v);
+                    }
+                    _mm512_storeu_pd(wp.add(at), v);
+                    absv[t] = _mm512_add_pd(absv[t], _mm512_abs_pd(v));
+                    dg[t] = _mm512_fmadd_pd(nv, v, dg[t]);
+                    if ACC {
+                        let a = _mm512_loadu_pd(ap.add(at));
+                        _mm512_storeu_pd(ap.add(at), _mm512_add_pd(a, v));
+                    }
+                }
+            }
+        }
+        for t in 0..q {
+            // SAFETY: 8t + 7 < P, the length of `lanes` and of each `dot_acc[g]`.
+            unsafe {
+                _mm512_storeu_pd(lanes.as_mut_ptr().add(8 * t), absv[t]);
+                for (g, dg) in d.iter().enumerate() {
+                    _mm512_storeu_pd(dot_acc[g].as_mut_ptr().add(8 * t), dg[t]);
+                }
+            }
+        }
+    }
 }
 
 /// The same RK4 substep in its plain form: each stage's Ŵ and S(Z) materialised densely.
@@ -668,6 +767,41 @@ mod tests {
                 )
             };
             let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            if P.is_multiple_of(8) {
+                // 512-bit vectors: the same bits again.
+                let (mut wc, mut acc_c) = (
+                    (0..rows * P)
+                        .map(|i| (i as f64 * 0.77).sin())
+                        .collect::<Vec<f64>>(),
+                    (0..rows * P)
+                        .map(|i| (i as f64 * 0.31).cos())
+                        .collect::<Vec<f64>>(),
+                );
+                let (mut lanes_c, mut dot_c) = ([0.0f64; P], [[0.0f64; P]; 4]);
+                assert!(simd::available512(), "this CPU lacks AVX-512F");
+                // SAFETY: checked just above.
+                unsafe {
+                    simd::update_slab512::<P, true>(
+                        &mut wc,
+                        &mut acc_c,
+                        0.999,
+                        &coeff,
+                        &uv,
+                        &er,
+                        next.row_factors(),
+                        &mut lanes_c,
+                        &mut dot_c,
+                    )
+                };
+                assert_eq!(bits(&wa), bits(&wc), "P = {P}: weights (512)");
+                assert_eq!(bits(&acc_a), bits(&acc_c), "P = {P}: window sum (512)");
+                assert_eq!(bits(&lanes_a), bits(&lanes_c), "P = {P}: |W| lanes (512)");
+                assert_eq!(
+                    bits(dot_a.as_flattened()),
+                    bits(dot_c.as_flattened()),
+                    "P = {P}: next dot (512)"
+                );
+            }
             assert_eq!(bits(&wa), bits(&wb), "P = {P}: weights");
             assert_eq!(bits(&acc_a), bits(&acc_b), "P = {P}: window sum");
             assert_eq!(bits(&lanes_a), bits(&lanes_b), "P = {P}: |W| lanes");

@@ -496,6 +496,51 @@ pub(crate) use with_row_len;
 /// [`crate::integration`]'s weight update computes the same sum in the same order.
 #[inline(never)]
 fn dot_rows<const P: usize>(w: &[f64], uv: &[f64], er: &[f64]) -> f64 {
+    #[cfg(target_arch = "x86_64")]
+    if P.is_multiple_of(8) && w.len().is_multiple_of(4 * P) && is_x86_feature_detected!("avx512f") {
+        // SAFETY: this CPU has AVX-512F.
+        return unsafe { dot_rows512::<P>(w, uv, er) };
+    }
+    dot_rows_portable::<P>(w, uv, er)
+}
+
+/// [`dot_rows`] with 512-bit vectors (P a multiple of 8, whole quads of rows): the same
+/// fused operations on the same elements into the same accumulators (lane l is element l),
+/// so the same bits, with the 4·P/8 accumulators in registers.
+///
+/// # Safety
+/// The CPU must support AVX-512F.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn dot_rows512<const P: usize>(w: &[f64], uv: &[f64], er: &[f64]) -> f64 {
+    use std::arch::x86_64::*;
+    const MAX_VECTORS: usize = MAX_POINTS_PER_AXIS / 8;
+    let q = P / 8;
+    let rows = w.len() / P;
+    assert!(rows.is_multiple_of(4) && uv.len() >= rows);
+    let mut a = [[_mm512_setzero_pd(); MAX_VECTORS]; 4];
+    let wp = w.as_ptr();
+    for ij in (0..rows).step_by(4) {
+        for (g, ag) in a.iter_mut().enumerate() {
+            let c = _mm512_set1_pd(uv[ij + g]);
+            for (t, at) in ag.iter_mut().enumerate().take(q) {
+                // SAFETY: (ij + g)·P + 8t + 7 < rows·P = w.len().
+                let x = unsafe { _mm512_loadu_pd(wp.add((ij + g) * P + 8 * t)) };
+                *at = _mm512_fmadd_pd(c, x, *at);
+            }
+        }
+    }
+    let mut acc = [[0.0f64; P]; 4];
+    for (g, ag) in a.iter().enumerate() {
+        for (t, at) in ag.iter().enumerate().take(q) {
+            // SAFETY: 8t + 7 < P.
+            unsafe { _mm512_storeu_pd(acc[g].as_mut_ptr().add(8 * t), *at) };
+        }
+    }
+    finish_rows::<P>(&acc, er)
+}
+
+fn dot_rows_portable<const P: usize>(w: &[f64], uv: &[f64], er: &[f64]) -> f64 {
     let mut acc = [[0.0f64; P]; 4];
     let quads = w.chunks_exact(4 * P);
     let first_tail_row = (w.len() - quads.remainder().len()) / P;
@@ -603,5 +648,33 @@ mod tests {
             let want_inner: f64 = direct.iter().zip(l.direct(&z2)).map(|(a, b)| a * b).sum();
             assert!((act.inner(&act2) - want_inner).abs() < 1e-11 * want_inner.max(1e-300));
         }
+    }
+}
+
+#[cfg(all(test, target_arch = "x86_64"))]
+mod simd_tests {
+    use super::*;
+
+    /// The 512-bit contraction and the portable one give the same bits.
+    #[test]
+    fn the_512_bit_contraction_is_bit_identical() {
+        assert!(
+            is_x86_feature_detected!("avx512f"),
+            "this CPU lacks AVX-512F: the 512-bit contraction is untested here"
+        );
+        fn check<const P: usize>() {
+            let rows = P * P;
+            let w: Vec<f64> = (0..rows * P).map(|i| (i as f64 * 0.77).sin()).collect();
+            let uv: Vec<f64> = (0..rows).map(|i| (i as f64 * 0.13).cos()).collect();
+            let er: Vec<f64> = (0..P).map(|i| (-(i as f64) * 0.2).exp()).collect();
+            let a = dot_rows_portable::<P>(&w, &uv, &er);
+            // SAFETY: checked above.
+            let b = unsafe { dot_rows512::<P>(&w, &uv, &er) };
+            assert_eq!(a.to_bits(), b.to_bits(), "P = {P}");
+        }
+        check::<8>();
+        check::<16>();
+        check::<24>();
+        check::<64>();
     }
 }
