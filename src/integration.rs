@@ -585,37 +585,42 @@ mod simd {
         let pv = _mm512_set1_pd(big_p);
         let mut absv = [_mm512_setzero_pd(); MAX_VECTORS];
         let mut d = [[_mm512_setzero_pd(); MAX_VECTORS]; 4];
-        // SAFETY: 8t + 7 < P = er[r].len().
-        let e: [[__m512d; MAX_VECTORS]; 4] = std::array::from_fn(|r| {
-            std::array::from_fn(|t| {
-                if t < q {
-                    unsafe { _mm512_loadu_pd(er[r].as_ptr().add(8 * t)) }
-                } else {
-                    _mm512_setzero_pd()
-                }
-            })
-        });
-        let wp = wk.as_mut_ptr();
-        let ap = acc.as_mut_ptr();
+        // (Plain loops, no closures: a closure would not inherit this function's target
+        // features, and its intrinsics would not be inlined.)
+        let mut e = [[_mm512_setzero_pd(); MAX_VECTORS]; 4];
+        for (r, er_r) in er.iter().enumerate() {
+            for t in 0..q {
+                // SAFETY: 8t + 7 < P = er[r].len().
+                e[r][t] = unsafe { _mm512_loadu_pd(er_r.as_ptr().add(8 * t)) };
+            }
+        }
         for ij in 0..rows {
-            let c: [__m512d; 4] = std::array::from_fn(|r| _mm512_set1_pd(uv[r][ij] * coeff[r]));
+            let c = [
+                _mm512_set1_pd(uv[0][ij] * coeff[0]),
+                _mm512_set1_pd(uv[1][ij] * coeff[1]),
+                _mm512_set1_pd(uv[2][ij] * coeff[2]),
+                _mm512_set1_pd(uv[3][ij] * coeff[3]),
+            ];
             let nv = _mm512_set1_pd(next_uv[ij]);
             let dg = &mut d[ij % 4];
-            for t in 0..q {
-                // SAFETY: ij·P + 8t + 7 < the length of wk (and of acc with ACC), asserted.
+            // Checked slices, not pointer offsets: the offsets' debug-build UB checks would
+            // cost more than the arithmetic.
+            let row = &mut wk[ij * P..(ij + 1) * P];
+            for (t, x8) in row.chunks_exact_mut(8).enumerate() {
+                // SAFETY: x8 holds 8 values.
                 unsafe {
-                    let at = ij * P + 8 * t;
-                    let x = _mm512_loadu_pd(wp.add(at));
+                    let x = _mm512_loadu_pd(x8.as_ptr());
                     let mut v = _mm512_mul_pd(pv, x);
-                    for r in 0..4 {
-                        v = _mm512_fmadd_pd(c[r], e[r][t], v);
+                    for (r, er_r) in e.iter().enumerate() {
+                        v = _mm512_fmadd_pd(c[r], er_r[t], v);
                     }
-                    _mm512_storeu_pd(wp.add(at), v);
+                    _mm512_storeu_pd(x8.as_mut_ptr(), v);
                     absv[t] = _mm512_add_pd(absv[t], _mm512_abs_pd(v));
                     dg[t] = _mm512_fmadd_pd(nv, v, dg[t]);
                     if ACC {
-                        let a = _mm512_loadu_pd(ap.add(at));
-                        _mm512_storeu_pd(ap.add(at), _mm512_add_pd(a, v));
+                        let a8 = &mut acc[ij * P + 8 * t..ij * P + 8 * t + 8];
+                        let a = _mm512_loadu_pd(a8.as_ptr());
+                        _mm512_storeu_pd(a8.as_mut_ptr(), _mm512_add_pd(a, v));
                     }
                 }
             }

@@ -195,7 +195,7 @@ impl Activation {
     /// summation order is fixed, so results are reproducible.
     pub fn dot(&self, w: &[f64]) -> f64 {
         let p = self.p;
-        debug_assert_eq!(w.len(), p * p * p);
+        assert_eq!(w.len(), p * p * p);
         let er = &self.e[2];
         with_row_len!(p, P, dot_rows::<P>(w, &self.uv, er))
     }
@@ -517,15 +517,17 @@ unsafe fn dot_rows512<const P: usize>(w: &[f64], uv: &[f64], er: &[f64]) -> f64 
     const MAX_VECTORS: usize = MAX_POINTS_PER_AXIS / 8;
     let q = P / 8;
     let rows = w.len() / P;
-    assert!(rows.is_multiple_of(4) && uv.len() >= rows);
+    assert!(rows.is_multiple_of(4) && uv.len() >= rows && q <= MAX_VECTORS);
     let mut a = [[_mm512_setzero_pd(); MAX_VECTORS]; 4];
-    let wp = w.as_ptr();
-    for ij in (0..rows).step_by(4) {
+    // Loads through checked slices, not pointer offsets: the offsets' debug-build UB checks
+    // would cost more than the arithmetic.
+    for (quad, c4) in w.chunks_exact(4 * P).zip(uv.chunks_exact(4)) {
         for (g, ag) in a.iter_mut().enumerate() {
-            let c = _mm512_set1_pd(uv[ij + g]);
-            for (t, at) in ag.iter_mut().enumerate().take(q) {
-                // SAFETY: (ij + g)·P + 8t + 7 < rows·P = w.len().
-                let x = unsafe { _mm512_loadu_pd(wp.add((ij + g) * P + 8 * t)) };
+            let c = _mm512_set1_pd(c4[g]);
+            let row = &quad[g * P..(g + 1) * P];
+            for (at, x8) in ag.iter_mut().zip(row.chunks_exact(8)) {
+                // SAFETY: x8 holds 8 values.
+                let x = unsafe { _mm512_loadu_pd(x8.as_ptr()) };
                 *at = _mm512_fmadd_pd(c, x, *at);
             }
         }
