@@ -588,10 +588,10 @@ mod simd {
         // (Plain loops, no closures: a closure would not inherit this function's target
         // features, and its intrinsics would not be inlined.)
         let mut e = [[_mm512_setzero_pd(); MAX_VECTORS]; 4];
-        for (r, er_r) in er.iter().enumerate() {
-            for t in 0..q {
-                // SAFETY: 8t + 7 < P = er[r].len().
-                e[r][t] = unsafe { _mm512_loadu_pd(er_r.as_ptr().add(8 * t)) };
+        for (e_r, er_r) in e.iter_mut().zip(er) {
+            for (v, x8) in e_r.iter_mut().zip(er_r.chunks_exact(8)) {
+                // SAFETY: x8 holds 8 values.
+                *v = unsafe { _mm512_loadu_pd(x8.as_ptr()) };
             }
         }
         for ij in 0..rows {
