@@ -874,7 +874,10 @@ macro_rules! draw_panel {
             .map_err(|e| e.to_string())?;
         let mut labelled = false;
         for s in &$p.series {
-            let style = ShapeStyle::from(&s.color).stroke_width(2);
+            // Dense series are drawn 1 px wide: the bitmap backend's wide-line rasteriser
+            // draws spikes on steep short segments (the SVG is unaffected).
+            let width = if s.points.len() > 200 { 1 } else { 2 };
+            let style = ShapeStyle::from(&s.color).stroke_width(width);
             let drawn = if s.marker {
                 chart.draw_series(
                     s.points
