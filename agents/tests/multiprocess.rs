@@ -226,6 +226,14 @@ fn the_model_hold_with_a_long_communication_step_gives_the_same_bits_as_in_proce
 }
 
 #[test]
+fn the_default_scenario_gives_the_same_bits_as_in_process() {
+    // Model hold, 20 ms communication steps of 20 substeps.
+    let mut s = Scenario::paper();
+    s.duration_s = 0.5;
+    same_bits_of(s, "chain", "default");
+}
+
+#[test]
 fn recall_with_learned_weights_gives_the_same_bits_as_in_process() {
     let mut s = Scenario::paper();
     s.duration_s = 0.5;
