@@ -197,6 +197,15 @@ fn run(cli: &RunArgs) -> anyhow::Result<()> {
         max_restarts: cli.max_restarts,
         restart_window_s: cli.restart_window_s,
     })?;
+    if !(1..=plan.topology.agents()).contains(&cli.agent) {
+        return Err(RunError::Usage(format!(
+            "--agent {} is not an agent of {} (agents are 1..={})",
+            cli.agent,
+            plan.topology_source,
+            plan.topology.agents()
+        ))
+        .into());
+    }
     for w in &plan.warnings {
         eprintln!("supervisor: warning: {w}");
     }

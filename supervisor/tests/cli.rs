@@ -152,6 +152,18 @@ fn bad_input_exits_2_and_writes_nothing() {
             ],
             vec!["duration_s must be > 0".into()],
         ),
+        (
+            vec![
+                "--in-process",
+                "--topology",
+                "topologies/ring.toml",
+                "--agent",
+                "6",
+                "--out",
+                o_str,
+            ],
+            vec!["--agent 6 is not an agent of topologies/ring.toml".into()],
+        ),
     ];
     for (args, needles) in cases {
         let o = supervisor(&args);
