@@ -114,6 +114,9 @@ pub struct Scratch {
     next: Activation,
     /// (ν, ŴᵀS(ν)) for the state and weights the last learning substep ended with.
     cached: Option<(Vec3, Vec3)>,
+    /// Whether the last pass over Ŵ ended with output 3 (then the next one starts there:
+    /// those weights are still in cache; the order never changes a value).
+    ended_high: bool,
 }
 
 impl Scratch {
@@ -123,6 +126,7 @@ impl Scratch {
             acts: std::array::from_fn(|_| lattice.activation()),
             next: lattice.activation(),
             cached: None,
+            ended_high: false,
         }
     }
 
@@ -179,7 +183,9 @@ pub fn substep(
             }
             _ => {
                 d.lattice.activate(&xs.nu, &mut scratch.acts[s]);
-                scratch.acts[s].dot3(w)
+                let reverse = scratch.ended_high;
+                scratch.ended_high = !reverse;
+                scratch.acts[s].dot3_ordered(w, reverse)
             }
         };
         let act = &scratch.acts[s];
@@ -221,6 +227,8 @@ pub fn substep(
         (r..4).fold(Vec3::zeros(), |acc, s| acc + kq[s][r] * B[s]) * (h / 6.0)
     });
     d.lattice.activate(&x.nu, &mut scratch.next);
+    let reverse = scratch.ended_high;
+    scratch.ended_high = !reverse;
     let (abs, next_nn) = low_rank_update(
         &d.lattice,
         w,
@@ -229,6 +237,7 @@ pub fn substep(
         &scratch.acts,
         &scratch.next,
         accumulate,
+        reverse,
     );
     scratch.cached = Some((x.nu, next_nn));
     (first, Some(abs))
@@ -244,12 +253,13 @@ fn low_rank_update(
     acts: &[Activation; 4],
     next: &Activation,
     accumulate: Option<&mut [f64]>,
+    reverse: bool,
 ) -> (Vec3, Vec3) {
     let p = lattice.points_per_axis();
     with_row_len!(
         p,
         P,
-        update_rows::<P>(w, big_p, big_q, acts, next, accumulate)
+        update_rows::<P>(w, big_p, big_q, acts, next, accumulate, reverse)
     )
 }
 
@@ -261,10 +271,11 @@ fn update_rows<const P: usize>(
     acts: &[Activation; 4],
     next: &Activation,
     accumulate: Option<&mut [f64]>,
+    reverse: bool,
 ) -> (Vec3, Vec3) {
     match accumulate {
-        Some(acc) => update_all::<P, true>(w, acc, big_p, big_q, acts, next),
-        None => update_all::<P, false>(w, &mut [], big_p, big_q, acts, next),
+        Some(acc) => update_all::<P, true>(w, acc, big_p, big_q, acts, next, reverse),
+        None => update_all::<P, false>(w, &mut [], big_p, big_q, acts, next, reverse),
     }
 }
 
@@ -277,6 +288,7 @@ fn update_all<const P: usize, const ACC: bool>(
     big_q: &[Vec3; 4],
     acts: &[Activation; 4],
     next: &Activation,
+    reverse: bool,
 ) -> (Vec3, Vec3) {
     let uv: [&[f64]; 4] = std::array::from_fn(|r| acts[r].row_factors());
     let er: [&[f64; P]; 4] =
@@ -285,7 +297,8 @@ fn update_all<const P: usize, const ACC: bool>(
     let next_er = &next.factors()[2];
     let rows = P * P;
     let (mut abs, mut next_nn) = (Vec3::zeros(), Vec3::zeros());
-    for k in 0..3 {
+    for i in 0..3 {
+        let k = if reverse { 2 - i } else { i };
         let coeff: [f64; 4] = std::array::from_fn(|r| big_q[r][k]);
         let c_of = |ij: usize| -> [f64; 4] { std::array::from_fn(|r| uv[r][ij] * coeff[r]) };
         // Per-lane partial sums of |Ŵ| (a scalar running sum would serialise the loop).

@@ -202,12 +202,20 @@ impl Activation {
 
     /// WₖᵀS for the three outputs of output-major weights `w` (length 3P³).
     pub fn dot3(&self, w: &[f64]) -> Vec3 {
+        self.dot3_ordered(w, false)
+    }
+
+    /// [`Activation::dot3`], the outputs taken in reverse order (k = 3, 2, 1) when
+    /// `reverse`: the same values; only which output's weights are read last (and so are
+    /// still in cache for the next pass) changes.
+    pub fn dot3_ordered(&self, w: &[f64], reverse: bool) -> Vec3 {
         let n = self.p * self.p * self.p;
-        Vec3::new(
-            self.dot(&w[..n]),
-            self.dot(&w[n..2 * n]),
-            self.dot(&w[2 * n..3 * n]),
-        )
+        let mut y = Vec3::zeros();
+        for i in 0..3 {
+            let k = if reverse { 2 - i } else { i };
+            y[k] = self.dot(&w[k * n..(k + 1) * n]);
+        }
+        y
     }
 
     /// S(Z)ᵀS(Z') = Πₐ (e_a · e'_a): 3P multiply-adds instead of P³.
