@@ -244,7 +244,9 @@ pub fn substep(
 }
 
 /// Ŵ ← PŴ + Σ_r S_r Q_rᵀ in one pass, returning Σ|Ŵₖ| and Ŵᵀ`next` (the next substep's
-/// first network output), and adding Ŵ into `accumulate`.
+/// first network output), and adding Ŵ into `accumulate`; outputs in reverse order if
+/// `reverse`.
+#[allow(clippy::too_many_arguments)]
 fn low_rank_update(
     lattice: &Lattice,
     w: &mut [f64],
@@ -264,6 +266,7 @@ fn low_rank_update(
 }
 
 #[inline(never)]
+#[allow(clippy::too_many_arguments)]
 fn update_rows<const P: usize>(
     w: &mut [f64],
     big_p: f64,
@@ -281,6 +284,7 @@ fn update_rows<const P: usize>(
 
 /// The weight pass; with `ACC` the new Ŵ is also added into `acc` (same layout as `w`).
 #[inline(always)]
+#[allow(clippy::too_many_arguments)]
 fn update_all<const P: usize, const ACC: bool>(
     w: &mut [f64],
     acc: &mut [f64],
