@@ -1,5 +1,5 @@
-//! Lockstep latency: the wall time of one lockstep step (1 ms simulated) for N agents on a
-//! directed ring, with trivial agents (no dynamics, the protocol only) and with the paper's
+//! Lockstep latency: the wall time of one lockstep step of the default scenario (h = 20 ms:
+//! one message exchange, and for paper agents 20 RK4 substeps) for N agents on a directed ring, with trivial agents (no dynamics, the protocol only) and with the paper's
 //! agents (learning, 16³ lattice), measured the same way in the same run: the in-process
 //! runner (no IPC; paper agents only), shoal's iceoryx2 lockstep, and a plain
 //! Unix-datagram-socket lockstep with the same protocol (the baseline a user would write).
@@ -319,7 +319,8 @@ fn main() {
     }
     let cpus = std::thread::available_parallelism().map_or(0, |n| n.get());
     println!(
-        "lockstep latency, directed ring, one 1 ms step; {cpus} CPUs; {} steps after {WARMUP} warm-up",
+        "lockstep latency, directed ring, one step of h = {} s; {cpus} CPUs; {} steps after {WARMUP} warm-up",
+        Scenario::paper().dt_s,
         args.steps
     );
     println!(
