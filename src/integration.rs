@@ -317,30 +317,10 @@ fn update_all<const P: usize, const ACC: bool>(
             &mut []
         };
         #[cfg(target_arch = "x86_64")]
-        if P.is_multiple_of(8) && simd::available512() {
-            // SAFETY: `available512` checked that this CPU has AVX-512F.
+        if let Some(kernel) = simd::kernel::<P, ACC>() {
+            // SAFETY: `kernel` returned only a kernel this CPU supports.
             unsafe {
-                simd::update_slab512::<P, ACC>(
-                    wk,
-                    acc_k,
-                    big_p,
-                    &coeff,
-                    &uv,
-                    &er,
-                    next_uv,
-                    &mut lanes,
-                    &mut dot_acc,
-                )
-            };
-            abs[k] = lanes.iter().sum();
-            next_nn[k] = finish_rows::<P>(&dot_acc, next_er);
-            continue;
-        }
-        #[cfg(target_arch = "x86_64")]
-        if P.is_multiple_of(4) && simd::available() {
-            // SAFETY: `available` checked that this CPU has AVX2 and FMA.
-            unsafe {
-                simd::update_slab::<P, ACC>(
+                kernel(
                     wk,
                     acc_k,
                     big_p,
@@ -438,6 +418,30 @@ mod simd {
     /// Whether this CPU can run [`update_slab`] (checked once, then cached by std).
     pub fn available() -> bool {
         is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma")
+    }
+
+    /// The signature of [`update_slab`] and [`update_slab512`].
+    pub type Kernel<const P: usize> = unsafe fn(
+        &mut [f64],
+        &mut [f64],
+        f64,
+        &[f64; 4],
+        &[&[f64]; 4],
+        &[&[f64; P]; 4],
+        &[f64],
+        &mut [f64; P],
+        &mut [[f64; P]; 4],
+    );
+
+    /// The widest explicit-vector weight pass this CPU runs for rows of P, if any.
+    pub fn kernel<const P: usize, const ACC: bool>() -> Option<Kernel<P>> {
+        if P.is_multiple_of(8) && available512() {
+            Some(update_slab512::<P, ACC>)
+        } else if P.is_multiple_of(4) && available() {
+            Some(update_slab::<P, ACC>)
+        } else {
+            None
+        }
     }
 
     /// One output's weights `wk` (P² rows of P, P a multiple of 4): each row ij ←
