@@ -8,6 +8,12 @@
 //! contraction), 54N flops in all plus ≈ 8 kflop for the rest (activations, plant,
 //! controller, observer); a recall step does four contractions, 24N flops. The bench prints
 //! those counts so achieved GFLOP/s = flops / time.
+//!
+//! `memory-floor/<P>^3` is the data movement alone, for the same 3N weights: `4-reads` four
+//! read passes (one FMA per weight), what any exact RK4 step needs, since its four stage
+//! contractions depend on each other; `3-reads+1-rw` three read passes and one read-write
+//! pass, what this simulator's learning step moves. agent-step / floor says how much of a
+//! step is anything but streaming Ŵ.
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use shoal::Vec6;
@@ -76,6 +82,9 @@ fn bench(c: &mut Criterion) {
                 b.iter(|| recall.step([(1.0, &e)]).unwrap())
             });
             g.finish();
+            if hold == NeighbourHold::Zoh {
+                memory_floor(c, p, agent.weights().len());
+            }
         }
     }
     let s = Scenario::paper();
@@ -96,6 +105,44 @@ fn bench(c: &mut Criterion) {
     c.bench_function("observer/derivative", |b| {
         b.iter(|| black_box(derivative(&gains, black_box(&own), black_box(&coupling))))
     });
+}
+
+/// The streaming passes of one agent-step with nothing else (see the module docs), over
+/// `len` weights.
+fn memory_floor(c: &mut Criterion, p: u32, len: usize) {
+    // 64 independent lanes (eight 512-bit accumulators), so the FMA latency never binds.
+    const LANES: usize = 64;
+    fn read(w: &[f64], f: &[f64; LANES]) -> f64 {
+        let mut acc = [0.0f64; LANES];
+        for chunk in w.chunks_exact(LANES) {
+            for l in 0..LANES {
+                acc[l] = chunk[l].mul_add(f[l], acc[l]);
+            }
+        }
+        acc.iter().sum()
+    }
+    fn read_write(w: &mut [f64], f: &[f64; LANES]) {
+        for chunk in w.chunks_exact_mut(LANES) {
+            for l in 0..LANES {
+                chunk[l] = chunk[l].mul_add(0.999_999_999, f[l]);
+            }
+        }
+    }
+    let mut w: Vec<f64> = (0..len).map(|i| (i as f64 * 0.37).sin()).collect();
+    let f: [f64; LANES] = std::array::from_fn(|l| 1e-9 * l as f64);
+    let n = (p as u64).pow(3);
+    let mut g = c.benchmark_group(format!("memory-floor/{p}^3"));
+    g.bench_function(BenchmarkId::new("4-reads", n), |b| {
+        b.iter(|| (0..4).map(|_| read(black_box(&w), &f)).sum::<f64>())
+    });
+    g.bench_function(BenchmarkId::new("3-reads+1-rw", n), |b| {
+        b.iter(|| {
+            let s: f64 = (0..3).map(|_| read(black_box(&w), &f)).sum();
+            read_write(black_box(&mut w), &f);
+            s
+        })
+    });
+    g.finish();
 }
 
 criterion_group!(benches, bench);

@@ -321,10 +321,15 @@ impl Agent {
         });
         let mut first = None;
         for sub in 0..self.substeps {
-            let accumulate = if sub + 1 == self.substeps {
-                self.window.as_mut().and_then(|win| win.slot(k + 1))
+            // The step's last weight pass also forms Σ|Ŵ| (reported and checked) and adds Ŵ
+            // into the learning window.
+            let extras = if sub + 1 == self.substeps {
+                integration::PassExtras {
+                    accumulate: self.window.as_mut().and_then(|win| win.slot(k + 1)),
+                    abs_sum: true,
+                }
             } else {
-                None
+                integration::PassExtras::default()
             };
             let (stage, abs) = integration::substep(
                 &self.dynamics,
@@ -333,7 +338,7 @@ impl Agent {
                 coupling(sub),
                 h,
                 &mut self.scratch,
-                accumulate,
+                extras,
             );
             if let Some(abs) = abs {
                 self.w_abs_sum = abs;

@@ -145,11 +145,21 @@ pub type SubstepCoupling<'a> = [&'a Coupling; 3];
 /// Which of a substep's three couplings RK4 stage s uses.
 const STAGE_COUPLING: [usize; 4] = [0, 1, 1, 2];
 
+/// What a learning substep's weight pass does besides updating Ŵ (an agent asks for both
+/// only on the last substep of a communication step, where it reports and checks them).
+#[derive(Debug, Default)]
+pub struct PassExtras<'a> {
+    /// Add the new Ŵ into this window sum (same layout as Ŵ).
+    pub accumulate: Option<&'a mut [f64]>,
+    /// Return Σ|Ŵₖ| after the pass. One more operation per weight, so only when wanted.
+    pub abs_sum: bool,
+}
+
 /// One RK4 substep of length `h` of the whole agent state, the Ŵ part in low-rank form.
 ///
 /// `w` is Ŵ (learning) or W̄ (recall, left untouched). Returns the first stage (the
-/// quantities at the start of the substep) and Σ|Ŵₖ| after it. If `accumulate` is given
-/// (learning only), the new Ŵ is added into it.
+/// quantities at the start of the substep) and, if `extras.abs_sum` (learning only), Σ|Ŵₖ|
+/// after it. If `extras.accumulate` is given (learning only), the new Ŵ is added into it.
 pub fn substep(
     d: &Dynamics,
     x: &mut Small,
@@ -157,7 +167,7 @@ pub fn substep(
     coupling: SubstepCoupling<'_>,
     h: f64,
     scratch: &mut Scratch,
-    accumulate: Option<&mut [f64]>,
+    extras: PassExtras<'_>,
 ) -> (Stage, Option<Vec3>) {
     let learn = d.mode == Mode::Learn;
     let c = d.gains.gamma * d.gains.sigma;
@@ -229,6 +239,7 @@ pub fn substep(
     d.lattice.activate(&x.nu, &mut scratch.next);
     let reverse = scratch.ended_high;
     scratch.ended_high = !reverse;
+    let want_abs = extras.abs_sum;
     let (abs, next_nn) = low_rank_update(
         &d.lattice,
         w,
@@ -236,16 +247,16 @@ pub fn substep(
         &big_q,
         &scratch.acts,
         &scratch.next,
-        accumulate,
+        extras,
         reverse,
     );
     scratch.cached = Some((x.nu, next_nn));
-    (first, Some(abs))
+    (first, want_abs.then_some(abs))
 }
 
-/// Ŵ ← PŴ + Σ_r S_r Q_rᵀ in one pass, returning Σ|Ŵₖ| and Ŵᵀ`next` (the next substep's
-/// first network output), and adding Ŵ into `accumulate`; outputs in reverse order if
-/// `reverse`.
+/// Ŵ ← PŴ + Σ_r S_r Q_rᵀ in one pass, returning Σ|Ŵₖ| (zero unless `extras.abs_sum`) and
+/// Ŵᵀ`next` (the next substep's first network output), and adding Ŵ into
+/// `extras.accumulate`; outputs in reverse order if `reverse`.
 #[allow(clippy::too_many_arguments)]
 fn low_rank_update(
     lattice: &Lattice,
@@ -254,14 +265,14 @@ fn low_rank_update(
     big_q: &[Vec3; 4],
     acts: &[Activation; 4],
     next: &Activation,
-    accumulate: Option<&mut [f64]>,
+    extras: PassExtras<'_>,
     reverse: bool,
 ) -> (Vec3, Vec3) {
     let p = lattice.points_per_axis();
     with_row_len!(
         p,
         P,
-        update_rows::<P>(w, big_p, big_q, acts, next, accumulate, reverse)
+        update_rows::<P>(w, big_p, big_q, acts, next, extras, reverse)
     )
 }
 
@@ -273,19 +284,27 @@ fn update_rows<const P: usize>(
     big_q: &[Vec3; 4],
     acts: &[Activation; 4],
     next: &Activation,
-    accumulate: Option<&mut [f64]>,
+    extras: PassExtras<'_>,
     reverse: bool,
 ) -> (Vec3, Vec3) {
-    match accumulate {
-        Some(acc) => update_all::<P, true>(w, acc, big_p, big_q, acts, next, reverse),
-        None => update_all::<P, false>(w, &mut [], big_p, big_q, acts, next, reverse),
+    match (extras.accumulate, extras.abs_sum) {
+        (Some(acc), true) => update_all::<P, true, true>(w, acc, big_p, big_q, acts, next, reverse),
+        (Some(acc), false) => {
+            update_all::<P, true, false>(w, acc, big_p, big_q, acts, next, reverse)
+        }
+        (None, true) => update_all::<P, false, true>(w, &mut [], big_p, big_q, acts, next, reverse),
+        (None, false) => {
+            update_all::<P, false, false>(w, &mut [], big_p, big_q, acts, next, reverse)
+        }
     }
 }
 
-/// The weight pass; with `ACC` the new Ŵ is also added into `acc` (same layout as `w`).
+/// The weight pass; with `ACC` the new Ŵ is also added into `acc` (same layout as `w`), with
+/// `ABS` Σ|Ŵₖ| is formed (else it comes back zero). Neither changes a weight or the next
+/// network output.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn update_all<const P: usize, const ACC: bool>(
+fn update_all<const P: usize, const ACC: bool, const ABS: bool>(
     w: &mut [f64],
     acc: &mut [f64],
     big_p: f64,
@@ -317,7 +336,7 @@ fn update_all<const P: usize, const ACC: bool>(
             &mut []
         };
         #[cfg(target_arch = "x86_64")]
-        if let Some(kernel) = simd::kernel::<P, ACC>() {
+        if let Some(kernel) = simd::kernel::<P, ACC, ABS>() {
             // SAFETY: `kernel` returned only a kernel this CPU supports.
             unsafe {
                 kernel(
@@ -349,7 +368,7 @@ fn update_all<const P: usize, const ACC: bool>(
             } else {
                 &mut []
             };
-            update_group::<P, ACC>(
+            update_group::<P, ACC, ABS>(
                 &mut wk[span],
                 acc_rows,
                 big_p,
@@ -368,12 +387,12 @@ fn update_all<const P: usize, const ACC: bool>(
 }
 
 /// Up to four consecutive rows (a group starts at a row index divisible by 4): row ←
-/// P·row + Σ_r c_r e_r (fused), |row| into the lanes, row t into `dot_acc[t]` with weight
-/// `nuv[t]`, and (with `ACC`) row into `acc`. Out of line so the compiler vectorises along
-/// the rows (contiguous) rather than across them.
+/// P·row + Σ_r c_r e_r (fused), (with `ABS`) |row| into the lanes, row t into `dot_acc[t]`
+/// with weight `nuv[t]`, and (with `ACC`) row into `acc`. Out of line so the compiler
+/// vectorises along the rows (contiguous) rather than across them.
 #[allow(clippy::too_many_arguments)]
 #[inline(never)]
-fn update_group<const P: usize, const ACC: bool>(
+fn update_group<const P: usize, const ACC: bool, const ABS: bool>(
     rows: &mut [f64],
     acc: &mut [f64],
     big_p: f64,
@@ -395,7 +414,9 @@ fn update_group<const P: usize, const ACC: bool>(
                 ),
             );
             row[l] = v;
-            lanes[l] += v.abs();
+            if ABS {
+                lanes[l] += v.abs();
+            }
         }
         accumulate_row::<P>(&mut dot_acc[t], nuv[t], row);
         if ACC {
@@ -434,25 +455,25 @@ mod simd {
     );
 
     /// The widest explicit-vector weight pass this CPU runs for rows of P, if any.
-    pub fn kernel<const P: usize, const ACC: bool>() -> Option<Kernel<P>> {
+    pub fn kernel<const P: usize, const ACC: bool, const ABS: bool>() -> Option<Kernel<P>> {
         if P.is_multiple_of(8) && available512() {
-            Some(update_slab512::<P, ACC>)
+            Some(update_slab512::<P, ACC, ABS>)
         } else if P.is_multiple_of(4) && available() {
-            Some(update_slab::<P, ACC>)
+            Some(update_slab::<P, ACC, ABS>)
         } else {
             None
         }
     }
 
     /// One output's weights `wk` (P² rows of P, P a multiple of 4): each row ij ←
-    /// P·row + Σ_r (uv_r[ij]·coeff_r)·er_r, then |row| into `lanes`, row into
+    /// P·row + Σ_r (uv_r[ij]·coeff_r)·er_r, then (with `ABS`) |row| into `lanes`, row into
     /// `dot_acc[ij mod 4]` with weight `next_uv[ij]`, and (with `ACC`) row into `acc`.
     ///
     /// # Safety
     /// The CPU must support AVX2 and FMA ([`available`]).
     #[allow(clippy::too_many_arguments)]
     #[target_feature(enable = "avx2,fma")]
-    pub unsafe fn update_slab<const P: usize, const ACC: bool>(
+    pub unsafe fn update_slab<const P: usize, const ACC: bool, const ABS: bool>(
         wk: &mut [f64],
         acc: &mut [f64],
         big_p: f64,
@@ -478,7 +499,7 @@ mod simd {
         let ap = acc.as_mut_ptr();
         // One row: the update, |row| into absv, row into dg with weight next_uv[ij].
         #[inline(always)]
-        unsafe fn row<const P: usize, const ACC: bool>(
+        unsafe fn row<const P: usize, const ACC: bool, const ABS: bool>(
             ij: usize,
             wp: *mut f64,
             ap: *mut f64,
@@ -501,7 +522,9 @@ mod simd {
                         v = _mm256_fmadd_pd(*cr, _mm256_loadu_pd(er[r].as_ptr().add(4 * t)), v);
                     }
                     _mm256_storeu_pd(wp.add(at), v);
-                    absv[t] = _mm256_add_pd(absv[t], _mm256_andnot_pd(sign, v));
+                    if ABS {
+                        absv[t] = _mm256_add_pd(absv[t], _mm256_andnot_pd(sign, v));
+                    }
                     dg[t] = _mm256_fmadd_pd(nv, v, dg[t]);
                     if ACC {
                         let a = _mm256_loadu_pd(ap.add(at));
@@ -520,9 +543,9 @@ mod simd {
             // SAFETY: ij + 3 < rows, so every row touched lies inside wk (asserted above).
             unsafe {
                 let n0 = _mm256_set1_pd(next_uv[ij]);
-                row::<P, ACC>(ij, wp, ap, pv, sign, coeffs(ij), n0, er, &mut absv, d0);
+                row::<P, ACC, ABS>(ij, wp, ap, pv, sign, coeffs(ij), n0, er, &mut absv, d0);
                 let n1 = _mm256_set1_pd(next_uv[ij + 1]);
-                row::<P, ACC>(
+                row::<P, ACC, ABS>(
                     ij + 1,
                     wp,
                     ap,
@@ -535,7 +558,7 @@ mod simd {
                     d1,
                 );
                 let n2 = _mm256_set1_pd(next_uv[ij + 2]);
-                row::<P, ACC>(
+                row::<P, ACC, ABS>(
                     ij + 2,
                     wp,
                     ap,
@@ -548,7 +571,7 @@ mod simd {
                     d2,
                 );
                 let n3 = _mm256_set1_pd(next_uv[ij + 3]);
-                row::<P, ACC>(
+                row::<P, ACC, ABS>(
                     ij + 3,
                     wp,
                     ap,
@@ -587,7 +610,7 @@ mod simd {
     /// The CPU must support AVX-512F ([`available512`]).
     #[allow(clippy::too_many_arguments)]
     #[target_feature(enable = "avx512f")]
-    pub unsafe fn update_slab512<const P: usize, const ACC: bool>(
+    pub unsafe fn update_slab512<const P: usize, const ACC: bool, const ABS: bool>(
         wk: &mut [f64],
         acc: &mut [f64],
         big_p: f64,
@@ -636,7 +659,9 @@ mod simd {
                         v = _mm512_fmadd_pd(c[r], er_r[t], v);
                     }
                     _mm512_storeu_pd(x8.as_mut_ptr(), v);
-                    absv[t] = _mm512_add_pd(absv[t], _mm512_abs_pd(v));
+                    if ABS {
+                        absv[t] = _mm512_add_pd(absv[t], _mm512_abs_pd(v));
+                    }
                     dg[t] = _mm512_fmadd_pd(nv, v, dg[t]);
                     if ACC {
                         let a8 = &mut acc[ij * P + 8 * t..ij * P + 8 * t + 8];
@@ -756,86 +781,91 @@ mod tests {
             let coeff = [0.3, -1.7, 2.9, -0.05];
             let w0: Vec<f64> = (0..rows * P).map(|i| (i as f64 * 0.77).sin()).collect();
             let acc0: Vec<f64> = (0..rows * P).map(|i| (i as f64 * 0.31).cos()).collect();
-            // Portable.
-            let (mut wa, mut acc_a) = (w0.clone(), acc0.clone());
-            let (mut lanes_a, mut dot_a) = ([0.0f64; P], [[0.0f64; P]; 4]);
-            for ij0 in (0..rows).step_by(4) {
-                let c: [[f64; 4]; 4] =
-                    std::array::from_fn(|t| std::array::from_fn(|r| uv[r][ij0 + t] * coeff[r]));
-                let nuv: [f64; 4] = std::array::from_fn(|t| next.row_factors()[ij0 + t]);
-                let span = ij0 * P..(ij0 + 4) * P;
-                update_group::<P, true>(
-                    &mut wa[span.clone()],
-                    &mut acc_a[span],
-                    0.999,
-                    &c,
-                    &er,
-                    &mut lanes_a,
-                    &nuv,
-                    &mut dot_a,
-                );
+            // The portable pass over all rows, in the same signature as the kernels.
+            #[allow(clippy::too_many_arguments)]
+            unsafe fn portable<const P: usize, const ACC: bool, const ABS: bool>(
+                wk: &mut [f64],
+                acc: &mut [f64],
+                big_p: f64,
+                coeff: &[f64; 4],
+                uv: &[&[f64]; 4],
+                er: &[&[f64; P]; 4],
+                next_uv: &[f64],
+                lanes: &mut [f64; P],
+                dot_acc: &mut [[f64; P]; 4],
+            ) {
+                for ij0 in (0..P * P).step_by(4) {
+                    let c: [[f64; 4]; 4] =
+                        std::array::from_fn(|t| std::array::from_fn(|r| uv[r][ij0 + t] * coeff[r]));
+                    let nuv: [f64; 4] = std::array::from_fn(|t| next_uv[ij0 + t]);
+                    let span = ij0 * P..(ij0 + 4) * P;
+                    let acc_rows: &mut [f64] = if ACC { &mut acc[span.clone()] } else { &mut [] };
+                    update_group::<P, ACC, ABS>(
+                        &mut wk[span],
+                        acc_rows,
+                        big_p,
+                        &c,
+                        er,
+                        lanes,
+                        &nuv,
+                        dot_acc,
+                    );
+                }
             }
-            // Explicit vectors.
-            let (mut wb, mut acc_b) = (w0, acc0);
-            let (mut lanes_b, mut dot_b) = ([0.0f64; P], [[0.0f64; P]; 4]);
-            // SAFETY: checked above.
-            unsafe {
-                simd::update_slab::<P, true>(
-                    &mut wb,
-                    &mut acc_b,
-                    0.999,
-                    &coeff,
-                    &uv,
-                    &er,
-                    next.row_factors(),
-                    &mut lanes_b,
-                    &mut dot_b,
-                )
-            };
             let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-            if P.is_multiple_of(8) {
-                // 512-bit vectors: the same bits again.
-                let (mut wc, mut acc_c) = (
-                    (0..rows * P)
-                        .map(|i| (i as f64 * 0.77).sin())
-                        .collect::<Vec<f64>>(),
-                    (0..rows * P)
-                        .map(|i| (i as f64 * 0.31).cos())
-                        .collect::<Vec<f64>>(),
-                );
-                let (mut lanes_c, mut dot_c) = ([0.0f64; P], [[0.0f64; P]; 4]);
-                assert!(simd::available512(), "this CPU lacks AVX-512F");
-                // SAFETY: checked just above.
+            // (weights, window sum, |W| lanes, next dot) after one pass of `kernel`.
+            let run = |kernel: simd::Kernel<P>| {
+                let (mut w, mut acc) = (w0.clone(), acc0.clone());
+                let (mut lanes, mut dot) = ([0.0f64; P], [[0.0f64; P]; 4]);
+                // SAFETY: the CPU features were checked before any kernel is passed in.
                 unsafe {
-                    simd::update_slab512::<P, true>(
-                        &mut wc,
-                        &mut acc_c,
+                    kernel(
+                        &mut w,
+                        &mut acc,
                         0.999,
                         &coeff,
                         &uv,
                         &er,
                         next.row_factors(),
-                        &mut lanes_c,
-                        &mut dot_c,
+                        &mut lanes,
+                        &mut dot,
                     )
                 };
-                assert_eq!(bits(&wa), bits(&wc), "P = {P}: weights (512)");
-                assert_eq!(bits(&acc_a), bits(&acc_c), "P = {P}: window sum (512)");
-                assert_eq!(bits(&lanes_a), bits(&lanes_c), "P = {P}: |W| lanes (512)");
-                assert_eq!(
-                    bits(dot_a.as_flattened()),
-                    bits(dot_c.as_flattened()),
-                    "P = {P}: next dot (512)"
-                );
+                (bits(&w), bits(&acc), bits(&lanes), bits(dot.as_flattened()))
+            };
+            let want = run(portable::<P, true, true>);
+            let mut kernels: Vec<(&str, simd::Kernel<P>)> = vec![
+                ("avx2", simd::update_slab::<P, true, true>),
+                ("avx2 without |W|", simd::update_slab::<P, true, false>),
+                ("portable without |W|", portable::<P, true, false>),
+            ];
+            if P.is_multiple_of(8) {
+                assert!(simd::available512(), "this CPU lacks AVX-512F");
+                kernels.push(("avx512", simd::update_slab512::<P, true, true>));
+                kernels.push(("avx512 without |W|", simd::update_slab512::<P, true, false>));
             }
-            assert_eq!(bits(&wa), bits(&wb), "P = {P}: weights");
-            assert_eq!(bits(&acc_a), bits(&acc_b), "P = {P}: window sum");
-            assert_eq!(bits(&lanes_a), bits(&lanes_b), "P = {P}: |W| lanes");
+            for (name, kernel) in kernels {
+                let got = run(kernel);
+                assert_eq!(got.0, want.0, "P = {P}, {name}: weights");
+                assert_eq!(got.1, want.1, "P = {P}, {name}: window sum");
+                assert_eq!(got.3, want.3, "P = {P}, {name}: next dot");
+                if name.ends_with("without |W|") {
+                    assert!(
+                        got.2.iter().all(|&b| b == 0),
+                        "P = {P}, {name}: lanes untouched"
+                    );
+                } else {
+                    assert_eq!(got.2, want.2, "P = {P}, {name}: |W| lanes");
+                }
+            }
+            // Without the window sum: the same weights and next dot, the sum untouched.
+            let got = run(simd::update_slab::<P, false, true>);
             assert_eq!(
-                bits(dot_a.as_flattened()),
-                bits(dot_b.as_flattened()),
-                "P = {P}: next dot"
+                (&got.0, &got.2, &got.3),
+                (&want.0, &want.2, &want.3),
+                "P = {P}: no ACC"
             );
+            assert_eq!(got.1, bits(&acc0), "P = {P}: no ACC leaves the sum alone");
         }
         check::<4>();
         check::<8>();

@@ -4,7 +4,7 @@ mod common;
 
 use shoal::controller::Gains;
 use shoal::controller::Mode;
-use shoal::integration::{Dynamics, Scratch, Small, reference_substep, substep};
+use shoal::integration::{Dynamics, PassExtras, Scratch, Small, reference_substep, substep};
 use shoal::leader::{LeaderTrajectory, a0_matrix};
 use shoal::observer::{Coupling, Estimate, ObserverGains};
 use shoal::plant::Plant;
@@ -63,13 +63,20 @@ fn compare(mode: Mode, substeps: usize) {
             a: a0,
         };
         let c = Coupling::zoh([(1.0, &e)]);
-        for _ in 0..substeps {
+        for sub in 0..substeps {
             let acc_slot = if mode == Mode::Learn {
                 Some(acc.as_mut_slice())
             } else {
                 None
             };
-            let (fa, abs) = substep(&d, &mut xa, &mut wa, [&c; 3], h, &mut scratch, acc_slot);
+            // Σ|Ŵ| on every other substep: asking for it must not change anything else.
+            let abs_sum = sub % 2 == 1 || substeps == 1;
+            let extras = PassExtras {
+                accumulate: acc_slot,
+                abs_sum,
+            };
+            let (fa, abs) = substep(&d, &mut xa, &mut wa, [&c; 3], h, &mut scratch, extras);
+            assert_eq!(abs.is_some(), abs_sum && mode == Mode::Learn);
             let fb = reference_substep(&d, &mut xb, &mut wb, [&c; 3], h);
             assert!((fa.tau - fb.tau).norm() <= 1e-9 * (1.0 + fb.tau.norm()));
             if let Some(abs) = abs {
