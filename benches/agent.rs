@@ -12,8 +12,8 @@
 //! `memory-floor/<P>^3` is the data movement alone, for the same 3N weights: `4-reads` four
 //! read passes (one FMA per weight), what any exact RK4 step needs, since its four stage
 //! contractions depend on each other; `3-reads+1-rw` three read passes and one read-write
-//! pass, what this simulator's learning step moves. agent-step / floor says how much of a
-//! step is anything but streaming Ŵ.
+//! pass, what this simulator's learning step moves (512-bit vectors, one FMA per weight).
+//! agent-step / floor says how much of a step is anything but streaming Ŵ.
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use shoal::Vec6;
@@ -108,41 +108,63 @@ fn bench(c: &mut Criterion) {
 }
 
 /// The streaming passes of one agent-step with nothing else (see the module docs), over
-/// `len` weights.
+/// `len` weights, in 512-bit vectors (as the simulator's kernels on this machine kind).
+#[cfg(target_arch = "x86_64")]
 fn memory_floor(c: &mut Criterion, p: u32, len: usize) {
-    // 64 independent lanes (eight 512-bit accumulators), so the FMA latency never binds.
-    const LANES: usize = 64;
-    fn read(w: &[f64], f: &[f64; LANES]) -> f64 {
-        let mut acc = [0.0f64; LANES];
-        for chunk in w.chunks_exact(LANES) {
-            for l in 0..LANES {
-                acc[l] = chunk[l].mul_add(f[l], acc[l]);
+    use std::arch::x86_64::*;
+    // Eight independent accumulators, so the FMA latency never binds.
+    #[target_feature(enable = "avx512f")]
+    fn read(w: &[f64], f: __m512d) -> f64 {
+        let mut acc = [_mm512_setzero_pd(); 8];
+        for chunk in w.chunks_exact(64) {
+            for (t, a) in acc.iter_mut().enumerate() {
+                // SAFETY: 8t + 7 < 64 = chunk.len().
+                *a = _mm512_fmadd_pd(unsafe { _mm512_loadu_pd(chunk.as_ptr().add(8 * t)) }, f, *a);
             }
         }
-        acc.iter().sum()
+        acc.iter().map(|&a| _mm512_reduce_add_pd(a)).sum()
     }
-    fn read_write(w: &mut [f64], f: &[f64; LANES]) {
-        for chunk in w.chunks_exact_mut(LANES) {
-            for l in 0..LANES {
-                chunk[l] = chunk[l].mul_add(0.999_999_999, f[l]);
+    #[target_feature(enable = "avx512f")]
+    fn read_write(w: &mut [f64], f: __m512d) {
+        let p = _mm512_set1_pd(0.999_999_999);
+        for x8 in w.chunks_exact_mut(8) {
+            // SAFETY: x8 holds 8 values.
+            unsafe {
+                let x = _mm512_loadu_pd(x8.as_ptr());
+                _mm512_storeu_pd(x8.as_mut_ptr(), _mm512_fmadd_pd(x, p, f));
             }
         }
     }
+    if !is_x86_feature_detected!("avx512f") {
+        println!("memory-floor/{p}^3: not measured, this CPU lacks AVX-512F");
+        return;
+    }
+    assert!(len.is_multiple_of(64), "3·P³ weights in whole chunks");
     let mut w: Vec<f64> = (0..len).map(|i| (i as f64 * 0.37).sin()).collect();
-    let f: [f64; LANES] = std::array::from_fn(|l| 1e-9 * l as f64);
+    // SAFETY (all calls below): AVX-512F was detected above.
+    let f = unsafe { _mm512_set1_pd(1e-9) };
     let n = (p as u64).pow(3);
     let mut g = c.benchmark_group(format!("memory-floor/{p}^3"));
     g.bench_function(BenchmarkId::new("4-reads", n), |b| {
-        b.iter(|| (0..4).map(|_| read(black_box(&w), &f)).sum::<f64>())
+        b.iter(|| {
+            (0..4)
+                .map(|_| unsafe { read(black_box(&w), f) })
+                .sum::<f64>()
+        })
     });
     g.bench_function(BenchmarkId::new("3-reads+1-rw", n), |b| {
         b.iter(|| {
-            let s: f64 = (0..3).map(|_| read(black_box(&w), &f)).sum();
-            read_write(black_box(&mut w), &f);
+            let s: f64 = (0..3).map(|_| unsafe { read(black_box(&w), f) }).sum();
+            unsafe { read_write(black_box(&mut w), f) };
             s
         })
     });
     g.finish();
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+fn memory_floor(_: &mut Criterion, p: u32, _: usize) {
+    println!("memory-floor/{p}^3: not measured off x86-64");
 }
 
 criterion_group!(benches, bench);

@@ -604,7 +604,10 @@ mod simd {
     /// [`update_slab`] with 512-bit vectors, for P a multiple of 8: the same operations on
     /// the same elements in the same order (lane l of the sums is still element l of a
     /// row), so the same bits, with the four stage factor vectors held in registers (AVX-512
-    /// has 32 of them, AVX2 16, too few for the accumulators and the factors).
+    /// has 32 of them, AVX2 16, too few for the accumulators and the factors). The rows'
+    /// coefficients uv_r[ij]·coeff_r are formed a block at a time in vectors and broadcast
+    /// from memory (a load, not a shuffle competing with the FMAs); the four rows of a quad
+    /// are spelled out so that each keeps its own next-dot accumulators in registers.
     ///
     /// # Safety
     /// The CPU must support AVX-512F ([`available512`]).
@@ -622,15 +625,20 @@ mod simd {
         dot_acc: &mut [[f64; P]; 4],
     ) {
         const MAX_VECTORS: usize = super::super::rbf::MAX_POINTS_PER_AXIS / 8;
+        /// Rows per coefficient block (P² is a multiple of 64 when P is of 8).
+        const BLOCK: usize = 16;
         let q = P / 8;
         let rows = P * P;
         assert!(P.is_multiple_of(8) && wk.len() == rows * P && (!ACC || acc.len() == rows * P));
         assert!(uv.iter().all(|u| u.len() >= rows) && next_uv.len() >= rows);
         let pv = _mm512_set1_pd(big_p);
         let mut absv = [_mm512_setzero_pd(); MAX_VECTORS];
-        let mut d = [[_mm512_setzero_pd(); MAX_VECTORS]; 4];
-        // (Plain loops, no closures: a closure would not inherit this function's target
-        // features, and its intrinsics would not be inlined.)
+        let mut d0 = [_mm512_setzero_pd(); MAX_VECTORS];
+        let mut d1 = d0;
+        let mut d2 = d0;
+        let mut d3 = d0;
+        // (Plain loops and a nested fn, no closures: a closure would not inherit this
+        // function's target features, and its intrinsics would not be inlined.)
         let mut e = [[_mm512_setzero_pd(); MAX_VECTORS]; 4];
         for (e_r, er_r) in e.iter_mut().zip(er) {
             for (v, x8) in e_r.iter_mut().zip(er_r.chunks_exact(8)) {
@@ -638,25 +646,33 @@ mod simd {
                 *v = unsafe { _mm512_loadu_pd(x8.as_ptr()) };
             }
         }
-        for ij in 0..rows {
-            let c = [
-                _mm512_set1_pd(uv[0][ij] * coeff[0]),
-                _mm512_set1_pd(uv[1][ij] * coeff[1]),
-                _mm512_set1_pd(uv[2][ij] * coeff[2]),
-                _mm512_set1_pd(uv[3][ij] * coeff[3]),
-            ];
-            let nv = _mm512_set1_pd(next_uv[ij]);
-            let dg = &mut d[ij % 4];
-            // Checked slices, not pointer offsets: the offsets' debug-build UB checks would
-            // cost more than the arithmetic.
-            let row = &mut wk[ij * P..(ij + 1) * P];
-            for (t, x8) in row.chunks_exact_mut(8).enumerate() {
-                // SAFETY: x8 holds 8 values.
-                unsafe {
+        /// Row ij: the update with coefficients `c` (one per stage), |row| into `absv`
+        /// (with ABS), row into `dg` with weight `nv`, row into `acc` (with ACC).
+        #[inline(always)]
+        #[allow(clippy::too_many_arguments)]
+        unsafe fn row<const P: usize, const ACC: bool, const ABS: bool>(
+            ij: usize,
+            wk: &mut [f64],
+            acc: &mut [f64],
+            pv: __m512d,
+            c: [&f64; 4],
+            nv: &f64,
+            e: &[[__m512d; MAX_VECTORS]; 4],
+            absv: &mut [__m512d; MAX_VECTORS],
+            dg: &mut [__m512d; MAX_VECTORS],
+        ) {
+            // SAFETY (caller): the CPU supports AVX-512F.
+            unsafe {
+                let c = c.map(|c| _mm512_set1_pd(*c));
+                let nv = _mm512_set1_pd(*nv);
+                // Checked slices, not pointer offsets: the offsets' debug-build UB checks
+                // would cost more than the arithmetic.
+                let row = &mut wk[ij * P..(ij + 1) * P];
+                for (t, x8) in row.chunks_exact_mut(8).enumerate() {
                     let x = _mm512_loadu_pd(x8.as_ptr());
                     let mut v = _mm512_mul_pd(pv, x);
-                    for (r, er_r) in e.iter().enumerate() {
-                        v = _mm512_fmadd_pd(c[r], er_r[t], v);
+                    for (cr, er_r) in c.iter().zip(e) {
+                        v = _mm512_fmadd_pd(*cr, er_r[t], v);
                     }
                     _mm512_storeu_pd(x8.as_mut_ptr(), v);
                     if ABS {
@@ -671,11 +687,39 @@ mod simd {
                 }
             }
         }
+        let mut cbuf = [[0.0f64; BLOCK]; 4];
+        for b0 in (0..rows).step_by(BLOCK) {
+            for (cb, (u, k)) in cbuf.iter_mut().zip(uv.iter().zip(coeff)) {
+                let kv = _mm512_set1_pd(*k);
+                for (c8, u8) in cb
+                    .chunks_exact_mut(8)
+                    .zip(u[b0..b0 + BLOCK].chunks_exact(8))
+                {
+                    // SAFETY: c8 and u8 hold 8 values each.
+                    unsafe {
+                        let prod = _mm512_mul_pd(_mm512_loadu_pd(u8.as_ptr()), kv);
+                        _mm512_storeu_pd(c8.as_mut_ptr(), prod);
+                    }
+                }
+            }
+            for quad in 0..BLOCK / 4 {
+                let (ij, t) = (b0 + 4 * quad, 4 * quad);
+                let c = |m: usize| -> [&f64; 4] { std::array::from_fn(|r| &cbuf[r][t + m]) };
+                let n = &next_uv[ij..ij + 4];
+                // SAFETY: this function's caller guarantees AVX-512F.
+                unsafe {
+                    row::<P, ACC, ABS>(ij, wk, acc, pv, c(0), &n[0], &e, &mut absv, &mut d0);
+                    row::<P, ACC, ABS>(ij + 1, wk, acc, pv, c(1), &n[1], &e, &mut absv, &mut d1);
+                    row::<P, ACC, ABS>(ij + 2, wk, acc, pv, c(2), &n[2], &e, &mut absv, &mut d2);
+                    row::<P, ACC, ABS>(ij + 3, wk, acc, pv, c(3), &n[3], &e, &mut absv, &mut d3);
+                }
+            }
+        }
         for t in 0..q {
             // SAFETY: 8t + 7 < P, the length of `lanes` and of each `dot_acc[g]`.
             unsafe {
                 _mm512_storeu_pd(lanes.as_mut_ptr().add(8 * t), absv[t]);
-                for (g, dg) in d.iter().enumerate() {
+                for (g, dg) in [&d0, &d1, &d2, &d3].into_iter().enumerate() {
                     _mm512_storeu_pd(dot_acc[g].as_mut_ptr().add(8 * t), dg[t]);
                 }
             }
