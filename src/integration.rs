@@ -606,8 +606,10 @@ mod simd {
     /// row), so the same bits, with the four stage factor vectors held in registers (AVX-512
     /// has 32 of them, AVX2 16, too few for the accumulators and the factors). The rows'
     /// coefficients uv_r[ij]·coeff_r are formed a block at a time in vectors and broadcast
-    /// from memory (a load, not a shuffle competing with the FMAs); the four rows of a quad
-    /// are spelled out so that each keeps its own next-dot accumulators in registers.
+    /// from memory (a load, not a shuffle competing with the FMAs). Up to 16 points per row
+    /// the four rows of a quad are spelled out so that each keeps its own next-dot
+    /// accumulators in registers; longer rows keep those in L1 (at 24³ the register version
+    /// spills and is ≈ 20 % slower).
     ///
     /// # Safety
     /// The CPU must support AVX-512F ([`available512`]).
@@ -633,10 +635,7 @@ mod simd {
         assert!(uv.iter().all(|u| u.len() >= rows) && next_uv.len() >= rows);
         let pv = _mm512_set1_pd(big_p);
         let mut absv = [_mm512_setzero_pd(); MAX_VECTORS];
-        let mut d0 = [_mm512_setzero_pd(); MAX_VECTORS];
-        let mut d1 = d0;
-        let mut d2 = d0;
-        let mut d3 = d0;
+        let mut d = [[_mm512_setzero_pd(); MAX_VECTORS]; 4];
         // (Plain loops and a nested fn, no closures: a closure would not inherit this
         // function's target features, and its intrinsics would not be inlined.)
         let mut e = [[_mm512_setzero_pd(); MAX_VECTORS]; 4];
@@ -702,16 +701,41 @@ mod simd {
                     }
                 }
             }
-            for quad in 0..BLOCK / 4 {
-                let (ij, t) = (b0 + 4 * quad, 4 * quad);
-                let c = |m: usize| -> [&f64; 4] { std::array::from_fn(|r| &cbuf[r][t + m]) };
-                let n = &next_uv[ij..ij + 4];
-                // SAFETY: this function's caller guarantees AVX-512F.
-                unsafe {
-                    row::<P, ACC, ABS>(ij, wk, acc, pv, c(0), &n[0], &e, &mut absv, &mut d0);
-                    row::<P, ACC, ABS>(ij + 1, wk, acc, pv, c(1), &n[1], &e, &mut absv, &mut d1);
-                    row::<P, ACC, ABS>(ij + 2, wk, acc, pv, c(2), &n[2], &e, &mut absv, &mut d2);
-                    row::<P, ACC, ABS>(ij + 3, wk, acc, pv, c(3), &n[3], &e, &mut absv, &mut d3);
+            let c = |t: usize| -> [&f64; 4] { std::array::from_fn(|r| &cbuf[r][t]) };
+            if P <= 16 {
+                // Four rows' accumulators (4·P/8 vectors) fit in registers with the factors:
+                // the rows of a quad spelled out, each with its own named set.
+                let [d0, d1, d2, d3] = &mut d;
+                for t in (0..BLOCK).step_by(4) {
+                    let ij = b0 + t;
+                    let n = &next_uv[ij..ij + 4];
+                    // SAFETY: this function's caller guarantees AVX-512F.
+                    unsafe {
+                        row::<P, ACC, ABS>(ij, wk, acc, pv, c(t), &n[0], &e, &mut absv, d0);
+                        row::<P, ACC, ABS>(ij + 1, wk, acc, pv, c(t + 1), &n[1], &e, &mut absv, d1);
+                        row::<P, ACC, ABS>(ij + 2, wk, acc, pv, c(t + 2), &n[2], &e, &mut absv, d2);
+                        row::<P, ACC, ABS>(ij + 3, wk, acc, pv, c(t + 3), &n[3], &e, &mut absv, d3);
+                    }
+                }
+            } else {
+                // Longer rows: too many accumulators for the registers; they stay in L1
+                // (indexed by row), the factors in registers.
+                for t in 0..BLOCK {
+                    let ij = b0 + t;
+                    // SAFETY: this function's caller guarantees AVX-512F.
+                    unsafe {
+                        row::<P, ACC, ABS>(
+                            ij,
+                            wk,
+                            acc,
+                            pv,
+                            c(t),
+                            &next_uv[ij],
+                            &e,
+                            &mut absv,
+                            &mut d[ij % 4],
+                        )
+                    };
                 }
             }
         }
@@ -719,7 +743,7 @@ mod simd {
             // SAFETY: 8t + 7 < P, the length of `lanes` and of each `dot_acc[g]`.
             unsafe {
                 _mm512_storeu_pd(lanes.as_mut_ptr().add(8 * t), absv[t]);
-                for (g, dg) in [&d0, &d1, &d2, &d3].into_iter().enumerate() {
+                for (g, dg) in d.iter().enumerate() {
                     _mm512_storeu_pd(dot_acc[g].as_mut_ptr().add(8 * t), dg[t]);
                 }
             }
