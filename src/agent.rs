@@ -16,7 +16,7 @@ use crate::controller::{Gains, Mode};
 use crate::integration::{self, Dynamics, Scratch, Small};
 use crate::observer::{Coupling, Estimate, ObserverGains};
 use crate::plant::Plant;
-use crate::rbf::{Lattice, LatticeSpec};
+use crate::rbf::{self, Lattice, LatticeSpec, Weights};
 use crate::scenario::{NeighbourHold, Scenario};
 use crate::weights::{Knowledge, WindowMean};
 use crate::{Mat6, Vec3};
@@ -102,7 +102,7 @@ pub struct Agent {
     divergence_limit: f64,
     step: u64,
     x: Small,
-    w: Vec<f64>,
+    w: Weights,
     w_abs_sum: Vec3,
     window: Option<WindowMean>,
     window_s: [f64; 2],
@@ -128,7 +128,7 @@ impl Agent {
         let len = 3 * lattice.neurons();
         let (w, window) = match mode {
             Mode::Learn => (
-                vec![0.0; len],
+                rbf::zero_weights(len),
                 Some(WindowMean::for_window(
                     scenario.learning_window_s(),
                     scenario.dt_s,
@@ -138,7 +138,7 @@ impl Agent {
             Mode::Recall => {
                 let k = recall.expect("recall mode needs W-bar");
                 assert_eq!(k.weights.len(), len, "W-bar has the lattice's size");
-                (k.weights.clone(), None)
+                (rbf::weights_from(&k.weights), None)
             }
         };
         let scratch = Scratch::new(&lattice);

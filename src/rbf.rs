@@ -12,9 +12,30 @@
 //! Neuron index n = (i·P + j)·P + l, i along u, j along v, l along r. Weight vectors for the
 //! three outputs are stored output-major: W = [W₁ (P³ values), W₂, W₃].
 
+use aligned_vec::{AVec, ConstAlign};
 use serde::{Deserialize, Serialize};
 
 use crate::Vec3;
+
+/// Bytes of a cache line (and of a 512-bit vector) on the project's machines.
+pub const CACHE_LINE: usize = 64;
+
+/// A weight vector (Ŵ, W̄ or a sum of them) that starts on a cache line. Rows of P weights
+/// then start on lines too whenever P is a multiple of 8, so no vector load of a row
+/// straddles two lines; an ordinary `Vec<f64>` is only 16-byte aligned (measured: a 24³
+/// learning step took 22 or 30 µs depending on where the allocator put Ŵ). Derefs to
+/// `[f64]`.
+pub type Weights = AVec<f64, ConstAlign<CACHE_LINE>>;
+
+/// `len` zero weights, cache-line aligned.
+pub fn zero_weights(len: usize) -> Weights {
+    Weights::from_iter(CACHE_LINE, std::iter::repeat_n(0.0, len))
+}
+
+/// A cache-line aligned copy of `w`.
+pub fn weights_from(w: &[f64]) -> Weights {
+    Weights::from_slice(CACHE_LINE, w)
+}
 
 /// The lattice as configured and as stored in knowledge files.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

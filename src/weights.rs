@@ -25,7 +25,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
-use crate::rbf::LatticeSpec;
+use crate::rbf::{self, LatticeSpec, Weights};
 
 /// The file magic.
 pub const MAGIC: [u8; 8] = *b"SHOALWB\0";
@@ -98,7 +98,7 @@ pub enum WeightsError {
 pub struct WindowMean {
     first: u64,
     last: u64,
-    sum: Vec<f64>,
+    sum: Weights,
     count: u64,
 }
 
@@ -108,7 +108,7 @@ impl WindowMean {
         Self {
             first,
             last,
-            sum: vec![0.0; len],
+            sum: rbf::zero_weights(len),
             count: 0,
         }
     }
