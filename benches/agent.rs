@@ -21,6 +21,7 @@ use shoal::agent::Agent;
 use shoal::controller::Mode;
 use shoal::leader::{LeaderTrajectory, a0_matrix};
 use shoal::observer::{Coupling, Estimate, ObserverGains, derivative};
+use shoal::rbf::weights_from;
 use shoal::scenario::{NeighbourHold, Scenario};
 use shoal::weights::Knowledge;
 use std::hint::black_box;
@@ -140,7 +141,12 @@ fn memory_floor(c: &mut Criterion, p: u32, len: usize) {
         return;
     }
     assert!(len.is_multiple_of(64), "3·P³ weights in whole chunks");
-    let mut w: Vec<f64> = (0..len).map(|i| (i as f64 * 0.37).sin()).collect();
+    // Cache-line aligned, as the simulator's weights.
+    let mut w = weights_from(
+        &(0..len)
+            .map(|i| (i as f64 * 0.37).sin())
+            .collect::<Vec<_>>(),
+    );
     // SAFETY (all calls below): AVX-512F was detected above.
     let f = unsafe { _mm512_set1_pd(1e-9) };
     let n = (p as u64).pow(3);

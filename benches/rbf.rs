@@ -3,7 +3,7 @@
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use shoal::Vec3;
-use shoal::rbf::{Lattice, LatticeSpec};
+use shoal::rbf::{Lattice, LatticeSpec, weights_from};
 use std::hint::black_box;
 
 fn lattice(p: u32) -> Lattice {
@@ -20,7 +20,12 @@ fn bench(c: &mut Criterion) {
     for p in [8u32, 16, 24] {
         let l = lattice(p);
         let n = l.neurons();
-        let w: Vec<f64> = (0..3 * n).map(|i| (i as f64 * 0.37).sin()).collect();
+        // Cache-line aligned, as the simulator's weights.
+        let w = weights_from(
+            &(0..3 * n)
+                .map(|i| (i as f64 * 0.37).sin())
+                .collect::<Vec<_>>(),
+        );
         let mut act = l.activation();
         let mut g = c.benchmark_group(format!("rbf/{p}^3"));
         g.bench_function(BenchmarkId::new("S(Z) direct", n), |b| {

@@ -319,11 +319,11 @@ fn update_all<const P: usize, const ACC: bool, const ABS: bool>(
     let next_uv = next.row_factors();
     let next_er = &next.factors()[2];
     let rows = P * P;
+    let kernel = pick_kernel::<P, ACC, ABS>();
     let (mut abs, mut next_nn) = (Vec3::zeros(), Vec3::zeros());
     for i in 0..3 {
         let k = if reverse { 2 - i } else { i };
         let coeff: [f64; 4] = std::array::from_fn(|r| big_q[r][k]);
-        let c_of = |ij: usize| -> [f64; 4] { std::array::from_fn(|r| uv[r][ij] * coeff[r]) };
         // Per-lane partial sums of |Ŵ| (a scalar running sum would serialise the loop).
         let mut lanes = [0.0f64; P];
         // Row ij of the next dot goes into accumulator ij mod 4: rbf's order, so the cached
@@ -335,55 +335,78 @@ fn update_all<const P: usize, const ACC: bool, const ABS: bool>(
         } else {
             &mut []
         };
-        #[cfg(target_arch = "x86_64")]
-        if let Some(kernel) = simd::kernel::<P, ACC, ABS>() {
-            // SAFETY: `kernel` returned only a kernel this CPU supports.
-            unsafe {
-                kernel(
-                    wk,
-                    acc_k,
-                    big_p,
-                    &coeff,
-                    &uv,
-                    &er,
-                    next_uv,
-                    &mut lanes,
-                    &mut dot_acc,
-                )
-            };
-            abs[k] = lanes.iter().sum();
-            next_nn[k] = finish_rows::<P>(&dot_acc, next_er);
-            continue;
-        }
-        // Rows in groups of four (the last group may be shorter), each group out of line.
-        let mut ij = 0;
-        while ij < rows {
-            let g = (rows - ij).min(4);
-            let span = ij * P..(ij + g) * P;
-            let c: [[f64; 4]; 4] =
-                std::array::from_fn(|t| if t < g { c_of(ij + t) } else { [0.0; 4] });
-            let nuv: [f64; 4] = std::array::from_fn(|t| if t < g { next_uv[ij + t] } else { 0.0 });
-            let acc_rows: &mut [f64] = if ACC {
-                &mut acc_k[span.clone()]
-            } else {
-                &mut []
-            };
-            update_group::<P, ACC, ABS>(
-                &mut wk[span],
-                acc_rows,
+        // SAFETY: `pick_kernel` returns only a kernel this CPU supports.
+        unsafe {
+            kernel(
+                wk,
+                acc_k,
                 big_p,
-                &c,
+                &coeff,
+                &uv,
                 &er,
+                next_uv,
                 &mut lanes,
-                &nuv,
                 &mut dot_acc,
-            );
-            ij += g;
-        }
+            )
+        };
         abs[k] = lanes.iter().sum();
         next_nn[k] = finish_rows::<P>(&dot_acc, next_er);
     }
     (abs, next_nn)
+}
+
+/// One output's weight pass over its P² rows: `(wk, acc, P, coeff, uv, er, next_uv, lanes,
+/// dot_acc)`, each row ij ← P·row + Σ_r (uv_r[ij]·coeff_r)·er_r, then (with `ABS`) |row| into
+/// `lanes`, row into `dot_acc[ij mod 4]` with weight `next_uv[ij]`, and (with `ACC`) row into
+/// `acc`. Unsafe because the explicit-vector ones need their CPU features.
+type Kernel<const P: usize> = unsafe fn(
+    &mut [f64],
+    &mut [f64],
+    f64,
+    &[f64; 4],
+    &[&[f64]; 4],
+    &[&[f64; P]; 4],
+    &[f64],
+    &mut [f64; P],
+    &mut [[f64; P]; 4],
+);
+
+/// The widest weight pass this CPU runs for rows of P: AVX-512, AVX2/FMA or the portable one.
+fn pick_kernel<const P: usize, const ACC: bool, const ABS: bool>() -> Kernel<P> {
+    #[cfg(target_arch = "x86_64")]
+    if let Some(kernel) = simd::kernel::<P, ACC, ABS>() {
+        return kernel;
+    }
+    portable_slab::<P, ACC, ABS>
+}
+
+/// The portable [`Kernel`]: rows in groups of four (the last group may be shorter), each
+/// group out of line.
+#[allow(clippy::too_many_arguments)]
+fn portable_slab<const P: usize, const ACC: bool, const ABS: bool>(
+    wk: &mut [f64],
+    acc: &mut [f64],
+    big_p: f64,
+    coeff: &[f64; 4],
+    uv: &[&[f64]; 4],
+    er: &[&[f64; P]; 4],
+    next_uv: &[f64],
+    lanes: &mut [f64; P],
+    dot_acc: &mut [[f64; P]; 4],
+) {
+    let rows = P * P;
+    let mut ij = 0;
+    while ij < rows {
+        let g = (rows - ij).min(4);
+        let span = ij * P..(ij + g) * P;
+        let c: [[f64; 4]; 4] = std::array::from_fn(|t| {
+            std::array::from_fn(|r| if t < g { uv[r][ij + t] * coeff[r] } else { 0.0 })
+        });
+        let nuv: [f64; 4] = std::array::from_fn(|t| if t < g { next_uv[ij + t] } else { 0.0 });
+        let acc_rows: &mut [f64] = if ACC { &mut acc[span.clone()] } else { &mut [] };
+        update_group::<P, ACC, ABS>(&mut wk[span], acc_rows, big_p, &c, er, lanes, &nuv, dot_acc);
+        ij += g;
+    }
 }
 
 /// Up to four consecutive rows (a group starts at a row index divisible by 4): row ←
@@ -436,23 +459,12 @@ fn update_group<const P: usize, const ACC: bool, const ABS: bool>(
 mod simd {
     use std::arch::x86_64::*;
 
+    use super::Kernel;
+
     /// Whether this CPU can run [`update_slab`] (checked once, then cached by std).
     pub fn available() -> bool {
         is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma")
     }
-
-    /// The signature of [`update_slab`] and [`update_slab512`].
-    pub type Kernel<const P: usize> = unsafe fn(
-        &mut [f64],
-        &mut [f64],
-        f64,
-        &[f64; 4],
-        &[&[f64]; 4],
-        &[&[f64; P]; 4],
-        &[f64],
-        &mut [f64; P],
-        &mut [[f64; P]; 4],
-    );
 
     /// The widest explicit-vector weight pass this CPU runs for rows of P, if any.
     pub fn kernel<const P: usize, const ACC: bool, const ABS: bool>() -> Option<Kernel<P>> {
@@ -849,40 +861,9 @@ mod tests {
             let coeff = [0.3, -1.7, 2.9, -0.05];
             let w0: Vec<f64> = (0..rows * P).map(|i| (i as f64 * 0.77).sin()).collect();
             let acc0: Vec<f64> = (0..rows * P).map(|i| (i as f64 * 0.31).cos()).collect();
-            // The portable pass over all rows, in the same signature as the kernels.
-            #[allow(clippy::too_many_arguments)]
-            unsafe fn portable<const P: usize, const ACC: bool, const ABS: bool>(
-                wk: &mut [f64],
-                acc: &mut [f64],
-                big_p: f64,
-                coeff: &[f64; 4],
-                uv: &[&[f64]; 4],
-                er: &[&[f64; P]; 4],
-                next_uv: &[f64],
-                lanes: &mut [f64; P],
-                dot_acc: &mut [[f64; P]; 4],
-            ) {
-                for ij0 in (0..P * P).step_by(4) {
-                    let c: [[f64; 4]; 4] =
-                        std::array::from_fn(|t| std::array::from_fn(|r| uv[r][ij0 + t] * coeff[r]));
-                    let nuv: [f64; 4] = std::array::from_fn(|t| next_uv[ij0 + t]);
-                    let span = ij0 * P..(ij0 + 4) * P;
-                    let acc_rows: &mut [f64] = if ACC { &mut acc[span.clone()] } else { &mut [] };
-                    update_group::<P, ACC, ABS>(
-                        &mut wk[span],
-                        acc_rows,
-                        big_p,
-                        &c,
-                        er,
-                        lanes,
-                        &nuv,
-                        dot_acc,
-                    );
-                }
-            }
             let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
             // (weights, window sum, |W| lanes, next dot) after one pass of `kernel`.
-            let run = |kernel: simd::Kernel<P>| {
+            let run = |kernel: Kernel<P>| {
                 let (mut w, mut acc) = (w0.clone(), acc0.clone());
                 let (mut lanes, mut dot) = ([0.0f64; P], [[0.0f64; P]; 4]);
                 // SAFETY: the CPU features were checked before any kernel is passed in.
@@ -901,11 +882,11 @@ mod tests {
                 };
                 (bits(&w), bits(&acc), bits(&lanes), bits(dot.as_flattened()))
             };
-            let want = run(portable::<P, true, true>);
-            let mut kernels: Vec<(&str, simd::Kernel<P>)> = vec![
+            let want = run(portable_slab::<P, true, true>);
+            let mut kernels: Vec<(&str, Kernel<P>)> = vec![
                 ("avx2", simd::update_slab::<P, true, true>),
                 ("avx2 without |W|", simd::update_slab::<P, true, false>),
-                ("portable without |W|", portable::<P, true, false>),
+                ("portable without |W|", portable_slab::<P, true, false>),
             ];
             if P.is_multiple_of(8) {
                 assert!(simd::available512(), "this CPU lacks AVX-512F");
