@@ -13,7 +13,8 @@
 //! contraction of Ŵ plus separable inner products ([`crate::rbf::Activation::inner`]), and the
 //! step ends with one pass over Ŵ: Ŵ ← PŴ + Σ_r S_r Q_rᵀ. This is algebraically the same
 //! RK4 as the dense form ([`reference_substep`], used by the tests), with a different
-//! rounding. The pass also returns Σ|Ŵₖ| and can add Ŵ into the W̄ accumulator.
+//! rounding. On request ([`PassExtras`]) the pass also returns Σ|Ŵₖ| and adds Ŵ into the W̄
+//! window sum. Weights are cache-line aligned ([`crate::rbf::Weights`]).
 //!
 //! Nothing here allocates: all buffers live in [`Scratch`].
 

@@ -635,6 +635,23 @@ mod tests {
     }
 
     #[test]
+    fn weights_start_on_a_cache_line() {
+        for len in [1, 3 * 512, 3 * 4096, 3 * 13824] {
+            let z = zero_weights(len);
+            let c = weights_from(&vec![1.5; len]);
+            assert!(z.iter().all(|&w| w == 0.0) && z.len() == len);
+            assert!(c.iter().all(|&w| w == 1.5) && c.len() == len);
+            assert_eq!(z.as_ptr() as usize % CACHE_LINE, 0, "len {len}");
+            assert_eq!(c.as_ptr() as usize % CACHE_LINE, 0, "len {len}");
+            assert_eq!(
+                c.clone().as_ptr() as usize % CACHE_LINE,
+                0,
+                "a clone, len {len}"
+            );
+        }
+    }
+
+    #[test]
     fn lattice_includes_end_points() {
         let l = paper();
         assert_eq!(l.neurons(), 4096);
