@@ -1,6 +1,7 @@
 //! Lockstep latency: the wall time of one lockstep step of the default scenario (h = 20 ms:
-//! one message exchange, and for paper agents 20 RK4 substeps) for N agents on a directed ring, with trivial agents (no dynamics, the protocol only) and with the paper's
-//! agents (learning, 16³ lattice), measured the same way in the same run: the in-process
+//! one message exchange, and for paper agents 20 RK4 substeps) for N agents on a directed
+//! ring, with trivial agents (no dynamics, the protocol only) and with the paper's agents
+//! (learning, 16³ lattice), measured the same way in the same run: the in-process
 //! runner (no IPC; paper agents only), shoal's iceoryx2 lockstep, and a plain
 //! Unix-datagram-socket lockstep with the same protocol (the baseline a user would write).
 //! Then the paper run multi-process against in-process.
