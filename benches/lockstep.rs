@@ -4,7 +4,7 @@
 use criterion::{Criterion, criterion_group, criterion_main};
 use shoal::controller::Mode;
 use shoal::lockstep::Lockstep;
-use shoal::runner::Plan;
+use shoal::plan::Plan;
 use shoal::scenario::{PAPER_SOURCE, Scenario};
 use shoal::topology::Topology;
 
@@ -20,10 +20,10 @@ fn bench(c: &mut Criterion) {
     let plan = Plan::new(s, PAPER_SOURCE, topo, "ring", Mode::Learn, None).unwrap();
     let mut ls = Lockstep::new(&plan);
     for _ in 0..2000 {
-        ls.step(|_, _, _, _| Ok(())).unwrap();
+        ls.step(|_, _| {}).unwrap();
     }
     c.bench_function("lockstep/paper-ring-5/learn", |b| {
-        b.iter(|| ls.step(|_, _, _, _| Ok(())).unwrap())
+        b.iter(|| ls.step(|_, _| {}).unwrap())
     });
 }
 

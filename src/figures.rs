@@ -29,8 +29,8 @@ use plotters::prelude::*;
 use crate::Vec3;
 use crate::controller::Mode;
 use crate::metrics::Summary;
+use crate::plan::Resolved;
 use crate::rbf::{Lattice, LatticeSpec};
-use crate::runner::Resolved;
 use crate::weights::{Knowledge, WeightsError};
 
 /// Points kept per plotted series.
@@ -83,13 +83,15 @@ pub enum FigureError {
 }
 
 impl FigureError {
-    /// The process exit code: 2 for a directory that is not a run, unreadable or bad input,
-    /// 1 when drawing or writing fails.
-    pub fn exit_code(&self) -> i32 {
+    /// The process exit status ([`crate::exit`]): bad input for a directory that is not a
+    /// run, unreadable or bad input; failure when drawing or writing fails.
+    pub fn exit_status(&self) -> u8 {
         match self {
-            FigureError::Draw { .. } => 1,
-            FigureError::Read { source, .. } if source.kind() != std::io::ErrorKind::NotFound => 1,
-            _ => 2,
+            FigureError::Draw { .. } => crate::exit::FAILURE,
+            FigureError::Read { source, .. } if source.kind() != std::io::ErrorKind::NotFound => {
+                crate::exit::FAILURE
+            }
+            _ => crate::exit::BAD_INPUT,
         }
     }
 }

@@ -57,6 +57,21 @@ impl LeaderTrajectory {
         }
     }
 
+    /// The leader of `scenario` at t = 0, stepping by its `dt_s`.
+    pub fn of(scenario: &crate::scenario::Scenario) -> Self {
+        let l = &scenario.leader;
+        Self::new(a0_matrix(&l.a0), Vec6::from(l.chi0), scenario.dt_s)
+    }
+
+    /// What node 0 publishes at the current step: (χ₀(t_k), A₀), the leader's own
+    /// "estimate" (model-decisions §7).
+    pub fn estimate(&self) -> crate::observer::Estimate {
+        crate::observer::Estimate {
+            chi: self.state,
+            a: self.a0,
+        }
+    }
+
     /// A₀.
     pub fn a0(&self) -> &Mat6 {
         &self.a0

@@ -18,10 +18,15 @@
 //! * [`weights`]: W̄ averaging (eq. 34) and the knowledge files;
 //! * [`scenario`]: the typed scenario configuration;
 //! * [`metrics`]: the evaluation of a run (tracking, observer and approximation errors);
-//! * [`lockstep`]: the lockstep, in one process or one process per agent over iceoryx2;
-//! * [`wire`]: the `#[repr(C)]` zero-copy payloads of the multi-process lockstep;
+//! * [`plan`]: a run validated before anything is written, and `resolved.toml`;
+//! * [`lockstep`]: the lockstep's contract, the one run loop and the [`lockstep::Backend`]
+//!   trait, with two backends: every agent in this process ([`lockstep::in_process`]) and
+//!   one process per agent over iceoryx2 ([`lockstep::ipc`]);
+//! * [`wire`]: the wire contract of the multi-process lockstep (payloads, service names, the
+//!   agent's command line);
+//! * [`recorder`]: the run's outputs, fed step by step by the run loop;
 //! * [`faults`]: planned kills, restarts and how a restarted agent rejoins;
-//! * [`runner`]: planning a run and writing its outputs;
+//! * [`error`] and [`exit`]: why a run stopped, and the exit statuses of the binaries;
 //! * [`figures`] and [`report`]: the paper's figures and `report.md` from a run directory.
 //!
 //! The library's math never reads the clock and never draws random numbers: the same
@@ -33,6 +38,8 @@
 
 pub mod agent;
 pub mod controller;
+pub mod error;
+pub mod exit;
 pub mod faults;
 pub mod figures;
 pub mod integration;
@@ -40,10 +47,11 @@ pub mod leader;
 pub mod lockstep;
 pub mod metrics;
 pub mod observer;
+pub mod plan;
 pub mod plant;
 pub mod rbf;
+pub mod recorder;
 pub mod report;
-pub mod runner;
 pub mod scenario;
 pub mod topology;
 pub mod weights;

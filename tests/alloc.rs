@@ -57,11 +57,11 @@ fn lockstep_steps_do_not_allocate() {
         s.learning.window_s = Some([0.0, 1.0]);
         let plan = common::plan(s, "ring", mode, None);
         let mut ls = Lockstep::new(&plan);
-        ls.step(|_, _, _, _| Ok(())).unwrap();
+        ls.step(|_, _| {}).unwrap();
         let before = ALLOCATIONS.load(Ordering::Relaxed);
         COUNTING.with(|c| c.set(true));
         for _ in 0..200 {
-            ls.step(|_, _, _, _| Ok(())).unwrap();
+            ls.step(|_, _| {}).unwrap();
         }
         COUNTING.with(|c| c.set(false));
         let during = ALLOCATIONS.load(Ordering::Relaxed) - before;

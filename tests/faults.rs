@@ -6,7 +6,7 @@ mod common;
 
 use shoal::controller::Mode;
 use shoal::faults::{Faults, RejoinObserver};
-use shoal::runner::run_in_process;
+use shoal::lockstep::run_in_process;
 use shoal::scenario::Scenario;
 
 #[test]

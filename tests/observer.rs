@@ -87,7 +87,7 @@ fn lockstep_a_errors(topo: &str, times_s: &[f64]) -> Vec<f64> {
     for &t in times_s {
         let target = (t / s.dt_s).round() as u64;
         while k < target {
-            ls.step(|_, _, _, _| Ok(())).expect("no divergence");
+            ls.step(|_, _| {}).expect("no divergence");
             k += 1;
         }
         let e2: f64 = ls
@@ -142,7 +142,7 @@ fn lockstep_state_lag_is_the_zero_order_hold_and_shrinks_with_h() {
         let mut ls = Lockstep::new(&plan);
         let steps = (12.0 / dt).round() as usize;
         for _ in 0..steps {
-            ls.step(|_, _, _, _| Ok(())).unwrap();
+            ls.step(|_, _| {}).unwrap();
         }
         let chi0 = *ls.leader().state();
         (ls.agents()[0].estimate().chi - chi0).norm()

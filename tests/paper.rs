@@ -7,9 +7,10 @@ use std::path::Path;
 
 use shoal::agent::AgentError;
 use shoal::controller::Mode;
+use shoal::error::RunError;
+use shoal::lockstep::run_in_process;
 use shoal::metrics::Summary;
 use shoal::rbf::LatticeSpec;
-use shoal::runner::{RunError, run_in_process};
 use shoal::scenario::Scenario;
 use shoal::weights::Knowledge;
 

@@ -3,7 +3,8 @@
 mod common;
 
 use shoal::controller::Mode;
-use shoal::runner::{Plan, RunError};
+use shoal::error::RunError;
+use shoal::plan::Plan;
 use shoal::scenario::{PAPER_TOML, Scenario, ScenarioError};
 
 fn with(edit: impl Fn(&str) -> String) -> Result<Scenario, ScenarioError> {

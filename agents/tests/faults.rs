@@ -9,10 +9,12 @@ use std::time::{Duration, Instant};
 
 use common::{Iox, root};
 use shoal::controller::Mode;
+use shoal::error::RunError;
 use shoal::faults::{Faults, Reason, RejoinObserver};
 use shoal::lockstep::ipc::{IpcError, run_multi_process};
+use shoal::lockstep::run_in_process;
 use shoal::metrics::Summary;
-use shoal::runner::{Plan, RunError, run_in_process};
+use shoal::plan::Plan;
 use shoal::scenario::{PAPER_SOURCE, Scenario};
 use shoal::topology::Topology;
 

@@ -8,7 +8,8 @@ use std::time::Duration;
 use common::{Iox, plan, root};
 use shoal::controller::Mode;
 use shoal::lockstep::ipc::run_multi_process;
-use shoal::runner::{Plan, run_in_process};
+use shoal::lockstep::run_in_process;
+use shoal::plan::Plan;
 use shoal::scenario::{PAPER_SOURCE, Scenario};
 use shoal::topology::Topology;
 

@@ -1,132 +1,215 @@
-//! The lockstep (model-decisions §16–17): simulated time advances in steps of h, and at
-//! step k every node first publishes its estimate at t_k, then every agent integrates over
-//! [t_k, t_k + h] from its in-neighbours' t_k values only. Because no agent ever reads a value
-//! newer than t_k, the result does not depend on scheduling, so the two implementations
-//! here give the same bits:
+//! The lockstep (model-decisions §16–17) and the one run loop that drives it.
 //!
-//! * [`Lockstep`]: every node in one process (the reference, and `supervisor --in-process`);
-//! * [`ipc`]: one process per agent over iceoryx2 shared memory (`supervisor` by default).
+//! Simulated time advances in steps of h. Step k of agent i integrates its vehicle, observer
+//! and network over [t_k, t_k + h] from its own state at t_k and its in-neighbours'
+//! estimates at t_k, nothing else ([`crate::agent::Agent::step`]). Because no agent ever
+//! reads a value other than the t_k estimates of its in-neighbours, the result does not
+//! depend on where or when the steps run: every backend gives the same bits.
+//!
+//! A backend ([`Backend`]) computes the steps; [`run`] is the one loop that drives any of
+//! them and does everything else: planned-restart and crash records in order, the outputs
+//! ([`crate::recorder::Recorder`], fed with the true leader χ₀(t_k)), progress, the final
+//! states and the final W̄ policy. Two backends:
+//!
+//! * [`in_process::InProcess`]: every node in this process, one step for all agents at a
+//!   time (the reference, `supervisor --in-process`; [`run_in_process`]);
+//! * [`ipc`]: one process per agent over iceoryx2 shared memory, without a global barrier:
+//!   each agent starts step k as soon as its in-neighbours' t_k estimates are there
+//!   (`supervisor` by default; [`ipc::run_multi_process`]).
+//!
+//! A backend delivers the steps to the loop in order, k = 0, 1, …, each with every agent's
+//! report for t_k and the restarts that took effect at boundary k (before step k); how far
+//! its agents run ahead of what the loop has taken is its own business.
 
+pub mod in_process;
 pub mod ipc;
 
-use crate::agent::{Agent, AgentError, StepReport};
-use crate::faults::{RejoinObserver, rejoin_estimate};
-use crate::leader::{LeaderTrajectory, a0_matrix};
-use crate::observer::Estimate;
-use crate::runner::{Plan, RunError};
-use crate::scenario::Scenario;
-use crate::weights::Knowledge;
-use crate::{Mat6, Vec6};
+use std::path::Path;
 
-/// Every node of a run in one process, advanced one lockstep step at a time.
-#[derive(Debug, Clone)]
-pub struct Lockstep {
-    a0: Mat6,
-    leader: LeaderTrajectory,
-    agents: Vec<Agent>,
-    /// In-neighbours (j, aᵢⱼ) of agent index i − 1, ascending j.
-    neighbours: Vec<Vec<(usize, f64)>>,
-    /// What each node published at the current step (index = node).
-    published: Vec<Estimate>,
+pub use in_process::{InProcess, Lockstep};
+
+use crate::agent::{AgentError, StepReport};
+use crate::controller::Mode;
+use crate::error::RunError;
+use crate::leader::LeaderTrajectory;
+use crate::metrics::{RestartRecord, Summary};
+use crate::plan::Plan;
+use crate::rbf::LatticeSpec;
+use crate::recorder::{FinalAgent, Recorder};
+use crate::weights::{Knowledge, STAGING_DIR};
+
+/// What a backend delivers for step k.
+#[derive(Debug)]
+pub struct StepOutput<'a> {
+    /// Restarts that took effect at boundary k, before step k (any order).
+    pub restarts: Vec<RestartRecord>,
+    /// Every agent's report for step k, index = agent id − 1.
+    pub reports: &'a [StepReport],
 }
 
-impl Lockstep {
-    /// All nodes of `plan` at t = 0.
-    pub fn new(plan: &Plan) -> Self {
-        let s = &plan.scenario;
-        let a0 = a0_matrix(&s.leader.a0);
-        let agents = plan.agents();
-        let neighbours = (1..=agents.len() as u32)
-            .map(|i| {
-                plan.topology
-                    .in_neighbours(i)
-                    .iter()
-                    .map(|&(j, w)| (j as usize, w))
-                    .collect()
-            })
-            .collect();
-        Self {
-            a0,
-            leader: LeaderTrajectory::new(a0, Vec6::from(s.leader.chi0), s.dt_s),
-            published: vec![Estimate::zero(); agents.len() + 1],
-            agents,
-            neighbours,
-        }
-    }
-
-    /// The leader (its state is χ₀ at the current step).
-    pub fn leader(&self) -> &LeaderTrajectory {
-        &self.leader
-    }
-
-    /// The agents, in id order.
-    pub fn agents(&self) -> &[Agent] {
-        &self.agents
-    }
-
-    /// Restarts agents `ids` at the current step boundary k (docs: [`crate::faults`]): each
-    /// starts afresh from its vehicle's η(t_k), ν(t_k) with the W̄ `knowledge(id)` and an
-    /// observer from `how` over its in-neighbours that are not restarting.
-    pub fn restart<'k>(
-        &mut self,
-        scenario: &Scenario,
-        ids: &[u32],
-        how: RejoinObserver,
-        knowledge: impl Fn(u32) -> &'k Knowledge,
-    ) {
-        let k = self.leader.step();
-        let mut current: Vec<Estimate> = Vec::with_capacity(self.agents.len() + 1);
-        current.push(Estimate {
-            chi: *self.leader.state(),
-            a: self.a0,
-        });
-        current.extend(self.agents.iter().map(Agent::estimate));
-        for &id in ids {
-            let idx = id as usize - 1;
-            let up = self.neighbours[idx]
-                .iter()
-                .filter(|(j, _)| !ids.contains(&(*j as u32)))
-                .map(|&(j, _)| &current[j]);
-            let est = rejoin_estimate(how, up);
-            let old = &self.agents[idx];
-            let vehicle = (old.eta(), old.nu());
-            self.agents[idx] = Agent::rejoin(scenario, id, knowledge(id), k, vehicle, est);
-        }
-    }
-
-    /// Step k: every node publishes its t_k estimate, then every agent steps on its
-    /// in-neighbours' published values. `on_report(index, agent, report, leader χ₀(t_k))`
-    /// sees each agent's report for t_k. On divergence the step stops at that agent.
-    pub fn step(
-        &mut self,
-        mut on_report: impl FnMut(usize, &Agent, StepReport, &Vec6) -> Result<(), RunError>,
-    ) -> Result<(), StepError> {
-        self.published[0] = Estimate {
-            chi: *self.leader.state(),
-            a: self.a0,
-        };
-        for (slot, a) in self.published[1..].iter_mut().zip(&self.agents) {
-            *slot = a.estimate();
-        }
-        let chi0 = *self.leader.state();
-        for (idx, agent) in self.agents.iter_mut().enumerate() {
-            let published = &self.published;
-            let neighbours = self.neighbours[idx]
-                .iter()
-                .map(|&(j, w)| (w, &published[j]));
-            let report = agent.step(neighbours).map_err(StepError::Agent)?;
-            on_report(idx, agent, report, &chi0).map_err(StepError::Run)?;
-        }
-        self.leader.advance();
-        Ok(())
-    }
+/// What an agent learned by the end of a run, as its backend hands it over.
+#[derive(Debug)]
+pub enum Learned {
+    /// W̄ learned in this process; the run loop saves it.
+    Here(Knowledge),
+    /// W̄ saved by the agent's own process into `OUT/weights.partial/`.
+    Staged,
+    /// Nothing (recall, a restarted agent, or a benchmark's trivial agent).
+    Nothing,
 }
 
-/// Why [`Lockstep::step`] stopped.
+/// An agent at the end of a run.
+#[derive(Debug)]
+pub struct Final {
+    /// [`crate::agent::Agent::final_state`].
+    pub state: Vec<f64>,
+    /// Whether it was restarted during the run (it then runs the reloaded W̄ and has learned
+    /// nothing of its own).
+    pub restarted: bool,
+    /// What it learned.
+    pub learned: Learned,
+    /// Its process's peak resident memory, KiB (agents in their own process).
+    pub peak_rss_kib: Option<u64>,
+}
+
+/// Why a backend stopped.
 #[derive(Debug)]
 pub enum StepError {
-    /// An agent diverged.
-    Agent(AgentError),
-    /// The report callback failed.
-    Run(RunError),
+    /// An agent diverged (its report of what and when).
+    Diverged(AgentError),
+    /// Anything else.
+    Failed(RunError),
+}
+
+impl From<RunError> for StepError {
+    fn from(e: RunError) -> Self {
+        StepError::Failed(e)
+    }
+}
+
+/// A way of computing the lockstep's steps. [`run`] calls [`Backend::step`] for k = 0, 1, …
+/// up to the last step, then [`Backend::finish`] once; a backend dropped before it finished
+/// stops whatever it started.
+pub trait Backend {
+    /// Step k: every agent's report for t_k, and the restarts at boundary k.
+    fn step(&mut self, k: u64) -> Result<StepOutput<'_>, StepError>;
+    /// After the last step: every agent's final state, in id order.
+    fn finish(&mut self) -> Result<Vec<Final>, StepError>;
+}
+
+/// Runs `plan` into `out` on the backend that `start` sets up once the output directory is
+/// prepared (`resolved.toml` written), calling `progress(k)` after every completed step k.
+/// Returns the summary (also written as `out/summary.json`).
+pub fn run<B: Backend>(
+    plan: &Plan,
+    out: &Path,
+    start: impl FnOnce() -> Result<B, RunError>,
+    progress: &mut dyn FnMut(u64),
+) -> Result<Summary, RunError> {
+    let mut recorder = Recorder::create(plan, out)?;
+    let mut backend = match start() {
+        Ok(b) => b,
+        Err(e) => return Err(recorder.failed(e)),
+    };
+    let driven = drive(plan, out, &mut backend, &mut recorder, progress);
+    // A backend that did not finish stops its agents here, before the outputs are closed.
+    drop(backend);
+    match driven {
+        Ok(end) => recorder.finish(plan, end.k, &end.chi0, &end.finals, &end.learned),
+        Err(StepError::Diverged(source)) => Err(recorder.diverged(source)),
+        Err(StepError::Failed(e)) => Err(recorder.failed(e)),
+    }
+}
+
+/// Runs `plan` with every agent in this process ([`InProcess`]), writing the outputs into
+/// `out`. Returns the summary (also written as `out/summary.json`).
+pub fn run_in_process(plan: &Plan, out: &Path) -> Result<Summary, RunError> {
+    run_in_process_with(plan, out, &mut |_| {})
+}
+
+/// [`run_in_process`], calling `progress(k)` after every completed step k (the caller's
+/// progress display; the run itself reads no clock).
+pub fn run_in_process_with(
+    plan: &Plan,
+    out: &Path,
+    progress: &mut dyn FnMut(u64),
+) -> Result<Summary, RunError> {
+    run(plan, out, || Ok(InProcess::new(plan)), progress)
+}
+
+/// The end of a run that completed every step.
+struct End {
+    k: u64,
+    chi0: crate::Vec6,
+    finals: Vec<FinalAgent>,
+    learned: Vec<Knowledge>,
+}
+
+fn drive<B: Backend>(
+    plan: &Plan,
+    out: &Path,
+    backend: &mut B,
+    recorder: &mut Recorder,
+    progress: &mut dyn FnMut(u64),
+) -> Result<End, StepError> {
+    let s = &plan.scenario;
+    // The true leader, for the outputs (tracking is measured against it).
+    let mut leader = LeaderTrajectory::of(s);
+    for k in 0..s.steps() {
+        let step = backend.step(k)?;
+        if !step.restarts.is_empty() {
+            let mut restarts = step.restarts;
+            restarts.sort_by_key(|r| r.agent);
+            recorder.restarted(k, restarts);
+        }
+        let chi0 = *leader.state();
+        for (idx, report) in step.reports.iter().enumerate() {
+            recorder.record(idx, idx as u32 + 1, *report, &chi0)?;
+        }
+        recorder.end_step();
+        leader.advance();
+        progress(k);
+    }
+    let finals = backend.finish()?;
+    // The final W̄ policy: a recall agent, and one that restarted, is measured with the W̄
+    // it ran on (the loaded one); a learning agent with what it learned, which is saved.
+    let spec = LatticeSpec::from(&s.lattice);
+    let staging = out.join(STAGING_DIR);
+    let mut learned = Vec::new();
+    let mut outputs = Vec::with_capacity(finals.len());
+    if finals.iter().any(|f| f.peak_rss_kib.is_some()) {
+        recorder.agent_memory(finals.iter().map(|f| f.peak_rss_kib.unwrap_or(0)).collect());
+    }
+    for (idx, f) in finals.into_iter().enumerate() {
+        let id = idx as u32 + 1;
+        let wbar = if plan.mode == Mode::Recall || f.restarted {
+            // A process that died after it had saved its W̄ leaves the file behind.
+            crate::weights::discard_staged_agent(out, id);
+            plan.knowledge[idx].weights.clone()
+        } else {
+            match f.learned {
+                Learned::Here(k) => {
+                    let w = k.weights.clone();
+                    learned.push(k);
+                    w
+                }
+                Learned::Staged => {
+                    Knowledge::load(&staging, id, &spec)
+                        .map_err(RunError::from)?
+                        .weights
+                }
+                Learned::Nothing => vec![0.0; f.state.len() - crate::agent::FINAL_STATE_HEAD],
+            }
+        };
+        outputs.push(FinalAgent {
+            state: f.state,
+            wbar,
+        });
+    }
+    Ok(End {
+        k: leader.step(),
+        chi0: *leader.state(),
+        finals: outputs,
+        learned,
+    })
 }

@@ -1,5 +1,5 @@
-//! `supervisor`: runs a shoal scenario. Argument parsing and process plumbing only; all the
-//! work is in the `shoal` library (`shoal::runner`).
+//! `supervisor`: runs a shoal scenario. Argument parsing, progress display and exit statuses
+//! only; all the work is in the `shoal` library (`shoal::plan`, `shoal::lockstep`).
 
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
@@ -8,11 +8,14 @@ use std::time::{Duration, Instant};
 
 use clap::{Parser, ValueEnum};
 use shoal::controller::Mode;
+use shoal::error::RunError;
+use shoal::exit;
 use shoal::faults::{DEFAULT_MAX_RESTARTS, DEFAULT_RESTART_WINDOW_S, Faults, Kill, RejoinObserver};
 use shoal::figures::{FigureError, Run, compare_figure, render};
 use shoal::lockstep::ipc::{IpcOptions, MultiProcess, run_multi_process_with};
+use shoal::lockstep::run_in_process_with;
+use shoal::plan::Plan;
 use shoal::report::figures_and_report;
-use shoal::runner::{Plan, RunError, run_in_process_with};
 use shoal::scenario::{PAPER_SOURCE, Scenario};
 use shoal::topology::Topology;
 
@@ -43,7 +46,7 @@ enum Cmd {
         /// A run's output directory (with resolved.toml and telemetry.csv).
         run_dir: PathBuf,
         /// The agent of the weight-trajectory and function-approximation figures.
-        #[arg(long, default_value_t = 1)]
+        #[arg(long, default_value_t = 1, allow_negative_numbers = true, value_parser = agent_id)]
         agent: u32,
     },
     /// Overlay the tracking errors of a learning and a recall run (Fig. 10) and print both
@@ -78,7 +81,7 @@ struct RunArgs {
     #[arg(long, value_name = "DIR")]
     iox_root: Option<PathBuf>,
     /// An agent that does not finish a step within this many seconds stops the run.
-    #[arg(long, value_name = "S", default_value = "10")]
+    #[arg(long, value_name = "S", default_value = "10", allow_negative_numbers = true, value_parser = positive)]
     step_timeout_s: f64,
     /// Communication graph (TOML): node 0 is the leader, edge j->i means i hears j.
     #[arg(long, value_name = "FILE", required = true)]
@@ -87,7 +90,7 @@ struct RunArgs {
     #[arg(long, value_name = "FILE")]
     scenario: Option<PathBuf>,
     /// Override the scenario's duration_s (simulated seconds).
-    #[arg(long, value_name = "T")]
+    #[arg(long, value_name = "T", allow_negative_numbers = true, value_parser = positive)]
     duration_s: Option<f64>,
     /// Learning (DDL) or recall (constant W̄, eq. 42).
     #[arg(long, value_enum, default_value = "learn")]
@@ -107,24 +110,59 @@ struct RunArgs {
     rejoin_observer: RejoinObserver,
     /// Unplanned restarts (crashed agents) allowed within --restart-window-s; one more stops
     /// the run (exit status 4). Planned kills do not count.
-    #[arg(long, value_name = "N", default_value_t = DEFAULT_MAX_RESTARTS)]
+    #[arg(long, value_name = "N", default_value_t = DEFAULT_MAX_RESTARTS, allow_negative_numbers = true, value_parser = whole_number)]
     max_restarts: u32,
     /// The restart budget's window, wall-clock seconds.
-    #[arg(long, value_name = "S", default_value_t = DEFAULT_RESTART_WINDOW_S)]
+    #[arg(long, value_name = "S", default_value_t = DEFAULT_RESTART_WINDOW_S, allow_negative_numbers = true, value_parser = positive)]
     restart_window_s: f64,
     /// Output directory. Default: runs/<topology name>-<mode>. A new run replaces the
     /// previous run's files there.
     #[arg(long, value_name = "DIR")]
     out: Option<PathBuf>,
     /// The agent of the weight-trajectory and function-approximation figures.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, allow_negative_numbers = true, value_parser = agent_id)]
     agent: u32,
     /// Print nothing but errors (no progress either).
     #[arg(long)]
     quiet: bool,
     /// When stderr is not a terminal, a progress line every this many seconds.
-    #[arg(long, value_name = "S", default_value_t = 5.0)]
+    #[arg(long, value_name = "S", default_value_t = 5.0, allow_negative_numbers = true, value_parser = non_negative)]
     progress_interval_s: f64,
+}
+
+/// A number of seconds that must be > 0.
+fn positive(s: &str) -> Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(v) if v > 0.0 && v.is_finite() => Ok(v),
+        Ok(v) => Err(format!("must be > 0 and finite (got {v})")),
+        Err(_) => Err(format!("must be a number > 0 (got {s:?})")),
+    }
+}
+
+/// A number of seconds that must be >= 0.
+fn non_negative(s: &str) -> Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(v) if v >= 0.0 && v.is_finite() => Ok(v),
+        Ok(v) => Err(format!("must be >= 0 and finite (got {v})")),
+        Err(_) => Err(format!("must be a number >= 0 (got {s:?})")),
+    }
+}
+
+/// A whole number >= 0.
+fn whole_number(s: &str) -> Result<u32, String> {
+    s.trim()
+        .parse::<u32>()
+        .map_err(|_| format!("must be a whole number >= 0 (got {s:?})"))
+}
+
+/// An agent id: a whole number >= 1 (checked against the topology later).
+fn agent_id(s: &str) -> Result<u32, String> {
+    match s.trim().parse::<u32>() {
+        Ok(v) if v >= 1 => Ok(v),
+        _ => Err(format!(
+            "must be an agent id, a whole number >= 1 (got {s:?})"
+        )),
+    }
 }
 
 fn main() -> ExitCode {
@@ -139,18 +177,19 @@ fn main() -> ExitCode {
         }) => compare(learn_dir, recall_dir, out.as_deref()),
     };
     match result {
-        Ok(()) => ExitCode::SUCCESS,
+        Ok(()) => ExitCode::from(exit::SUCCESS),
         Err(e) => {
             eprintln!("supervisor: error: {e}");
-            let code = match (
-                e.downcast_ref::<RunError>(),
-                e.downcast_ref::<FigureError>(),
-            ) {
-                (Some(r), _) => r.exit_code(),
-                (_, Some(f)) => f.exit_code(),
-                _ => 1,
-            };
-            ExitCode::from(code as u8)
+            ExitCode::from(
+                match (
+                    e.downcast_ref::<RunError>(),
+                    e.downcast_ref::<FigureError>(),
+                ) {
+                    (Some(r), _) => r.exit_status(),
+                    (_, Some(f)) => f.exit_status(),
+                    _ => exit::FAILURE,
+                },
+            )
         }
     }
 }
@@ -160,12 +199,9 @@ fn run(cli: &RunArgs) -> anyhow::Result<()> {
     // shoal reports what matters itself. IOX2_LOG_LEVEL overrides.
     iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
     let topology_path = cli.topology.as_ref().expect("clap requires --topology");
-    if !(cli.progress_interval_s >= 0.0 && cli.progress_interval_s.is_finite()) {
-        return Err(RunError::Usage(format!(
-            "--progress-interval-s must be >= 0 (got {})",
-            cli.progress_interval_s
-        ))
-        .into());
+    if !cli.in_process {
+        // From here on SIGINT/SIGTERM stop a multi-process run in order (exit 130/143).
+        shoal::lockstep::ipc::children::catch_termination_signals();
     }
     let mode = match cli.mode {
         ModeArg::Learn => Mode::Learn,
@@ -219,13 +255,6 @@ fn run(cli: &RunArgs) -> anyhow::Result<()> {
     let multi = if cli.in_process {
         None
     } else {
-        if !(cli.step_timeout_s > 0.0 && cli.step_timeout_s.is_finite()) {
-            return Err(RunError::Usage(format!(
-                "--step-timeout-s must be > 0 (got {})",
-                cli.step_timeout_s
-            ))
-            .into());
-        }
         let agent_bin = match &cli.agent_bin {
             Some(p) => p.clone(),
             None => std::env::current_exe()?
@@ -244,17 +273,17 @@ fn run(cli: &RunArgs) -> anyhow::Result<()> {
             .run_id
             .clone()
             .unwrap_or_else(|| format!("{stem}-{}", std::process::id()));
-        Some(MultiProcess {
+        let mut mp = MultiProcess::new(
             agent_bin,
-            ipc: IpcOptions {
+            IpcOptions {
                 run_id,
                 prefix: cli.iox_prefix.clone(),
                 root: cli.iox_root.clone(),
             },
-            step_timeout: Duration::from_secs_f64(cli.step_timeout_s),
-            weights_dir: cli.weights.clone(),
-            trivial_agents: false,
-        })
+        );
+        mp.step_timeout = Duration::from_secs_f64(cli.step_timeout_s);
+        mp.weights_dir = cli.weights.clone();
+        Some(mp)
     };
     if !cli.quiet {
         let how = match &multi {

@@ -150,7 +150,10 @@ fn bad_input_exits_2_and_writes_nothing() {
                 "--out",
                 o_str,
             ],
-            vec!["duration_s must be > 0".into()],
+            vec![
+                "--duration-s".into(),
+                "must be > 0 and finite (got -1)".into(),
+            ],
         ),
         (
             vec![

@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 
 use shoal::controller::Mode;
-use shoal::runner::Plan;
+use shoal::plan::Plan;
 use shoal::scenario::{PAPER_SOURCE, Scenario};
 use shoal::topology::Topology;
 

@@ -7,7 +7,7 @@ use std::time::Duration;
 
 use shoal::controller::Mode;
 use shoal::lockstep::ipc::{IpcOptions, MultiProcess};
-use shoal::runner::Plan;
+use shoal::plan::Plan;
 use shoal::scenario::{PAPER_SOURCE, Scenario};
 use shoal::topology::Topology;
 
@@ -53,13 +53,12 @@ impl Iox {
     }
 
     pub fn mp(&self) -> MultiProcess {
-        MultiProcess {
-            agent_bin: PathBuf::from(env!("CARGO_BIN_EXE_agent")),
-            ipc: self.opts.clone(),
-            step_timeout: Duration::from_secs(20),
-            weights_dir: None,
-            trivial_agents: false,
-        }
+        let mut mp = MultiProcess::new(
+            PathBuf::from(env!("CARGO_BIN_EXE_agent")),
+            self.opts.clone(),
+        );
+        mp.step_timeout = Duration::from_secs(20);
+        mp
     }
 
     /// Shared-memory files of this prefix other than iceoryx2's per-prefix management segment.

@@ -1,0 +1,183 @@
+//! The in-process backend: every node of a run in this process, advanced one step for all
+//! agents at a time. The reference that every other backend must reproduce bit for bit.
+//!
+//! Step k: node 0 publishes (χ₀(t_k), A₀) and every agent its (χ̂(t_k), Â(t_k)); then every
+//! agent, in id order (the order is irrelevant: each reads only the t_k values), steps on its
+//! in-neighbours' published values, ascending j. A planned kill at boundary k replaces the
+//! agent before step k ([`Lockstep::restart`], semantics in [`crate::faults`]).
+
+use std::collections::BTreeMap;
+use std::time::Instant;
+
+use super::{Backend, Final, Learned, StepError, StepOutput};
+use crate::agent::{Agent, AgentError, StepReport};
+use crate::controller::Mode;
+use crate::error::no_window_step;
+use crate::faults::{Reason, RejoinObserver, rejoin_estimate};
+use crate::leader::LeaderTrajectory;
+use crate::observer::Estimate;
+use crate::plan::Plan;
+use crate::scenario::Scenario;
+use crate::weights::Knowledge;
+
+/// Every node of a run in one process, advanced one lockstep step at a time.
+#[derive(Debug, Clone)]
+pub struct Lockstep {
+    leader: LeaderTrajectory,
+    agents: Vec<Agent>,
+    /// In-neighbours (j, aᵢⱼ) of agent index i − 1, ascending j.
+    neighbours: Vec<Vec<(usize, f64)>>,
+    /// What each node published at the current step (index = node).
+    published: Vec<Estimate>,
+}
+
+impl Lockstep {
+    /// All nodes of `plan` at t = 0.
+    pub fn new(plan: &Plan) -> Self {
+        let agents = plan.agents();
+        let neighbours = (1..=agents.len() as u32)
+            .map(|i| {
+                plan.topology
+                    .in_neighbours(i)
+                    .iter()
+                    .map(|&(j, w)| (j as usize, w))
+                    .collect()
+            })
+            .collect();
+        Self {
+            leader: LeaderTrajectory::of(&plan.scenario),
+            published: vec![Estimate::zero(); agents.len() + 1],
+            agents,
+            neighbours,
+        }
+    }
+
+    /// The leader (its state is χ₀ at the current step).
+    pub fn leader(&self) -> &LeaderTrajectory {
+        &self.leader
+    }
+
+    /// The agents, in id order.
+    pub fn agents(&self) -> &[Agent] {
+        &self.agents
+    }
+
+    /// Restarts agents `ids` at the current step boundary k (docs: [`crate::faults`]): each
+    /// starts afresh from its vehicle's η(t_k), ν(t_k) with the W̄ `knowledge(id)` and an
+    /// observer from `how` over its in-neighbours that are not restarting.
+    pub fn restart<'k>(
+        &mut self,
+        scenario: &Scenario,
+        ids: &[u32],
+        how: RejoinObserver,
+        knowledge: impl Fn(u32) -> &'k Knowledge,
+    ) {
+        let k = self.leader.step();
+        let mut current: Vec<Estimate> = Vec::with_capacity(self.agents.len() + 1);
+        current.push(self.leader.estimate());
+        current.extend(self.agents.iter().map(Agent::estimate));
+        for &id in ids {
+            let idx = id as usize - 1;
+            let up = self.neighbours[idx]
+                .iter()
+                .filter(|(j, _)| !ids.contains(&(*j as u32)))
+                .map(|&(j, _)| &current[j]);
+            let est = rejoin_estimate(how, up);
+            let old = &self.agents[idx];
+            let vehicle = (old.eta(), old.nu());
+            self.agents[idx] = Agent::rejoin(scenario, id, knowledge(id), k, vehicle, est);
+        }
+    }
+
+    /// Step k: every node publishes its t_k estimate, then every agent steps on its
+    /// in-neighbours' published values; `on_report(index, report)` sees each agent's report
+    /// for t_k. On divergence the step stops at that agent.
+    pub fn step(&mut self, mut on_report: impl FnMut(usize, StepReport)) -> Result<(), AgentError> {
+        self.published[0] = self.leader.estimate();
+        for (slot, a) in self.published[1..].iter_mut().zip(&self.agents) {
+            *slot = a.estimate();
+        }
+        for (idx, agent) in self.agents.iter_mut().enumerate() {
+            let published = &self.published;
+            let neighbours = self.neighbours[idx]
+                .iter()
+                .map(|&(j, w)| (w, &published[j]));
+            on_report(idx, agent.step(neighbours)?);
+        }
+        self.leader.advance();
+        Ok(())
+    }
+}
+
+/// The in-process backend of [`super::run`]: a [`Lockstep`] and the plan's planned kills.
+pub struct InProcess<'p> {
+    plan: &'p Plan,
+    lockstep: Lockstep,
+    /// Planned kills by boundary.
+    schedule: BTreeMap<u64, Vec<u32>>,
+    restarted: Vec<bool>,
+    reports: Vec<StepReport>,
+}
+
+impl<'p> InProcess<'p> {
+    /// Every agent of `plan` at t = 0.
+    pub fn new(plan: &'p Plan) -> Self {
+        let lockstep = Lockstep::new(plan);
+        let n = lockstep.agents.len();
+        Self {
+            plan,
+            lockstep,
+            schedule: plan.faults.schedule(plan.scenario.dt_s),
+            restarted: vec![false; n],
+            reports: Vec::with_capacity(n),
+        }
+    }
+}
+
+impl Backend for InProcess<'_> {
+    fn step(&mut self, k: u64) -> Result<StepOutput<'_>, StepError> {
+        let plan = self.plan;
+        let mut restarts = Vec::new();
+        if let Some(ids) = self.schedule.get(&k) {
+            let started = Instant::now();
+            self.lockstep
+                .restart(&plan.scenario, ids, plan.faults.rejoin_observer, |id| {
+                    plan.restart_knowledge(id)
+                        .expect("checked by Plan::with_faults")
+                });
+            let ms = started.elapsed().as_secs_f64() * 1e3;
+            for &id in ids {
+                self.restarted[id as usize - 1] = true;
+                restarts.push(plan.restart_record(id, k, Reason::Scheduled, ms, 1));
+            }
+        }
+        self.reports.clear();
+        let reports = &mut self.reports;
+        self.lockstep
+            .step(|_, r| reports.push(r))
+            .map_err(StepError::Diverged)?;
+        Ok(StepOutput {
+            restarts,
+            reports: &self.reports,
+        })
+    }
+
+    fn finish(&mut self) -> Result<Vec<Final>, StepError> {
+        let s = &self.plan.scenario;
+        let mut finals = Vec::with_capacity(self.lockstep.agents.len());
+        for (agent, &restarted) in self.lockstep.agents.iter().zip(&self.restarted) {
+            // A restarted agent runs its reloaded W̄ (recall) and has learned nothing to save.
+            let learned = match agent.mode() {
+                Mode::Learn => Learned::Here(agent.knowledge().ok_or_else(|| no_window_step(s))?),
+                Mode::Recall => Learned::Nothing,
+            };
+            finals.push(Final {
+                state: agent.final_state(),
+                restarted,
+                learned,
+                peak_rss_kib: None,
+            });
+        }
+        Ok(finals)
+    }
+}

@@ -1,0 +1,149 @@
+//! The supervisor's agent processes: starting them (each in its own process group, so a
+//! Ctrl-C in the terminal reaches the supervisor alone, which then stops them itself),
+//! noticing the ones that went, killing, reaping and measuring them, and cleaning up the
+//! iceoryx2 resources dead ones leave.
+
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use iceoryx2::prelude::*;
+
+use super::{IpcError, Signal, Svc};
+use crate::exit::AgentExit;
+use crate::wire::AgentCommand;
+
+/// An agent process that has gone.
+#[derive(Debug, Clone, Copy)]
+pub struct Gone {
+    /// The agent.
+    pub agent: u32,
+    /// How it ended.
+    pub exit: AgentExit,
+    /// When the supervisor noticed.
+    pub at: Instant,
+}
+
+/// Every agent's process (agent i at index i − 1; `None` while it has none).
+pub struct Children {
+    bin: PathBuf,
+    procs: Vec<Option<Child>>,
+    cfg: Config,
+}
+
+impl Children {
+    /// No processes yet for `n` agents started from `bin`; `cfg` is the run's iceoryx2
+    /// configuration (for its dead-node list).
+    pub fn new(bin: PathBuf, n: usize, cfg: Config) -> Self {
+        Self {
+            bin,
+            procs: (0..n).map(|_| None).collect(),
+            cfg,
+        }
+    }
+
+    /// Starts agent `cmd.id`'s process.
+    pub fn spawn(&mut self, cmd: &AgentCommand) -> Result<(), IpcError> {
+        let mut c = Command::new(&self.bin);
+        c.args(cmd.to_args()).stdin(Stdio::null());
+        std::os::unix::process::CommandExt::process_group(&mut c, 0);
+        let child = c.spawn().map_err(|source| IpcError::Spawn {
+            bin: self.bin.clone(),
+            source,
+        })?;
+        self.procs[cmd.id as usize - 1] = Some(child);
+        Ok(())
+    }
+
+    /// Whether agent `id` has a process.
+    pub fn has(&self, id: u32) -> bool {
+        self.procs[id as usize - 1].is_some()
+    }
+
+    /// SIGKILLs agent `id`'s process (if it has one) and reaps it.
+    pub fn kill(&mut self, id: u32) {
+        if let Some(mut c) = self.procs[id as usize - 1].take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+
+    /// The processes that have exited since the last call (reaped).
+    pub fn exited(&mut self) -> Vec<Gone> {
+        let mut gone = Vec::new();
+        for (idx, c) in self.procs.iter_mut().enumerate() {
+            if let Some(child) = c
+                && let Ok(Some(status)) = child.try_wait()
+            {
+                *c = None;
+                gone.push(Gone {
+                    agent: idx as u32 + 1,
+                    exit: AgentExit::of(status),
+                    at: Instant::now(),
+                });
+            }
+        }
+        gone
+    }
+
+    /// Removes the stale iceoryx2 resources of dead nodes of this run's prefix and root.
+    pub fn sweep_dead_nodes(&self) {
+        let _ = Node::<Svc>::list(&self.cfg, |state| {
+            if let NodeState::Dead(view) = state {
+                let _ = view.try_remove_stale_resources();
+            }
+            CallbackProgression::Continue
+        });
+    }
+
+    /// VmHWM of agent `id`'s process, KiB (Linux `/proc`), if it runs and it is readable.
+    pub fn peak_rss_kib(&self, id: u32) -> Option<u64> {
+        let pid = self.procs[id as usize - 1].as_ref()?.id();
+        let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+        let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+        line.split_whitespace().nth(1)?.parse().ok()
+    }
+
+    /// Waits up to `grace` for every process to exit by itself, then kills the rest, reaps
+    /// all, and removes what they left in iceoryx2.
+    pub fn stop_all(&mut self, grace: Duration) {
+        let until = Instant::now() + grace;
+        for c in self.procs.iter_mut().flatten() {
+            while Instant::now() < until {
+                if let Ok(Some(_)) = c.try_wait() {
+                    break;
+                }
+                std::thread::sleep(Duration::from_millis(5));
+            }
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+        for c in &mut self.procs {
+            *c = None;
+        }
+        self.sweep_dead_nodes();
+    }
+
+    /// Whether any agent has a process.
+    pub fn any(&self) -> bool {
+        self.procs.iter().any(Option::is_some)
+    }
+}
+
+/// Installs iceoryx2's SIGINT/SIGTERM handler now (it is otherwise installed on first use):
+/// from then on the signals only stop the run in order ([`last_signal`]) instead of killing
+/// the supervisor.
+pub fn catch_termination_signals() {
+    // The first call of the handler's singleton installs it; nothing has arrived yet.
+    let _ = iceoryx2_bb_posix::signal::SignalHandler::termination_requested();
+}
+
+/// SIGINT or SIGTERM seen by iceoryx2's handler since the last call (it consumes it).
+pub fn last_signal() -> Option<Signal> {
+    use iceoryx2_bb_posix::signal::{NonFatalFetchableSignal as Sig, SignalHandler};
+    match SignalHandler::last_signal() {
+        Some(Sig::Interrupt) => Some(Signal::Int),
+        Some(Sig::Terminate) => Some(Signal::Term),
+        _ => None,
+    }
+}

@@ -1,0 +1,384 @@
+//! The iceoryx2 backend: one process per agent, the lockstep without a global barrier.
+//!
+//! The supervisor process ([`supervisor`]) runs node 0 and takes the records; every agent is
+//! its own `agent` process ([`agent`]). Payloads, service names and the agent's command line
+//! are the wire contract ([`crate::wire`]); [`ports`] creates and opens the services;
+//! [`children`] starts, watches and stops the agent processes.
+//!
+//! # Per-edge causality instead of a barrier
+//!
+//! Agent i may start step k as soon as it has the t_k estimate of each of its
+//! in-neighbours (a conservative, causal synchronisation per edge, as in conservative
+//! parallel discrete-event simulation): nobody waits for anybody it does not hear. An agent
+//! loops: take what has arrived (its in-neighbours' `node/<j>/estimate` samples and its
+//! `agent/<i>/replay` samples into a cache by step), and if it has every t_k estimate and
+//! k is below the supervisor's frontier, call [`crate::agent::Agent::step`], publish its
+//! record for k (with its vehicle and estimate at t_{k+1}), its telemetry, then its t_{k+1}
+//! estimate, and notify its out-neighbours' `wake` events and the supervisor's `done` event;
+//! else sleep on its own `wake` event. It never busy-polls.
+//!
+//! The supervisor is off the critical path. It publishes the leader's estimates ahead, up
+//! to the frontier; it takes the records as they come, and hands step k to the run loop once
+//! every agent's record of k is in (the outputs are written in step order, so they are the
+//! same as in-process); and it bounds how far agents run ahead of what it has handed on: the
+//! frontier (the `control` sample) is the next step to hand on plus the window
+//! ([`MultiProcess::window`]), moved on by half a window at a time. So every buffer is
+//! bounded: no subscriber ever holds more than about two windows of samples.
+//!
+//! Results are bit-identical to the in-process backend for every topology, hold, fault
+//! schedule and substep count: an agent reads exactly its in-neighbours' t_k values, in
+//! ascending j, whenever it runs.
+//!
+//! # Start and finish
+//!
+//! The supervisor creates every service (sized from the topology), writes
+//! `OUT/resolved.toml` and starts `agent --id i …` for every agent (each in its own process
+//! group). An agent reads `resolved.toml`, opens its ports and sends a READY record. Once all
+//! are ready, the supervisor publishes every agent's estimate at t_0 (zero) to its
+//! out-neighbours' replay services, the leader's estimates up to the frontier, and the
+//! frontier. After the last step the phase becomes FINISH: every agent publishes its final
+//! state (and saves its learned W̄ into `OUT/weights.partial/`); with every final state in,
+//! the phase becomes EXIT and the agents exit (a publisher that exits takes its unread samples
+//! with it, so they wait for this).
+//!
+//! # Restarts
+//!
+//! A restart keeps its semantics ([`crate::faults`]): the agent starts again at its last
+//! completed boundary b (the step after its last record) from its vehicle's η, ν(t_b) (from
+//! that record), with W̄ from `--weights` and an observer from the rejoin rule over its
+//! in-neighbours' estimates at t_b (the supervisor computes it from the records: in-neighbours
+//! restarting at the same boundary are left out, the others are waited for). The supervisor
+//! notices a dead agent by its child's exit status (every 25 ms) and removes what iceoryx2
+//! resources it left. Then, without stopping anybody:
+//!
+//! 1. it replays the dead agent's estimates before b, from its records, to its out-neighbours
+//!    (what they may not have read yet);
+//! 2. once the rejoin value is known, it publishes it as the agent's estimate at t_b (a new
+//!    incarnation: of two estimates for one step, receivers keep the later incarnation's) and
+//!    starts `agent … --incarnation n --rejoin-step b --rejoin-state η,ν --rejoin-estimate …`
+//!    (after a back-off for repeated attempts, within the restart budget);
+//! 3. when the new process is ready it replays to it its in-neighbours' estimates from t_b on
+//!    that were published before it subscribed, and sends it the control state.
+//!
+//! A planned `--kill i@t` is exact: the agent knows the schedule, so at its boundary it
+//! records its last step but does not publish its estimate for t_b, parks (a PARKED record)
+//! and is SIGKILLed and restarted as above; its out-neighbours use only the restarted
+//! agent's estimate, as in-process. A crash at a random moment is not reproducible in the
+//! same way: an out-neighbour may already have used the dead process's estimate at t_b (or
+//! later, if records were lost with it) before the restart, and which it did depends on
+//! timing. At consensus the difference is at rounding level.
+//!
+//! Exit statuses 2 (bad input) and 3 (divergence) of an agent are not restarted
+//! ([`crate::exit::AgentExit`]); nor is an agent that fails before it is ready. A step that
+//! takes longer than the step timeout stops the run with an error that names the agents
+//! holding it up.
+
+pub mod agent;
+pub mod children;
+pub mod ports;
+pub mod supervisor;
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use iceoryx2::prelude::*;
+
+pub use agent::{AgentProcessError, run_agent_process};
+
+use crate::error::RunError;
+use crate::exit;
+use crate::exit::AgentExit;
+use crate::metrics::Summary;
+use crate::plan::Plan;
+use crate::wire::ServiceNames;
+
+/// The iceoryx2 service type of every service of a run.
+pub type Svc = ipc::Service;
+
+/// Default [`MultiProcess::window`]: agents run at most this many steps ahead of the
+/// last step the supervisor has handed on.
+pub const DEFAULT_WINDOW: u64 = 32;
+
+/// A signal that stopped a run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Signal {
+    /// SIGINT.
+    Int,
+    /// SIGTERM.
+    Term,
+}
+
+impl std::fmt::Display for Signal {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Signal::Int => "SIGINT",
+            Signal::Term => "SIGTERM",
+        })
+    }
+}
+
+/// Errors of the multi-process machinery.
+#[derive(Debug, thiserror::Error)]
+pub enum IpcError {
+    /// An iceoryx2 call failed.
+    #[error("iceoryx2: {what}: {detail}")]
+    Iceoryx {
+        /// What was being done.
+        what: String,
+        /// iceoryx2's error.
+        detail: String,
+    },
+    /// The agent binary could not be started.
+    #[error(
+        "cannot start the agent binary {bin}: {source} (build it with `cargo build --release`, or give --agent-bin)"
+    )]
+    Spawn {
+        /// The binary.
+        bin: PathBuf,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// An agent process ended in a way that stops the run.
+    #[error("agent {agent}, step {step}: {exit}{why}")]
+    AgentExited {
+        /// The agent.
+        agent: u32,
+        /// The step it was at (its next step).
+        step: u64,
+        /// How it ended.
+        exit: AgentExit,
+        /// Why that stops the run (empty if the exit says it all).
+        why: String,
+    },
+    /// Agents stopped making progress.
+    #[error("agent {agent}, step {step}: {reason}")]
+    Stalled {
+        /// The first agent holding the run up.
+        agent: u32,
+        /// Its next step.
+        step: u64,
+        /// What happened.
+        reason: String,
+    },
+    /// Crashes exceeded the restart budget.
+    #[error(
+        "agent {agent} went down at step {step} once more than the restart budget allows (--max-restarts {max} within --restart-window-s {window_s}); the run was stopped and the outputs so far kept"
+    )]
+    RestartBudget {
+        /// The agent that would have been restarted.
+        agent: u32,
+        /// The step boundary.
+        step: u64,
+        /// `--max-restarts`.
+        max: u32,
+        /// `--restart-window-s`.
+        window_s: f64,
+    },
+    /// Stopped by SIGINT or SIGTERM.
+    #[error(
+        "stopped by {signal} at step {step}; the agents were stopped and the outputs so far kept"
+    )]
+    Interrupted {
+        /// The step.
+        step: u64,
+        /// Which signal.
+        signal: Signal,
+    },
+}
+
+impl IpcError {
+    /// The exit status ([`crate::exit`]).
+    pub fn exit_status(&self) -> u8 {
+        match self {
+            IpcError::AgentExited {
+                exit: AgentExit::Diverged,
+                ..
+            } => exit::DIVERGED,
+            IpcError::RestartBudget { .. } => exit::RESTART_BUDGET,
+            IpcError::Interrupted {
+                signal: Signal::Int,
+                ..
+            } => exit::SIGINT,
+            IpcError::Interrupted {
+                signal: Signal::Term,
+                ..
+            } => exit::SIGTERM,
+            _ => exit::FAILURE,
+        }
+    }
+}
+
+/// An `IpcError::Iceoryx` maker for `map_err`.
+pub(crate) fn iox<E: std::fmt::Debug>(what: impl Into<String>) -> impl FnOnce(E) -> IpcError {
+    let what = what.into();
+    move |e| IpcError::Iceoryx {
+        what,
+        detail: format!("{e:?}"),
+    }
+}
+
+/// How a run's processes find each other.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct IpcOptions {
+    /// Names the run's services (`shoal/<run-id>/…`).
+    pub run_id: String,
+    /// iceoryx2 shared-memory prefix (default: iceoryx2's).
+    pub prefix: Option<String>,
+    /// iceoryx2 root path (default: iceoryx2's).
+    pub root: Option<PathBuf>,
+}
+
+impl IpcOptions {
+    /// The iceoryx2 configuration: iceoryx2's defaults, with the prefix and root if given
+    /// (never reads a config file).
+    pub fn config(&self) -> Result<Config, IpcError> {
+        let mut cfg = Config::default();
+        if let Some(p) = &self.prefix {
+            cfg.global.prefix =
+                FileName::new(p.as_bytes()).map_err(iox(format!("prefix {p:?}")))?;
+        }
+        if let Some(r) = &self.root {
+            let mut s = r.display().to_string();
+            if !s.ends_with('/') {
+                s.push('/');
+            }
+            cfg.global.set_root_path(
+                &iceoryx2::prelude::Path::new(s.as_bytes()).map_err(iox(format!("root {s:?}")))?,
+            );
+        }
+        Ok(cfg)
+    }
+
+    /// The run's service names.
+    pub fn names(&self) -> ServiceNames<'_> {
+        ServiceNames {
+            run_id: &self.run_id,
+        }
+    }
+
+    /// `shoal/<run-id>/node/<j>/estimate`.
+    pub fn estimate_service(&self, j: u32) -> String {
+        self.names().estimate(j)
+    }
+
+    /// `shoal/<run-id>/agent/<i>/telemetry`.
+    pub fn telemetry_service(&self, i: u32) -> String {
+        self.names().telemetry(i)
+    }
+
+    /// After a run with its own prefix: removes what dead nodes left (also of processes
+    /// killed while they created their node); then, if no iceoryx2 node of this prefix and
+    /// root is alive, removes the prefix's management segment in /dev/shm and the empty
+    /// `services/` and `nodes/` folders under the root, so the run leaves nothing behind.
+    /// With iceoryx2's default prefix (shared by every iceoryx2 application) nothing is
+    /// touched.
+    pub fn remove_isolated_leftovers(&self) -> Result<(), IpcError> {
+        if self.prefix.is_none() {
+            return Ok(());
+        }
+        let cfg = self.config()?;
+        let mut alive = 0usize;
+        Node::<Svc>::list(&cfg, |state| {
+            match state {
+                NodeState::Alive(_) => alive += 1,
+                NodeState::Dead(view) => {
+                    let _ = view.try_remove_stale_resources();
+                }
+                _ => {}
+            }
+            CallbackProgression::Continue
+        })
+        .map_err(iox("list nodes"))?;
+        if alive > 0 {
+            return Ok(());
+        }
+        if let (Some(root), Some(prefix)) = (&self.root, &self.prefix) {
+            // A process killed while it created its node leaves files iceoryx2 reports as
+            // already cleaned up: `nodes/<prefix><id>.*` and `nodes/<id>/<prefix>…`.
+            let nodes = root.join("nodes");
+            let ours = |e: &std::fs::DirEntry| e.file_name().to_string_lossy().starts_with(prefix);
+            for e in std::fs::read_dir(&nodes).into_iter().flatten().flatten() {
+                if e.path().is_dir() {
+                    for f in std::fs::read_dir(e.path()).into_iter().flatten().flatten() {
+                        if ours(&f) {
+                            let _ = std::fs::remove_file(f.path());
+                        }
+                    }
+                    let _ = std::fs::remove_dir(e.path());
+                } else if ours(&e) {
+                    let _ = std::fs::remove_file(e.path());
+                }
+            }
+        }
+        // SAFETY: no node of this prefix is alive any more, so no process uses the segment.
+        unsafe { iceoryx2::testing::remove_global_mgmt_segment::<Svc>(&cfg) }
+            .map_err(iox("remove the prefix's management segment"))?;
+        if let Some(root) = &self.root {
+            for sub in ["services", "nodes"] {
+                let _ = std::fs::remove_dir(root.join(sub));
+            }
+            let _ = std::fs::remove_dir(root);
+        }
+        Ok(())
+    }
+}
+
+/// Options of a multi-process run.
+#[derive(Debug, Clone)]
+pub struct MultiProcess {
+    /// The `agent` binary.
+    pub agent_bin: PathBuf,
+    /// Names and isolates the run.
+    pub ipc: IpcOptions,
+    /// How long one step may take before the run is stopped.
+    pub step_timeout: Duration,
+    /// Where the agents load W̄ from (recall, and any agent that restarts).
+    pub weights_dir: Option<PathBuf>,
+    /// Benchmarks only: agents skip the dynamics and only take part in the protocol (their
+    /// reports are zeros), so a run measures the lockstep itself.
+    pub trivial_agents: bool,
+    /// How many steps agents may run ahead of the last step the supervisor has handed on
+    /// (≥ 2; speed only, never results).
+    pub window: u64,
+}
+
+impl MultiProcess {
+    /// Options with the default step timeout (10 s) and window.
+    pub fn new(agent_bin: PathBuf, ipc: IpcOptions) -> Self {
+        Self {
+            agent_bin,
+            ipc,
+            step_timeout: Duration::from_secs(10),
+            weights_dir: None,
+            trivial_agents: false,
+            window: DEFAULT_WINDOW,
+        }
+    }
+}
+
+/// Runs `plan` with one process per agent, writing the same outputs as
+/// [`crate::lockstep::run_in_process`] into `out`.
+pub fn run_multi_process(plan: &Plan, out: &Path, mp: &MultiProcess) -> Result<Summary, RunError> {
+    run_multi_process_with(plan, out, mp, &mut |_| {})
+}
+
+/// [`run_multi_process`], calling `progress(k)` after every step k handed to the outputs.
+pub fn run_multi_process_with(
+    plan: &Plan,
+    out: &Path,
+    mp: &MultiProcess,
+    progress: &mut dyn FnMut(u64),
+) -> Result<Summary, RunError> {
+    let result = crate::lockstep::run(
+        plan,
+        out,
+        || supervisor::Supervisor::start(plan, out, mp).map_err(RunError::from),
+        progress,
+    );
+    let cleaned = mp.ipc.remove_isolated_leftovers();
+    match (result, cleaned) {
+        (Ok(summary), Ok(())) => Ok(summary),
+        (Ok(_), Err(e)) => Err(e.into()),
+        (Err(e), _) => Err(e),
+    }
+}
