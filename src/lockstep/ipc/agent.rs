@@ -6,10 +6,11 @@
 
 use std::time::{Duration, Instant};
 
+use iceoryx2::port::listener::ListenerWaitError;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 
-use super::ports::{AgentPorts, Sizes, send};
+use super::ports::{AgentPorts, Sizes, WakeService, send};
 use super::{IpcError, IpcOptions, Svc, iox};
 use crate::agent::{Agent, FINAL_STATE_HEAD, StepReport};
 use crate::controller::Mode;
@@ -51,8 +52,6 @@ impl AgentProcessError {
 /// How long an agent keeps trying to open its ports (after a crash, the dead process's
 /// ports stay registered until iceoryx2 has cleaned them up).
 const OPEN_RETRY: Duration = Duration::from_secs(5);
-/// The longest sleep on the wake event, to notice a supervisor that has gone.
-const WAKE_SLICE: Duration = Duration::from_millis(100);
 /// How long a subscriber may keep failing (a connection to a publisher that died) before
 /// the agent gives up.
 const FLAKY_FOR: Duration = Duration::from_secs(2);
@@ -90,6 +89,22 @@ impl Cache {
     }
 }
 
+/// Makes the kernel SIGKILL this process when its parent, the supervisor, ends (Linux's
+/// `PR_SET_PDEATHSIG`): an agent blocks on its wake event without a timeout, and must not
+/// outlive a supervisor that was killed. Fails if the parent has gone already.
+fn end_with_parent() -> Result<(), AgentProcessError> {
+    let parent = std::os::unix::process::parent_id();
+    #[cfg(target_os = "linux")]
+    // SAFETY: prctl(PR_SET_PDEATHSIG) takes a signal number and touches no memory.
+    unsafe {
+        libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
+    }
+    if std::os::unix::process::parent_id() != parent {
+        return Err(AgentProcessError::Aborted);
+    }
+    Ok(())
+}
+
 /// Takes every sample of `sub` into `put`; a subscriber that fails (its publisher just
 /// died) is retried on the next call, up to [`FLAKY_FOR`].
 fn take(
@@ -117,6 +132,7 @@ fn take(
 
 /// The agent process: opens its ports and takes part in the lockstep until EXIT or ABORT.
 pub fn run_agent_process(cmd: &AgentCommand) -> Result<(), AgentProcessError> {
+    end_with_parent()?;
     let (resolved, topology) = Resolved::load(&cmd.resolved)?;
     let s = &resolved.scenario;
     let id = cmd.id;
@@ -161,22 +177,30 @@ pub fn run_agent_process(cmd: &AgentCommand) -> Result<(), AgentProcessError> {
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<Svc>()
         .map_err(iox("create the agent node"))?;
+    let wake_node = NodeBuilder::new()
+        .name(&NodeName::new(&format!("shoal-agent-{id}")).map_err(iox("node name"))?)
+        .config(&opts.wake_config()?)
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<WakeService>()
+        .map_err(iox("create the agent's wake node"))?;
     let hears: Vec<(u32, f64)> = topology.in_neighbours(id).to_vec();
     let outs = topology.out_neighbours(id);
     let state_len = FINAL_STATE_HEAD + agent.weights().len();
     let sizes = Sizes::new(cmd.window);
     let give_up = Instant::now() + OPEN_RETRY;
     let p = loop {
-        match AgentPorts::open(&node, &opts, id, &hears, &outs, state_len, sizes) {
+        match AgentPorts::open(
+            &node, &wake_node, &opts, id, &hears, &outs, state_len, sizes,
+        ) {
             Ok(p) => break p,
             Err(e) if Instant::now() >= give_up => return Err(e.into()),
             Err(_) => {
                 node.try_cleanup_dead_nodes();
+                wake_node.try_cleanup_dead_nodes();
                 std::thread::sleep(Duration::from_millis(20));
             }
         }
     };
-    let parent = std::os::unix::process::parent_id();
     let inc = cmd.incarnation;
     let start = cmd.rejoin.map_or(0, |r| r.step);
     // A planned kill stops the process at its boundary (but not at the one it restarts at).
@@ -194,6 +218,7 @@ pub fn run_agent_process(cmd: &AgentCommand) -> Result<(), AgentProcessError> {
             }
         });
     let steps = s.steps();
+    let half_window = (cmd.window / 2).max(1);
     let notify_done = |p: &AgentPorts| p.done.notify().map_err(iox("notify the supervisor"));
     send(
         &p.record,
@@ -318,17 +343,20 @@ pub fn run_agent_process(cmd: &AgentCommand) -> Result<(), AgentProcessError> {
                         w.notify().map_err(iox("wake an out-neighbour"))?;
                     }
                 }
-                notify_done(&p)?;
+                // The supervisor takes records in batches: it needs waking only to move the
+                // frontier on (half a window before it) and at the end.
+                if k == steps || k + half_window == frontier || k + 1 >= frontier {
+                    notify_done(&p)?;
+                }
                 stepped = true;
             }
         }
         if !stepped {
-            // Sleep until woken (or a slice passes: then check that the supervisor lives).
-            p.wake
-                .timed_wait(|_| {}, WAKE_SLICE)
-                .map_err(iox("wait for a wakeup"))?;
-            if std::os::unix::process::parent_id() != parent {
-                return Err(AgentProcessError::Aborted);
+            // Sleep until woken (by an in-neighbour's estimate, a replay, or the control
+            // state). A signal that interrupts the wait (a stop and continue) is a wakeup.
+            match p.wake.blocking_wait(|_| {}) {
+                Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
+                Err(e) => return Err(iox("wait for a wakeup")(e).into()),
             }
         }
     }

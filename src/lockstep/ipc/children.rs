@@ -9,6 +9,7 @@ use std::time::{Duration, Instant};
 
 use iceoryx2::prelude::*;
 
+use super::ports::WakeService;
 use super::{IpcError, Signal, Svc};
 use crate::exit::AgentExit;
 use crate::wire::AgentCommand;
@@ -28,17 +29,20 @@ pub struct Gone {
 pub struct Children {
     bin: PathBuf,
     procs: Vec<Option<Child>>,
+    /// The run's iceoryx2 configurations (its services, its wake events).
     cfg: Config,
+    wake_cfg: Config,
 }
 
 impl Children {
-    /// No processes yet for `n` agents started from `bin`; `cfg` is the run's iceoryx2
-    /// configuration (for its dead-node list).
-    pub fn new(bin: PathBuf, n: usize, cfg: Config) -> Self {
+    /// No processes yet for `n` agents started from `bin`; `cfg` and `wake_cfg` are the
+    /// run's iceoryx2 configurations (for their dead-node lists).
+    pub fn new(bin: PathBuf, n: usize, cfg: Config, wake_cfg: Config) -> Self {
         Self {
             bin,
             procs: (0..n).map(|_| None).collect(),
             cfg,
+            wake_cfg,
         }
     }
 
@@ -86,14 +90,10 @@ impl Children {
         gone
     }
 
-    /// Removes the stale iceoryx2 resources of dead nodes of this run's prefix and root.
+    /// Removes the stale iceoryx2 resources of dead nodes of this run's prefixes and root.
     pub fn sweep_dead_nodes(&self) {
-        let _ = Node::<Svc>::list(&self.cfg, |state| {
-            if let NodeState::Dead(view) = state {
-                let _ = view.try_remove_stale_resources();
-            }
-            CallbackProgression::Continue
-        });
+        sweep::<Svc>(&self.cfg);
+        sweep::<WakeService>(&self.wake_cfg);
     }
 
     /// VmHWM of agent `id`'s process, KiB (Linux `/proc`), if it runs and it is readable.
@@ -128,6 +128,15 @@ impl Children {
     pub fn any(&self) -> bool {
         self.procs.iter().any(Option::is_some)
     }
+}
+
+fn sweep<S: iceoryx2::service::Service>(cfg: &Config) {
+    let _ = Node::<S>::list(cfg, |state| {
+        if let NodeState::Dead(view) = state {
+            let _ = view.try_remove_stale_resources();
+        }
+        CallbackProgression::Continue
+    });
 }
 
 /// Installs iceoryx2's SIGINT/SIGTERM handler now (it is otherwise installed on first use):

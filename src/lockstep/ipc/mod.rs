@@ -95,9 +95,13 @@ use crate::wire::ServiceNames;
 /// The iceoryx2 service type of every service of a run.
 pub type Svc = ipc::Service;
 
-/// Default [`MultiProcess::window`]: agents run at most this many steps ahead of the
-/// last step the supervisor has handed on.
-pub const DEFAULT_WINDOW: u64 = 32;
+/// The window of a run whose steps have `substeps` RK4 substeps, unless
+/// [`MultiProcess::window`] sets one: about 512 substeps of run-ahead, at least 32 and at most
+/// 256 steps, so that agents keep going for a few milliseconds while the supervisor waits
+/// for a CPU to take their records (BENCHMARKS.md, "The window").
+pub fn default_window(substeps: u32) -> u64 {
+    (512 / u64::from(substeps.max(1))).clamp(32, 256)
+}
 
 /// A signal that stopped a run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -208,11 +212,21 @@ impl IpcError {
     }
 }
 
-/// An `IpcError::Iceoryx` maker for `map_err`.
-pub(crate) fn iox<E: std::fmt::Debug>(what: impl Into<String>) -> impl FnOnce(E) -> IpcError {
-    let what = what.into();
+/// An `IpcError::Iceoryx` maker for `map_err` (allocates nothing unless it fails: these
+/// calls are on every step).
+pub(crate) fn iox<E: std::fmt::Debug>(what: &'static str) -> impl FnOnce(E) -> IpcError {
     move |e| IpcError::Iceoryx {
-        what,
+        what: what.to_string(),
+        detail: format!("{e:?}"),
+    }
+}
+
+/// [`iox`] with a context formatted only if it fails.
+pub(crate) fn iox_at<E: std::fmt::Debug>(
+    what: impl FnOnce() -> String,
+) -> impl FnOnce(E) -> IpcError {
+    move |e| IpcError::Iceoryx {
+        what: what(),
         detail: format!("{e:?}"),
     }
 }
@@ -235,7 +249,7 @@ impl IpcOptions {
         let mut cfg = Config::default();
         if let Some(p) = &self.prefix {
             cfg.global.prefix =
-                FileName::new(p.as_bytes()).map_err(iox(format!("prefix {p:?}")))?;
+                FileName::new(p.as_bytes()).map_err(iox_at(|| format!("prefix {p:?}")))?;
         }
         if let Some(r) = &self.root {
             let mut s = r.display().to_string();
@@ -243,9 +257,21 @@ impl IpcOptions {
                 s.push('/');
             }
             cfg.global.set_root_path(
-                &iceoryx2::prelude::Path::new(s.as_bytes()).map_err(iox(format!("root {s:?}")))?,
+                &iceoryx2::prelude::Path::new(s.as_bytes())
+                    .map_err(iox_at(|| format!("root {s:?}")))?,
             );
         }
+        Ok(cfg)
+    }
+
+    /// The configuration of the agents' wake events ([`ports::WakeService`]): the same root,
+    /// and the prefix with a `w` appended, so the two service types never see each other's
+    /// nodes.
+    pub fn wake_config(&self) -> Result<Config, IpcError> {
+        let mut cfg = self.config()?;
+        let p = format!("{}w", cfg.global.prefix);
+        cfg.global.prefix =
+            FileName::new(p.as_bytes()).map_err(iox_at(|| format!("prefix {p:?}")))?;
         Ok(cfg)
     }
 
@@ -268,7 +294,7 @@ impl IpcOptions {
 
     /// After a run with its own prefix: removes what dead nodes left (also of processes
     /// killed while they created their node); then, if no iceoryx2 node of this prefix and
-    /// root is alive, removes the prefix's management segment in /dev/shm and the empty
+    /// root is alive, removes the prefix's management segments in /dev/shm and the empty
     /// `services/` and `nodes/` folders under the root, so the run leaves nothing behind.
     /// With iceoryx2's default prefix (shared by every iceoryx2 application) nothing is
     /// touched.
@@ -276,43 +302,26 @@ impl IpcOptions {
         if self.prefix.is_none() {
             return Ok(());
         }
-        let cfg = self.config()?;
-        let mut alive = 0usize;
-        Node::<Svc>::list(&cfg, |state| {
-            match state {
-                NodeState::Alive(_) => alive += 1,
-                NodeState::Dead(view) => {
-                    let _ = view.try_remove_stale_resources();
-                }
-                _ => {}
-            }
-            CallbackProgression::Continue
-        })
-        .map_err(iox("list nodes"))?;
-        if alive > 0 {
+        let (cfg, wake) = (self.config()?, self.wake_config()?);
+        if remove_dead::<Svc>(&cfg)? + remove_dead::<ports::WakeService>(&wake)? > 0 {
             return Ok(());
         }
-        if let (Some(root), Some(prefix)) = (&self.root, &self.prefix) {
+        if let Some(root) = &self.root {
             // A process killed while it created its node leaves files iceoryx2 reports as
-            // already cleaned up: `nodes/<prefix><id>.*` and `nodes/<id>/<prefix>…`.
-            let nodes = root.join("nodes");
-            let ours = |e: &std::fs::DirEntry| e.file_name().to_string_lossy().starts_with(prefix);
-            for e in std::fs::read_dir(&nodes).into_iter().flatten().flatten() {
-                if e.path().is_dir() {
-                    for f in std::fs::read_dir(e.path()).into_iter().flatten().flatten() {
-                        if ours(&f) {
-                            let _ = std::fs::remove_file(f.path());
-                        }
-                    }
-                    let _ = std::fs::remove_dir(e.path());
-                } else if ours(&e) {
-                    let _ = std::fs::remove_file(e.path());
-                }
-            }
+            // already cleaned up: `nodes/<prefix><id>.*` and `nodes/<id>/<prefix>…` (the
+            // wake prefix starts with the run's prefix).
+            remove_node_files(root, &cfg.global.prefix.to_string());
         }
-        // SAFETY: no node of this prefix is alive any more, so no process uses the segment.
-        unsafe { iceoryx2::testing::remove_global_mgmt_segment::<Svc>(&cfg) }
+        // SAFETY: no node of these prefixes is alive any more, so no process uses the
+        // segments.
+        unsafe { iceoryx2::testing::remove_global_mgmt_segment::<Svc>(&self.config()?) }
             .map_err(iox("remove the prefix's management segment"))?;
+        unsafe {
+            iceoryx2::testing::remove_global_mgmt_segment::<ports::WakeService>(
+                &self.wake_config()?,
+            )
+        }
+        .map_err(iox("remove the wake prefix's management segment"))?;
         if let Some(root) = &self.root {
             for sub in ["services", "nodes"] {
                 let _ = std::fs::remove_dir(root.join(sub));
@@ -320,6 +329,44 @@ impl IpcOptions {
             let _ = std::fs::remove_dir(root);
         }
         Ok(())
+    }
+}
+
+/// Removes what the dead nodes of `cfg`'s prefix left; returns how many are alive.
+fn remove_dead<S: iceoryx2::service::Service>(cfg: &Config) -> Result<usize, IpcError> {
+    let mut alive = 0usize;
+    Node::<S>::list(cfg, |state| {
+        match state {
+            NodeState::Alive(_) => alive += 1,
+            NodeState::Dead(view) => {
+                let _ = view.try_remove_stale_resources();
+            }
+            _ => {}
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(iox("list nodes"))?;
+    Ok(alive)
+}
+
+/// Removes the node files under `root` whose names start with `prefix`.
+fn remove_node_files(root: &Path, prefix: &str) {
+    let ours = |e: &std::fs::DirEntry| e.file_name().to_string_lossy().starts_with(prefix);
+    for e in std::fs::read_dir(root.join("nodes"))
+        .into_iter()
+        .flatten()
+        .flatten()
+    {
+        if e.path().is_dir() {
+            for f in std::fs::read_dir(e.path()).into_iter().flatten().flatten() {
+                if ours(&f) {
+                    let _ = std::fs::remove_file(f.path());
+                }
+            }
+            let _ = std::fs::remove_dir(e.path());
+        } else if ours(&e) {
+            let _ = std::fs::remove_file(e.path());
+        }
     }
 }
 
@@ -338,8 +385,8 @@ pub struct MultiProcess {
     /// reports are zeros), so a run measures the lockstep itself.
     pub trivial_agents: bool,
     /// How many steps agents may run ahead of the last step the supervisor has handed on
-    /// (≥ 2; speed only, never results).
-    pub window: u64,
+    /// (≥ 2; speed only, never results). `None`: [`default_window`] of the scenario.
+    pub window: Option<u64>,
 }
 
 impl MultiProcess {
@@ -351,7 +398,7 @@ impl MultiProcess {
             step_timeout: Duration::from_secs(10),
             weights_dir: None,
             trivial_agents: false,
-            window: DEFAULT_WINDOW,
+            window: None,
         }
     }
 }

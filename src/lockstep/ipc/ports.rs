@@ -2,16 +2,57 @@
 //! the topology and the window ([`Sizes`]), and opened by each agent. Names and payloads are
 //! the wire contract ([`crate::wire`]).
 
+use core::fmt::Debug;
+
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
+use iceoryx2_bb_elementary_traits::testing::abandonable::Abandonable;
+use iceoryx2_cal::shm_allocator::bump_allocator::BumpAllocator;
+use iceoryx2_cal::shm_allocator::pool_allocator::PoolAllocator;
 
-use super::{IpcError, IpcOptions, Svc, iox};
+use super::{IpcError, IpcOptions, Svc, iox, iox_at};
 use crate::topology::Topology;
 use crate::wire::{Control, EstimateMsg, Record, Telemetry};
+
+/// The service type of the agents' `wake` events: iceoryx2's `ipc::Service` with its event
+/// on a process-shared semaphore (a futex) instead of a Unix datagram socket. A notification
+/// then costs no system call while the listener is running, and a wakeup about half of the
+/// socket's (BENCHMARKS.md, "Event mechanisms"). Its listener cannot wait with a timeout
+/// (iceoryx2's semaphore timed wait polls), only block: so only agents wait on it, which
+/// end with their supervisor (`PR_SET_PDEATHSIG`). Its services live under their own
+/// prefix ([`IpcOptions::wake_config`]), apart from the run's other services.
+#[derive(Debug, Clone)]
+pub struct WakeService {}
+
+impl iceoryx2::service::Service for WakeService {
+    type StaticStorage = iceoryx2_cal::static_storage::recommended::Ipc;
+    type ConfigSerializer = iceoryx2_cal::serialize::recommended::Recommended;
+    type PersistentDynamicStorage<T: Debug + Send + Sync + ZeroCopySend + 'static> =
+        iceoryx2_cal::dynamic_storage::recommended::PersistentIpc<T>;
+    type Bag = iceoryx2_cal::bag::recommended::Recommended;
+    type DynamicStorage<T: Debug + Send + Sync + ZeroCopySend + 'static> =
+        iceoryx2_cal::dynamic_storage::recommended::Ipc<T>;
+    type ServiceNameHasher = iceoryx2_cal::hash::recommended::Recommended;
+    type SharedMemory = iceoryx2_cal::shared_memory::recommended::Ipc<PoolAllocator>;
+    type ResizableSharedMemory =
+        iceoryx2_cal::resizable_shared_memory::recommended::Ipc<PoolAllocator>;
+    type Connection = iceoryx2_cal::zero_copy_connection::recommended::Ipc;
+    type Event = iceoryx2_cal::event::SemaphoreShmCountingBitSet;
+    type Monitoring = iceoryx2_cal::monitoring::recommended::Ipc;
+    type Reactor = iceoryx2_cal::reactor::recommended::Ipc;
+    type ArcThreadSafetyPolicy<T: Send + Debug + Abandonable> =
+        iceoryx2_cal::arc_sync_policy::single_threaded::SingleThreaded<T>;
+    type BlackboardMgmt<K: Send + Sync + Debug + ZeroCopySend + 'static> =
+        iceoryx2_cal::dynamic_storage::recommended::Ipc<K>;
+    type BlackboardPayload = iceoryx2_cal::shared_memory::recommended::Ipc<BumpAllocator>;
+    type UniqueId = iceoryx2::unique_id_generator::unique_system_id::UniqueSystemId;
+}
+
+impl iceoryx2::service::internal::ServiceInternal<WakeService> for WakeService {}
 
 /// Spare ports and nodes on a service beyond what the run needs: for the ports of a
 /// restarted process while its dead predecessor's are not cleaned up yet, and for outside
@@ -41,16 +82,17 @@ impl Sizes {
         let w = window as usize;
         Self {
             estimate: 2 * w + 8,
-            record: 2 * w + 8,
+            // Records are unread for at most a window of steps, and a few signals.
+            record: w + 16,
             cache: (2 * w + 4).next_power_of_two(),
             window: w,
         }
     }
 
     /// Agent i's replay subscriber, for `in_degree` in-neighbours: a replay sends at most
-    /// W + 1 estimates of each, and two may overlap.
+    /// W + 1 estimates of each (and the agent takes them at its next wakeup).
     pub fn replay(&self, in_degree: usize) -> usize {
-        2 * (in_degree + 1) * (self.window + 2) + 8
+        (in_degree + 1) * (self.window + 2) + 8
     }
 }
 
@@ -70,7 +112,7 @@ fn create_pubsub<T: std::fmt::Debug + ZeroCopySend + 'static>(
         .subscriber_max_buffer_size(buffer)
         .enable_safe_overflow(true)
         .create()
-        .map_err(iox(format!("create {name}")))
+        .map_err(iox_at(|| format!("create {name}")))
 }
 
 fn open_pubsub<T: std::fmt::Debug + ZeroCopySend + 'static>(
@@ -80,11 +122,13 @@ fn open_pubsub<T: std::fmt::Debug + ZeroCopySend + 'static>(
     node.service_builder(&service_name(name)?)
         .publish_subscribe::<T>()
         .open()
-        .map_err(iox(format!("open {name} (is the supervisor running?)")))
+        .map_err(iox_at(|| {
+            format!("open {name} (is the supervisor running?)")
+        }))
 }
 
 fn service_name(name: &str) -> Result<ServiceName, IpcError> {
-    ServiceName::new(name).map_err(iox(format!("service name {name:?}")))
+    ServiceName::new(name).map_err(iox_at(|| format!("service name {name:?}")))
 }
 
 fn subscriber<T: std::fmt::Debug + ZeroCopySend + 'static>(
@@ -95,7 +139,7 @@ fn subscriber<T: std::fmt::Debug + ZeroCopySend + 'static>(
     svc.subscriber_builder()
         .buffer_size(buffer)
         .create()
-        .map_err(iox(format!("{what} subscriber")))
+        .map_err(iox_at(|| format!("{what} subscriber")))
 }
 
 fn publisher<T: std::fmt::Debug + ZeroCopySend + 'static>(
@@ -104,7 +148,7 @@ fn publisher<T: std::fmt::Debug + ZeroCopySend + 'static>(
 ) -> Result<Publisher<Svc, T, ()>, IpcError> {
     svc.publisher_builder()
         .create()
-        .map_err(iox(format!("{what} publisher")))
+        .map_err(iox_at(|| format!("{what} publisher")))
 }
 
 /// The supervisor's ports (it creates every service of the run).
@@ -116,7 +160,7 @@ pub struct SupervisorPorts {
     /// The control state.
     pub control: Publisher<Svc, Control, ()>,
     /// Agent i's wake event at index i − 1.
-    pub wake: Vec<Notifier<Svc>>,
+    pub wake: Vec<Notifier<WakeService>>,
     /// The agents' acknowledgements.
     pub done: Listener<Svc>,
     /// Agent i's records at index i − 1.
@@ -127,9 +171,11 @@ pub struct SupervisorPorts {
 }
 
 impl SupervisorPorts {
-    /// Creates every service of a run of `topology` with these buffer sizes.
+    /// Creates every service of a run of `topology` with these buffer sizes (the wake events
+    /// on `wake_node`).
     pub fn create(
         node: &Node<Svc>,
+        wake_node: &Node<WakeService>,
         opts: &IpcOptions,
         topology: &Topology,
         sizes: Sizes,
@@ -140,7 +186,8 @@ impl SupervisorPorts {
         let mut keep: Keep = Vec::new();
         let mut leader = None;
         for j in 0..=n {
-            let subs = topology.out_neighbours(j).len() + SPARE;
+            // Two spare: a restarted subscriber while its predecessor is not cleaned up yet.
+            let subs = topology.out_neighbours(j).len() + 2;
             let svc = create_pubsub::<EstimateMsg>(
                 node,
                 &names.estimate(j),
@@ -177,21 +224,21 @@ impl SupervisorPorts {
             let r = create_pubsub::<EstimateMsg>(
                 node,
                 &names.replay(i),
-                1 + SPARE,
+                2,
                 sizes.replay(hears.len()),
                 nodes,
             )?;
             replay.push(publisher(&r, "replay")?);
             keep.push(Box::new(r));
             let agents_heard = hears.iter().filter(|(j, _)| *j > 0).count();
-            let w = node
+            let w = wake_node
                 .service_builder(&service_name(&names.wake(i))?)
                 .event()
                 .max_notifiers(agents_heard + 1 + SPARE)
                 .max_listeners(1 + SPARE)
                 .max_nodes(nodes)
                 .create()
-                .map_err(iox(format!("create {}", names.wake(i))))?;
+                .map_err(iox_at(|| format!("create {}", names.wake(i))))?;
             wake.push(
                 w.notifier_builder()
                     .create()
@@ -244,9 +291,9 @@ pub struct AgentPorts {
     /// The supervisor's control state.
     pub control: Subscriber<Svc, Control, ()>,
     /// This agent's wake event.
-    pub wake: Listener<Svc>,
+    pub wake: Listener<WakeService>,
     /// The out-neighbours' wake events.
-    pub out: Vec<Notifier<Svc>>,
+    pub out: Vec<Notifier<WakeService>>,
     /// The supervisor's `done` event.
     pub done: Notifier<Svc>,
     /// This agent's records.
@@ -263,6 +310,7 @@ impl AgentPorts {
     /// `outs`, and its final-state vector has `state_len` values.
     pub fn open(
         node: &Node<Svc>,
+        wake_node: &Node<WakeService>,
         opts: &IpcOptions,
         id: u32,
         hears: &[(u32, f64)],
@@ -287,13 +335,16 @@ impl AgentPorts {
         let csvc = open_pubsub::<Control>(node, &names.control())?;
         let control = subscriber(&csvc, 4, "control")?;
         keep.push(Box::new(csvc));
-        let open_event = |name: String| {
-            node.service_builder(&service_name(&name)?)
+        let open_wake = |name: String| {
+            wake_node
+                .service_builder(&service_name(&name)?)
                 .event()
                 .open()
-                .map_err(iox(format!("open {name} (is the supervisor running?)")))
+                .map_err(iox_at(|| {
+                    format!("open {name} (is the supervisor running?)")
+                }))
         };
-        let wsvc = open_event(names.wake(id))?;
+        let wsvc = open_wake(names.wake(id))?;
         let wake = wsvc
             .listener_builder()
             .create()
@@ -301,7 +352,7 @@ impl AgentPorts {
         keep.push(Box::new(wsvc));
         let mut out = Vec::with_capacity(outs.len());
         for &j in outs {
-            let svc = open_event(names.wake(j))?;
+            let svc = open_wake(names.wake(j))?;
             out.push(
                 svc.notifier_builder()
                     .create()
@@ -309,7 +360,11 @@ impl AgentPorts {
             );
             keep.push(Box::new(svc));
         }
-        let dsvc = open_event(names.done())?;
+        let dsvc = node
+            .service_builder(&service_name(&names.done())?)
+            .event()
+            .open()
+            .map_err(iox("open the done event (is the supervisor running?)"))?;
         let done = dsvc
             .notifier_builder()
             .create()
@@ -354,10 +409,12 @@ pub fn send<T: std::fmt::Debug + ZeroCopySend + Copy>(
     v: T,
     what: &str,
 ) -> Result<(), IpcError> {
-    let sample = p.loan_uninit().map_err(iox(format!("loan for {what}")))?;
+    let sample = p
+        .loan_uninit()
+        .map_err(iox_at(|| format!("loan for {what}")))?;
     sample
         .write_payload(v)
         .send()
-        .map_err(iox(format!("send {what}")))?;
+        .map_err(iox_at(|| format!("send {what}")))?;
     Ok(())
 }

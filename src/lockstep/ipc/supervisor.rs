@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 use iceoryx2::prelude::*;
 
 use super::children::{Children, Gone, catch_termination_signals, last_signal};
-use super::ports::{Sizes, SupervisorPorts, send};
+use super::ports::{Sizes, SupervisorPorts, WakeService, send};
 use super::{IpcError, MultiProcess, Svc, iox};
 use crate::agent::StepReport;
 use crate::controller::Mode;
@@ -156,9 +156,9 @@ pub struct Supervisor<'p> {
     out: PathBuf,
     ports: SupervisorPorts,
     children: Children,
-    /// The supervisor's iceoryx2 node (owns the services; also installs the SIGINT/SIGTERM
-    /// handler the waits report). Dropped after the ports.
+    /// The supervisor's iceoryx2 nodes (they own the services). Dropped after the ports.
     _node: Node<Svc>,
+    _wake_node: Node<WakeService>,
     steps: u64,
     window: u64,
     /// In-neighbours of agent index i − 1 (ascending node ids).
@@ -201,10 +201,20 @@ impl<'p> Supervisor<'p> {
             .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
             .create::<Svc>()
             .map_err(iox("create the supervisor node"))?;
-        let window = mp.window.max(2);
+        let wake_cfg = mp.ipc.wake_config()?;
+        let wake_node = NodeBuilder::new()
+            .name(&NodeName::new("shoal-supervisor").map_err(iox("node name"))?)
+            .config(&wake_cfg)
+            .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
+            .create::<WakeService>()
+            .map_err(iox("create the supervisor's wake node"))?;
+        let window = mp
+            .window
+            .unwrap_or_else(|| super::default_window(plan.scenario.substeps))
+            .max(2);
         let t = &plan.topology;
         let n = t.agents();
-        let ports = SupervisorPorts::create(&node, &mp.ipc, t, Sizes::new(window))?;
+        let ports = SupervisorPorts::create(&node, &wake_node, &mp.ipc, t, Sizes::new(window))?;
         let s = &plan.scenario;
         let mut kills = vec![Vec::new(); n as usize];
         for (k, ids) in plan.faults.schedule(s.dt_s) {
@@ -235,8 +245,9 @@ impl<'p> Supervisor<'p> {
             mp,
             out: out.to_path_buf(),
             ports,
-            children: Children::new(mp.agent_bin.clone(), n as usize, cfg),
+            children: Children::new(mp.agent_bin.clone(), n as usize, cfg, wake_cfg),
             _node: node,
+            _wake_node: wake_node,
             steps: s.steps(),
             window,
             hears: (1..=n).map(|i| t.in_neighbours(i).to_vec()).collect(),
