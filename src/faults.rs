@@ -9,9 +9,11 @@
 //!   supervisor), with the W̄ of its knowledge file (`--weights DIR`), running the
 //!   constant-W̄ law of eq. (42) from then on, whatever the run's mode;
 //! * its observer restarts from zero (the paper's initial condition) or from the mean of
-//!   its in-neighbours' estimates at t_k ([`RejoinObserver`], [`rejoin_estimate`]): only
-//!   neighbours' data. In-neighbours that restart at the same boundary have no estimate and
-//!   are left out; node 0 (the leader) counts like any neighbour;
+//!   its in-neighbours' estimates for t_k as they published them ([`RejoinObserver`],
+//!   [`rejoin_estimate`]): only neighbours' data. An in-neighbour that restarts at the same
+//!   boundary counts with the estimate it published for t_k before it went down (left out,
+//!   two adjacent agents killed together would restart from nothing); node 0 (the leader)
+//!   counts like any neighbour;
 //! * simulated time is held while an agent is down, so a fault schedule gives the same bits
 //!   on every run and in both runners.
 //!
@@ -84,9 +86,9 @@ impl std::str::FromStr for RejoinObserver {
     }
 }
 
-/// The observer a restarted agent starts with: zero, or the mean of `neighbours` (the
-/// estimates of its in-neighbours that are up, ascending node id; zero if there are none).
-/// Both runners call this, so both get the same bits.
+/// The observer a restarted agent starts with: zero, or the mean of `neighbours` (its
+/// in-neighbours' published estimates for the boundary, ascending node id; zero if it hears
+/// nobody). Both backends call this, so both get the same bits.
 pub fn rejoin_estimate<'a>(
     how: RejoinObserver,
     neighbours: impl IntoIterator<Item = &'a Estimate>,

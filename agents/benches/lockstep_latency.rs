@@ -351,7 +351,8 @@ fn per_step_table(args: &Args) {
                 "trivial" => {
                     let floor = floor_run(n, args.steps);
                     let (f50, fmean) = row(n, kind, "futex barrier (floor)", &floor);
-                    let (m, _) = lockstep_run(&p, Some(mp(&format!("t{n}"), dir.path(), true)), WARMUP);
+                    let (m, _) =
+                        lockstep_run(&p, Some(mp(&format!("t{n}"), dir.path(), true)), WARMUP);
                     let (i50, imean) = row(n, kind, "iceoryx2 (shoal)", &m);
                     println!(
                         "{n:>4} {kind:<8} {:<24} {:>9.2}   (mean ratio {:.2})",
@@ -363,7 +364,8 @@ fn per_step_table(args: &Args) {
                 "paper" => {
                     let (a, sa) = lockstep_run(&p, None, WARMUP);
                     let (_, amean) = row(n, kind, "in-process (one core)", &a);
-                    let (b, sb) = lockstep_run(&p, Some(mp(&format!("p{n}"), dir.path(), false)), WARMUP);
+                    let (b, sb) =
+                        lockstep_run(&p, Some(mp(&format!("p{n}"), dir.path(), false)), WARMUP);
                     let (_, bmean) = row(n, kind, "iceoryx2 (shoal)", &b);
                     assert_eq!(sa.final_state_sha256, sb.final_state_sha256, "same bits");
                     println!(

@@ -7,6 +7,7 @@ mod common;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
+use common::chaos::{self, agent_pid};
 use common::{Iox, root};
 use shoal::controller::Mode;
 use shoal::error::RunError;
@@ -76,36 +77,6 @@ fn rows_per_agent(out: &Path) -> Vec<usize> {
     n
 }
 
-/// The pid of agent `id`'s process in run `run_id`, a child of this process.
-fn agent_pid(run_id: &str, id: u32) -> Option<u32> {
-    let me = std::process::id().to_string();
-    for e in std::fs::read_dir("/proc").ok()?.flatten() {
-        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
-            continue;
-        };
-        let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else {
-            continue;
-        };
-        // pid (comm) state ppid …; comm may hold spaces, so split after the last ')'.
-        let after = &stat[stat.rfind(')').map_or(0, |i| i + 1)..];
-        let mut f = after.split_whitespace();
-        let (state, ppid) = (f.next(), f.next());
-        if ppid != Some(me.as_str()) || state == Some("Z") {
-            continue;
-        }
-        let cmd = std::fs::read(format!("/proc/{pid}/cmdline")).unwrap_or_default();
-        let args: Vec<String> = cmd
-            .split(|b| *b == 0)
-            .map(|a| String::from_utf8_lossy(a).into_owned())
-            .collect();
-        let has = |flag: &str, v: &str| args.windows(2).any(|w| w[0] == flag && w[1] == v);
-        if has("--id", &id.to_string()) && has("--run-id", run_id) {
-            return Some(pid);
-        }
-    }
-    None
-}
-
 /// Waits until the run in `out` is well into its steps (its telemetry has been flushed once).
 fn wait_for_steps(out: &Path) {
     let t0 = Instant::now();
@@ -123,11 +94,10 @@ fn kill_9(run_id: &str, id: u32, not: Option<u32>) -> u32 {
     let t0 = Instant::now();
     loop {
         if let Some(pid) = agent_pid(run_id, id).filter(|p| Some(*p) != not) {
-            let st = std::process::Command::new("kill")
-                .args(["-9", &pid.to_string()])
-                .status()
-                .unwrap();
-            assert!(st.success());
+            assert!(
+                chaos::kill_9(pid),
+                "agent {id} (pid {pid}) went before it was killed"
+            );
             return pid;
         }
         assert!(
@@ -377,5 +347,101 @@ fn a_weights_file_that_goes_bad_before_a_restart_stops_the_run_naming_the_agent(
     );
     assert!(!out.join("summary.json").exists());
     assert!(!out.join("weights").exists() && !out.join("weights.partial").exists());
+    assert_eq!(iox.leftovers(), Vec::<String>::new());
+}
+
+/// Telemetry rows per agent (index i − 1) as step numbers, each checked to appear once.
+fn steps_per_agent(out: &Path, dt_s: f64) -> Vec<Vec<u64>> {
+    let text = std::fs::read_to_string(out.join("telemetry.csv")).unwrap();
+    let mut steps = vec![Vec::new(); 5];
+    for line in text.lines().skip(1) {
+        let mut f = line.split(',');
+        let t: f64 = f.next().unwrap().parse().unwrap();
+        let agent: usize = f.next().unwrap().parse().unwrap();
+        steps[agent - 1].push((t / dt_s).round() as u64);
+    }
+    steps
+}
+
+#[test]
+fn thirty_kills_at_random_moments_are_all_survived_and_take_no_bystander_down() {
+    // Recall at consensus (the ring's observers agree to ~1e-8 by 30 s) with the
+    // neighbours' rejoin: a restart there is invisible in the tracking metrics.
+    let dir = tempfile::tempdir().unwrap();
+    let w = learned(dir.path());
+    let mut p = recall(60.0, &w, &[], RejoinObserver::Neighbours);
+    p.faults.max_restarts = 10_000;
+    let reference = run_in_process(&p, &dir.path().join("ref")).unwrap();
+    let iox = Iox::new("storm");
+    let mut mp = iox.mp();
+    mp.weights_dir = Some(w.clone());
+    let run_id = mp.ipc.run_id.clone();
+    let out = dir.path().join("multi");
+    let dt = p.scenario.dt_s;
+    let handed = std::sync::atomic::AtomicU64::new(0);
+    let (summary, kills) = std::thread::scope(|sc| {
+        let run = sc.spawn(|| {
+            shoal::lockstep::ipc::run_multi_process_with(&p, &out, &mp, &mut |k| {
+                handed.store(k + 1, std::sync::atomic::Ordering::Relaxed)
+            })
+        });
+        let kills = chaos::storm(&run_id, 5, 0x5eed_0030, 30, (2, 40), || {
+            let k = handed.load(std::sync::atomic::Ordering::Relaxed);
+            if k < (30.0 / dt) as u64 {
+                chaos::Phase::Wait
+            } else if k < (58.0 / dt) as u64 {
+                chaos::Phase::Go
+            } else {
+                chaos::Phase::Done
+            }
+        });
+        (run.join().unwrap(), kills)
+    });
+    let summary = summary.unwrap();
+    assert!(
+        kills.len() >= 30,
+        "only {} kills before the run passed 58 s",
+        kills.len()
+    );
+    // Every kill is a crash restart (or another attempt of one): no agent went down that
+    // was not killed.
+    assert!(summary.restarts.iter().all(|r| r.reason == Reason::Crashed));
+    for id in 1..=5u32 {
+        let killed = kills.iter().filter(|k| k.agent == id).count() as u32;
+        let attempts: u32 = summary
+            .restarts
+            .iter()
+            .filter(|r| r.agent == id)
+            .map(|r| r.attempts)
+            .sum();
+        assert_eq!(attempts, killed, "agent {id}: {:?}", summary.restarts);
+    }
+    // Every step of every agent is in the telemetry once.
+    let steps = p.scenario.steps();
+    for (idx, s) in steps_per_agent(&out, dt).iter().enumerate() {
+        let want: Vec<u64> = (0..steps).collect();
+        assert!(
+            *s == want,
+            "agent {}: telemetry steps lost or duplicated",
+            idx + 1
+        );
+    }
+    for (a, b) in summary.agents.iter().zip(&reference.agents) {
+        assert!(
+            (a.tracking_rms_m - b.tracking_rms_m).abs() <= 1e-9
+                && (a.tracking_max_m - b.tracking_max_m).abs() <= 1e-9,
+            "agent {}: tracking rms {} / max {} against the fault-free {} / {}; restarts {:?}",
+            a.id,
+            a.tracking_rms_m,
+            a.tracking_max_m,
+            b.tracking_rms_m,
+            b.tracking_max_m,
+            summary
+                .restarts
+                .iter()
+                .map(|r| (r.agent, r.step, r.attempts))
+                .collect::<Vec<_>>()
+        );
+    }
     assert_eq!(iox.leftovers(), Vec::<String>::new());
 }

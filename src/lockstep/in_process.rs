@@ -64,7 +64,8 @@ impl Lockstep {
 
     /// Restarts agents `ids` at the current step boundary k (docs: [`crate::faults`]): each
     /// starts afresh from its vehicle's η(t_k), ν(t_k) with the W̄ `knowledge(id)` and an
-    /// observer from `how` over its in-neighbours that are not restarting.
+    /// observer from `how` over its in-neighbours' estimates for t_k as they were published
+    /// (those of in-neighbours restarting at k too: from before they went down).
     pub fn restart<'k>(
         &mut self,
         scenario: &Scenario,
@@ -78,11 +79,8 @@ impl Lockstep {
         current.extend(self.agents.iter().map(Agent::estimate));
         for &id in ids {
             let idx = id as usize - 1;
-            let up = self.neighbours[idx]
-                .iter()
-                .filter(|(j, _)| !ids.contains(&(*j as u32)))
-                .map(|&(j, _)| &current[j]);
-            let est = rejoin_estimate(how, up);
+            let heard = self.neighbours[idx].iter().map(|&(j, _)| &current[j]);
+            let est = rejoin_estimate(how, heard);
             let old = &self.agents[idx];
             let vehicle = (old.eta(), old.nu());
             self.agents[idx] = Agent::rejoin(scenario, id, knowledge(id), k, vehicle, est);

@@ -788,3 +788,121 @@ fn compare_overlays_a_learning_and_a_recall_run() {
         assert!(std::fs::metadata(&f).unwrap().len() > 20_000, "{f:?}");
     }
 }
+
+#[test]
+fn a_malformed_number_for_any_option_names_the_option_and_the_rule() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("never");
+    let o_str = out.to_str().unwrap();
+    let cases: &[(&str, &str, &str)] = &[
+        ("--duration-s", "-5", "must be > 0"),
+        ("--duration-s", "abc", "must be a number > 0"),
+        ("--duration-s", "inf", "must be > 0 and finite"),
+        ("--step-timeout-s", "0", "must be > 0"),
+        ("--step-timeout-s", "-1", "must be > 0"),
+        ("--restart-window-s", "-60", "must be > 0"),
+        ("--progress-interval-s", "-1", "must be >= 0"),
+        ("--max-restarts", "-1", "must be a whole number >= 0"),
+        ("--max-restarts", "2.5", "must be a whole number >= 0"),
+        ("--agent", "0", "must be an agent id"),
+        ("--agent", "-3", "must be an agent id"),
+        ("--kill", "3@-1", "must be >= 0"),
+        ("--kill", "x@1", "is not a whole number"),
+    ];
+    for &(opt, value, rule) in cases {
+        // Both spellings: `--opt value` (a negative value is a value, not an option) and
+        // `--opt=value`.
+        for args in [
+            vec![
+                "--topology",
+                "topologies/ring.toml",
+                "--out",
+                o_str,
+                opt,
+                value,
+            ],
+            vec![
+                "--topology",
+                "topologies/ring.toml",
+                "--out",
+                o_str,
+                &format!("{opt}={value}"),
+            ],
+        ] {
+            let o = supervisor(&args);
+            let e = stderr(&o);
+            assert_eq!(o.status.code(), Some(2), "{args:?}: {e}");
+            assert!(
+                e.contains(opt.trim_start_matches('-')) && e.contains(rule) && e.contains(value),
+                "{args:?}: {e}"
+            );
+            assert!(!out.exists(), "{args:?} wrote {out:?}");
+        }
+    }
+}
+
+#[test]
+fn a_killed_supervisor_takes_its_agents_with_it_and_the_next_run_starts_cleanly() {
+    assert_agent_built();
+    let dir = tempfile::tempdir().unwrap();
+    let tag = "sup9";
+    let run_id = format!("cli-{tag}");
+    let agents = || -> usize {
+        let o = Command::new("pgrep")
+            .args(["-f", &format!("agent --id .*--run-id {run_id}")])
+            .output()
+            .unwrap();
+        String::from_utf8_lossy(&o.stdout).lines().count()
+    };
+    let out = dir.path().join("first");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_supervisor"))
+        .current_dir(root())
+        .args(mp_args(
+            "topologies/ring.toml",
+            "300",
+            &out,
+            tag,
+            dir.path(),
+        ))
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let t0 = std::time::Instant::now();
+    while !(agents() == 5
+        && std::fs::metadata(out.join("telemetry.csv")).is_ok_and(|m| m.len() > 70_000))
+    {
+        assert!(t0.elapsed().as_secs() < 30, "the run never got going");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    child.kill().unwrap();
+    let killed = std::time::Instant::now();
+    child.wait().unwrap();
+    while agents() > 0 && killed.elapsed() < std::time::Duration::from_secs(5) {
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+    let gone = killed.elapsed();
+    assert_eq!(agents(), 0, "agents outlived their supervisor by 5 s");
+    assert!(
+        gone <= std::time::Duration::from_secs(1),
+        "the agents took {gone:?} to follow their supervisor"
+    );
+    // The next run with the same prefix, root and run id starts cleanly and, done, leaves
+    // nothing behind.
+    let again = dir.path().join("second");
+    let o = supervisor(
+        &mp_args("topologies/ring.toml", "0.3", &again, tag, dir.path())
+            .iter()
+            .map(String::as_str)
+            .collect::<Vec<_>>(),
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(again.join("summary.json").is_file());
+    assert_eq!(
+        shm_files(&format!("shoal_cli{}_{tag}_", std::process::id())),
+        Vec::<String>::new()
+    );
+    assert!(
+        !dir.path().join("iox").exists(),
+        "the iceoryx2 root is left"
+    );
+}

@@ -2,6 +2,8 @@
 //! isolated iceoryx2 environment per test.
 #![allow(dead_code)]
 
+pub mod chaos;
+
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 

@@ -8,9 +8,8 @@ use std::time::{Duration, Instant};
 
 use iceoryx2::port::listener::ListenerWaitError;
 use iceoryx2::port::subscriber::Subscriber;
-use iceoryx2::prelude::*;
 
-use super::ports::{AgentPorts, Sizes, WakeService, send};
+use super::ports::{AgentPorts, Nodes, Sizes, send};
 use super::{IpcError, IpcOptions, Svc, iox};
 use crate::agent::{Agent, FINAL_STATE_HEAD, StepReport};
 use crate::controller::Mode;
@@ -105,6 +104,18 @@ fn end_with_parent() -> Result<(), AgentProcessError> {
     Ok(())
 }
 
+fn spin_for() -> Duration {
+    static SPIN: std::sync::OnceLock<Duration> = std::sync::OnceLock::new();
+    *SPIN.get_or_init(|| {
+        Duration::from_micros(
+            std::env::var("SHOAL_SPIN_US")
+                .ok()
+                .and_then(|v| v.parse().ok())
+                .unwrap_or(0),
+        )
+    })
+}
+
 /// Takes every sample of `sub` into `put`; a subscriber that fails (its publisher just
 /// died) is retried on the next call, up to [`FLAKY_FOR`].
 fn take(
@@ -170,33 +181,18 @@ pub fn run_agent_process(cmd: &AgentCommand) -> Result<(), AgentProcessError> {
         prefix: cmd.iox_prefix.clone(),
         root: cmd.iox_root.clone(),
     };
-    let cfg = opts.config()?;
-    let node = NodeBuilder::new()
-        .name(&NodeName::new(&format!("shoal-agent-{id}")).map_err(iox("node name"))?)
-        .config(&cfg)
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<Svc>()
-        .map_err(iox("create the agent node"))?;
-    let wake_node = NodeBuilder::new()
-        .name(&NodeName::new(&format!("shoal-agent-{id}")).map_err(iox("node name"))?)
-        .config(&opts.wake_config()?)
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<WakeService>()
-        .map_err(iox("create the agent's wake node"))?;
+    let nodes = Nodes::create(&opts, &format!("shoal-agent-{id}"), false)?;
     let hears: Vec<(u32, f64)> = topology.in_neighbours(id).to_vec();
     let outs = topology.out_neighbours(id);
     let state_len = FINAL_STATE_HEAD + agent.weights().len();
     let sizes = Sizes::new(cmd.window);
     let give_up = Instant::now() + OPEN_RETRY;
     let p = loop {
-        match AgentPorts::open(
-            &node, &wake_node, &opts, id, &hears, &outs, state_len, sizes,
-        ) {
+        match AgentPorts::open(&nodes, &opts, id, (&hears, &outs), state_len, sizes) {
             Ok(p) => break p,
             Err(e) if Instant::now() >= give_up => return Err(e.into()),
             Err(_) => {
-                node.try_cleanup_dead_nodes();
-                wake_node.try_cleanup_dead_nodes();
+                nodes.cleanup_dead();
                 std::thread::sleep(Duration::from_millis(20));
             }
         }
@@ -352,8 +348,25 @@ pub fn run_agent_process(cmd: &AgentCommand) -> Result<(), AgentProcessError> {
             }
         }
         if !stepped {
-            // Sleep until woken (by an in-neighbour's estimate, a replay, or the control
-            // state). A signal that interrupts the wait (a stop and continue) is a wakeup.
+            // Wait for a wakeup (an in-neighbour's estimate, a replay, or the control state):
+            // first a short while yielding the CPU to anyone who needs it, then asleep. A
+            // signal that interrupts the wait (a stop and continue) is a wakeup.
+            let spin = spin_for();
+            if !spin.is_zero() {
+                let until = Instant::now() + spin;
+                let mut woken = false;
+                while Instant::now() < until {
+                    if p.wake.try_wait(|_| {}).map_err(iox("poll for a wakeup"))? > 0 {
+                        woken = true;
+                        break;
+                    }
+                    // SAFETY: sched_yield has no preconditions.
+                    unsafe { libc::sched_yield() };
+                }
+                if woken {
+                    continue;
+                }
+            }
             match p.wake.blocking_wait(|_| {}) {
                 Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
                 Err(e) => return Err(iox("wait for a wakeup")(e).into()),

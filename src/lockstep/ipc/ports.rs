@@ -54,6 +54,47 @@ impl iceoryx2::service::Service for WakeService {
 
 impl iceoryx2::service::internal::ServiceInternal<WakeService> for WakeService {}
 
+/// A process's two iceoryx2 nodes: one for the run's services, one for the wake events.
+pub struct Nodes {
+    /// The run's services.
+    pub main: Node<Svc>,
+    /// The wake events.
+    pub wake: Node<WakeService>,
+}
+
+impl Nodes {
+    /// Both nodes of a process named `name`; the supervisor's handle SIGINT and SIGTERM
+    /// (`catch_signals`: its waits report them), an agent's leave them alone.
+    pub fn create(opts: &IpcOptions, name: &str, catch_signals: bool) -> Result<Self, IpcError> {
+        let name = NodeName::new(name).map_err(iox("node name"))?;
+        let mode = if catch_signals {
+            SignalHandlingMode::HandleTerminationRequests
+        } else {
+            SignalHandlingMode::Disabled
+        };
+        Ok(Self {
+            main: NodeBuilder::new()
+                .name(&name)
+                .config(&opts.config()?)
+                .signal_handling_mode(mode)
+                .create::<Svc>()
+                .map_err(iox("create the process's node"))?,
+            wake: NodeBuilder::new()
+                .name(&name)
+                .config(&opts.wake_config()?)
+                .signal_handling_mode(mode)
+                .create::<WakeService>()
+                .map_err(iox("create the process's wake node"))?,
+        })
+    }
+
+    /// Removes what dead processes left on both nodes' prefixes.
+    pub fn cleanup_dead(&self) {
+        self.main.try_cleanup_dead_nodes();
+        self.wake.try_cleanup_dead_nodes();
+    }
+}
+
 /// Spare ports and nodes on a service beyond what the run needs: for the ports of a
 /// restarted process while its dead predecessor's are not cleaned up yet, and for outside
 /// tools (a live telemetry subscriber).
@@ -171,15 +212,14 @@ pub struct SupervisorPorts {
 }
 
 impl SupervisorPorts {
-    /// Creates every service of a run of `topology` with these buffer sizes (the wake events
-    /// on `wake_node`).
+    /// Creates every service of a run of `topology` with these buffer sizes.
     pub fn create(
-        node: &Node<Svc>,
-        wake_node: &Node<WakeService>,
+        nodes: &Nodes,
         opts: &IpcOptions,
         topology: &Topology,
         sizes: Sizes,
     ) -> Result<Self, IpcError> {
+        let (node, wake_node) = (&nodes.main, &nodes.wake);
         let names = opts.names();
         let n = topology.agents();
         let nodes = n as usize + 1 + 2 * SPARE;
@@ -309,15 +349,14 @@ impl AgentPorts {
     /// Agent `id`'s ports: it hears `hears` (ascending node ids), is heard by the agents
     /// `outs`, and its final-state vector has `state_len` values.
     pub fn open(
-        node: &Node<Svc>,
-        wake_node: &Node<WakeService>,
+        nodes: &Nodes,
         opts: &IpcOptions,
         id: u32,
-        hears: &[(u32, f64)],
-        outs: &[u32],
+        (hears, outs): (&[(u32, f64)], &[u32]),
         state_len: usize,
         sizes: Sizes,
     ) -> Result<Self, IpcError> {
+        let (node, wake_node) = (&nodes.main, &nodes.wake);
         let names = opts.names();
         let mut keep: Keep = Vec::new();
         let mut subs = Vec::with_capacity(hears.len());

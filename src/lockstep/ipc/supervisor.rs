@@ -7,11 +7,9 @@ use std::collections::{BTreeMap, VecDeque};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use iceoryx2::prelude::*;
-
 use super::children::{Children, Gone, catch_termination_signals, last_signal};
-use super::ports::{Sizes, SupervisorPorts, WakeService, send};
-use super::{IpcError, MultiProcess, Svc, iox};
+use super::ports::{Nodes, Sizes, SupervisorPorts, send};
+use super::{IpcError, MultiProcess, iox};
 use crate::agent::StepReport;
 use crate::controller::Mode;
 use crate::exit::AgentExit;
@@ -141,6 +139,10 @@ struct Slot {
     /// Its vehicle (η, ν) at boundary `next_record`.
     vehicle: ([f64; 3], [f64; 3]),
     history: History,
+    /// The estimate it had published for its last restart boundary (the history holds its
+    /// restart value there now): what its out-neighbours restarting at that boundary too
+    /// rejoin with.
+    before_restart: Option<(u64, Estimate)>,
     restarted: bool,
     /// Processes started since it last completed a step (the back-off).
     consecutive: u32,
@@ -157,8 +159,7 @@ pub struct Supervisor<'p> {
     ports: SupervisorPorts,
     children: Children,
     /// The supervisor's iceoryx2 nodes (they own the services). Dropped after the ports.
-    _node: Node<Svc>,
-    _wake_node: Node<WakeService>,
+    _nodes: Nodes,
     steps: u64,
     window: u64,
     /// In-neighbours of agent index i − 1 (ascending node ids).
@@ -194,27 +195,14 @@ impl<'p> Supervisor<'p> {
     /// publishes the t_0 estimates, the leader ahead and the first frontier.
     pub fn start(plan: &'p Plan, out: &Path, mp: &'p MultiProcess) -> Result<Self, IpcError> {
         catch_termination_signals();
-        let cfg = mp.ipc.config()?;
-        let node = NodeBuilder::new()
-            .name(&NodeName::new("shoal-supervisor").map_err(iox("node name"))?)
-            .config(&cfg)
-            .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
-            .create::<Svc>()
-            .map_err(iox("create the supervisor node"))?;
-        let wake_cfg = mp.ipc.wake_config()?;
-        let wake_node = NodeBuilder::new()
-            .name(&NodeName::new("shoal-supervisor").map_err(iox("node name"))?)
-            .config(&wake_cfg)
-            .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
-            .create::<WakeService>()
-            .map_err(iox("create the supervisor's wake node"))?;
+        let nodes = Nodes::create(&mp.ipc, "shoal-supervisor", true)?;
         let window = mp
             .window
             .unwrap_or_else(|| super::default_window(plan.scenario.substeps))
             .max(2);
         let t = &plan.topology;
         let n = t.agents();
-        let ports = SupervisorPorts::create(&node, &wake_node, &mp.ipc, t, Sizes::new(window))?;
+        let ports = SupervisorPorts::create(&nodes, &mp.ipc, t, Sizes::new(window))?;
         let s = &plan.scenario;
         let mut kills = vec![Vec::new(); n as usize];
         for (k, ids) in plan.faults.schedule(s.dt_s) {
@@ -233,6 +221,7 @@ impl<'p> Supervisor<'p> {
                     queue: VecDeque::new(),
                     vehicle: (v.eta0, v.nu0),
                     history: History::default(),
+                    before_restart: None,
                     restarted: false,
                     consecutive: 0,
                     final_state: None,
@@ -245,9 +234,13 @@ impl<'p> Supervisor<'p> {
             mp,
             out: out.to_path_buf(),
             ports,
-            children: Children::new(mp.agent_bin.clone(), n as usize, cfg, wake_cfg),
-            _node: node,
-            _wake_node: wake_node,
+            children: Children::new(
+                mp.agent_bin.clone(),
+                n as usize,
+                mp.ipc.config()?,
+                mp.ipc.wake_config()?,
+            ),
+            _nodes: nodes,
             steps: s.steps(),
             window,
             hears: (1..=n).map(|i| t.in_neighbours(i).to_vec()).collect(),
@@ -308,8 +301,8 @@ impl<'p> Supervisor<'p> {
         // Every subscriber exists now: the t_0 estimates (but of agents that park at 0,
         // whose t_0 estimate is their restart's), the leader ahead, the frontier.
         for idx in 0..n as usize {
+            sup.agents[idx].history.push(0, 0, Estimate::zero());
             if sup.kills[idx].first() != Some(&0) {
-                sup.agents[idx].history.push(0, 0, Estimate::zero());
                 sup.publish_start_estimate(idx, 0, 0, &Estimate::zero())?;
             }
         }
@@ -499,7 +492,11 @@ impl<'p> Supervisor<'p> {
                 .notify()
                 .map_err(iox("wake an agent"))?;
         }
-        self.agents[idx].life = Life::Down(Box::new(Down {
+        let a = &mut self.agents[idx];
+        if a.before_restart.is_none_or(|(at, _)| at != b) {
+            a.before_restart = a.history.get(b).map(|(_, e)| (b, *e));
+        }
+        a.life = Life::Down(Box::new(Down {
             reason,
             since,
             attempts: 0,
@@ -511,33 +508,27 @@ impl<'p> Supervisor<'p> {
         Ok(())
     }
 
-    /// Agent `j` has a planned kill at boundary `b`.
-    fn scheduled(&self, j: u32, b: u64) -> bool {
-        self.kills[j as usize - 1].contains(&b)
-    }
-
     /// The observer value agent index `idx` restarts with at boundary `b`, once its
-    /// in-neighbours' estimates at t_b are known (`None`: not yet). In-neighbours that
-    /// restart at the same boundary are left out, as in-process.
+    /// in-neighbours' estimates for t_b are known (`None`: not yet): as they published them,
+    /// so an in-neighbour that restarts at `b` too counts with its estimate from before.
     fn rejoin_value(&mut self, idx: usize, b: u64) -> Option<Estimate> {
         let how = self.plan.faults.rejoin_observer;
         if how == RejoinObserver::Zero {
             return Some(rejoin_estimate(how, std::iter::empty()));
         }
-        let mut up = Vec::with_capacity(self.hears[idx].len());
+        let mut heard = Vec::with_capacity(self.hears[idx].len());
         for &(j, _) in &self.hears[idx] {
             if j == 0 {
-                up.push(self.leader.get(b));
+                heard.push(self.leader.get(b));
                 continue;
             }
             let other = &self.agents[j as usize - 1];
-            let restarting_here = matches!(&other.life, Life::Down(d) if d.boundary == b);
-            if self.scheduled(j, b) || restarting_here {
-                continue;
+            match other.before_restart {
+                Some((at, e)) if at == b => heard.push(e),
+                _ => heard.push(*other.history.get(b)?.1),
             }
-            up.push(*other.history.get(b)?.1);
         }
-        Some(rejoin_estimate(how, up.iter()))
+        Some(rejoin_estimate(how, heard.iter()))
     }
 
     /// Moves every restart on: its observer value (then its t_b estimate is published), a
