@@ -283,9 +283,6 @@ fn run(cli: &RunArgs) -> anyhow::Result<()> {
         );
         mp.step_timeout = Duration::from_secs_f64(cli.step_timeout_s);
         mp.weights_dir = cli.weights.clone();
-        if let Ok(w) = std::env::var("SHOAL_WINDOW") {
-            mp.window = Some(w.parse().unwrap());
-        }
         Some(mp)
     };
     if !cli.quiet {

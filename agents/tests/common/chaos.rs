@@ -70,8 +70,8 @@ pub struct Kill {
 
 /// Kills random agents (1..=`agents`) of run `run_id` at random moments, `delay_ms` apart
 /// (uniform, wall clock), while `phase()` says so, until `target` kills; the draws come from
-/// `seed`. An agent that has no live process at its moment (it is being restarted) is
-/// skipped. Returns the kills made.
+/// `seed`. An agent that has no live process at its moment (it is being restarted, or its
+/// killed process has not finished exiting) is skipped. Returns the kills made.
 pub fn storm(
     run_id: &str,
     agents: u32,
@@ -101,7 +101,10 @@ pub fn storm(
         let agent = 1 + (draw(seed, 2 * i + 1) % u64::from(agents)) as u32;
         i += 1;
         std::thread::sleep(Duration::from_millis(delay));
+        // A process killed a moment ago may not be a zombie yet (its exit is under way):
+        // it is not killed, nor counted, twice.
         if let Some(pid) = agent_pid(run_id, agent)
+            && kills.iter().all(|k: &Kill| k.pid != pid)
             && kill_9(pid)
         {
             kills.push(Kill {

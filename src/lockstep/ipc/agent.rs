@@ -104,18 +104,6 @@ fn end_with_parent() -> Result<(), AgentProcessError> {
     Ok(())
 }
 
-fn spin_for() -> Duration {
-    static SPIN: std::sync::OnceLock<Duration> = std::sync::OnceLock::new();
-    *SPIN.get_or_init(|| {
-        Duration::from_micros(
-            std::env::var("SHOAL_SPIN_US")
-                .ok()
-                .and_then(|v| v.parse().ok())
-                .unwrap_or(0),
-        )
-    })
-}
-
 /// Takes every sample of `sub` into `put`; a subscriber that fails (its publisher just
 /// died) is retried on the next call, up to [`FLAKY_FOR`].
 fn take(
@@ -165,7 +153,7 @@ pub fn run_agent_process(cmd: &AgentCommand) -> Result<(), AgentProcessError> {
             Some(Knowledge::load(dir, id, &spec).map_err(RunError::from)?)
         }
     };
-    let mut agent = match &cmd.rejoin {
+    let agent = match &cmd.rejoin {
         None => Agent::new(s, id, resolved.mode, knowledge.as_ref()),
         Some(r) => Agent::rejoin(
             s,
@@ -197,7 +185,6 @@ pub fn run_agent_process(cmd: &AgentCommand) -> Result<(), AgentProcessError> {
             }
         }
     };
-    let inc = cmd.incarnation;
     let start = cmd.rejoin.map_or(0, |r| r.step);
     // A planned kill stops the process at its boundary (but not at the one it restarts at).
     let stop_at = resolved
@@ -213,164 +200,268 @@ pub fn run_agent_process(cmd: &AgentCommand) -> Result<(), AgentProcessError> {
                 k >= start
             }
         });
-    let steps = s.steps();
-    let half_window = (cmd.window / 2).max(1);
-    let notify_done = |p: &AgentPorts| p.done.notify().map_err(iox("notify the supervisor"));
-    send(
-        &p.record,
-        Record::signal(record_kind::READY, inc, start),
-        "ready",
-    )?;
-    notify_done(&p)?;
-
     // Where each node's samples go: its position in `hears`.
     let mut position = vec![None; n as usize + 1];
     for (pos, &(j, _)) in hears.iter().enumerate() {
         position[j as usize] = Some(pos);
     }
-    let mut caches: Vec<Cache> = hears.iter().map(|_| Cache::new(sizes.cache)).collect();
-    let mut flaky: Vec<Option<Instant>> = vec![None; hears.len() + 1];
-    let mut held: Vec<Estimate> = vec![Estimate::zero(); hears.len()];
-    let mut control: Option<Control> = None;
-    let mut k = start;
-    let (mut parked, mut finished) = (false, false);
+    let mut me = Process {
+        cmd,
+        resolved: &resolved,
+        agent,
+        p,
+        caches: hears.iter().map(|_| Cache::new(sizes.cache)).collect(),
+        flaky: vec![None; hears.len() + 1],
+        held: vec![Estimate::zero(); hears.len()],
+        position,
+        hears,
+        control: None,
+        k: start,
+        steps: s.steps(),
+        stop_at,
+        half_window: (cmd.window / 2).max(1),
+        since_control: 0,
+        woken: true,
+        parked: false,
+        finished: false,
+    };
+    me.signal(record_kind::READY)?;
     loop {
-        while let Some(c) = p.control.receive().map_err(iox("receive control"))? {
-            if control.is_none_or(|o| c.seq > o.seq) {
-                control = Some(*c);
+        match me.turn()? {
+            Turn::Stepped => {}
+            Turn::Idle => me.wait()?,
+            Turn::Exit => return Ok(()),
+        }
+    }
+}
+
+/// What one turn of an agent process did.
+enum Turn {
+    /// A step, or something else that may let it step again at once.
+    Stepped,
+    /// Nothing: it waits to be woken.
+    Idle,
+    /// The supervisor has everything: exit.
+    Exit,
+}
+
+/// An agent process's state between turns.
+struct Process<'a> {
+    cmd: &'a AgentCommand,
+    resolved: &'a Resolved,
+    agent: Agent,
+    p: AgentPorts,
+    /// What it has of each in-neighbour's estimates (index: position in `hears`).
+    caches: Vec<Cache>,
+    /// When each subscriber (the in-neighbours', then the replay) started failing.
+    flaky: Vec<Option<Instant>>,
+    /// The in-neighbours' estimates for the step being done.
+    held: Vec<Estimate>,
+    /// Node id → position in `hears`.
+    position: Vec<Option<usize>>,
+    hears: Vec<(u32, f64)>,
+    control: Option<Control>,
+    /// Its boundary: the next step.
+    k: u64,
+    steps: u64,
+    stop_at: Option<u64>,
+    half_window: u64,
+    /// Steps since it last read the control state.
+    since_control: u64,
+    /// A wakeup came (a control change or a replay may wait).
+    woken: bool,
+    parked: bool,
+    finished: bool,
+}
+
+impl Process<'_> {
+    fn signal(&self, kind: u32) -> Result<(), IpcError> {
+        let r = Record::signal(kind, self.cmd.incarnation, self.k);
+        send(&self.p.record, r, "signal")?;
+        self.notify_supervisor()
+    }
+
+    fn notify_supervisor(&self) -> Result<(), IpcError> {
+        self.p.done.notify().map_err(iox("notify the supervisor"))?;
+        Ok(())
+    }
+
+    /// The frontier and the phase (none yet: nothing may be done).
+    fn state(&self) -> (u64, u32) {
+        self.control
+            .map_or((0, phase::RUN), |c| (c.frontier, c.phase))
+    }
+
+    /// Takes the latest control state.
+    fn read_control(&mut self) -> Result<(), IpcError> {
+        while let Some(c) = self.p.control.receive().map_err(iox("receive control"))? {
+            if self.control.is_none_or(|o| c.seq > o.seq) {
+                self.control = Some(*c);
             }
         }
-        let (frontier, ph) = control.map_or((0, phase::RUN), |c| (c.frontier, c.phase));
-        match ph {
-            phase::ABORT => return Err(AgentProcessError::Aborted),
-            phase::EXIT => return Ok(()),
-            phase::FINISH if !finished && k == steps => {
-                if resolved.mode == Mode::Learn && !cmd.trivial && cmd.rejoin.is_none() {
-                    let kn = agent.knowledge().ok_or_else(|| no_window_step(s))?;
-                    let wdir = cmd.out.join(STAGING_DIR);
-                    std::fs::create_dir_all(&wdir).map_err(|source| RunError::Output {
-                        file: wdir.clone(),
-                        source,
-                    })?;
-                    kn.save(&wdir).map_err(RunError::from)?;
-                }
-                let state = agent.final_state();
-                let sample = p
-                    .final_state
-                    .loan_slice_uninit(state.len())
-                    .map_err(iox("loan the final state"))?;
-                sample
-                    .write_from_slice(&state)
-                    .send()
-                    .map_err(iox("send the final state"))?;
-                send(
-                    &p.record,
-                    Record::signal(record_kind::FINISHED, inc, k),
-                    "finished",
-                )?;
-                notify_done(&p)?;
-                finished = true;
-                continue;
-            }
-            _ => {}
-        }
-        let mut stepped = false;
-        if stop_at == Some(k) && !parked {
-            send(
-                &p.record,
-                Record::signal(record_kind::PARKED, inc, k),
-                "parked",
-            )?;
-            notify_done(&p)?;
-            parked = true;
-        }
-        if !parked && !finished {
-            // Take what has arrived (also while waiting for the frontier: the buffers are
-            // sized for a window of samples, not more).
-            take(&p.replay, &mut flaky[hears.len()], |m| {
+        self.since_control = 0;
+        Ok(())
+    }
+
+    /// Takes what has arrived from the in-neighbours, and with `replay` what the supervisor
+    /// replayed.
+    fn take(&mut self, replay: bool) -> Result<(), IpcError> {
+        if replay {
+            let (caches, position) = (&mut self.caches, &self.position);
+            take(&self.p.replay, &mut self.flaky[self.hears.len()], |m| {
                 if let Some(pos) = position.get(m.node as usize).copied().flatten() {
                     caches[pos].put(m);
                 }
             })?;
-            for (pos, sub) in p.hears.iter().enumerate() {
-                let cache = &mut caches[pos];
-                take(sub, &mut flaky[pos], |m| cache.put(m))?;
+        }
+        for (pos, sub) in self.p.hears.iter().enumerate() {
+            let cache = &mut self.caches[pos];
+            take(sub, &mut self.flaky[pos], |m| cache.put(m))?;
+        }
+        Ok(())
+    }
+
+    /// Whether every in-neighbour's estimate for step k is there (then in `held`).
+    fn inputs(&mut self) -> bool {
+        let k = self.k;
+        let mut complete = true;
+        for (held, cache) in self.held.iter_mut().zip(&self.caches) {
+            match cache.get(k) {
+                Some(m) => *held = m.estimate(),
+                None => complete = false,
             }
         }
-        if !parked && k < steps && k < frontier {
-            let mut complete = true;
-            for (pos, cache) in caches.iter().enumerate() {
-                match cache.get(k) {
-                    Some(m) => held[pos] = m.estimate(),
-                    None => complete = false,
-                }
+        complete
+    }
+
+    /// One turn: the control state when it can matter (at the frontier or the end, after a
+    /// wakeup, every half window), then a step if the inputs are there.
+    fn turn(&mut self) -> Result<Turn, AgentProcessError> {
+        let (frontier, _) = self.state();
+        if self.woken
+            || self.k >= frontier
+            || self.k >= self.steps
+            || self.since_control >= self.half_window
+        {
+            self.read_control()?;
+        }
+        let (frontier, ph) = self.state();
+        match ph {
+            phase::ABORT => return Err(AgentProcessError::Aborted),
+            phase::EXIT => return Ok(Turn::Exit),
+            phase::FINISH if !self.finished && self.k == self.steps => {
+                self.finish()?;
+                return Ok(Turn::Stepped);
             }
-            if complete {
-                let report = if cmd.trivial {
-                    StepReport::zero(k, k as f64 * s.dt_s)
-                } else {
-                    let neighbours = hears.iter().zip(&held).map(|(&(_, w), e)| (w, e));
-                    agent
-                        .step(neighbours)
-                        .map_err(AgentProcessError::Diverged)?
-                };
-                let est = if cmd.trivial {
-                    Estimate::zero()
-                } else {
-                    agent.estimate()
-                };
-                // The record first: whatever estimate an out-neighbour has, the supervisor
-                // has its record (a restart replays from the records).
-                let vehicle = (agent.eta(), agent.nu());
-                send(
-                    &p.record,
-                    Record::step(inc, &report, vehicle, &est),
-                    "record",
-                )?;
-                send(
-                    &p.telemetry,
-                    Telemetry::of(id, agent.mode(), &report),
-                    "telemetry",
-                )?;
-                k += 1;
-                if stop_at != Some(k) && k < steps {
-                    send(&p.estimate, EstimateMsg::new(k, id, inc, &est), "estimate")?;
-                    for w in &p.out {
-                        w.notify().map_err(iox("wake an out-neighbour"))?;
-                    }
-                }
-                // The supervisor takes records in batches: it needs waking only to move the
-                // frontier on (half a window before it) and at the end.
-                if k == steps || k + half_window == frontier || k + 1 >= frontier {
-                    notify_done(&p)?;
-                }
-                stepped = true;
+            _ => {}
+        }
+        if self.stop_at == Some(self.k) && !self.parked {
+            self.signal(record_kind::PARKED)?;
+            self.parked = true;
+        }
+        if self.parked || self.finished {
+            self.woken = false;
+            return Ok(Turn::Idle);
+        }
+        // What has arrived is taken also while it waits for the frontier: the buffers hold
+        // about two windows of samples, not more. Replays are looked at after a wakeup, when
+        // an estimate is missing, and every half window.
+        let replay = self.woken || self.since_control >= self.half_window;
+        self.take(replay)?;
+        self.woken = false;
+        if self.k >= self.steps || self.k >= frontier {
+            return Ok(Turn::Idle);
+        }
+        if !self.inputs() {
+            self.take(true)?;
+            if !self.inputs() {
+                return Ok(Turn::Idle);
             }
         }
-        if !stepped {
-            // Wait for a wakeup (an in-neighbour's estimate, a replay, or the control state):
-            // first a short while yielding the CPU to anyone who needs it, then asleep. A
-            // signal that interrupts the wait (a stop and continue) is a wakeup.
-            let spin = spin_for();
-            if !spin.is_zero() {
-                let until = Instant::now() + spin;
-                let mut woken = false;
-                while Instant::now() < until {
-                    if p.wake.try_wait(|_| {}).map_err(iox("poll for a wakeup"))? > 0 {
-                        woken = true;
-                        break;
-                    }
-                    // SAFETY: sched_yield has no preconditions.
-                    unsafe { libc::sched_yield() };
-                }
-                if woken {
-                    continue;
-                }
-            }
-            match p.wake.blocking_wait(|_| {}) {
-                Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
-                Err(e) => return Err(iox("wait for a wakeup")(e).into()),
+        self.step(frontier)?;
+        Ok(Turn::Stepped)
+    }
+
+    /// Step k on the held estimates; publishes the record, the telemetry and the estimate
+    /// for t_{k+1}, and wakes the out-neighbours.
+    fn step(&mut self, frontier: u64) -> Result<(), AgentProcessError> {
+        let (k, inc) = (self.k, self.cmd.incarnation);
+        let s = &self.resolved.scenario;
+        let (report, est) = if self.cmd.trivial {
+            (StepReport::zero(k, k as f64 * s.dt_s), Estimate::zero())
+        } else {
+            let neighbours = self.hears.iter().zip(&self.held).map(|(&(_, w), e)| (w, e));
+            let r = self
+                .agent
+                .step(neighbours)
+                .map_err(AgentProcessError::Diverged)?;
+            (r, self.agent.estimate())
+        };
+        // The record first: whatever estimate an out-neighbour has, the supervisor has its
+        // record (a restart replays from the records).
+        let vehicle = (self.agent.eta(), self.agent.nu());
+        send(
+            &self.p.record,
+            Record::step(inc, &report, vehicle, &est),
+            "record",
+        )?;
+        let t = Telemetry::of(self.cmd.id, self.agent.mode(), &report);
+        send(&self.p.telemetry, t, "telemetry")?;
+        self.k += 1;
+        self.since_control += 1;
+        let k = self.k;
+        if self.stop_at != Some(k) && k < self.steps {
+            let m = EstimateMsg::new(k, self.cmd.id, inc, &est);
+            send(&self.p.estimate, m, "estimate")?;
+            for w in &self.p.out {
+                w.notify().map_err(iox("wake an out-neighbour"))?;
             }
         }
+        // The supervisor takes records in batches: it needs waking only to move the frontier
+        // on (half a window before it) and at the end.
+        if k == self.steps || k + self.half_window == frontier || k + 1 >= frontier {
+            self.notify_supervisor()?;
+        }
+        Ok(())
+    }
+
+    /// At the end: saves W̄ (a learning agent that was never restarted) and publishes the
+    /// final state.
+    fn finish(&mut self) -> Result<(), AgentProcessError> {
+        let (cmd, s) = (self.cmd, &self.resolved.scenario);
+        if self.resolved.mode == Mode::Learn && !cmd.trivial && cmd.rejoin.is_none() {
+            let kn = self.agent.knowledge().ok_or_else(|| no_window_step(s))?;
+            let wdir = cmd.out.join(STAGING_DIR);
+            std::fs::create_dir_all(&wdir).map_err(|source| RunError::Output {
+                file: wdir.clone(),
+                source,
+            })?;
+            kn.save(&wdir).map_err(RunError::from)?;
+        }
+        let state = self.agent.final_state();
+        let sample = self
+            .p
+            .final_state
+            .loan_slice_uninit(state.len())
+            .map_err(iox("loan the final state"))?;
+        sample
+            .write_from_slice(&state)
+            .send()
+            .map_err(iox("send the final state"))?;
+        self.signal(record_kind::FINISHED)?;
+        self.finished = true;
+        Ok(())
+    }
+
+    /// Sleeps until woken: by an in-neighbour's estimate, a replay, or the control state. A
+    /// signal that interrupts the wait (a stop and continue) is a wakeup. (Polling first,
+    /// yielding the CPU, gained nothing measurable at h = 1 ms or 20 ms on these machines.)
+    fn wait(&mut self) -> Result<(), IpcError> {
+        match self.p.wake.blocking_wait(|_| {}) {
+            Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
+            Err(e) => return Err(iox("wait for a wakeup")(e)),
+        }
+        self.woken = true;
+        Ok(())
     }
 }
