@@ -3,7 +3,8 @@
 //!
 //! An agent process stands for a vehicle's onboard computer. When it dies its memory (the
 //! observer state χ̂, Â and Ŵ) is lost; the vehicle's physical state is not. A restart
-//! happens at a step boundary k, the last boundary every agent completed:
+//! happens at a step boundary k, the agent's last completed one (the step after its last
+//! record; other agents may be further on or behind):
 //!
 //! * the new agent starts at t_k from its vehicle's η(t_k), ν(t_k) (kept by the
 //!   supervisor), with the W̄ of its knowledge file (`--weights DIR`), running the
@@ -14,8 +15,10 @@
 //!   boundary counts with the estimate it published for t_k before it went down (left out,
 //!   two adjacent agents killed together would restart from nothing); node 0 (the leader)
 //!   counts like any neighbour;
-//! * simulated time is held while an agent is down, so a fault schedule gives the same bits
-//!   on every run and in both runners.
+//! * while an agent is down its simulated time holds, and so does that of every agent that
+//!   hears it (directly or through others) once it needs the agent's next estimate; the
+//!   rest go on. Every quantity of the rejoin is taken at t_k, so a planned schedule gives
+//!   the same bits on every run and in every backend.
 //!
 //! Planned kills ([`Kill`], `--kill i@t`) take effect at the first step boundary at or after
 //! t. Crashes (an agent process that dies for any other reason) are restarted the same way,

@@ -58,6 +58,9 @@ struct Args {
     /// End-to-end pairs (in-process, multi-process) per agent count.
     #[arg(long, default_value_t = 3)]
     pairs: u32,
+    /// Only the multi-process run of each pair, no ratio (for profiling it).
+    #[arg(long)]
+    multi_only: bool,
     /// Passed by `cargo bench`; ignored.
     #[arg(long, hide = true)]
     bench: bool,
@@ -387,39 +390,60 @@ fn end_to_end(args: &Args) {
         s.duration_s = args.e2e;
         let p = plan(s, n);
         println!(
-            "end to end: {n} agents, ring, {} scenario, {} s simulated, outputs included; wall_s is the run (figures not drawn)",
+            "end to end: {n} agents, ring, {} scenario, {} s simulated, outputs included; wall_s is the run (figures not drawn), start_s the part of it until step 0 was in",
             args.scenario, args.e2e
         );
         println!(
-            "{:>4} {:>12} {:>10} {:>10} {:>6} {:>12} {:>10} {:>10} {:>6} {:>7}",
+            "{:>4} {:>10} {:>8} {:>8} {:>6} {:>12} {:>8} {:>8} {:>8} {:>6} {:>7}",
             "pair",
-            "in wall s",
-            "in user",
-            "in sys",
+            "in wall_s",
+            "user",
+            "sys",
             "cpu%",
-            "multi wall s",
+            "multi wall_s",
+            "start_s",
             "user",
             "sys",
             "cpu%",
             "ratio"
         );
+        let cpu = |m: &Measured| 100.0 * (m.user_s + m.sys_s) / m.wall_s;
         let mut ratios = Vec::new();
         for pair in 1..=args.pairs {
-            let (a, sa) = lockstep_run(&p, None, 0);
+            let a = (!args.multi_only).then(|| lockstep_run(&p, None, 0));
             let (b, sb) = lockstep_run(&p, Some(mp(&format!("e{n}_{pair}"), dir.path(), false)), 0);
+            let start_s = b.steps.first().map_or(f64::NAN, Duration::as_secs_f64);
+            let wb = sb.wall_s;
+            let Some((a, sa)) = a else {
+                println!(
+                    "{pair:>4} {:>10} {:>8} {:>8} {:>6} {wb:>12.3} {start_s:>8.3} {:>8.2} {:>8.2} {:>6.0} {:>7}",
+                    "-",
+                    "-",
+                    "-",
+                    "-",
+                    b.user_s,
+                    b.sys_s,
+                    cpu(&b),
+                    "-"
+                );
+                continue;
+            };
             assert_eq!(sa.final_state_sha256, sb.final_state_sha256, "same bits");
-            let (wa, wb) = (sa.wall_s, sb.wall_s);
+            let wa = sa.wall_s;
             ratios.push(wb / wa);
             println!(
-                "{pair:>4} {wa:>12.3} {:>10.2} {:>10.2} {:>6.0} {wb:>12.3} {:>10.2} {:>10.2} {:>6.0} {:>7.3}",
+                "{pair:>4} {wa:>10.3} {:>8.2} {:>8.2} {:>6.0} {wb:>12.3} {start_s:>8.3} {:>8.2} {:>8.2} {:>6.0} {:>7.3}",
                 a.user_s,
                 a.sys_s,
-                100.0 * (a.user_s + a.sys_s) / a.wall_s,
+                cpu(&a),
                 b.user_s,
                 b.sys_s,
-                100.0 * (b.user_s + b.sys_s) / b.wall_s,
+                cpu(&b),
                 wb / wa
             );
+        }
+        if ratios.is_empty() {
+            continue;
         }
         ratios.sort_by(f64::total_cmp);
         println!(

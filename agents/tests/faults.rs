@@ -350,19 +350,6 @@ fn a_weights_file_that_goes_bad_before_a_restart_stops_the_run_naming_the_agent(
     assert_eq!(iox.leftovers(), Vec::<String>::new());
 }
 
-/// Telemetry rows per agent (index i − 1) as step numbers, each checked to appear once.
-fn steps_per_agent(out: &Path, dt_s: f64) -> Vec<Vec<u64>> {
-    let text = std::fs::read_to_string(out.join("telemetry.csv")).unwrap();
-    let mut steps = vec![Vec::new(); 5];
-    for line in text.lines().skip(1) {
-        let mut f = line.split(',');
-        let t: f64 = f.next().unwrap().parse().unwrap();
-        let agent: usize = f.next().unwrap().parse().unwrap();
-        steps[agent - 1].push((t / dt_s).round() as u64);
-    }
-    steps
-}
-
 #[test]
 fn thirty_kills_at_random_moments_are_all_survived_and_take_no_bystander_down() {
     // Recall at consensus (the ring's observers agree to ~1e-8 by 30 s) with the
@@ -418,7 +405,7 @@ fn thirty_kills_at_random_moments_are_all_survived_and_take_no_bystander_down() 
     }
     // Every step of every agent is in the telemetry once.
     let steps = p.scenario.steps();
-    for (idx, s) in steps_per_agent(&out, dt).iter().enumerate() {
+    for (idx, s) in chaos::telemetry_steps(&out, dt, 5).iter().enumerate() {
         let want: Vec<u64> = (0..steps).collect();
         assert!(
             *s == want,

@@ -3,6 +3,7 @@
 //! tests and the crash-storm bench.
 #![allow(dead_code)]
 
+use std::path::Path;
 use std::time::{Duration, Instant};
 
 /// Draw `i` of the seeded stream `seed` (SplitMix64 of seed + i: counter-based, so the
@@ -115,4 +116,18 @@ pub fn storm(
         }
     }
     kills
+}
+
+/// The steps of each agent's rows in `OUT/telemetry.csv` (index i − 1; rows every step), in
+/// file order: `0..steps` for every agent when no row was lost or duplicated.
+pub fn telemetry_steps(out: &Path, dt_s: f64, agents: usize) -> Vec<Vec<u64>> {
+    let text = std::fs::read_to_string(out.join("telemetry.csv")).unwrap();
+    let mut steps = vec![Vec::new(); agents];
+    for line in text.lines().skip(1) {
+        let mut f = line.split(',');
+        let t: f64 = f.next().unwrap().parse().unwrap();
+        let agent: usize = f.next().unwrap().parse().unwrap();
+        steps[agent - 1].push((t / dt_s).round() as u64);
+    }
+    steps
 }

@@ -46,8 +46,9 @@
 //! A restart keeps its semantics ([`crate::faults`]): the agent starts again at its last
 //! completed boundary b (the step after its last record) from its vehicle's η, ν(t_b) (from
 //! that record), with W̄ from `--weights` and an observer from the rejoin rule over its
-//! in-neighbours' estimates at t_b (the supervisor computes it from the records: in-neighbours
-//! restarting at the same boundary are left out, the others are waited for). The supervisor
+//! in-neighbours' estimates at t_b as they were published (the supervisor computes it from the
+//! records, waiting for those not in yet; an in-neighbour that restarts at the same boundary
+//! counts with the estimate it had published before it went down). The supervisor
 //! notices a dead agent by its child's exit status (every 25 ms) and removes what iceoryx2
 //! resources it left. Then, without stopping anybody:
 //!
@@ -244,9 +245,17 @@ pub struct IpcOptions {
 
 impl IpcOptions {
     /// The iceoryx2 configuration: iceoryx2's defaults, with the prefix and root if given
-    /// (never reads a config file).
+    /// (never reads a config file), and without iceoryx2's automatic sweeps for dead nodes.
+    /// By default every node creation, node drop and service open lists every node of the
+    /// prefix and inspects each: O(N) per call, O(N²) for a run's start (12 s of the start
+    /// of a 100-agent run, BENCHMARKS.md, "Many agents"). shoal sweeps where processes die
+    /// instead: the supervisor before it starts a run and before it starts a process again
+    /// ([`children`]), and an agent whose ports do not open at once.
     pub fn config(&self) -> Result<Config, IpcError> {
         let mut cfg = Config::default();
+        cfg.global.node.cleanup_dead_nodes_on_creation = false;
+        cfg.global.node.cleanup_dead_nodes_on_destruction = false;
+        cfg.global.service.cleanup_dead_nodes_on_open = false;
         if let Some(p) = &self.prefix {
             cfg.global.prefix =
                 FileName::new(p.as_bytes()).map_err(iox_at(|| format!("prefix {p:?}")))?;

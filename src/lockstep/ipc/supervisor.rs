@@ -195,13 +195,22 @@ impl<'p> Supervisor<'p> {
     /// publishes the t_0 estimates, the leader ahead and the first frontier.
     pub fn start(plan: &'p Plan, out: &Path, mp: &'p MultiProcess) -> Result<Self, IpcError> {
         catch_termination_signals();
+        let n = plan.topology.agents();
+        let children = Children::new(
+            mp.agent_bin.clone(),
+            n as usize,
+            mp.ipc.config()?,
+            mp.ipc.wake_config()?,
+        );
+        // What processes of an earlier run with this prefix left when they died (a killed
+        // supervisor's services would block creating this run's).
+        children.sweep_dead_nodes();
         let nodes = Nodes::create(&mp.ipc, "shoal-supervisor", true)?;
         let window = mp
             .window
             .unwrap_or_else(|| super::default_window(plan.scenario.substeps))
             .max(2);
         let t = &plan.topology;
-        let n = t.agents();
         let ports = SupervisorPorts::create(&nodes, &mp.ipc, t, Sizes::new(window))?;
         let s = &plan.scenario;
         let mut kills = vec![Vec::new(); n as usize];
@@ -234,12 +243,7 @@ impl<'p> Supervisor<'p> {
             mp,
             out: out.to_path_buf(),
             ports,
-            children: Children::new(
-                mp.agent_bin.clone(),
-                n as usize,
-                mp.ipc.config()?,
-                mp.ipc.wake_config()?,
-            ),
+            children,
             _nodes: nodes,
             steps: s.steps(),
             window,

@@ -1,0 +1,218 @@
+//! A crash storm: `--kills` SIGKILLs of random agents at random moments (a seeded schedule,
+//! `--delay-ms` apart in wall time) from outside, in one multi-process recall run of the
+//! paper's five agents on the ring (W̄ from a 1 s learning run, the neighbours' rejoin),
+//! against the same run without faults in-process. Prints what survived: restarts and
+//! attempts per agent against the kills (an agent that exited without being killed is a
+//! bystander), restart times, telemetry rows lost or duplicated, the tracking metrics'
+//! largest difference from the fault-free run, and whether the final state kept its bits
+//! (model-decisions B12: it need not). Exits non-zero if a kill took a bystander down or a
+//! row was lost.
+//!
+//! `cargo bench -p shoal-agent --bench crash_storm -- --kills 100`
+
+#[path = "../tests/common/chaos.rs"]
+mod chaos;
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+use clap::Parser;
+use shoal::controller::Mode;
+use shoal::faults::{Faults, Reason, RejoinObserver};
+use shoal::lockstep::ipc::{IpcOptions, MultiProcess, run_multi_process_with};
+use shoal::lockstep::run_in_process;
+use shoal::plan::Plan;
+use shoal::scenario::{PAPER_SOURCE, Scenario};
+use shoal::topology::Topology;
+
+#[derive(Debug, Parser)]
+struct Args {
+    /// Kills to make.
+    #[arg(long, default_value_t = 100)]
+    kills: usize,
+    /// Simulated seconds of the recall run; kills fall between 30 s (consensus) and 2 s
+    /// before the end.
+    #[arg(long, default_value_t = 200.0)]
+    duration_s: f64,
+    /// Seed of the schedule (which agent, how long after the last kill).
+    #[arg(long, default_value_t = 0x5eed_0100)]
+    seed: u64,
+    /// Wall time between kills, uniform in LO,HI ms.
+    #[arg(long, value_delimiter = ',', default_value = "2,40")]
+    delay_ms: Vec<u64>,
+    /// Passed by `cargo bench`; ignored.
+    #[arg(long, hide = true)]
+    bench: bool,
+}
+
+const AGENTS: u32 = 5;
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .unwrap()
+        .to_path_buf()
+}
+
+fn ring_plan(mode: Mode, duration_s: f64, weights: Option<&Path>) -> Plan {
+    let mut s = Scenario::paper();
+    s.duration_s = duration_s;
+    let path = root().join("topologies/ring.toml");
+    Plan::new(
+        s,
+        PAPER_SOURCE,
+        Topology::load(&path).unwrap(),
+        &path.display().to_string(),
+        mode,
+        weights,
+    )
+    .unwrap()
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+}
+
+fn main() {
+    let args = Args::parse();
+    let [lo, hi] = args.delay_ms[..] else {
+        panic!("--delay-ms takes LO,HI (got {:?})", args.delay_ms);
+    };
+    assert!(
+        args.duration_s > 40.0,
+        "--duration-s must be > 40 (kills start at 30 s)"
+    );
+    let dir = tempfile::tempdir().unwrap();
+    run_in_process(
+        &ring_plan(Mode::Learn, 1.0, None),
+        &dir.path().join("learn"),
+    )
+    .unwrap();
+    let w = dir.path().join("learn/weights");
+    let p = ring_plan(Mode::Recall, args.duration_s, Some(&w))
+        .with_faults(Faults {
+            max_restarts: 100_000,
+            rejoin_observer: RejoinObserver::Neighbours,
+            ..Faults::default()
+        })
+        .unwrap();
+    let reference = run_in_process(&p, &dir.path().join("ref")).unwrap();
+
+    let run_id = format!("storm{}", std::process::id());
+    let mut mp = MultiProcess::new(
+        PathBuf::from(env!("CARGO_BIN_EXE_agent")),
+        IpcOptions {
+            run_id: run_id.clone(),
+            prefix: Some(format!("shoal_s{}_", std::process::id())),
+            root: Some(dir.path().join("iox")),
+        },
+    );
+    mp.weights_dir = Some(w.clone());
+    mp.step_timeout = Duration::from_secs(60);
+    let out = dir.path().join("multi");
+    let dt = p.scenario.dt_s;
+    let (from, until) = ((30.0 / dt) as u64, ((args.duration_s - 2.0) / dt) as u64);
+    let handed = AtomicU64::new(0);
+    let started = Instant::now();
+    let (summary, kills, wall_s) = std::thread::scope(|sc| {
+        let run = sc.spawn(|| {
+            let s = run_multi_process_with(&p, &out, &mp, &mut |k| {
+                handed.store(k + 1, Ordering::Relaxed)
+            });
+            (s, started.elapsed().as_secs_f64())
+        });
+        let kills = chaos::storm(
+            &run_id,
+            AGENTS,
+            args.seed,
+            args.kills,
+            (lo, hi),
+            || match handed.load(Ordering::Relaxed) {
+                k if k < from => chaos::Phase::Wait,
+                k if k < until => chaos::Phase::Go,
+                _ => chaos::Phase::Done,
+            },
+        );
+        let (s, wall) = run.join().unwrap();
+        (s.unwrap(), kills, wall)
+    });
+
+    println!(
+        "crash storm: {} s recall run, paper ring, {} kills asked ({lo}–{hi} ms apart, seed {:#x}), {} made, run {wall_s:.1} s wall",
+        args.duration_s,
+        args.kills,
+        args.seed,
+        kills.len()
+    );
+    println!(
+        "{:>5} {:>6} {:>9} {:>9} {:>10}",
+        "agent", "kills", "restarts", "attempts", "bystander"
+    );
+    let mut bystanders = 0;
+    for id in 1..=AGENTS {
+        let killed = kills.iter().filter(|k| k.agent == id).count() as u32;
+        let mine: Vec<_> = summary.restarts.iter().filter(|r| r.agent == id).collect();
+        let attempts: u32 = mine.iter().map(|r| r.attempts).sum();
+        let extra = attempts.saturating_sub(killed);
+        bystanders += extra;
+        println!(
+            "{id:>5} {killed:>6} {:>9} {attempts:>9} {extra:>10}",
+            mine.len()
+        );
+    }
+    let not_crashed = summary
+        .restarts
+        .iter()
+        .filter(|r| r.reason != Reason::Crashed)
+        .count();
+    let mut ms: Vec<f64> = summary
+        .restarts
+        .iter()
+        .map(|r| r.downtime_wall_ms)
+        .collect();
+    let max_ms = ms.iter().copied().fold(0.0, f64::max);
+    let med_ms = median(&mut ms);
+    let p90_ms = ms.get(ms.len() * 9 / 10).copied().unwrap_or(f64::NAN);
+    println!("restart (kill to rejoined) ms: median {med_ms:.1}, p90 {p90_ms:.1}, max {max_ms:.1}");
+
+    let steps = p.scenario.steps();
+    let want: Vec<u64> = (0..steps).collect();
+    let bad_rows: Vec<usize> = chaos::telemetry_steps(&out, dt, AGENTS as usize)
+        .iter()
+        .enumerate()
+        .filter(|(_, s)| **s != want)
+        .map(|(i, _)| i + 1)
+        .collect();
+    println!(
+        "telemetry: {}",
+        if bad_rows.is_empty() {
+            format!("every step of every agent once ({steps} steps)")
+        } else {
+            format!("rows lost or duplicated for agents {bad_rows:?}")
+        }
+    );
+    let (mut d_rms, mut d_max) = (0.0f64, 0.0f64);
+    for (a, b) in summary.agents.iter().zip(&reference.agents) {
+        d_rms = d_rms.max((a.tracking_rms_m - b.tracking_rms_m).abs());
+        d_max = d_max.max((a.tracking_max_m - b.tracking_max_m).abs());
+    }
+    println!(
+        "largest difference from the fault-free run: tracking rms {d_rms:.3e} m, max {d_max:.3e} m"
+    );
+    println!(
+        "final_state_sha256 {} the fault-free run's",
+        if summary.final_state_sha256 == reference.final_state_sha256 {
+            "equals"
+        } else {
+            "differs from"
+        }
+    );
+    println!(
+        "bystanders (exits without a kill): {bystanders}; restarts not for a crash: {not_crashed}"
+    );
+    if bystanders > 0 || not_crashed > 0 || !bad_rows.is_empty() {
+        std::process::exit(1);
+    }
+}
