@@ -176,6 +176,19 @@ fn main() {
     let med_ms = median(&mut ms);
     let p90_ms = ms.get(ms.len() * 9 / 10).copied().unwrap_or(f64::NAN);
     println!("restart (kill to rejoined) ms: median {med_ms:.1}, p90 {p90_ms:.1}, max {max_ms:.1}");
+    // A kill of a replacement before it rejoined is another attempt, after a back-off.
+    let mut first: Vec<f64> = summary
+        .restarts
+        .iter()
+        .filter(|r| r.attempts == 1)
+        .map(|r| r.downtime_wall_ms)
+        .collect();
+    println!(
+        "  of the {} restarts at the first attempt: median {:.1} ms; {} took more attempts",
+        first.len(),
+        median(&mut first),
+        summary.restarts.len() - first.len()
+    );
 
     let steps = p.scenario.steps();
     let want: Vec<u64> = (0..steps).collect();
