@@ -10,21 +10,20 @@
 //!
 //! `cargo bench -p shoal-agent --bench crash_storm -- --kills 100`
 
-#[path = "../tests/common/chaos.rs"]
-mod chaos;
+#[path = "../tests/common/mod.rs"]
+mod common;
 
-use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use clap::Parser;
+use common::{Iox, chaos};
 use shoal::controller::Mode;
 use shoal::faults::{Faults, Reason, RejoinObserver};
-use shoal::lockstep::ipc::{IpcOptions, MultiProcess, run_multi_process_with};
+use shoal::lockstep::ipc::run_multi_process_with;
 use shoal::lockstep::run_in_process;
 use shoal::plan::Plan;
-use shoal::scenario::{PAPER_SOURCE, Scenario};
-use shoal::topology::Topology;
+use shoal::scenario::Scenario;
 
 #[derive(Debug, Parser)]
 struct Args {
@@ -48,26 +47,10 @@ struct Args {
 
 const AGENTS: u32 = 5;
 
-fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .unwrap()
-        .to_path_buf()
-}
-
-fn ring_plan(mode: Mode, duration_s: f64, weights: Option<&Path>) -> Plan {
+fn ring_plan(mode: Mode, duration_s: f64, weights: Option<&std::path::Path>) -> Plan {
     let mut s = Scenario::paper();
     s.duration_s = duration_s;
-    let path = root().join("topologies/ring.toml");
-    Plan::new(
-        s,
-        PAPER_SOURCE,
-        Topology::load(&path).unwrap(),
-        &path.display().to_string(),
-        mode,
-        weights,
-    )
-    .unwrap()
+    common::plan_in(s, "ring", mode, weights)
 }
 
 fn median(v: &mut [f64]) -> f64 {
@@ -100,15 +83,9 @@ fn main() {
         .unwrap();
     let reference = run_in_process(&p, &dir.path().join("ref")).unwrap();
 
-    let run_id = format!("storm{}", std::process::id());
-    let mut mp = MultiProcess::new(
-        PathBuf::from(env!("CARGO_BIN_EXE_agent")),
-        IpcOptions {
-            run_id: run_id.clone(),
-            prefix: Some(format!("shoal_s{}_", std::process::id())),
-            root: Some(dir.path().join("iox")),
-        },
-    );
+    let iox = Iox::new("storm");
+    let run_id = iox.opts.run_id.clone();
+    let mut mp = iox.mp();
     mp.weights_dir = Some(w.clone());
     mp.step_timeout = Duration::from_secs(60);
     let out = dir.path().join("multi");
@@ -225,7 +202,9 @@ fn main() {
     println!(
         "bystanders (exits without a kill): {bystanders}; restarts not for a crash: {not_crashed}"
     );
-    if bystanders > 0 || not_crashed > 0 || !bad_rows.is_empty() {
+    let left = iox.leftovers();
+    println!("left in /dev/shm and the iceoryx2 root: {left:?}");
+    if bystanders > 0 || not_crashed > 0 || !bad_rows.is_empty() || !left.is_empty() {
         std::process::exit(1);
     }
 }

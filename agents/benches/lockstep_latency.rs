@@ -15,10 +15,14 @@
 //!   wall, all processes);
 //! * `--e2e S`: whole runs of S simulated seconds (outputs included) of the paper's five
 //!   agents (`--e2e-agents 5`, the README's ring) or a generated fleet, in-process and
-//!   multi-process alternating for `--pairs` pairs, with the ratio of each pair.
+//!   multi-process alternating for `--pairs` pairs, with the ratio of each pair;
+//! * `--events R`: the wake-up mechanism, R notify/wait round trips between two processes
+//!   with iceoryx2's default event (`ipc::Service`) and with shoal's `WakeService`
+//!   (iceoryx2-cal's semaphore-based event), alternating, three runs each.
 //!
 //! `cargo bench -p shoal-agent --bench lockstep_latency -- --agents 5,20 --steps 5000`
 //! `cargo bench -p shoal-agent --bench lockstep_latency -- --agents 0 --e2e 300 --pairs 3`
+//! `cargo bench -p shoal-agent --bench lockstep_latency -- --agents 0 --events 20000`
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -61,6 +65,15 @@ struct Args {
     /// Only the multi-process run of each pair, no ratio (for profiling it).
     #[arg(long)]
     multi_only: bool,
+    /// Round trips of the event-mechanism comparison (0: none).
+    #[arg(long, default_value_t = 0)]
+    events: u64,
+    /// Internal: run as the event comparison's echo process (`default` or `semaphore`).
+    #[arg(long, hide = true)]
+    event_echo: Option<String>,
+    /// Internal: the event comparison's iceoryx2 prefix and root.
+    #[arg(long, hide = true, num_args = 2)]
+    event_iox: Vec<String>,
     /// Passed by `cargo bench`; ignored.
     #[arg(long, hide = true)]
     bench: bool,
@@ -454,8 +467,144 @@ fn end_to_end(args: &Args) {
     }
 }
 
+/// The event comparison's two events (ping: parent → echo, pong: echo → parent) on service
+/// type `S`; `echo` is the echo process's side. Returns (listener, notifier) and the node.
+fn event_ports<S: iceoryx2::service::Service>(
+    prefix: &str,
+    root: &str,
+    wake: bool,
+    echo: bool,
+) -> (
+    iceoryx2::node::Node<S>,
+    iceoryx2::port::listener::Listener<S>,
+    iceoryx2::port::notifier::Notifier<S>,
+) {
+    use iceoryx2::prelude::*;
+    let node = NodeBuilder::new()
+        .config(&event_config(prefix, root, wake))
+        .create::<S>()
+        .unwrap();
+    let ev = |name: &str| {
+        node.service_builder(&ServiceName::new(name).unwrap())
+            .event()
+            .open_or_create()
+            .unwrap()
+    };
+    let (ping, pong) = (ev("events/ping"), ev("events/pong"));
+    let (l, n) = if echo { (&ping, &pong) } else { (&pong, &ping) };
+    let listener = l.listener_builder().create().unwrap();
+    let notifier = n.notifier_builder().create().unwrap();
+    (node, listener, notifier)
+}
+
+fn event_options(prefix: &str, root: &str) -> IpcOptions {
+    IpcOptions {
+        run_id: "events".into(),
+        prefix: Some(prefix.into()),
+        root: Some(PathBuf::from(root)),
+    }
+}
+
+/// The configuration shoal's runs use for `WakeService` (`wake`) or for everything else.
+fn event_config(prefix: &str, root: &str, wake: bool) -> iceoryx2::config::Config {
+    let o = event_options(prefix, root);
+    if wake { o.wake_config() } else { o.config() }.unwrap()
+}
+
+fn wait_one<S: iceoryx2::service::Service>(l: &iceoryx2::port::listener::Listener<S>) {
+    let mut got = false;
+    while !got {
+        l.timed_wait(|_| got = true, Duration::from_secs(1))
+            .unwrap();
+    }
+}
+
+fn event_echo<S: iceoryx2::service::Service>(prefix: &str, root: &str, wake: bool) {
+    let (_node, l, n) = event_ports::<S>(prefix, root, wake, true);
+    n.notify().unwrap(); // ready
+    loop {
+        wait_one(&l);
+        n.notify().unwrap();
+    }
+}
+
+/// Round trips per second through `S`'s events with an echo process; µs per round trip.
+fn event_round_trip<S: iceoryx2::service::Service>(kind: &str, rounds: u64, tag: &str) -> f64 {
+    let dir = tempfile::tempdir().unwrap();
+    let prefix = format!("shoal_e{}_{tag}_", std::process::id());
+    let root = dir.path().join("iox").display().to_string();
+    let wake = kind == "semaphore";
+    let (node, l, n) = event_ports::<S>(&prefix, &root, wake, false);
+    let mut echo = Command::new(std::env::current_exe().unwrap())
+        .args([
+            "--agents",
+            "0",
+            "--event-echo",
+            kind,
+            "--event-iox",
+            &prefix,
+            &root,
+        ])
+        .spawn()
+        .unwrap();
+    wait_one(&l);
+    for _ in 0..WARMUP {
+        n.notify().unwrap();
+        wait_one(&l);
+    }
+    let t0 = Instant::now();
+    for _ in 0..rounds {
+        n.notify().unwrap();
+        wait_one(&l);
+    }
+    let us = t0.elapsed().as_secs_f64() * 1e6 / rounds as f64;
+    echo.kill().unwrap();
+    echo.wait().unwrap();
+    drop((l, n));
+    drop(node);
+    event_options(&prefix, &root)
+        .remove_isolated_leftovers()
+        .unwrap();
+    us
+}
+
+fn events_table(rounds: u64) {
+    use shoal::lockstep::ipc::ports::WakeService;
+    println!(
+        "wake-up mechanism: notify + wait round trips between two processes, {rounds} after {WARMUP} warm-up"
+    );
+    println!(
+        "{:>4} {:>22} {:>22} {:>7}",
+        "run", "default event µs", "semaphore event µs", "ratio"
+    );
+    let mut ratios = Vec::new();
+    for run in 1..=3 {
+        let a = event_round_trip::<iceoryx2::service::ipc::Service>(
+            "default",
+            rounds,
+            &format!("d{run}"),
+        );
+        let b = event_round_trip::<WakeService>("semaphore", rounds, &format!("s{run}"));
+        ratios.push(b / a);
+        println!("{run:>4} {a:>22.1} {b:>22.1} {:>7.3}", b / a);
+    }
+    ratios.sort_by(f64::total_cmp);
+    println!("median ratio semaphore/default {:.3}", ratios[1]);
+}
+
 fn main() {
     let args = Args::parse();
+    if let Some(kind) = &args.event_echo {
+        let (prefix, root) = (&args.event_iox[0], &args.event_iox[1]);
+        match kind.as_str() {
+            "default" => event_echo::<iceoryx2::service::ipc::Service>(prefix, root, false),
+            _ => event_echo::<shoal::lockstep::ipc::ports::WakeService>(prefix, root, true),
+        }
+        return;
+    }
+    if args.events > 0 {
+        events_table(args.events);
+    }
     if let (Some(_), Some(file)) = (args.floor_child, &args.floor_file) {
         floor_child(file);
         return;

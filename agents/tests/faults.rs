@@ -7,8 +7,8 @@ mod common;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
+use common::Iox;
 use common::chaos::{self, agent_pid};
-use common::{Iox, root};
 use shoal::controller::Mode;
 use shoal::error::RunError;
 use shoal::faults::{Faults, Reason, RejoinObserver};
@@ -16,8 +16,7 @@ use shoal::lockstep::ipc::{IpcError, run_multi_process};
 use shoal::lockstep::run_in_process;
 use shoal::metrics::Summary;
 use shoal::plan::Plan;
-use shoal::scenario::{PAPER_SOURCE, Scenario};
-use shoal::topology::Topology;
+use shoal::scenario::Scenario;
 
 /// W̄ of a 1 s learning run on the ring (in-process), in `dir/learn/weights`.
 fn learned(dir: &Path) -> PathBuf {
@@ -48,22 +47,13 @@ fn faulty(
 ) -> Plan {
     let mut s = Scenario::paper();
     s.duration_s = duration_s;
-    let path = root().join("topologies/ring.toml");
-    Plan::new(
-        s,
-        PAPER_SOURCE,
-        Topology::load(&path).unwrap(),
-        &path.display().to_string(),
-        mode,
-        Some(weights),
-    )
-    .unwrap()
-    .with_faults(Faults {
-        kills: kills.iter().map(|k| k.parse().unwrap()).collect(),
-        rejoin_observer,
-        ..Faults::default()
-    })
-    .unwrap()
+    common::plan_in(s, "ring", mode, Some(weights))
+        .with_faults(Faults {
+            kills: kills.iter().map(|k| k.parse().unwrap()).collect(),
+            rejoin_observer,
+            ..Faults::default()
+        })
+        .unwrap()
 }
 
 /// Rows of `telemetry.csv` per agent (index i − 1).

@@ -241,6 +241,15 @@ fn shm_files(prefix: &str) -> Vec<String> {
         .collect()
 }
 
+/// A run of `mp_args(…, tag, dir)` left nothing in /dev/shm and removed its iceoryx2 root.
+fn assert_left_nothing(tag: &str, dir: &Path) {
+    assert_eq!(
+        shm_files(&format!("shoal_cli{}_{tag}_", std::process::id())),
+        Vec::<String>::new()
+    );
+    assert!(!dir.join("iox").exists(), "the iceoryx2 root is left");
+}
+
 /// The `agent` binary is found beside the supervisor (the workspace build puts it there).
 fn assert_agent_built() {
     let agent = Path::new(env!("CARGO_BIN_EXE_supervisor")).with_file_name("agent");
@@ -268,14 +277,7 @@ fn multi_process_run_writes_the_outputs_and_leaves_nothing_behind() {
         serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
     assert_eq!(summary["agents"].as_array().unwrap().len(), 5);
     assert!(out.join("weights/agent-5.wbar").is_file());
-    assert_eq!(
-        shm_files(&format!("shoal_cli{}_run_", std::process::id())),
-        Vec::<String>::new()
-    );
-    assert!(
-        !dir.path().join("iox").exists(),
-        "the iceoryx2 root is left"
-    );
+    assert_left_nothing("run", dir.path());
 }
 
 #[test]
@@ -897,12 +899,5 @@ fn a_killed_supervisor_takes_its_agents_with_it_and_the_next_run_starts_cleanly(
     );
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(again.join("summary.json").is_file());
-    assert_eq!(
-        shm_files(&format!("shoal_cli{}_{tag}_", std::process::id())),
-        Vec::<String>::new()
-    );
-    assert!(
-        !dir.path().join("iox").exists(),
-        "the iceoryx2 root is left"
-    );
+    assert_left_nothing(tag, dir.path());
 }

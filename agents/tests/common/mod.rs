@@ -23,6 +23,11 @@ pub fn root() -> PathBuf {
 
 /// A learning plan for `s` on a shipped topology.
 pub fn plan(s: Scenario, topo: &str) -> Plan {
+    plan_in(s, topo, Mode::Learn, None)
+}
+
+/// A plan for `s` on a shipped topology in `mode`, with W̄ from `weights`.
+pub fn plan_in(s: Scenario, topo: &str, mode: Mode, weights: Option<&Path>) -> Plan {
     let path = root().join("topologies").join(format!("{topo}.toml"));
     let t = Topology::load(&path).unwrap();
     Plan::new(
@@ -30,8 +35,8 @@ pub fn plan(s: Scenario, topo: &str) -> Plan {
         PAPER_SOURCE,
         t,
         &path.display().to_string(),
-        Mode::Learn,
-        None,
+        mode,
+        weights,
     )
     .unwrap()
 }
