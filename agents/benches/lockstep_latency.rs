@@ -15,7 +15,9 @@
 //!   wall, all processes);
 //! * `--e2e S`: whole runs of S simulated seconds (outputs included) of the paper's five
 //!   agents (`--e2e-agents 5`, the README's ring) or a generated fleet, in-process and
-//!   multi-process alternating for `--pairs` pairs, with the ratio of each pair;
+//!   multi-process alternating for `--pairs` pairs, with the ratio of each pair
+//!   (`--e2e-topology FILE` instead of the ring, `--window W` for the multi-process runs,
+//!   `--multi-only` to profile those alone);
 //! * `--events R`: the wake-up mechanism, R notify/wait round trips between two processes
 //!   with iceoryx2's default event (`ipc::Service`) and with shoal's `WakeService`
 //!   (iceoryx2-cal's semaphore-based event), alternating, three runs each.
@@ -65,6 +67,13 @@ struct Args {
     /// Only the multi-process run of each pair, no ratio (for profiling it).
     #[arg(long)]
     multi_only: bool,
+    /// The end-to-end runs' topology file instead of the ring (its agent count must be one
+    /// of `--e2e-agents`'), e.g. topologies/star.toml.
+    #[arg(long)]
+    e2e_topology: Option<PathBuf>,
+    /// The end-to-end multi-process runs' window, steps (default: `default_window`).
+    #[arg(long)]
+    window: Option<u64>,
     /// Round trips of the event-mechanism comparison (0: none).
     #[arg(long, default_value_t = 0)]
     events: u64,
@@ -401,9 +410,15 @@ fn end_to_end(args: &Args) {
     for &n in &args.e2e_agents {
         let mut s = scenario(&args.scenario, n);
         s.duration_s = args.e2e;
-        let p = plan(s, n);
+        let (topology, name) = match &args.e2e_topology {
+            None => (Topology::ring(n), "ring".to_string()),
+            Some(f) => (Topology::load(f).unwrap(), f.display().to_string()),
+        };
+        assert_eq!(topology.agents(), n, "--e2e-topology: agents");
+        let p = Plan::new(s, "bench", topology, &name, Mode::Learn, None).unwrap();
+        let window = args.window.map_or("default".to_string(), |w| w.to_string());
         println!(
-            "end to end: {n} agents, ring, {} scenario, {} s simulated, outputs included; wall_s is the run (figures not drawn), start_s the part of it until step 0 was in",
+            "end to end: {n} agents, {name}, {} scenario, {} s simulated, window {window}, outputs included; wall_s is the run (figures not drawn), start_s the part of it until step 0 was in",
             args.scenario, args.e2e
         );
         println!(
@@ -424,7 +439,9 @@ fn end_to_end(args: &Args) {
         let mut ratios = Vec::new();
         for pair in 1..=args.pairs {
             let a = (!args.multi_only).then(|| lockstep_run(&p, None, 0));
-            let (b, sb) = lockstep_run(&p, Some(mp(&format!("e{n}_{pair}"), dir.path(), false)), 0);
+            let mut m = mp(&format!("e{n}_{pair}"), dir.path(), false);
+            m.window = args.window;
+            let (b, sb) = lockstep_run(&p, Some(m), 0);
             let start_s = b.steps.first().map_or(f64::NAN, Duration::as_secs_f64);
             let wb = sb.wall_s;
             let Some((a, sa)) = a else {
