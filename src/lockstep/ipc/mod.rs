@@ -249,8 +249,8 @@ impl IpcOptions {
     /// By default every node creation, node drop and service open lists every node of the
     /// prefix and inspects each: O(N) per call, O(N²) for a run's start (12 s of the start
     /// of a 100-agent run, BENCHMARKS.md, "Many agents"). shoal sweeps where processes die
-    /// instead: the supervisor before it starts a run and before it starts a process again
-    /// ([`children`]), and an agent whose ports do not open at once.
+    /// instead: the supervisor before it starts a run and once it has started a dead agent's
+    /// replacement ([`children`]), and an agent whose ports do not open at once.
     pub fn config(&self) -> Result<Config, IpcError> {
         let mut cfg = Config::default();
         cfg.global.node.cleanup_dead_nodes_on_creation = false;
