@@ -13,14 +13,12 @@
 #[path = "../tests/common/mod.rs"]
 mod common;
 
-use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use clap::Parser;
 use common::{Iox, chaos};
 use shoal::controller::Mode;
 use shoal::faults::{Faults, Reason, RejoinObserver};
-use shoal::lockstep::ipc::run_multi_process_with;
 use shoal::lockstep::run_in_process;
 use shoal::plan::Plan;
 use shoal::scenario::Scenario;
@@ -84,37 +82,21 @@ fn main() {
     let reference = run_in_process(&p, &dir.path().join("ref")).unwrap();
 
     let iox = Iox::new("storm");
-    let run_id = iox.opts.run_id.clone();
     let mut mp = iox.mp();
     mp.weights_dir = Some(w.clone());
     mp.step_timeout = Duration::from_secs(60);
     let out = dir.path().join("multi");
     let dt = p.scenario.dt_s;
-    let (from, until) = ((30.0 / dt) as u64, ((args.duration_s - 2.0) / dt) as u64);
-    let handed = AtomicU64::new(0);
     let started = Instant::now();
-    let (summary, kills, wall_s) = std::thread::scope(|sc| {
-        let run = sc.spawn(|| {
-            let s = run_multi_process_with(&p, &out, &mp, &mut |k| {
-                handed.store(k + 1, Ordering::Relaxed)
-            });
-            (s, started.elapsed().as_secs_f64())
-        });
-        let kills = chaos::storm(
-            &run_id,
-            AGENTS,
-            args.seed,
-            args.kills,
-            (lo, hi),
-            || match handed.load(Ordering::Relaxed) {
-                k if k < from => chaos::Phase::Wait,
-                k if k < until => chaos::Phase::Go,
-                _ => chaos::Phase::Done,
-            },
-        );
-        let (s, wall) = run.join().unwrap();
-        (s.unwrap(), kills, wall)
-    });
+    let (summary, kills) = chaos::run_with_storm(
+        &p,
+        &out,
+        &mp,
+        (args.seed, args.kills, (lo, hi)),
+        (30.0, args.duration_s - 2.0),
+    );
+    let wall_s = started.elapsed().as_secs_f64();
+    let summary = summary.unwrap();
 
     println!(
         "crash storm: {} s recall run, paper ring, {} kills asked ({lo}–{hi} ms apart, seed {:#x}), {} made, run {wall_s:.1} s wall",
@@ -129,15 +111,11 @@ fn main() {
     );
     let mut bystanders = 0;
     for id in 1..=AGENTS {
-        let killed = kills.iter().filter(|k| k.agent == id).count() as u32;
-        let mine: Vec<_> = summary.restarts.iter().filter(|r| r.agent == id).collect();
-        let attempts: u32 = mine.iter().map(|r| r.attempts).sum();
+        let (killed, attempts) = chaos::kills_and_attempts(&kills, &summary, id);
+        let restarts = summary.restarts.iter().filter(|r| r.agent == id).count();
         let extra = attempts.saturating_sub(killed);
         bystanders += extra;
-        println!(
-            "{id:>5} {killed:>6} {:>9} {attempts:>9} {extra:>10}",
-            mine.len()
-        );
+        println!("{id:>5} {killed:>6} {restarts:>9} {attempts:>9} {extra:>10}");
     }
     let not_crashed = summary
         .restarts

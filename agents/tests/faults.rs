@@ -352,28 +352,10 @@ fn thirty_kills_at_random_moments_are_all_survived_and_take_no_bystander_down() 
     let iox = Iox::new("storm");
     let mut mp = iox.mp();
     mp.weights_dir = Some(w.clone());
-    let run_id = mp.ipc.run_id.clone();
     let out = dir.path().join("multi");
     let dt = p.scenario.dt_s;
-    let handed = std::sync::atomic::AtomicU64::new(0);
-    let (summary, kills) = std::thread::scope(|sc| {
-        let run = sc.spawn(|| {
-            shoal::lockstep::ipc::run_multi_process_with(&p, &out, &mp, &mut |k| {
-                handed.store(k + 1, std::sync::atomic::Ordering::Relaxed)
-            })
-        });
-        let kills = chaos::storm(&run_id, 5, 0x5eed_0030, 30, (2, 40), || {
-            let k = handed.load(std::sync::atomic::Ordering::Relaxed);
-            if k < (30.0 / dt) as u64 {
-                chaos::Phase::Wait
-            } else if k < (58.0 / dt) as u64 {
-                chaos::Phase::Go
-            } else {
-                chaos::Phase::Done
-            }
-        });
-        (run.join().unwrap(), kills)
-    });
+    let (summary, kills) =
+        chaos::run_with_storm(&p, &out, &mp, (0x5eed_0030, 30, (2, 40)), (30.0, 58.0));
     let summary = summary.unwrap();
     assert!(
         kills.len() >= 30,
@@ -384,13 +366,7 @@ fn thirty_kills_at_random_moments_are_all_survived_and_take_no_bystander_down() 
     // was not killed.
     assert!(summary.restarts.iter().all(|r| r.reason == Reason::Crashed));
     for id in 1..=5u32 {
-        let killed = kills.iter().filter(|k| k.agent == id).count() as u32;
-        let attempts: u32 = summary
-            .restarts
-            .iter()
-            .filter(|r| r.agent == id)
-            .map(|r| r.attempts)
-            .sum();
+        let (killed, attempts) = chaos::kills_and_attempts(&kills, &summary, id);
         assert_eq!(attempts, killed, "agent {id}: {:?}", summary.restarts);
     }
     // Every step of every agent is in the telemetry once.

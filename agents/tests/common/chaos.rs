@@ -4,7 +4,13 @@
 #![allow(dead_code)]
 
 use std::path::Path;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
+
+use shoal::error::RunError;
+use shoal::lockstep::ipc::{MultiProcess, run_multi_process_with};
+use shoal::metrics::Summary;
+use shoal::plan::Plan;
 
 /// Draw `i` of the seeded stream `seed` (SplitMix64 of seed + i: counter-based, so the
 /// schedule is the same on every run).
@@ -130,4 +136,50 @@ pub fn telemetry_steps(out: &Path, dt_s: f64, agents: usize) -> Vec<Vec<u64>> {
         steps[agent - 1].push((t / dt_s).round() as u64);
     }
     steps
+}
+
+/// Runs `p` multi-process into `out` while a storm (seed, target kills, delays as in
+/// [`storm`]) kills its agents between `from_s` and `until_s` of simulated time (by the
+/// steps handed to the outputs). Returns the run's result and the kills.
+pub fn run_with_storm(
+    p: &Plan,
+    out: &Path,
+    mp: &MultiProcess,
+    (seed, target, delay_ms): (u64, usize, (u64, u64)),
+    (from_s, until_s): (f64, f64),
+) -> (Result<Summary, RunError>, Vec<Kill>) {
+    let dt = p.scenario.dt_s;
+    let (from, until) = ((from_s / dt) as u64, (until_s / dt) as u64);
+    let agents = p.topology.agents();
+    let handed = AtomicU64::new(0);
+    std::thread::scope(|sc| {
+        let run = sc.spawn(|| {
+            run_multi_process_with(p, out, mp, &mut |k| handed.store(k + 1, Ordering::Relaxed))
+        });
+        let kills = storm(
+            &mp.ipc.run_id,
+            agents,
+            seed,
+            target,
+            delay_ms,
+            || match handed.load(Ordering::Relaxed) {
+                k if k < from => Phase::Wait,
+                k if k < until => Phase::Go,
+                _ => Phase::Done,
+            },
+        );
+        (run.join().unwrap(), kills)
+    })
+}
+
+/// Agent `id`'s kills in `kills` and the process starts its restarts in `summary` took.
+pub fn kills_and_attempts(kills: &[Kill], summary: &Summary, id: u32) -> (u32, u32) {
+    let killed = kills.iter().filter(|k| k.agent == id).count() as u32;
+    let attempts = summary
+        .restarts
+        .iter()
+        .filter(|r| r.agent == id)
+        .map(|r| r.attempts)
+        .sum();
+    (killed, attempts)
 }

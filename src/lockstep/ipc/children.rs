@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 use iceoryx2::prelude::*;
 
 use super::ports::WakeService;
-use super::{IpcError, Signal, Svc};
+use super::{IpcError, Signal, Svc, remove_dead};
 use crate::exit::AgentExit;
 use crate::wire::AgentCommand;
 
@@ -32,6 +32,8 @@ pub struct Children {
     /// The run's iceoryx2 configurations (its services, its wake events).
     cfg: Config,
     wake_cfg: Config,
+    /// A process has gone (killed or exited) since the last sweep of dead nodes.
+    unswept: bool,
 }
 
 impl Children {
@@ -43,6 +45,7 @@ impl Children {
             procs: (0..n).map(|_| None).collect(),
             cfg,
             wake_cfg,
+            unswept: false,
         }
     }
 
@@ -69,6 +72,7 @@ impl Children {
         if let Some(mut c) = self.procs[id as usize - 1].take() {
             let _ = c.kill();
             let _ = c.wait();
+            self.unswept = true;
         }
     }
 
@@ -87,13 +91,26 @@ impl Children {
                 });
             }
         }
+        self.unswept |= !gone.is_empty();
         gone
     }
 
-    /// Removes the stale iceoryx2 resources of dead nodes of this run's prefixes and root.
-    pub fn sweep_dead_nodes(&self) {
-        sweep::<Svc>(&self.cfg);
-        sweep::<WakeService>(&self.wake_cfg);
+    /// Removes the stale iceoryx2 resources of dead nodes of this run's prefixes and root
+    /// (errors listing them are left for the next sweep).
+    pub fn sweep_dead_nodes(&mut self) {
+        let _ = remove_dead::<Svc>(&self.cfg);
+        let _ = remove_dead::<WakeService>(&self.wake_cfg);
+        self.unswept = false;
+    }
+
+    /// [`Self::sweep_dead_nodes`] if a process has gone since the last sweep. A sweep walks
+    /// every service of the run (≈ 20 ms for 5 agents), so the supervisor does it once the
+    /// replacements are started: a new process opens its ports meanwhile on the spare ones
+    /// (`ports::SPARE`).
+    pub fn sweep_if_any_went(&mut self) {
+        if self.unswept {
+            self.sweep_dead_nodes();
+        }
     }
 
     /// VmHWM of agent `id`'s process, KiB (Linux `/proc`), if it runs and it is readable.
@@ -128,15 +145,6 @@ impl Children {
     pub fn any(&self) -> bool {
         self.procs.iter().any(Option::is_some)
     }
-}
-
-fn sweep<S: iceoryx2::service::Service>(cfg: &Config) {
-    let _ = Node::<S>::list(cfg, |state| {
-        if let NodeState::Dead(view) = state {
-            let _ = view.try_remove_stale_resources();
-        }
-        CallbackProgression::Continue
-    });
 }
 
 /// Installs iceoryx2's SIGINT/SIGTERM handler now (it is otherwise installed on first use):

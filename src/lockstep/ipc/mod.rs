@@ -342,7 +342,7 @@ impl IpcOptions {
 }
 
 /// Removes what the dead nodes of `cfg`'s prefix left; returns how many are alive.
-fn remove_dead<S: iceoryx2::service::Service>(cfg: &Config) -> Result<usize, IpcError> {
+pub(super) fn remove_dead<S: iceoryx2::service::Service>(cfg: &Config) -> Result<usize, IpcError> {
     let mut alive = 0usize;
     Node::<S>::list(cfg, |state| {
         match state {

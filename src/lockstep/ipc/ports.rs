@@ -72,19 +72,27 @@ impl Nodes {
         } else {
             SignalHandlingMode::Disabled
         };
+        fn node<S: iceoryx2::service::Service>(
+            name: &NodeName,
+            cfg: &Config,
+            mode: SignalHandlingMode,
+            what: &'static str,
+        ) -> Result<Node<S>, IpcError> {
+            NodeBuilder::new()
+                .name(name)
+                .config(cfg)
+                .signal_handling_mode(mode)
+                .create::<S>()
+                .map_err(iox(what))
+        }
         Ok(Self {
-            main: NodeBuilder::new()
-                .name(&name)
-                .config(&opts.config()?)
-                .signal_handling_mode(mode)
-                .create::<Svc>()
-                .map_err(iox("create the process's node"))?,
-            wake: NodeBuilder::new()
-                .name(&name)
-                .config(&opts.wake_config()?)
-                .signal_handling_mode(mode)
-                .create::<WakeService>()
-                .map_err(iox("create the process's wake node"))?,
+            main: node(&name, &opts.config()?, mode, "create the process's node")?,
+            wake: node(
+                &name,
+                &opts.wake_config()?,
+                mode,
+                "create the process's wake node",
+            )?,
         })
     }
 

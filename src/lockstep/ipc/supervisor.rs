@@ -182,8 +182,6 @@ pub struct Supervisor<'p> {
     /// When a record last arrived (or a restart completed).
     progress_at: Instant,
     checked_at: Instant,
-    /// Processes died whose iceoryx2 resources are not swept yet.
-    sweep_pending: bool,
     /// Every agent has exited at the end of a completed run.
     done: bool,
 }
@@ -198,7 +196,7 @@ impl<'p> Supervisor<'p> {
     pub fn start(plan: &'p Plan, out: &Path, mp: &'p MultiProcess) -> Result<Self, IpcError> {
         catch_termination_signals();
         let n = plan.topology.agents();
-        let children = Children::new(
+        let mut children = Children::new(
             mp.agent_bin.clone(),
             n as usize,
             mp.ipc.config()?,
@@ -270,7 +268,6 @@ impl<'p> Supervisor<'p> {
             ),
             progress_at: Instant::now(),
             checked_at: Instant::now(),
-            sweep_pending: false,
             done: false,
         };
         for i in 1..=n {
@@ -455,7 +452,6 @@ impl<'p> Supervisor<'p> {
                 // A planned kill at this boundary.
                 let since = Instant::now();
                 self.children.kill(a.id);
-                self.sweep_pending = true;
                 self.go_down(idx, Reason::Scheduled, since)?;
             }
             record_kind::FINISHED => {
@@ -580,7 +576,6 @@ impl<'p> Supervisor<'p> {
                 // Not ready in time: start it again.
                 self.children.kill(a.id);
                 d.spawned = None;
-                self.sweep_pending = true;
             }
             if d.spawned.is_none() && d.start_at.is_none() {
                 d.attempts += 1;
@@ -612,12 +607,8 @@ impl<'p> Supervisor<'p> {
                 self.children.spawn(&cmd)?;
             }
         }
-        if std::mem::take(&mut self.sweep_pending) {
-            // After the spawns: removing a dead node's resources walks every service of the
-            // run (≈ 20 ms for 5 agents), and a new process opens its ports meanwhile on the
-            // spare ones (ports::SPARE).
-            self.children.sweep_dead_nodes();
-        }
+        // After the spawns, not before them.
+        self.children.sweep_if_any_went();
         Ok(())
     }
 
@@ -658,10 +649,9 @@ impl<'p> Supervisor<'p> {
         if gone.is_empty() {
             return Ok(());
         }
-        // What they sent before they went first; what they left is swept after the
+        // What they sent before they went first; what they left is swept once the
         // restarts are under way (advance_restarts).
         self.drain()?;
-        self.sweep_pending = true;
         for g in &gone {
             let idx = g.agent as usize - 1;
             if self.phase == phase::EXIT {
