@@ -63,7 +63,8 @@ pub enum FaultError {
 pub enum RejoinObserver {
     /// χ̂ = 0, Â = 0 (the paper's initial condition).
     Zero,
-    /// The mean of the in-neighbours' current estimates (default).
+    /// The mean of the estimates the in-neighbours published for the restart boundary
+    /// (default).
     #[default]
     Neighbours,
 }

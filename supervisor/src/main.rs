@@ -104,8 +104,8 @@ struct RunArgs {
     /// runs replace the agent at that boundary the same way.
     #[arg(long, value_name = "AGENT@T")]
     kill: Vec<Kill>,
-    /// How a restarted agent's observer starts: from zero, or from the mean of its
-    /// in-neighbours' current estimates.
+    /// How a restarted agent's observer starts: from zero, or from the mean of the
+    /// estimates its in-neighbours published for its restart boundary.
     #[arg(long, value_name = "HOW", default_value = "neighbours")]
     rejoin_observer: RejoinObserver,
     /// Unplanned restarts (crashed agents) allowed within --restart-window-s; one more stops
