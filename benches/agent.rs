@@ -18,6 +18,7 @@
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use shoal::Vec6;
 use shoal::agent::Agent;
+use shoal::channel::{LinksInto, Message};
 use shoal::controller::Mode;
 use shoal::leader::{LeaderTrajectory, a0_matrix};
 use shoal::observer::{Coupling, Estimate, ObserverGains, derivative};
@@ -38,13 +39,16 @@ fn bench(c: &mut Criterion) {
             let a0 = a0_matrix(&s.leader.a0);
             let mut leader = LeaderTrajectory::new(a0, Vec6::from(s.leader.chi0), s.dt_s);
             // Agent 1 hears the leader; warm it up for 2 s so the weights are not all zero.
-            let mut agent = Agent::new(&s, 1, Mode::Learn, None);
-            let estimate = |l: &LeaderTrajectory| Estimate {
-                chi: *l.state(),
-                a: a0,
+            let links = LinksInto::ideal(1, &[(0, 1.0)], s.dt_s);
+            let mut agent = Agent::new(&s, &links, 1, Mode::Learn, None);
+            let estimate = |l: &LeaderTrajectory| {
+                Message::of_leader(Estimate {
+                    chi: *l.state(),
+                    a: a0,
+                })
             };
             for _ in 0..2000 {
-                agent.step([(1.0, &estimate(&leader))]).unwrap();
+                agent.step([&estimate(&leader)]).unwrap();
                 leader.advance();
             }
             let knowledge = Knowledge {
@@ -56,6 +60,7 @@ fn bench(c: &mut Criterion) {
             };
             let mut recall = Agent::rejoin(
                 &s,
+                &links,
                 1,
                 &knowledge,
                 agent.current_step(),
@@ -77,10 +82,10 @@ fn bench(c: &mut Criterion) {
             };
             let mut g = c.benchmark_group(name);
             g.bench_function(BenchmarkId::new("learn", n), |b| {
-                b.iter(|| agent.step([(1.0, &e)]).unwrap())
+                b.iter(|| agent.step([&e]).unwrap())
             });
             g.bench_function(BenchmarkId::new("recall", n), |b| {
-                b.iter(|| recall.step([(1.0, &e)]).unwrap())
+                b.iter(|| recall.step([&e]).unwrap())
             });
             g.finish();
             if hold == NeighbourHold::Zoh {

@@ -2,18 +2,23 @@
 //! [`Agent::step`], the only code that advances an agent. The in-process runner and the
 //! agent process both call it, so both produce the same bits.
 //!
-//! Contract of a step k (model-decisions §16–17): given the estimates its in-neighbours
-//! published at t_k, the agent integrates (η, ν, χ̂, Â, Ŵ) from t_k to t_{k+1} with
-//! `substeps` RK4 substeps, holding the neighbours' values fixed (`neighbour_hold = "zoh"`)
-//! or propagating each χ̂ⱼ with its own Âⱼ (`"model"`, decision B11); adds Ŵ(t_{k+1})
-//! into its W̄ window if t_{k+1} is in it (learning); checks the new state for divergence
-//! (model-decisions §15); and reports the quantities at t_k. The agent reads no clock, no
-//! global information and nothing of its neighbours but the coupling.
+//! Contract of a step k (model-decisions §16–17): given the messages its in-neighbours
+//! sent at t_k, the agent passes them through its links ([`crate::channel`]: on the default
+//! ideal channel it then holds exactly the t_k estimates), and integrates (η, ν, χ̂, Â, Ŵ)
+//! from t_k to t_{k+1} with `substeps` RK4 substeps on the estimates it holds: fixed
+//! (`neighbour_hold = "zoh"`) or each χ̂ⱼ propagated with its own Âⱼ from the time it was
+//! sent (`"model"`, decisions B11, B13); an in-neighbour never heard from contributes
+//! nothing. It adds Ŵ(t_{k+1}) into its W̄ window if t_{k+1} is in it (learning); checks
+//! the new state for divergence (model-decisions §15); and reports the quantities at t_k.
+//! The agent reads no clock, no global information and nothing of its neighbours but what
+//! its links hold.
 
 use sha2::Digest;
 
+use crate::channel::{Links, LinksInto, Message};
 use crate::controller::{Gains, Mode};
-use crate::integration::{self, Dynamics, Scratch, Small};
+use crate::environment::Environment;
+use crate::integration::{self, Dynamics, Moment, Scratch, Small};
 use crate::observer::{Coupling, Estimate, ObserverGains};
 use crate::plant::Plant;
 use crate::rbf::{self, Lattice, LatticeSpec, Weights};
@@ -111,16 +116,25 @@ pub struct Agent {
     hold: NeighbourHold,
     /// The couplings at every half substep (model hold), reused every step.
     sched: Vec<Coupling>,
+    /// What it hears of its in-neighbours.
+    links: Links<Estimate>,
 }
 
 impl Agent {
     /// Agent `id` of a validated `scenario` at t = 0 with the paper's initial conditions
-    /// (zero observer, Ŵ = 0 when learning). `recall` must be given in recall mode (W̄,
-    /// checked by [`Knowledge::load`]) and is ignored when learning.
+    /// (zero observer, Ŵ = 0 when learning), hearing its in-neighbours over `links`
+    /// ([`crate::topology::Topology::links_into`]). `recall` must be given in recall mode
+    /// (W̄, checked by [`Knowledge::load`]) and is ignored when learning.
     ///
     /// # Panics
     /// If the scenario has no vehicle `id`, or recall mode lacks knowledge.
-    pub fn new(scenario: &Scenario, id: u32, mode: Mode, recall: Option<&Knowledge>) -> Self {
+    pub fn new(
+        scenario: &Scenario,
+        links: &LinksInto,
+        id: u32,
+        mode: Mode,
+        recall: Option<&Knowledge>,
+    ) -> Self {
         let v = scenario
             .vehicle(id)
             .unwrap_or_else(|| panic!("scenario has no vehicle {id}"));
@@ -155,6 +169,7 @@ impl Agent {
                 offset: Vec3::from(v.offset),
                 lattice,
                 mode,
+                env: Environment::of(scenario, id),
             },
             dt: scenario.dt_s,
             substeps: scenario.substeps,
@@ -178,6 +193,7 @@ impl Agent {
                     vec![Coupling::zoh(std::iter::empty()); 2 * scenario.substeps as usize + 1]
                 }
             },
+            links: Links::new(links, scenario.seed),
         };
         let n = agent.dynamics.lattice.neurons();
         agent.w_abs_sum =
@@ -190,19 +206,21 @@ impl Agent {
 
     /// Agent `id` restarted at step boundary `step` (docs: [`crate::faults`]): its vehicle at
     /// η, ν, its observer at `estimate`, and the constant-W̄ law of eq. (42) with `knowledge`,
-    /// whatever the run's mode. Everything else an agent remembers is gone.
+    /// whatever the run's mode. Everything else an agent remembers is gone, its links'
+    /// inboxes too.
     ///
     /// # Panics
     /// As [`Agent::new`].
     pub fn rejoin(
         scenario: &Scenario,
+        links: &LinksInto,
         id: u32,
         knowledge: &Knowledge,
         step: u64,
         (eta, nu): (Vec3, Vec3),
         estimate: Estimate,
     ) -> Self {
-        let mut agent = Self::new(scenario, id, Mode::Recall, Some(knowledge));
+        let mut agent = Self::new(scenario, links, id, Mode::Recall, Some(knowledge));
         agent.step = step;
         agent.x = Small {
             eta,
@@ -247,6 +265,14 @@ impl Agent {
         self.x.est
     }
 
+    /// What it sends at the current step: its estimate and its true position at t_k.
+    pub fn message(&self) -> Message {
+        Message {
+            estimate: self.x.est,
+            position: [self.x.eta.x, self.x.eta.y],
+        }
+    }
+
     /// η(t_k).
     pub fn eta(&self) -> Vec3 {
         self.x.eta
@@ -268,28 +294,57 @@ impl Agent {
         self.sampled
     }
 
-    /// Advances the agent from t_k to t_{k+1} (see the module docs), from its
-    /// in-neighbours' estimates published at t_k, `(aᵢⱼ, estimate of j)` in ascending j,
-    /// held over the step as the scenario's `neighbour_hold` says.
+    /// The nodes whose t_k messages [`Agent::step`] takes, in that order (ascending; every
+    /// node it hears in some epoch of the graph).
+    pub fn hears(&self) -> &[u32] {
+        self.links.nodes()
+    }
+
+    /// What it hears of its in-neighbours (counts and held estimates).
+    pub fn links(&self) -> &Links<Estimate> {
+        &self.links
+    }
+
+    /// Advances the agent from t_k to t_{k+1} (see the module docs), from the messages the
+    /// nodes [`Agent::hears`] sent at t_k, in that order, as its links deliver them and held
+    /// over the step as the scenario's `neighbour_hold` says.
     pub fn step<'a>(
         &mut self,
-        neighbours: impl IntoIterator<Item = (f64, &'a Estimate)>,
+        messages: impl IntoIterator<Item = &'a Message>,
     ) -> Result<StepReport, AgentError> {
+        let k = self.step;
+        let position = [self.x.eta.x, self.x.eta.y];
+        self.links.receive(
+            k,
+            position,
+            messages.into_iter().map(|m| (m.position, m.estimate)),
+        );
         match self.hold {
             NeighbourHold::Zoh => {
-                let c = Coupling::zoh(neighbours);
+                let c = Coupling::zoh(
+                    self.links
+                        .held(k)
+                        .filter_map(|h| h.message.map(|(_, e)| (h.weight, e))),
+                );
                 self.advance(|_| [&c; 3])
             }
             NeighbourHold::Model => {
-                // The coupling at every half substep: Σⱼ aᵢⱼ e^{Âⱼτ} χ̂ⱼ(t_k), τ = m·h_s/2.
+                // The coupling at every half substep: Σⱼ aᵢⱼ e^{Âⱼτ} χ̂ⱼ(t_k), τ = m·h_s/2,
+                // χ̂ⱼ(t_k) = e^{Âⱼ(t_k − t_s)} χ̂ⱼ(t_s) for an estimate sent at t_s.
                 let mut sched = std::mem::take(&mut self.sched);
                 let half = self.dt / f64::from(self.substeps) / 2.0;
                 for c in sched.iter_mut() {
                     *c = Coupling::zoh(std::iter::empty());
                 }
-                for (w, e) in neighbours {
+                for h in self.links.held(k) {
+                    let Some((age, e)) = h.message else { continue };
+                    let w = h.weight;
                     let phi = (e.a * half).exp();
-                    let mut chi = e.chi;
+                    let mut chi = if age == 0 {
+                        e.chi
+                    } else {
+                        (e.a * (age as f64 * self.dt)).exp() * e.chi
+                    };
                     for c in sched.iter_mut() {
                         c.chi_sum += chi * w;
                         c.a_sum += e.a * w;
@@ -313,6 +368,8 @@ impl Agent {
     ) -> Result<StepReport, AgentError> {
         let h = self.dt / f64::from(self.substeps);
         let k = self.step;
+        let noise = self.dynamics.env.noise_at(self.id, k);
+        let t_k = k as f64 * self.dt;
         let before = self.x;
         let abs_before = self.w_abs_sum;
         let n = self.dynamics.lattice.neurons();
@@ -337,6 +394,10 @@ impl Agent {
                 &mut self.w,
                 coupling(sub),
                 h,
+                Moment {
+                    t: t_k + f64::from(sub) * h,
+                    noise,
+                },
                 &mut self.scratch,
                 extras,
             );

@@ -115,6 +115,30 @@ pub fn rejoin_estimate<'a>(
     e
 }
 
+/// The observer value of an agent restarting at boundary k with its vehicle at `eta`: by
+/// `how` over the t_k `messages` of the nodes it hears (in the order of `links.nodes`) that
+/// its fresh links deliver at once ([`crate::channel::Links::heard_at_once`]; on an ideal
+/// channel every in-neighbour's).
+pub fn rejoin_value<'a>(
+    links: &crate::channel::LinksInto,
+    seed: u64,
+    how: RejoinObserver,
+    k: u64,
+    eta: crate::Vec3,
+    messages: impl IntoIterator<Item = &'a crate::channel::Message>,
+) -> Estimate {
+    if how == RejoinObserver::Zero {
+        return rejoin_estimate(how, std::iter::empty());
+    }
+    let mut fresh: crate::channel::Links<Estimate> = crate::channel::Links::new(links, seed);
+    let heard = fresh.heard_at_once(
+        k,
+        [eta.x, eta.y],
+        messages.into_iter().map(|m| (m.position, &m.estimate)),
+    );
+    rejoin_estimate(how, heard)
+}
+
 /// A planned kill: agent `agent` at the first step boundary at or after `t_s`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Kill {

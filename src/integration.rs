@@ -20,6 +20,7 @@
 
 use crate::Vec3;
 use crate::controller::{self, Backstep, Gains, Mode};
+use crate::environment::{Environment, Noise};
 use crate::observer::{self, Coupling, Estimate, ObserverGains};
 use crate::plant::Plant;
 use crate::rbf::{Activation, Lattice, accumulate_row, finish_rows, with_row_len};
@@ -44,6 +45,26 @@ pub struct Dynamics {
     pub lattice: Lattice,
     /// Learning or recall.
     pub mode: Mode,
+    /// The current, the sensors' noise and the thrusters' limits.
+    pub env: Environment,
+}
+
+/// When a substep starts and what the sensors add to the state during it (held over the
+/// communication step, [`crate::environment`]).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Moment {
+    /// The substep's start time, s.
+    pub t: f64,
+    /// The measurement noise (`None`: exact).
+    pub noise: Option<Noise>,
+}
+
+/// The ν the controller and its network see.
+fn sensed_nu(nu: &Vec3, noise: Option<&Noise>) -> Vec3 {
+    match noise {
+        None => *nu,
+        Some(n) => nu + n.nu,
+    }
 }
 
 /// The small part of the state: (η, ν, χ̂, Â).
@@ -79,21 +100,35 @@ pub struct Stage {
     pub eta_ref: Vec3,
     /// z₁, α, z₂.
     pub backstep: Backstep,
-    /// τ.
+    /// τ as the controller commands it (the thrusters deliver it clamped to their limits).
     pub tau: Vec3,
     /// The network output ŴᵀS(Z) (or W̄ᵀS(Z)) that entered τ.
     pub nn: Vec3,
 }
 
-/// The right-hand side of the small state, given the network output `nn` at this stage.
-pub fn stage_rhs(d: &Dynamics, x: &Small, coupling: &Coupling, nn: Vec3) -> Stage {
+/// The right-hand side of the small state at time `t`, given the network output `nn` at
+/// this stage and the sensors' `noise`.
+pub fn stage_rhs(
+    d: &Dynamics,
+    x: &Small,
+    coupling: &Coupling,
+    nn: Vec3,
+    t: f64,
+    noise: Option<&Noise>,
+) -> Stage {
     let est_dot = observer::derivative(&d.observer, &x.est, coupling);
     let eta_hat = x.est.chi.fixed_rows::<3>(0).into_owned();
     let eta_ref = eta_hat + d.offset;
     let eta_ref_dot = est_dot.chi.fixed_rows::<3>(0).into_owned();
-    let b = controller::backstep(&d.gains, &x.eta, &x.nu, &eta_ref, &eta_ref_dot);
-    let tau = controller::torque(&d.gains, x.eta.z, &b, &nn);
-    let (eta_dot, nu_dot) = d.plant.derivative(&x.eta, &x.nu, &tau);
+    let (eta_m, nu_m) = match noise {
+        None => (x.eta, x.nu),
+        Some(n) => (x.eta + n.eta, x.nu + n.nu),
+    };
+    let b = controller::backstep(&d.gains, &eta_m, &nu_m, &eta_ref, &eta_ref_dot);
+    let tau = controller::torque(&d.gains, eta_m.z, &b, &nn);
+    let (eta_dot, nu_dot) =
+        d.plant
+            .derivative_in(&x.eta, &x.nu, &d.env.saturate(tau), t, d.env.current.as_ref());
     Stage {
         deriv: Small {
             eta: eta_dot,
@@ -113,7 +148,7 @@ pub fn stage_rhs(d: &Dynamics, x: &Small, coupling: &Coupling, nn: Vec3) -> Stag
 pub struct Scratch {
     acts: [Activation; 4],
     next: Activation,
-    /// (ν, ŴᵀS(ν)) for the state and weights the last learning substep ended with.
+    /// (Z, ŴᵀS(Z)) for the (sensed) ν and weights the last learning substep ended with.
     cached: Option<(Vec3, Vec3)>,
     /// Whether the last pass over Ŵ ended with output 3 (then the next one starts there:
     /// those weights are still in cache; the order never changes a value).
@@ -145,6 +180,8 @@ pub type SubstepCoupling<'a> = [&'a Coupling; 3];
 
 /// Which of a substep's three couplings RK4 stage s uses.
 const STAGE_COUPLING: [usize; 4] = [0, 1, 1, 2];
+/// When RK4 stage s is evaluated, in substeps from the substep's start.
+const STAGE_TIME: [f64; 4] = [0.0, 0.5, 0.5, 1.0];
 
 /// What a learning substep's weight pass does besides updating Ŵ (an agent asks for both
 /// only on the last substep of a communication step, where it reports and checks them).
@@ -156,20 +193,24 @@ pub struct PassExtras<'a> {
     pub abs_sum: bool,
 }
 
-/// One RK4 substep of length `h` of the whole agent state, the Ŵ part in low-rank form.
+/// One RK4 substep of length `h` from `at`, of the whole agent state, the Ŵ part in
+/// low-rank form.
 ///
 /// `w` is Ŵ (learning) or W̄ (recall, left untouched). Returns the first stage (the
 /// quantities at the start of the substep) and, if `extras.abs_sum` (learning only), Σ|Ŵₖ|
 /// after it. If `extras.accumulate` is given (learning only), the new Ŵ is added into it.
+#[allow(clippy::too_many_arguments)]
 pub fn substep(
     d: &Dynamics,
     x: &mut Small,
     w: &mut [f64],
     coupling: SubstepCoupling<'_>,
     h: f64,
+    at: Moment,
     scratch: &mut Scratch,
     extras: PassExtras<'_>,
 ) -> (Stage, Option<Vec3>) {
+    let noise = at.noise.as_ref();
     let learn = d.mode == Mode::Learn;
     let c = d.gains.gamma * d.gains.sigma;
     let x0 = *x;
@@ -187,13 +228,14 @@ pub fn substep(
     for s in 0..4 {
         // Stage 1 starts where the previous substep ended, whose weight pass already formed
         // ŴᵀS(ν) (bit for bit what dot3 gives) unless the state changed since.
+        let z = sensed_nu(&xs.nu, noise);
         let mut nn = match (s, scratch.cached.take()) {
-            (0, Some((nu, nn))) if nu == xs.nu => {
+            (0, Some((nu, nn))) if nu == z => {
                 std::mem::swap(&mut scratch.acts[0], &mut scratch.next);
                 nn
             }
             _ => {
-                d.lattice.activate(&xs.nu, &mut scratch.acts[s]);
+                d.lattice.activate(&z, &mut scratch.acts[s]);
                 let reverse = scratch.ended_high;
                 scratch.ended_high = !reverse;
                 scratch.acts[s].dot3_ordered(w, reverse)
@@ -206,7 +248,8 @@ pub fn substep(
                 nn += qr * ar.inner(act);
             }
         }
-        let stage = stage_rhs(d, &xs, coupling[STAGE_COUPLING[s]], nn);
+        let t = at.t + STAGE_TIME[s] * h;
+        let stage = stage_rhs(d, &xs, coupling[STAGE_COUPLING[s]], nn, t, noise);
         sum = sum.add_scaled(&stage.deriv, B[s]);
         if learn {
             kp[s] = -c * p[s];
@@ -237,7 +280,8 @@ pub fn substep(
     let big_q: [Vec3; 4] = std::array::from_fn(|r| {
         (r..4).fold(Vec3::zeros(), |acc, s| acc + kq[s][r] * B[s]) * (h / 6.0)
     });
-    d.lattice.activate(&x.nu, &mut scratch.next);
+    let z = sensed_nu(&x.nu, noise);
+    d.lattice.activate(&z, &mut scratch.next);
     let reverse = scratch.ended_high;
     scratch.ended_high = !reverse;
     let want_abs = extras.abs_sum;
@@ -251,7 +295,7 @@ pub fn substep(
         extras,
         reverse,
     );
-    scratch.cached = Some((x.nu, next_nn));
+    scratch.cached = Some((z, next_nn));
     (first, want_abs.then_some(abs))
 }
 
@@ -772,7 +816,9 @@ pub fn reference_substep(
     w: &mut [f64],
     coupling: SubstepCoupling<'_>,
     h: f64,
+    at: Moment,
 ) -> Stage {
+    let noise = at.noise.as_ref();
     let n = d.lattice.neurons();
     let learn = d.mode == Mode::Learn;
     let mut act = d.lattice.activation();
@@ -789,7 +835,7 @@ pub fn reference_substep(
     let mut kw = vec![0.0; 3 * n];
     let mut first = None;
     for s in 0..4 {
-        d.lattice.activate(&xs.nu, &mut act);
+        d.lattice.activate(&sensed_nu(&xs.nu, noise), &mut act);
         act.fill_dense(&mut s_dense);
         let nn = Vec3::from_fn(|k, _| {
             ws[k * n..(k + 1) * n]
@@ -798,7 +844,8 @@ pub fn reference_substep(
                 .map(|(a, b)| a * b)
                 .sum()
         });
-        let stage = stage_rhs(d, &xs, coupling[STAGE_COUPLING[s]], nn);
+        let t = at.t + STAGE_TIME[s] * h;
+        let stage = stage_rhs(d, &xs, coupling[STAGE_COUPLING[s]], nn, t, noise);
         sum_x = sum_x.add_scaled(&stage.deriv, B[s]);
         if learn {
             controller::weight_rate(&d.gains, &s_dense, &stage.backstep.z2, &ws, &mut kw);

@@ -7,7 +7,11 @@
 //!
 //! * [`plant`]: the Fossen 3-DOF vehicle model of eq. (auvdynamics), Table 1 and Δᵢ;
 //! * [`leader`]: the virtual leader χ̇₀ = A₀χ₀ (eq. leaderdynamics);
-//! * [`topology`]: the communication graph, its adjacency matrix and Assumption 2;
+//! * [`topology`]: the communication graph (static or switching), its adjacency matrix and
+//!   Assumption 2;
+//! * [`channel`]: the links along the graph's edges: delay, sending period, loss;
+//! * [`environment`]: ocean current, measurement noise, thruster limits;
+//! * [`random`]: the seeded, keyed draws (loss, noise);
 //! * [`observer`]: layer 1, the cooperative estimator (eqs. DAO and adaptation law);
 //! * [`rbf`]: the Gaussian RBF network on a lattice, evaluated separably;
 //! * [`controller`]: layer 2, the DDL backstepping law with σ-modification and the
@@ -29,15 +33,17 @@
 //! * [`error`] and [`exit`]: why a run stopped, and the exit statuses of the binaries;
 //! * [`figures`] and [`report`]: the paper's figures and `report.md` from a run directory.
 //!
-//! The library's math never reads the clock and never draws random numbers: the same
-//! scenario gives the same bits.
+//! The library's math never reads the clock, and its only random numbers are the keyed
+//! draws of [`random`]: the same scenario and seed give the same bits.
 
 // Validation and divergence checks are written `!(x > 0.0)` on purpose: the negation is
 // what makes them reject NaN.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 pub mod agent;
+pub mod channel;
 pub mod controller;
+pub mod environment;
 pub mod error;
 pub mod exit;
 pub mod faults;
@@ -49,6 +55,7 @@ pub mod metrics;
 pub mod observer;
 pub mod plan;
 pub mod plant;
+pub mod random;
 pub mod rbf;
 pub mod recorder;
 pub mod report;

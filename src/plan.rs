@@ -9,6 +9,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use crate::agent::Agent;
+use crate::channel::LinksInto;
 use crate::controller::Mode;
 use crate::error::RunError;
 use crate::faults::{Faults, Reason};
@@ -38,6 +39,9 @@ pub struct Plan {
     pub warnings: Vec<Warning>,
     /// Planned kills, rejoin and restart budget ([`Plan::with_faults`]).
     pub faults: Faults,
+    /// The links into every agent, index i − 1 (the scenario's `[channel]` with each edge's
+    /// own keys, at its step).
+    pub links: Vec<LinksInto>,
 }
 
 impl Plan {
@@ -68,6 +72,16 @@ impl Plan {
                     v.id
                 ));
             }
+        }
+        let mut links = Vec::with_capacity(n as usize);
+        if problems.is_empty() {
+            for i in 1..=n {
+                match topology.links_into(i, &scenario.channel, scenario.dt_s) {
+                    Ok(l) => links.push(l),
+                    Err(mut p) => problems.append(&mut p),
+                }
+            }
+            problems.dedup();
         }
         if !problems.is_empty() {
             return Err(RunError::Mismatch {
@@ -101,6 +115,7 @@ impl Plan {
             knowledge,
             warnings,
             faults: Faults::default(),
+            links,
         })
     }
 
@@ -153,6 +168,7 @@ impl Plan {
             .map(|i| {
                 Agent::new(
                     &self.scenario,
+                    &self.links[i as usize - 1],
                     i,
                     self.mode,
                     self.knowledge.get(i as usize - 1),
@@ -193,6 +209,17 @@ impl Resolved {
             topology: plan.topology.file().clone(),
             faults: plan.faults.clone(),
         }
+    }
+
+    /// The links into agent `i` of this run (checked when it was planned).
+    pub fn links_into(&self, topology: &Topology, i: u32) -> Result<LinksInto, RunError> {
+        topology
+            .links_into(i, &self.scenario.channel, self.scenario.dt_s)
+            .map_err(|problems| RunError::Mismatch {
+                scenario: self.scenario_source.clone(),
+                topology: self.topology_source.clone(),
+                problems,
+            })
     }
 
     /// Reads `resolved.toml` and validates its topology.

@@ -12,6 +12,7 @@
 //! radians, heading never wrapped (§4). The controller never sees anything in this module:
 //! it is the "completely unknown" dynamics, used only to simulate and to evaluate F.
 
+use crate::environment::Current;
 use crate::scenario::{DeltaKind, VehicleConfig};
 use crate::{Mat3, Vec3};
 
@@ -47,6 +48,34 @@ impl MassMatrix {
         }
     }
 
+    /// The rigid-body part M_RB (m, m, m x_g, I_z).
+    pub fn rigid_body(v: &VehicleConfig) -> Self {
+        Self {
+            m11: v.mass_kg,
+            m22: v.mass_kg,
+            m23: v.mass_kg * v.x_g_m,
+            m33: v.iz_kg_m2,
+        }
+    }
+
+    /// The added-mass part M_A (−X_u̇, −Y_v̇, −Y_ṙ, −N_ṙ); M = M_RB + M_A.
+    pub fn added(v: &VehicleConfig) -> Self {
+        Self {
+            m11: -v.x_udot,
+            m22: -v.y_vdot,
+            m23: -v.y_rdot,
+            m33: -v.n_rdot,
+        }
+    }
+
+    /// C(ν)ν for the mass entries of `self` (model-decisions §2; C is linear in them, so
+    /// C = C_RB + C_A).
+    pub fn coriolis(&self, nu: &Vec3) -> Vec3 {
+        let (u, v, r) = (nu.x, nu.y, nu.z);
+        let a = self.m22 * v + self.m23 * r;
+        Vec3::new(-a * r, self.m11 * u * r, a * u - self.m11 * u * v)
+    }
+
     /// M as a matrix.
     pub fn matrix(&self) -> Mat3 {
         Mat3::new(
@@ -59,6 +88,8 @@ impl MassMatrix {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Plant {
     mass: MassMatrix,
+    rigid_body: MassMatrix,
+    added: MassMatrix,
     m_inv: Mat3,
     // Damping coefficients (Fossen's hydrodynamic derivatives).
     x_u: f64,
@@ -88,6 +119,8 @@ impl Plant {
             .expect("a validated mass matrix is positive definite");
         Self {
             mass,
+            rigid_body: MassMatrix::rigid_body(v),
+            added: MassMatrix::added(v),
             m_inv,
             x_u: v.x_u,
             x_uu: v.x_uu,
@@ -120,10 +153,7 @@ impl Plant {
 
     /// C(ν)ν (model-decisions §2).
     pub fn coriolis(&self, nu: &Vec3) -> Vec3 {
-        let MassMatrix { m11, m22, m23, .. } = self.mass;
-        let (u, v, r) = (nu.x, nu.y, nu.z);
-        let a = m22 * v + m23 * r;
-        Vec3::new(-a * r, m11 * u * r, a * u - m11 * u * v)
+        self.mass.coriolis(nu)
     }
 
     /// D(ν)ν (Table 1 damping entries; |·| is the absolute value).
@@ -155,10 +185,41 @@ impl Plant {
         self.coriolis(nu) + self.damping(nu) + self.delta(nu)
     }
 
-    /// (η̇, ν̇) for the given state and control τ.
+    /// In a current with body-frame velocity and rate (ν_c, ν̇_c) ([`crate::environment`]):
+    /// every force on the vehicle except τ and M ν̇, Fossen's relative-motion form
+    /// C_RB(ν)ν + C_A(ν_r)ν_r + D(ν_r)ν_r + Δ(ν_r) − M_A ν̇_c, ν_r = ν − ν_c.
+    pub fn internal_forces_in(&self, nu: &Vec3, (nu_c, nu_c_dot): (Vec3, Vec3)) -> Vec3 {
+        let nu_r = nu - nu_c;
+        self.rigid_body.coriolis(nu) + self.added.coriolis(&nu_r) + self.damping(&nu_r)
+            + self.delta(&nu_r)
+            - self.added.matrix() * nu_c_dot
+    }
+
+    /// The forces of [`Plant::internal_forces`], or in the current `current` at time `t`
+    /// ([`Plant::internal_forces_in`]).
+    fn forces(&self, eta: &Vec3, nu: &Vec3, t: f64, current: Option<&Current>) -> Vec3 {
+        match current {
+            None => self.internal_forces(nu),
+            Some(c) => self.internal_forces_in(nu, c.body(t, eta.z, nu.z)),
+        }
+    }
+
+    /// (η̇, ν̇) for the given state and control τ, in still water.
     pub fn derivative(&self, eta: &Vec3, nu: &Vec3, tau: &Vec3) -> (Vec3, Vec3) {
+        self.derivative_in(eta, nu, tau, 0.0, None)
+    }
+
+    /// (η̇, ν̇) for the given state and control τ at time `t`, in `current` if any.
+    pub fn derivative_in(
+        &self,
+        eta: &Vec3,
+        nu: &Vec3,
+        tau: &Vec3,
+        t: f64,
+        current: Option<&Current>,
+    ) -> (Vec3, Vec3) {
         let eta_dot = rotation(eta.z) * nu;
-        let nu_dot = self.m_inv * (tau - self.internal_forces(nu));
+        let nu_dot = self.m_inv * (tau - self.forces(eta, nu, t, current));
         (eta_dot, nu_dot)
     }
 
@@ -166,6 +227,19 @@ impl Plant {
     /// given α̇ (evaluation only: the controller never calls this).
     pub fn unknown_f(&self, nu: &Vec3, alpha_dot: &Vec3) -> Vec3 {
         self.mass.matrix() * alpha_dot + self.internal_forces(nu)
+    }
+
+    /// F at time `t` in `current` (still water: [`Plant::unknown_f`]); with a current F
+    /// depends on t and ψ as well, which the network (Z = ν) cannot resolve.
+    pub fn unknown_f_in(
+        &self,
+        eta: &Vec3,
+        nu: &Vec3,
+        alpha_dot: &Vec3,
+        t: f64,
+        current: Option<&Current>,
+    ) -> Vec3 {
+        self.mass.matrix() * alpha_dot + self.forces(eta, nu, t, current)
     }
 
     /// Kinetic energy ½ νᵀ M ν, J.
@@ -230,6 +304,45 @@ mod tests {
                 v.id
             );
         }
+    }
+
+    #[test]
+    fn a_current_of_zero_is_still_water_and_the_split_adds_up() {
+        for v in &Scenario::paper().vehicles {
+            let p = Plant::new(v);
+            let nu = Vec3::new(1.3, -0.4, 0.2);
+            let still = p.internal_forces(&nu);
+            let zero = p.internal_forces_in(&nu, (Vec3::zeros(), Vec3::zeros()));
+            assert!((still - zero).norm() < 1e-12 * still.norm().max(1.0), "{}", v.id);
+        }
+    }
+
+    #[test]
+    fn a_vehicle_at_rest_in_a_current_drifts_with_the_water() {
+        // Without thrust, a vehicle starting at rest is pushed by the damping towards the
+        // water's velocity (Δ = 0 so only Fossen's terms act).
+        let v = &Scenario::paper().vehicles[0];
+        let p = Plant::new(v).without_delta();
+        let c = Current {
+            mean: [0.5, 0.0],
+            amplitude: [0.0; 2],
+            omega: 0.0,
+            phase: 0.0,
+        };
+        let (mut eta, mut nu) = (Vec3::zeros(), Vec3::zeros());
+        let h = 1e-3;
+        for k in 0..200_000 {
+            let t = k as f64 * h;
+            let f = |e: &Vec3, n: &Vec3, t: f64| p.derivative_in(e, n, &Vec3::zeros(), t, Some(&c));
+            let (a1, b1) = f(&eta, &nu, t);
+            let (a2, b2) = f(&(eta + a1 * (h / 2.0)), &(nu + b1 * (h / 2.0)), t + h / 2.0);
+            let (a3, b3) = f(&(eta + a2 * (h / 2.0)), &(nu + b2 * (h / 2.0)), t + h / 2.0);
+            let (a4, b4) = f(&(eta + a3 * h), &(nu + b3 * h), t + h);
+            eta += (a1 + a2 * 2.0 + a3 * 2.0 + a4) * (h / 6.0);
+            nu += (b1 + b2 * 2.0 + b3 * 2.0 + b4) * (h / 6.0);
+        }
+        let earth = rotation(eta.z) * nu;
+        assert!((earth.x - 0.5).abs() < 1e-3 && earth.y.abs() < 1e-3, "{earth}");
     }
 
     #[test]

@@ -22,6 +22,8 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
+use crate::channel::LinkParams;
+
 /// The paper's scenario, compiled in (`scenarios/paper.toml`).
 pub const PAPER_TOML: &str = include_str!("../scenarios/paper.toml");
 /// The name under which the compiled-in scenario is reported in errors and outputs.
@@ -110,8 +112,64 @@ pub struct Scenario {
     /// What the run writes.
     #[serde(default)]
     pub output: OutputConfig,
+    /// The seed of every random draw of the run (message loss, sensor noise), which are
+    /// keyed by (seed, what, agent or edge, step) ([`crate::random`]). Default 0.
+    #[serde(default)]
+    pub seed: u64,
+    /// The default link of every edge: delay, sending period, loss ([`crate::channel`];
+    /// each key may be overridden on an edge of the topology file). Default: ideal (every
+    /// estimate arrives at once, every step).
+    #[serde(default)]
+    pub channel: LinkParams,
+    /// Ocean current and measurement noise ([`crate::environment`]). Default: still water,
+    /// exact measurements.
+    #[serde(default)]
+    pub environment: EnvironmentConfig,
     /// The vehicles, one per agent of the topology (ids 1..=N, any order).
     pub vehicles: Vec<VehicleConfig>,
+}
+
+/// The water and the sensors ([`crate::environment`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EnvironmentConfig {
+    /// Constant part V of the ocean current, earth frame (north, east), m/s. Default [0, 0].
+    #[serde(default)]
+    pub current_m_s: [f64; 2],
+    /// Amplitude A of its sinusoidal part V_c(t) = V + A sin(2πt/T + φ), m/s. Default [0, 0].
+    #[serde(default)]
+    pub current_amplitude_m_s: [f64; 2],
+    /// Period T of the sinusoidal part, s. Default 600.
+    #[serde(default = "default_current_period")]
+    pub current_period_s: f64,
+    /// Phase φ of the sinusoidal part, rad. Default 0.
+    #[serde(default)]
+    pub current_phase_rad: f64,
+    /// Standard deviations of the noise on the η the controller sees, (m, m, rad).
+    /// Default [0, 0, 0].
+    #[serde(default)]
+    pub eta_noise_std: [f64; 3],
+    /// Standard deviations of the noise on the ν the controller (and its network) sees,
+    /// (m/s, m/s, rad/s). Default [0, 0, 0].
+    #[serde(default)]
+    pub nu_noise_std: [f64; 3],
+}
+
+impl Default for EnvironmentConfig {
+    fn default() -> Self {
+        Self {
+            current_m_s: [0.0; 2],
+            current_amplitude_m_s: [0.0; 2],
+            current_period_s: default_current_period(),
+            current_phase_rad: 0.0,
+            eta_noise_std: [0.0; 3],
+            nu_noise_std: [0.0; 3],
+        }
+    }
+}
+
+fn default_current_period() -> f64 {
+    600.0
 }
 
 /// How neighbours' estimates are held over a communication step ([`Scenario::neighbour_hold`]).
@@ -328,6 +386,10 @@ pub struct VehicleConfig {
     /// Formation offset dᵢ* = [m, m, rad] from the leader's η₀. Default 0.
     #[serde(default)]
     pub offset: [f64; 3],
+    /// Thruster limits: each component of τ is clamped to ±this, (N, N, N·m)
+    /// ([`crate::environment`]). Default: none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tau_limit: Option<[f64; 3]>,
 }
 
 fn default_name() -> String {
@@ -702,6 +764,21 @@ impl Scenario {
             }
         }
 
+        self.channel.check("channel", &mut p);
+        let e = &self.environment;
+        p.finite_all("environment.current_m_s", &e.current_m_s);
+        p.finite_all("environment.current_amplitude_m_s", &e.current_amplitude_m_s);
+        p.positive("environment.current_period_s", e.current_period_s);
+        p.finite("environment.current_phase_rad", e.current_phase_rad);
+        for (key, v) in [
+            ("environment.eta_noise_std", &e.eta_noise_std),
+            ("environment.nu_noise_std", &e.nu_noise_std),
+        ] {
+            for (i, x) in v.iter().enumerate() {
+                p.non_negative(&format!("{key}[{i}]"), *x);
+            }
+        }
+
         if self.vehicles.is_empty() {
             p.push("vehicles must list at least one vehicle (got none)");
         }
@@ -761,6 +838,15 @@ fn validate_vehicle(p: &mut Problems, key: &str, v: &VehicleConfig) {
     p.finite_all(&format!("{key}.eta0"), &v.eta0);
     p.finite_all(&format!("{key}.nu0"), &v.nu0);
     p.finite_all(&format!("{key}.offset"), &v.offset);
+    if let Some(l) = v.tau_limit {
+        for (i, x) in l.iter().enumerate() {
+            if !(*x > 0.0) {
+                p.push(format!(
+                    "{key}.tau_limit[{i}] must be > 0 (or inf for no limit) (got {x})"
+                ));
+            }
+        }
+    }
     if v.mass_kg > 0.0 && v.iz_kg_m2 > 0.0 && named.iter().all(|(_, x)| x.is_finite()) {
         let m = crate::plant::MassMatrix::from_config(v);
         if !(m.m11 > 0.0) {

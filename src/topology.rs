@@ -1,14 +1,24 @@
-//! The communication graph G (section 2.1, Assumption 2, eq. laplacian).
+//! The communication graph G (section 2.1, Assumption 2, eq. laplacian), static or switching.
 //!
 //! Nodes are 0..=N: node 0 is the virtual leader, nodes 1..=N are the agents. A directed
 //! weighted edge j → i with weight aᵢⱼ > 0 means *agent i hears node j*: j's observer
-//! estimate enters i's observer (eqs. DAO and adaptation law). This is the only
-//! communication in the system.
+//! estimate enters i's observer (eqs. DAO and adaptation law) over the link j → i
+//! ([`crate::channel`]). This is the only communication in the system.
+//!
+//! The edge set is either one graph (`[[edges]]`) or a schedule of epochs (`[[epochs]]`, each
+//! with `from_s` and its own `[[epochs.edges]]`; epoch e holds from its `from_s` until the
+//! next one's, the last until the end of the run). An edge may carry any key of the
+//! scenario's `[channel]` table ([`crate::channel::LinkParams`]), which then holds for that
+//! edge only.
 //!
 //! Contract of [`Topology::new`] (run by [`Topology::from_toml`]): every node index is in
 //! 0..=N, no edge enters the leader, no self-loops or duplicate edges, weights finite and
-//! positive, and G has a directed spanning tree rooted at 0 (Assumption 2); an error names the
-//! unreachable agents.
+//! positive, link keys in range, and every graph has a directed spanning tree rooted at 0
+//! (Assumption 2); an error names the epoch and the unreachable agents. With
+//! `jointly_connected_dwell_s = T` a switching graph need not be connected in every epoch:
+//! for every epoch e, the union of the graphs of the epochs that start in
+//! [from_s(e), from_s(e) + T) must have the spanning tree (the usual "jointly connected"
+//! condition; the last epoch, which lasts to the end, must have it by itself).
 //!
 //! File format (TOML, unknown keys rejected):
 //! ```toml
@@ -17,13 +27,26 @@
 //! from = 0                    # j
 //! to = 1                      # i (i hears j)
 //! weight = 1.0                # a_ij > 0, default 1
+//! loss = 0.2                  # optional: any [channel] key, for this edge
+//! ```
+//! or, switching:
+//! ```toml
+//! agents = 2
+//! jointly_connected_dwell_s = 10.0   # optional
+//! [[epochs]]
+//! from_s = 0.0
+//! edges = [{ from = 0, to = 1 }, { from = 1, to = 2 }]
+//! [[epochs]]
+//! from_s = 5.0
+//! edges = [{ from = 0, to = 2 }, { from = 2, to = 1 }]
 //! ```
 
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use crate::scenario::bullet_list;
+use crate::channel::{Link, LinkParams, LinksInto};
+use crate::scenario::{Problems, bullet_list, whole_steps};
 
 /// Errors from reading, parsing or validating a topology.
 #[derive(Debug, thiserror::Error)]
@@ -63,14 +86,32 @@ pub struct TopologyFile {
     pub name: Option<String>,
     /// N, the number of agents (nodes 1..=N; node 0 is the leader).
     pub agents: u32,
-    /// Directed edges j → i (i hears j).
+    /// Only the union of the graphs over any window of this many seconds must have a
+    /// spanning tree rooted at 0 (switching graphs). Default: every epoch's graph must.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub jointly_connected_dwell_s: Option<f64>,
+    /// Directed edges j → i (i hears j) of a static graph.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub edges: Vec<Edge>,
+    /// A switching graph: its epochs, `from_s` ascending from 0 (instead of `edges`).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub epochs: Vec<EpochFile>,
+}
+
+/// One epoch of a switching graph.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EpochFile {
+    /// When it starts, s (a whole number of steps; the first epoch starts at 0).
+    pub from_s: f64,
+    /// Its directed edges.
     #[serde(default)]
     pub edges: Vec<Edge>,
 }
 
-/// A directed edge `from` → `to`: agent `to` hears node `from` with weight a_to,from.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+/// A directed edge `from` → `to`: agent `to` hears node `from` with weight a_to,from, over a
+/// link with the scenario's `[channel]` parameters, overridden by the keys given here.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Edge {
     /// The node heard, j (0 = the leader).
     pub from: u32,
@@ -79,18 +120,130 @@ pub struct Edge {
     /// aᵢⱼ > 0. Default 1.
     #[serde(default = "one")]
     pub weight: f64,
+    /// This edge's link keys (any of `[channel]`'s).
+    #[serde(flatten)]
+    pub link: LinkParams,
+    /// Any other key: refused by validation, naming it (serde cannot reject unknown keys
+    /// next to a flattened table by itself).
+    #[serde(flatten, skip_serializing)]
+    pub unknown: std::collections::BTreeMap<String, toml::Value>,
 }
 
 fn one() -> f64 {
     1.0
 }
 
+/// One edge as validated: j, aᵢⱼ, its own link keys and where it was written.
+#[derive(Debug, Clone, PartialEq)]
+struct InEdge {
+    from: u32,
+    weight: f64,
+    link: LinkParams,
+    key: String,
+}
+
+/// One epoch's graph: in-edges of every node, sorted by j.
+#[derive(Debug, Clone, PartialEq)]
+struct Epoch {
+    from_s: f64,
+    key: String,
+    in_edges: Vec<Vec<InEdge>>,
+}
+
 /// A validated communication graph.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Topology {
     file: TopologyFile,
-    /// in_neighbours[i] = [(j, aᵢⱼ)] sorted by j, for i in 0..=N (empty for 0).
+    epochs: Vec<Epoch>,
+    /// The union over epochs: in_neighbours[i] = [(j, aᵢⱼ)] sorted by j, for i in 0..=N
+    /// (empty for 0), with the weight of the first epoch that has the edge.
     in_neighbours: Vec<Vec<(u32, f64)>>,
+}
+
+/// Checks `edges` (written under `key`) of a graph of `n` agents into per-node in-edge lists.
+fn check_edges(edges: &[Edge], n: u32, key: &str, p: &mut Problems) -> Vec<Vec<InEdge>> {
+    let mut in_edges: Vec<Vec<InEdge>> = vec![Vec::new(); n as usize + 1];
+    for (k, e) in edges.iter().enumerate() {
+        let key = format!("{key}[{k}]");
+        let before = p.0.len();
+        if e.from > n {
+            p.push(format!(
+                "{key}.from = {} is not a node (nodes are 0..={n})",
+                e.from
+            ));
+        }
+        if e.to > n {
+            p.push(format!(
+                "{key}.to = {} is not a node (nodes are 0..={n})",
+                e.to
+            ));
+        }
+        if e.to == 0 {
+            p.push(format!(
+                "{key}: edge {} -> 0 enters the leader; node 0 hears no one",
+                e.from
+            ));
+        }
+        if e.from == e.to {
+            p.push(format!("{key}: self-loop {} -> {}", e.from, e.to));
+        }
+        if !(e.weight > 0.0 && e.weight.is_finite()) {
+            p.push(format!(
+                "{key}.weight must be > 0 and finite (got {})",
+                e.weight
+            ));
+        }
+        for k in e.unknown.keys() {
+            p.push(format!(
+                "{key}: unknown key `{k}` (an edge takes from, to, weight and the keys of [channel]: model, delay_s, sound_speed_m_s, bitrate_bps, period_s, loss, loss_range_m, loss_range_width_m)"
+            ));
+        }
+        e.link.check(&key, p);
+        if p.0.len() == before {
+            let list = &mut in_edges[e.to as usize];
+            if list.iter().any(|x| x.from == e.from) {
+                p.push(format!("{key}: duplicate edge {} -> {}", e.from, e.to));
+            } else {
+                list.push(InEdge {
+                    from: e.from,
+                    weight: e.weight,
+                    link: e.link,
+                    key: format!("{key} ({} -> {})", e.from, e.to),
+                });
+            }
+        }
+    }
+    for list in &mut in_edges {
+        list.sort_by_key(|x| x.from);
+    }
+    in_edges
+}
+
+/// The agents of a graph (given by its in-edge lists) not reachable from node 0.
+fn unreachable_from_leader<'a>(
+    n: usize,
+    hears: impl Fn(usize) -> Box<dyn Iterator<Item = u32> + 'a>,
+) -> Vec<u32> {
+    let mut reached = vec![false; n + 1];
+    reached[0] = true;
+    let mut frontier = vec![0u32];
+    while let Some(j) = frontier.pop() {
+        for (i, seen) in reached.iter_mut().enumerate().skip(1) {
+            if !*seen && hears(i).any(|k| k == j) {
+                *seen = true;
+                frontier.push(i as u32);
+            }
+        }
+    }
+    (1..=n as u32).filter(|&i| !reached[i as usize]).collect()
+}
+
+fn no_tree(unreachable: &[u32]) -> String {
+    let names: Vec<String> = unreachable.iter().map(u32::to_string).collect();
+    format!(
+        "no directed spanning tree rooted at the leader (Assumption 2): agent(s) {} cannot be reached from node 0",
+        names.join(", ")
+    )
 }
 
 impl Topology {
@@ -120,98 +273,141 @@ impl Topology {
             problems,
         };
         let n = parsed.agents;
-        let mut problems = Vec::new();
+        let mut p = Problems::default();
         if n == 0 || n > 10_000 {
-            problems.push(format!("agents must be in 1..=10000 (got {n})"));
-            return Err(invalid(problems));
+            p.push(format!("agents must be in 1..=10000 (got {n})"));
+            return Err(invalid(p.0));
         }
-        let mut in_neighbours: Vec<Vec<(u32, f64)>> = vec![Vec::new(); n as usize + 1];
-        for (k, e) in parsed.edges.iter().enumerate() {
-            let key = format!("edges[{k}]");
-            let mut ok = true;
-            if e.from > n {
-                problems.push(format!(
-                    "{key}.from = {} is not a node (nodes are 0..={n})",
-                    e.from
-                ));
-                ok = false;
+        let mut epochs = Vec::new();
+        if parsed.epochs.is_empty() {
+            let in_edges = check_edges(&parsed.edges, n, "edges", &mut p);
+            epochs.push(Epoch {
+                from_s: 0.0,
+                key: "the graph".into(),
+                in_edges,
+            });
+        } else {
+            if !parsed.edges.is_empty() {
+                p.push("give the edges either as [[edges]] or in [[epochs]], not both");
             }
-            if e.to > n {
-                problems.push(format!(
-                    "{key}.to = {} is not a node (nodes are 0..={n})",
-                    e.to
-                ));
-                ok = false;
+            let mut last = f64::NEG_INFINITY;
+            for (e, ep) in parsed.epochs.iter().enumerate() {
+                let key = format!("epochs[{e}]");
+                if e == 0 && ep.from_s != 0.0 {
+                    p.push(format!(
+                        "{key}.from_s must be 0: the first epoch starts the run (got {})",
+                        ep.from_s
+                    ));
+                } else if !(ep.from_s > last && ep.from_s.is_finite()) {
+                    p.push(format!(
+                        "{key}.from_s must be finite and after epochs[{}].from_s = {last} (got {})",
+                        e.saturating_sub(1),
+                        ep.from_s
+                    ));
+                }
+                last = ep.from_s;
+                let in_edges = check_edges(&ep.edges, n, &format!("{key}.edges"), &mut p);
+                epochs.push(Epoch {
+                    from_s: ep.from_s,
+                    key: format!("{key} (from_s = {})", ep.from_s),
+                    in_edges,
+                });
             }
-            if e.to == 0 {
-                problems.push(format!(
-                    "{key}: edge {} -> 0 enters the leader; node 0 hears no one",
-                    e.from
-                ));
-                ok = false;
+        }
+        if let Some(t) = parsed.jointly_connected_dwell_s {
+            if parsed.epochs.is_empty() {
+                p.push("jointly_connected_dwell_s is for a switching graph ([[epochs]])");
             }
-            if e.from == e.to {
-                problems.push(format!("{key}: self-loop {} -> {}", e.from, e.to));
-                ok = false;
-            }
-            if !(e.weight > 0.0 && e.weight.is_finite()) {
-                problems.push(format!(
-                    "{key}.weight must be > 0 and finite (got {})",
-                    e.weight
-                ));
-                ok = false;
-            }
-            if ok {
-                let list = &mut in_neighbours[e.to as usize];
-                if list.iter().any(|(j, _)| *j == e.from) {
-                    problems.push(format!("{key}: duplicate edge {} -> {}", e.from, e.to));
-                } else {
-                    list.push((e.from, e.weight));
+            p.positive("jointly_connected_dwell_s", t);
+        }
+        if !p.0.is_empty() {
+            return Err(invalid(p.0));
+        }
+        let nn = n as usize;
+        for (e, ep) in epochs.iter().enumerate() {
+            match parsed.jointly_connected_dwell_s {
+                None => {
+                    let u = unreachable_from_leader(nn, |i| {
+                        Box::new(ep.in_edges[i].iter().map(|x| x.from))
+                    });
+                    if !u.is_empty() {
+                        let what = if parsed.epochs.is_empty() {
+                            no_tree(&u)
+                        } else {
+                            format!("{}: {}", ep.key, no_tree(&u))
+                        };
+                        p.push(what);
+                    }
+                }
+                Some(t) => {
+                    let window: Vec<&Epoch> = epochs[e..]
+                        .iter()
+                        .take_while(|f| f.from_s < ep.from_s + t)
+                        .collect();
+                    let u = unreachable_from_leader(nn, |i| {
+                        Box::new(
+                            window
+                                .iter()
+                                .flat_map(move |f| f.in_edges[i].iter().map(|x| x.from)),
+                        )
+                    });
+                    if !u.is_empty() {
+                        p.push(format!(
+                            "{}: the union of the graphs in [{}, {}) s (jointly_connected_dwell_s = {t}) has {}",
+                            ep.key,
+                            ep.from_s,
+                            ep.from_s + t,
+                            no_tree(&u)
+                        ));
+                    }
                 }
             }
         }
-        if !problems.is_empty() {
-            return Err(invalid(problems));
+        if !p.0.is_empty() {
+            return Err(invalid(p.0));
+        }
+        let mut in_neighbours: Vec<Vec<(u32, f64)>> = vec![Vec::new(); nn + 1];
+        for ep in &epochs {
+            for (i, list) in ep.in_edges.iter().enumerate() {
+                for x in list {
+                    if !in_neighbours[i].iter().any(|(j, _)| *j == x.from) {
+                        in_neighbours[i].push((x.from, x.weight));
+                    }
+                }
+            }
         }
         for list in &mut in_neighbours {
             list.sort_by_key(|(j, _)| *j);
         }
-        let topo = Topology {
+        Ok(Topology {
             file: parsed,
+            epochs,
             in_neighbours,
-        };
-        let unreachable = topo.unreachable_from_leader();
-        if !unreachable.is_empty() {
-            let names: Vec<String> = unreachable.iter().map(u32::to_string).collect();
-            return Err(invalid(vec![format!(
-                "no directed spanning tree rooted at the leader (Assumption 2): agent(s) {} cannot be reached from node 0",
-                names.join(", ")
-            )]));
-        }
-        Ok(topo)
+        })
     }
 
     /// A directed ring of `n` agents with the leader feeding agent 1 (the default topology
     /// generalised): edges 0→1, i→i+1, n→1, weights 1.
     pub fn ring(n: u32) -> Self {
-        let mut edges = vec![Edge {
-            from: 0,
-            to: 1,
+        let edge = |from, to| Edge {
+            from,
+            to,
             weight: 1.0,
-        }];
+            link: LinkParams::default(),
+            unknown: Default::default(),
+        };
+        let mut edges = vec![edge(0, 1)];
         edges.extend(
             (1..=n)
-                .map(|i| Edge {
-                    from: i,
-                    to: i % n + 1,
-                    weight: 1.0,
-                })
+                .map(|i| edge(i, i % n + 1))
                 .filter(|e| e.from != e.to),
         );
         let file = TopologyFile {
             name: Some(format!("ring-{n}")),
             agents: n,
+            jointly_connected_dwell_s: None,
             edges,
+            epochs: Vec::new(),
         };
         Self::new(file, &format!("<generated ring of {n}>")).expect("a ring is a valid topology")
     }
@@ -231,36 +427,97 @@ impl Topology {
         &self.file
     }
 
-    /// The nodes agent `i` hears, with weights aᵢⱼ, in ascending j.
+    /// Whether the edge set switches ([[epochs]]).
+    pub fn is_switching(&self) -> bool {
+        self.epochs.len() > 1
+    }
+
+    /// The nodes agent `i` hears in some epoch, with weights aᵢⱼ (of the first epoch with
+    /// the edge), in ascending j: for a static graph, its in-neighbours.
     pub fn in_neighbours(&self, i: u32) -> &[(u32, f64)] {
         &self.in_neighbours[i as usize]
     }
 
-    /// The agents that hear node `j`, in ascending order.
+    /// The agents that hear node `j` in some epoch, in ascending order.
     pub fn out_neighbours(&self, j: u32) -> Vec<u32> {
         (1..=self.agents())
             .filter(|&i| self.in_neighbours(i).iter().any(|(k, _)| *k == j))
             .collect()
     }
 
-    /// aᵢⱼ (0 where there is no edge), for i, j in 0..=N.
+    /// aᵢⱼ (0 where there is no edge) in the first epoch, for i, j in 0..=N.
     pub fn weight(&self, i: u32, j: u32) -> f64 {
-        self.in_neighbours[i as usize]
+        self.epochs[0].in_edges[i as usize]
             .iter()
-            .find(|(k, _)| *k == j)
-            .map_or(0.0, |(_, w)| *w)
+            .find(|x| x.from == j)
+            .map_or(0.0, |x| x.weight)
     }
 
-    /// H of eq. (laplacian): the Laplacian restricted to the followers plus Ψ = diag(aᵢ₀),
-    /// an N×N matrix (row i−1 for agent i).
+    /// The links into agent `i` over every epoch, each with the scenario's `defaults`
+    /// overridden by the edge's own keys, at step `dt` (the channel of [`crate::channel`]).
+    /// Errors name the epoch or edge and the key.
+    pub fn links_into(
+        &self,
+        i: u32,
+        defaults: &LinkParams,
+        dt: f64,
+    ) -> Result<LinksInto, Vec<String>> {
+        let mut problems = Vec::new();
+        let nodes: Vec<u32> = self.in_neighbours(i).iter().map(|(j, _)| *j).collect();
+        let mut epoch_starts = Vec::with_capacity(self.epochs.len());
+        let mut edges = Vec::with_capacity(self.epochs.len());
+        for ep in &self.epochs {
+            let start = if ep.from_s == 0.0 {
+                0
+            } else {
+                match whole_steps(ep.from_s, dt) {
+                    Some(k) => k,
+                    None => {
+                        problems.push(format!(
+                            "{}: from_s must be a whole number of steps of dt_s = {dt}",
+                            ep.key
+                        ));
+                        0
+                    }
+                }
+            };
+            epoch_starts.push(start);
+            let row = nodes
+                .iter()
+                .map(|&j| {
+                    let x = ep.in_edges[i as usize].iter().find(|x| x.from == j)?;
+                    match Link::resolve(j, i, &x.link.over(defaults), dt, &x.key) {
+                        Ok(l) => Some((x.weight, l)),
+                        Err(e) => {
+                            problems.push(e);
+                            None
+                        }
+                    }
+                })
+                .collect();
+            edges.push(row);
+        }
+        if problems.is_empty() {
+            Ok(LinksInto {
+                nodes,
+                epoch_starts,
+                edges,
+            })
+        } else {
+            Err(problems)
+        }
+    }
+
+    /// H of eq. (laplacian) of the first epoch: the Laplacian restricted to the followers
+    /// plus Ψ = diag(aᵢ₀), an N×N matrix (row i−1 for agent i).
     pub fn h_matrix(&self) -> nalgebra::DMatrix<f64> {
         let n = self.agents() as usize;
         let mut h = nalgebra::DMatrix::zeros(n, n);
         for i in 1..=n {
-            for &(j, w) in &self.in_neighbours[i] {
-                h[(i - 1, i - 1)] += w;
-                if j > 0 {
-                    h[(i - 1, j as usize - 1)] -= w;
+            for x in &self.epochs[0].in_edges[i] {
+                h[(i - 1, i - 1)] += x.weight;
+                if x.from > 0 {
+                    h[(i - 1, x.from as usize - 1)] -= x.weight;
                 }
             }
         }
@@ -275,22 +532,6 @@ impl Topology {
             .iter()
             .map(|l| l.re)
             .fold(f64::INFINITY, f64::min)
-    }
-
-    fn unreachable_from_leader(&self) -> Vec<u32> {
-        let n = self.agents() as usize;
-        let mut reached = vec![false; n + 1];
-        reached[0] = true;
-        let mut frontier = vec![0u32];
-        while let Some(j) = frontier.pop() {
-            for (i, seen) in reached.iter_mut().enumerate().skip(1) {
-                if !*seen && self.in_neighbours[i].iter().any(|(k, _)| *k == j) {
-                    *seen = true;
-                    frontier.push(i as u32);
-                }
-            }
-        }
-        (1..=n as u32).filter(|&i| !reached[i as usize]).collect()
     }
 }
 

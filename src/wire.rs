@@ -24,11 +24,13 @@ use std::path::PathBuf;
 use iceoryx2::prelude::ZeroCopySend;
 
 use crate::agent::{StepReport, WEIGHT_SAMPLE_LEN};
+use crate::channel::Message;
 use crate::controller::Mode;
 use crate::observer::Estimate;
 use crate::{Mat6, Vec3, Vec6};
 
-/// A node's observer estimate at t_k: (χ̂(t_k), Â(t_k)).
+/// What node j sends at t_k ([`crate::channel::Message`]): its observer estimate
+/// (χ̂(t_k), Â(t_k)) and its true position, which only the receiver's channel model reads.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
 #[type_name("shoal::Estimate")]
@@ -44,19 +46,22 @@ pub struct EstimateMsg {
     pub chi: [f64; 6],
     /// Â, column-major.
     pub a: [f64; 36],
+    /// The sender's true (x, y) at t_k, m (node 0: the leader's).
+    pub position: [f64; 2],
 }
 
 impl EstimateMsg {
-    /// Node `node`'s estimate `e` at step `step`, from its process `incarnation`.
-    pub fn new(step: u64, node: u32, incarnation: u32, e: &Estimate) -> Self {
+    /// Node `node`'s message `m` at step `step`, from its process `incarnation`.
+    pub fn new(step: u64, node: u32, incarnation: u32, m: &Message) -> Self {
         let mut a = [0.0; 36];
-        a.copy_from_slice(e.a.as_slice());
+        a.copy_from_slice(m.estimate.a.as_slice());
         Self {
             step,
             node,
             incarnation,
-            chi: e.chi.into(),
+            chi: m.estimate.chi.into(),
             a,
+            position: m.position,
         }
     }
 
@@ -65,6 +70,14 @@ impl EstimateMsg {
         Estimate {
             chi: Vec6::from(self.chi),
             a: Mat6::from_column_slice(&self.a),
+        }
+    }
+
+    /// The message it carries.
+    pub fn message(&self) -> Message {
+        Message {
+            estimate: self.estimate(),
+            position: self.position,
         }
     }
 }
@@ -234,6 +247,14 @@ impl Record {
         Estimate {
             chi: Vec6::from(self.est_chi),
             a: Mat6::from_column_slice(&self.est_a),
+        }
+    }
+
+    /// What the agent sends at t_{k+1}: that estimate, from its position then.
+    pub fn message_end(&self) -> Message {
+        Message {
+            estimate: self.estimate_end(),
+            position: [self.eta_end[0], self.eta_end[1]],
         }
     }
 }
@@ -638,7 +659,13 @@ mod tests {
             (rec.kind, rec.incarnation, rec.step),
             (record_kind::STEP, 2, 9)
         );
-        let m = EstimateMsg::new(4, 2, 1, &est);
+        assert_eq!(rec.message_end().position, [4.0, 5.0]);
+        let sent = Message {
+            estimate: est,
+            position: [7.5, -1.25],
+        };
+        let m = EstimateMsg::new(4, 2, 1, &sent);
         assert_eq!(m.estimate(), est);
+        assert_eq!(m.message(), sent);
     }
 }

@@ -4,7 +4,10 @@ mod common;
 
 use shoal::controller::Gains;
 use shoal::controller::Mode;
-use shoal::integration::{Dynamics, PassExtras, Scratch, Small, reference_substep, substep};
+use shoal::environment::Environment;
+use shoal::integration::{
+    Dynamics, Moment, PassExtras, Scratch, Small, reference_substep, substep,
+};
 use shoal::leader::{LeaderTrajectory, a0_matrix};
 use shoal::observer::{Coupling, Estimate, ObserverGains};
 use shoal::plant::Plant;
@@ -24,6 +27,7 @@ fn dynamics(s: &Scenario, id: usize, mode: Mode) -> Dynamics {
         offset: Vec3::from(v.offset),
         lattice: Lattice::new(LatticeSpec::from(&s.lattice)),
         mode,
+        env: Environment::of(s, v.id),
     }
 }
 
@@ -75,9 +79,13 @@ fn compare(mode: Mode, substeps: usize) {
                 accumulate: acc_slot,
                 abs_sum,
             };
-            let (fa, abs) = substep(&d, &mut xa, &mut wa, [&c; 3], h, &mut scratch, extras);
+            let at = Moment {
+                t: 0.0,
+                noise: None,
+            };
+            let (fa, abs) = substep(&d, &mut xa, &mut wa, [&c; 3], h, at, &mut scratch, extras);
             assert_eq!(abs.is_some(), abs_sum && mode == Mode::Learn);
-            let fb = reference_substep(&d, &mut xb, &mut wb, [&c; 3], h);
+            let fb = reference_substep(&d, &mut xb, &mut wb, [&c; 3], h, at);
             assert!((fa.tau - fb.tau).norm() <= 1e-9 * (1.0 + fb.tau.norm()));
             if let Some(abs) = abs {
                 let want: f64 = wa[..n / 3].iter().map(|x| x.abs()).sum();

@@ -191,8 +191,11 @@ fn the_model_hold_is_exact_at_consensus() {
         };
         let v = s.vehicle(1).unwrap();
         let vehicle = (v.eta0.into(), v.nu0.into());
-        let mut agent = Agent::rejoin(&s, 1, &k, 0, vehicle, start);
-        agent.step([(1.0, &start)]).unwrap();
+        let links = shoal::channel::LinksInto::ideal(1, &[(0, 1.0)], s.dt_s);
+        let mut agent = Agent::rejoin(&s, &links, 1, &k, 0, vehicle, start);
+        agent
+            .step([&shoal::channel::Message::of_leader(start)])
+            .unwrap();
         let mut next = leader.clone();
         next.advance();
         miss.push((agent.estimate().chi - next.state()).amax());

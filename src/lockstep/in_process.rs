@@ -1,9 +1,10 @@
 //! The in-process backend: every node of a run in this process, advanced one step for all
 //! agents at a time. The reference that every other backend must reproduce bit for bit.
 //!
-//! Step k: node 0 publishes (χ₀(t_k), A₀) and every agent its (χ̂(t_k), Â(t_k)); then every
-//! agent, in id order (the order is irrelevant: each reads only the t_k values), steps on its
-//! in-neighbours' published values, ascending j. A planned kill at boundary k replaces the
+//! Step k: node 0 sends (χ₀(t_k), A₀) and every agent its (χ̂(t_k), Â(t_k)), each with its
+//! position ([`crate::channel::Message`]); then every agent, in id order (the order is
+//! irrelevant: each reads only the t_k messages), steps on the messages of the nodes it
+//! hears, ascending j, through its links. A planned kill at boundary k replaces the
 //! agent before step k ([`Lockstep::restart`], semantics in [`crate::faults`]).
 
 use std::collections::BTreeMap;
@@ -11,9 +12,10 @@ use std::time::Instant;
 
 use super::{Backend, Final, Learned, StepError, StepOutput};
 use crate::agent::{Agent, AgentError, StepReport};
+use crate::channel::{LinksInto, Message};
 use crate::controller::Mode;
 use crate::error::no_window_step;
-use crate::faults::{Reason, RejoinObserver, rejoin_estimate};
+use crate::faults::{Reason, RejoinObserver, rejoin_value};
 use crate::leader::LeaderTrajectory;
 use crate::observer::Estimate;
 use crate::plan::Plan;
@@ -25,29 +27,28 @@ use crate::weights::Knowledge;
 pub struct Lockstep {
     leader: LeaderTrajectory,
     agents: Vec<Agent>,
-    /// In-neighbours (j, aᵢⱼ) of agent index i − 1, ascending j.
-    neighbours: Vec<Vec<(usize, f64)>>,
-    /// What each node published at the current step (index = node).
-    published: Vec<Estimate>,
+    /// The links into agent index i − 1.
+    links: Vec<LinksInto>,
+    /// The nodes agent index i − 1 hears, ascending.
+    neighbours: Vec<Vec<usize>>,
+    /// What each node sent at the current step (index = node).
+    published: Vec<Message>,
 }
 
 impl Lockstep {
     /// All nodes of `plan` at t = 0.
     pub fn new(plan: &Plan) -> Self {
         let agents = plan.agents();
-        let neighbours = (1..=agents.len() as u32)
-            .map(|i| {
-                plan.topology
-                    .in_neighbours(i)
-                    .iter()
-                    .map(|&(j, w)| (j as usize, w))
-                    .collect()
-            })
+        let neighbours = plan
+            .links
+            .iter()
+            .map(|l| l.nodes.iter().map(|&j| j as usize).collect())
             .collect();
         Self {
             leader: LeaderTrajectory::of(&plan.scenario),
-            published: vec![Estimate::zero(); agents.len() + 1],
+            published: vec![Message::of_leader(Estimate::zero()); agents.len() + 1],
             agents,
+            links: plan.links.clone(),
             neighbours,
         }
     }
@@ -63,9 +64,10 @@ impl Lockstep {
     }
 
     /// Restarts agents `ids` at the current step boundary k (docs: [`crate::faults`]): each
-    /// starts afresh from its vehicle's η(t_k), ν(t_k) with the W̄ `knowledge(id)` and an
-    /// observer from `how` over its in-neighbours' estimates for t_k as they were published
-    /// (those of in-neighbours restarting at k too: from before they went down).
+    /// starts afresh from its vehicle's η(t_k), ν(t_k) with the W̄ `knowledge(id)`, empty
+    /// inboxes, and an observer from `how` over the t_k estimates its fresh links deliver at
+    /// once (on an ideal channel: every in-neighbour's, as published; those of in-neighbours
+    /// restarting at k too from before they went down).
     pub fn restart<'k>(
         &mut self,
         scenario: &Scenario,
@@ -74,16 +76,23 @@ impl Lockstep {
         knowledge: impl Fn(u32) -> &'k Knowledge,
     ) {
         let k = self.leader.step();
-        let mut current: Vec<Estimate> = Vec::with_capacity(self.agents.len() + 1);
-        current.push(self.leader.estimate());
-        current.extend(self.agents.iter().map(Agent::estimate));
+        let mut current: Vec<Message> = Vec::with_capacity(self.agents.len() + 1);
+        current.push(Message::of_leader(self.leader.estimate()));
+        current.extend(self.agents.iter().map(Agent::message));
         for &id in ids {
             let idx = id as usize - 1;
-            let heard = self.neighbours[idx].iter().map(|&(j, _)| &current[j]);
-            let est = rejoin_estimate(how, heard);
             let old = &self.agents[idx];
             let vehicle = (old.eta(), old.nu());
-            self.agents[idx] = Agent::rejoin(scenario, id, knowledge(id), k, vehicle, est);
+            let est = rejoin_value(
+                &self.links[idx],
+                scenario.seed,
+                how,
+                k,
+                vehicle.0,
+                self.neighbours[idx].iter().map(|&j| &current[j]),
+            );
+            let links = &self.links[idx];
+            self.agents[idx] = Agent::rejoin(scenario, links, id, knowledge(id), k, vehicle, est);
         }
     }
 
@@ -91,16 +100,14 @@ impl Lockstep {
     /// in-neighbours' published values; `on_report(index, report)` sees each agent's report
     /// for t_k. On divergence the step stops at that agent.
     pub fn step(&mut self, mut on_report: impl FnMut(usize, StepReport)) -> Result<(), AgentError> {
-        self.published[0] = self.leader.estimate();
+        self.published[0] = Message::of_leader(self.leader.estimate());
         for (slot, a) in self.published[1..].iter_mut().zip(&self.agents) {
-            *slot = a.estimate();
+            *slot = a.message();
         }
         for (idx, agent) in self.agents.iter_mut().enumerate() {
             let published = &self.published;
-            let neighbours = self.neighbours[idx]
-                .iter()
-                .map(|&(j, w)| (w, &published[j]));
-            on_report(idx, agent.step(neighbours)?);
+            let messages = self.neighbours[idx].iter().map(|&j| &published[j]);
+            on_report(idx, agent.step(messages)?);
         }
         self.leader.advance();
         Ok(())

@@ -12,6 +12,7 @@ use iceoryx2::port::subscriber::Subscriber;
 use super::ports::{AgentPorts, Nodes, Sizes, send};
 use super::{IpcError, IpcOptions, Svc, iox};
 use crate::agent::{Agent, FINAL_STATE_HEAD, StepReport};
+use crate::channel::Message;
 use crate::controller::Mode;
 use crate::error::{RunError, no_window_step};
 use crate::observer::Estimate;
@@ -153,10 +154,12 @@ pub fn run_agent_process(cmd: &AgentCommand) -> Result<(), AgentProcessError> {
             Some(Knowledge::load(dir, id, &spec).map_err(RunError::from)?)
         }
     };
+    let links = resolved.links_into(&topology, id)?;
     let agent = match &cmd.rejoin {
-        None => Agent::new(s, id, resolved.mode, knowledge.as_ref()),
+        None => Agent::new(s, &links, id, resolved.mode, knowledge.as_ref()),
         Some(r) => Agent::rejoin(
             s,
+            &links,
             id,
             knowledge.as_ref().expect("loaded above"),
             r.step,
@@ -212,7 +215,7 @@ pub fn run_agent_process(cmd: &AgentCommand) -> Result<(), AgentProcessError> {
         p,
         caches: hears.iter().map(|_| Cache::new(sizes.cache)).collect(),
         flaky: vec![None; hears.len() + 1],
-        held: vec![Estimate::zero(); hears.len()],
+        held: vec![Message::of_leader(Estimate::zero()); hears.len()],
         position,
         hears,
         control: None,
@@ -255,8 +258,8 @@ struct Process<'a> {
     caches: Vec<Cache>,
     /// When each subscriber (the in-neighbours', then the replay) started failing.
     flaky: Vec<Option<Instant>>,
-    /// The in-neighbours' estimates for the step being done.
-    held: Vec<Estimate>,
+    /// The in-neighbours' messages for the step being done.
+    held: Vec<Message>,
     /// Node id → position in `hears`.
     position: Vec<Option<usize>>,
     hears: Vec<(u32, f64)>,
@@ -327,7 +330,7 @@ impl Process<'_> {
         let mut complete = true;
         for (held, cache) in self.held.iter_mut().zip(&self.caches) {
             match cache.get(k) {
-                Some(m) => *held = m.estimate(),
+                Some(m) => *held = m.message(),
                 None => complete = false,
             }
         }
@@ -390,10 +393,9 @@ impl Process<'_> {
         let (report, est) = if self.cmd.trivial {
             (StepReport::zero(k, k as f64 * s.dt_s), Estimate::zero())
         } else {
-            let neighbours = self.hears.iter().zip(&self.held).map(|(&(_, w), e)| (w, e));
             let r = self
                 .agent
-                .step(neighbours)
+                .step(&self.held)
                 .map_err(AgentProcessError::Diverged)?;
             (r, self.agent.estimate())
         };
@@ -411,7 +413,15 @@ impl Process<'_> {
         self.since_control += 1;
         let k = self.k;
         if self.stop_at != Some(k) && k < self.steps {
-            let m = EstimateMsg::new(k, self.cmd.id, inc, &est);
+            let m = EstimateMsg::new(
+                k,
+                self.cmd.id,
+                inc,
+                &Message {
+                    estimate: est,
+                    position: [vehicle.0.x, vehicle.0.y],
+                },
+            );
             send(&self.p.estimate, m, "estimate")?;
             for w in &self.p.out {
                 w.notify().map_err(iox("wake an out-neighbour"))?;

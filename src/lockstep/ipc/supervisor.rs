@@ -13,7 +13,8 @@ use super::{IpcError, MultiProcess, iox};
 use crate::agent::StepReport;
 use crate::controller::Mode;
 use crate::exit::AgentExit;
-use crate::faults::{Reason, RejoinObserver, RestartBudget, backoff, rejoin_estimate};
+use crate::channel::Message;
+use crate::faults::{Reason, RejoinObserver, RestartBudget, backoff, rejoin_value};
 use crate::leader::LeaderTrajectory;
 use crate::lockstep::{Backend, Final, Learned, StepError, StepOutput};
 use crate::metrics::RestartRecord;
@@ -34,11 +35,11 @@ const START_TIMEOUT: Duration = Duration::from_secs(30);
 #[derive(Debug, Default)]
 struct History {
     base: u64,
-    ests: VecDeque<(u32, Estimate)>,
+    ests: VecDeque<(u32, Message)>,
 }
 
 impl History {
-    fn get(&self, s: u64) -> Option<(u32, &Estimate)> {
+    fn get(&self, s: u64) -> Option<(u32, &Message)> {
         let i = s.checked_sub(self.base)? as usize;
         self.ests.get(i).map(|(inc, e)| (*inc, e))
     }
@@ -48,7 +49,7 @@ impl History {
         self.base + self.ests.len() as u64
     }
 
-    fn push(&mut self, s: u64, incarnation: u32, e: Estimate) {
+    fn push(&mut self, s: u64, incarnation: u32, e: Message) {
         if self.ests.is_empty() {
             self.base = s;
         }
@@ -82,10 +83,11 @@ struct Leader {
 }
 
 impl Leader {
-    fn get(&mut self, s: u64) -> Estimate {
+    fn get(&mut self, s: u64) -> Message {
         while self.history.end() <= s {
             let k = self.trajectory.step();
-            self.history.push(k, 0, self.trajectory.estimate());
+            self.history
+                .push(k, 0, Message::of_leader(self.trajectory.estimate()));
             self.trajectory.advance();
         }
         *self
@@ -142,7 +144,7 @@ struct Slot {
     /// The estimate it had published for its last restart boundary (the history holds its
     /// restart value there now): what its out-neighbours restarting at that boundary too
     /// rejoin with.
-    before_restart: Option<(u64, Estimate)>,
+    before_restart: Option<(u64, Message)>,
     restarted: bool,
     /// Processes started since it last completed a step (the back-off).
     consecutive: u32,
@@ -305,9 +307,16 @@ impl<'p> Supervisor<'p> {
         // Every subscriber exists now: the t_0 estimates (but of agents that park at 0,
         // whose t_0 estimate is their restart's), the leader ahead, the frontier.
         for idx in 0..n as usize {
-            sup.agents[idx].history.push(0, 0, Estimate::zero());
+            let m = Message {
+                estimate: Estimate::zero(),
+                position: {
+                    let v = &sup.agents[idx].vehicle.0;
+                    [v[0], v[1]]
+                },
+            };
+            sup.agents[idx].history.push(0, 0, m);
             if sup.kills[idx].first() != Some(&0) {
-                sup.publish_start_estimate(idx, 0, 0, &Estimate::zero())?;
+                sup.publish_start_estimate(idx, 0, 0, &m)?;
             }
         }
         sup.advance_frontier()?;
@@ -372,14 +381,14 @@ impl<'p> Supervisor<'p> {
         self.publish_control()
     }
 
-    /// Publishes agent index `idx`'s estimate `e` at step `s` (incarnation `inc`) to its
+    /// Publishes agent index `idx`'s message `e` at step `s` (incarnation `inc`) to its
     /// out-neighbours' replay services: the estimate it starts with.
     fn publish_start_estimate(
         &mut self,
         idx: usize,
         s: u64,
         inc: u32,
-        e: &Estimate,
+        e: &Message,
     ) -> Result<(), IpcError> {
         let id = idx as u32 + 1;
         let m = EstimateMsg::new(s, id, inc, e);
@@ -443,7 +452,7 @@ impl<'p> Supervisor<'p> {
                 }
                 a.queue.push_back(r.report());
                 a.vehicle = (r.eta_end, r.nu_end);
-                a.history.push(r.step + 1, r.incarnation, r.estimate_end());
+                a.history.push(r.step + 1, r.incarnation, r.message_end());
                 a.next_record += 1;
                 a.consecutive = 0;
                 self.progress_at = Instant::now();
@@ -517,8 +526,10 @@ impl<'p> Supervisor<'p> {
     /// so an in-neighbour that restarts at `b` too counts with its estimate from before.
     fn rejoin_value(&mut self, idx: usize, b: u64) -> Option<Estimate> {
         let how = self.plan.faults.rejoin_observer;
+        let eta = crate::Vec3::from(self.agents[idx].vehicle.0);
+        let (links, seed) = (&self.plan.links[idx], self.plan.scenario.seed);
         if how == RejoinObserver::Zero {
-            return Some(rejoin_estimate(how, std::iter::empty()));
+            return Some(rejoin_value(links, seed, how, b, eta, std::iter::empty()));
         }
         let mut heard = Vec::with_capacity(self.hears[idx].len());
         for &(j, _) in &self.hears[idx] {
@@ -532,7 +543,14 @@ impl<'p> Supervisor<'p> {
                 _ => heard.push(*other.history.get(b)?.1),
             }
         }
-        Some(rejoin_estimate(how, heard.iter()))
+        Some(rejoin_value(
+            &self.plan.links[idx],
+            self.plan.scenario.seed,
+            how,
+            b,
+            eta,
+            heard.iter(),
+        ))
     }
 
     /// Moves every restart on: its observer value (then its t_b estimate is published), a
@@ -559,12 +577,16 @@ impl<'p> Supervisor<'p> {
                 };
                 let a = &mut self.agents[idx];
                 let inc = a.incarnation + 1;
+                let m = Message {
+                    estimate: e,
+                    position: [a.vehicle.0[0], a.vehicle.0[1]],
+                };
                 a.history.truncate_from(b);
-                a.history.push(b, inc, e);
+                a.history.push(b, inc, m);
                 if let Life::Down(d) = &mut a.life {
                     d.estimate = Some(e);
                 }
-                self.publish_start_estimate(idx, b, inc, &e)?;
+                self.publish_start_estimate(idx, b, inc, &m)?;
             }
             let a = &mut self.agents[idx];
             let Life::Down(d) = &mut a.life else {
