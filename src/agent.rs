@@ -323,7 +323,7 @@ impl Agent {
             NeighbourHold::Zoh => {
                 let c = Coupling::zoh(
                     self.links
-                        .held(k)
+                        .held()
                         .filter_map(|h| h.message.map(|(_, e)| (h.weight, e))),
                 );
                 self.advance(|_| [&c; 3])
@@ -336,7 +336,7 @@ impl Agent {
                 for c in sched.iter_mut() {
                     *c = Coupling::zoh(std::iter::empty());
                 }
-                for h in self.links.held(k) {
+                for h in self.links.held() {
                     let Some((age, e)) = h.message else { continue };
                     let w = h.weight;
                     let phi = (e.a * half).exp();

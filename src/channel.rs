@@ -265,8 +265,7 @@ impl Link {
     pub fn fate(&self, seed: u64, k: u64, range_m: f64) -> Option<u64> {
         let p = self.loss_probability(range_m);
         if p > 0.0
-            && random::draws(seed, Purpose::Loss, random::edge_id(self.from, self.to), k)
-                .uniform()
+            && random::draws(seed, Purpose::Loss, random::edge_id(self.from, self.to), k).uniform()
                 < p
         {
             return None;
@@ -397,6 +396,8 @@ pub struct Links<T> {
     inboxes: Vec<Inbox<T>>,
     epoch: usize,
     ideal: bool,
+    /// The step of the last [`Links::receive`].
+    k: u64,
 }
 
 /// The links into agent `i` of a run: what [`Links::new`] needs, from the plan's channel
@@ -447,6 +448,7 @@ impl<T> Links<T> {
             inboxes: into.nodes.iter().map(|_| Inbox::default()).collect(),
             epoch: 0,
             ideal,
+            k: 0,
         }
     }
 
@@ -491,11 +493,9 @@ impl<T> Links<T> {
         messages: impl IntoIterator<Item = ([f64; 2], T)>,
     ) {
         let e = self.epoch_of(k);
-        for ((inbox, edge), (from, msg)) in self
-            .inboxes
-            .iter_mut()
-            .zip(&self.edges[e])
-            .zip(messages)
+        self.k = k;
+        for ((inbox, edge), (from, msg)) in
+            self.inboxes.iter_mut().zip(&self.edges[e]).zip(messages)
         {
             let Some((_, link)) = edge else { continue };
             if !link.sends_at(k) {
@@ -522,8 +522,9 @@ impl<T> Links<T> {
     }
 
     /// The in-neighbours of the epoch of the last [`Links::receive`], ascending, with what
-    /// each holds.
-    pub fn held(&self, k: u64) -> impl Iterator<Item = Held<'_, T>> {
+    /// each holds then.
+    pub fn held(&self) -> impl Iterator<Item = Held<'_, T>> {
+        let k = self.k;
         self.nodes
             .iter()
             .zip(&self.edges[self.epoch])
@@ -538,11 +539,12 @@ impl<T> Links<T> {
             })
     }
 
-    /// The age of the stalest estimate held from the in-neighbours of the current epoch, in
-    /// steps: `Some(0)` if it hears no one, `None` if one of them was never heard.
-    pub fn stalest(&self, k: u64) -> Option<u64> {
+    /// At the last [`Links::receive`]: the age of the stalest estimate held from the
+    /// in-neighbours of the epoch, in steps; `Some(0)` if it hears no one, `None` if one of
+    /// them was never heard.
+    pub fn stalest(&self) -> Option<u64> {
         let mut worst = 0;
-        for h in self.held(k) {
+        for h in self.held() {
             worst = worst.max(h.message?.0);
         }
         Some(worst)
@@ -579,6 +581,147 @@ impl<T> Links<T> {
     }
 }
 
+/// One link's line of `summary.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LinkSummary {
+    /// j.
+    pub from: u32,
+    /// i.
+    pub to: u32,
+    /// Messages sent on it.
+    pub sent: u64,
+    /// Messages that arrived.
+    pub delivered: u64,
+    /// Messages lost.
+    pub lost: u64,
+    /// Mean age of the estimate i held from j, over the steps the edge existed and one was
+    /// held, s (`null`: never heard).
+    pub mean_age_s: Option<f64>,
+    /// The largest such age, s.
+    pub max_age_s: Option<f64>,
+}
+
+/// The channel seen from outside: the run loop follows every agent's links with the same
+/// decisions its agents take ([`Links`] without payloads), fed with the vehicles' true
+/// positions from the reports, so every backend reports the same link statistics.
+#[derive(Debug, Clone)]
+pub struct Monitor {
+    links: Vec<Links<()>>,
+    nodes: Vec<Vec<usize>>,
+    stalest: Vec<Option<u64>>,
+    stalest_sum: Vec<u64>,
+    stalest_steps: Vec<u64>,
+    stalest_max: Vec<u64>,
+    unheard_steps: Vec<u64>,
+    ideal: bool,
+    dt: f64,
+    k: u64,
+}
+
+impl Monitor {
+    /// The links into every agent (index i − 1) of a run with `seed` and step `dt`.
+    pub fn new(into: &[LinksInto], seed: u64, dt: f64) -> Self {
+        let links: Vec<Links<()>> = into.iter().map(|l| Links::new(l, seed)).collect();
+        let n = links.len();
+        Self {
+            ideal: links.iter().all(Links::is_ideal),
+            nodes: into
+                .iter()
+                .map(|l| l.nodes.iter().map(|&j| j as usize).collect())
+                .collect(),
+            links,
+            stalest: vec![Some(0); n],
+            stalest_sum: vec![0; n],
+            stalest_steps: vec![0; n],
+            stalest_max: vec![0; n],
+            unheard_steps: vec![0; n],
+            dt,
+            k: 0,
+        }
+    }
+
+    /// Whether every link is ideal and the graph static.
+    pub fn is_ideal(&self) -> bool {
+        self.ideal
+    }
+
+    /// Agent index `idx` restarted at the current boundary.
+    pub fn restart(&mut self, idx: usize) {
+        self.links[idx].restart();
+    }
+
+    /// Step k, with every node's true (x, y) at t_k (index = node, 0 the leader).
+    pub fn observe(&mut self, k: u64, positions: &[[f64; 2]]) {
+        self.k = k;
+        for (idx, links) in self.links.iter_mut().enumerate() {
+            let msgs = self.nodes[idx].iter().map(|&j| (positions[j], ()));
+            links.receive(k, positions[idx + 1], msgs);
+            let s = links.stalest();
+            self.stalest[idx] = s;
+            match s {
+                Some(a) => {
+                    self.stalest_sum[idx] += a;
+                    self.stalest_steps[idx] += 1;
+                    self.stalest_max[idx] = self.stalest_max[idx].max(a);
+                }
+                None => self.unheard_steps[idx] += 1,
+            }
+        }
+    }
+
+    /// The age of agent index `idx`'s stalest held estimate at the last step, s (∞: an
+    /// in-neighbour of the epoch was never heard).
+    pub fn stalest_s(&self, idx: usize) -> f64 {
+        self.stalest[idx].map_or(f64::INFINITY, |a| a as f64 * self.dt)
+    }
+
+    /// Agent index `idx` over the run: (mean, max) of [`Monitor::stalest_s`] over the steps
+    /// where it was finite, s (`None`: it never was), and the number of steps at which some
+    /// in-neighbour of the epoch had not been heard yet.
+    pub fn stalest_summary(&self, idx: usize) -> (Option<f64>, Option<f64>, u64) {
+        let n = self.stalest_steps[idx];
+        let mean = (n > 0).then(|| self.stalest_sum[idx] as f64 / n as f64 * self.dt);
+        let max = (n > 0).then(|| self.stalest_max[idx] as f64 * self.dt);
+        (mean, max, self.unheard_steps[idx])
+    }
+
+    /// Every link into agent index `idx`, as (j, age of what i holds from j at the last
+    /// step in s (∞: never heard), counts); only the links of the current epoch.
+    pub fn edges(&self, idx: usize) -> impl Iterator<Item = (u32, f64, LinkStats)> + '_ {
+        self.links[idx].held().map(move |h| {
+            let pos = self.links[idx]
+                .nodes()
+                .iter()
+                .position(|&j| j == h.node)
+                .expect("a node it hears");
+            let age = h.message.map_or(f64::INFINITY, |(a, _)| a as f64 * self.dt);
+            (h.node, age, self.links[idx].inboxes()[pos].stats)
+        })
+    }
+
+    /// The `links` of `summary.json`: every link of every agent (union over epochs), by
+    /// receiving agent, then sender.
+    pub fn summary(&self) -> Vec<LinkSummary> {
+        let mut out = Vec::new();
+        for (idx, links) in self.links.iter().enumerate() {
+            for (&j, inbox) in links.nodes().iter().zip(links.inboxes()) {
+                let st = inbox.stats;
+                out.push(LinkSummary {
+                    from: j,
+                    to: idx as u32 + 1,
+                    sent: st.sent,
+                    delivered: st.delivered,
+                    lost: st.lost,
+                    mean_age_s: (st.age_steps > 0)
+                        .then(|| st.age_sum_steps as f64 / st.age_steps as f64 * self.dt),
+                    max_age_s: (st.age_steps > 0).then_some(st.age_max_steps as f64 * self.dt),
+                });
+            }
+        }
+        out
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -604,7 +747,7 @@ mod tests {
         assert!(links.is_ideal());
         for k in 0..5 {
             links.receive(k, [0.0; 2], [([0.0; 2], k)]);
-            let h: Vec<_> = links.held(k).collect();
+            let h: Vec<_> = links.held().collect();
             assert_eq!(h[0].message, Some((0, &k)));
         }
     }
@@ -627,13 +770,20 @@ mod tests {
         let mut seen = Vec::new();
         for k in 0..6u64 {
             links.receive(k, [0.0; 2], [([0.0; 2], k)]);
-            seen.push(links.held(k).next().unwrap().message.map(|(a, m)| (a, *m)));
+            seen.push(links.held().next().unwrap().message.map(|(a, m)| (a, *m)));
         }
         assert_eq!(
             seen,
-            vec![None, None, Some((2, 0)), Some((2, 1)), Some((2, 2)), Some((2, 3))]
+            vec![
+                None,
+                None,
+                Some((2, 0)),
+                Some((2, 1)),
+                Some((2, 2)),
+                Some((2, 3))
+            ]
         );
-        assert_eq!(links.stalest(5), Some(2));
+        assert_eq!(links.stalest(), Some(2));
     }
 
     #[test]
@@ -746,7 +896,7 @@ mod tests {
         links.receive(3, [0.0; 2], [([1.0, 0.0], 3u64)]);
         // Any delay above zero is used from the next boundary: 1 and 2 arrived at 2 and 3,
         // 0 at 3, after them, and is dropped.
-        assert_eq!(links.held(3).next().unwrap().message, Some((1, &2)));
+        assert_eq!(links.held().next().unwrap().message, Some((1, &2)));
         assert_eq!(links.inboxes()[0].stats.delivered, 3);
     }
 
@@ -761,7 +911,7 @@ mod tests {
             links.receive(k, [0.0; 2], [([0.0; 2], k)]);
         }
         links.restart();
-        assert_eq!(links.stalest(5), None);
+        assert_eq!(links.stalest(), None);
         assert_eq!(links.inboxes()[0].stats.lost, 3);
         let heard = links.heard_at_once(5, [0.0; 2], [([0.0; 2], &5u64)]);
         assert!(heard.is_empty());
@@ -773,21 +923,18 @@ mod tests {
         let into = LinksInto {
             nodes: vec![0, 1],
             epoch_starts: vec![0, 3],
-            edges: vec![
-                vec![Some((1.0, l)), None],
-                vec![None, Some((2.0, l))],
-            ],
+            edges: vec![vec![Some((1.0, l)), None], vec![None, Some((2.0, l))]],
         };
         let mut links = Links::new(&into, 0);
         assert!(!links.is_ideal());
         for k in 0..5u64 {
             links.receive(k, [0.0; 2], [([0.0; 2], 10 + k), ([0.0; 2], 20 + k)]);
-            let h: Vec<_> = links.held(k).map(|h| (h.node, h.weight)).collect();
+            let h: Vec<_> = links.held().map(|h| (h.node, h.weight)).collect();
             if k < 3 {
                 assert_eq!(h, vec![(0, 1.0)]);
             } else {
                 assert_eq!(h, vec![(1, 2.0)]);
-                assert_eq!(links.held(k).next().unwrap().message, Some((0, &(20 + k))));
+                assert_eq!(links.held().next().unwrap().message, Some((0, &(20 + k))));
             }
         }
         // Node 1 sent only from step 3 on.

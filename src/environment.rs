@@ -115,19 +115,18 @@ impl Environment {
     /// Vehicle `id`'s environment in a validated `scenario`.
     pub fn of(scenario: &Scenario, id: u32) -> Self {
         let e = &scenario.environment;
-        let current = (e.current_m_s != [0.0; 2] || e.current_amplitude_m_s != [0.0; 2])
-            .then(|| Current {
+        let current =
+            (e.current_m_s != [0.0; 2] || e.current_amplitude_m_s != [0.0; 2]).then(|| Current {
                 mean: e.current_m_s,
                 amplitude: e.current_amplitude_m_s,
                 omega: std::f64::consts::TAU / e.current_period_s,
                 phase: e.current_phase_rad,
             });
-        let noise = (e.eta_noise_std != [0.0; 3] || e.nu_noise_std != [0.0; 3]).then_some(
-            NoiseStd {
+        let noise =
+            (e.eta_noise_std != [0.0; 3] || e.nu_noise_std != [0.0; 3]).then_some(NoiseStd {
                 eta: e.eta_noise_std,
                 nu: e.nu_noise_std,
-            },
-        );
+            });
         let tau_limit = scenario
             .vehicle(id)
             .and_then(|v| v.tau_limit)

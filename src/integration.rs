@@ -126,9 +126,13 @@ pub fn stage_rhs(
     };
     let b = controller::backstep(&d.gains, &eta_m, &nu_m, &eta_ref, &eta_ref_dot);
     let tau = controller::torque(&d.gains, eta_m.z, &b, &nn);
-    let (eta_dot, nu_dot) =
-        d.plant
-            .derivative_in(&x.eta, &x.nu, &d.env.saturate(tau), t, d.env.current.as_ref());
+    let (eta_dot, nu_dot) = d.plant.derivative_in(
+        &x.eta,
+        &x.nu,
+        &d.env.saturate(tau),
+        t,
+        d.env.current.as_ref(),
+    );
     Stage {
         deriv: Small {
             eta: eta_dot,

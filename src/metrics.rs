@@ -222,6 +222,17 @@ pub struct AgentSummary {
     /// Over this agent's own restarts, the largest planar tracking error after a rejoin, m.
     #[serde(default)]
     pub peak_error_after_rejoin_m: Option<f64>,
+    /// Mean over the steps of the age of its stalest in-neighbour estimate, s (`null`: some
+    /// in-neighbour was never heard), over the steps where every in-neighbour of the epoch
+    /// had been heard ([`crate::channel::Monitor`]).
+    #[serde(default)]
+    pub stalest_age_mean_s: Option<f64>,
+    /// The largest such age, s.
+    #[serde(default)]
+    pub stalest_age_max_s: Option<f64>,
+    /// Steps at which some in-neighbour of the epoch had not been heard yet.
+    #[serde(default)]
+    pub unheard_steps: u64,
 }
 
 /// One restart of `summary.json`'s `restarts`.
@@ -406,6 +417,13 @@ pub struct Summary {
     /// when the run ended (a restarted agent's last process); empty in-process.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub agent_peak_rss_kib: Vec<u64>,
+    /// The scenario seed.
+    #[serde(default)]
+    pub seed: u64,
+    /// Every link j → i (by i, then j): messages sent, delivered, lost, and the age of what
+    /// i held ([`crate::channel::LinkSummary`]).
+    #[serde(default)]
+    pub links: Vec<crate::channel::LinkSummary>,
 }
 
 #[cfg(test)]

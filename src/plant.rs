@@ -190,7 +190,9 @@ impl Plant {
     /// C_RB(ν)ν + C_A(ν_r)ν_r + D(ν_r)ν_r + Δ(ν_r) − M_A ν̇_c, ν_r = ν − ν_c.
     pub fn internal_forces_in(&self, nu: &Vec3, (nu_c, nu_c_dot): (Vec3, Vec3)) -> Vec3 {
         let nu_r = nu - nu_c;
-        self.rigid_body.coriolis(nu) + self.added.coriolis(&nu_r) + self.damping(&nu_r)
+        self.rigid_body.coriolis(nu)
+            + self.added.coriolis(&nu_r)
+            + self.damping(&nu_r)
             + self.delta(&nu_r)
             - self.added.matrix() * nu_c_dot
     }
@@ -313,7 +315,11 @@ mod tests {
             let nu = Vec3::new(1.3, -0.4, 0.2);
             let still = p.internal_forces(&nu);
             let zero = p.internal_forces_in(&nu, (Vec3::zeros(), Vec3::zeros()));
-            assert!((still - zero).norm() < 1e-12 * still.norm().max(1.0), "{}", v.id);
+            assert!(
+                (still - zero).norm() < 1e-12 * still.norm().max(1.0),
+                "{}",
+                v.id
+            );
         }
     }
 
@@ -342,7 +348,10 @@ mod tests {
             nu += (b1 + b2 * 2.0 + b3 * 2.0 + b4) * (h / 6.0);
         }
         let earth = rotation(eta.z) * nu;
-        assert!((earth.x - 0.5).abs() < 1e-3 && earth.y.abs() < 1e-3, "{earth}");
+        assert!(
+            (earth.x - 0.5).abs() < 1e-3 && earth.y.abs() < 1e-3,
+            "{earth}"
+        );
     }
 
     #[test]

@@ -12,7 +12,12 @@
 //!   restarted has learned nothing of its own and writes none). They are written into
 //!   `weights.partial/` first, which becomes `weights/` only when the run completes, so an
 //!   interrupted run leaves no new weights or all of them;
-//! * `summary.json`: the [`Summary`] (runs that complete), with every restart.
+//! * `links.csv`: on a channel that is not ideal (delay, period, loss, or a switching graph),
+//!   one row per link every `output.telemetry_interval_s`: `t_s`, `agent` (the receiving
+//!   i), `from` (j), `age_s` (age of the estimate i holds from j, s; `inf` if none has
+//!   arrived yet), and the link's running counts `sent`, `delivered`, `lost` (a loss shows as
+//!   a step of `lost`); only the links of the epoch at t_k;
+//! * `summary.json`: the [`Summary`] (runs that complete), with every restart and link.
 //!
 //! Files other than the telemetry are written atomically (temporary file and rename).
 
@@ -22,7 +27,9 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use crate::agent::{AgentError, StepReport, hash_final_states};
+use crate::channel::Monitor;
 use crate::controller::Mode;
+use crate::environment::Environment;
 use crate::error::RunError;
 use crate::metrics::{
     AgentSummary, Evaluated, FunctionProbe, Recovery, RestartRecord, Summary, TrackingStats,
@@ -36,7 +43,7 @@ use crate::weights::{Knowledge, STAGING_DIR, discard_staged, publish_staged, wri
 use crate::{Vec3, Vec6};
 
 /// Columns of `telemetry.csv`, in order, with units.
-pub const TELEMETRY_COLUMNS: [(&str, &str); 33] = [
+pub const TELEMETRY_COLUMNS: [(&str, &str); 34] = [
     ("t_s", "simulated time t_k, s"),
     ("agent", "agent id i"),
     ("x_m", "x, earth frame, m"),
@@ -79,7 +86,42 @@ pub const TELEMETRY_COLUMNS: [(&str, &str); 33] = [
         "tracking_error_m",
         "planar distance to the true reference eta0 + d, m",
     ),
+    (
+        "age_s",
+        "age of the stalest estimate held from an in-neighbour of the step's epoch, s (inf: one not heard yet; 0 on the ideal channel)",
+    ),
 ];
+
+/// Columns `telemetry.csv` adds after [`TELEMETRY_COLUMNS`] when the scenario has
+/// measurement noise: the state the controller saw (the true one is in `x_m` … `r_rad_s`).
+pub const NOISE_COLUMNS: [(&str, &str); 6] = [
+    (
+        "meas_x_m",
+        "measured x (true + noise), as the controller saw it, m",
+    ),
+    ("meas_y_m", "measured y, m"),
+    ("meas_psi_rad", "measured psi, rad"),
+    ("meas_u_m_s", "measured u, m/s"),
+    ("meas_v_m_s", "measured v, m/s"),
+    ("meas_r_rad_s", "measured r, rad/s"),
+];
+
+/// Columns `telemetry.csv` adds (after any [`NOISE_COLUMNS`]) when a vehicle has thrust
+/// limits: τ as the thrusters delivered it (`tau_*` is the controller's command).
+pub const SATURATION_COLUMNS: [(&str, &str); 3] = [
+    (
+        "tau_applied_u_n",
+        "surge force delivered (clamped to tau_limit), N",
+    ),
+    ("tau_applied_v_n", "sway force delivered, N"),
+    ("tau_applied_r_nm", "yaw moment delivered, N m"),
+];
+
+/// The header of `links.csv` (module docs).
+pub const LINKS_COLUMNS: [&str; 7] = ["t_s", "agent", "from", "age_s", "sent", "delivered", "lost"];
+
+/// Most extra telemetry values per row (age, noise, saturation).
+const MAX_EXTRA: usize = 1 + NOISE_COLUMNS.len() + SATURATION_COLUMNS.len();
 
 fn out_err(file: &Path) -> impl FnOnce(std::io::Error) -> RunError + '_ {
     move |source| RunError::Output {
@@ -97,6 +139,7 @@ fn clear_previous_run(out: &Path, mode: Mode) -> Result<(), RunError> {
         "weights_sample.csv",
         "resolved.toml",
         "report.md",
+        "links.csv",
     ] {
         let p = out.join(name);
         if p.exists() {
@@ -169,6 +212,11 @@ impl CsvOut {
         writeln!(self.w, "{line}").map_err(out_err(&self.file))
     }
 
+    /// A row written out as it is.
+    fn line(&mut self, line: &str) -> Result<(), RunError> {
+        writeln!(self.w, "{line}").map_err(out_err(&self.file))
+    }
+
     fn finish(mut self) -> Result<(), RunError> {
         self.w.flush().map_err(out_err(&self.file))?;
         self.w.get_ref().sync_all().map_err(out_err(&self.file))
@@ -179,20 +227,28 @@ impl CsvOut {
 struct Telemetry(CsvOut);
 
 impl Telemetry {
-    fn create(file: PathBuf, every: u64) -> Result<Self, RunError> {
+    fn create(file: PathBuf, every: u64, noise: bool, saturation: bool) -> Result<Self, RunError> {
         let header: Vec<String> = TELEMETRY_COLUMNS
             .iter()
+            .chain(if noise { &NOISE_COLUMNS[..] } else { &[] })
+            .chain(if saturation {
+                &SATURATION_COLUMNS[..]
+            } else {
+                &[]
+            })
             .map(|(c, _)| c.to_string())
             .collect();
         Ok(Self(CsvOut::create(file, every, &header)?))
     }
 
+    /// The row of an evaluated report, with the values after `tracking_error_m`.
     fn row(
         &mut self,
         id: u32,
         e: &Evaluated,
         leader: &Vec6,
         offset: &Vec3,
+        extra: &[f64],
     ) -> Result<(), RunError> {
         let r: &StepReport = &e.report;
         if !self.0.due(r.step) {
@@ -212,7 +268,11 @@ impl Telemetry {
             r.w_abs_sum.as_slice(),
         ];
         let planar = planar_error(&r.eta, &leader_eta, offset);
-        let values = groups.iter().flat_map(|g| g.iter()).chain([&planar]);
+        let values = groups
+            .iter()
+            .flat_map(|g| g.iter())
+            .chain([&planar])
+            .chain(extra);
         self.0.row(r.t_s, id, values)
     }
 
@@ -259,6 +319,19 @@ pub struct Recorder {
     recovery: Recovery,
     agent_peak_rss_kib: Vec<u64>,
     started: Instant,
+    /// The links as the agents see them.
+    monitor: Monitor,
+    links_csv: Option<CsvOut>,
+    envs: Vec<Environment>,
+    /// Values after `tracking_error_m`: of the report the probe holds (written when it
+    /// comes out) and of the one being recorded; `extra_len` of them are used.
+    extra_pending: Vec<[f64; MAX_EXTRA]>,
+    extra_len: usize,
+    /// Whether the telemetry has the [`NOISE_COLUMNS`] and the [`SATURATION_COLUMNS`].
+    noise: bool,
+    saturation: bool,
+    positions: Vec<[f64; 2]>,
+    dt: f64,
 }
 
 impl Recorder {
@@ -274,13 +347,30 @@ impl Recorder {
         let dt = s.dt_s;
         let msteps = window_steps(s.metrics_window_s(), dt);
         let every = |v: f64| whole_steps(v, dt).expect("validated interval");
-        let telemetry = Telemetry::create(
-            out.join("telemetry.csv"),
-            every(s.output.telemetry_interval_s),
-        )?;
         let vehicles: Vec<&crate::scenario::VehicleConfig> = (1..=plan.topology.agents())
             .map(|i| s.vehicle(i).expect("validated"))
             .collect();
+        let envs: Vec<Environment> = vehicles.iter().map(|v| Environment::of(s, v.id)).collect();
+        let noise = envs.iter().any(|e| e.noise.is_some());
+        let saturation = envs.iter().any(|e| e.tau_limit.is_some());
+        let telemetry = Telemetry::create(
+            out.join("telemetry.csv"),
+            every(s.output.telemetry_interval_s),
+            noise,
+            saturation,
+        )?;
+        let monitor = Monitor::new(&plan.links, s.seed, dt);
+        let links_csv = if monitor.is_ideal() {
+            None
+        } else {
+            let header: Vec<String> = LINKS_COLUMNS.iter().map(|c| c.to_string()).collect();
+            Some(CsvOut::create(
+                out.join("links.csv"),
+                every(s.output.telemetry_interval_s),
+                &header,
+            )?)
+        };
+        let extra_len = 1 + 6 * usize::from(noise) + 3 * usize::from(saturation);
         let approx_every = every(s.metrics.approx_sample_interval_s);
         let lattice = crate::rbf::Lattice::new(LatticeSpec::from(&s.lattice));
         let weights_sample = CsvOut::create(
@@ -306,11 +396,54 @@ impl Recorder {
             recovery: Recovery::new(s.metrics.recovery_threshold_m, dt),
             agent_peak_rss_kib: Vec::new(),
             started: Instant::now(),
+            monitor,
+            links_csv,
+            extra_pending: vec![[0.0; MAX_EXTRA]; vehicles.len()],
+            extra_len,
+            noise,
+            saturation,
+            positions: vec![[0.0; 2]; vehicles.len() + 1],
+            dt,
+            envs,
         })
     }
 
+    /// Step k: every agent's report for t_k (index = id − 1) and the leader's χ₀(t_k). The
+    /// links first (they need every vehicle's position at t_k), then each report.
+    pub fn step(&mut self, k: u64, reports: &[StepReport], chi0: &Vec6) -> Result<(), RunError> {
+        self.positions[0] = [chi0[0], chi0[1]];
+        for (p, r) in self.positions[1..].iter_mut().zip(reports) {
+            *p = [r.eta.x, r.eta.y];
+        }
+        self.monitor.observe(k, &self.positions);
+        if let Some(csv) = self.links_csv.as_mut()
+            && csv.due(k)
+        {
+            let t = k as f64 * self.dt;
+            let mut num = ryu::Buffer::new();
+            for idx in 0..reports.len() {
+                for (j, age, st) in self.monitor.edges(idx) {
+                    let line = format!(
+                        "{},{},{j},{},{},{},{}",
+                        num.format(t),
+                        idx + 1,
+                        ryu::Buffer::new().format(age),
+                        st.sent,
+                        st.delivered,
+                        st.lost
+                    );
+                    csv.line(&line)?;
+                }
+            }
+        }
+        for (idx, report) in reports.iter().enumerate() {
+            self.record(idx, idx as u32 + 1, *report, chi0)?;
+        }
+        Ok(())
+    }
+
     /// Agent index `idx`'s report for step k, with the leader's χ₀(t_k).
-    pub fn record(
+    fn record(
         &mut self,
         idx: usize,
         id: u32,
@@ -328,12 +461,42 @@ impl Recorder {
             self.weights_sample
                 .row(report.t_s, id, report.w_sample.iter())?;
         }
-        match self.probes[idx].push(report) {
-            Some(ev) => self
-                .telemetry
-                .row(id, &ev, &self.previous_leader, &self.offsets[idx]),
+        let extra = self.extra(idx, id, &report);
+        let r = match self.probes[idx].push(report) {
+            Some(ev) => self.telemetry.row(
+                id,
+                &ev,
+                &self.previous_leader,
+                &self.offsets[idx],
+                &self.extra_pending[idx][..self.extra_len],
+            ),
             None => Ok(()),
+        };
+        self.extra_pending[idx] = extra;
+        r
+    }
+
+    /// The values after `tracking_error_m` of agent index `idx`'s report: the stalest age,
+    /// then (with noise) the measured state, then (with limits) the delivered τ.
+    fn extra(&self, idx: usize, id: u32, r: &StepReport) -> [f64; MAX_EXTRA] {
+        let mut v = [0.0; MAX_EXTRA];
+        v[0] = self.monitor.stalest_s(idx);
+        let env = &self.envs[idx];
+        let mut at = 1;
+        if self.noise {
+            let n = env.noise_at(id, r.step);
+            let (ne, nn) = n.map_or((Vec3::zeros(), Vec3::zeros()), |n| (n.eta, n.nu));
+            for (i, x) in (r.eta + ne).iter().chain((r.nu + nn).iter()).enumerate() {
+                v[at + i] = *x;
+            }
+            at += 6;
         }
+        if self.saturation {
+            for (i, x) in env.saturate(r.tau).iter().enumerate() {
+                v[at + i] = *x;
+            }
+        }
+        v
     }
 
     /// Agents rejoined at step boundary `k`, before that step's reports (one call per
@@ -341,6 +504,7 @@ impl Recorder {
     pub fn restarted(&mut self, k: u64, restarts: Vec<RestartRecord>) {
         for r in &restarts {
             self.probes[r.agent as usize - 1].restart();
+            self.monitor.restart(r.agent as usize - 1);
         }
         self.recovery.rejoined(k, self.probes.len(), restarts);
     }
@@ -367,6 +531,9 @@ impl Recorder {
     fn flush(self) -> Result<(), RunError> {
         let t = self.telemetry.finish();
         self.weights_sample.finish()?;
+        if let Some(l) = self.links_csv {
+            l.finish()?;
+        }
         t
     }
 
@@ -395,13 +562,22 @@ impl Recorder {
         for idx in 0..self.probes.len() {
             if let Some(ev) = self.probes[idx].finish() {
                 let previous = self.previous_leader;
-                self.telemetry
-                    .row(idx as u32 + 1, &ev, &previous, &self.offsets[idx])?;
+                let extra = self.extra_pending[idx];
+                self.telemetry.row(
+                    idx as u32 + 1,
+                    &ev,
+                    &previous,
+                    &self.offsets[idx],
+                    &extra[..self.extra_len],
+                )?;
             }
         }
         let wall_s = self.started.elapsed().as_secs_f64();
         self.telemetry.finish()?;
         self.weights_sample.finish()?;
+        if let Some(l) = self.links_csv.take() {
+            l.finish()?;
+        }
         let leader_eta = chi0_end.fixed_rows::<3>(0).into_owned();
         let mut summaries = Vec::with_capacity(finals.len());
         for (idx, f) in finals.iter().enumerate() {
@@ -423,7 +599,15 @@ impl Recorder {
                 restarts: 0,
                 recovery_s: None,
                 peak_error_after_rejoin_m: None,
+                stalest_age_mean_s: None,
+                stalest_age_max_s: None,
+                unheard_steps: 0,
             });
+            let (mean, max, unheard) = self.monitor.stalest_summary(idx);
+            let a = summaries.last_mut().expect("pushed");
+            a.stalest_age_mean_s = mean;
+            a.stalest_age_max_s = max;
+            a.unheard_steps = unheard;
         }
         let recovery = std::mem::replace(&mut self.recovery, Recovery::new(0.0, s.dt_s));
         let (restarts, per_agent) = recovery.finish(k_end);
@@ -455,6 +639,8 @@ impl Recorder {
             recovery_threshold_m: s.metrics.recovery_threshold_m,
             restarts,
             agent_peak_rss_kib: std::mem::take(&mut self.agent_peak_rss_kib),
+            seed: s.seed,
+            links: self.monitor.summary(),
         };
         let path = self.out.join("summary.json");
         let json = serde_json::to_string_pretty(&summary).expect("the summary serialises");

@@ -767,7 +767,10 @@ impl Scenario {
         self.channel.check("channel", &mut p);
         let e = &self.environment;
         p.finite_all("environment.current_m_s", &e.current_m_s);
-        p.finite_all("environment.current_amplitude_m_s", &e.current_amplitude_m_s);
+        p.finite_all(
+            "environment.current_amplitude_m_s",
+            &e.current_amplitude_m_s,
+        );
         p.positive("environment.current_period_s", e.current_period_s);
         p.finite("environment.current_phase_rad", e.current_phase_rad);
         for (key, v) in [

@@ -263,3 +263,43 @@ fn recall_with_learned_weights_gives_the_same_bits_as_in_process() {
     assert_eq!(multi.final_state_sha256, inproc.final_state_sha256);
     assert_eq!(multi.agents, inproc.agents);
 }
+
+#[test]
+fn loss_delay_noise_current_and_a_switching_graph_give_the_same_bits_in_every_runner() {
+    let mut s = Scenario::paper();
+    s.duration_s = 1.0;
+    s.seed = 42;
+    s.channel.delay_s = Some(0.05);
+    s.channel.loss = Some(0.25);
+    s.channel.period_s = Some(0.04);
+    s.environment.current_m_s = [0.2, -0.1];
+    s.environment.eta_noise_std = [0.01, 0.01, 0.001];
+    s.environment.nu_noise_std = [0.005, 0.005, 0.0005];
+    s.vehicles[2].tau_limit = Some([3e5, 3e5, 3e5]);
+    // The ring, then a graph where 4 and 5 hear only the leader's side for a while, then a
+    // ring the other way round; the acoustic model on one edge.
+    let text = "agents = 5\n\
+        [[epochs]]\nfrom_s = 0.0\nedges = [{ from = 0, to = 1 }, { from = 1, to = 2 }, \
+        { from = 2, to = 3 }, { from = 3, to = 4 }, { from = 4, to = 5 }, { from = 5, to = 1 }]\n\
+        [[epochs]]\nfrom_s = 0.3\nedges = [{ from = 0, to = 1 }, { from = 1, to = 2 }, \
+        { from = 1, to = 3 }, { from = 0, to = 4 }, { from = 4, to = 5 }]\n\
+        [[epochs]]\nfrom_s = 0.6\nedges = [{ from = 0, to = 5 }, { from = 5, to = 4 }, \
+        { from = 4, to = 3 }, { from = 3, to = 2 }, { from = 2, to = 1, model = \"acoustic\", \
+        bitrate_bps = 100000.0, loss = 0.5 }]\n";
+    let t = Topology::from_toml(text, "switching.toml").unwrap();
+    let p = Plan::new(s, PAPER_SOURCE, t, "switching.toml", Mode::Learn, None).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let inproc = run_in_process(&p, &dir.path().join("in")).unwrap();
+    let multi = in_iox("world", |iox| {
+        run_multi_process(&p, &dir.path().join("multi"), &iox.mp()).unwrap()
+    });
+    assert_eq!(multi.final_state_sha256, inproc.final_state_sha256);
+    assert_eq!(multi.agents, inproc.agents);
+    assert_eq!(multi.links, inproc.links);
+    assert!(inproc.links.iter().any(|l| l.lost > 0));
+    for f in ["telemetry.csv", "links.csv", "weights/agent-3.wbar"] {
+        let a = std::fs::read(dir.path().join("in").join(f)).unwrap();
+        let b = std::fs::read(dir.path().join("multi").join(f)).unwrap();
+        assert!(a == b, "{f} differs");
+    }
+}

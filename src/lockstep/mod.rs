@@ -163,9 +163,7 @@ fn drive<B: Backend>(
             recorder.restarted(k, restarts);
         }
         let chi0 = *leader.state();
-        for (idx, report) in step.reports.iter().enumerate() {
-            recorder.record(idx, idx as u32 + 1, *report, &chi0)?;
-        }
+        recorder.step(k, step.reports, &chi0)?;
         recorder.end_step();
         leader.advance();
         progress(k);
