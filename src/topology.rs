@@ -646,4 +646,84 @@ mod tests {
         let e = topo("agents = 1\n[[edges]]\nfrom = 0\nto = 1\nwieght = 2\n").unwrap_err();
         assert!(e.to_string().contains("wieght"), "{e}");
     }
+
+    const SWITCHING: &str = "agents = 3\n\
+        [[epochs]]\nfrom_s = 0.0\nedges = [{ from = 0, to = 1 }, { from = 1, to = 2 }, { from = 2, to = 3 }]\n\
+        [[epochs]]\nfrom_s = 10.0\nedges = [{ from = 0, to = 1 }, { from = 1, to = 2 }]\n\
+        [[epochs]]\nfrom_s = 12.0\nedges = [{ from = 0, to = 3 }, { from = 3, to = 2 }, { from = 2, to = 1 }]\n";
+
+    #[test]
+    fn every_epoch_must_be_connected_unless_a_dwell_window_is_given() {
+        let p = problems(topo(SWITCHING));
+        assert_eq!(p.len(), 1, "{p:?}");
+        assert!(
+            p[0].starts_with("epochs[1] (from_s = 10): no directed spanning tree")
+                && p[0].contains("agent(s) 3 cannot be reached"),
+            "{p:?}"
+        );
+        // Jointly connected over 4 s: epoch 1's window [10, 14) holds epoch 2 too.
+        let t = topo(&format!("jointly_connected_dwell_s = 4.0\n{SWITCHING}")).unwrap();
+        assert!(t.is_switching());
+        assert_eq!(t.in_neighbours(1), &[(0, 1.0), (2, 1.0)]);
+        assert_eq!(t.out_neighbours(2), vec![1, 3]);
+        // Over 1 s it is not.
+        let p = problems(topo(&format!(
+            "jointly_connected_dwell_s = 1.0\n{SWITCHING}"
+        )));
+        assert!(
+            p.len() == 1
+                && p[0].contains("epochs[1] (from_s = 10): the union of the graphs in [10, 11) s"),
+            "{p:?}"
+        );
+    }
+
+    #[test]
+    fn epochs_must_start_at_zero_ascend_and_not_mix_with_edges() {
+        let p = problems(topo(
+            "agents = 1\n[[edges]]\nfrom = 0\nto = 1\n\
+             [[epochs]]\nfrom_s = 1.0\nedges = [{ from = 0, to = 1 }]\n\
+             [[epochs]]\nfrom_s = 0.5\nedges = [{ from = 0, to = 1 }]\n",
+        ));
+        assert!(
+            p.iter()
+                .any(|m| m.contains("either as [[edges]] or in [[epochs]]")),
+            "{p:?}"
+        );
+        assert!(
+            p.iter().any(|m| m.contains("epochs[0].from_s must be 0")),
+            "{p:?}"
+        );
+        assert!(
+            p.iter().any(|m| m.contains(
+                "epochs[1].from_s must be finite and after epochs[0].from_s = 1 (got 0.5)"
+            )),
+            "{p:?}"
+        );
+        let p = problems(topo(
+            "agents = 1\njointly_connected_dwell_s = 2.0\n[[edges]]\nfrom = 0\nto = 1\n",
+        ));
+        assert!(p[0].contains("is for a switching graph"), "{p:?}");
+    }
+
+    #[test]
+    fn an_edge_takes_link_keys_and_they_resolve_over_the_defaults() {
+        let t =
+            topo("agents = 1\n[[edges]]\nfrom = 0\nto = 1\nloss = 0.25\ndelay_s = 0.5\n").unwrap();
+        let defaults = LinkParams {
+            loss: Some(0.1),
+            period_s: Some(0.2),
+            ..Default::default()
+        };
+        let into = t.links_into(1, &defaults, 0.1).unwrap();
+        let (w, l) = into.edges[0][0].unwrap();
+        assert_eq!(w, 1.0);
+        assert_eq!((l.loss, l.period_steps), (0.25, 2));
+        assert_eq!(l.delay_s(0.0), 0.5);
+        // Written back as given.
+        let text = toml::to_string(t.file()).unwrap();
+        assert!(
+            text.contains("loss = 0.25") && !text.contains("unknown"),
+            "{text}"
+        );
+    }
 }

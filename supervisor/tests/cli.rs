@@ -183,6 +183,117 @@ fn bad_input_exits_2_and_writes_nothing() {
 }
 
 #[test]
+fn bad_channel_environment_and_epoch_values_exit_2_naming_key_and_value() {
+    let dir = tempfile::tempdir().unwrap();
+    let paper = std::fs::read_to_string(root().join("scenarios/paper.toml")).unwrap();
+    let scenario = |name: &str, extra: &str| {
+        let f = dir.path().join(name);
+        std::fs::write(&f, format!("{paper}\n{extra}\n")).unwrap();
+        f
+    };
+    let topology = |name: &str, text: &str| {
+        let f = dir.path().join(name);
+        std::fs::write(&f, text).unwrap();
+        f
+    };
+    let ring = root().join("topologies/ring.toml");
+    let cases: Vec<(PathBuf, PathBuf, Vec<&str>)> = vec![
+        (
+            scenario("delay.toml", "[channel]\ndelay_s = -0.5"),
+            ring.clone(),
+            vec![
+                "delay.toml",
+                "channel.delay_s must be >= 0 and finite (got -0.5)",
+            ],
+        ),
+        (
+            scenario("loss.toml", "[channel]\nloss = 1.5"),
+            ring.clone(),
+            vec!["loss.toml", "channel.loss must be in [0, 1] (got 1.5)"],
+        ),
+        (
+            scenario("current.toml", "[environment]\ncurrent_m_s = [nan, 0.0]"),
+            ring.clone(),
+            vec![
+                "current.toml",
+                "environment.current_m_s[0] must be finite (got NaN)",
+            ],
+        ),
+        (
+            scenario(
+                "noise.toml",
+                "[environment]\nnu_noise_std = [0.1, -0.1, 0.0]",
+            ),
+            ring.clone(),
+            vec!["environment.nu_noise_std[1] must be >= 0 and finite (got -0.1)"],
+        ),
+        (
+            scenario(
+                "modem.toml",
+                "[channel]\nmodel = \"acoustic\"\nbitrate_bps = 1000\nperiod_s = 1.0",
+            ),
+            ring.clone(),
+            vec![
+                "modem.toml",
+                "edges[0] (0 -> 1): period_s = 1 is below the transmission time of one message, 2.688 s",
+            ],
+        ),
+        (
+            scenario("nobitrate.toml", "[channel]\nmodel = \"acoustic\""),
+            ring.clone(),
+            vec!["model = \"acoustic\" needs bitrate_bps"],
+        ),
+        (
+            scenario("period.toml", "[channel]\nperiod_s = 0.03"),
+            ring.clone(),
+            vec!["period_s must be a whole number of steps of dt_s = 0.02 (got 0.03)"],
+        ),
+        (
+            root().join("scenarios/paper.toml"),
+            topology(
+                "epochs.toml",
+                "agents = 2\n[[epochs]]\nfrom_s = 0.0\nedges = [{ from = 0, to = 1 }, { from = 1, to = 2 }]\n\
+                 [[epochs]]\nfrom_s = 5.0\nedges = [{ from = 0, to = 1 }]\n",
+            ),
+            vec![
+                "epochs.toml",
+                "epochs[1] (from_s = 5): no directed spanning tree rooted at the leader (Assumption 2): agent(s) 2 cannot be reached",
+            ],
+        ),
+        (
+            root().join("scenarios/paper.toml"),
+            topology(
+                "edgeloss.toml",
+                "agents = 1\n[[edges]]\nfrom = 0\nto = 1\nloss = -0.1\n",
+            ),
+            vec![
+                "edgeloss.toml",
+                "edges[0].loss must be in [0, 1] (got -0.1)",
+            ],
+        ),
+    ];
+    for (s, t, needles) in cases {
+        let out = dir.path().join("never");
+        let o = supervisor(&[
+            "--in-process",
+            "--topology",
+            t.to_str().unwrap(),
+            "--scenario",
+            s.to_str().unwrap(),
+            "--agent",
+            "1",
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert_eq!(o.status.code(), Some(2), "{s:?} {t:?}: {}", stderr(&o));
+        for n in needles {
+            assert!(stderr(&o).contains(n), "{n:?} not in {}", stderr(&o));
+        }
+        assert!(!out.exists(), "{s:?} {t:?} wrote {out:?}");
+    }
+}
+
+#[test]
 fn divergence_exits_3_naming_agent_time_and_quantity() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("ung");
