@@ -15,6 +15,7 @@
 //! | `weights_agent<i>` | Fig. 8 | eight individual weights per output of agent i (the neurons around Z = 0) |
 //! | `approximation_agent<i>` | Fig. 9 | fₖ(Z), ŴₖᵀS(Z) and W̄ₖᵀS(Z) over the last part of the run |
 //! | `tracking_error` | – | ‖(x, y) − (x₀, y₀) − d‖ per agent, log scale, restarts as vertical lines |
+//! | `links` | – | per agent, the age of its freshest estimate from each in-neighbour, losses as dots (runs with `links.csv`: a channel that is not ideal) |
 //! | `compare_tracking_error` | Fig. 10 | learning vs recall ([`compare_figure`]) |
 //!
 //! Long series are reduced to at most [`MAX_POINTS`] points by keeping each bucket's
@@ -183,6 +184,8 @@ pub struct Run {
     pub telemetry: Columns,
     /// `weights_sample.csv`, if present.
     pub weights_sample: Option<Columns>,
+    /// `links.csv`, if present (a channel that is not ideal).
+    pub links: Option<Columns>,
 }
 
 fn read(file: &Path) -> Result<String, FigureError> {
@@ -233,12 +236,18 @@ impl Run {
             true => Some(Columns::parse(&read(&wfile)?, &wfile)?),
             false => None,
         };
+        let lfile = dir.join("links.csv");
+        let links = match lfile.is_file() {
+            true => Some(Columns::parse(&read(&lfile)?, &lfile)?),
+            false => None,
+        };
         Ok(Self {
             dir: dir.to_path_buf(),
             resolved,
             summary,
             telemetry,
             weights_sample,
+            links,
         })
     }
 
@@ -627,7 +636,73 @@ pub fn paper_figures(run: &Run, agent: u32) -> Result<Vec<Figure>, FigureError> 
         "Tracking error ‖(x, y) − (x₀, y₀) − d‖ on a log scale; restarts as vertical dashed lines",
         &[(run, false)],
     ));
+    if let Some(l) = &run.links {
+        figs.push(links_figure(l));
+    }
     Ok(figs)
+}
+
+/// The `links` figure from `links.csv`: one panel per receiving agent, a line per
+/// in-neighbour j (the age of the estimate held from j; gaps while none had arrived), a dot
+/// where a message from j was lost.
+fn links_figure(l: &Columns) -> Figure {
+    let mut panels = Vec::new();
+    for i in l.agents() {
+        let (t, from, age, lost) = (
+            l.col(i, "t_s"),
+            l.col(i, "from"),
+            l.col(i, "age_s"),
+            l.col(i, "lost"),
+        );
+        let mut senders: Vec<u32> = from.iter().map(|&j| j as u32).collect();
+        senders.sort_unstable();
+        senders.dedup();
+        let mut series = Vec::new();
+        for &j in &senders {
+            let rows: Vec<usize> = (0..t.len()).filter(|&r| from[r] as u32 == j).collect();
+            let (mut x, mut y) = (Vec::new(), Vec::new());
+            let mut dots = Vec::new();
+            let mut before = 0.0;
+            for &r in &rows {
+                if age[r].is_finite() {
+                    x.push(t[r]);
+                    y.push(age[r]);
+                }
+                if lost[r] > before {
+                    dots.push((t[r], if age[r].is_finite() { age[r] } else { 0.0 }));
+                }
+                before = lost[r];
+            }
+            let (name, color) = if j == 0 {
+                ("leader".to_string(), RGBColor(0, 0, 0))
+            } else {
+                (format!("agent {j}"), agent_color(j))
+            };
+            series.push(line(Some(format!("from {name}")), color, false, &x, &y));
+            if !dots.is_empty() {
+                let (dx, dy): (Vec<f64>, Vec<f64>) = dots.into_iter().unzip();
+                series.push(Series {
+                    label: None,
+                    color,
+                    dashed: false,
+                    marker: true,
+                    points: decimate(&dx, &dy),
+                });
+            }
+        }
+        panels.push(panel(
+            &format!(
+                "agent {i}: age of the freshest estimate from each in-neighbour (dots: losses)"
+            ),
+            "age (s)",
+            series,
+        ));
+    }
+    time_figure(
+        "links",
+        "Age of what each agent holds of its in-neighbours over the acoustic channel",
+        panels,
+    )
 }
 
 /// Fig. 9 for agent `agent`: the last 10 % of the run, at most 10 s.

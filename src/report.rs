@@ -26,6 +26,71 @@ fn opt(v: Option<f64>) -> String {
 }
 
 /// The text of `report.md` for `run`, with `figures` (paths inside `run.dir`).
+/// A link's keys in words (`ideal` when none is set).
+fn describe_link(l: &crate::channel::LinkParams) -> String {
+    let mut parts = Vec::new();
+    if let Some(m) = l.model {
+        parts.push(format!(
+            "model {}",
+            match m {
+                crate::channel::LinkModel::Fixed => "fixed",
+                crate::channel::LinkModel::Acoustic => "acoustic",
+            }
+        ));
+    }
+    let mut num = |name: &str, v: Option<f64>, unit: &str| {
+        if let Some(v) = v {
+            parts.push(format!("{name} {}{unit}", fmt_f(v)));
+        }
+    };
+    num("delay", l.delay_s, " s");
+    num("c", l.sound_speed_m_s, " m/s");
+    num("bitrate", l.bitrate_bps, " bit/s");
+    num("period", l.period_s, " s");
+    num("loss", l.loss, "");
+    num("50 % range loss at", l.loss_range_m, " m");
+    num("width", l.loss_range_width_m, " m");
+    if parts.is_empty() {
+        "ideal (no delay, every step, no loss)".into()
+    } else {
+        parts.join(", ")
+    }
+}
+
+/// The environment in words.
+fn describe_environment(s: &crate::scenario::Scenario) -> String {
+    let e = &s.environment;
+    let mut parts = Vec::new();
+    if e.current_m_s != [0.0; 2] || e.current_amplitude_m_s != [0.0; 2] {
+        parts.push(format!(
+            "current {:?} m/s + {:?} m/s · sin(2πt/{} s + {})",
+            e.current_m_s,
+            e.current_amplitude_m_s,
+            fmt_f(e.current_period_s),
+            fmt_f(e.current_phase_rad)
+        ));
+    }
+    if e.eta_noise_std != [0.0; 3] || e.nu_noise_std != [0.0; 3] {
+        parts.push(format!(
+            "noise σ_η {:?} (m, m, rad), σ_ν {:?} (m/s, m/s, rad/s)",
+            e.eta_noise_std, e.nu_noise_std
+        ));
+    }
+    let limited: Vec<String> = s
+        .vehicles
+        .iter()
+        .filter_map(|v| v.tau_limit.map(|l| format!("{}: {:?}", v.id, l)))
+        .collect();
+    if !limited.is_empty() {
+        parts.push(format!("thrust limits (N, N, N·m) {}", limited.join("; ")));
+    }
+    if parts.is_empty() {
+        "still water, exact sensors, no thrust limits".into()
+    } else {
+        parts.join("; ")
+    }
+}
+
 pub fn report(run: &Run, figures: &[PathBuf]) -> String {
     let r = &run.resolved;
     let s = &r.scenario;
@@ -84,7 +149,43 @@ pub fn report(run: &Run, figures: &[PathBuf]) -> String {
         ),
         ("W̄ window", window(s.learning_window_s())),
         ("metrics window", window(s.metrics_window_s())),
+        ("seed", s.seed.to_string()),
+        ("channel (every edge)", describe_link(&s.channel)),
     ];
+    let t = &r.topology;
+    let all_edges: Vec<&crate::topology::Edge> = t
+        .edges
+        .iter()
+        .chain(t.epochs.iter().flat_map(|e| e.edges.iter()))
+        .collect();
+    // Edges with their own link keys, listed after the table's fixed rows.
+    let edge_rows: Vec<(String, String)> = all_edges
+        .iter()
+        .filter(|e| e.link != crate::channel::LinkParams::default())
+        .map(|e| {
+            (
+                format!("edge {} → {}", e.from, e.to),
+                describe_link(&e.link),
+            )
+        })
+        .collect();
+    if !t.epochs.is_empty() {
+        let starts: Vec<String> = t.epochs.iter().map(|e| fmt_f(e.from_s)).collect();
+        rows.push((
+            "switching graph",
+            format!(
+                "{} epochs from t = {} s{}",
+                t.epochs.len(),
+                starts.join(", "),
+                t.jointly_connected_dwell_s
+                    .map_or(String::new(), |d| format!(
+                        "; jointly connected over {} s",
+                        fmt_f(d)
+                    ))
+            ),
+        ));
+    }
+    rows.push(("environment", describe_environment(s)));
     let f = &r.faults;
     if !f.kills.is_empty() {
         let kills: Vec<String> = f.kills.iter().map(ToString::to_string).collect();
@@ -100,7 +201,11 @@ pub fn report(run: &Run, figures: &[PathBuf]) -> String {
         ),
     ));
     md.push_str("| setting | value |\n|---|---|\n");
-    for (k, v) in rows {
+    for (k, v) in rows
+        .into_iter()
+        .map(|(k, v)| (k.to_string(), v))
+        .chain(edge_rows)
+    {
         let _ = writeln!(md, "| {k} | {} |", v.replace('|', "\\|"));
     }
     if let Some(x) = &run.summary {
@@ -164,12 +269,15 @@ pub fn report(run: &Run, figures: &[PathBuf]) -> String {
     md.push_str("## Model decisions that apply (docs/model-decisions.md)\n\n");
     let mut d: Vec<String> = vec![
         "§1–§3, §10–§11: the Fossen 3-DOF plant with the sign fixes, Z = ν, s(Z) = exp(−‖Z − μ‖²/γ²).".into(),
-        "§16–§17, B1: estimates are held over each step (zero-order hold); on the ring this lag is most of the true-reference tracking error.".into(),
+        match s.neighbour_hold {
+            crate::scenario::NeighbourHold::Zoh => "§16–§17, B1: estimates are held over each step (zero-order hold); on the ring this lag is most of the true-reference tracking error.".into(),
+            crate::scenario::NeighbourHold::Model => "§16–§17, B11: each held estimate is propagated with its sender's own Â (model hold), which removes B1's sampled-data lag.".into(),
+        },
         "B4: tracking is measured against the *true* reference η₀ + dᵢ; F for the approximation error uses central differences of α.".into(),
     ];
     let a = s.leader.chi0[5];
     d.push(if (a - 80f64.to_radians()).abs() < 1e-12 {
-        "§5a, B8: the leader's heading amplitude is read in degrees (80° = 1.396 rad/s).".into()
+        "§5a, B8: the leader's heading amplitude is read in degrees (80° = 1.396 rad).".into()
     } else {
         format!("§5a, B8: the leader's yaw rate amplitude is {a} rad/s (not the degrees reading).")
     });
@@ -189,6 +297,12 @@ pub fn report(run: &Run, figures: &[PathBuf]) -> String {
         Mode::Recall => {
             d.push("eq. (42): the constant-W̄ law with W̄ loaded from the knowledge files.".into())
         }
+    }
+    if run.links.is_some() {
+        d.push("B13: estimates travel over links that delay, space and lose them; arrival is quantised to step boundaries, a neighbour never heard from contributes nothing (`links.csv`, figure `links`).".into());
+    }
+    if describe_environment(s) != "still water, exact sensors, no thrust limits" {
+        d.push("B14: the current enters through the relative velocity (Fossen), the controller sees noisy η, ν held over each step, the thrusters clamp τ.".into());
     }
     if run.summary.as_ref().is_some_and(|x| !x.restarts.is_empty()) {
         d.push("B9–B10: restarts at a step boundary from the vehicle's state and W̄; recovery against `metrics.recovery_threshold_m`.".into());
