@@ -148,6 +148,47 @@ fn planned_kills_give_the_same_bits_every_time_and_in_process() {
 }
 
 #[test]
+fn planned_kills_on_a_lossy_delayed_channel_give_the_same_bits_as_in_process() {
+    // A restarted agent starts with empty inboxes and rejoins with what its fresh links
+    // deliver at once (B13): both backends must agree on it, and on every link count.
+    let dir = tempfile::tempdir().unwrap();
+    let w = learned(dir.path());
+    for (delay, tag) in [(0.0, "lossy"), (0.06, "delayed")] {
+        let mut s = Scenario::paper();
+        s.duration_s = 1.0;
+        s.seed = 5;
+        s.channel.loss = Some(0.3);
+        s.channel.delay_s = Some(delay);
+        s.environment.nu_noise_std = [0.01, 0.01, 0.001];
+        let p = common::plan_in(s, "ring", Mode::Recall, Some(&w))
+            .with_faults(Faults {
+                kills: ["2@0.3", "3@0.3", "5@0.62"]
+                    .iter()
+                    .map(|k| k.parse().unwrap())
+                    .collect(),
+                rejoin_observer: RejoinObserver::Neighbours,
+                ..Faults::default()
+            })
+            .unwrap();
+        let inproc = run_in_process(&p, &dir.path().join(format!("in-{tag}"))).unwrap();
+        let iox = Iox::new(tag);
+        let mut mp = iox.mp();
+        mp.weights_dir = Some(w.clone());
+        let multi = run_multi_process(&p, &dir.path().join(format!("mp-{tag}")), &mp).unwrap();
+        assert_eq!(multi.final_state_sha256, inproc.final_state_sha256, "{tag}");
+        assert_eq!(multi.agents, inproc.agents, "{tag}");
+        assert_eq!(multi.links, inproc.links, "{tag}");
+        assert_eq!(multi.restarts.len(), 3, "{tag}");
+        for f in ["telemetry.csv", "links.csv"] {
+            let a = std::fs::read(dir.path().join(format!("in-{tag}/{f}"))).unwrap();
+            let b = std::fs::read(dir.path().join(format!("mp-{tag}/{f}"))).unwrap();
+            assert!(a == b, "{tag}: {f} differs");
+        }
+        assert_eq!(iox.leftovers(), Vec::<String>::new());
+    }
+}
+
+#[test]
 fn twenty_kills_in_one_run_are_all_survived_and_no_step_is_lost() {
     let dir = tempfile::tempdir().unwrap();
     let w = learned(dir.path());
