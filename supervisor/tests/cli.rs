@@ -186,9 +186,22 @@ fn bad_input_exits_2_and_writes_nothing() {
 fn bad_channel_environment_and_epoch_values_exit_2_naming_key_and_value() {
     let dir = tempfile::tempdir().unwrap();
     let paper = std::fs::read_to_string(root().join("scenarios/paper.toml")).unwrap();
+    // paper.toml has both tables: a key goes in as the table's first line, or replaces one.
     let scenario = |name: &str, extra: &str| {
         let f = dir.path().join(name);
-        std::fs::write(&f, format!("{paper}\n{extra}\n")).unwrap();
+        let (table, keys) = extra.split_once('\n').unwrap();
+        let mut text = paper.replacen(&format!("{table}\n"), &format!("{extra}\n"), 1);
+        for line in keys.lines() {
+            let key = line.split(" = ").next().unwrap();
+            // Drop the original line of a key given again (it follows the inserted one).
+            let first = text.find(&format!("\n{line}\n")).unwrap() + line.len() + 2;
+            if let Some(at) = text[first..].find(&format!("\n{key} = ")) {
+                let start = first + at + 1;
+                let end = start + text[start..].find('\n').unwrap();
+                text.replace_range(start..=end, "");
+            }
+        }
+        std::fs::write(&f, text).unwrap();
         f
     };
     let topology = |name: &str, text: &str| {
