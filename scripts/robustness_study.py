@@ -77,16 +77,25 @@ def main():
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--duration-s", type=float, default=300.0)
     ap.add_argument("--supervisor", default=os.path.join(ROOT, "target", "release", "supervisor"))
+    ap.add_argument("--table-only", action="store_true", help="print the table of OUT/results.csv")
     a = ap.parse_args()
-    points = [(d, l, h, s) for d, l, h in itertools.product(DELAYS, LOSSES, HOLDS)
-              for s in (SEEDS if l > 0 else SEEDS[:1])]  # no loss: nothing random
-    with ThreadPoolExecutor(a.jobs) as ex:
-        rows = list(ex.map(lambda p: run(p, a.out, a.duration_s, a.supervisor), points))
-    keys = sorted({k for r in rows for k in r}, key=lambda k: list(rows[0]).index(k) if k in rows[0] else 99)
-    with open(os.path.join(a.out, "results.csv"), "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=keys)
-        w.writeheader()
-        w.writerows(rows)
+    if a.table_only:
+        rows = []
+        for r in csv.DictReader(open(os.path.join(a.out, "results.csv"))):
+            rows.append({k: (v if k in ("hold", "error") else (float(v) if v else None))
+                         for k, v in r.items()})
+        for r in rows:
+            r["exit"] = int(r["exit"])
+    else:
+        points = [(d, l, h, s) for d, l, h in itertools.product(DELAYS, LOSSES, HOLDS)
+                  for s in (SEEDS if l > 0 else SEEDS[:1])]  # no loss: nothing random
+        with ThreadPoolExecutor(a.jobs) as ex:
+            rows = list(ex.map(lambda p: run(p, a.out, a.duration_s, a.supervisor), points))
+        keys = list(dict.fromkeys(k for r in rows for k in r))
+        with open(os.path.join(a.out, "results.csv"), "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=keys)
+            w.writeheader()
+            w.writerows(rows)
     print("| delay (s) | loss | hold | tracking RMS, worst agent (m) | observer error (max) | approx. rel. RMS (worst) | lost | stalest age (s) | diverged |")
     print("|---|---|---|---|---|---|---|---|---|")
     for d, l, h in itertools.product(DELAYS, LOSSES, HOLDS):
@@ -96,8 +105,8 @@ def main():
             if not ok:
                 return "–"
             v = [r[k] for r in ok]
-            lo, hi = min(v), max(v)
-            return fmt.format(lo) if lo == hi else (fmt + "–" + fmt).format(lo, hi)
+            lo, hi = fmt.format(min(v)), fmt.format(max(v))
+            return lo if lo == hi else f"{lo}–{hi}"
         print(f"| {d} | {l} | {h} | {span('tracking_rms_max_m', '{:.3g}')} | "
               f"{span('observer_error_max', '{:.2g}')} | {span('approx_rel_rms_max', '{:.2f}')} | "
               f"{span('lost_share', '{:.2f}')} | {span('stalest_age_mean_s', '{:.2f}')} | "
