@@ -1025,3 +1025,62 @@ fn a_killed_supervisor_takes_its_agents_with_it_and_the_next_run_starts_cleanly(
     assert!(again.join("summary.json").is_file());
     assert_left_nothing(tag, dir.path());
 }
+
+#[test]
+fn a_run_over_an_imperfect_channel_draws_the_links_figure_and_reports_the_world() {
+    let dir = tempfile::tempdir().unwrap();
+    let paper = std::fs::read_to_string(root().join("scenarios/paper.toml")).unwrap();
+    let s = dir.path().join("world.toml");
+    let text = paper
+        .replacen("[channel]\n", "[channel]\ndelay_s = 0.1\nloss = 0.3\n", 1)
+        .replacen("current_m_s = [0.0, 0.0]", "current_m_s = [0.2, 0.1]", 1);
+    std::fs::write(&s, text).unwrap();
+    let out = dir.path().join("out");
+    let o = supervisor(&[
+        "--in-process",
+        "--quiet",
+        "--topology",
+        "topologies/switching.toml",
+        "--scenario",
+        s.to_str().unwrap(),
+        "--duration-s",
+        "2",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    for f in ["links.csv", "figures/links.png", "figures/links.svg"] {
+        assert!(out.join(f).is_file(), "no {f}");
+    }
+    let report = std::fs::read_to_string(out.join("report.md")).unwrap();
+    for needle in [
+        "| channel (every edge) | delay 0.1 s, loss 0.3 |",
+        "| switching graph | 3 epochs from t = 0, 10, 12 s; jointly connected over 4 s |",
+        "current [0.2, 0.1] m/s",
+        "B13:",
+        "B14:",
+        "![links](figures/links.png)",
+    ] {
+        assert!(report.contains(needle), "{needle:?} not in\n{report}");
+    }
+    // The ideal channel writes neither.
+    let ideal = dir.path().join("ideal");
+    let o = supervisor(&[
+        "--in-process",
+        "--quiet",
+        "--topology",
+        "topologies/ring.toml",
+        "--duration-s",
+        "0.5",
+        "--out",
+        ideal.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    assert!(!ideal.join("links.csv").exists() && !ideal.join("figures/links.png").exists());
+    let report = std::fs::read_to_string(ideal.join("report.md")).unwrap();
+    assert!(
+        report.contains("ideal (no delay, every step, no loss)"),
+        "{report}"
+    );
+    assert!(!report.contains("B13:"), "{report}");
+}

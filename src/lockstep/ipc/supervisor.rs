@@ -525,9 +525,10 @@ impl<'p> Supervisor<'p> {
     /// in-neighbours' estimates for t_b are known (`None`: not yet): as they published them,
     /// so an in-neighbour that restarts at `b` too counts with its estimate from before.
     fn rejoin_value(&mut self, idx: usize, b: u64) -> Option<Estimate> {
-        let how = self.plan.faults.rejoin_observer;
+        let plan = self.plan;
+        let how = plan.faults.rejoin_observer;
         let eta = crate::Vec3::from(self.agents[idx].vehicle.0);
-        let (links, seed) = (&self.plan.links[idx], self.plan.scenario.seed);
+        let (links, seed) = (&plan.links[idx], plan.scenario.seed);
         if how == RejoinObserver::Zero {
             return Some(rejoin_value(links, seed, how, b, eta, std::iter::empty()));
         }
@@ -543,14 +544,7 @@ impl<'p> Supervisor<'p> {
                 _ => heard.push(*other.history.get(b)?.1),
             }
         }
-        Some(rejoin_value(
-            &self.plan.links[idx],
-            self.plan.scenario.seed,
-            how,
-            b,
-            eta,
-            heard.iter(),
-        ))
+        Some(rejoin_value(links, seed, how, b, eta, heard.iter()))
     }
 
     /// Moves every restart on: its observer value (then its t_b estimate is published), a
