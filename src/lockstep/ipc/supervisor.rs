@@ -645,8 +645,16 @@ impl<'p> Supervisor<'p> {
                 }
                 continue;
             }
-            let h = &self.agents[j as usize - 1].history;
-            for s in b.max(h.base)..h.end() {
+            let other = &self.agents[j as usize - 1];
+            let h = &other.history;
+            // An in-neighbour down at its own boundary whose restart value is not known yet
+            // still holds there the estimate it never published: that one comes later, from
+            // publish_start_estimate, once the value is known.
+            let end = match &other.life {
+                Life::Down(d) if d.estimate.is_none() => h.end().min(d.boundary),
+                _ => h.end(),
+            };
+            for s in b.max(h.base)..end {
                 let (inc, e) = h.get(s).expect("held");
                 send(
                     &self.ports.replay[idx],
