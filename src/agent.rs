@@ -294,19 +294,14 @@ impl Agent {
         self.sampled
     }
 
-    /// The nodes whose t_k messages [`Agent::step`] takes, in that order (ascending; every
-    /// node it hears in some epoch of the graph).
-    pub fn hears(&self) -> &[u32] {
-        self.links.nodes()
-    }
-
     /// What it hears of its in-neighbours (counts and held estimates).
     pub fn links(&self) -> &Links<Estimate> {
         &self.links
     }
 
     /// Advances the agent from t_k to t_{k+1} (see the module docs), from the messages the
-    /// nodes [`Agent::hears`] sent at t_k, in that order, as its links deliver them and held
+    /// nodes of its links (`links().nodes()`: every node it hears in some epoch, ascending)
+    /// sent at t_k, in that order, as its links deliver them and held
     /// over the step as the scenario's `neighbour_hold` says.
     pub fn step<'a>(
         &mut self,

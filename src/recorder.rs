@@ -323,10 +323,9 @@ pub struct Recorder {
     monitor: Monitor,
     links_csv: Option<CsvOut>,
     envs: Vec<Environment>,
-    /// Values after `tracking_error_m`: of the report the probe holds (written when it
-    /// comes out) and of the one being recorded; `extra_len` of them are used.
+    /// Values after `tracking_error_m` of the report the probe holds (written when it comes
+    /// out); [`Recorder::extra_len`] of them are used.
     extra_pending: Vec<[f64; MAX_EXTRA]>,
-    extra_len: usize,
     /// Whether the telemetry has the [`NOISE_COLUMNS`] and the [`SATURATION_COLUMNS`].
     noise: bool,
     saturation: bool,
@@ -370,7 +369,6 @@ impl Recorder {
                 &header,
             )?)
         };
-        let extra_len = 1 + 6 * usize::from(noise) + 3 * usize::from(saturation);
         let approx_every = every(s.metrics.approx_sample_interval_s);
         let lattice = crate::rbf::Lattice::new(LatticeSpec::from(&s.lattice));
         let weights_sample = CsvOut::create(
@@ -399,7 +397,6 @@ impl Recorder {
             monitor,
             links_csv,
             extra_pending: vec![[0.0; MAX_EXTRA]; vehicles.len()],
-            extra_len,
             noise,
             saturation,
             positions: vec![[0.0; 2]; vehicles.len() + 1],
@@ -420,14 +417,14 @@ impl Recorder {
             && csv.due(k)
         {
             let t = k as f64 * self.dt;
-            let mut num = ryu::Buffer::new();
+            let (mut num, mut age_buf) = (ryu::Buffer::new(), ryu::Buffer::new());
             for idx in 0..reports.len() {
                 for (j, age, st) in self.monitor.edges(idx) {
                     let line = format!(
                         "{},{},{j},{},{},{},{}",
                         num.format(t),
                         idx + 1,
-                        ryu::Buffer::new().format(age),
+                        age_buf.format(age),
                         st.sent,
                         st.delivered,
                         st.lost
@@ -468,12 +465,18 @@ impl Recorder {
                 &ev,
                 &self.previous_leader,
                 &self.offsets[idx],
-                &self.extra_pending[idx][..self.extra_len],
+                &self.extra_pending[idx][..self.extra_len()],
             ),
             None => Ok(()),
         };
         self.extra_pending[idx] = extra;
         r
+    }
+
+    /// How many values follow `tracking_error_m` in a telemetry row.
+    fn extra_len(&self) -> usize {
+        1 + NOISE_COLUMNS.len() * usize::from(self.noise)
+            + SATURATION_COLUMNS.len() * usize::from(self.saturation)
     }
 
     /// The values after `tracking_error_m` of agent index `idx`'s report: the stalest age,
@@ -568,7 +571,7 @@ impl Recorder {
                     &ev,
                     &previous,
                     &self.offsets[idx],
-                    &extra[..self.extra_len],
+                    &extra[..self.extra_len()],
                 )?;
             }
         }

@@ -57,8 +57,8 @@ fn describe_link(l: &crate::channel::LinkParams) -> String {
     }
 }
 
-/// The environment in words.
-fn describe_environment(s: &crate::scenario::Scenario) -> String {
+/// The environment in words, `None` for still water, exact sensors and no thrust limits.
+fn describe_environment(s: &crate::scenario::Scenario) -> Option<String> {
     let e = &s.environment;
     let mut parts = Vec::new();
     if e.current_m_s != [0.0; 2] || e.current_amplitude_m_s != [0.0; 2] {
@@ -84,11 +84,7 @@ fn describe_environment(s: &crate::scenario::Scenario) -> String {
     if !limited.is_empty() {
         parts.push(format!("thrust limits (N, N, N·m) {}", limited.join("; ")));
     }
-    if parts.is_empty() {
-        "still water, exact sensors, no thrust limits".into()
-    } else {
-        parts.join("; ")
-    }
+    (!parts.is_empty()).then(|| parts.join("; "))
 }
 
 pub fn report(run: &Run, figures: &[PathBuf]) -> String {
@@ -185,7 +181,11 @@ pub fn report(run: &Run, figures: &[PathBuf]) -> String {
             ),
         ));
     }
-    rows.push(("environment", describe_environment(s)));
+    rows.push((
+        "environment",
+        describe_environment(s)
+            .unwrap_or_else(|| "still water, exact sensors, no thrust limits".into()),
+    ));
     let f = &r.faults;
     if !f.kills.is_empty() {
         let kills: Vec<String> = f.kills.iter().map(ToString::to_string).collect();
@@ -301,7 +301,7 @@ pub fn report(run: &Run, figures: &[PathBuf]) -> String {
     if run.links.is_some() {
         d.push("B13: estimates travel over links that delay, space and lose them; arrival is quantised to step boundaries, a neighbour never heard from contributes nothing (`links.csv`, figure `links`).".into());
     }
-    if describe_environment(s) != "still water, exact sensors, no thrust limits" {
+    if describe_environment(s).is_some() {
         d.push("B14: the current enters through the relative velocity (Fossen), the controller sees noisy η, ν held over each step, the thrusters clamp τ.".into());
     }
     if run.summary.as_ref().is_some_and(|x| !x.restarts.is_empty()) {

@@ -13,7 +13,6 @@ use shoal::observer::{self, Coupling, Estimate, ObserverGains};
 use shoal::plan::Plan;
 use shoal::scenario::{NeighbourHold, PAPER_SOURCE, Scenario};
 use shoal::topology::Topology;
-use shoal::weights::Knowledge;
 use shoal::{Vec3, Vec6};
 
 fn short(seconds: f64) -> Scenario {
@@ -172,14 +171,7 @@ fn the_model_hold_compensates_a_delay_exactly_at_consensus() {
         let (t, src) = common::topology("chain");
         let p = Plan::new(s.clone(), PAPER_SOURCE, t, &src, Mode::Learn, None).unwrap();
         let links: &LinksInto = &p.links[0];
-        let n = 3 * (s.lattice.points_per_axis as usize).pow(3);
-        let k = Knowledge {
-            agent: 1,
-            lattice: shoal::rbf::LatticeSpec::from(&s.lattice),
-            window_s: [0.0, 1.0],
-            samples: 1,
-            weights: vec![0.0; n],
-        };
+        let k = common::zero_knowledge(&s);
         let v = s.vehicle(1).unwrap();
         let start = Estimate {
             chi: *leader.state(),

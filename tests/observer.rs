@@ -168,20 +168,12 @@ fn lockstep_state_lag_is_the_zero_order_hold_and_shrinks_with_h() {
 fn the_model_hold_is_exact_at_consensus() {
     use shoal::agent::Agent;
     use shoal::scenario::NeighbourHold;
-    use shoal::weights::Knowledge;
     let mut s = Scenario::paper();
     s.dt_s = 0.02;
     s.substeps = 20;
     let a0 = a0_matrix(&s.leader.a0);
     let leader = LeaderTrajectory::new(a0, Vec6::from(s.leader.chi0), s.dt_s);
-    let n = 3 * (s.lattice.points_per_axis as usize).pow(3);
-    let k = Knowledge {
-        agent: 1,
-        lattice: shoal::rbf::LatticeSpec::from(&s.lattice),
-        window_s: [0.0, 1.0],
-        samples: 1,
-        weights: vec![0.0; n],
-    };
+    let k = common::zero_knowledge(&s);
     let mut miss = Vec::new();
     for hold in [NeighbourHold::Model, NeighbourHold::Zoh] {
         s.neighbour_hold = hold;

@@ -27,10 +27,8 @@ use crate::weights::Knowledge;
 pub struct Lockstep {
     leader: LeaderTrajectory,
     agents: Vec<Agent>,
-    /// The links into agent index i − 1.
+    /// The links into agent index i − 1 (with the nodes it hears, ascending).
     links: Vec<LinksInto>,
-    /// The nodes agent index i − 1 hears, ascending.
-    neighbours: Vec<Vec<usize>>,
     /// What each node sent at the current step (index = node).
     published: Vec<Message>,
 }
@@ -39,17 +37,11 @@ impl Lockstep {
     /// All nodes of `plan` at t = 0.
     pub fn new(plan: &Plan) -> Self {
         let agents = plan.agents();
-        let neighbours = plan
-            .links
-            .iter()
-            .map(|l| l.nodes.iter().map(|&j| j as usize).collect())
-            .collect();
         Self {
             leader: LeaderTrajectory::of(&plan.scenario),
             published: vec![Message::of_leader(Estimate::zero()); agents.len() + 1],
             agents,
             links: plan.links.clone(),
-            neighbours,
         }
     }
 
@@ -89,7 +81,7 @@ impl Lockstep {
                 how,
                 k,
                 vehicle.0,
-                self.neighbours[idx].iter().map(|&j| &current[j]),
+                self.links[idx].nodes.iter().map(|&j| &current[j as usize]),
             );
             let links = &self.links[idx];
             self.agents[idx] = Agent::rejoin(scenario, links, id, knowledge(id), k, vehicle, est);
@@ -106,7 +98,10 @@ impl Lockstep {
         }
         for (idx, agent) in self.agents.iter_mut().enumerate() {
             let published = &self.published;
-            let messages = self.neighbours[idx].iter().map(|&j| &published[j]);
+            let messages = self.links[idx]
+                .nodes
+                .iter()
+                .map(|&j| &published[j as usize]);
             on_report(idx, agent.step(messages)?);
         }
         self.leader.advance();

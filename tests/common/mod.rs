@@ -39,3 +39,16 @@ pub fn zoh_1ms(mut s: Scenario) -> Scenario {
     s.metrics.approx_sample_interval_s = 0.01;
     s
 }
+
+/// W̄ = 0 for agent 1 on `s`'s lattice: the constant-weight law with no network, for tests
+/// that start an agent with `Agent::rejoin` at a chosen observer state.
+pub fn zero_knowledge(s: &Scenario) -> shoal::weights::Knowledge {
+    let n = 3 * (s.lattice.points_per_axis as usize).pow(3);
+    shoal::weights::Knowledge {
+        agent: 1,
+        lattice: shoal::rbf::LatticeSpec::from(&s.lattice),
+        window_s: [0.0, 1.0],
+        samples: 1,
+        weights: vec![0.0; n],
+    }
+}
