@@ -83,7 +83,7 @@ struct RunArgs {
     /// An agent that does not finish a step within this many seconds stops the run.
     #[arg(long, value_name = "S", default_value = "10", allow_negative_numbers = true, value_parser = positive)]
     step_timeout_s: f64,
-    /// Communication graph (TOML): node 0 is the leader, edge j->i means i hears j.
+    /// Communication graph (TOML): node 0 is the leader, edge j->i means i hears j; [[edges]] for one graph or [[epochs]] for a switching one, each edge optionally with its own [channel] keys.
     #[arg(long, value_name = "FILE", required = true)]
     topology: Option<PathBuf>,
     /// Scenario (TOML). Default: the built-in paper scenario (scenarios/paper.toml).
