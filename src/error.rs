@@ -54,6 +54,15 @@ pub enum RunError {
     /// the outputs written so far are kept.
     #[error(transparent)]
     Ipc(#[from] IpcError),
+    /// SIGINT or SIGTERM stopped the run at a step boundary
+    /// ([`crate::lockstep::signals`]); the outputs written so far are kept.
+    #[error("stopped by {signal} at step {step}; the outputs so far were kept")]
+    Interrupted {
+        /// The step that was not started.
+        step: u64,
+        /// Which signal.
+        signal: crate::lockstep::signals::Signal,
+    },
     /// Writing an output failed.
     #[error("{file}: {source}", file = file.display())]
     Output {
@@ -78,6 +87,11 @@ impl RunError {
             | RunError::Faults(_) => exit::BAD_INPUT,
             RunError::Diverged { .. } => exit::DIVERGED,
             RunError::Ipc(e) => e.exit_status(),
+            RunError::Interrupted {
+                signal: crate::lockstep::signals::Signal::Int,
+                ..
+            } => exit::SIGINT,
+            RunError::Interrupted { .. } => exit::SIGTERM,
             RunError::Output { .. } => exit::FAILURE,
         }
     }

@@ -877,7 +877,7 @@ pub fn compare_figure(learn: &Run, recall: &Run) -> Figure {
     )
 }
 
-fn install_font() {
+pub(crate) fn install_font() {
     static ONCE: std::sync::Once = std::sync::Once::new();
     ONCE.call_once(|| {
         plotters::style::register_font("sans-serif", FontStyle::Normal, FONT)
@@ -917,7 +917,7 @@ fn bounds(p: &Panel) -> ((f64, f64), (f64, f64)) {
 }
 
 /// An axis tick: plain for moderate values, else scientific.
-fn tick(v: f64) -> String {
+pub(crate) fn tick(v: f64) -> String {
     let a = v.abs();
     if v == 0.0 {
         "0".into()

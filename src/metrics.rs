@@ -233,6 +233,54 @@ pub struct AgentSummary {
     /// Steps at which some in-neighbour of the epoch had not been heard yet.
     #[serde(default)]
     pub unheard_steps: u64,
+    /// The first step boundary t_k from which on its planar distance to the true reference
+    /// stays under `metrics.convergence_threshold_m` to the end, s (`null`: it is not under it
+    /// at the end).
+    #[serde(default)]
+    pub convergence_s: Option<f64>,
+    /// The largest |τ| the controller commanded over the run, per component (N, N, N·m).
+    #[serde(default)]
+    pub tau_peak: [f64; 3],
+}
+
+/// When an agent's tracking error last was at or above a threshold: its convergence time
+/// ([`AgentSummary::convergence_s`]).
+#[derive(Debug, Clone, Copy)]
+pub struct Convergence {
+    threshold_m: f64,
+    /// The last step whose error was ≥ the threshold (or NaN).
+    last_above: Option<u64>,
+    last_step: u64,
+}
+
+impl Convergence {
+    /// For errors measured against `threshold_m`.
+    pub fn new(threshold_m: f64) -> Self {
+        Self {
+            threshold_m,
+            last_above: None,
+            last_step: 0,
+        }
+    }
+
+    /// The planar error at step k (steps in order).
+    pub fn add(&mut self, k: u64, error_m: f64) {
+        // NaN counts as above.
+        if !(error_m < self.threshold_m) {
+            self.last_above = Some(k);
+        }
+        self.last_step = k;
+    }
+
+    /// t of the first boundary after which every error was under the threshold; `None` if
+    /// the last one was not.
+    pub fn time_s(&self, dt: f64) -> Option<f64> {
+        match self.last_above {
+            None => Some(0.0),
+            Some(k) if k == self.last_step => None,
+            Some(k) => Some((k + 1) as f64 * dt),
+        }
+    }
 }
 
 /// One restart of `summary.json`'s `restarts`.
@@ -410,6 +458,9 @@ pub struct Summary {
     /// The planar error under which an agent counts as recovered after a rejoin, m.
     #[serde(default)]
     pub recovery_threshold_m: f64,
+    /// The planar error under which an agent counts as converged, m (`convergence_s`).
+    #[serde(default)]
+    pub convergence_threshold_m: f64,
     /// Every restart, in order.
     #[serde(default)]
     pub restarts: Vec<RestartRecord>,
@@ -441,6 +492,21 @@ mod tests {
             rejoin_observer: RejoinObserver::Zero,
             effects: Vec::new(),
         }
+    }
+
+    #[test]
+    fn convergence_is_the_first_boundary_after_the_last_excursion() {
+        let mut c = Convergence::new(1.0);
+        for (k, e) in [2.0, 0.5, 1.0, 0.9, 0.2].iter().enumerate() {
+            c.add(k as u64, *e);
+        }
+        assert_eq!(c.time_s(0.5), Some(1.5));
+        let mut c = Convergence::new(1.0);
+        c.add(0, 0.1);
+        c.add(1, 0.2);
+        assert_eq!(c.time_s(0.5), Some(0.0));
+        c.add(2, f64::NAN);
+        assert_eq!(c.time_s(0.5), None);
     }
 
     #[test]

@@ -107,6 +107,8 @@ pub struct Plant {
     n_vr: f64,
     n_rr: f64,
     delta: DeltaKind,
+    /// Δ's components scaled by these (1 unless a generated fleet perturbed them).
+    delta_scale: Vec3,
 }
 
 impl Plant {
@@ -137,6 +139,7 @@ impl Plant {
             n_vr: v.n_vr,
             n_rr: v.n_rr,
             delta: v.delta,
+            delta_scale: Vec3::from(v.delta_scale.unwrap_or([1.0; 3])),
         }
     }
 
@@ -171,13 +174,15 @@ impl Plant {
     /// Δᵢ(χᵢ) of the simulation section (depends on ν only for the paper's choices).
     pub fn delta(&self, nu: &Vec3) -> Vec3 {
         let (u, v, r) = (nu.x, nu.y, nu.z);
-        match self.delta {
+        let d = match self.delta {
             DeltaKind::None => Vec3::zeros(),
             DeltaKind::Auv2 => Vec3::new(0.2 * u * u + 0.3 * v, -0.95, 0.33 * r.abs()),
             DeltaKind::Auv3 => Vec3::new(-0.58 + v.cos(), 0.23 * r * r * r, 0.74 * u * u),
             DeltaKind::Auv4 => Vec3::new(-0.31, 0.0, 0.38 * u * u + v * v * v),
             DeltaKind::Auv5 => Vec3::new(v.sin(), (u + r).cos(), -0.65),
-        }
+        };
+        // × 1 (every written vehicle) is exact: the paper's bits do not change.
+        d.component_mul(&self.delta_scale)
     }
 
     /// C(ν)ν + D(ν)ν + g + Δ(χ): every force on the vehicle except τ and inertia.

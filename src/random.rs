@@ -1,6 +1,7 @@
 //! Seeded draws, keyed by what they are for: the only randomness in shoal.
 //!
-//! Every random number of a run (a message lost or not, a sensor's noise) comes from
+//! Every random number of a run (a message lost or not, a sensor's noise, a generated graph's
+//! edges, a generated vehicle's coefficients and start) comes from
 //! [`draws`]`(seed, purpose, id, step)`: a ChaCha8 stream (`rand_chacha`, a counter-based
 //! generator) whose 256-bit key is (scenario `seed`, [`Purpose`], `id`) and whose stream
 //! number is the step. A draw therefore depends on nothing but its key: not on which
@@ -20,6 +21,12 @@ pub enum Purpose {
     Loss = 1,
     /// A vehicle's measurement noise on η and ν (id: the agent).
     Noise = 2,
+    /// Whether a generated random graph has an edge (id: [`edge_id`], step 0;
+    /// [`crate::topology::Generated`]).
+    Graph = 3,
+    /// A generated vehicle's perturbed coefficients (step 0) and initial spread (step 1)
+    /// (id: the agent; [`crate::fleet`]).
+    Fleet = 4,
 }
 
 /// The id of the link `from → to` in a draw's key.

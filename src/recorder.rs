@@ -4,11 +4,13 @@
 //!
 //! Outputs in `OUT/` (one run per directory; a new run replaces the previous run's files):
 //! * `resolved.toml`: the scenario and topology actually used (written first);
-//! * `telemetry.csv`: one row per agent every `output.telemetry_interval_s` (columns in
+//! * `telemetry.csv` (this and the next two unless [`crate::plan::Outputs`] leaves them out):
+//!   one row per agent every `output.telemetry_interval_s` (columns in
 //!   [`TELEMETRY_COLUMNS`]), flushed even when the run stops on divergence;
 //! * `weights_sample.csv`: eight individual weights per output and agent (the neurons around
 //!   Z = 0, [`weights_sample_header`]) every `output.weights_sample_interval_s`;
-//! * `weights/agent-<i>.wbar`: W̄ per agent (learning runs that complete; an agent that was
+//! * `weights/agent-<i>.wbar` (unless [`crate::plan::Outputs`] leaves them out): W̄ per
+//!   agent (learning runs that complete; an agent that was
 //!   restarted has learned nothing of its own and writes none). They are written into
 //!   `weights.partial/` first, which becomes `weights/` only when the run completes, so an
 //!   interrupted run leaves no new weights or all of them;
@@ -32,8 +34,8 @@ use crate::controller::Mode;
 use crate::environment::Environment;
 use crate::error::RunError;
 use crate::metrics::{
-    AgentSummary, Evaluated, FunctionProbe, Recovery, RestartRecord, Summary, TrackingStats,
-    observer_error, planar_error,
+    AgentSummary, Convergence, Evaluated, FunctionProbe, Recovery, RestartRecord, Summary,
+    TrackingStats, observer_error, planar_error,
 };
 use crate::plan::{Plan, Resolved};
 use crate::plant::Plant;
@@ -307,9 +309,14 @@ pub struct FinalAgent {
 pub struct Recorder {
     plan_mode: Mode,
     out: PathBuf,
-    telemetry: Telemetry,
-    weights_sample: CsvOut,
+    /// `telemetry.csv` and `weights_sample.csv`, unless the plan leaves them out.
+    telemetry: Option<Telemetry>,
+    weights_sample: Option<CsvOut>,
+    /// Whether `weights/` is written (learning runs).
+    keep_weights: bool,
     tracking: Vec<TrackingStats>,
+    convergence: Vec<Convergence>,
+    tau_peak: Vec<[f64; 3]>,
     probes: Vec<FunctionProbe>,
     offsets: Vec<Vec3>,
     lattice: crate::rbf::Lattice,
@@ -352,14 +359,19 @@ impl Recorder {
         let envs: Vec<Environment> = vehicles.iter().map(|v| Environment::of(s, v.id)).collect();
         let noise = envs.iter().any(|e| e.noise.is_some());
         let saturation = envs.iter().any(|e| e.tau_limit.is_some());
-        let telemetry = Telemetry::create(
-            out.join("telemetry.csv"),
-            every(s.output.telemetry_interval_s),
-            noise,
-            saturation,
-        )?;
+        let keep = plan.outputs.telemetry;
+        let telemetry = if keep {
+            Some(Telemetry::create(
+                out.join("telemetry.csv"),
+                every(s.output.telemetry_interval_s),
+                noise,
+                saturation,
+            )?)
+        } else {
+            None
+        };
         let monitor = Monitor::new(&plan.links, s.seed, dt);
-        let links_csv = if monitor.is_ideal() {
+        let links_csv = if monitor.is_ideal() || !keep {
             None
         } else {
             let header: Vec<String> = LINKS_COLUMNS.iter().map(|c| c.to_string()).collect();
@@ -371,18 +383,25 @@ impl Recorder {
         };
         let approx_every = every(s.metrics.approx_sample_interval_s);
         let lattice = crate::rbf::Lattice::new(LatticeSpec::from(&s.lattice));
-        let weights_sample = CsvOut::create(
-            out.join("weights_sample.csv"),
-            every(s.output.weights_sample_interval_s),
-            &weights_sample_header(&lattice),
-        )?;
+        let weights_sample = if keep {
+            Some(CsvOut::create(
+                out.join("weights_sample.csv"),
+                every(s.output.weights_sample_interval_s),
+                &weights_sample_header(&lattice),
+            )?)
+        } else {
+            None
+        };
         let chi0 = Vec6::from(s.leader.chi0);
         Ok(Self {
             plan_mode: plan.mode,
             out: out.to_path_buf(),
             telemetry,
             weights_sample,
+            keep_weights: plan.outputs.weights,
             tracking: vec![TrackingStats::new(msteps); vehicles.len()],
+            convergence: vec![Convergence::new(s.metrics.convergence_threshold_m); vehicles.len()],
+            tau_peak: vec![[0.0; 3]; vehicles.len()],
             probes: vehicles
                 .iter()
                 .map(|v| FunctionProbe::new(Plant::new(v), dt, msteps, approx_every))
@@ -450,24 +469,33 @@ impl Recorder {
         self.this_leader = *chi0;
         let leader_eta = chi0.fixed_rows::<3>(0).into_owned();
         self.tracking[idx].add(report.step, &report.eta, &leader_eta, &self.offsets[idx]);
+        let e = planar_error(&report.eta, &leader_eta, &self.offsets[idx]);
+        self.convergence[idx].add(report.step, e);
         if self.recovery.any() {
-            let e = planar_error(&report.eta, &leader_eta, &self.offsets[idx]);
             self.recovery.add(idx, report.step, e);
         }
-        if self.weights_sample.due(report.step) {
-            self.weights_sample
-                .row(report.t_s, id, report.w_sample.iter())?;
+        for (peak, t) in self.tau_peak[idx].iter_mut().zip(report.tau.iter()) {
+            // NaN-safe: a NaN command stays visible.
+            if !(t.abs() <= *peak) {
+                *peak = t.abs();
+            }
+        }
+        if let Some(w) = self.weights_sample.as_mut()
+            && w.due(report.step)
+        {
+            w.row(report.t_s, id, report.w_sample.iter())?;
         }
         let extra = self.extra(idx, id, &report);
-        let r = match self.probes[idx].push(report) {
-            Some(ev) => self.telemetry.row(
+        let extra_len = self.extra_len();
+        let r = match (self.probes[idx].push(report), self.telemetry.as_mut()) {
+            (Some(ev), Some(t)) => t.row(
                 id,
                 &ev,
                 &self.previous_leader,
                 &self.offsets[idx],
-                &self.extra_pending[idx][..self.extra_len()],
+                &self.extra_pending[idx][..extra_len],
             ),
-            None => Ok(()),
+            _ => Ok(()),
         };
         self.extra_pending[idx] = extra;
         r
@@ -532,8 +560,10 @@ impl Recorder {
     }
 
     fn flush(self) -> Result<(), RunError> {
-        let t = self.telemetry.finish();
-        self.weights_sample.finish()?;
+        let t = self.telemetry.map_or(Ok(()), Telemetry::finish);
+        if let Some(w) = self.weights_sample {
+            w.finish()?;
+        }
         if let Some(l) = self.links_csv {
             l.finish()?;
         }
@@ -562,22 +592,26 @@ impl Recorder {
         learned: &[Knowledge],
     ) -> Result<Summary, RunError> {
         let s = &plan.scenario;
+        let extra_len = self.extra_len();
         for idx in 0..self.probes.len() {
-            if let Some(ev) = self.probes[idx].finish() {
-                let previous = self.previous_leader;
+            if let (Some(ev), Some(t)) = (self.probes[idx].finish(), self.telemetry.as_mut()) {
                 let extra = self.extra_pending[idx];
-                self.telemetry.row(
+                t.row(
                     idx as u32 + 1,
                     &ev,
-                    &previous,
+                    &self.previous_leader,
                     &self.offsets[idx],
-                    &extra[..self.extra_len()],
+                    &extra[..extra_len],
                 )?;
             }
         }
         let wall_s = self.started.elapsed().as_secs_f64();
-        self.telemetry.finish()?;
-        self.weights_sample.finish()?;
+        if let Some(t) = self.telemetry.take() {
+            t.finish()?;
+        }
+        if let Some(w) = self.weights_sample.take() {
+            w.finish()?;
+        }
         if let Some(l) = self.links_csv.take() {
             l.finish()?;
         }
@@ -587,8 +621,9 @@ impl Recorder {
             let eta = Vec3::from_column_slice(&f.state[0..3]);
             let chi_hat = Vec6::from_column_slice(&f.state[6..12]);
             self.tracking[idx].add(k_end, &eta, &leader_eta, &self.offsets[idx]);
+            let e = planar_error(&eta, &leader_eta, &self.offsets[idx]);
+            self.convergence[idx].add(k_end, e);
             if self.recovery.any() {
-                let e = planar_error(&eta, &leader_eta, &self.offsets[idx]);
                 self.recovery.add(idx, k_end, e);
             }
             let (rms, max, heading) = self.tracking[idx].result();
@@ -605,6 +640,8 @@ impl Recorder {
                 stalest_age_mean_s: None,
                 stalest_age_max_s: None,
                 unheard_steps: 0,
+                convergence_s: self.convergence[idx].time_s(s.dt_s),
+                tau_peak: self.tau_peak[idx],
             });
             let (mean, max, unheard) = self.monitor.stalest_summary(idx);
             let a = summaries.last_mut().expect("pushed");
@@ -619,7 +656,9 @@ impl Recorder {
             a.recovery_s = r.recovery_s;
             a.peak_error_after_rejoin_m = r.peak_error_after_rejoin_m;
         }
-        if self.plan_mode == Mode::Learn {
+        if self.plan_mode == Mode::Learn && !self.keep_weights {
+            discard_staged(&self.out);
+        } else if self.plan_mode == Mode::Learn {
             // Every W̄ goes into the staging directory first (an agent process has written
             // its own there already), then the whole set becomes weights/ at once.
             let staging = self.out.join(STAGING_DIR);
@@ -640,6 +679,7 @@ impl Recorder {
             agents: summaries,
             final_state_sha256: hash_final_states(finals.iter().map(|f| f.state.as_slice())),
             recovery_threshold_m: s.metrics.recovery_threshold_m,
+            convergence_threshold_m: s.metrics.convergence_threshold_m,
             restarts,
             agent_peak_rss_kib: std::mem::take(&mut self.agent_peak_rss_kib),
             seed: s.seed,

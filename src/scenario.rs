@@ -127,7 +127,14 @@ pub struct Scenario {
     /// exact measurements.
     #[serde(default)]
     pub environment: EnvironmentConfig,
-    /// The vehicles, one per agent of the topology (ids 1..=N, any order).
+    /// Generate the vehicles instead of listing them: N vehicles in a formation, Table 1's
+    /// five (or the `vehicles` given, as templates) cycled, optionally perturbed, with a
+    /// spread start ([`crate::fleet`]). Default: none (the vehicles are as listed).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fleet: Option<crate::fleet::FleetConfig>,
+    /// The vehicles, one per agent of the topology (ids 1..=N, any order); with `[fleet]`,
+    /// the templates it cycles (default there: Table 1's five).
+    #[serde(default)]
     pub vehicles: Vec<VehicleConfig>,
 }
 
@@ -281,6 +288,10 @@ pub struct MetricsConfig {
     /// whose lag leaves ≈0.4 m, `scenarios/paper-zoh.toml` uses 0.5).
     #[serde(default = "default_recovery_threshold")]
     pub recovery_threshold_m: f64,
+    /// An agent has converged from the first step boundary after which its planar distance to
+    /// the true reference stays under this, m (`convergence_s` in summary.json). Default 0.05.
+    #[serde(default = "default_convergence_threshold")]
+    pub convergence_threshold_m: f64,
 }
 
 /// What the run writes.
@@ -380,6 +391,10 @@ pub struct VehicleConfig {
     /// The unmodelled dynamics Δᵢ. Default `"none"`.
     #[serde(default = "default_delta")]
     pub delta: DeltaKind,
+    /// Each component of Δᵢ multiplied by this (a generated fleet's uncertainty,
+    /// [`crate::fleet`]). Default [1, 1, 1].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub delta_scale: Option<[f64; 3]>,
     /// Initial η = [x m, y m, ψ rad].
     pub eta0: [f64; 3],
     /// Initial ν = [u m/s, v m/s, r rad/s]. Default 0.
@@ -458,6 +473,9 @@ fn default_approx_interval() -> f64 {
 fn default_recovery_threshold() -> f64 {
     0.05
 }
+fn default_convergence_threshold() -> f64 {
+    0.05
+}
 fn default_telemetry_interval() -> f64 {
     0.02
 }
@@ -514,6 +532,7 @@ impl Default for MetricsConfig {
             window_s: None,
             approx_sample_interval_s: default_approx_interval(),
             recovery_threshold_m: default_recovery_threshold(),
+            convergence_threshold_m: default_convergence_threshold(),
         }
     }
 }
@@ -744,6 +763,10 @@ impl Scenario {
             "metrics.recovery_threshold_m",
             self.metrics.recovery_threshold_m,
         );
+        p.positive(
+            "metrics.convergence_threshold_m",
+            self.metrics.convergence_threshold_m,
+        );
         for (key, v) in [
             (
                 "metrics.approx_sample_interval_s",
@@ -784,8 +807,10 @@ impl Scenario {
             }
         }
 
-        if self.vehicles.is_empty() {
-            p.push("vehicles must list at least one vehicle (got none)");
+        if let Some(f) = &self.fleet {
+            f.check(&mut p);
+        } else if self.vehicles.is_empty() {
+            p.push("vehicles must list at least one vehicle, or [fleet] generate them (got none)");
         }
         for (i, v) in self.vehicles.iter().enumerate() {
             validate_vehicle(&mut p, &format!("vehicles[{i}]"), v);
@@ -843,6 +868,9 @@ fn validate_vehicle(p: &mut Problems, key: &str, v: &VehicleConfig) {
     p.finite_all(&format!("{key}.eta0"), &v.eta0);
     p.finite_all(&format!("{key}.nu0"), &v.nu0);
     p.finite_all(&format!("{key}.offset"), &v.offset);
+    if let Some(d) = v.delta_scale {
+        p.finite_all(&format!("{key}.delta_scale"), &d);
+    }
     if let Some(l) = v.tau_limit {
         for (i, x) in l.iter().enumerate() {
             if !(*x > 0.0) {

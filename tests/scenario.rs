@@ -150,11 +150,9 @@ fn scenario_must_cover_exactly_the_topologys_agents() {
         "{msg}"
     );
     assert!(
-        msg.contains("agent 1 of the topology has no entry in vehicles"),
-        "{msg}"
-    );
-    assert!(
-        msg.contains("agent 4 of the topology has no entry"),
+        msg.contains(
+            "agent(s) 1, 4 of the topology have no entry in vehicles (the scenario lists 4;"
+        ) && msg.contains("[fleet]"),
         "{msg}"
     );
     assert!(

@@ -23,6 +23,7 @@
 
 pub mod in_process;
 pub mod ipc;
+pub mod signals;
 
 use std::path::Path;
 
@@ -156,6 +157,9 @@ fn drive<B: Backend>(
     // The true leader, for the outputs (tracking is measured against it).
     let mut leader = LeaderTrajectory::of(s);
     for k in 0..s.steps() {
+        if let Some(signal) = signals::stop_requested() {
+            return Err(StepError::Failed(RunError::Interrupted { step: k, signal }));
+        }
         let step = backend.step(k)?;
         if !step.restarts.is_empty() {
             let mut restarts = step.restarts;

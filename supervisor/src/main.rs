@@ -17,6 +17,7 @@ use shoal::lockstep::run_in_process_with;
 use shoal::plan::Plan;
 use shoal::report::figures_and_report;
 use shoal::scenario::{PAPER_SOURCE, Scenario};
+use shoal::sweep::{AgentProcesses, Console, Options, Silent, Sweep, SweepError};
 use shoal::topology::Topology;
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -60,6 +61,51 @@ enum Cmd {
         #[arg(long, value_name = "DIR")]
         out: Option<PathBuf>,
     },
+    /// Run a scenario over axes of keys and seeds (SWEEP.toml, see the README), in parallel;
+    /// writes DIR/sweep.csv (a row per run: parameters, status, KPIs), DIR/figures/ and
+    /// DIR/report.md.
+    Sweep(SweepArgs),
+}
+
+#[derive(Debug, clap::Args)]
+struct SweepArgs {
+    /// The sweep file.
+    sweep: PathBuf,
+    /// Output directory. Default: runs/sweep-<name>.
+    #[arg(long, value_name = "DIR")]
+    out: Option<PathBuf>,
+    /// Runs at once. Default: the number of cores.
+    #[arg(short = 'j', long, value_name = "N", allow_negative_numbers = true, value_parser = jobs)]
+    jobs: Option<usize>,
+    /// Finish the sweep in DIR: skip the runs that are complete, run the rest.
+    #[arg(long)]
+    resume: bool,
+    /// Replace a sweep that DIR holds already.
+    #[arg(long, conflicts_with = "resume")]
+    fresh: bool,
+    /// Run every run's agents as `agent` processes (default: in-process).
+    #[arg(long)]
+    multi_process: bool,
+    /// What each run keeps besides summary.json and resolved.toml: a comma-separated list of
+    /// telemetry, weights, figures (figures imply telemetry).
+    #[arg(long, value_name = "LIST", default_value = "")]
+    keep: shoal::sweep::Keep,
+    /// The `agent` binary (--multi-process; default: the one beside this executable).
+    #[arg(long, value_name = "FILE")]
+    agent_bin: Option<PathBuf>,
+    /// iceoryx2 shared-memory prefix (--multi-process).
+    #[arg(long)]
+    iox_prefix: Option<String>,
+    /// iceoryx2 root path (--multi-process).
+    #[arg(long, value_name = "DIR")]
+    iox_root: Option<PathBuf>,
+    /// An agent that does not finish a step within this many seconds stops its run
+    /// (--multi-process).
+    #[arg(long, value_name = "S", default_value = "10", allow_negative_numbers = true, value_parser = positive)]
+    step_timeout_s: f64,
+    /// Print nothing but errors.
+    #[arg(long)]
+    quiet: bool,
 }
 
 #[derive(Debug, clap::Args)]
@@ -148,6 +194,14 @@ fn non_negative(s: &str) -> Result<f64, String> {
     }
 }
 
+/// A number of parallel runs: a whole number >= 1.
+fn jobs(s: &str) -> Result<usize, String> {
+    match s.trim().parse::<usize>() {
+        Ok(v) if v >= 1 => Ok(v),
+        _ => Err(format!("must be a whole number >= 1 (got {s:?})")),
+    }
+}
+
 /// A whole number >= 0.
 fn whole_number(s: &str) -> Result<u32, String> {
     s.trim()
@@ -175,6 +229,7 @@ fn main() -> ExitCode {
             recall_dir,
             out,
         }) => compare(learn_dir, recall_dir, out.as_deref()),
+        Some(Cmd::Sweep(args)) => sweep(args),
     };
     match result {
         Ok(()) => ExitCode::from(exit::SUCCESS),
@@ -184,9 +239,11 @@ fn main() -> ExitCode {
                 match (
                     e.downcast_ref::<RunError>(),
                     e.downcast_ref::<FigureError>(),
+                    e.downcast_ref::<SweepError>(),
                 ) {
-                    (Some(r), _) => r.exit_status(),
-                    (_, Some(f)) => f.exit_status(),
+                    (Some(r), _, _) => r.exit_status(),
+                    (_, Some(f), _) => f.exit_status(),
+                    (_, _, Some(s)) => s.exit_status(),
                     _ => exit::FAILURE,
                 },
             )
@@ -201,14 +258,14 @@ fn run(cli: &RunArgs) -> anyhow::Result<()> {
     let topology_path = cli.topology.as_ref().expect("clap requires --topology");
     if !cli.in_process {
         // From here on SIGINT/SIGTERM stop a multi-process run in order (exit 130/143).
-        shoal::lockstep::ipc::children::catch_termination_signals();
+        shoal::lockstep::signals::catch_termination_signals();
     }
     let mode = match cli.mode {
         ModeArg::Learn => Mode::Learn,
         ModeArg::Recall => Mode::Recall,
     };
     let topology_source = topology_path.display().to_string();
-    let topology = Topology::load(topology_path).map_err(RunError::from)?;
+    let topology = Topology::from_arg(&topology_source).map_err(RunError::from)?;
     let (mut scenario, scenario_source) = match &cli.scenario {
         Some(p) => (
             Scenario::load(p).map_err(RunError::from)?,
@@ -245,9 +302,14 @@ fn run(cli: &RunArgs) -> anyhow::Result<()> {
     for w in &plan.warnings {
         eprintln!("supervisor: warning: {w}");
     }
-    let stem = topology_path
-        .file_stem()
-        .map_or_else(|| "run".into(), |s| s.to_string_lossy().into_owned());
+    // A generated topology (ring:10) names its run ring-10.
+    let stem = if shoal::topology::Generated::parse(&topology_source).is_some() {
+        topology_source.replace([':', '.'], "-")
+    } else {
+        topology_path
+            .file_stem()
+            .map_or_else(|| "run".into(), |s| s.to_string_lossy().into_owned())
+    };
     let out = cli
         .out
         .clone()
@@ -255,20 +317,7 @@ fn run(cli: &RunArgs) -> anyhow::Result<()> {
     let multi = if cli.in_process {
         None
     } else {
-        let agent_bin = match &cli.agent_bin {
-            Some(p) => p.clone(),
-            None => std::env::current_exe()?
-                .parent()
-                .map(|d| d.join("agent"))
-                .unwrap_or_else(|| PathBuf::from("agent")),
-        };
-        if !agent_bin.is_file() {
-            return Err(RunError::Usage(format!(
-                "the agent binary {} does not exist: build it with `cargo build --release` (it is placed beside the supervisor), or give --agent-bin",
-                agent_bin.display()
-            ))
-            .into());
-        }
+        let agent_bin = agent_binary(cli.agent_bin.as_deref())?;
         let run_id = cli
             .run_id
             .clone()
@@ -497,4 +546,97 @@ impl Progress {
             b.finish_and_clear();
         }
     }
+}
+
+/// The `agent` binary: `given`, or the one beside this executable.
+fn agent_binary(given: Option<&Path>) -> anyhow::Result<PathBuf> {
+    let agent_bin = match given {
+        Some(p) => p.to_path_buf(),
+        None => std::env::current_exe()?
+            .parent()
+            .map(|d| d.join("agent"))
+            .unwrap_or_else(|| PathBuf::from("agent")),
+    };
+    if !agent_bin.is_file() {
+        return Err(RunError::Usage(format!(
+            "the agent binary {} does not exist: build it with `cargo build --release` (it is placed beside the supervisor), or give --agent-bin",
+            agent_bin.display()
+        ))
+        .into());
+    }
+    Ok(agent_bin)
+}
+
+/// `supervisor sweep SWEEP.toml`.
+fn sweep(args: &SweepArgs) -> anyhow::Result<()> {
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
+    let sweep = Sweep::load(&args.sweep)?;
+    let multi_process = if args.multi_process {
+        Some(AgentProcesses {
+            agent_bin: agent_binary(args.agent_bin.as_deref())?,
+            prefix: args.iox_prefix.clone(),
+            root: args.iox_root.clone(),
+            step_timeout: Duration::from_secs_f64(args.step_timeout_s),
+        })
+    } else {
+        None
+    };
+    let opts = Options {
+        out: args
+            .out
+            .clone()
+            .unwrap_or_else(|| PathBuf::from("runs").join(format!("sweep-{}", sweep.name))),
+        jobs: args.jobs.unwrap_or_else(|| {
+            std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get)
+        }),
+        resume: args.resume,
+        fresh: args.fresh,
+        multi_process,
+        keep: args.keep,
+    };
+    let runs = sweep.points().len();
+    if !args.quiet {
+        eprintln!(
+            "supervisor: sweep {} of {} runs ({} axes{}), {} at once{} -> {}",
+            sweep.name,
+            runs,
+            sweep.axes.len(),
+            if sweep.seeds.is_empty() {
+                String::new()
+            } else {
+                format!(", {} seeds", sweep.seeds.len())
+            },
+            opts.jobs,
+            if args.multi_process {
+                ", agent processes"
+            } else {
+                ", in-process"
+            },
+            opts.out.display()
+        );
+    }
+    let finished = if args.quiet {
+        shoal::sweep::run(&sweep, &opts, &mut Silent)?
+    } else {
+        shoal::sweep::run(&sweep, &opts, &mut Console::new())?
+    };
+    if !args.quiet {
+        let count =
+            |s: shoal::sweep::Status| finished.outcomes.iter().filter(|o| o.status == s).count();
+        println!(
+            "{} runs: {} completed, {} diverged, {} failed ({} were complete already); wall {:.1} s",
+            finished.outcomes.len(),
+            count(shoal::sweep::Status::Ok),
+            count(shoal::sweep::Status::Diverged),
+            count(shoal::sweep::Status::Failed),
+            finished.skipped,
+            finished.wall_s
+        );
+        println!(
+            "outputs in {}: sweep.csv, report.md, {} figure files",
+            opts.out.display(),
+            finished.files.len().saturating_sub(1)
+        );
+    }
+    Ok(())
 }

@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 use iceoryx2::prelude::*;
 
 use super::ports::WakeService;
-use super::{IpcError, Signal, Svc, remove_dead};
+use super::{IpcError, Svc, remove_dead};
 use crate::exit::AgentExit;
 use crate::wire::AgentCommand;
 
@@ -144,23 +144,5 @@ impl Children {
     /// Whether any agent has a process.
     pub fn any(&self) -> bool {
         self.procs.iter().any(Option::is_some)
-    }
-}
-
-/// Installs iceoryx2's SIGINT/SIGTERM handler now (it is otherwise installed on first use):
-/// from then on the signals only stop the run in order ([`last_signal`]) instead of killing
-/// the supervisor.
-pub fn catch_termination_signals() {
-    // The first call of the handler's singleton installs it; nothing has arrived yet.
-    let _ = iceoryx2_bb_posix::signal::SignalHandler::termination_requested();
-}
-
-/// SIGINT or SIGTERM seen by iceoryx2's handler since the last call (it consumes it).
-pub fn last_signal() -> Option<Signal> {
-    use iceoryx2_bb_posix::signal::{NonFatalFetchableSignal as Sig, SignalHandler};
-    match SignalHandler::last_signal() {
-        Some(Sig::Interrupt) => Some(Signal::Int),
-        Some(Sig::Terminate) => Some(Signal::Term),
-        _ => None,
     }
 }

@@ -104,23 +104,7 @@ pub fn default_window(substeps: u32) -> u64 {
     (512 / u64::from(substeps.max(1))).clamp(32, 256)
 }
 
-/// A signal that stopped a run.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Signal {
-    /// SIGINT.
-    Int,
-    /// SIGTERM.
-    Term,
-}
-
-impl std::fmt::Display for Signal {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(match self {
-            Signal::Int => "SIGINT",
-            Signal::Term => "SIGTERM",
-        })
-    }
-}
+pub use crate::lockstep::signals::Signal;
 
 /// Errors of the multi-process machinery.
 #[derive(Debug, thiserror::Error)]

@@ -7,7 +7,7 @@ use std::collections::{BTreeMap, VecDeque};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use super::children::{Children, Gone, catch_termination_signals, last_signal};
+use super::children::{Children, Gone};
 use super::ports::{Nodes, Sizes, SupervisorPorts, send};
 use super::{IpcError, MultiProcess, iox};
 use crate::agent::StepReport;
@@ -16,6 +16,7 @@ use crate::controller::Mode;
 use crate::exit::AgentExit;
 use crate::faults::{Reason, RejoinObserver, RestartBudget, backoff, rejoin_value};
 use crate::leader::LeaderTrajectory;
+use crate::lockstep::signals::{catch_termination_signals, stop_requested};
 use crate::lockstep::{Backend, Final, Learned, StepError, StepOutput};
 use crate::metrics::RestartRecord;
 use crate::observer::Estimate;
@@ -830,7 +831,7 @@ impl<'p> Supervisor<'p> {
     /// Sleeps on the `done` event for at most a slice, noticing SIGINT and SIGTERM.
     fn wait(&mut self) -> Result<(), IpcError> {
         let waited = self.ports.done.timed_wait(|_| {}, SLICE);
-        if let Some(signal) = last_signal() {
+        if let Some(signal) = stop_requested() {
             return Err(IpcError::Interrupted {
                 step: self.next,
                 signal,

@@ -1,0 +1,459 @@
+//! The sweep's figures (`DIR/figures/`): for every numeric axis, each KPI against it (mean
+//! over the runs of a point, a min–max band), one line per combination of the other axes'
+//! values (pooled into one line beyond [`MAX_LINES`]); for every other axis (a topology, a
+//! hold), box plots of each KPI per value. Only completed runs and finite values count.
+
+use std::path::{Path, PathBuf};
+
+use plotters::prelude::*;
+
+use super::spec::{Sweep, show};
+use super::table::{KPI_COLUMNS, Outcome, Status};
+use crate::figures::{FigureError, agent_color, install_font, tick};
+
+/// Lines per panel before the other axes are pooled.
+pub const MAX_LINES: usize = 8;
+
+/// The KPIs drawn: (index in [`KPI_COLUMNS`], log scale).
+const DRAWN: [(usize, bool); 6] = [
+    (1, true),
+    (2, true),
+    (4, false),
+    (6, true),
+    (7, false),
+    (8, false),
+];
+
+/// A file-name stem for an axis key.
+pub fn stem(key: &str) -> String {
+    key.chars()
+        .map(|c| if c.is_ascii_alphanumeric() { c } else { '_' })
+        .collect()
+}
+
+struct Line {
+    label: Option<String>,
+    /// (x, mean, min, max).
+    points: Vec<(f64, f64, f64, f64)>,
+}
+
+struct Boxed {
+    /// min, q1, median, q3, max.
+    q: [f64; 5],
+    n: usize,
+}
+
+enum Panel {
+    Lines(Vec<Line>),
+    Boxes(Vec<String>, Vec<Option<Boxed>>),
+}
+
+fn kpi_of(o: &Outcome, c: usize) -> Option<f64> {
+    let v = o.kpi.as_ref()?.all()[c];
+    v.is_finite().then_some(v)
+}
+
+fn quantile(sorted: &[f64], q: f64) -> f64 {
+    let pos = q * (sorted.len() - 1) as f64;
+    let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
+    sorted[lo] + (sorted[hi] - sorted[lo]) * (pos - lo as f64)
+}
+
+/// Draws every figure of the sweep into `dir`; returns the files.
+pub fn draw_all(
+    sweep: &Sweep,
+    dir: &Path,
+    outcomes: &[Outcome],
+) -> Result<Vec<PathBuf>, FigureError> {
+    let ok: Vec<&Outcome> = outcomes.iter().filter(|o| o.status == Status::Ok).collect();
+    let mut files = Vec::new();
+    for (a, axis) in sweep.axes.iter().enumerate() {
+        if axis.values.len() < 2 {
+            continue;
+        }
+        let shown: Vec<String> = axis.values.iter().map(show).collect();
+        let mut panels = Vec::new();
+        for &(c, _) in &DRAWN {
+            if axis.is_numeric() {
+                panels.push(Panel::Lines(lines(sweep, a, &ok, c)));
+            } else {
+                let boxes = shown
+                    .iter()
+                    .map(|v| {
+                        let mut xs: Vec<f64> = ok
+                            .iter()
+                            .filter(|o| &o.params[a] == v)
+                            .filter_map(|o| kpi_of(o, c))
+                            .collect();
+                        xs.sort_by(f64::total_cmp);
+                        (!xs.is_empty()).then(|| Boxed {
+                            q: [
+                                xs[0],
+                                quantile(&xs, 0.25),
+                                quantile(&xs, 0.5),
+                                quantile(&xs, 0.75),
+                                xs[xs.len() - 1],
+                            ],
+                            n: xs.len(),
+                        })
+                    })
+                    .collect();
+                panels.push(Panel::Boxes(shown.clone(), boxes));
+            }
+        }
+        let name = stem(&axis.key);
+        let title = format!(
+            "sweep {}: KPIs against {} ({} of {} runs completed)",
+            sweep.name,
+            axis.key,
+            ok.len(),
+            outcomes.len()
+        );
+        files.extend(render(&name, &title, &axis.key, &panels, dir)?);
+    }
+    Ok(files)
+}
+
+/// The lines of KPI `c` against axis `a`.
+fn lines(sweep: &Sweep, a: usize, ok: &[&Outcome], c: usize) -> Vec<Line> {
+    let xs: Vec<(String, f64)> = sweep.axes[a]
+        .values
+        .iter()
+        .map(|v| {
+            (
+                show(v),
+                v.as_float()
+                    .or(v.as_integer().map(|i| i as f64))
+                    .unwrap_or(f64::NAN),
+            )
+        })
+        .collect();
+    // The other axes' combinations, in order of first appearance.
+    let others = |o: &Outcome| -> Vec<String> {
+        o.params
+            .iter()
+            .enumerate()
+            .filter(|(b, _)| sweep.axes[*b].group != sweep.axes[a].group)
+            .map(|(_, p)| p.clone())
+            .collect()
+    };
+    let mut combos: Vec<Vec<String>> = Vec::new();
+    for o in ok {
+        let k = others(o);
+        if !combos.contains(&k) {
+            combos.push(k);
+        }
+    }
+    let names: Vec<&str> = sweep
+        .axes
+        .iter()
+        .filter(|x| x.group != sweep.axes[a].group)
+        .map(|x| x.key.as_str())
+        .collect();
+    let pooled = combos.len() > MAX_LINES;
+    let groups: Vec<Option<Vec<String>>> = if pooled || combos.len() <= 1 {
+        vec![None]
+    } else {
+        combos.iter().cloned().map(Some).collect()
+    };
+    groups
+        .into_iter()
+        .map(|g| {
+            let points = xs
+                .iter()
+                .filter_map(|(shown, x)| {
+                    let vals: Vec<f64> = ok
+                        .iter()
+                        .filter(|o| &o.params[a] == shown)
+                        .filter(|o| g.as_ref().is_none_or(|g| &others(o) == g))
+                        .filter_map(|o| kpi_of(o, c))
+                        .collect();
+                    if vals.is_empty() {
+                        return None;
+                    }
+                    let mean = vals.iter().sum::<f64>() / vals.len() as f64;
+                    let lo = vals.iter().copied().fold(f64::INFINITY, f64::min);
+                    let hi = vals.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+                    Some((*x, mean, lo, hi))
+                })
+                .collect();
+            let label = match &g {
+                Some(g) => Some(
+                    names
+                        .iter()
+                        .zip(g)
+                        .map(|(n, v)| format!("{n} = {v}"))
+                        .collect::<Vec<_>>()
+                        .join(", "),
+                ),
+                None if pooled => Some(format!(
+                    "pooled over {} combinations of the other axes",
+                    combos.len()
+                )),
+                None => None,
+            };
+            Line { label, points }
+        })
+        .collect()
+}
+
+fn render(
+    name: &str,
+    title: &str,
+    x_label: &str,
+    panels: &[Panel],
+    dir: &Path,
+) -> Result<Vec<PathBuf>, FigureError> {
+    install_font();
+    std::fs::create_dir_all(dir).map_err(|source| FigureError::Read {
+        file: dir.to_path_buf(),
+        source,
+    })?;
+    let size = (1300, 3 * 360 + 40);
+    let png = dir.join(format!("{name}.png"));
+    let svg = dir.join(format!("{name}.svg"));
+    let err = |file: &Path| {
+        let file = file.to_path_buf();
+        move |why: String| FigureError::Draw { file, why }
+    };
+    draw(
+        BitMapBackend::new(&png, size).into_drawing_area(),
+        title,
+        x_label,
+        panels,
+    )
+    .map_err(err(&png))?;
+    draw(
+        SVGBackend::new(&svg, size).into_drawing_area(),
+        title,
+        x_label,
+        panels,
+    )
+    .map_err(err(&svg))?;
+    Ok(vec![png, svg])
+}
+
+fn draw<DB: DrawingBackend>(
+    root: DrawingArea<DB, plotters::coord::Shift>,
+    title: &str,
+    x_label: &str,
+    panels: &[Panel],
+) -> Result<(), String>
+where
+    DB::ErrorType: 'static,
+{
+    let e = |x: &dyn std::fmt::Display| x.to_string();
+    root.fill(&WHITE).map_err(|x| e(&x))?;
+    let root = root.titled(title, ("sans-serif", 22)).map_err(|x| e(&x))?;
+    let areas = root.split_evenly((3, 2));
+    for ((panel, area), &(c, log)) in panels.iter().zip(&areas).zip(&DRAWN) {
+        let (kpi, _) = KPI_COLUMNS[c];
+        let empty = match panel {
+            Panel::Lines(lines) => lines.iter().all(|l| l.points.is_empty()),
+            Panel::Boxes(_, boxes) => boxes.iter().all(Option::is_none),
+        };
+        let caption = if empty {
+            format!("{kpi}: no finite value (never converged, or no run completed)")
+        } else {
+            kpi.to_string()
+        };
+        match panel {
+            Panel::Lines(lines) => {
+                let all: Vec<(f64, f64, f64, f64)> =
+                    lines.iter().flat_map(|l| l.points.clone()).collect();
+                // Log only where the values span more than a decade.
+                let (lo, hi) = all.iter().fold((f64::INFINITY, 0.0f64), |(a, b), p| {
+                    (a.min(p.2), b.max(p.3))
+                });
+                let log = log && lo > 0.0 && hi > 10.0 * lo;
+                let ty = |v: f64| if log { v.log10() } else { v };
+                let xs: Vec<f64> = all.iter().map(|p| p.0).collect();
+                let (x0, x1) = range(&xs, 0.04);
+                let ys: Vec<f64> = all.iter().flat_map(|p| [ty(p.2), ty(p.3)]).collect();
+                let (y0, y1) = range(&ys, 0.08);
+                let mut chart = ChartBuilder::on(area)
+                    .caption(&caption, ("sans-serif", 17))
+                    .margin(8)
+                    .x_label_area_size(40)
+                    .y_label_area_size(80)
+                    .build_cartesian_2d(x0..x1, y0..y1)
+                    .map_err(|x| e(&x))?;
+                chart
+                    .configure_mesh()
+                    .x_label_formatter(&|v| tick(*v))
+                    .y_label_formatter(&|v| if log { tick(10f64.powf(*v)) } else { tick(*v) })
+                    .x_desc(x_label)
+                    .y_desc(if log {
+                        format!("{kpi} (log scale)")
+                    } else {
+                        kpi.to_string()
+                    })
+                    .label_style(("sans-serif", 13))
+                    .axis_desc_style(("sans-serif", 14))
+                    .light_line_style(RGBColor(235, 235, 235))
+                    .draw()
+                    .map_err(|x| e(&x))?;
+                let mut labelled = false;
+                for (i, l) in lines.iter().enumerate() {
+                    let color = agent_color(i as u32 + 1);
+                    if l.points.len() > 1 {
+                        let mut band: Vec<(f64, f64)> =
+                            l.points.iter().map(|p| (p.0, ty(p.3))).collect();
+                        band.extend(l.points.iter().rev().map(|p| (p.0, ty(p.2))));
+                        chart
+                            .draw_series(std::iter::once(Polygon::new(
+                                band,
+                                color.mix(0.15).filled(),
+                            )))
+                            .map_err(|x| e(&x))?;
+                    }
+                    for p in &l.points {
+                        chart
+                            .draw_series(std::iter::once(PathElement::new(
+                                vec![(p.0, ty(p.2)), (p.0, ty(p.3))],
+                                color.mix(0.6).stroke_width(1),
+                            )))
+                            .map_err(|x| e(&x))?;
+                    }
+                    chart
+                        .draw_series(
+                            l.points
+                                .iter()
+                                .map(|p| Circle::new((p.0, ty(p.1)), 4, color.filled())),
+                        )
+                        .map_err(|x| e(&x))?;
+                    let drawn = chart
+                        .draw_series(LineSeries::new(
+                            l.points.iter().map(|p| (p.0, ty(p.1))),
+                            color.stroke_width(2),
+                        ))
+                        .map_err(|x| e(&x))?;
+                    if let Some(label) = &l.label {
+                        labelled = true;
+                        drawn.label(label.as_str()).legend(move |(x, y)| {
+                            PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+                        });
+                    }
+                }
+                if labelled {
+                    chart
+                        .configure_series_labels()
+                        .background_style(WHITE.mix(0.85))
+                        .border_style(RGBColor(160, 160, 160))
+                        .label_font(("sans-serif", 12))
+                        .position(SeriesLabelPosition::UpperRight)
+                        .draw()
+                        .map_err(|x| e(&x))?;
+                }
+            }
+            Panel::Boxes(names, boxes) => {
+                let present: Vec<&Boxed> = boxes.iter().flatten().collect();
+                let (lo, hi) = present.iter().fold((f64::INFINITY, 0.0f64), |(a, b), x| {
+                    (a.min(x.q[0]), b.max(x.q[4]))
+                });
+                let log = log && lo > 0.0 && hi > 10.0 * lo;
+                let ty = |v: f64| if log { v.log10() } else { v };
+                let ys: Vec<f64> = present
+                    .iter()
+                    .flat_map(|b| [ty(b.q[0]), ty(b.q[4])])
+                    .collect();
+                let (y0, y1) = range(&ys, 0.08);
+                let n = names.len() as f64;
+                let mut chart = ChartBuilder::on(area)
+                    .caption(&caption, ("sans-serif", 17))
+                    .margin(8)
+                    .x_label_area_size(40)
+                    .y_label_area_size(80)
+                    .build_cartesian_2d(-0.6..n - 0.4, y0..y1)
+                    .map_err(|x| e(&x))?;
+                let labels = names.clone();
+                chart
+                    .configure_mesh()
+                    .x_labels(names.len().max(2) * 2 + 1)
+                    .x_label_formatter(&move |v| {
+                        let i = v.round();
+                        if (v - i).abs() < 1e-6 && i >= 0.0 && (i as usize) < labels.len() {
+                            labels[i as usize].clone()
+                        } else {
+                            String::new()
+                        }
+                    })
+                    .y_label_formatter(&|v| if log { tick(10f64.powf(*v)) } else { tick(*v) })
+                    .x_desc(x_label)
+                    .y_desc(if log {
+                        format!("{kpi} (log scale)")
+                    } else {
+                        kpi.to_string()
+                    })
+                    .label_style(("sans-serif", 13))
+                    .axis_desc_style(("sans-serif", 14))
+                    .light_line_style(RGBColor(235, 235, 235))
+                    .draw()
+                    .map_err(|x| e(&x))?;
+                for (i, b) in boxes.iter().enumerate() {
+                    let Some(b) = b else { continue };
+                    let (x, color) = (i as f64, agent_color(i as u32 + 1));
+                    let q = b.q.map(ty);
+                    chart
+                        .draw_series([
+                            Rectangle::new(
+                                [(x - 0.3, q[1]), (x + 0.3, q[3])],
+                                color.mix(0.3).filled(),
+                            ),
+                            Rectangle::new(
+                                [(x - 0.3, q[1]), (x + 0.3, q[3])],
+                                color.stroke_width(1),
+                            ),
+                        ])
+                        .map_err(|x| e(&x))?;
+                    chart
+                        .draw_series([
+                            PathElement::new(
+                                vec![(x - 0.3, q[2]), (x + 0.3, q[2])],
+                                color.stroke_width(3),
+                            ),
+                            PathElement::new(vec![(x, q[0]), (x, q[1])], color.stroke_width(1)),
+                            PathElement::new(vec![(x, q[3]), (x, q[4])], color.stroke_width(1)),
+                            PathElement::new(
+                                vec![(x - 0.15, q[0]), (x + 0.15, q[0])],
+                                color.stroke_width(1),
+                            ),
+                            PathElement::new(
+                                vec![(x - 0.15, q[4]), (x + 0.15, q[4])],
+                                color.stroke_width(1),
+                            ),
+                        ])
+                        .map_err(|x| e(&x))?;
+                    chart
+                        .draw_series(std::iter::once(Text::new(
+                            format!("n = {}", b.n),
+                            (x + 0.05, q[4]),
+                            ("sans-serif", 12).into_font(),
+                        )))
+                        .map_err(|x| e(&x))?;
+                }
+            }
+        }
+    }
+    root.present().map_err(|x| e(&x))
+}
+
+/// [lo, hi] of the finite values with a margin (a unit range if there are none).
+fn range(v: &[f64], pad: f64) -> (f64, f64) {
+    let (lo, hi) = v
+        .iter()
+        .filter(|x| x.is_finite())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
+            (a.min(x), b.max(x))
+        });
+    if !lo.is_finite() {
+        return (0.0, 1.0);
+    }
+    let span = (hi - lo).max(1e-9 * lo.abs().max(1.0));
+    let span = if hi > lo {
+        span
+    } else {
+        lo.abs().max(1.0) * 0.1
+    };
+    (lo - pad * span, hi + pad * span)
+}

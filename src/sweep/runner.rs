@@ -1,0 +1,368 @@
+//! Running a sweep: every run planned first, then `jobs` at once, each into its own
+//! directory, a result file per finished run and `sweep.csv` rewritten after each, so an
+//! interrupted sweep leaves every finished run usable and `--resume` reruns only the rest.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use super::progress::Progress;
+use super::spec::{Point, Sweep};
+use super::table::{Kpi, Outcome, Status, csv, params};
+use super::{Keep, SweepError};
+use crate::error::RunError;
+use crate::lockstep::ipc::{IpcError, IpcOptions, MultiProcess, run_multi_process_with};
+use crate::lockstep::run_in_process_with;
+use crate::lockstep::signals::{catch_termination_signals, stop_requested};
+use crate::metrics::Summary;
+use crate::plan::{Outputs, Plan};
+use crate::weights::write_atomic;
+
+/// How the runs of a multi-process sweep start their agents.
+#[derive(Debug, Clone)]
+pub struct AgentProcesses {
+    /// The `agent` binary.
+    pub agent_bin: PathBuf,
+    /// iceoryx2 prefix (each run also gets its own run id).
+    pub prefix: Option<String>,
+    /// iceoryx2 root path.
+    pub root: Option<PathBuf>,
+    /// The step timeout of every run.
+    pub step_timeout: Duration,
+}
+
+/// How to run a sweep.
+#[derive(Debug, Clone)]
+pub struct Options {
+    /// The output directory.
+    pub out: PathBuf,
+    /// Runs at once (≥ 1).
+    pub jobs: usize,
+    /// Finish the sweep in `out`: skip every run whose result is complete.
+    pub resume: bool,
+    /// Replace a sweep already in `out`.
+    pub fresh: bool,
+    /// One process per agent (default: every run in-process).
+    pub multi_process: Option<AgentProcesses>,
+    /// What each run keeps besides summary.json and resolved.toml.
+    pub keep: Keep,
+}
+
+/// What a sweep did.
+#[derive(Debug, Clone)]
+pub struct Finished {
+    /// Every run's outcome, by index.
+    pub outcomes: Vec<Outcome>,
+    /// How many were found complete and not run again (`--resume`).
+    pub skipped: usize,
+    /// Wall time of this invocation, s.
+    pub wall_s: f64,
+    /// The files of `figures/` and `report.md`.
+    pub files: Vec<PathBuf>,
+}
+
+/// The directory of run `index`.
+pub fn run_dir(out: &Path, index: usize) -> PathBuf {
+    out.join("runs").join(format!("{index:04}"))
+}
+
+const RESULT: &str = "result.json";
+
+fn out_err(file: &Path) -> impl FnOnce(std::io::Error) -> SweepError + '_ {
+    move |source| SweepError::Output {
+        file: file.to_path_buf(),
+        source,
+    }
+}
+
+/// The outcome recorded in `dir`, if it is complete and is `point`'s.
+fn recorded(dir: &Path, point: &Point) -> Option<Outcome> {
+    let o: Outcome = serde_json::from_str(&std::fs::read_to_string(dir.join(RESULT)).ok()?).ok()?;
+    let summary_ok = || {
+        std::fs::read_to_string(dir.join("summary.json"))
+            .ok()
+            .and_then(|t| serde_json::from_str::<Summary>(&t).ok())
+            .is_some()
+    };
+    (o.index == point.index
+        && o.params == params(point)
+        && o.seed == point.seed
+        && (o.status != Status::Ok || summary_ok()))
+    .then_some(o)
+}
+
+/// Prepares `out`: refuses to mix two sweeps, keeps the sweep file's text beside the runs.
+fn prepare_out(sweep: &Sweep, opts: &Options) -> Result<(), SweepError> {
+    let out = &opts.out;
+    let copy = out.join("sweep.toml");
+    if copy.exists() {
+        let before = std::fs::read_to_string(&copy).map_err(out_err(&copy))?;
+        if opts.fresh {
+            for name in ["runs", "figures"] {
+                let p = out.join(name);
+                if p.is_dir() {
+                    std::fs::remove_dir_all(&p).map_err(out_err(&p))?;
+                }
+            }
+            for name in ["sweep.csv", "report.md", "sweep.toml"] {
+                let p = out.join(name);
+                if p.exists() {
+                    std::fs::remove_file(&p).map_err(out_err(&p))?;
+                }
+            }
+        } else if !opts.resume {
+            return Err(SweepError::Exists { dir: out.clone() });
+        } else if before != sweep.text {
+            return Err(SweepError::Changed {
+                dir: out.clone(),
+                file: sweep.file.clone(),
+            });
+        }
+    }
+    std::fs::create_dir_all(out.join("runs")).map_err(out_err(out))?;
+    write_atomic(&copy, sweep.text.as_bytes()).map_err(out_err(&copy))
+}
+
+/// Runs `sweep` (module docs of [`crate::sweep`]): plans every run (any that cannot be
+/// planned stops the sweep before anything is written, naming the run and why), then runs
+/// what is not complete, `opts.jobs` at once. SIGINT and SIGTERM stop it after writing
+/// `sweep.csv` of the finished runs ([`SweepError::Interrupted`]).
+pub fn run(
+    sweep: &Sweep,
+    opts: &Options,
+    progress: &mut dyn Progress,
+) -> Result<Finished, SweepError> {
+    let started = Instant::now();
+    let points = sweep.points();
+    let mut problems = Vec::new();
+    let mut plans = Vec::with_capacity(points.len());
+    for p in &points {
+        match sweep.plan(p) {
+            Ok(mut plan) => {
+                plan.outputs = Outputs {
+                    telemetry: opts.keep.telemetry || opts.keep.figures,
+                    weights: opts.keep.weights,
+                };
+                plans.push(plan);
+            }
+            Err(e) => problems.push(format!("run {} ({}): {e}", p.index, describe(sweep, p))),
+        }
+    }
+    if !problems.is_empty() {
+        return Err(SweepError::Invalid {
+            file: sweep.file.display().to_string(),
+            problems,
+        });
+    }
+    prepare_out(sweep, opts)?;
+    // From here on SIGINT/SIGTERM stop the runs at their next step.
+    catch_termination_signals();
+    let mut outcomes: Vec<Option<Outcome>> = points
+        .iter()
+        .map(|p| {
+            if opts.resume {
+                recorded(&run_dir(&opts.out, p.index), p)
+            } else {
+                None
+            }
+        })
+        .collect();
+    let skipped = outcomes.iter().filter(|o| o.is_some()).count();
+    let todo: Vec<usize> = (0..points.len())
+        .filter(|&i| outcomes[i].is_none())
+        .collect();
+    let work = |plan: &Plan| {
+        let p = u64::from(plan.scenario.lattice.points_per_axis);
+        u64::from(plan.topology.agents()) * p * p * p
+    };
+    let total_work: u64 = todo
+        .iter()
+        .map(|&i| work(&plans[i]) * plans[i].scenario.steps())
+        .sum();
+    progress.started(points.len(), skipped, total_work);
+    write_csv(sweep, &opts.out, &outcomes)?;
+    let next = AtomicUsize::new(0);
+    let done_work = AtomicU64::new(0);
+    let (tx, rx) = mpsc::channel::<(usize, Result<Outcome, SweepError>)>();
+    let pid = std::process::id();
+    std::thread::scope(|scope| -> Result<(), SweepError> {
+        for _ in 0..opts.jobs.max(1).min(todo.len().max(1)) {
+            let tx = tx.clone();
+            let (next, done_work, todo, plans, points) =
+                (&next, &done_work, &todo, &plans, &points);
+            scope.spawn(move || {
+                loop {
+                    if stop_requested().is_some() {
+                        break;
+                    }
+                    let t = next.fetch_add(1, Ordering::SeqCst);
+                    let Some(&i) = todo.get(t) else { break };
+                    let unit = work(&plans[i]);
+                    let mut tick = |_k: u64| {
+                        done_work.fetch_add(unit, Ordering::Relaxed);
+                    };
+                    let r = execute(
+                        &plans[i],
+                        &points[i],
+                        &opts.out,
+                        opts,
+                        sweep.weights.as_deref(),
+                        pid,
+                        &mut tick,
+                    );
+                    let stop = matches!(r, Err(SweepError::Interrupted { .. }));
+                    if tx.send((i, r)).is_err() || stop {
+                        break;
+                    }
+                }
+            });
+        }
+        drop(tx);
+        let mut first_error = None;
+        loop {
+            match rx.recv_timeout(Duration::from_millis(250)) {
+                Ok((i, Ok(o))) => {
+                    progress.finished(&o, &describe(sweep, &points[i]));
+                    outcomes[i] = Some(o);
+                    write_csv(sweep, &opts.out, &outcomes)?;
+                }
+                Ok((_, Err(SweepError::Interrupted { .. }))) => {}
+                Ok((_, Err(e))) => {
+                    first_error.get_or_insert(e);
+                }
+                Err(mpsc::RecvTimeoutError::Timeout) => {
+                    progress.tick(done_work.load(Ordering::Relaxed));
+                }
+                Err(mpsc::RecvTimeoutError::Disconnected) => break,
+            }
+        }
+        first_error.map_or(Ok(()), Err)
+    })?;
+    progress.done();
+    let finished = outcomes.iter().filter(|o| o.is_some()).count();
+    if let Some(signal) = stop_requested() {
+        return Err(SweepError::Interrupted {
+            signal,
+            finished,
+            total: points.len(),
+            dir: opts.out.clone(),
+        });
+    }
+    let outcomes: Vec<Outcome> = outcomes
+        .into_iter()
+        .map(|o| o.expect("every run finished"))
+        .collect();
+    let files = super::report::write(sweep, &opts.out, &outcomes, started.elapsed().as_secs_f64())?;
+    Ok(Finished {
+        outcomes,
+        skipped,
+        wall_s: started.elapsed().as_secs_f64(),
+        files,
+    })
+}
+
+/// `key = value, …, seed = s` of a point.
+pub fn describe(sweep: &Sweep, p: &Point) -> String {
+    let mut parts: Vec<String> = sweep
+        .axes
+        .iter()
+        .zip(params(p))
+        .map(|(a, v)| format!("{} = {v}", a.key))
+        .collect();
+    if let Some(s) = p.seed {
+        parts.push(format!("seed = {s}"));
+    }
+    if parts.is_empty() {
+        "the base scenario".into()
+    } else {
+        parts.join(", ")
+    }
+}
+
+fn write_csv(sweep: &Sweep, out: &Path, outcomes: &[Option<Outcome>]) -> Result<(), SweepError> {
+    let done: Vec<Outcome> = outcomes.iter().flatten().cloned().collect();
+    let path = out.join("sweep.csv");
+    write_atomic(&path, csv(sweep, &done).as_bytes()).map_err(out_err(&path))
+}
+
+/// Runs one point into its directory and records its outcome there; a run that a signal
+/// stopped records nothing ([`SweepError::Interrupted`]).
+fn execute(
+    plan: &Plan,
+    point: &Point,
+    out: &Path,
+    opts: &Options,
+    weights: Option<&Path>,
+    pid: u32,
+    tick: &mut dyn FnMut(u64),
+) -> Result<Outcome, SweepError> {
+    let dir = run_dir(out, point.index);
+    // A run that did not finish before leaves its files: they are replaced.
+    let result_file = dir.join(RESULT);
+    if result_file.exists() {
+        std::fs::remove_file(&result_file).map_err(out_err(&result_file))?;
+    }
+    let t0 = Instant::now();
+    let ran =
+        std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| match &opts.multi_process {
+            None => run_in_process_with(plan, &dir, tick),
+            Some(a) => {
+                let mut mp = MultiProcess::new(
+                    a.agent_bin.clone(),
+                    IpcOptions {
+                        run_id: format!("sweep{pid}-{}", point.index),
+                        prefix: a.prefix.clone(),
+                        root: a.root.clone(),
+                    },
+                );
+                mp.step_timeout = a.step_timeout;
+                mp.weights_dir = weights.map(Path::to_path_buf);
+                run_multi_process_with(plan, &dir, &mp, tick)
+            }
+        }));
+    let wall_s = t0.elapsed().as_secs_f64();
+    let (status, reason, kpi, wall_s) = match ran {
+        Ok(Ok(summary)) => {
+            let mut reason = String::new();
+            if opts.keep.figures
+                && let Err(e) = crate::report::figures_and_report(&dir, 1)
+            {
+                reason = format!("figures: {e}");
+            }
+            (Status::Ok, reason, Some(Kpi::of(&summary)), summary.wall_s)
+        }
+        Ok(Err(RunError::Interrupted { signal, .. }))
+        | Ok(Err(RunError::Ipc(IpcError::Interrupted { signal, .. }))) => {
+            return Err(SweepError::Interrupted {
+                signal,
+                finished: 0,
+                total: 0,
+                dir: out.to_path_buf(),
+            });
+        }
+        Ok(Err(e @ RunError::Diverged { .. })) => (Status::Diverged, e.to_string(), None, wall_s),
+        Ok(Err(e)) => (Status::Failed, e.to_string(), None, wall_s),
+        Err(panic) => {
+            let what = panic
+                .downcast_ref::<String>()
+                .cloned()
+                .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
+                .unwrap_or_else(|| "unknown".into());
+            (Status::Failed, format!("panicked: {what}"), None, wall_s)
+        }
+    };
+    let o = Outcome {
+        index: point.index,
+        params: params(point),
+        seed: point.seed,
+        status,
+        reason,
+        wall_s,
+        kpi,
+    };
+    std::fs::create_dir_all(&dir).map_err(out_err(&dir))?;
+    let json = serde_json::to_string_pretty(&o).expect("an outcome serialises");
+    write_atomic(&result_file, format!("{json}\n").as_bytes()).map_err(out_err(&result_file))?;
+    Ok(o)
+}

@@ -1,0 +1,858 @@
+//! The sweep file and the runs it names: axes, groups varied together, seeds, and how one
+//! point becomes a scenario and a topology (module docs of [`crate::sweep`]).
+
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+use toml::Value;
+
+use super::SweepError;
+use crate::controller::Mode;
+use crate::plan::Plan;
+use crate::scenario::{PAPER_SOURCE, Scenario};
+use crate::topology::{Generated, Topology, TopologyFile};
+
+/// The sweep file as written.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SweepFile {
+    name: Option<String>,
+    scenario: Option<String>,
+    topology: Option<String>,
+    mode: Option<Mode>,
+    weights: Option<String>,
+    seeds: Option<Seeds>,
+    #[serde(default)]
+    set: toml::Table,
+    #[serde(default)]
+    axes: toml::Table,
+    #[serde(default)]
+    zip: Vec<toml::Table>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(untagged)]
+enum Seeds {
+    Count(u64),
+    List(Vec<u64>),
+}
+
+/// What a key of `[set]` or an axis sets.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Target {
+    /// `topology`: a topology file (relative to the sweep file) or a generated one.
+    Topology,
+    /// `agents`: N of a generated topology written with `N` (and so of a `[fleet]`).
+    Agents,
+    /// `topology.<path>`: a key of the topology file.
+    TopologyKey(String),
+    /// Any other path: a key of the scenario.
+    Scenario(String),
+}
+
+impl Target {
+    fn of(path: &str) -> Self {
+        match path {
+            "topology" => Target::Topology,
+            "agents" => Target::Agents,
+            _ => match path.strip_prefix("topology.") {
+                Some(rest) => Target::TopologyKey(rest.to_string()),
+                None => Target::Scenario(path.to_string()),
+            },
+        }
+    }
+}
+
+/// One axis: a key and its values.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Axis {
+    /// Its path as written (`controller.k1`, `topology`, `vehicles[2].mass_kg`).
+    pub key: String,
+    /// Its values, in order.
+    pub values: Vec<Value>,
+    /// The group it varies with (axes of one `[[zip]]` share it; every other axis is its own).
+    pub group: usize,
+}
+
+impl Axis {
+    /// Whether every value is a number (then figures plot KPIs against it).
+    pub fn is_numeric(&self) -> bool {
+        self.values.iter().all(|v| v.is_integer() || v.is_float())
+    }
+}
+
+/// One run of the sweep.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Point {
+    /// 0, 1, … in the order of [`Sweep::points`].
+    pub index: usize,
+    /// The value of every axis, in axis order.
+    pub values: Vec<Value>,
+    /// The scenario seed of this run (`None`: the scenario's own).
+    pub seed: Option<u64>,
+}
+
+/// A parsed and checked sweep.
+#[derive(Debug, Clone)]
+pub struct Sweep {
+    /// The sweep file.
+    pub file: PathBuf,
+    /// Its text (kept in the output directory, so that `--resume` knows it is the same).
+    pub text: String,
+    /// Its name (default: the file's stem).
+    pub name: String,
+    /// Where the base scenario came from.
+    pub scenario_source: String,
+    base: Value,
+    topology: String,
+    /// Learning or recall.
+    pub mode: Mode,
+    /// W̄ for recall and restarts.
+    pub weights: Option<PathBuf>,
+    set: Vec<(String, Value)>,
+    /// The axes, in file order: `[axes]` first, then each `[[zip]]`.
+    pub axes: Vec<Axis>,
+    /// The seeds every point is run with (empty: once, with the scenario's seed).
+    pub seeds: Vec<u64>,
+}
+
+/// A path's segments: `vehicles[2].mass_kg` → key, index, key.
+#[derive(Debug, Clone, PartialEq)]
+enum Seg {
+    Key(String),
+    Index(usize),
+}
+
+fn segments(path: &str) -> Result<Vec<Seg>, String> {
+    let mut out = Vec::new();
+    for part in path.split('.') {
+        let (name, mut rest) = match part.find('[') {
+            Some(i) => (&part[..i], &part[i..]),
+            None => (part, ""),
+        };
+        if name.is_empty() {
+            return Err(format!("`{path}` is not a key path (an empty name)"));
+        }
+        out.push(Seg::Key(name.to_string()));
+        while !rest.is_empty() {
+            let close = rest
+                .find(']')
+                .filter(|_| rest.starts_with('['))
+                .ok_or_else(|| format!("`{path}`: an index is written [n]"))?;
+            let i = rest[1..close]
+                .parse::<usize>()
+                .map_err(|_| format!("`{path}`: {:?} is not an index", &rest[1..close]))?;
+            out.push(Seg::Index(i));
+            rest = &rest[close + 1..];
+        }
+    }
+    Ok(out)
+}
+
+/// A value to put where `old` was: integers become floats where the key holds a float
+/// (so `[1, 2]` works for a float key), element by element in arrays.
+fn coerce(new: Value, old: Option<&Value>) -> Value {
+    match (new, old) {
+        (Value::Integer(i), Some(Value::Float(_))) => Value::Float(i as f64),
+        (Value::Array(a), Some(Value::Array(o))) if !o.is_empty() => Value::Array(
+            a.into_iter()
+                .enumerate()
+                .map(|(k, v)| coerce(v, o.get(k).or(o.first())))
+                .collect(),
+        ),
+        (v, _) => v,
+    }
+}
+
+/// Sets the key at `path` of `root` to `v` (tables on the way are created; arrays must
+/// have the element).
+pub(crate) fn set_path(root: &mut Value, path: &str, v: Value) -> Result<(), String> {
+    let segs = segments(path)?;
+    let mut cur = root;
+    let mut walked = String::new();
+    for (n, seg) in segs.iter().enumerate() {
+        let last = n + 1 == segs.len();
+        match seg {
+            Seg::Key(k) => {
+                let Value::Table(t) = cur else {
+                    return Err(format!("`{walked}` is not a table, it has no key `{k}`"));
+                };
+                if !walked.is_empty() {
+                    walked.push('.');
+                }
+                walked.push_str(k);
+                if last {
+                    let v = coerce(v, t.get(k));
+                    t.insert(k.clone(), v);
+                    return Ok(());
+                }
+                cur = t
+                    .entry(k.clone())
+                    .or_insert_with(|| Value::Table(toml::Table::new()));
+            }
+            Seg::Index(i) => {
+                let Value::Array(a) = cur else {
+                    return Err(format!("`{walked}` is not a list, it has no [{i}]"));
+                };
+                let len = a.len();
+                let Some(slot) = a.get_mut(*i) else {
+                    return Err(format!("`{walked}` has {len} entries, no [{i}]"));
+                };
+                walked.push_str(&format!("[{i}]"));
+                if last {
+                    *slot = coerce(v, Some(slot));
+                    return Ok(());
+                }
+                cur = slot;
+            }
+        }
+    }
+    Ok(())
+}
+
+/// `table`'s leaves as (dotted path, value): nested tables are walked, anything else is a
+/// leaf (so `controller.k1 = …` and `[controller] k1 = …` are the same key).
+fn leaves(table: &toml::Table, prefix: &str, out: &mut Vec<(String, Value)>) {
+    for (k, v) in table {
+        let path = if prefix.is_empty() {
+            k.clone()
+        } else {
+            format!("{prefix}.{k}")
+        };
+        match v {
+            Value::Table(t) => leaves(t, &path, out),
+            _ => out.push((path, v.clone())),
+        }
+    }
+}
+
+/// A value as a sweep shows it (its TOML form; strings without quotes).
+pub fn show(v: &Value) -> String {
+    match v {
+        Value::String(s) => s.clone(),
+        Value::Float(f) => {
+            let mut b = ryu::Buffer::new();
+            let s = b.format(*f).to_string();
+            s.strip_suffix(".0").map_or(s.clone(), str::to_string)
+        }
+        other => other.to_string(),
+    }
+}
+
+/// The pieces of one run, before it is planned.
+#[derive(Debug, Clone)]
+pub struct Prepared {
+    /// The scenario with every override.
+    pub scenario: Scenario,
+    /// The topology.
+    pub topology: Topology,
+    /// How the topology is named (a path or a generated spec with N and SEED filled in).
+    pub topology_source: String,
+}
+
+impl Sweep {
+    /// Reads and checks a sweep file: its keys, the base scenario and topology, and every
+    /// value of every axis against them. Nothing runs and nothing is written.
+    pub fn load(file: &Path) -> Result<Self, SweepError> {
+        let name = file.display().to_string();
+        let text = std::fs::read_to_string(file).map_err(|source| SweepError::Read {
+            file: name.clone(),
+            source,
+        })?;
+        Self::from_toml(&text, file)
+    }
+
+    /// [`Sweep::load`] from text; `file` names it and is where relative paths start.
+    pub fn from_toml(text: &str, file: &Path) -> Result<Self, SweepError> {
+        let fname = file.display().to_string();
+        let f: SweepFile = toml::from_str(text).map_err(|e| SweepError::Parse {
+            file: fname.clone(),
+            message: e.to_string().trim_end().to_string(),
+        })?;
+        let invalid = |problems: Vec<String>| SweepError::Invalid {
+            file: fname.clone(),
+            problems,
+        };
+        let dir = file.parent().unwrap_or(Path::new("")).to_path_buf();
+        let rel = |p: &str| {
+            let p = Path::new(p);
+            if p.is_absolute() {
+                p.to_path_buf()
+            } else {
+                dir.join(p)
+            }
+        };
+        let (scenario, scenario_source) = match f.scenario.as_deref() {
+            None | Some("paper") => (Scenario::paper(), PAPER_SOURCE.to_string()),
+            Some(p) => {
+                let path = rel(p);
+                (
+                    Scenario::load(&path).map_err(|e| invalid(vec![format!("scenario: {e}")]))?,
+                    path.display().to_string(),
+                )
+            }
+        };
+        let base = Value::try_from(&scenario).expect("a scenario serialises");
+        let mut problems = Vec::new();
+        let mut set = Vec::new();
+        leaves(&f.set, "", &mut set);
+        let mut axes = Vec::new();
+        let mut flat = Vec::new();
+        leaves(&f.axes, "", &mut flat);
+        for (key, v) in flat {
+            let group = axes.len();
+            axes.push((key, v, group, "axes".to_string()));
+        }
+        for (z, table) in f.zip.iter().enumerate() {
+            let mut flat = Vec::new();
+            leaves(table, "", &mut flat);
+            if flat.is_empty() {
+                problems.push(format!("zip[{z}] names no key"));
+            }
+            let group = axes.len();
+            for (key, v) in flat {
+                axes.push((key, v, group, format!("zip[{z}]")));
+            }
+        }
+        let mut checked = Vec::new();
+        for (key, v, group, table) in axes {
+            let Value::Array(values) = v else {
+                problems.push(format!(
+                    "{table}.{key} must be a list of values (got {})",
+                    show(&v)
+                ));
+                continue;
+            };
+            if values.is_empty() {
+                problems.push(format!("{table}.{key} lists no value"));
+                continue;
+            }
+            if set.iter().any(|(k, _)| *k == key) || checked.iter().any(|a: &Axis| a.key == key) {
+                problems.push(format!("{table}.{key} is set twice"));
+                continue;
+            }
+            checked.push(Axis { key, values, group });
+        }
+        // The groups, numbered 0.. in order.
+        let mut groups: Vec<usize> = checked.iter().map(|a| a.group).collect();
+        groups.dedup();
+        for a in &mut checked {
+            a.group = groups.iter().position(|g| *g == a.group).expect("listed");
+        }
+        for g in 0..groups.len() {
+            let members: Vec<&Axis> = checked.iter().filter(|a| a.group == g).collect();
+            let n = members[0].values.len();
+            if members.iter().any(|a| a.values.len() != n) {
+                let lens: Vec<String> = members
+                    .iter()
+                    .map(|a| format!("{} has {}", a.key, a.values.len()))
+                    .collect();
+                problems.push(format!(
+                    "the keys of a [[zip]] vary together and need as many values each: {}",
+                    lens.join(", ")
+                ));
+            }
+        }
+        let seeds = match f.seeds {
+            None => Vec::new(),
+            Some(Seeds::Count(0)) => {
+                problems.push("seeds must be >= 1 (got 0)".into());
+                Vec::new()
+            }
+            Some(Seeds::Count(n)) => (0..n).collect(),
+            Some(Seeds::List(l)) if l.is_empty() => {
+                problems.push("seeds lists no seed".into());
+                Vec::new()
+            }
+            Some(Seeds::List(l)) => l,
+        };
+        if !seeds.is_empty()
+            && (set.iter().any(|(k, _)| k == "seed") || checked.iter().any(|a| a.key == "seed"))
+        {
+            problems.push("give the seeds either as `seeds` or as the key `seed`, not both".into());
+        }
+        let sweep = Sweep {
+            file: file.to_path_buf(),
+            text: text.to_string(),
+            name: f.name.clone().unwrap_or_else(|| {
+                file.file_stem()
+                    .map_or("sweep".into(), |s| s.to_string_lossy().into_owned())
+            }),
+            scenario_source,
+            base,
+            topology: f.topology.clone().unwrap_or_else(|| "ring:5".into()),
+            mode: f.mode.unwrap_or(Mode::Learn),
+            weights: f.weights.as_deref().map(rel),
+            set,
+            axes: checked,
+            seeds,
+        };
+        if !problems.is_empty() {
+            return Err(invalid(problems));
+        }
+        // Each scenario key alone over the base and [set] (unknown keys, wrong types); then
+        // the first point, and every other value of every axis with the other axes at their
+        // first values: the problems are named by their axis.
+        let mut problems = Vec::new();
+        let mut base = sweep.base.clone();
+        for (k, v) in &sweep.set {
+            if let Target::Scenario(path) = Target::of(k)
+                && let Err(e) = set_path(&mut base, &path, v.clone())
+            {
+                problems.push(format!("set.{k}: {e}"));
+            }
+        }
+        for axis in &sweep.axes {
+            let Target::Scenario(path) = Target::of(&axis.key) else {
+                continue;
+            };
+            for v in &axis.values {
+                let mut one = base.clone();
+                let r = set_path(&mut one, &path, v.clone()).and_then(|()| {
+                    Scenario::deserialize(one).map(|_| ()).map_err(|e| {
+                        format!(
+                            "not a valid scenario key or value: {}",
+                            e.to_string().trim_end()
+                        )
+                    })
+                });
+                if let Err(e) = r {
+                    problems.push(format!("axes `{}` = {}: {e}", axis.key, show(v)));
+                }
+            }
+        }
+        if !problems.is_empty() {
+            return Err(invalid(problems));
+        }
+        let firsts: Vec<Option<&Value>> = sweep.axes.iter().map(|a| a.values.first()).collect();
+        if let Err(e) = sweep.prepare_with(&firsts, None) {
+            let what: Vec<String> = sweep
+                .axes
+                .iter()
+                .map(|a| format!("{} = {}", a.key, show(&a.values[0])))
+                .collect();
+            problems.push(if what.is_empty() {
+                format!("set: {e}")
+            } else {
+                format!("the first point ({}): {e}", what.join(", "))
+            });
+        } else {
+            for (a, axis) in sweep.axes.iter().enumerate() {
+                for v in &axis.values[1..] {
+                    let mut one = firsts.clone();
+                    one[a] = Some(v);
+                    if let Err(e) = sweep.prepare_with(&one, None) {
+                        problems.push(format!("axes `{}` = {}: {e}", axis.key, show(v)));
+                    }
+                }
+            }
+        }
+        if problems.is_empty() {
+            Ok(sweep)
+        } else {
+            Err(invalid(problems))
+        }
+    }
+
+    /// Every run: the groups crossed (the first varies slowest), the axes of a group
+    /// together, each point with every seed.
+    pub fn points(&self) -> Vec<Point> {
+        let groups = self.axes.iter().map(|a| a.group + 1).max().unwrap_or(0);
+        let len = |g: usize| {
+            self.axes
+                .iter()
+                .find(|a| a.group == g)
+                .map_or(1, |a| a.values.len())
+        };
+        let mut combos: Vec<Vec<usize>> = vec![Vec::new()];
+        for g in 0..groups {
+            combos = combos
+                .into_iter()
+                .flat_map(|c| {
+                    (0..len(g)).map(move |i| {
+                        let mut c = c.clone();
+                        c.push(i);
+                        c
+                    })
+                })
+                .collect();
+        }
+        let seeds: Vec<Option<u64>> = if self.seeds.is_empty() {
+            vec![None]
+        } else {
+            self.seeds.iter().map(|s| Some(*s)).collect()
+        };
+        let mut out = Vec::new();
+        for c in combos {
+            let values: Vec<Value> = self
+                .axes
+                .iter()
+                .map(|a| a.values[c[a.group]].clone())
+                .collect();
+            for seed in &seeds {
+                out.push(Point {
+                    index: out.len(),
+                    values: values.clone(),
+                    seed: *seed,
+                });
+            }
+        }
+        out
+    }
+
+    /// The scenario and topology of `point`.
+    pub fn prepare(&self, point: &Point) -> Result<Prepared, String> {
+        let values: Vec<Option<&Value>> = point.values.iter().map(Some).collect();
+        self.prepare_with(&values, point.seed)
+    }
+
+    /// The plan of `point` (everything validated, nothing written).
+    pub fn plan(&self, point: &Point) -> Result<Plan, String> {
+        let p = self.prepare(point)?;
+        Plan::new(
+            p.scenario,
+            &self.scenario_source,
+            p.topology,
+            &p.topology_source,
+            self.mode,
+            self.weights.as_deref(),
+        )
+        .map_err(|e| e.to_string())
+    }
+
+    fn prepare_with(
+        &self,
+        values: &[Option<&Value>],
+        seed: Option<u64>,
+    ) -> Result<Prepared, String> {
+        let mut scenario = self.base.clone();
+        let mut topology = self.topology.clone();
+        let mut agents: Option<u32> = None;
+        let mut topology_keys = Vec::new();
+        let given = self.set.iter().map(|(k, v)| (k.as_str(), v)).chain(
+            self.axes
+                .iter()
+                .zip(values)
+                .filter_map(|(a, v)| v.map(|v| (a.key.as_str(), v))),
+        );
+        for (key, v) in given {
+            match Target::of(key) {
+                Target::Topology => {
+                    topology = v
+                        .as_str()
+                        .ok_or_else(|| {
+                            format!(
+                                "topology must be a file or a generated topology such as \"ring:10\" (got {})",
+                                show(v)
+                            )
+                        })?
+                        .to_string();
+                }
+                Target::Agents => {
+                    agents = Some(
+                        v.as_integer()
+                            .and_then(|n| u32::try_from(n).ok())
+                            .filter(|n| *n >= 1)
+                            .ok_or_else(|| {
+                                format!("agents must be a whole number >= 1 (got {})", show(v))
+                            })?,
+                    );
+                }
+                Target::TopologyKey(k) => topology_keys.push((k, v.clone())),
+                Target::Scenario(k) => set_path(&mut scenario, &k, v.clone())?,
+            }
+        }
+        if let Some(s) = seed {
+            set_path(&mut scenario, "seed", Value::Integer(s as i64))?;
+        }
+        let scenario = Scenario::deserialize(scenario).map_err(|e| {
+            format!(
+                "not a valid scenario key or value: {}",
+                e.to_string().trim_end()
+            )
+        })?;
+        let (topology, topology_source) =
+            self.topology(&topology, agents, scenario.seed, &topology_keys)?;
+        Ok(Prepared {
+            scenario,
+            topology,
+            topology_source,
+        })
+    }
+
+    /// The topology `spec` (placeholders filled in) with `keys` set.
+    fn topology(
+        &self,
+        spec: &str,
+        agents: Option<u32>,
+        seed: u64,
+        keys: &[(String, Value)],
+    ) -> Result<(Topology, String), String> {
+        let generated = crate::topology::GENERATORS
+            .iter()
+            .any(|g| spec.starts_with(&format!("{g}:")));
+        let (t, source) = if generated {
+            let mut parts: Vec<String> = spec.split(':').map(str::to_string).collect();
+            if parts.get(1).is_some_and(|n| n == "N") {
+                let n = agents.ok_or_else(|| {
+                    format!("topology {spec} takes N from `agents`, which is not set")
+                })?;
+                parts[1] = n.to_string();
+            }
+            if parts[0] == "random" && parts.get(3).is_some_and(|s| s == "*") {
+                parts[3] = seed.to_string();
+            }
+            let spec = parts.join(":");
+            let g = Generated::parse(&spec)
+                .expect("a generator's name")
+                .map_err(|e| e.to_string())?;
+            (g.topology().map_err(|e| e.to_string())?, spec)
+        } else {
+            let path = if Path::new(spec).is_absolute() {
+                PathBuf::from(spec)
+            } else {
+                self.file.parent().unwrap_or(Path::new("")).join(spec)
+            };
+            let t = Topology::load(&path).map_err(|e| e.to_string())?;
+            (t, path.display().to_string())
+        };
+        if let Some(n) = agents
+            && n != t.agents()
+        {
+            return Err(format!(
+                "agents = {n} but topology {source} has {} agents (write N in a generated topology, e.g. \"ring:N\", to take it from agents)",
+                t.agents()
+            ));
+        }
+        if keys.is_empty() {
+            return Ok((t, source));
+        }
+        let mut v = Value::try_from(t.file()).expect("a topology serialises");
+        for (k, x) in keys {
+            set_path(&mut v, k, x.clone()).map_err(|e| format!("topology.{k}: {e}"))?;
+        }
+        let file = TopologyFile::deserialize(v).map_err(|e| {
+            format!(
+                "not a valid topology key or value: {}",
+                e.to_string().trim_end()
+            )
+        })?;
+        let t = Topology::new(file, &source).map_err(|e| e.to_string())?;
+        Ok((t, source))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sweep(text: &str) -> Result<Sweep, SweepError> {
+        // Relative paths start at the repository root's sweeps/.
+        let file = Path::new(env!("CARGO_MANIFEST_DIR")).join("sweeps/t.toml");
+        Sweep::from_toml(text, &file)
+    }
+
+    fn problems(text: &str) -> Vec<String> {
+        match sweep(text) {
+            Err(SweepError::Invalid { problems, .. }) => problems,
+            other => panic!("expected Invalid, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn axes_are_crossed_zips_vary_together_and_seeds_repeat_every_point() {
+        let s = sweep(
+            "seeds = [4, 9]\n[axes]\n\"controller.gamma\" = [5, 10.0, 20.0]\nlattice.points_per_axis = [8, 12]\n\
+             [[zip]]\n\"channel.delay_s\" = [0.0, 0.5]\n\"channel.loss\" = [0.0, 0.1]\n",
+        )
+        .unwrap();
+        let keys: Vec<&str> = s.axes.iter().map(|a| a.key.as_str()).collect();
+        assert_eq!(
+            keys,
+            [
+                "controller.gamma",
+                "lattice.points_per_axis",
+                "channel.delay_s",
+                "channel.loss"
+            ]
+        );
+        let p = s.points();
+        assert_eq!(p.len(), 3 * 2 * 2 * 2);
+        // The first group varies slowest, the seed fastest; zipped keys move together.
+        let shown = |i: usize| (p[i].values.iter().map(show).collect::<Vec<_>>(), p[i].seed);
+        assert_eq!(
+            shown(0),
+            (
+                vec!["5".into(), "8".into(), "0".into(), "0".into()],
+                Some(4)
+            )
+        );
+        assert_eq!(shown(1).1, Some(9));
+        assert_eq!(
+            shown(2),
+            (
+                vec!["5".into(), "8".into(), "0.5".into(), "0.1".into()],
+                Some(4)
+            )
+        );
+        assert_eq!(shown(4).0[1], "12");
+        assert_eq!(
+            shown(23),
+            (
+                vec!["20".into(), "12".into(), "0.5".into(), "0.1".into()],
+                Some(9)
+            )
+        );
+        assert!(p.iter().enumerate().all(|(i, x)| x.index == i));
+        // And each point's scenario has them (the integer 5 taken as a float).
+        let r = s.prepare(&p[23]).unwrap();
+        assert_eq!(r.scenario.controller.gamma, 20.0);
+        assert_eq!(r.scenario.lattice.points_per_axis, 12);
+        assert_eq!(
+            (r.scenario.channel.delay_s, r.scenario.channel.loss),
+            (Some(0.5), Some(0.1))
+        );
+        assert_eq!(r.scenario.seed, 9);
+        assert_eq!(s.prepare(&p[0]).unwrap().scenario.controller.gamma, 5.0);
+        assert_eq!(
+            s.points().len(),
+            sweep("seeds = 3\n").unwrap().points().len() * 8
+        );
+        assert_eq!(sweep("").unwrap().points().len(), 1);
+    }
+
+    #[test]
+    fn unknown_keys_wrong_types_and_bad_shapes_are_refused_naming_the_axis() {
+        let p =
+            problems("[axes]\n\"controller.gama\" = [1.0]\nlattice.points_per_axis = [\"x\"]\n");
+        assert!(
+            p.iter()
+                .any(|m| m.starts_with("axes `controller.gama` = 1:") && m.contains("gama")),
+            "{p:?}"
+        );
+        assert!(
+            p.iter()
+                .any(|m| m.starts_with("axes `lattice.points_per_axis` = x:")),
+            "{p:?}"
+        );
+        let p = problems("[axes]\n\"controller.gamma\" = 5.0\n\"channel.loss\" = []\n");
+        assert!(
+            p.iter()
+                .any(|m| m.contains("axes.controller.gamma must be a list of values (got 5)")),
+            "{p:?}"
+        );
+        assert!(
+            p.iter()
+                .any(|m| m.contains("axes.channel.loss lists no value")),
+            "{p:?}"
+        );
+        let p = problems("[[zip]]\n\"channel.loss\" = [0.0, 0.1]\n\"channel.delay_s\" = [0.0]\n");
+        assert!(
+            p[0].contains("channel.loss has 2, channel.delay_s has 1"),
+            "{p:?}"
+        );
+        let p = problems("seeds = 2\n[set]\nseed = 3\n");
+        assert!(p[0].contains("either as `seeds`"), "{p:?}");
+        let p = problems("[set]\nduration_s = 5.0\n[axes]\nduration_s = [1.0]\n");
+        assert!(p[0].contains("axes.duration_s is set twice"), "{p:?}");
+        let p = problems("[axes]\n\"vehicles[7].mass_kg\" = [1.0]\n");
+        assert!(p[0].contains("`vehicles` has 5 entries, no [7]"), "{p:?}");
+        let p = problems("[axes]\ntopology = [\"ring:N\", 3]\n");
+        assert!(
+            p[0].starts_with("the first point (topology = ring:N): topology ring:N takes N from `agents`, which is not set"),
+            "{p:?}"
+        );
+        let p = problems("[axes]\ntopology = [\"ring:5\", 3]\n");
+        assert!(
+            p[0].starts_with(
+                "axes `topology` = 3: topology must be a file or a generated topology"
+            ),
+            "{p:?}"
+        );
+        let p = problems("[axes]\nagents = [0]\ntopology = [\"ring:N\"]\n");
+        assert!(
+            p.iter()
+                .any(|m| m.contains("agents must be a whole number >= 1 (got 0)")),
+            "{p:?}"
+        );
+        let p = problems("[axes]\nagents = [6]\n");
+        assert!(
+            p.iter()
+                .any(|m| m.contains("agents = 6 but topology ring:5 has 5 agents")),
+            "{p:?}"
+        );
+        let p = problems("[axes]\n\"topology.edges[0].loss\" = [\"x\"]\n");
+        assert!(
+            p[0].starts_with(
+                "the first point (topology.edges[0].loss = x): not a valid topology key or value"
+            ),
+            "{p:?}"
+        );
+        // Not TOML of the schema: the file and the key.
+        match sweep("axis = 1\n") {
+            Err(SweepError::Parse { file, message }) => {
+                assert!(
+                    file.ends_with("t.toml") && message.contains("axis"),
+                    "{message}"
+                )
+            }
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[test]
+    fn generated_topologies_take_n_from_agents_and_a_random_seed_from_the_run() {
+        let s = sweep(
+            "seeds = [3]\n[set]\nfleet.formation = \"line\"\n[axes]\nagents = [4, 6]\n\
+             topology = [\"ring:N\", \"random:N:0.5:*\", \"../topologies/ring.toml\"]\n",
+        );
+        // ring.toml has 5 agents: the value is refused, naming it.
+        let e = s.unwrap_err().to_string();
+        assert!(
+            e.contains("agents = 4 but topology") && e.contains("ring.toml has 5"),
+            "{e}"
+        );
+        let s = sweep(
+            "seeds = [3]\n[set]\nfleet.formation = \"line\"\n[axes]\nagents = [4, 6]\n\
+             topology = [\"ring:N\", \"random:N:0.5:*\"]\n",
+        )
+        .unwrap();
+        let p = s.points();
+        assert_eq!(p.len(), 4);
+        let r = s.prepare(&p[3]).unwrap();
+        assert_eq!(r.topology_source, "random:6:0.5:3");
+        assert_eq!(r.topology.agents(), 6);
+        let plan = s.plan(&p[3]).unwrap();
+        assert_eq!(plan.scenario.vehicles.len(), 6);
+        assert_eq!(plan.scenario.vehicles[5].offset, [0.0, 25.0, 0.0]);
+        assert_eq!(s.prepare(&p[0]).unwrap().topology_source, "ring:4");
+    }
+
+    #[test]
+    fn paths_reach_into_tables_and_lists_and_integers_become_floats() {
+        let mut v = Value::try_from(Scenario::paper()).unwrap();
+        set_path(&mut v, "vehicles[2].mass_kg", Value::Integer(21)).unwrap();
+        set_path(
+            &mut v,
+            "controller.k1",
+            toml::from_str::<toml::Table>("a = [1, 2, 3]").unwrap()["a"].clone(),
+        )
+        .unwrap();
+        set_path(&mut v, "fleet.spacing_m", Value::Float(3.0)).unwrap();
+        let s = Scenario::deserialize(v.clone()).unwrap();
+        assert_eq!(s.vehicles[2].mass_kg, 21.0);
+        assert_eq!(s.controller.k1, [1.0, 2.0, 3.0]);
+        assert_eq!(s.fleet.unwrap().spacing_m, 3.0);
+        assert!(
+            set_path(&mut v, "name.x", Value::Integer(1))
+                .unwrap_err()
+                .contains("`name` is not a table")
+        );
+        assert!(
+            set_path(&mut v, "vehicles[x]", Value::Integer(1))
+                .unwrap_err()
+                .contains("is not an index")
+        );
+        assert!(set_path(&mut v, "a..b", Value::Integer(1)).is_err());
+    }
+}

@@ -1,0 +1,300 @@
+//! `sweep.csv`: one row per finished run, its parameters, status and KPIs aggregated over
+//! the agents (module docs of [`crate::sweep`] list the columns).
+
+use std::fmt::Write as _;
+
+use serde::{Deserialize, Serialize};
+
+use super::spec::{Point, Sweep, show};
+use crate::metrics::Summary;
+
+/// How a run ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Status {
+    /// Every step, summary.json written.
+    Ok,
+    /// A vehicle diverged (the run stopped; no summary).
+    Diverged,
+    /// Anything else stopped it (an agent that could not be restarted, a panic, writing).
+    Failed,
+}
+
+impl Status {
+    /// Its name in `sweep.csv`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Status::Ok => "ok",
+            Status::Diverged => "diverged",
+            Status::Failed => "failed",
+        }
+    }
+}
+
+/// A run's KPIs, over its agents.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Kpi {
+    /// N.
+    pub agents: u32,
+    /// Mean over agents of the tracking RMS (metrics window), m.
+    pub tracking_rms_m_mean: f64,
+    /// Its max.
+    pub tracking_rms_m_max: f64,
+    /// Max over agents of the max tracking error (metrics window), m.
+    pub tracking_max_m_max: f64,
+    /// Mean over agents of the convergence time, s (inf if one never converged; `null` in
+    /// JSON).
+    #[serde(with = "inf_as_null")]
+    pub convergence_s_mean: f64,
+    /// Its max.
+    #[serde(with = "inf_as_null")]
+    pub convergence_s_max: f64,
+    /// Mean over agents of the final max |χ̂ᵢ − χ₀|.
+    pub observer_error_final_mean: f64,
+    /// Its max.
+    pub observer_error_final_max: f64,
+    /// Max over agents and outputs of the approximation's relative RMS.
+    pub approx_rel_rms_max: f64,
+    /// Max over agents of the peak commanded |τ|: surge, N; sway, N; yaw, N·m.
+    pub tau_peak: [f64; 3],
+    /// The run's final_state_sha256.
+    pub final_state_sha256: String,
+}
+
+/// "Never" (inf) as JSON's `null`, which is how serde_json writes it.
+mod inf_as_null {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
+        if v.is_finite() {
+            s.serialize_f64(*v)
+        } else {
+            s.serialize_none()
+        }
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+        Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::INFINITY))
+    }
+}
+
+/// NaN-safe max (NaN wins: it must show).
+fn max(a: f64, b: f64) -> f64 {
+    if a.is_nan() || b.is_nan() {
+        f64::NAN
+    } else {
+        a.max(b)
+    }
+}
+
+impl Kpi {
+    /// The KPIs of a completed run.
+    pub fn of(s: &Summary) -> Self {
+        let n = s.agents.len().max(1) as f64;
+        let (mut k, mut conv_sum, mut obs_sum, mut rms_sum) = (
+            Kpi {
+                agents: s.agents.len() as u32,
+                tracking_rms_m_mean: 0.0,
+                tracking_rms_m_max: 0.0,
+                tracking_max_m_max: 0.0,
+                convergence_s_mean: 0.0,
+                convergence_s_max: 0.0,
+                observer_error_final_mean: 0.0,
+                observer_error_final_max: 0.0,
+                approx_rel_rms_max: 0.0,
+                tau_peak: [0.0; 3],
+                final_state_sha256: s.final_state_sha256.clone(),
+            },
+            0.0,
+            0.0,
+            0.0,
+        );
+        for a in &s.agents {
+            rms_sum += a.tracking_rms_m;
+            k.tracking_rms_m_max = max(k.tracking_rms_m_max, a.tracking_rms_m);
+            k.tracking_max_m_max = max(k.tracking_max_m_max, a.tracking_max_m);
+            let c = a.convergence_s.unwrap_or(f64::INFINITY);
+            conv_sum += c;
+            k.convergence_s_max = max(k.convergence_s_max, c);
+            obs_sum += a.observer_error_final;
+            k.observer_error_final_max = max(k.observer_error_final_max, a.observer_error_final);
+            for x in a.approx_rel_rms {
+                k.approx_rel_rms_max = max(k.approx_rel_rms_max, x);
+            }
+            for (p, t) in k.tau_peak.iter_mut().zip(a.tau_peak) {
+                *p = max(*p, t);
+            }
+        }
+        k.tracking_rms_m_mean = rms_sum / n;
+        k.convergence_s_mean = conv_sum / n;
+        k.observer_error_final_mean = obs_sum / n;
+        k
+    }
+}
+
+/// The numeric KPI columns of `sweep.csv`, with what they are.
+pub const KPI_COLUMNS: [(&str, &str); 11] = [
+    (
+        "tracking_rms_m_mean",
+        "mean over agents of the tracking RMS over the metrics window, m",
+    ),
+    ("tracking_rms_m_max", "worst agent's tracking RMS, m"),
+    (
+        "tracking_max_m_max",
+        "largest tracking error of any agent over the metrics window, m",
+    ),
+    (
+        "convergence_s_mean",
+        "mean over agents of the convergence time (error under metrics.convergence_threshold_m for good), s; inf if one never converged",
+    ),
+    (
+        "convergence_s_max",
+        "the last agent's convergence time, s (inf: one never converged)",
+    ),
+    (
+        "observer_error_final_mean",
+        "mean over agents of the final max |chi_hat_i - chi_0|",
+    ),
+    (
+        "observer_error_final_max",
+        "worst agent's final observer error",
+    ),
+    (
+        "approx_rel_rms_max",
+        "worst relative RMS of the approximation W_bar^T S - F over agents and outputs",
+    ),
+    ("tau_peak_u_n", "largest commanded |tau_u| of any agent, N"),
+    ("tau_peak_v_n", "largest commanded |tau_v|, N"),
+    ("tau_peak_r_nm", "largest commanded |tau_r|, N m"),
+];
+
+impl Kpi {
+    /// All eleven KPI values, in [`KPI_COLUMNS`] order.
+    pub fn all(&self) -> [f64; 11] {
+        [
+            self.tracking_rms_m_mean,
+            self.tracking_rms_m_max,
+            self.tracking_max_m_max,
+            self.convergence_s_mean,
+            self.convergence_s_max,
+            self.observer_error_final_mean,
+            self.observer_error_final_max,
+            self.approx_rel_rms_max,
+            self.tau_peak[0],
+            self.tau_peak[1],
+            self.tau_peak[2],
+        ]
+    }
+}
+
+/// A finished run (`runs/<index>/result.json`; a row of `sweep.csv`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Outcome {
+    /// The run's index.
+    pub index: usize,
+    /// Each axis's value as shown (in axis order), for checking on `--resume`.
+    pub params: Vec<String>,
+    /// Its seed (`None`: the scenario's).
+    pub seed: Option<u64>,
+    /// How it ended.
+    pub status: Status,
+    /// Why it did not complete (empty when it did).
+    pub reason: String,
+    /// Wall time of the run, s.
+    pub wall_s: f64,
+    /// Its KPIs (completed runs).
+    pub kpi: Option<Kpi>,
+}
+
+/// The parameters of `point` as shown.
+pub fn params(point: &Point) -> Vec<String> {
+    point.values.iter().map(show).collect()
+}
+
+/// A CSV field: quoted when it holds a comma, a quote or a line break.
+fn field(s: &str) -> String {
+    if s.contains([',', '"', '\n', '\r']) {
+        format!("\"{}\"", s.replace('"', "\"\""))
+    } else {
+        s.to_string()
+    }
+}
+
+/// `sweep.csv` of `outcomes` (sorted by index).
+pub fn csv(sweep: &Sweep, outcomes: &[Outcome]) -> String {
+    let mut header: Vec<String> = vec!["index".into()];
+    header.extend(sweep.axes.iter().map(|a| field(&a.key)));
+    header.extend(
+        ["seed", "status", "reason", "wall_s", "agents"]
+            .iter()
+            .map(|s| s.to_string()),
+    );
+    header.extend(KPI_COLUMNS.iter().map(|(c, _)| c.to_string()));
+    header.push("final_state_sha256".into());
+    let mut out = header.join(",");
+    out.push('\n');
+    let mut num = ryu::Buffer::new();
+    for o in outcomes {
+        let _ = write!(out, "{}", o.index);
+        for p in &o.params {
+            let _ = write!(out, ",{}", field(p));
+        }
+        let _ = write!(
+            out,
+            ",{},{},{},{}",
+            o.seed.map_or(String::new(), |s| s.to_string()),
+            o.status.as_str(),
+            field(&o.reason),
+            num.format(o.wall_s)
+        );
+        match &o.kpi {
+            Some(k) => {
+                let _ = write!(out, ",{}", k.agents);
+                for v in k.all() {
+                    let _ = write!(out, ",{}", num.format(v));
+                }
+                let _ = write!(out, ",{}", k.final_state_sha256);
+            }
+            None => out.push_str(&",".repeat(KPI_COLUMNS.len() + 2)),
+        }
+        out.push('\n');
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_outcome_reads_back_as_written_never_converged_included() {
+        let o = Outcome {
+            index: 3,
+            params: vec!["a,b".into()],
+            seed: Some(1),
+            status: Status::Ok,
+            reason: String::new(),
+            wall_s: 0.5,
+            kpi: Some(Kpi {
+                agents: 2,
+                tracking_rms_m_mean: 1.0,
+                tracking_rms_m_max: 2.0,
+                tracking_max_m_max: 3.0,
+                convergence_s_mean: f64::INFINITY,
+                convergence_s_max: f64::INFINITY,
+                observer_error_final_mean: 0.1,
+                observer_error_final_max: 0.2,
+                approx_rel_rms_max: 0.3,
+                tau_peak: [1.0, 2.0, 3.0],
+                final_state_sha256: "ab".into(),
+            }),
+        };
+        let json = serde_json::to_string(&o).unwrap();
+        assert!(json.contains("\"convergence_s_max\":null"), "{json}");
+        assert_eq!(serde_json::from_str::<Outcome>(&json).unwrap(), o);
+        // A field with a comma is quoted in the CSV.
+        assert_eq!(field("a,b"), "\"a,b\"");
+        assert_eq!(field("say \"x\""), "\"say \"\"x\"\"\"");
+        assert_eq!(field("plain"), "plain");
+    }
+}

@@ -1,0 +1,486 @@
+//! `supervisor sweep`: the table, resuming, failures as results, refusals, agent processes.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .unwrap()
+        .to_path_buf()
+}
+
+fn supervisor(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_supervisor"))
+        .current_dir(root())
+        .args(args)
+        .output()
+        .expect("supervisor runs")
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// `sweep.csv` without the wall_s column: what must not depend on the machine's speed.
+fn rows_without_wall_time(dir: &Path) -> Vec<String> {
+    let text = std::fs::read_to_string(dir.join("sweep.csv")).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let wall = header.iter().position(|c| *c == "wall_s").unwrap();
+    text.lines()
+        .map(|l| {
+            l.split(',')
+                .enumerate()
+                .filter(|(i, _)| *i != wall)
+                .map(|(_, f)| f)
+                .collect::<Vec<_>>()
+                .join(",")
+        })
+        .collect()
+}
+
+/// A sweep file in `dir` (its paths relative to the repository's `sweeps/`).
+fn sweep_file(dir: &Path, name: &str, text: &str) -> PathBuf {
+    let p = dir.join(format!("{name}.toml"));
+    // Relative paths in a sweep file start at the file: point them at the repository.
+    let text = text.replace("@root", &root().display().to_string());
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+#[test]
+fn the_smoke_sweep_writes_its_table_figures_and_report_and_a_second_time_the_same_rows() {
+    let dir = tempfile::tempdir().unwrap();
+    let (a, b) = (dir.path().join("a"), dir.path().join("b"));
+    let o = supervisor(&[
+        "sweep",
+        "sweeps/smoke.toml",
+        "--out",
+        a.to_str().unwrap(),
+        "-j",
+        "2",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        String::from_utf8_lossy(&o.stdout).contains("8 runs: 8 completed, 0 diverged, 0 failed")
+    );
+    // Not a terminal: one line per finished run.
+    assert_eq!(
+        stderr(&o).matches("sweep: run ").count(),
+        8,
+        "{}",
+        stderr(&o)
+    );
+    let rows = rows_without_wall_time(&a);
+    assert_eq!(rows.len(), 9);
+    assert!(rows[0].starts_with(
+        "index,controller.gamma,channel.loss,seed,status,reason,agents,tracking_rms_m_mean,"
+    ));
+    assert!(rows[0].ends_with(",tau_peak_r_nm,final_state_sha256"));
+    // Crossed: gamma slowest, then loss, then the seed.
+    let fields: Vec<Vec<&str>> = rows[1..].iter().map(|r| r.split(',').collect()).collect();
+    let params: Vec<(&str, &str, &str)> = fields.iter().map(|f| (f[1], f[2], f[3])).collect();
+    assert_eq!(
+        params,
+        [
+            ("5", "0", "0"),
+            ("5", "0", "1"),
+            ("5", "0.3", "0"),
+            ("5", "0.3", "1"),
+            ("10", "0", "0"),
+            ("10", "0", "1"),
+            ("10", "0.3", "0"),
+            ("10", "0.3", "1")
+        ]
+    );
+    for f in &fields {
+        assert_eq!((f[4], f[5], f[6]), ("ok", "", "5"));
+        assert!(f[7].parse::<f64>().unwrap() > 0.0);
+    }
+    // The seed only matters where something is drawn: the lossy points' seeds differ.
+    assert_eq!(fields[0][18], fields[1][18]);
+    assert_ne!(fields[2][18], fields[3][18]);
+    // Each run: its parameters and summary, nothing else unless kept.
+    let mut files: Vec<String> = std::fs::read_dir(a.join("runs/0003"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    files.sort();
+    assert_eq!(files, ["resolved.toml", "result.json", "summary.json"]);
+    let report = std::fs::read_to_string(a.join("report.md")).unwrap();
+    assert!(
+        report.contains("| `controller.gamma` | 5, 10 |") && report.contains("8 (8 completed"),
+        "{report}"
+    );
+    for f in ["controller_gamma", "channel_loss"] {
+        assert!(
+            a.join(format!("figures/{f}.png")).is_file()
+                && a.join(format!("figures/{f}.svg")).is_file()
+        );
+        assert!(report.contains(&format!("![{f}.png](figures/{f}.png)")));
+    }
+    // Once more, one at a time, elsewhere: the same rows.
+    let o = supervisor(&[
+        "sweep",
+        "sweeps/smoke.toml",
+        "--out",
+        b.to_str().unwrap(),
+        "-j",
+        "1",
+        "--quiet",
+    ]);
+    assert!(
+        o.status.success() && o.stderr.is_empty() && o.stdout.is_empty(),
+        "{}",
+        stderr(&o)
+    );
+    assert_eq!(rows_without_wall_time(&b), rows);
+    // The directory holds a sweep: refused without --resume; --resume has nothing to do.
+    let o = supervisor(&["sweep", "sweeps/smoke.toml", "--out", a.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        stderr(&o).contains("holds a sweep already: --resume to finish it, --fresh to replace it"),
+        "{}",
+        stderr(&o)
+    );
+    let before = std::fs::read(a.join("sweep.csv")).unwrap();
+    let o = supervisor(&[
+        "sweep",
+        "sweeps/smoke.toml",
+        "--out",
+        a.to_str().unwrap(),
+        "--resume",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("8 of 8 runs are complete already"),
+        "{}",
+        stderr(&o)
+    );
+    assert_eq!(
+        std::fs::read(a.join("sweep.csv")).unwrap(),
+        before,
+        "nothing ran again"
+    );
+}
+
+const SLOW: &str = "name = \"slow\"\ntopology = \"@root/topologies/chain.toml\"\nseeds = 3\n\
+    [set]\nduration_s = 4.0\nchannel.loss = 0.2\n[axes]\n\"observer.beta1\" = [4.0, 5.0]\n";
+
+#[test]
+fn resume_after_sigint_finishes_with_the_rows_of_an_uninterrupted_sweep() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = sweep_file(dir.path(), "slow", SLOW);
+    let (whole, cut) = (dir.path().join("whole"), dir.path().join("cut"));
+    let o = supervisor(&[
+        "sweep",
+        file.to_str().unwrap(),
+        "--out",
+        whole.to_str().unwrap(),
+        "-j",
+        "1",
+        "--quiet",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let child = Command::new(env!("CARGO_BIN_EXE_supervisor"))
+        .current_dir(root())
+        .args([
+            "sweep",
+            file.to_str().unwrap(),
+            "--out",
+            cut.to_str().unwrap(),
+            "-j",
+            "1",
+        ])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Two of six runs finished, the third under way.
+    let t0 = Instant::now();
+    let rows = || {
+        std::fs::read_to_string(cut.join("sweep.csv"))
+            .map(|t| t.lines().count())
+            .unwrap_or(0)
+    };
+    while rows() < 3 && t0.elapsed() < Duration::from_secs(60) {
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    std::thread::sleep(Duration::from_millis(100));
+    Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    let o = child.wait_with_output().unwrap();
+    assert_eq!(o.status.code(), Some(130), "{}", stderr(&o));
+    let e = stderr(&o);
+    assert!(
+        e.contains("stopped by SIGINT: ")
+            && e.contains("of 6 runs finished")
+            && e.contains("--resume"),
+        "{e}"
+    );
+    let done = rows() - 1;
+    assert!(
+        (2..6).contains(&done),
+        "{done} runs finished before the signal"
+    );
+    // What is there is complete: every row's run has its result and summary.
+    let partial = rows_without_wall_time(&cut);
+    assert_eq!(partial[..], rows_without_wall_time(&whole)[..partial.len()]);
+    let o = supervisor(&[
+        "sweep",
+        file.to_str().unwrap(),
+        "--out",
+        cut.to_str().unwrap(),
+        "--resume",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains(&format!("{done} of 6 runs are complete already")),
+        "{}",
+        stderr(&o)
+    );
+    assert_eq!(rows_without_wall_time(&cut), rows_without_wall_time(&whole));
+    // Resuming with another sweep file is refused.
+    let other = sweep_file(
+        dir.path(),
+        "slow",
+        &SLOW.replace("[4.0, 5.0]", "[4.0, 6.0]"),
+    );
+    let o = supervisor(&[
+        "sweep",
+        other.to_str().unwrap(),
+        "--out",
+        cut.to_str().unwrap(),
+        "--resume",
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        stderr(&o).contains("was started with another sweep file"),
+        "{}",
+        stderr(&o)
+    );
+}
+
+#[test]
+fn a_diverging_point_is_a_result_and_the_sweep_finishes() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = sweep_file(
+        dir.path(),
+        "div",
+        "[set]\nduration_s = 0.5\n[axes]\ndivergence_limit = [1e6, 10.0]\n\"lattice.points_per_axis\" = [4, 6]\n",
+    );
+    let out = dir.path().join("out");
+    let o = supervisor(&[
+        "sweep",
+        file.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--keep",
+        "telemetry",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        String::from_utf8_lossy(&o.stdout).contains("4 runs: 2 completed, 2 diverged, 0 failed")
+    );
+    let text = std::fs::read_to_string(out.join("sweep.csv")).unwrap();
+    let rows: Vec<&str> = text.lines().collect();
+    for r in &rows[3..] {
+        assert!(
+            r.contains(",diverged,") && r.contains("exceeds divergence_limit"),
+            "{r}"
+        );
+    }
+    // --keep telemetry: the diverged runs keep theirs up to the divergence.
+    assert!(
+        out.join("runs/0002/telemetry.csv").is_file()
+            && !out.join("runs/0002/summary.json").exists()
+    );
+    assert!(
+        out.join("runs/0000/telemetry.csv").is_file() && !out.join("runs/0000/weights").exists()
+    );
+    let report = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(
+        report.contains("## Runs that did not complete") && report.contains("| 2 | – | diverged |"),
+        "{report}"
+    );
+}
+
+#[test]
+fn bad_sweeps_are_refused_before_anything_runs() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    for (text, want) in [
+        (
+            "[axes]\n\"controller.gama\" = [1.0]\n",
+            "axes `controller.gama` = 1: not a valid scenario key or value: unknown field `gama`",
+        ),
+        (
+            "[axes]\n\"lattice.points_per_axis\" = [\"x\"]\n",
+            "axes `lattice.points_per_axis` = x: not a valid scenario key or value",
+        ),
+        (
+            "[axes]\n\"controller.gamma\" = [10.0, -1.0]\n",
+            "run 1 (controller.gamma = -1): <built-in paper scenario>: invalid scenario:\n  - controller.gamma must be > 0 and finite (got -1)",
+        ),
+        (
+            "[axes]\ntopology = [\"ring:5\", \"random:5:0:4\"]\n",
+            "random:5:0:4: invalid topology:\n  - no directed spanning tree rooted at the leader (Assumption 2): agent(s) 2, 3, 4, 5 cannot be reached",
+        ),
+        (
+            "topology = \"ring:6\"\n",
+            "agent(s) 6 of the topology have no entry in vehicles",
+        ),
+        ("seeds = 0\n", "seeds must be >= 1 (got 0)"),
+        ("[axes]\nduration = [1.0]\n", "unknown field `duration`"),
+        ("axes = 3\n", "invalid type"),
+    ] {
+        let file = sweep_file(dir.path(), "bad", text);
+        let o = supervisor(&[
+            "sweep",
+            file.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert_eq!(o.status.code(), Some(2), "{text}: {}", stderr(&o));
+        assert!(
+            stderr(&o).contains(want) && stderr(&o).contains("bad.toml"),
+            "{text}: {}",
+            stderr(&o)
+        );
+        assert!(!out.exists(), "{text}: nothing is written");
+    }
+    let o = supervisor(&["sweep", "sweeps/smoke.toml", "--keep", "plots"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        stderr(&o).contains("\"plots\" is not an output a run can keep"),
+        "{}",
+        stderr(&o)
+    );
+    let o = supervisor(&["sweep", "sweeps/smoke.toml", "-j", "0"]);
+    assert_eq!(o.status.code(), Some(2));
+    let o = supervisor(&["sweep", "/nonexistent/s.toml"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        stderr(&o).contains("/nonexistent/s.toml: cannot read the sweep"),
+        "{}",
+        stderr(&o)
+    );
+}
+
+#[test]
+fn generated_swarms_run_in_a_sweep_and_are_written_out_like_files() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = sweep_file(
+        dir.path(),
+        "swarm",
+        "seeds = [1, 2]\n[set]\nduration_s = 0.4\nlattice.points_per_axis = 4\nfleet = { formation = \"wedge\", uncertainty = 0.2 }\n\
+         [axes]\nagents = [3, 7]\ntopology = [\"ring:N\", \"random:N:0.6:*\"]\n",
+    );
+    let out = dir.path().join("out");
+    let o = supervisor(&[
+        "sweep",
+        file.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--quiet",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = std::fs::read_to_string(out.join("sweep.csv")).unwrap();
+    assert_eq!(text.lines().count(), 1 + 8);
+    // Run 7: 7 agents on random:7:0.6:2, each with a vehicle of its own.
+    let resolved = std::fs::read_to_string(out.join("runs/0007/resolved.toml")).unwrap();
+    assert!(
+        resolved.contains("topology_source = \"random:7:0.6:2\""),
+        "{resolved}"
+    );
+    let r: toml::Table = toml::from_str(&resolved).unwrap();
+    assert_eq!(r["scenario"]["vehicles"].as_array().unwrap().len(), 7);
+    assert_eq!(r["topology"]["agents"].as_integer(), Some(7));
+    assert_eq!(r["fleet"]["formation"].as_str(), Some("wedge"));
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("runs/0007/summary.json")).unwrap())
+            .unwrap();
+    assert_eq!(summary["agents"].as_array().unwrap().len(), 7);
+    // The other seed drew another graph.
+    let other = std::fs::read_to_string(out.join("runs/0006/resolved.toml")).unwrap();
+    assert!(other.contains("topology_source = \"random:7:0.6:1\""));
+    // And the generated ring of five is the shipped file, bit for bit.
+    let (a, b) = (dir.path().join("file"), dir.path().join("gen"));
+    for (topology, d) in [("topologies/ring.toml", &a), ("ring:5", &b)] {
+        let o = supervisor(&[
+            "--in-process",
+            "--quiet",
+            "--topology",
+            topology,
+            "--duration-s",
+            "1",
+            "--out",
+            d.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+    }
+    let sha = |d: &Path| {
+        let s: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(d.join("summary.json")).unwrap())
+                .unwrap();
+        s["final_state_sha256"].as_str().unwrap().to_string()
+    };
+    assert_eq!(sha(&a), sha(&b));
+}
+
+fn shm_files(prefix: &str) -> Vec<String> {
+    std::fs::read_dir("/dev/shm")
+        .unwrap()
+        .filter_map(|e| e.ok().map(|e| e.file_name().to_string_lossy().into_owned()))
+        .filter(|n| n.starts_with(prefix))
+        .collect()
+}
+
+#[test]
+fn a_multi_process_sweep_gives_the_rows_of_the_in_process_one_and_leaves_nothing() {
+    let agent = Path::new(env!("CARGO_BIN_EXE_supervisor")).with_file_name("agent");
+    assert!(
+        agent.is_file(),
+        "{} is not built: cargo build builds it",
+        agent.display()
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let file = sweep_file(
+        dir.path(),
+        "mp",
+        "seeds = 2\n[set]\nduration_s = 1.0\nchannel.loss = 0.3\n[axes]\n\"observer.beta1\" = [4.0, 5.0]\n",
+    );
+    let (inp, mp) = (dir.path().join("in"), dir.path().join("mp"));
+    let o = supervisor(&[
+        "sweep",
+        file.to_str().unwrap(),
+        "--out",
+        inp.to_str().unwrap(),
+        "--quiet",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let prefix = format!("shoal_sweep{}_", std::process::id());
+    let iox_root = dir.path().join("iox");
+    let o = supervisor(&[
+        "sweep",
+        file.to_str().unwrap(),
+        "--out",
+        mp.to_str().unwrap(),
+        "--multi-process",
+        "-j",
+        "2",
+        "--iox-prefix",
+        &prefix,
+        "--iox-root",
+        iox_root.to_str().unwrap(),
+        "--quiet",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(rows_without_wall_time(&mp), rows_without_wall_time(&inp));
+    assert_eq!(shm_files(&prefix), Vec::<String>::new());
+    assert!(!iox_root.exists(), "the iceoryx2 root is left");
+}
