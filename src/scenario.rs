@@ -2,7 +2,8 @@
 //!
 //! A scenario holds everything about a run except the communication graph (see
 //! [`crate::topology`]): the vehicles (Table 1 parameters, the uncertainty Δᵢ, initial η and
-//! ν, formation offset dᵢ, thrust limits), the gains of both layers, the RBF lattice, the
+//! ν, formation offset dᵢ, thrust limits; or a `[fleet]` that generates them,
+//! [`crate::fleet`]), the gains of both layers, the RBF lattice, the
 //! virtual leader, the time step, the W̄ window, the outputs, the seed, the default link of
 //! every edge (`[channel]`, [`crate::channel`]) and the water and sensors (`[environment]`,
 //! [`crate::environment`]).

@@ -5,6 +5,7 @@
 
 use std::path::{Path, PathBuf};
 
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 
 use super::spec::{Sweep, show};
@@ -109,7 +110,16 @@ pub fn draw_all(
             ok.len(),
             outcomes.len()
         );
-        files.extend(render(&name, &title, &axis.key, &panels, dir)?);
+        let left_out: Vec<(usize, usize)> = DRAWN
+            .iter()
+            .map(|&(c, _)| {
+                (
+                    ok.iter().filter(|o| kpi_of(o, c).is_none()).count(),
+                    ok.len(),
+                )
+            })
+            .collect();
+        files.extend(render(&name, &title, &axis.key, &panels, &left_out, dir)?);
     }
     Ok(files)
 }
@@ -202,6 +212,7 @@ fn render(
     title: &str,
     x_label: &str,
     panels: &[Panel],
+    left_out: &[(usize, usize)],
     dir: &Path,
 ) -> Result<Vec<PathBuf>, FigureError> {
     install_font();
@@ -221,6 +232,7 @@ fn render(
         title,
         x_label,
         panels,
+        left_out,
     )
     .map_err(err(&png))?;
     draw(
@@ -228,6 +240,7 @@ fn render(
         title,
         x_label,
         panels,
+        left_out,
     )
     .map_err(err(&svg))?;
     Ok(vec![png, svg])
@@ -238,6 +251,7 @@ fn draw<DB: DrawingBackend>(
     title: &str,
     x_label: &str,
     panels: &[Panel],
+    left_out: &[(usize, usize)],
 ) -> Result<(), String>
 where
     DB::ErrorType: 'static,
@@ -246,7 +260,9 @@ where
     root.fill(&WHITE).map_err(|x| e(&x))?;
     let root = root.titled(title, ("sans-serif", 22)).map_err(|x| e(&x))?;
     let areas = root.split_evenly((3, 2));
-    for ((panel, area), &(c, log)) in panels.iter().zip(&areas).zip(&DRAWN) {
+    for (((panel, area), &(c, log)), &(out, of)) in
+        panels.iter().zip(&areas).zip(&DRAWN).zip(left_out)
+    {
         let (kpi, _) = KPI_COLUMNS[c];
         let empty = match panel {
             Panel::Lines(lines) => lines.iter().all(|l| l.points.is_empty()),
@@ -254,6 +270,8 @@ where
         };
         let caption = if empty {
             format!("{kpi}: no finite value (never converged, or no run completed)")
+        } else if out > 0 {
+            format!("{kpi} ({out} of {of} runs not finite, e.g. never converged: left out)")
         } else {
             kpi.to_string()
         };
@@ -271,28 +289,16 @@ where
                 let (x0, x1) = range(&xs, 0.04);
                 let ys: Vec<f64> = all.iter().flat_map(|p| [ty(p.2), ty(p.3)]).collect();
                 let (y0, y1) = range(&ys, 0.08);
-                let mut chart = ChartBuilder::on(area)
-                    .caption(&caption, ("sans-serif", 17))
-                    .margin(8)
-                    .x_label_area_size(40)
-                    .y_label_area_size(80)
-                    .build_cartesian_2d(x0..x1, y0..y1)
-                    .map_err(|x| e(&x))?;
-                chart
-                    .configure_mesh()
-                    .x_label_formatter(&|v| tick(*v))
-                    .y_label_formatter(&|v| if log { tick(10f64.powf(*v)) } else { tick(*v) })
-                    .x_desc(x_label)
-                    .y_desc(if log {
-                        format!("{kpi} (log scale)")
-                    } else {
-                        kpi.to_string()
-                    })
-                    .label_style(("sans-serif", 13))
-                    .axis_desc_style(("sans-serif", 14))
-                    .light_line_style(RGBColor(235, 235, 235))
-                    .draw()
-                    .map_err(|x| e(&x))?;
+                let x_fmt = |v: &f64| tick(*v);
+                let mut chart = panel_chart(
+                    area,
+                    &caption,
+                    (x0..x1, y0..y1),
+                    0,
+                    &x_fmt,
+                    (x_label, kpi),
+                    log,
+                )?;
                 let mut labelled = false;
                 for (i, l) in lines.iter().enumerate() {
                     let color = agent_color(i as u32 + 1);
@@ -359,40 +365,36 @@ where
                     .collect();
                 let (y0, y1) = range(&ys, 0.08);
                 let n = names.len() as f64;
-                let mut chart = ChartBuilder::on(area)
-                    .caption(&caption, ("sans-serif", 17))
-                    .margin(8)
-                    .x_label_area_size(40)
-                    .y_label_area_size(80)
-                    .build_cartesian_2d(-0.6..n - 0.4, y0..y1)
-                    .map_err(|x| e(&x))?;
-                let labels = names.clone();
-                chart
-                    .configure_mesh()
-                    .x_labels(names.len().max(2) * 2 + 1)
-                    .x_label_formatter(&move |v| {
-                        let i = v.round();
-                        if (v - i).abs() < 1e-6 && i >= 0.0 && (i as usize) < labels.len() {
-                            labels[i as usize].clone()
-                        } else {
-                            String::new()
-                        }
-                    })
-                    .y_label_formatter(&|v| if log { tick(10f64.powf(*v)) } else { tick(*v) })
-                    .x_desc(x_label)
-                    .y_desc(if log {
-                        format!("{kpi} (log scale)")
+                let x_fmt = |v: &f64| {
+                    let i = v.round();
+                    if (v - i).abs() < 1e-6 && i >= 0.0 && (i as usize) < names.len() {
+                        names[i as usize].clone()
                     } else {
-                        kpi.to_string()
-                    })
-                    .label_style(("sans-serif", 13))
-                    .axis_desc_style(("sans-serif", 14))
-                    .light_line_style(RGBColor(235, 235, 235))
-                    .draw()
-                    .map_err(|x| e(&x))?;
+                        String::new()
+                    }
+                };
+                let ticks = names.len().max(2) * 2 + 1;
+                let mut chart = panel_chart(
+                    area,
+                    &caption,
+                    (-0.6..n - 0.4, y0..y1),
+                    ticks,
+                    &x_fmt,
+                    (x_label, kpi),
+                    log,
+                )?;
                 for (i, b) in boxes.iter().enumerate() {
-                    let Some(b) = b else { continue };
                     let (x, color) = (i as f64, agent_color(i as u32 + 1));
+                    let Some(b) = b else {
+                        chart
+                            .draw_series(std::iter::once(Text::new(
+                                "no finite value",
+                                (x - 0.25, 0.5 * (y0 + y1)),
+                                ("sans-serif", 13).into_font(),
+                            )))
+                            .map_err(|x| e(&x))?;
+                        continue;
+                    };
                     let q = b.q.map(ty);
                     chart
                         .draw_series([
@@ -436,6 +438,48 @@ where
         }
     }
     root.present().map_err(|x| e(&x))
+}
+
+/// A panel's chart with its mesh drawn: `ranges` (y in log10 units when `log`), `x_ticks`
+/// labels on x (0: plotters' choice) formatted by `x_fmt`, `labels` (x, y).
+fn panel_chart<'a, DB: DrawingBackend>(
+    area: &'a DrawingArea<DB, plotters::coord::Shift>,
+    caption: &str,
+    ranges: (std::ops::Range<f64>, std::ops::Range<f64>),
+    x_ticks: usize,
+    x_fmt: &dyn Fn(&f64) -> String,
+    labels: (&str, &str),
+    log: bool,
+) -> Result<ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>, String>
+where
+    DB::ErrorType: 'static,
+{
+    let mut chart = ChartBuilder::on(area)
+        .caption(caption, ("sans-serif", 17))
+        .margin(8)
+        .x_label_area_size(40)
+        .y_label_area_size(80)
+        .build_cartesian_2d(ranges.0, ranges.1)
+        .map_err(|x| x.to_string())?;
+    let y_desc = if log {
+        format!("{} (log scale)", labels.1)
+    } else {
+        labels.1.to_string()
+    };
+    let mut mesh = chart.configure_mesh();
+    if x_ticks > 0 {
+        mesh.x_labels(x_ticks);
+    }
+    mesh.x_label_formatter(x_fmt)
+        .y_label_formatter(&|v| if log { tick(10f64.powf(*v)) } else { tick(*v) })
+        .x_desc(labels.0)
+        .y_desc(y_desc)
+        .label_style(("sans-serif", 13))
+        .axis_desc_style(("sans-serif", 14))
+        .light_line_style(RGBColor(235, 235, 235))
+        .draw()
+        .map_err(|x| x.to_string())?;
+    Ok(chart)
 }
 
 /// [lo, hi] of the finite values with a margin (a unit range if there are none).

@@ -24,6 +24,21 @@ fn num(v: f64) -> String {
     }
 }
 
+/// The mean of `vals`, and their range when they differ: `1.2e-3 (1.1e-3–1.4e-3)`.
+fn cell(vals: &[f64]) -> String {
+    if vals.is_empty() {
+        return "–".into();
+    }
+    let mean = vals.iter().sum::<f64>() / vals.len() as f64;
+    let lo = vals.iter().copied().fold(f64::INFINITY, f64::min);
+    let hi = vals.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    if lo == hi {
+        num(mean)
+    } else {
+        format!("{} ({}–{})", num(mean), num(lo), num(hi))
+    }
+}
+
 /// Draws the figures and writes `report.md` into `out`; returns the files.
 pub fn write(
     sweep: &Sweep,
@@ -99,7 +114,10 @@ pub fn write(
         }
         r.push('\n');
     }
-    let _ = writeln!(r, "## KPIs per point (mean over its completed runs)\n");
+    let _ = writeln!(
+        r,
+        "## KPIs per point\n\nThe mean over the point's completed runs (its seeds), and their range where they differ.\n"
+    );
     let mut header: Vec<String> = sweep.axes.iter().map(|a| format!("`{}`", a.key)).collect();
     header.push("completed".into());
     header.extend(TABLE.iter().map(|&c| KPI_COLUMNS[c].0.to_string()));
@@ -125,11 +143,7 @@ pub fn write(
                 .iter()
                 .filter_map(|o| o.kpi.as_ref().map(|k| k.all()[c]))
                 .collect();
-            row.push(if vals.is_empty() {
-                "–".into()
-            } else {
-                num(vals.iter().sum::<f64>() / vals.len() as f64)
-            });
+            row.push(cell(&vals));
         }
         let _ = writeln!(r, "| {} |", row.join(" | "));
     }

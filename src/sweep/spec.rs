@@ -226,15 +226,12 @@ fn leaves(table: &toml::Table, prefix: &str, out: &mut Vec<(String, Value)>) {
     }
 }
 
-/// A value as a sweep shows it (its TOML form; strings without quotes).
+/// A value as a sweep shows it (its TOML form, floats with their point, so a CSV reader
+/// types the column as written; strings without quotes).
 pub fn show(v: &Value) -> String {
     match v {
         Value::String(s) => s.clone(),
-        Value::Float(f) => {
-            let mut b = ryu::Buffer::new();
-            let s = b.format(*f).to_string();
-            s.strip_suffix(".0").map_or(s.clone(), str::to_string)
-        }
+        Value::Float(f) => ryu::Buffer::new().format(*f).to_string(),
         other => other.to_string(),
     }
 }
@@ -580,6 +577,34 @@ impl Sweep {
         })
     }
 
+    /// `random:N:P:*`: the run's random graph conditioned on Assumption 2. The graph seeds
+    /// seed, seed + 2³², seed + 2·2³², … are tried in turn and the first whose graph has a
+    /// spanning tree rooted at 0 is taken (its SEED is in the topology source), so every run
+    /// gets a graph the scheme applies to, the same one every time (decision B15).
+    fn conditioned_random(
+        &self,
+        parts: &[String],
+        agents: Option<u32>,
+        seed: u64,
+        keys: &[(String, Value)],
+    ) -> Result<(Topology, String), String> {
+        const ATTEMPTS: u64 = 1000;
+        let mut last = String::new();
+        for attempt in 0..ATTEMPTS {
+            let graph_seed = seed.wrapping_add(attempt << 32);
+            let spec = format!("{}:{}:{}:{graph_seed}", parts[0], parts[1], parts[2]);
+            match self.topology(&spec, agents, seed, keys) {
+                Ok(t) => return Ok(t),
+                Err(e) if e.contains("no directed spanning tree") => last = e,
+                Err(e) => return Err(e),
+            }
+        }
+        Err(format!(
+            "{}: none of {ATTEMPTS} graphs drawn for seed {seed} has a spanning tree rooted at the leader (the last: {last})",
+            parts.join(":")
+        ))
+    }
+
     /// The topology `spec` (placeholders filled in) with `keys` set.
     fn topology(
         &self,
@@ -600,7 +625,7 @@ impl Sweep {
                 parts[1] = n.to_string();
             }
             if parts[0] == "random" && parts.get(3).is_some_and(|s| s == "*") {
-                parts[3] = seed.to_string();
+                return self.conditioned_random(&parts, agents, seed, keys);
             }
             let spec = parts.join(":");
             let g = Generated::parse(&spec)
@@ -683,7 +708,7 @@ mod tests {
         assert_eq!(
             shown(0),
             (
-                vec!["5".into(), "8".into(), "0".into(), "0".into()],
+                vec!["5".into(), "8".into(), "0.0".into(), "0.0".into()],
                 Some(4)
             )
         );
@@ -699,7 +724,7 @@ mod tests {
         assert_eq!(
             shown(23),
             (
-                vec!["20".into(), "12".into(), "0.5".into(), "0.1".into()],
+                vec!["20.0".into(), "12".into(), "0.5".into(), "0.1".into()],
                 Some(9)
             )
         );
@@ -727,7 +752,7 @@ mod tests {
             problems("[axes]\n\"controller.gama\" = [1.0]\nlattice.points_per_axis = [\"x\"]\n");
         assert!(
             p.iter()
-                .any(|m| m.starts_with("axes `controller.gama` = 1:") && m.contains("gama")),
+                .any(|m| m.starts_with("axes `controller.gama` = 1.0:") && m.contains("gama")),
             "{p:?}"
         );
         assert!(
@@ -738,7 +763,7 @@ mod tests {
         let p = problems("[axes]\n\"controller.gamma\" = 5.0\n\"channel.loss\" = []\n");
         assert!(
             p.iter()
-                .any(|m| m.contains("axes.controller.gamma must be a list of values (got 5)")),
+                .any(|m| m.contains("axes.controller.gamma must be a list of values (got 5.0)")),
             "{p:?}"
         );
         assert!(
@@ -826,6 +851,29 @@ mod tests {
         assert_eq!(plan.scenario.vehicles.len(), 6);
         assert_eq!(plan.scenario.vehicles[5].offset, [0.0, 25.0, 0.0]);
         assert_eq!(s.prepare(&p[0]).unwrap().topology_source, "ring:4");
+        // P = 0.2 on 5 agents rarely reaches everyone: `*` takes the first graph that does.
+        let s = sweep("seeds = 10\n[set]\nfleet = {}\n[axes]\nagents = [5]\ntopology = [\"random:N:0.2:*\"]\n").unwrap();
+        let mut redrawn = 0;
+        for p in s.points() {
+            let r = s.prepare(&p).unwrap();
+            let graph_seed: u64 = r
+                .topology_source
+                .rsplit(':')
+                .next()
+                .unwrap()
+                .parse()
+                .unwrap();
+            assert_eq!(graph_seed & 0xffff_ffff, p.seed.unwrap());
+            if graph_seed != p.seed.unwrap() {
+                // The run's own seed drew a graph without the tree: refused written out.
+                redrawn += 1;
+                let own = format!("random:5:0.2:{}", p.seed.unwrap());
+                assert!(Topology::from_arg(&own).is_err(), "{own}");
+            }
+            // The same again.
+            assert_eq!(s.prepare(&p).unwrap().topology_source, r.topology_source);
+        }
+        assert!(redrawn > 0);
     }
 
     #[test]

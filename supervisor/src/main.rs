@@ -90,36 +90,20 @@ struct SweepArgs {
     /// telemetry, weights, figures (figures imply telemetry).
     #[arg(long, value_name = "LIST", default_value = "")]
     keep: shoal::sweep::Keep,
-    /// The `agent` binary (--multi-process; default: the one beside this executable).
-    #[arg(long, value_name = "FILE")]
-    agent_bin: Option<PathBuf>,
-    /// iceoryx2 shared-memory prefix (--multi-process).
-    #[arg(long)]
-    iox_prefix: Option<String>,
-    /// iceoryx2 root path (--multi-process).
-    #[arg(long, value_name = "DIR")]
-    iox_root: Option<PathBuf>,
-    /// An agent that does not finish a step within this many seconds stops its run
-    /// (--multi-process).
-    #[arg(long, value_name = "S", default_value = "10", allow_negative_numbers = true, value_parser = positive)]
-    step_timeout_s: f64,
+    /// Agent processes (with --multi-process).
+    #[command(flatten)]
+    agents: AgentArgs,
     /// Print nothing but errors.
     #[arg(long)]
     quiet: bool,
 }
 
+/// How agent processes are started and isolated (multi-process runs).
 #[derive(Debug, clap::Args)]
-struct RunArgs {
-    /// Run every agent inside this process (the reference lockstep runner) instead of one
-    /// `agent` process per vehicle.
-    #[arg(long)]
-    in_process: bool,
+struct AgentArgs {
     /// The `agent` binary (default: the one beside this executable).
     #[arg(long, value_name = "FILE")]
     agent_bin: Option<PathBuf>,
-    /// Names the run's iceoryx2 services shoal/<run-id>/... (default: <topology>-<pid>).
-    #[arg(long)]
-    run_id: Option<String>,
     /// iceoryx2 shared-memory prefix, to isolate runs (default: iceoryx2's).
     #[arg(long)]
     iox_prefix: Option<String>,
@@ -129,8 +113,34 @@ struct RunArgs {
     /// An agent that does not finish a step within this many seconds stops the run.
     #[arg(long, value_name = "S", default_value = "10", allow_negative_numbers = true, value_parser = positive)]
     step_timeout_s: f64,
-    /// Communication graph (TOML): node 0 is the leader, edge j->i means i hears j; [[edges]] for one graph or [[epochs]] for a switching one, each edge optionally with its own [channel] keys.
-    #[arg(long, value_name = "FILE", required = true)]
+}
+
+impl AgentArgs {
+    /// The options, with the `agent` binary found (and checked to exist).
+    fn processes(&self) -> anyhow::Result<AgentProcesses> {
+        Ok(AgentProcesses {
+            agent_bin: agent_binary(self.agent_bin.as_deref())?,
+            prefix: self.iox_prefix.clone(),
+            root: self.iox_root.clone(),
+            step_timeout: Duration::from_secs_f64(self.step_timeout_s),
+        })
+    }
+}
+
+#[derive(Debug, clap::Args)]
+struct RunArgs {
+    /// Run every agent inside this process (the reference lockstep runner) instead of one
+    /// `agent` process per vehicle.
+    #[arg(long)]
+    in_process: bool,
+    /// Agent processes.
+    #[command(flatten)]
+    agents: AgentArgs,
+    /// Names the run's iceoryx2 services shoal/<run-id>/... (default: <topology>-<pid>).
+    #[arg(long)]
+    run_id: Option<String>,
+    /// Communication graph (TOML): node 0 is the leader, edge j->i means i hears j; [[edges]] for one graph or [[epochs]] for a switching one, each edge optionally with its own [channel] keys. Or a generated graph: ring:N, chain:N, star:N, complete:N, random:N:P:SEED.
+    #[arg(long, value_name = "FILE|GRAPH", required = true)]
     topology: Option<PathBuf>,
     /// Scenario (TOML). Default: the built-in paper scenario (scenarios/paper.toml).
     #[arg(long, value_name = "FILE")]
@@ -317,20 +327,20 @@ fn run(cli: &RunArgs) -> anyhow::Result<()> {
     let multi = if cli.in_process {
         None
     } else {
-        let agent_bin = agent_binary(cli.agent_bin.as_deref())?;
+        let p = cli.agents.processes()?;
         let run_id = cli
             .run_id
             .clone()
             .unwrap_or_else(|| format!("{stem}-{}", std::process::id()));
         let mut mp = MultiProcess::new(
-            agent_bin,
+            p.agent_bin,
             IpcOptions {
                 run_id,
-                prefix: cli.iox_prefix.clone(),
-                root: cli.iox_root.clone(),
+                prefix: p.prefix,
+                root: p.root,
             },
         );
-        mp.step_timeout = Duration::from_secs_f64(cli.step_timeout_s);
+        mp.step_timeout = p.step_timeout;
         mp.weights_dir = cli.weights.clone();
         Some(mp)
     };
@@ -572,12 +582,7 @@ fn sweep(args: &SweepArgs) -> anyhow::Result<()> {
     iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
     let sweep = Sweep::load(&args.sweep)?;
     let multi_process = if args.multi_process {
-        Some(AgentProcesses {
-            agent_bin: agent_binary(args.agent_bin.as_deref())?,
-            prefix: args.iox_prefix.clone(),
-            root: args.iox_root.clone(),
-            step_timeout: Duration::from_secs_f64(args.step_timeout_s),
-        })
+        Some(args.agents.processes()?)
     } else {
         None
     };

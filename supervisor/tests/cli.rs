@@ -1,26 +1,11 @@
 //! The `supervisor` binary: exit codes, error messages and outputs.
 
+mod common;
+
+use common::{root, shm_files, stderr, supervisor};
+
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
-
-fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .unwrap()
-        .to_path_buf()
-}
-
-fn supervisor(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_supervisor"))
-        .current_dir(root())
-        .args(args)
-        .output()
-        .expect("supervisor runs")
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
+use std::process::Command;
 
 #[test]
 fn a_short_learning_run_writes_every_output() {
@@ -355,14 +340,6 @@ fn iox_args(tag: &str, root: &Path) -> Vec<String> {
         "--run-id".into(),
         format!("cli-{tag}"),
     ]
-}
-
-fn shm_files(prefix: &str) -> Vec<String> {
-    std::fs::read_dir("/dev/shm")
-        .unwrap()
-        .filter_map(|e| e.ok().map(|e| e.file_name().to_string_lossy().into_owned()))
-        .filter(|n| n.starts_with(prefix))
-        .collect()
 }
 
 /// A run of `mp_args(…, tag, dir)` left nothing in /dev/shm and removed its iceoryx2 root.

@@ -1,27 +1,12 @@
 //! `supervisor sweep`: the table, resuming, failures as results, refusals, agent processes.
 
+mod common;
+
+use common::{root, shm_files, stderr, supervisor};
+
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
-
-fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .unwrap()
-        .to_path_buf()
-}
-
-fn supervisor(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_supervisor"))
-        .current_dir(root())
-        .args(args)
-        .output()
-        .expect("supervisor runs")
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
 
 /// `sweep.csv` without the wall_s column: what must not depend on the machine's speed.
 fn rows_without_wall_time(dir: &Path) -> Vec<String> {
@@ -85,14 +70,14 @@ fn the_smoke_sweep_writes_its_table_figures_and_report_and_a_second_time_the_sam
     assert_eq!(
         params,
         [
-            ("5", "0", "0"),
-            ("5", "0", "1"),
-            ("5", "0.3", "0"),
-            ("5", "0.3", "1"),
-            ("10", "0", "0"),
-            ("10", "0", "1"),
-            ("10", "0.3", "0"),
-            ("10", "0.3", "1")
+            ("5.0", "0.0", "0"),
+            ("5.0", "0.0", "1"),
+            ("5.0", "0.3", "0"),
+            ("5.0", "0.3", "1"),
+            ("10.0", "0.0", "0"),
+            ("10.0", "0.0", "1"),
+            ("10.0", "0.3", "0"),
+            ("10.0", "0.3", "1")
         ]
     );
     for f in &fields {
@@ -111,7 +96,7 @@ fn the_smoke_sweep_writes_its_table_figures_and_report_and_a_second_time_the_sam
     assert_eq!(files, ["resolved.toml", "result.json", "summary.json"]);
     let report = std::fs::read_to_string(a.join("report.md")).unwrap();
     assert!(
-        report.contains("| `controller.gamma` | 5, 10 |") && report.contains("8 (8 completed"),
+        report.contains("| `controller.gamma` | 5.0, 10.0 |") && report.contains("8 (8 completed"),
         "{report}"
     );
     for f in ["controller_gamma", "channel_loss"] {
@@ -280,7 +265,7 @@ fn a_diverging_point_is_a_result_and_the_sweep_finishes() {
         "--out",
         out.to_str().unwrap(),
         "--keep",
-        "telemetry",
+        "figures,weights",
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(
@@ -294,19 +279,52 @@ fn a_diverging_point_is_a_result_and_the_sweep_finishes() {
             "{r}"
         );
     }
-    // --keep telemetry: the diverged runs keep theirs up to the divergence.
+    // --keep figures,weights: the completed runs have their figures, report and W-bar; the
+    // diverged ones keep their telemetry up to the divergence.
     assert!(
         out.join("runs/0002/telemetry.csv").is_file()
             && !out.join("runs/0002/summary.json").exists()
     );
-    assert!(
-        out.join("runs/0000/telemetry.csv").is_file() && !out.join("runs/0000/weights").exists()
-    );
+    for f in [
+        "telemetry.csv",
+        "report.md",
+        "figures/tracking.png",
+        "weights/agent-5.wbar",
+    ] {
+        assert!(out.join("runs/0000").join(f).is_file(), "{f}");
+    }
     let report = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(
         report.contains("## Runs that did not complete") && report.contains("| 2 | – | diverged |"),
         "{report}"
     );
+    // A recall sweep on that W-bar.
+    let weights = out.join("runs/0000/weights");
+    let file = sweep_file(
+        dir.path(),
+        "recall",
+        &format!(
+            "mode = \"recall\"\nweights = \"{}\"\n[set]\nduration_s = 0.5\nlattice.points_per_axis = 4\n[axes]\n\"controller.gamma\" = [5.0, 10.0]\n",
+            weights.display()
+        ),
+    );
+    let rec = dir.path().join("rec");
+    let o = supervisor(&[
+        "sweep",
+        file.to_str().unwrap(),
+        "--out",
+        rec.to_str().unwrap(),
+        "--quiet",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(rec.join("runs/0001/summary.json")).unwrap())
+            .unwrap();
+    assert_eq!(summary["mode"], "recall");
+    // In recall the gain of the learning law changes nothing.
+    let rows = rows_without_wall_time(&rec);
+    let sha = |r: &str| r.rsplit(',').next().unwrap().to_string();
+    assert_eq!(sha(&rows[1]), sha(&rows[2]));
 }
 
 #[test]
@@ -316,7 +334,7 @@ fn bad_sweeps_are_refused_before_anything_runs() {
     for (text, want) in [
         (
             "[axes]\n\"controller.gama\" = [1.0]\n",
-            "axes `controller.gama` = 1: not a valid scenario key or value: unknown field `gama`",
+            "axes `controller.gama` = 1.0: not a valid scenario key or value: unknown field `gama`",
         ),
         (
             "[axes]\n\"lattice.points_per_axis\" = [\"x\"]\n",
@@ -324,7 +342,7 @@ fn bad_sweeps_are_refused_before_anything_runs() {
         ),
         (
             "[axes]\n\"controller.gamma\" = [10.0, -1.0]\n",
-            "run 1 (controller.gamma = -1): <built-in paper scenario>: invalid scenario:\n  - controller.gamma must be > 0 and finite (got -1)",
+            "run 1 (controller.gamma = -1.0): <built-in paper scenario>: invalid scenario:\n  - controller.gamma must be > 0 and finite (got -1)",
         ),
         (
             "[axes]\ntopology = [\"ring:5\", \"random:5:0:4\"]\n",
@@ -430,14 +448,6 @@ fn generated_swarms_run_in_a_sweep_and_are_written_out_like_files() {
         s["final_state_sha256"].as_str().unwrap().to_string()
     };
     assert_eq!(sha(&a), sha(&b));
-}
-
-fn shm_files(prefix: &str) -> Vec<String> {
-    std::fs::read_dir("/dev/shm")
-        .unwrap()
-        .filter_map(|e| e.ok().map(|e| e.file_name().to_string_lossy().into_owned()))
-        .filter(|n| n.starts_with(prefix))
-        .collect()
 }
 
 #[test]

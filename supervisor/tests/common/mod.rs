@@ -1,0 +1,36 @@
+//! Helpers shared by the `supervisor` tests.
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+/// The repository root (where the commands run).
+pub fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .unwrap()
+        .to_path_buf()
+}
+
+/// Runs `supervisor ARGS` in the repository root.
+pub fn supervisor(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_supervisor"))
+        .current_dir(root())
+        .args(args)
+        .output()
+        .expect("supervisor runs")
+}
+
+/// What a command printed on stderr.
+pub fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// The files in /dev/shm whose names start with `prefix`.
+pub fn shm_files(prefix: &str) -> Vec<String> {
+    std::fs::read_dir("/dev/shm")
+        .unwrap()
+        .filter_map(|e| e.ok().map(|e| e.file_name().to_string_lossy().into_owned()))
+        .filter(|n| n.starts_with(prefix))
+        .collect()
+}
