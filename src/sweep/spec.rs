@@ -226,6 +226,16 @@ fn leaves(table: &toml::Table, prefix: &str, out: &mut Vec<(String, Value)>) {
     }
 }
 
+/// The scenario a TOML value with overrides describes.
+fn scenario_of(v: Value) -> Result<Scenario, String> {
+    Scenario::deserialize(v).map_err(|e| {
+        format!(
+            "not a valid scenario key or value: {}",
+            e.to_string().trim_end()
+        )
+    })
+}
+
 /// A value as a sweep shows it (its TOML form, floats with their point, so a CSV reader
 /// types the column as written; strings without quotes).
 pub fn show(v: &Value) -> String {
@@ -405,14 +415,8 @@ impl Sweep {
             };
             for v in &axis.values {
                 let mut one = base.clone();
-                let r = set_path(&mut one, &path, v.clone()).and_then(|()| {
-                    Scenario::deserialize(one).map(|_| ()).map_err(|e| {
-                        format!(
-                            "not a valid scenario key or value: {}",
-                            e.to_string().trim_end()
-                        )
-                    })
-                });
+                let r = set_path(&mut one, &path, v.clone())
+                    .and_then(|()| scenario_of(one).map(|_| ()));
                 if let Err(e) = r {
                     problems.push(format!("axes `{}` = {}: {e}", axis.key, show(v)));
                 }
@@ -562,12 +566,7 @@ impl Sweep {
         if let Some(s) = seed {
             set_path(&mut scenario, "seed", Value::Integer(s as i64))?;
         }
-        let scenario = Scenario::deserialize(scenario).map_err(|e| {
-            format!(
-                "not a valid scenario key or value: {}",
-                e.to_string().trim_end()
-            )
-        })?;
+        let scenario = scenario_of(scenario)?;
         let (topology, topology_source) =
             self.topology(&topology, agents, scenario.seed, &topology_keys)?;
         Ok(Prepared {
@@ -613,9 +612,8 @@ impl Sweep {
         seed: u64,
         keys: &[(String, Value)],
     ) -> Result<(Topology, String), String> {
-        let generated = crate::topology::GENERATORS
-            .iter()
-            .any(|g| spec.starts_with(&format!("{g}:")));
+        // Placeholders (N, *) make a spec invalid, not a path: parse says which it is.
+        let generated = Generated::parse(spec).is_some();
         let (t, source) = if generated {
             let mut parts: Vec<String> = spec.split(':').map(str::to_string).collect();
             if parts.get(1).is_some_and(|n| n == "N") {

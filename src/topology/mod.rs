@@ -51,7 +51,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-pub use generate::{GENERATORS, Generated};
+pub use generate::Generated;
 
 use crate::channel::{Link, LinkParams, LinksInto};
 use crate::scenario::{Problems, bullet_list, whole_steps};
