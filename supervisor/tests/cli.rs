@@ -416,7 +416,7 @@ fn sigint_and_sigterm_stop_every_agent_and_keep_the_outputs() {
             .stderr(std::process::Stdio::piped())
             .spawn()
             .unwrap();
-        // Let it run a moment, then signal the supervisor alone.
+        // Wait for the five agents ...
         let run_id = format!("cli-{tag}");
         let agents = || -> usize {
             let o = Command::new("pgrep")
@@ -429,7 +429,17 @@ fn sigint_and_sigterm_stop_every_agent_and_keep_the_outputs() {
         while agents() < 5 && t0.elapsed().as_secs() < 20 {
             std::thread::sleep(std::time::Duration::from_millis(50));
         }
-        std::thread::sleep(std::time::Duration::from_millis(500));
+        // ... and for the first telemetry rows on disk (the recorder writes through a
+        // 64 KiB buffer, so these are a few dozen steps in): a signal before step 0 would
+        // rightly leave the header alone, and a loaded machine can take seconds to get there.
+        let rows = || {
+            std::fs::read_to_string(out.join("telemetry.csv"))
+                .map(|t| t.lines().count())
+                .unwrap_or(0)
+        };
+        while rows() < 2 && t0.elapsed().as_secs() < 60 {
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
         Command::new("kill")
             .args([&format!("-{sig}"), &child.id().to_string()])
             .status()
