@@ -63,6 +63,9 @@ pub enum RunError {
         /// Which signal.
         signal: crate::lockstep::signals::Signal,
     },
+    /// The MCAP log or the live server failed ([`crate::viewer`]).
+    #[error(transparent)]
+    Viewer(#[from] crate::viewer::ViewerError),
     /// Writing an output failed.
     #[error("{file}: {source}", file = file.display())]
     Output {
@@ -92,7 +95,8 @@ impl RunError {
                 ..
             } => exit::SIGINT,
             RunError::Interrupted { .. } => exit::SIGTERM,
-            RunError::Output { .. } => exit::FAILURE,
+            RunError::Viewer(e) if e.is_bad_input() => exit::BAD_INPUT,
+            RunError::Viewer(_) | RunError::Output { .. } => exit::FAILURE,
         }
     }
 

@@ -63,6 +63,7 @@ pub mod report;
 pub mod scenario;
 pub mod sweep;
 pub mod topology;
+pub mod viewer;
 pub mod weights;
 pub mod wire;
 

@@ -58,6 +58,11 @@ pub struct Outputs {
     pub telemetry: bool,
     /// `weights/agent-<i>.wbar` (learning runs).
     pub weights: bool,
+    /// `run.mcap` ([`crate::viewer`]).
+    pub mcap: bool,
+    /// Serve the run live over the Foxglove WebSocket protocol on this address
+    /// (`--foxglove`; none by default).
+    pub live: Option<std::net::SocketAddr>,
 }
 
 impl Default for Outputs {
@@ -66,6 +71,8 @@ impl Default for Outputs {
         Self {
             telemetry: true,
             weights: true,
+            mcap: true,
+            live: None,
         }
     }
 }

@@ -41,6 +41,7 @@ use crate::plan::{Plan, Resolved};
 use crate::plant::Plant;
 use crate::rbf::LatticeSpec;
 use crate::scenario::{whole_steps, window_steps};
+use crate::viewer::{Columns as ViewerColumns, Live, Viewer};
 use crate::weights::{Knowledge, STAGING_DIR, discard_staged, publish_staged, write_atomic};
 use crate::{Vec3, Vec6};
 
@@ -142,6 +143,7 @@ fn clear_previous_run(out: &Path, mode: Mode) -> Result<(), RunError> {
         "resolved.toml",
         "report.md",
         "links.csv",
+        crate::viewer::MCAP_FILE,
     ] {
         let p = out.join(name);
         if p.exists() {
@@ -225,62 +227,48 @@ impl CsvOut {
     }
 }
 
-/// Writes `telemetry.csv` rows.
-struct Telemetry(CsvOut);
+/// The header of `telemetry.csv`: [`TELEMETRY_COLUMNS`], then the optional columns the run has.
+fn telemetry_header(noise: bool, saturation: bool) -> Vec<String> {
+    TELEMETRY_COLUMNS
+        .iter()
+        .chain(if noise { &NOISE_COLUMNS[..] } else { &[] })
+        .chain(if saturation {
+            &SATURATION_COLUMNS[..]
+        } else {
+            &[]
+        })
+        .map(|(c, _)| c.to_string())
+        .collect()
+}
 
-impl Telemetry {
-    fn create(file: PathBuf, every: u64, noise: bool, saturation: bool) -> Result<Self, RunError> {
-        let header: Vec<String> = TELEMETRY_COLUMNS
-            .iter()
-            .chain(if noise { &NOISE_COLUMNS[..] } else { &[] })
-            .chain(if saturation {
-                &SATURATION_COLUMNS[..]
-            } else {
-                &[]
-            })
-            .map(|(c, _)| c.to_string())
-            .collect();
-        Ok(Self(CsvOut::create(file, every, &header)?))
-    }
-
-    /// The row of an evaluated report, with the values after `tracking_error_m`.
-    fn row(
-        &mut self,
-        id: u32,
-        e: &Evaluated,
-        leader: &Vec6,
-        offset: &Vec3,
-        extra: &[f64],
-    ) -> Result<(), RunError> {
-        let r: &StepReport = &e.report;
-        if !self.0.due(r.step) {
-            return Ok(());
-        }
-        let leader_eta = leader.fixed_rows::<3>(0).into_owned();
-        let groups: [&[f64]; 10] = [
-            r.eta.as_slice(),
-            r.nu.as_slice(),
-            &r.chi_hat.as_slice()[..3],
-            r.eta_ref.as_slice(),
-            leader_eta.as_slice(),
-            r.tau.as_slice(),
-            r.alpha.as_slice(),
-            r.nn.as_slice(),
-            e.f.as_slice(),
-            r.w_abs_sum.as_slice(),
-        ];
-        let planar = planar_error(&r.eta, &leader_eta, offset);
-        let values = groups
-            .iter()
-            .flat_map(|g| g.iter())
-            .chain([&planar])
-            .chain(extra);
-        self.0.row(r.t_s, id, values)
-    }
-
-    fn finish(self) -> Result<(), RunError> {
-        self.0.finish()
-    }
+/// The values of an evaluated report's telemetry row after `t_s` and `agent`, into `row`:
+/// the report's groups, the planar error, then `extra` (the values after
+/// `tracking_error_m`).
+fn telemetry_values(
+    row: &mut Vec<f64>,
+    e: &Evaluated,
+    leader: &Vec6,
+    offset: &Vec3,
+    extra: &[f64],
+) {
+    let r: &StepReport = &e.report;
+    let leader_eta = leader.fixed_rows::<3>(0).into_owned();
+    let groups: [&[f64]; 10] = [
+        r.eta.as_slice(),
+        r.nu.as_slice(),
+        &r.chi_hat.as_slice()[..3],
+        r.eta_ref.as_slice(),
+        leader_eta.as_slice(),
+        r.tau.as_slice(),
+        r.alpha.as_slice(),
+        r.nn.as_slice(),
+        e.f.as_slice(),
+        r.w_abs_sum.as_slice(),
+    ];
+    row.clear();
+    row.extend(groups.iter().flat_map(|g| g.iter()));
+    row.push(planar_error(&r.eta, &leader_eta, offset));
+    row.extend_from_slice(extra);
 }
 
 /// The header of `weights_sample.csv`: `t_s`, `agent`, then `w<k>_n<neuron>` for the
@@ -310,7 +298,13 @@ pub struct Recorder {
     plan_mode: Mode,
     out: PathBuf,
     /// `telemetry.csv` and `weights_sample.csv`, unless the plan leaves them out.
-    telemetry: Option<Telemetry>,
+    telemetry: Option<CsvOut>,
+    /// Steps between telemetry rows (of the CSV and the log).
+    telemetry_every: u64,
+    /// `run.mcap` and the live view, when the plan asks for either.
+    viewer: Option<Viewer>,
+    /// A telemetry row's values after `agent`.
+    row: Vec<f64>,
     weights_sample: Option<CsvOut>,
     /// Whether `weights/` is written (learning runs).
     keep_weights: bool,
@@ -338,6 +332,8 @@ pub struct Recorder {
     saturation: bool,
     positions: Vec<[f64; 2]>,
     dt: f64,
+    /// The last step recorded.
+    last_k: u64,
 }
 
 impl Recorder {
@@ -345,6 +341,11 @@ impl Recorder {
     /// telemetry header. Starts the wall clock.
     pub fn create(plan: &Plan, out: &Path) -> Result<Self, RunError> {
         let s = &plan.scenario;
+        // The live server first: a busy address is refused before anything is written.
+        let live = match plan.outputs.live {
+            Some(addr) => Some(Live::start(addr, &s.name)?),
+            None => None,
+        };
         std::fs::create_dir_all(out).map_err(out_err(out))?;
         clear_previous_run(out, plan.mode)?;
         let resolved_path = out.join("resolved.toml");
@@ -360,17 +361,27 @@ impl Recorder {
         let noise = envs.iter().any(|e| e.noise.is_some());
         let saturation = envs.iter().any(|e| e.tau_limit.is_some());
         let keep = plan.outputs.telemetry;
+        let telemetry_every = every(s.output.telemetry_interval_s);
         let telemetry = if keep {
-            Some(Telemetry::create(
+            Some(CsvOut::create(
                 out.join("telemetry.csv"),
-                every(s.output.telemetry_interval_s),
-                noise,
-                saturation,
+                telemetry_every,
+                &telemetry_header(noise, saturation),
             )?)
         } else {
             None
         };
         let monitor = Monitor::new(&plan.links, s.seed, dt);
+        let viewer = if plan.outputs.mcap || live.is_some() {
+            let columns = ViewerColumns {
+                noise,
+                saturation,
+                links: !monitor.is_ideal(),
+            };
+            Some(Viewer::create(plan, out, &text, columns, live)?)
+        } else {
+            None
+        };
         let links_csv = if monitor.is_ideal() || !keep {
             None
         } else {
@@ -397,6 +408,9 @@ impl Recorder {
             plan_mode: plan.mode,
             out: out.to_path_buf(),
             telemetry,
+            telemetry_every,
+            viewer,
+            row: Vec::with_capacity(TELEMETRY_COLUMNS.len() + MAX_EXTRA),
             weights_sample,
             keep_weights: plan.outputs.weights,
             tracking: vec![TrackingStats::new(msteps); vehicles.len()],
@@ -421,17 +435,41 @@ impl Recorder {
             positions: vec![[0.0; 2]; vehicles.len() + 1],
             dt,
             envs,
+            last_k: 0,
         })
     }
 
     /// Step k: every agent's report for t_k (index = id − 1) and the leader's χ₀(t_k). The
     /// links first (they need every vehicle's position at t_k), then each report.
     pub fn step(&mut self, k: u64, reports: &[StepReport], chi0: &Vec6) -> Result<(), RunError> {
+        self.last_k = k;
         self.positions[0] = [chi0[0], chi0[1]];
         for (p, r) in self.positions[1..].iter_mut().zip(reports) {
             *p = [r.eta.x, r.eta.y];
         }
         self.monitor.observe(k, &self.positions);
+        if let Some(v) = self.viewer.as_mut()
+            && v.due(k)
+        {
+            let leader = [chi0[0], chi0[1]];
+            let refs: Vec<[f64; 2]> = self
+                .offsets
+                .iter()
+                .map(|d| [leader[0] + d.x, leader[1] + d.y])
+                .collect();
+            let mut links = Vec::new();
+            for idx in 0..reports.len() {
+                links.extend(
+                    self.monitor
+                        .edges(idx)
+                        .map(|(j, age, _)| (j, idx as u32 + 1, age)),
+                );
+                if v.logs_links() {
+                    v.links(k, idx, self.monitor.edges(idx));
+                }
+            }
+            v.scene(k, &refs, &self.positions, &links);
+        }
         if let Some(csv) = self.links_csv.as_mut()
             && csv.due(k)
         {
@@ -486,19 +524,39 @@ impl Recorder {
             w.row(report.t_s, id, report.w_sample.iter())?;
         }
         let extra = self.extra(idx, id, &report);
-        let extra_len = self.extra_len();
-        let r = match (self.probes[idx].push(report), self.telemetry.as_mut()) {
-            (Some(ev), Some(t)) => t.row(
-                id,
-                &ev,
-                &self.previous_leader,
-                &self.offsets[idx],
-                &self.extra_pending[idx][..extra_len],
-            ),
-            _ => Ok(()),
+        let r = match self.probes[idx].push(report) {
+            Some(ev) => self.telemetry_row(idx, &ev),
+            None => Ok(()),
         };
         self.extra_pending[idx] = extra;
         r
+    }
+
+    /// Agent index `idx`'s telemetry row of an evaluated report (when its step is due), to
+    /// telemetry.csv and the log: the extra values are the ones held for it.
+    fn telemetry_row(&mut self, idx: usize, ev: &Evaluated) -> Result<(), RunError> {
+        let r = &ev.report;
+        if !r.step.is_multiple_of(self.telemetry_every)
+            || (self.telemetry.is_none() && self.viewer.is_none())
+        {
+            return Ok(());
+        }
+        let extra_len = self.extra_len();
+        telemetry_values(
+            &mut self.row,
+            ev,
+            &self.previous_leader,
+            &self.offsets[idx],
+            &self.extra_pending[idx][..extra_len],
+        );
+        let id = idx as u32 + 1;
+        if let Some(v) = self.viewer.as_mut() {
+            v.row(r.step, r.t_s, id, &self.row);
+        }
+        match self.telemetry.as_mut() {
+            Some(t) => t.row(r.t_s, id, &self.row),
+            None => Ok(()),
+        }
     }
 
     /// How many values follow `tracking_error_m` in a telemetry row.
@@ -533,6 +591,9 @@ impl Recorder {
     /// Agents rejoined at step boundary `k`, before that step's reports (one call per
     /// round; `effects` are filled in at the end).
     pub fn restarted(&mut self, k: u64, restarts: Vec<RestartRecord>) {
+        if let Some(v) = &self.viewer {
+            v.restarted(k, &restarts);
+        }
         for r in &restarts {
             self.probes[r.agent as usize - 1].restart();
             self.monitor.restart(r.agent as usize - 1);
@@ -553,19 +614,28 @@ impl Recorder {
     /// The run stopped on `error`: flush the telemetry and pass the error on.
     pub fn failed(self, error: RunError) -> RunError {
         discard_staged(&self.out);
-        match self.flush() {
+        let status = match error {
+            RunError::Interrupted { .. }
+            | RunError::Ipc(crate::lockstep::ipc::IpcError::Interrupted { .. }) => "interrupted",
+            _ => "failed",
+        };
+        match self.flush(status, &error.to_string()) {
             Ok(()) => error,
             Err(e) => e,
         }
     }
 
-    fn flush(self) -> Result<(), RunError> {
-        let t = self.telemetry.map_or(Ok(()), Telemetry::finish);
+    /// Flushes the telemetry and finishes the log with `status` and `text`.
+    fn flush(mut self, status: &str, text: &str) -> Result<(), RunError> {
+        let t = self.telemetry.map_or(Ok(()), CsvOut::finish);
         if let Some(w) = self.weights_sample {
             w.finish()?;
         }
         if let Some(l) = self.links_csv {
             l.finish()?;
+        }
+        if let Some(v) = self.viewer.take() {
+            v.finish(self.last_k, status, text, &[])?;
         }
         t
     }
@@ -574,7 +644,8 @@ impl Recorder {
     pub fn diverged(self, source: AgentError) -> RunError {
         discard_staged(&self.out);
         let out = self.out.clone();
-        match self.flush() {
+        let text = source.to_string();
+        match self.flush("diverged", &text) {
             Ok(()) => RunError::Diverged { source, out },
             Err(e) => e,
         }
@@ -592,17 +663,9 @@ impl Recorder {
         learned: &[Knowledge],
     ) -> Result<Summary, RunError> {
         let s = &plan.scenario;
-        let extra_len = self.extra_len();
         for idx in 0..self.probes.len() {
-            if let (Some(ev), Some(t)) = (self.probes[idx].finish(), self.telemetry.as_mut()) {
-                let extra = self.extra_pending[idx];
-                t.row(
-                    idx as u32 + 1,
-                    &ev,
-                    &self.previous_leader,
-                    &self.offsets[idx],
-                    &extra[..extra_len],
-                )?;
+            if let Some(ev) = self.probes[idx].finish() {
+                self.telemetry_row(idx, &ev)?;
             }
         }
         let wall_s = self.started.elapsed().as_secs_f64();
@@ -668,6 +731,15 @@ impl Recorder {
             }
             publish_staged(&self.out).map_err(out_err(&self.out.join("weights")))?;
         }
+        let final_state_sha256 = hash_final_states(finals.iter().map(|f| f.state.as_slice()));
+        if let Some(v) = self.viewer.take() {
+            v.finish(
+                k_end,
+                "completed",
+                &format!("completed at step {k_end}: final_state_sha256 {final_state_sha256}"),
+                &[("final_state_sha256", final_state_sha256.clone())],
+            )?;
+        }
         let summary = Summary {
             mode: plan.mode.as_str().to_string(),
             topology: plan.topology_source.clone(),
@@ -677,7 +749,7 @@ impl Recorder {
             wall_s,
             metrics_window_s: s.metrics_window_s(),
             agents: summaries,
-            final_state_sha256: hash_final_states(finals.iter().map(|f| f.state.as_slice())),
+            final_state_sha256,
             recovery_threshold_m: s.metrics.recovery_threshold_m,
             convergence_threshold_m: s.metrics.convergence_threshold_m,
             restarts,

@@ -307,6 +307,13 @@ pub struct OutputConfig {
     /// seconds (a whole number of steps). Default 0.1.
     #[serde(default = "default_weights_sample_interval")]
     pub weights_sample_interval_s: f64,
+    /// Interval between the steps `run.mcap` and the live view record (poses, transforms,
+    /// the scene, a telemetry message per agent; [`crate::viewer`]), seconds: a whole
+    /// number of telemetry intervals (the run's last telemetry row is always logged too).
+    /// Default 0.1 (10 Hz: the viewers interpolate the transforms in between; the file stays
+    /// under a quarter of telemetry.csv, docs/model-decisions.md B16).
+    #[serde(default = "default_log_interval")]
+    pub log_interval_s: f64,
 }
 
 /// The uncertainty Δᵢ(χᵢ) of a vehicle (simulation section of the paper).
@@ -480,6 +487,9 @@ fn default_convergence_threshold() -> f64 {
 fn default_telemetry_interval() -> f64 {
     0.02
 }
+fn default_log_interval() -> f64 {
+    0.1
+}
 fn default_weights_sample_interval() -> f64 {
     0.1
 }
@@ -542,6 +552,7 @@ impl Default for OutputConfig {
         Self {
             telemetry_interval_s: default_telemetry_interval(),
             weights_sample_interval_s: default_weights_sample_interval(),
+            log_interval_s: default_log_interval(),
         }
     }
 }
@@ -788,6 +799,12 @@ impl Scenario {
                     self.dt_s
                 ));
             }
+        }
+        let (log, tel) = (self.output.log_interval_s, self.output.telemetry_interval_s);
+        if whole_steps(tel, self.dt_s).is_some() && whole_steps(log, tel).is_none() {
+            p.push(format!(
+                "output.log_interval_s must be a positive whole number of output.telemetry_interval_s = {tel} (got {log})"
+            ));
         }
 
         self.channel.check("channel", &mut p);

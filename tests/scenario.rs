@@ -125,6 +125,27 @@ fn mass_matrix_lattice_windows_and_ids_are_checked() {
 }
 
 #[test]
+fn the_log_interval_is_a_whole_number_of_telemetry_intervals() {
+    for (v, ok) in [(0.1, true), (0.02, true), (0.05, false), (0.0, false), (f64::NAN, false)] {
+        let mut s = Scenario::paper();
+        s.output.log_interval_s = v;
+        match s.validate("bad.toml") {
+            Ok(_) => assert!(ok, "{v} accepted"),
+            Err(_) => {
+                assert!(!ok, "{v} refused");
+                let p = problems(s);
+                assert!(
+                    p.iter().any(|m| m.contains(&format!(
+                        "output.log_interval_s must be a positive whole number of output.telemetry_interval_s = 0.02 (got {v})"
+                    ))),
+                    "{p:#?}"
+                );
+            }
+        }
+    }
+}
+
+#[test]
 fn a_leader_violating_assumption_1_warns_but_runs() {
     let mut s = Scenario::paper();
     s.leader.a0[0][0] = -0.2;

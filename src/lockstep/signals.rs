@@ -1,7 +1,8 @@
 //! SIGINT and SIGTERM as a request to stop, seen by every run of the process.
 //!
-//! Until [`catch_termination_signals`] is called the signals keep their default action (a
-//! single in-process run simply dies, leaving what it had flushed). From then on iceoryx2's
+//! Until [`catch_termination_signals`] is called the signals keep their default action (the
+//! process dies, leaving what it had flushed; `supervisor` calls it for every run, so that a
+//! stopped run finishes its outputs and run.mcap). From then on iceoryx2's
 //! handler catches them and [`stop_requested`] reports the first one, every time it is asked
 //! and to every caller (it is latched, not consumed), so several runs in one process (a sweep's
 //! jobs) all stop: the multi-process backend while it waits for its agents, and the run loop

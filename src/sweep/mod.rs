@@ -69,11 +69,13 @@ pub struct Keep {
     pub weights: bool,
     /// The run's figures and report.md (implies the telemetry they are drawn from).
     pub figures: bool,
+    /// `run.mcap` ([`crate::viewer`]).
+    pub mcap: bool,
 }
 
 impl std::str::FromStr for Keep {
     type Err = String;
-    /// A comma-separated list of `telemetry`, `weights`, `figures`.
+    /// A comma-separated list of `telemetry`, `weights`, `figures`, `mcap`.
     fn from_str(s: &str) -> Result<Self, String> {
         let mut k = Keep::default();
         for part in s.split(',').map(str::trim).filter(|p| !p.is_empty()) {
@@ -81,9 +83,10 @@ impl std::str::FromStr for Keep {
                 "telemetry" => k.telemetry = true,
                 "weights" => k.weights = true,
                 "figures" => k.figures = true,
+                "mcap" => k.mcap = true,
                 other => {
                     return Err(format!(
-                        "{other:?} is not an output a run can keep (telemetry, weights, figures)"
+                        "{other:?} is not an output a run can keep (telemetry, weights, figures, mcap)"
                     ));
                 }
             }

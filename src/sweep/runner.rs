@@ -143,6 +143,8 @@ pub fn run(
                 plan.outputs = Outputs {
                     telemetry: opts.keep.telemetry || opts.keep.figures,
                     weights: opts.keep.weights,
+                    mcap: opts.keep.mcap,
+                    live: None,
                 };
                 plans.push(plan);
             }

@@ -87,7 +87,7 @@ struct SweepArgs {
     #[arg(long)]
     multi_process: bool,
     /// What each run keeps besides summary.json and resolved.toml: a comma-separated list of
-    /// telemetry, weights, figures (figures imply telemetry).
+    /// telemetry, weights, figures, mcap (figures imply telemetry).
     #[arg(long, value_name = "LIST", default_value = "")]
     keep: shoal::sweep::Keep,
     /// Agent processes (with --multi-process).
@@ -184,6 +184,11 @@ struct RunArgs {
     /// When stderr is not a terminal, a progress line every this many seconds.
     #[arg(long, value_name = "S", default_value_t = 5.0, allow_negative_numbers = true, value_parser = non_negative)]
     progress_interval_s: f64,
+    /// Serve the run live over the Foxglove WebSocket protocol (the channels of run.mcap) on
+    /// ADDR, host:port; without ADDR on 127.0.0.1:8765 (loopback: name another address to
+    /// serve beyond this machine). In Foxglove: Open connection, ws://ADDR.
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = shoal::viewer::DEFAULT_LIVE_ADDR)]
+    foxglove: Option<std::net::SocketAddr>,
 }
 
 /// A number of seconds that must be > 0.
@@ -266,10 +271,9 @@ fn run(cli: &RunArgs) -> anyhow::Result<()> {
     // shoal reports what matters itself. IOX2_LOG_LEVEL overrides.
     iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
     let topology_path = cli.topology.as_ref().expect("clap requires --topology");
-    if !cli.in_process {
-        // From here on SIGINT/SIGTERM stop a multi-process run in order (exit 130/143).
-        shoal::lockstep::signals::catch_termination_signals();
-    }
+    // From here on SIGINT/SIGTERM stop the run at its next step, in order (every agent
+    // process, the outputs so far and run.mcap finished; exit 130/143).
+    shoal::lockstep::signals::catch_termination_signals();
     let mode = match cli.mode {
         ModeArg::Learn => Mode::Learn,
         ModeArg::Recall => Mode::Recall,
@@ -286,7 +290,7 @@ fn run(cli: &RunArgs) -> anyhow::Result<()> {
     if let Some(t) = cli.duration_s {
         scenario.duration_s = t;
     }
-    let plan = Plan::new(
+    let mut plan = Plan::new(
         scenario,
         &scenario_source,
         topology,
@@ -300,6 +304,7 @@ fn run(cli: &RunArgs) -> anyhow::Result<()> {
         max_restarts: cli.max_restarts,
         restart_window_s: cli.restart_window_s,
     })?;
+    plan.outputs.live = cli.foxglove;
     if !(1..=plan.topology.agents()).contains(&cli.agent) {
         return Err(RunError::Usage(format!(
             "--agent {} is not an agent of {} (agents are 1..={})",
@@ -360,6 +365,9 @@ fn run(cli: &RunArgs) -> anyhow::Result<()> {
             plan.scenario.substeps,
             out.display()
         );
+        if let Some(addr) = cli.foxglove {
+            eprintln!("supervisor: live on ws://{addr} (Foxglove WebSocket protocol)");
+        }
     }
     let mut progress = Progress::new(&plan, cli.quiet, cli.progress_interval_s);
     let mut tick = |k: u64| progress.step(k);

@@ -1,0 +1,315 @@
+//! `run.mcap` read back by the `mcap` Python packages (tests/check_mcap.py) against the run's
+//! own files, and the live view (`--foxglove`) seen by a WebSocket client.
+
+mod common;
+
+use std::net::{SocketAddr, TcpListener, TcpStream};
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use common::{root, shm_files, stderr, supervisor};
+
+/// Runs tests/check_mcap.py on a run directory; panics with what it printed unless it passes.
+fn check_mcap(run: &Path, interrupted: bool) -> String {
+    let mut args = vec![
+        root()
+            .join("supervisor/tests/check_mcap.py")
+            .display()
+            .to_string(),
+        run.display().to_string(),
+    ];
+    if interrupted {
+        args.push("--interrupted".into());
+    }
+    let o = Command::new("python3")
+        .args(&args)
+        .output()
+        .expect("python3 runs");
+    let out = String::from_utf8_lossy(&o.stdout).into_owned();
+    assert!(
+        o.status.success(),
+        "check_mcap.py {}: {out}{}\n(the mcap packages come with the README's test command)",
+        run.display(),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    out
+}
+
+/// An isolated iceoryx2 prefix, root and run id for a multi-process run.
+fn iox_args(tag: &str, dir: &Path) -> Vec<String> {
+    vec![
+        "--iox-prefix".into(),
+        format!("shoal_viewer{}_{tag}_", std::process::id()),
+        "--iox-root".into(),
+        dir.join("iox").display().to_string(),
+        "--run-id".into(),
+        format!("viewer-{tag}"),
+    ]
+}
+
+fn run_args(extra: &[&str], duration_s: &str, out: &Path) -> Vec<String> {
+    let mut a: Vec<String> = [
+        "--topology",
+        "topologies/ring.toml",
+        "--duration-s",
+        duration_s,
+    ]
+    .iter()
+    .chain(extra)
+    .map(|s| s.to_string())
+    .collect();
+    a.extend(["--out".into(), out.display().to_string(), "--quiet".into()]);
+    a
+}
+
+#[test]
+fn the_log_of_either_runner_reads_back_as_the_runs_files_and_is_the_same_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let inp = dir.path().join("in");
+    let o = supervisor(
+        &run_args(&["--in-process"], "2", &inp)
+            .iter()
+            .map(String::as_str)
+            .collect::<Vec<_>>(),
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let said = check_mcap(&inp, false);
+    assert!(said.contains("5 agents, 21 poses each"), "{said}");
+
+    let mp = dir.path().join("mp");
+    let mut args = run_args(&[], "2", &mp);
+    args.extend(iox_args("same", dir.path()));
+    let o = supervisor(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(o.status.success(), "{}", stderr(&o));
+    check_mcap(&mp, false);
+    // The same reports make the same messages: byte for byte the same file.
+    assert!(
+        std::fs::read(inp.join("run.mcap")).unwrap() == std::fs::read(mp.join("run.mcap")).unwrap(),
+        "run.mcap differs between the in-process and the multi-process run"
+    );
+    assert_eq!(
+        shm_files(&format!("shoal_viewer{}_same_", std::process::id())),
+        Vec::<String>::new()
+    );
+}
+
+/// The acoustic scenario: links logged as `shoal.Links`, and `age_s` can be infinite.
+#[test]
+fn a_lossy_channel_logs_its_links_and_the_file_stays_small() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("ac");
+    let o = supervisor(
+        &run_args(
+            &["--in-process", "--scenario", "scenarios/acoustic.toml"],
+            "20",
+            &out,
+        )
+        .iter()
+        .map(String::as_str)
+        .collect::<Vec<_>>(),
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    check_mcap(&out, false);
+    let mcap = std::fs::read(out.join("run.mcap")).unwrap();
+    for needle in ["/auv_5/links", "shoal.Links", "shoal.Telemetry"] {
+        assert!(
+            mcap.windows(needle.len()).any(|w| w == needle.as_bytes()),
+            "{needle} not in run.mcap"
+        );
+    }
+
+    // The default scenario's file against its telemetry.csv (the 300 s run's figure is in
+    // BENCHMARKS.md; the ratio hardly depends on the length).
+    let out = dir.path().join("paper");
+    let o = supervisor(
+        &run_args(&["--in-process"], "10", &out)
+            .iter()
+            .map(String::as_str)
+            .collect::<Vec<_>>(),
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let size = |f: &str| std::fs::metadata(out.join(f)).unwrap().len() as f64;
+    let ratio = size("run.mcap") / size("telemetry.csv");
+    assert!(ratio <= 0.25, "run.mcap is {ratio:.3} of telemetry.csv");
+}
+
+#[test]
+fn a_run_stopped_by_sigint_leaves_a_finished_log_up_to_its_last_row() {
+    for (tag, extra) in [("in", vec!["--in-process"]), ("mp", vec![])] {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("int");
+        let mut args = run_args(&extra, "300", &out);
+        if tag == "mp" {
+            args.extend(iox_args("int", dir.path()));
+        }
+        let child = Command::new(env!("CARGO_BIN_EXE_supervisor"))
+            .current_dir(root())
+            .args(&args)
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        // Once rows are on disk (64 KiB of telemetry.csv: some 20 logged steps).
+        let t0 = Instant::now();
+        let rows = || {
+            std::fs::read_to_string(out.join("telemetry.csv"))
+                .map(|t| t.lines().count())
+                .unwrap_or(0)
+        };
+        while rows() < 2 && t0.elapsed() < Duration::from_secs(60) {
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        Command::new("kill")
+            .args(["-INT", &child.id().to_string()])
+            .status()
+            .unwrap();
+        let o = child.wait_with_output().unwrap();
+        assert_eq!(o.status.code(), Some(130), "{tag}: {}", stderr(&o));
+        let said = check_mcap(&out, true);
+        assert!(said.contains("result interrupted"), "{tag}: {said}");
+        assert!(
+            said.contains("last log: stopped by SIGINT"),
+            "{tag}: {said}"
+        );
+    }
+    assert_eq!(
+        shm_files(&format!("shoal_viewer{}_int_", std::process::id())),
+        Vec::<String>::new()
+    );
+}
+
+/// A port nobody listens on now.
+fn free_port() -> u16 {
+    TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// Connects a Foxglove WebSocket client (subprotocol foxglove.sdk.v1) to `addr`, retrying
+/// while the server starts.
+fn connect(addr: SocketAddr) -> tungstenite::WebSocket<TcpStream> {
+    use tungstenite::client::IntoClientRequest;
+    let t0 = Instant::now();
+    loop {
+        let mut req = format!("ws://{addr}").into_client_request().unwrap();
+        req.headers_mut()
+            .insert("Sec-WebSocket-Protocol", "foxglove.sdk.v1".parse().unwrap());
+        match TcpStream::connect(addr) {
+            Ok(s) => {
+                s.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
+                let (ws, _) = tungstenite::client(req, s).expect("the WebSocket handshake");
+                return ws;
+            }
+            Err(e) if t0.elapsed() < Duration::from_secs(60) => {
+                let _ = e;
+                std::thread::sleep(Duration::from_millis(50));
+            }
+            Err(e) => panic!("nothing listens on {addr}: {e}"),
+        }
+    }
+}
+
+#[test]
+fn a_websocket_client_sees_the_channels_and_the_poses_live() {
+    for (tag, extra) in [("in", vec!["--in-process"]), ("mp", vec![])] {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("live");
+        let addr: SocketAddr = format!("127.0.0.1:{}", free_port()).parse().unwrap();
+        let a = addr.to_string();
+        let mut extra = extra.clone();
+        extra.extend(["--foxglove", &a]);
+        let mut args = run_args(&extra, "300", &out);
+        if tag == "mp" {
+            args.extend(iox_args("live", dir.path()));
+        }
+        let child = Command::new(env!("CARGO_BIN_EXE_supervisor"))
+            .current_dir(root())
+            .args(&args)
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let mut ws = connect(addr);
+        // serverInfo, then the advertisement of every channel.
+        let mut pose_channel = None;
+        while pose_channel.is_none() {
+            let m = ws.read().expect("a message from the server");
+            if let tungstenite::Message::Text(t) = m {
+                let v: serde_json::Value = serde_json::from_str(&t).unwrap();
+                if v["op"] == "advertise" {
+                    for c in v["channels"].as_array().unwrap() {
+                        if c["topic"] == "/auv_2/pose" {
+                            assert_eq!(c["schemaName"], "foxglove.PoseInFrame", "{c}");
+                            assert_eq!(c["encoding"], "protobuf", "{c}");
+                            pose_channel = c["id"].as_u64();
+                        }
+                    }
+                }
+            }
+        }
+        let sub = serde_json::json!({"op": "subscribe",
+            "subscriptions": [{"id": 7, "channelId": pose_channel.unwrap()}]});
+        ws.send(tungstenite::Message::Text(sub.to_string().into()))
+            .unwrap();
+        // Binary message data: opcode 1, subscription id (u32), log time (u64), the payload.
+        let mut poses = Vec::new();
+        while poses.len() < 3 {
+            if let tungstenite::Message::Binary(b) = ws.read().expect("messages") {
+                if b[0] != 1 {
+                    continue;
+                }
+                assert_eq!(u32::from_le_bytes(b[1..5].try_into().unwrap()), 7);
+                let t = u64::from_le_bytes(b[5..13].try_into().unwrap());
+                let p: foxglove::messages::PoseInFrame = prost::Message::decode(&b[13..]).unwrap();
+                assert_eq!(p.frame_id, "world");
+                poses.push((t, p));
+            }
+        }
+        // Logged steps: multiples of the log interval (0.1 s), in order.
+        assert!(poses.iter().all(|(t, _)| t % 100_000_000 == 0), "{tag}");
+        assert!(poses.windows(2).all(|w| w[0].0 < w[1].0), "{tag}");
+        drop(ws);
+        Command::new("kill")
+            .args(["-INT", &child.id().to_string()])
+            .status()
+            .unwrap();
+        let o = child.wait_with_output().unwrap();
+        assert_eq!(o.status.code(), Some(130), "{tag}: {}", stderr(&o));
+        check_mcap(&out, true);
+    }
+    assert_eq!(
+        shm_files(&format!("shoal_viewer{}_live_", std::process::id())),
+        Vec::<String>::new()
+    );
+}
+
+#[test]
+fn a_busy_live_address_is_refused_before_anything_is_written() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("busy");
+    let held = TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = held.local_addr().unwrap().to_string();
+    let o = supervisor(
+        &run_args(&["--in-process", "--foxglove", &addr], "1", &out)
+            .iter()
+            .map(String::as_str)
+            .collect::<Vec<_>>(),
+    );
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains(&format!("--foxglove {addr}")),
+        "{}",
+        stderr(&o)
+    );
+    assert!(!out.exists(), "the output directory was made");
+    let o = supervisor(&[
+        "--topology",
+        "topologies/ring.toml",
+        "--foxglove",
+        "nowhere",
+    ]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("nowhere"), "{}", stderr(&o));
+    drop(held);
+}
