@@ -19,7 +19,10 @@
 //!   i), `from` (j), `age_s` (age of the estimate i holds from j, s; `inf` if none has
 //!   arrived yet), and the link's running counts `sent`, `delivered`, `lost` (a loss shows as
 //!   a step of `lost`); only the links of the epoch at t_k;
-//! * `summary.json`: the [`Summary`] (runs that complete), with every restart and link.
+//! * `summary.json`: the [`Summary`] (runs that complete), with every restart and link;
+//! * `run.mcap` (unless [`crate::plan::Outputs`] leaves it out) and the live view
+//!   (`--foxglove`): [`crate::viewer`], fed the same telemetry rows, the links and the
+//!   restarts, finished whichever way the run ends.
 //!
 //! Files other than the telemetry are written atomically (temporary file and rename).
 

@@ -126,7 +126,13 @@ fn mass_matrix_lattice_windows_and_ids_are_checked() {
 
 #[test]
 fn the_log_interval_is_a_whole_number_of_telemetry_intervals() {
-    for (v, ok) in [(0.1, true), (0.02, true), (0.05, false), (0.0, false), (f64::NAN, false)] {
+    for (v, ok) in [
+        (0.1, true),
+        (0.02, true),
+        (0.05, false),
+        (0.0, false),
+        (f64::NAN, false),
+    ] {
         let mut s = Scenario::paper();
         s.output.log_interval_s = v;
         match s.validate("bad.toml") {

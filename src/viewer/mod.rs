@@ -445,9 +445,13 @@ impl Viewer {
         links: &[(u32, u32, f64)],
     ) {
         let ns = k * self.dt_ns;
-        let u = self
-            .scene
-            .update(stamp(ns), k % self.full_every < self.every, refs, positions, links);
+        let u = self.scene.update(
+            stamp(ns),
+            k % self.full_every < self.every,
+            refs,
+            positions,
+            links,
+        );
         self.scene_ch.log_with_time(&u, ns);
     }
 

@@ -3,10 +3,17 @@ the README's test command) and checks it against the run's own files: telemetry.
 resolved.toml, summary.json. Used by supervisor/tests/viewer.rs; exits non-zero naming what
 is wrong.
 
-    python3 check_mcap.py RUN_DIR [--interrupted]
+    python3 check_mcap.py RUN_DIR [--status STATUS] [--log TEXT]
+
+STATUS: what the `result` metadata must say (completed, the default, with summary.json's
+final_state_sha256; diverged, interrupted, failed: without summary.json). TEXT: some /log
+message must contain it.
 """
 
+import argparse
+
 import csv
+import json
 import math
 import sys
 import tomllib
@@ -22,8 +29,12 @@ def fail(msg):
 
 
 def main():
-    run = Path(sys.argv[1])
-    interrupted = "--interrupted" in sys.argv[2:]
+    ap = argparse.ArgumentParser()
+    ap.add_argument("run")
+    ap.add_argument("--status", default="completed")
+    ap.add_argument("--log", default=None)
+    args = ap.parse_args()
+    run = Path(args.run)
     resolved_text = (run / "resolved.toml").read_text()
     resolved = tomllib.loads(resolved_text)
     sc = resolved["scenario"]
@@ -33,9 +44,12 @@ def main():
     with open(run / "telemetry.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     agents = sorted({int(r["agent"]) for r in rows})
-    n = len(agents)
-    if agents != list(range(1, n + 1)):
+    if not rows:
+        # A run that stopped before its first row logged no channel but /log.
+        agents = []
+    elif agents != list(range(1, len(agents) + 1)):
         fail(f"telemetry.csv agents {agents}")
+    n = len(agents)
 
     with open(run / "run.mcap", "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
@@ -44,8 +58,10 @@ def main():
             fail("no summary section: the file was not finished")
         channels = {c.topic: c for c in summary.channels.values()}
         schemas = summary.schemas
-        want = {"/leader/pose": "foxglove.PoseInFrame", "/tf": "foxglove.FrameTransforms",
-                "/scene": "foxglove.SceneUpdate", "/log": "foxglove.Log"}
+        want = {"/log": "foxglove.Log"}
+        if rows:
+            want.update({"/leader/pose": "foxglove.PoseInFrame", "/tf": "foxglove.FrameTransforms",
+                         "/scene": "foxglove.SceneUpdate"})
         for i in agents:
             want[f"/auv_{i}/pose"] = "foxglove.PoseInFrame"
             want[f"/auv_{i}/reference"] = "foxglove.PoseInFrame"
@@ -94,7 +110,16 @@ def main():
 
     # The last pose and telemetry message of agent 3 against the last row of telemetry.csv.
     a = 3 if n >= 3 else n
-    last = [r for r in rows if int(r["agent"]) == a][-1]
+    last = [r for r in rows if int(r["agent"]) == a][-1] if rows else None
+    if last is not None:
+        check_last(a, last, poses, telemetry)
+    check_rest(args, run, sc, n, metadata, attachments, logs, resolved_text)
+    print(f"ok: {n} agents, {len(poses[a]) if n else 0} poses each, "
+          f"last at step {poses[a][-1][0] // dt_ns if n else None}, "
+          f"result {metadata.get('result', {}).get('status')}, last log: {logs[-1] if logs else None}")
+
+
+def check_last(a, last, poses, telemetry):
     _, pose = poses[a][-1]
     q = pose.pose.orientation
     psi = 2.0 * math.atan2(q.z, q.w)
@@ -111,16 +136,17 @@ def main():
         if not tel.HasField(col) or (float(got) != float(text)):
             fail(f"agent {a}: telemetry field {col} = {got}, telemetry.csv {text}")
 
+
+def check_rest(args, run, sc, n, metadata, attachments, logs, resolved_text):
     # Metadata and the attachment.
     run_meta = metadata.get("run")
-    if not run_meta or run_meta.get("scenario") != sc["name"] or run_meta.get("agents") != str(n):
+    if not run_meta or run_meta.get("scenario") != sc["name"] or (n and run_meta.get("agents") != str(n)):
         fail(f"metadata run: {run_meta}")
     result = metadata.get("result", {})
-    if interrupted:
-        if result.get("status") != "interrupted" or (run / "summary.json").exists():
-            fail(f"an interrupted run: metadata result {result}")
+    if args.status != "completed":
+        if result.get("status") != args.status or (run / "summary.json").exists():
+            fail(f"a run that {args.status}: metadata result {result}")
     else:
-        import json
         sha = json.loads((run / "summary.json").read_text())["final_state_sha256"]
         if result.get("status") != "completed" or result.get("final_state_sha256") != sha:
             fail(f"metadata result {result}, summary.json sha {sha}")
@@ -128,8 +154,8 @@ def main():
         fail("the resolved.toml attachment differs from the file")
     if not logs or not logs[-1]:
         fail("no /log messages")
-    print(f"ok: {n} agents, {len(poses[a])} poses each, last at step {poses[a][-1][0] // dt_ns}, "
-          f"result {result.get('status')}, last log: {logs[-1]}")
+    if args.log is not None and not any(args.log in m for m in logs):
+        fail(f"no /log message contains {args.log!r}: {logs}")
 
 
 if __name__ == "__main__":

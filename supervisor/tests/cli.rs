@@ -576,6 +576,14 @@ fn a_planned_kill_restarts_the_agent_and_reports_it() {
     );
     assert!(summary["agents"][0]["recovery_s"].is_null());
     assert_eq!(summary["recovery_threshold_m"], 0.05);
+    // The restart is a message in the log.
+    common::check_mcap(
+        &out,
+        &[
+            "--log",
+            "agent 3 restarted at t = 0.2 s (scheduled, attempt 1, observer from zero)",
+        ],
+    );
     // The run's faults are part of what it used.
     let resolved = std::fs::read_to_string(out.join("resolved.toml")).unwrap();
     assert!(resolved.contains("[faults]"), "{resolved}");

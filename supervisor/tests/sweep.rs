@@ -2,7 +2,7 @@
 
 mod common;
 
-use common::{root, shm_files, stderr, supervisor};
+use common::{check_mcap, root, shm_files, stderr, supervisor};
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -265,7 +265,7 @@ fn a_diverging_point_is_a_result_and_the_sweep_finishes() {
         "--out",
         out.to_str().unwrap(),
         "--keep",
-        "figures,weights",
+        "figures,weights,mcap",
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(
@@ -279,11 +279,16 @@ fn a_diverging_point_is_a_result_and_the_sweep_finishes() {
             "{r}"
         );
     }
-    // --keep figures,weights: the completed runs have their figures, report and W-bar; the
-    // diverged ones keep their telemetry up to the divergence.
+    // --keep figures,weights,mcap: the completed runs have their figures, report, W-bar and
+    // log; the diverged ones keep their telemetry and log up to the divergence.
     assert!(
         out.join("runs/0002/telemetry.csv").is_file()
             && !out.join("runs/0002/summary.json").exists()
+    );
+    check_mcap(&out.join("runs/0000"), &[]);
+    check_mcap(
+        &out.join("runs/0002"),
+        &["--status", "diverged", "--log", "exceeds divergence_limit"],
     );
     for f in [
         "telemetry.csv",

@@ -8,33 +8,7 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{root, shm_files, stderr, supervisor};
-
-/// Runs tests/check_mcap.py on a run directory; panics with what it printed unless it passes.
-fn check_mcap(run: &Path, interrupted: bool) -> String {
-    let mut args = vec![
-        root()
-            .join("supervisor/tests/check_mcap.py")
-            .display()
-            .to_string(),
-        run.display().to_string(),
-    ];
-    if interrupted {
-        args.push("--interrupted".into());
-    }
-    let o = Command::new("python3")
-        .args(&args)
-        .output()
-        .expect("python3 runs");
-    let out = String::from_utf8_lossy(&o.stdout).into_owned();
-    assert!(
-        o.status.success(),
-        "check_mcap.py {}: {out}{}\n(the mcap packages come with the README's test command)",
-        run.display(),
-        String::from_utf8_lossy(&o.stderr)
-    );
-    out
-}
+use common::{check_mcap, root, shm_files, stderr, supervisor};
 
 /// An isolated iceoryx2 prefix, root and run id for a multi-process run.
 fn iox_args(tag: &str, dir: &Path) -> Vec<String> {
@@ -74,7 +48,7 @@ fn the_log_of_either_runner_reads_back_as_the_runs_files_and_is_the_same_file() 
             .collect::<Vec<_>>(),
     );
     assert!(o.status.success(), "{}", stderr(&o));
-    let said = check_mcap(&inp, false);
+    let said = check_mcap(&inp, &[]);
     assert!(said.contains("5 agents, 21 poses each"), "{said}");
 
     let mp = dir.path().join("mp");
@@ -82,7 +56,7 @@ fn the_log_of_either_runner_reads_back_as_the_runs_files_and_is_the_same_file() 
     args.extend(iox_args("same", dir.path()));
     let o = supervisor(&args.iter().map(String::as_str).collect::<Vec<_>>());
     assert!(o.status.success(), "{}", stderr(&o));
-    check_mcap(&mp, false);
+    check_mcap(&mp, &[]);
     // The same reports make the same messages: byte for byte the same file.
     assert!(
         std::fs::read(inp.join("run.mcap")).unwrap() == std::fs::read(mp.join("run.mcap")).unwrap(),
@@ -110,7 +84,7 @@ fn a_lossy_channel_logs_its_links_and_the_file_stays_small() {
         .collect::<Vec<_>>(),
     );
     assert!(o.status.success(), "{}", stderr(&o));
-    check_mcap(&out, false);
+    check_mcap(&out, &[]);
     let mcap = std::fs::read(out.join("run.mcap")).unwrap();
     for needle in ["/auv_5/links", "shoal.Links", "shoal.Telemetry"] {
         assert!(
@@ -165,7 +139,7 @@ fn a_run_stopped_by_sigint_leaves_a_finished_log_up_to_its_last_row() {
             .unwrap();
         let o = child.wait_with_output().unwrap();
         assert_eq!(o.status.code(), Some(130), "{tag}: {}", stderr(&o));
-        let said = check_mcap(&out, true);
+        let said = check_mcap(&out, &["--status", "interrupted"]);
         assert!(said.contains("result interrupted"), "{tag}: {said}");
         assert!(
             said.contains("last log: stopped by SIGINT"),
@@ -276,7 +250,7 @@ fn a_websocket_client_sees_the_channels_and_the_poses_live() {
             .unwrap();
         let o = child.wait_with_output().unwrap();
         assert_eq!(o.status.code(), Some(130), "{tag}: {}", stderr(&o));
-        check_mcap(&out, true);
+        check_mcap(&out, &["--status", "interrupted"]);
     }
     assert_eq!(
         shm_files(&format!("shoal_viewer{}_live_", std::process::id())),

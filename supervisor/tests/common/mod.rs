@@ -34,3 +34,22 @@ pub fn shm_files(prefix: &str) -> Vec<String> {
         .filter(|n| n.starts_with(prefix))
         .collect()
 }
+
+/// Runs tests/check_mcap.py on a run directory with `args` (`--status S`, `--log TEXT`);
+/// panics with what it printed unless it passes, and returns its report line.
+pub fn check_mcap(run: &Path, args: &[&str]) -> String {
+    let o = Command::new("python3")
+        .arg(root().join("supervisor/tests/check_mcap.py"))
+        .arg(run)
+        .args(args)
+        .output()
+        .expect("python3 runs");
+    let out = String::from_utf8_lossy(&o.stdout).into_owned();
+    assert!(
+        o.status.success(),
+        "check_mcap.py {} {args:?}: {out}{}\n(the mcap packages come with the README's test command)",
+        run.display(),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    out
+}
