@@ -432,14 +432,7 @@ fn sigint_and_sigterm_stop_every_agent_and_keep_the_outputs() {
         // ... and for the first telemetry rows on disk (the recorder writes through a
         // 64 KiB buffer, so these are a few dozen steps in): a signal before step 0 would
         // rightly leave the header alone, and a loaded machine can take seconds to get there.
-        let rows = || {
-            std::fs::read_to_string(out.join("telemetry.csv"))
-                .map(|t| t.lines().count())
-                .unwrap_or(0)
-        };
-        while rows() < 2 && t0.elapsed().as_secs() < 60 {
-            std::thread::sleep(std::time::Duration::from_millis(20));
-        }
+        common::wait_for_lines(&out.join("telemetry.csv"), 2, 60);
         Command::new("kill")
             .args([&format!("-{sig}"), &child.id().to_string()])
             .status()

@@ -6,7 +6,7 @@ use common::{check_mcap, root, shm_files, stderr, supervisor};
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 /// `sweep.csv` without the wall_s column: what must not depend on the machine's speed.
 fn rows_without_wall_time(dir: &Path) -> Vec<String> {
@@ -184,15 +184,12 @@ fn resume_after_sigint_finishes_with_the_rows_of_an_uninterrupted_sweep() {
         .spawn()
         .unwrap();
     // Two of six runs finished, the third under way.
-    let t0 = Instant::now();
     let rows = || {
         std::fs::read_to_string(cut.join("sweep.csv"))
             .map(|t| t.lines().count())
             .unwrap_or(0)
     };
-    while rows() < 3 && t0.elapsed() < Duration::from_secs(60) {
-        std::thread::sleep(Duration::from_millis(10));
-    }
+    common::wait_for_lines(&cut.join("sweep.csv"), 3, 60);
     std::thread::sleep(Duration::from_millis(100));
     Command::new("kill")
         .args(["-INT", &child.id().to_string()])

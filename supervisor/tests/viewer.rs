@@ -8,7 +8,7 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{check_mcap, root, shm_files, stderr, supervisor};
+use common::{check_mcap, root, shm_files, stderr, supervisor, wait_for_lines};
 
 /// An isolated iceoryx2 prefix, root and run id for a multi-process run.
 fn iox_args(tag: &str, dir: &Path) -> Vec<String> {
@@ -37,16 +37,25 @@ fn run_args(extra: &[&str], duration_s: &str, out: &Path) -> Vec<String> {
     a
 }
 
+/// `supervisor` with [`run_args`], waited for.
+fn run(extra: &[&str], duration_s: &str, out: &Path) -> std::process::Output {
+    let args = run_args(extra, duration_s, out);
+    supervisor(&args.iter().map(String::as_str).collect::<Vec<_>>())
+}
+
+/// Nothing of the run with iceoryx2 tag `tag` is left in /dev/shm.
+fn assert_left_nothing(tag: &str) {
+    assert_eq!(
+        shm_files(&format!("shoal_viewer{}_{tag}_", std::process::id())),
+        Vec::<String>::new()
+    );
+}
+
 #[test]
 fn the_log_of_either_runner_reads_back_as_the_runs_files_and_is_the_same_file() {
     let dir = tempfile::tempdir().unwrap();
     let inp = dir.path().join("in");
-    let o = supervisor(
-        &run_args(&["--in-process"], "2", &inp)
-            .iter()
-            .map(String::as_str)
-            .collect::<Vec<_>>(),
-    );
+    let o = run(&["--in-process"], "2", &inp);
     assert!(o.status.success(), "{}", stderr(&o));
     let said = check_mcap(&inp, &[]);
     assert!(said.contains("5 agents, 21 poses each"), "{said}");
@@ -62,10 +71,7 @@ fn the_log_of_either_runner_reads_back_as_the_runs_files_and_is_the_same_file() 
         std::fs::read(inp.join("run.mcap")).unwrap() == std::fs::read(mp.join("run.mcap")).unwrap(),
         "run.mcap differs between the in-process and the multi-process run"
     );
-    assert_eq!(
-        shm_files(&format!("shoal_viewer{}_same_", std::process::id())),
-        Vec::<String>::new()
-    );
+    assert_left_nothing("same");
 }
 
 /// The acoustic scenario: links logged as `shoal.Links`, and `age_s` can be infinite.
@@ -73,15 +79,10 @@ fn the_log_of_either_runner_reads_back_as_the_runs_files_and_is_the_same_file() 
 fn a_lossy_channel_logs_its_links_and_the_file_stays_small() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("ac");
-    let o = supervisor(
-        &run_args(
-            &["--in-process", "--scenario", "scenarios/acoustic.toml"],
-            "20",
-            &out,
-        )
-        .iter()
-        .map(String::as_str)
-        .collect::<Vec<_>>(),
+    let o = run(
+        &["--in-process", "--scenario", "scenarios/acoustic.toml"],
+        "20",
+        &out,
     );
     assert!(o.status.success(), "{}", stderr(&o));
     check_mcap(&out, &[]);
@@ -96,16 +97,35 @@ fn a_lossy_channel_logs_its_links_and_the_file_stays_small() {
     // The default scenario's file against its telemetry.csv (the 300 s run's figure is in
     // BENCHMARKS.md; the ratio hardly depends on the length).
     let out = dir.path().join("paper");
-    let o = supervisor(
-        &run_args(&["--in-process"], "10", &out)
-            .iter()
-            .map(String::as_str)
-            .collect::<Vec<_>>(),
-    );
+    let o = run(&["--in-process"], "10", &out);
     assert!(o.status.success(), "{}", stderr(&o));
     let size = |f: &str| std::fs::metadata(out.join(f)).unwrap().len() as f64;
     let ratio = size("run.mcap") / size("telemetry.csv");
     assert!(ratio <= 0.25, "run.mcap is {ratio:.3} of telemetry.csv");
+}
+
+/// A 300 s run in the background (multi-process with `iox` = (tag, dir)).
+fn spawn_300_s(extra: &[&str], out: &Path, iox: Option<(&str, &Path)>) -> std::process::Child {
+    let mut args = run_args(extra, "300", out);
+    if let Some((tag, dir)) = iox {
+        args.extend(iox_args(tag, dir));
+    }
+    Command::new(env!("CARGO_BIN_EXE_supervisor"))
+        .current_dir(root())
+        .args(&args)
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
+/// SIGINT to `child`, which must stop with 130.
+fn sigint(child: std::process::Child, tag: &str) {
+    Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    let o = child.wait_with_output().unwrap();
+    assert_eq!(o.status.code(), Some(130), "{tag}: {}", stderr(&o));
 }
 
 #[test]
@@ -113,32 +133,10 @@ fn a_run_stopped_by_sigint_leaves_a_finished_log_up_to_its_last_row() {
     for (tag, extra) in [("in", vec!["--in-process"]), ("mp", vec![])] {
         let dir = tempfile::tempdir().unwrap();
         let out = dir.path().join("int");
-        let mut args = run_args(&extra, "300", &out);
-        if tag == "mp" {
-            args.extend(iox_args("int", dir.path()));
-        }
-        let child = Command::new(env!("CARGO_BIN_EXE_supervisor"))
-            .current_dir(root())
-            .args(&args)
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap();
+        let child = spawn_300_s(&extra, &out, (tag == "mp").then_some(("int", dir.path())));
         // Once rows are on disk (64 KiB of telemetry.csv: some 20 logged steps).
-        let t0 = Instant::now();
-        let rows = || {
-            std::fs::read_to_string(out.join("telemetry.csv"))
-                .map(|t| t.lines().count())
-                .unwrap_or(0)
-        };
-        while rows() < 2 && t0.elapsed() < Duration::from_secs(60) {
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        Command::new("kill")
-            .args(["-INT", &child.id().to_string()])
-            .status()
-            .unwrap();
-        let o = child.wait_with_output().unwrap();
-        assert_eq!(o.status.code(), Some(130), "{tag}: {}", stderr(&o));
+        wait_for_lines(&out.join("telemetry.csv"), 2, 60);
+        sigint(child, tag);
         let said = check_mcap(&out, &["--status", "interrupted"]);
         assert!(said.contains("result interrupted"), "{tag}: {said}");
         assert!(
@@ -146,10 +144,7 @@ fn a_run_stopped_by_sigint_leaves_a_finished_log_up_to_its_last_row() {
             "{tag}: {said}"
         );
     }
-    assert_eq!(
-        shm_files(&format!("shoal_viewer{}_int_", std::process::id())),
-        Vec::<String>::new()
-    );
+    assert_left_nothing("int");
 }
 
 /// A port nobody listens on now.
@@ -194,16 +189,7 @@ fn a_websocket_client_sees_the_channels_and_the_poses_live() {
         let a = addr.to_string();
         let mut extra = extra.clone();
         extra.extend(["--foxglove", &a]);
-        let mut args = run_args(&extra, "300", &out);
-        if tag == "mp" {
-            args.extend(iox_args("live", dir.path()));
-        }
-        let child = Command::new(env!("CARGO_BIN_EXE_supervisor"))
-            .current_dir(root())
-            .args(&args)
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap();
+        let child = spawn_300_s(&extra, &out, (tag == "mp").then_some(("live", dir.path())));
         let mut ws = connect(addr);
         // serverInfo, then the advertisement of every channel.
         let mut pose_channel = None;
@@ -244,18 +230,10 @@ fn a_websocket_client_sees_the_channels_and_the_poses_live() {
         assert!(poses.iter().all(|(t, _)| t % 100_000_000 == 0), "{tag}");
         assert!(poses.windows(2).all(|w| w[0].0 < w[1].0), "{tag}");
         drop(ws);
-        Command::new("kill")
-            .args(["-INT", &child.id().to_string()])
-            .status()
-            .unwrap();
-        let o = child.wait_with_output().unwrap();
-        assert_eq!(o.status.code(), Some(130), "{tag}: {}", stderr(&o));
+        sigint(child, tag);
         check_mcap(&out, &["--status", "interrupted"]);
     }
-    assert_eq!(
-        shm_files(&format!("shoal_viewer{}_live_", std::process::id())),
-        Vec::<String>::new()
-    );
+    assert_left_nothing("live");
 }
 
 #[test]
@@ -264,12 +242,7 @@ fn a_busy_live_address_is_refused_before_anything_is_written() {
     let out = dir.path().join("busy");
     let held = TcpListener::bind("127.0.0.1:0").unwrap();
     let addr = held.local_addr().unwrap().to_string();
-    let o = supervisor(
-        &run_args(&["--in-process", "--foxglove", &addr], "1", &out)
-            .iter()
-            .map(String::as_str)
-            .collect::<Vec<_>>(),
-    );
+    let o = run(&["--in-process", "--foxglove", &addr], "1", &out);
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
     assert!(
         stderr(&o).contains(&format!("--foxglove {addr}")),

@@ -53,3 +53,17 @@ pub fn check_mcap(run: &Path, args: &[&str]) -> String {
     );
     out
 }
+
+/// Waits until `file` has at least `lines` lines (a run's CSV as it is written), for at most
+/// `timeout_s`.
+pub fn wait_for_lines(file: &Path, lines: usize, timeout_s: u64) {
+    let t0 = std::time::Instant::now();
+    let count = || {
+        std::fs::read_to_string(file)
+            .map(|t| t.lines().count())
+            .unwrap_or(0)
+    };
+    while count() < lines && t0.elapsed().as_secs() < timeout_s {
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+}
