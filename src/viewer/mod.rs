@@ -148,11 +148,6 @@ impl Live {
             .map_err(|source| ViewerError::Serve { addr, source })?;
         Ok(Self { ctx, server })
     }
-
-    /// The port it listens on (the one asked for, or the one the system chose for port 0).
-    pub fn port(&self) -> u16 {
-        self.server.port()
-    }
 }
 
 /// What a run's rows and links hold beyond the fixed columns.
