@@ -887,8 +887,8 @@ mod tests {
     #[test]
     #[cfg(target_arch = "x86_64")]
     fn simd_weight_pass_is_bit_identical_to_the_portable_one() {
-        // The project's machines have both; on one without, this fails loudly rather than
-        // passing without comparing anything.
+        // Every machine of the project's kind has AVX2/FMA; on one without, this fails loudly
+        // rather than passing without comparing anything.
         assert!(
             simd::available(),
             "this CPU lacks AVX2/FMA: the explicit pass is untested here"
@@ -940,10 +940,18 @@ mod tests {
                 ("avx2 without |W|", simd::update_slab::<P, true, false>),
                 ("portable without |W|", portable_slab::<P, true, false>),
             ];
-            if P.is_multiple_of(8) {
-                assert!(simd::available512(), "this CPU lacks AVX-512F");
+            if P.is_multiple_of(8) && simd::available512() {
                 kernels.push(("avx512", simd::update_slab512::<P, true, true>));
                 kernels.push(("avx512 without |W|", simd::update_slab512::<P, true, false>));
+            } else if P.is_multiple_of(8) {
+                // Some machines of this kind are AMD EPYCs without AVX-512. The run-time
+                // dispatch never picks the AVX-512 pass there, so no result on such a machine
+                // depends on it; it is compared where the CPU has it.
+                eprintln!(
+                    "NOT COMPARED: P = {P}: this CPU lacks AVX-512F, so the AVX-512 weight pass \
+                     (never used on this CPU) is not checked here; the AVX2/FMA and portable \
+                     passes are"
+                );
             }
             for (name, kernel) in kernels {
                 let got = run(kernel);

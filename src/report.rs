@@ -258,12 +258,16 @@ pub fn report(run: &Run, figures: &[PathBuf]) -> String {
     md.push_str("\n## Figures\n\n");
     for f in figures
         .iter()
-        .filter(|f| f.extension().is_some_and(|e| e == "png"))
+        .filter(|f| f.extension().is_some_and(|e| e == "png" || e == "gif"))
     {
         let rel = f.strip_prefix(&run.dir).unwrap_or(f);
         let name = f
             .file_stem()
             .map_or_else(String::new, |n| n.to_string_lossy().into_owned());
+        let name = match f.extension().is_some_and(|e| e == "gif") {
+            true => format!("{name} (animation)"),
+            false => name,
+        };
         let _ = writeln!(md, "![{name}]({})\n", rel.display());
     }
     md.push_str("## Model decisions that apply (docs/model-decisions.md)\n\n");
@@ -271,7 +275,7 @@ pub fn report(run: &Run, figures: &[PathBuf]) -> String {
         "§1–§3, §10–§11: the Fossen 3-DOF plant with the sign fixes, Z = ν, s(Z) = exp(−‖Z − μ‖²/γ²).".into(),
         match s.neighbour_hold {
             crate::scenario::NeighbourHold::Zoh => "§16–§17, B1: estimates are held over each step (zero-order hold); on the ring this lag is most of the true-reference tracking error.".into(),
-            crate::scenario::NeighbourHold::Model => "§16–§17, B11: each held estimate is propagated with its sender's own Â (model hold), which removes B1's sampled-data lag.".into(),
+            crate::scenario::NeighbourHold::Model => "§16–§17, B11: each held estimate is propagated with its sender's own Â (model hold), which is exact at consensus: the held estimates do not lag.".into(),
         },
         "B4: tracking is measured against the *true* reference η₀ + dᵢ; F for the approximation error uses central differences of α.".into(),
     ];
@@ -279,7 +283,10 @@ pub fn report(run: &Run, figures: &[PathBuf]) -> String {
     d.push(if (a - 80f64.to_radians()).abs() < 1e-12 {
         "§5a, B8: the leader's heading amplitude is read in degrees (80° = 1.396 rad).".into()
     } else {
-        format!("§5a, B8: the leader's yaw rate amplitude is {a} rad/s (not the degrees reading).")
+        format!(
+            "§5a, B8: the leader's heading amplitude χ₀(0)[5] is {} rad, not the degrees reading (80° = 1.396 rad).",
+            fmt_f(a)
+        )
     });
     d.push(if c.virtual_control_limit.is_finite() {
         format!(
@@ -325,15 +332,114 @@ pub fn write_report(run: &Run, figures: &[PathBuf]) -> Result<PathBuf, FigureErr
     Ok(path)
 }
 
-/// Draws the figures of the run in `dir` and writes its report; returns the files.
+/// Draws the figures of the run in `dir` and writes its report; returns the files. The
+/// animation is drawn on a thread of its own beside the other figures.
 pub fn figures_and_report(dir: &Path, agent: u32) -> Result<Vec<PathBuf>, FigureError> {
     let run = Run::load(dir)?;
     let out = dir.join("figures");
     let mut files = Vec::new();
-    for fig in crate::figures::paper_figures(&run, agent)? {
-        files.extend(crate::figures::render(&fig, &out)?);
-    }
+    let gif = std::thread::scope(|s| {
+        let gif = s.spawn(|| crate::figures::animation::animate(&run, &out));
+        let figures = (|| {
+            for fig in crate::figures::paper_figures(&run, agent)? {
+                files.extend(crate::figures::render(&fig, &out)?);
+            }
+            Ok::<(), FigureError>(())
+        })();
+        let gif = gif.join().unwrap_or_else(|_| {
+            Err(FigureError::Draw {
+                file: out.join("formation.gif"),
+                why: "the animation's thread panicked".into(),
+            })
+        });
+        figures.and(gif)
+    })?;
+    files.push(gif);
     let report = write_report(&run, &files)?;
     files.push(report);
     Ok(files)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::faults::Faults;
+    use crate::figures::Columns;
+    use crate::plan::Resolved;
+    use crate::scenario::{NeighbourHold, Scenario};
+    use crate::topology::Topology;
+
+    fn report_of(scenario: Scenario) -> String {
+        let run = Run {
+            dir: PathBuf::from("run"),
+            resolved: Resolved {
+                mode: Mode::Learn,
+                scenario_source: "test".into(),
+                topology_source: "ring".into(),
+                scenario,
+                topology: Topology::ring(5).file().clone(),
+                faults: Faults::default(),
+                fleet: None,
+            },
+            summary: None,
+            telemetry: Columns::default(),
+            weights_sample: None,
+            links: None,
+        };
+        report(&run, &[PathBuf::from("run/figures/formation.gif")])
+    }
+
+    /// The decisions section, and whether it names B1 (not B11, B13 …).
+    fn decisions(md: &str) -> (&str, bool) {
+        let d = &md[md.find("## Model decisions that apply").unwrap()..];
+        let b1 = d
+            .match_indices("B1")
+            .any(|(i, _)| !d[i + 2..].starts_with(|c: char| c.is_ascii_digit()));
+        (d, b1)
+    }
+
+    #[test]
+    fn the_model_decisions_match_the_run() {
+        // The default: model hold, the heading in degrees.
+        let paper = Scenario::paper();
+        assert_eq!(paper.neighbour_hold, NeighbourHold::Model);
+        let md = report_of(paper.clone());
+        let (d, b1) = decisions(&md);
+        assert!(
+            !b1 && !d.contains("zero-order") && !d.contains("lag is"),
+            "{d}"
+        );
+        assert!(d.contains("B11") && d.contains("model hold"), "{d}");
+        assert!(
+            d.contains("heading amplitude is read in degrees (80° = 1.396 rad)"),
+            "{d}"
+        );
+        assert!(!d.contains("rad/s"), "{d}");
+        assert!(
+            md.contains("![formation (animation)](figures/formation.gif)"),
+            "{md}"
+        );
+        // The zero-order hold: B1's lag, not B11.
+        let zoh = Scenario {
+            neighbour_hold: NeighbourHold::Zoh,
+            ..paper.clone()
+        };
+        let md = report_of(zoh);
+        let (d, b1) = decisions(&md);
+        assert!(
+            b1 && d.contains("zero-order hold") && d.contains("lag"),
+            "{d}"
+        );
+        assert!(!d.contains("B11"), "{d}");
+        // The literal reading: a heading amplitude in rad.
+        let mut radians = paper;
+        radians.leader.chi0[5] = 80.0;
+        let md = report_of(radians);
+        let (d, _) = decisions(&md);
+        assert!(
+            d.contains("heading amplitude χ₀(0)[5] is 80 rad, not the degrees reading"),
+            "{d}"
+        );
+        assert!(!d.contains("rad/s") && !d.contains("yaw rate"), "{d}");
+    }
 }

@@ -21,6 +21,8 @@
 //! report for t_k and the restarts that took effect at boundary k (before step k); how far
 //! its agents run ahead of what the loop has taken is its own business.
 
+pub mod coordinator;
+pub mod hosts;
 pub mod in_process;
 pub mod ipc;
 pub mod signals;

@@ -46,6 +46,7 @@
 //! ```
 
 mod generate;
+pub mod partition;
 
 use std::path::Path;
 

@@ -12,6 +12,9 @@ use shoal::error::RunError;
 use shoal::exit;
 use shoal::faults::{DEFAULT_MAX_RESTARTS, DEFAULT_RESTART_WINDOW_S, Faults, Kill, RejoinObserver};
 use shoal::figures::{FigureError, Run, compare_figure, render};
+use shoal::lockstep::hosts::failover::{HostKill, schedule};
+use shoal::lockstep::hosts::remote::{assign, run_multi_host_with};
+use shoal::lockstep::hosts::{HostsError, HostsFile, MultiHost};
 use shoal::lockstep::ipc::{IpcOptions, MultiProcess, run_multi_process_with};
 use shoal::lockstep::run_in_process_with;
 use shoal::plan::Plan;
@@ -136,6 +139,24 @@ struct RunArgs {
     /// Agent processes.
     #[command(flatten)]
     agents: AgentArgs,
+    /// Run the agents on the host daemons (`shoal-host`) of this file over zenoh:
+    /// [[hosts]] tables with `name`, `endpoint` ("tcp/127.0.0.1:7501") and optionally
+    /// `agents = [1, 2]` (the rest are spread with few edges between hosts, printed).
+    /// This process runs no agents then.
+    #[arg(long, value_name = "FILE", conflicts_with = "in_process")]
+    hosts: Option<PathBuf>,
+    /// Sign the run's plans with the key in this file (as every host's --key-file).
+    #[arg(long, value_name = "FILE", requires = "hosts")]
+    key_file: Option<PathBuf>,
+    /// A zenoh configuration file the supervisor's session starts from (TLS, say).
+    #[arg(long, value_name = "FILE", requires = "hosts")]
+    zenoh_config: Option<PathBuf>,
+    /// End host NAME (of --hosts) at the first step boundary at or after T simulated
+    /// seconds, once its agents have parked there, and restart them on the other hosts
+    /// with W̄ from --weights (a planned host failover: the same bits on every rerun).
+    /// Repeatable, one host per boundary.
+    #[arg(long, value_name = "NAME@T", requires = "hosts")]
+    kill_host: Vec<HostKill>,
     /// Names the run's iceoryx2 services shoal/<run-id>/... (default: <topology>-<pid>).
     #[arg(long)]
     run_id: Option<String>,
@@ -329,14 +350,59 @@ fn run(cli: &RunArgs) -> anyhow::Result<()> {
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from("runs").join(format!("{stem}-{}", mode.as_str())));
-    let multi = if cli.in_process {
+    let run_id = cli
+        .run_id
+        .clone()
+        .unwrap_or_else(|| format!("{stem}-{}", std::process::id()));
+    let hosts = match &cli.hosts {
+        None => None,
+        Some(file) => {
+            let source = file.display().to_string();
+            let h = HostsFile::load(file).map_err(hosts_input)?;
+            let mut mh = MultiHost::new(h, &source, run_id.clone());
+            mh.key_file = cli.key_file.clone();
+            mh.zenoh_config = cli.zenoh_config.clone();
+            mh.step_timeout = Duration::from_secs_f64(cli.agents.step_timeout_s);
+            mh.weights_dir = cli.weights.clone();
+            if let Some(k) = &mh.key_file {
+                shoal::wire::signed::Key::load(k).map_err(|e| hosts_input(e.into()))?;
+            }
+            let parts = assign(&plan, &mh).map_err(hosts_input)?;
+            mh.quiet = cli.quiet;
+            if let Some(k) = cli.kill_host.first() {
+                if cli.weights.is_none() {
+                    return Err(RunError::Usage(format!(
+                        "--kill-host {k} needs --weights DIR: the host's agents restart elsewhere and reload their W-bar from there"
+                    ))
+                    .into());
+                }
+                let host_of: Vec<usize> = (1..=plan.topology.agents())
+                    .map(|i| parts.host_of(i).expect("every agent has a host"))
+                    .collect();
+                let names: Vec<String> = mh.hosts.hosts.iter().map(|h| h.name.clone()).collect();
+                let s = &plan.scenario;
+                let (losses, kills) = schedule(
+                    &plan.topology,
+                    &host_of,
+                    &names,
+                    &cli.kill_host,
+                    s.steps(),
+                    s.dt_s,
+                )
+                .map_err(|e| RunError::Usage(e.to_string()))?;
+                let mut faults = plan.faults.clone();
+                faults.kills.extend(kills);
+                plan = plan.with_faults(faults)?;
+                mh.losses = losses;
+            }
+            Some((mh, parts))
+        }
+    };
+    let multi = if cli.in_process || hosts.is_some() {
         None
     } else {
         let p = cli.agents.processes()?;
-        let run_id = cli
-            .run_id
-            .clone()
-            .unwrap_or_else(|| format!("{stem}-{}", std::process::id()));
+        let run_id = run_id.clone();
         let mut mp = MultiProcess::new(
             p.agent_bin,
             IpcOptions {
@@ -350,9 +416,15 @@ fn run(cli: &RunArgs) -> anyhow::Result<()> {
         Some(mp)
     };
     if !cli.quiet {
-        let how = match &multi {
-            None => "in-process".to_string(),
-            Some(m) => format!("multi-process, run id {}", m.ipc.run_id),
+        let how = match (&multi, &hosts) {
+            (_, Some((mh, _))) => format!(
+                "multi-host ({} hosts of {}), run id {}",
+                mh.hosts.hosts.len(),
+                mh.hosts_source,
+                mh.run_id
+            ),
+            (None, None) => "in-process".to_string(),
+            (Some(m), None) => format!("multi-process, run id {}", m.ipc.run_id),
         };
         eprintln!(
             "supervisor: {how} {} run of {} on {} ({} agents, {} s, h = {} s x {} substeps) -> {}",
@@ -365,15 +437,20 @@ fn run(cli: &RunArgs) -> anyhow::Result<()> {
             plan.scenario.substeps,
             out.display()
         );
+        if let Some((mh, parts)) = &hosts {
+            let names: Vec<&str> = mh.hosts.hosts.iter().map(|h| h.name.as_str()).collect();
+            eprintln!("{}", parts.describe(&plan.topology, &names));
+        }
         if let Some(addr) = cli.foxglove {
             eprintln!("supervisor: live on ws://{addr} (Foxglove WebSocket protocol)");
         }
     }
     let mut progress = Progress::new(&plan, cli.quiet, cli.progress_interval_s);
     let mut tick = |k: u64| progress.step(k);
-    let summary = match &multi {
-        None => run_in_process_with(&plan, &out, &mut tick)?,
-        Some(m) => run_multi_process_with(&plan, &out, m, &mut tick)?,
+    let summary = match (&multi, &hosts) {
+        (_, Some((mh, parts))) => run_multi_host_with(&plan, &out, mh, parts, &mut tick)?,
+        (None, None) => run_in_process_with(&plan, &out, &mut tick)?,
+        (Some(m), None) => run_multi_process_with(&plan, &out, m, &mut tick)?,
     };
     progress.finish();
     let files = figures_and_report(&out, cli.agent)?;
@@ -564,6 +641,11 @@ impl Progress {
             b.finish_and_clear();
         }
     }
+}
+
+/// A hosts.toml or key problem as the run's bad input (exit status 2).
+fn hosts_input(e: HostsError) -> RunError {
+    RunError::Ipc(shoal::lockstep::ipc::IpcError::Hosts(Box::new(e)))
 }
 
 /// The `agent` binary: `given`, or the one beside this executable.

@@ -23,6 +23,16 @@ from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
 
+def logged_steps(rows, agent, dt, log_every):
+    """The steps the log records of `agent` (telemetry.csv's `rows`): every `log_every`-th
+    step and the last recorded one."""
+    steps = [round(float(r["t_s"]) / dt) for r in rows if int(r["agent"]) == agent]
+    logged = [k for k in steps if k % log_every == 0]
+    if steps and steps[-1] % log_every != 0:
+        logged.append(steps[-1])
+    return logged
+
+
 def fail(msg):
     print(f"check_mcap: {msg}", file=sys.stderr)
     sys.exit(1)
@@ -94,10 +104,7 @@ def main():
 
     # One pose per logged step: the rows at multiples of the log interval, and the last row.
     for i in agents:
-        steps = [round(float(r["t_s"]) / dt) for r in rows if int(r["agent"]) == i]
-        expect = [k for k in steps if k % log_every == 0]
-        if steps and steps[-1] % log_every != 0:
-            expect.append(steps[-1])
+        expect = logged_steps(rows, i, dt, log_every)
         got = [t // dt_ns for t, _ in poses[i]]
         if got != expect:
             fail(f"agent {i}: {len(got)} poses at steps {got[:3]}...{got[-3:]}, "

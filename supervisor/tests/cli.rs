@@ -773,10 +773,17 @@ fn every_run_writes_the_figures_and_a_report_and_plot_redraws_them() {
             );
         }
     }
-    assert_eq!(files.len(), 14, "{names:?}");
+    assert_eq!(files.len(), 15, "{names:?}");
     for (name, bytes) in &files {
         assert!(bytes.len() > 20_000, "{name}: only {} bytes", bytes.len());
-        if name.ends_with(".png") {
+        if name.ends_with(".gif") {
+            // The animation (its frames are checked in shoal::figures::animation): a GIF of
+            // 640 × 640 pixels.
+            assert_eq!(name, "formation.gif");
+            assert_eq!(&bytes[..6], b"GIF89a", "{name}");
+            let size = |i: usize| u16::from_le_bytes([bytes[i], bytes[i + 1]]);
+            assert_eq!((size(6), size(8)), (640, 640), "{name}");
+        } else if name.ends_with(".png") {
             assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "{name}");
             let width = u32::from_be_bytes(bytes[16..20].try_into().unwrap());
             assert!(width >= 1000, "{name}: {width} px wide");
@@ -794,6 +801,7 @@ fn every_run_writes_the_figures_and_a_report_and_plot_redraws_them() {
         "| mode | learn |",
         "## Metrics",
         "![estimator](figures/estimator.png)",
+        "![formation (animation)](figures/formation.gif)",
         "Model decisions that apply",
         "degrees",
     ] {

@@ -1,5 +1,6 @@
-//! `run.mcap` read back by the `mcap` Python packages (tests/check_mcap.py) against the run's
-//! own files, and the live view (`--foxglove`) seen by a WebSocket client.
+//! `run.mcap` read back by the `mcap` Python packages (tests/check_mcap.py) and by Rerun's
+//! importer (tests/check_rerun.py) against the run's own files, and the live view
+//! (`--foxglove`) seen by a WebSocket client.
 
 mod common;
 
@@ -8,7 +9,9 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{check_mcap, root, shm_files, stderr, supervisor, wait_for_lines};
+use common::{
+    check_mcap, check_rerun, free_port, root, shm_files, stderr, supervisor, wait_for_lines,
+};
 
 /// An isolated iceoryx2 prefix, root and run id for a multi-process run.
 fn iox_args(tag: &str, dir: &Path) -> Vec<String> {
@@ -58,6 +61,9 @@ fn the_log_of_either_runner_reads_back_as_the_runs_files_and_is_the_same_file() 
     let o = run(&["--in-process"], "2", &inp);
     assert!(o.status.success(), "{}", stderr(&o));
     let said = check_mcap(&inp, &[]);
+    assert!(said.contains("5 agents, 21 poses each"), "{said}");
+    // Rerun's own importer reads the same poses, frames, telemetry, logs and metadata.
+    let said = check_rerun(&inp);
     assert!(said.contains("5 agents, 21 poses each"), "{said}");
 
     let mp = dir.path().join("mp");
@@ -145,15 +151,6 @@ fn a_run_stopped_by_sigint_leaves_a_finished_log_up_to_its_last_row() {
         );
     }
     assert_left_nothing("int");
-}
-
-/// A port nobody listens on now.
-fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
 }
 
 /// Connects a Foxglove WebSocket client (subprotocol foxglove.sdk.v1) to `addr`, retrying

@@ -12,18 +12,8 @@ use iceoryx2::prelude::*;
 use super::ports::WakeService;
 use super::{IpcError, Svc, remove_dead};
 use crate::exit::AgentExit;
+use crate::lockstep::coordinator::Gone;
 use crate::wire::AgentCommand;
-
-/// An agent process that has gone.
-#[derive(Debug, Clone, Copy)]
-pub struct Gone {
-    /// The agent.
-    pub agent: u32,
-    /// How it ended.
-    pub exit: AgentExit,
-    /// When the supervisor noticed.
-    pub at: Instant,
-}
 
 /// Every agent's process (agent i at index i − 1; `None` while it has none).
 pub struct Children {

@@ -1,9 +1,11 @@
 //! The iceoryx2 backend: one process per agent, the lockstep without a global barrier.
 //!
-//! The supervisor process ([`supervisor`]) runs node 0 and takes the records; every agent is
-//! its own `agent` process ([`agent`]). Payloads, service names and the agent's command line
-//! are the wire contract ([`crate::wire`]); [`ports`] creates and opens the services;
-//! [`children`] starts, watches and stops the agent processes.
+//! The supervisor process runs node 0 and takes the records: the
+//! [`crate::lockstep::coordinator`], which decides, with [`supervisor::LocalAgents`], which
+//! reaches the agents here; every agent is its own `agent` process ([`agent`]). Payloads,
+//! service names and the agent's command line are the wire contract ([`crate::wire`]);
+//! [`ports`] creates and opens the services; [`children`] starts, watches and stops the agent
+//! processes.
 //!
 //! # Per-edge causality instead of a barrier
 //!
@@ -163,6 +165,9 @@ pub enum IpcError {
         /// `--restart-window-s`.
         window_s: f64,
     },
+    /// The multi-host machinery failed ([`crate::lockstep::hosts`]).
+    #[error(transparent)]
+    Hosts(Box<crate::lockstep::hosts::HostsError>),
     /// Stopped by SIGINT or SIGTERM.
     #[error(
         "stopped by {signal} at step {step}; the agents were stopped and the outputs so far kept"
@@ -184,6 +189,7 @@ impl IpcError {
                 ..
             } => exit::DIVERGED,
             IpcError::RestartBudget { .. } => exit::RESTART_BUDGET,
+            IpcError::Hosts(h) if h.is_bad_input() => exit::BAD_INPUT,
             IpcError::Interrupted {
                 signal: Signal::Int,
                 ..
@@ -412,7 +418,7 @@ pub fn run_multi_process_with(
     let result = crate::lockstep::run(
         plan,
         out,
-        || supervisor::Supervisor::start(plan, out, mp).map_err(RunError::from),
+        || supervisor::start(plan, out, mp).map_err(RunError::from),
         progress,
     );
     let cleaned = mp.ipc.remove_isolated_leftovers();

@@ -139,9 +139,11 @@ impl Sizes {
     }
 
     /// Agent i's replay subscriber, for `in_degree` in-neighbours: a replay sends at most
-    /// W + 1 estimates of each (and the agent takes them at its next wakeup).
+    /// W + 1 estimates of each (and the agent takes them at its next wakeup); on a host of
+    /// a multi-host run the estimates of in-neighbours on other hosts arrive here too, at
+    /// most W + 1 of each unread.
     pub fn replay(&self, in_degree: usize) -> usize {
-        (in_degree + 1) * (self.window + 2) + 8
+        2 * (in_degree + 1) * (self.window + 2) + 8
     }
 }
 
@@ -464,4 +466,78 @@ pub fn send<T: std::fmt::Debug + ZeroCopySend + Copy>(
         .send()
         .map_err(iox_at(|| format!("send {what}")))?;
     Ok(())
+}
+
+/// A host daemon's relay for agent `to`, which runs on another host: `to`'s wake event
+/// (nobody else listens on it on this host) and subscribers to the estimates of `to`'s
+/// in-neighbours on this host ([`crate::lockstep::hosts`]).
+pub struct RelayPorts {
+    /// `agent/<to>/wake`: an in-neighbour here has published.
+    pub wake: Listener<WakeService>,
+    /// The in-neighbours' estimates, in the order of `from`.
+    pub estimates: Vec<Subscriber<Svc, EstimateMsg, ()>>,
+    _services: Keep,
+}
+
+impl RelayPorts {
+    /// Opens the relay's ports on services the daemon created.
+    pub fn open(
+        nodes: &Nodes,
+        opts: &IpcOptions,
+        to: u32,
+        from: &[u32],
+        sizes: Sizes,
+    ) -> Result<Self, IpcError> {
+        let names = opts.names();
+        let mut keep: Keep = Vec::new();
+        let w = nodes
+            .wake
+            .service_builder(&service_name(&names.wake(to))?)
+            .event()
+            .open()
+            .map_err(iox_at(|| format!("open {}", names.wake(to))))?;
+        let wake = w
+            .listener_builder()
+            .create()
+            .map_err(iox("relay listener"))?;
+        keep.push(Box::new(w));
+        let mut estimates = Vec::with_capacity(from.len());
+        for &j in from {
+            let svc = open_pubsub::<EstimateMsg>(&nodes.main, &names.estimate(j))?;
+            estimates.push(subscriber(&svc, sizes.estimate, "relayed estimate")?);
+            keep.push(Box::new(svc));
+        }
+        Ok(Self {
+            wake,
+            estimates,
+            _services: keep,
+        })
+    }
+}
+
+/// A second listener on the run's `done` event (a host daemon's, on a thread of its own).
+pub struct DonePort {
+    /// The listener.
+    pub done: Listener<Svc>,
+    _service: Keep,
+}
+
+impl DonePort {
+    /// Opens it on the service the daemon created.
+    pub fn open(nodes: &Nodes, opts: &IpcOptions) -> Result<Self, IpcError> {
+        let svc = nodes
+            .main
+            .service_builder(&service_name(&opts.names().done())?)
+            .event()
+            .open()
+            .map_err(iox("open the done event"))?;
+        let done = svc
+            .listener_builder()
+            .create()
+            .map_err(iox("done listener"))?;
+        Ok(Self {
+            done,
+            _service: vec![Box::new(svc)],
+        })
+    }
 }

@@ -38,8 +38,18 @@ pub fn shm_files(prefix: &str) -> Vec<String> {
 /// Runs tests/check_mcap.py on a run directory with `args` (`--status S`, `--log TEXT`);
 /// panics with what it printed unless it passes, and returns its report line.
 pub fn check_mcap(run: &Path, args: &[&str]) -> String {
+    python_check("check_mcap.py", run, args, "the mcap packages")
+}
+
+/// Runs tests/check_rerun.py on a completed run's directory: what Rerun's own MCAP importer
+/// makes of run.mcap; panics with what it printed unless it passes, and returns its report.
+pub fn check_rerun(run: &Path) -> String {
+    python_check("check_rerun.py", run, &[], "rerun-sdk")
+}
+
+fn python_check(script: &str, run: &Path, args: &[&str], packages: &str) -> String {
     let o = Command::new("python3")
-        .arg(root().join("supervisor/tests/check_mcap.py"))
+        .arg(root().join("supervisor/tests").join(script))
         .arg(run)
         .args(args)
         .output()
@@ -47,7 +57,7 @@ pub fn check_mcap(run: &Path, args: &[&str]) -> String {
     let out = String::from_utf8_lossy(&o.stdout).into_owned();
     assert!(
         o.status.success(),
-        "check_mcap.py {} {args:?}: {out}{}\n(the mcap packages come with the README's test command)",
+        "{script} {} {args:?}: {out}{}\n({packages} come with the README's test command)",
         run.display(),
         String::from_utf8_lossy(&o.stderr)
     );
@@ -66,4 +76,13 @@ pub fn wait_for_lines(file: &Path, lines: usize, timeout_s: u64) {
     while count() < lines && t0.elapsed().as_secs() < timeout_s {
         std::thread::sleep(std::time::Duration::from_millis(10));
     }
+}
+
+/// A TCP port on 127.0.0.1 that nobody listened on a moment ago.
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
 }

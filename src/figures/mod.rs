@@ -8,9 +8,10 @@
 //!
 //! | file | paper | what |
 //! |---|---|---|
-//! | `estimator` | Fig. 4 | x̂ᵢ, ŷᵢ, ψ̂ᵢ (deg) of every agent against the leader's x₀, y₀, ψ₀ |
-//! | `tracking` | Fig. 5 | xᵢ, yᵢ, ψᵢ against their references η₀ + dᵢ (dashed) |
+//! | `estimator` | Fig. 4 | x̂ᵢ, ŷᵢ, ψ̂ᵢ (deg) of every agent against the leader's x₀, y₀, ψ₀; right: the transient ([`transient`]) |
+//! | `tracking` | Fig. 5 | xᵢ, yᵢ, ψᵢ against their references η₀ + dᵢ (dashed); right: the transient |
 //! | `formation` | Fig. 6 | the paths in the plane, the leader's, and the formation at five instants |
+//! | `formation.gif` | – | the vehicles moving in the plane, GIF only ([`animation`]: its frame rule) |
 //! | `weights_norm` | Fig. 7 | Σ\|Ŵₖ\| over time, k = 1..3, every agent |
 //! | `weights_agent<i>` | Fig. 8 | eight individual weights per output of agent i (the neurons around Z = 0) |
 //! | `approximation_agent<i>` | Fig. 9 | fₖ(Z), ŴₖᵀS(Z) and W̄ₖᵀS(Z) over the last part of the run |
@@ -18,8 +19,15 @@
 //! | `links` | – | per agent, the age of its freshest estimate from each in-neighbour, losses as dots (runs with `links.csv`: a channel that is not ideal) |
 //! | `compare_tracking_error` | Fig. 10 | learning vs recall ([`compare_figure`]) |
 //!
+//! Figs. 4 and 5 have two columns: the whole run on the left and, on the right, the same
+//! signals over the transient: from the start until every agent stays within 2 % of the
+//! leader's range, or the first 10 % of the run ([`transient`] defines it).
+//!
 //! Long series are reduced to at most [`MAX_POINTS`] points by keeping each bucket's
 //! minimum and maximum, so peaks survive.
+
+pub mod animation;
+pub mod transient;
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -38,7 +46,7 @@ use crate::weights::{Knowledge, WeightsError};
 pub const MAX_POINTS: usize = 2000;
 
 /// DejaVu Sans (Bitstream Vera licence, `assets/fonts/LICENSE-DejaVu`).
-static FONT: &[u8] = include_bytes!("../assets/fonts/DejaVuSans.ttf");
+static FONT: &[u8] = include_bytes!("../../assets/fonts/DejaVuSans.ttf");
 
 /// Errors of loading a run or drawing its figures.
 #[derive(Debug, thiserror::Error)]
@@ -397,6 +405,34 @@ fn time_figure(name: &str, title: &str, panels: Vec<Panel>) -> Figure {
     }
 }
 
+/// Figs. 4 and 5: the whole run (left) and the transient (right), row by row.
+fn transient_figure(name: &str, title: &str, panels: Vec<Panel>) -> Figure {
+    Figure {
+        name: name.into(),
+        title: title.into(),
+        panels,
+        cols: 2,
+        panel_px: (800, 330),
+    }
+}
+
+/// A row of Figs. 4 and 5: `series(end, legend)` over the whole run (left, with the legend)
+/// and up to the end of the transient `window` (right).
+fn whole_and_transient(
+    panels: &mut Vec<Panel>,
+    title: &str,
+    (sym, unit): (&str, &str),
+    window: &transient::Window,
+    series: impl Fn(f64, bool) -> Vec<Series>,
+) {
+    panels.push(panel(title, unit, series(f64::INFINITY, true)));
+    panels.push(panel(
+        &format!("{sym}, {}", window.title()),
+        unit,
+        series(window.end, false),
+    ));
+}
+
 const DEG: f64 = 180.0 / std::f64::consts::PI;
 
 fn scaled(v: &[f64], s: f64) -> Vec<f64> {
@@ -419,10 +455,20 @@ pub fn paper_figures(run: &Run, agent: u32) -> Result<Vec<Figure>, FigureError> 
     let offset = |i: u32| s.vehicle(i).map_or([0.0; 3], |v| v.offset);
     let mut figs = Vec::new();
 
-    // Fig. 4: the cooperative estimator.
-    let axes = [
-        ("x", "x (m)", 1.0, "est_x_m", "leader_x_m", "x_m", "ref_x_m"),
-        ("y", "y (m)", 1.0, "est_y_m", "leader_y_m", "y_m", "ref_y_m"),
+    // Figs. 4 and 5, each with the whole run on the left and its transient on the right:
+    // per component its symbol, unit, scale and the columns of the estimate, the leader and
+    // the agent.
+    type Axis = (
+        &'static str,
+        &'static str,
+        f64,
+        &'static str,
+        &'static str,
+        &'static str,
+    );
+    let axes: [Axis; 3] = [
+        ("x", "x (m)", 1.0, "est_x_m", "leader_x_m", "x_m"),
+        ("y", "y (m)", 1.0, "est_y_m", "leader_y_m", "y_m"),
         (
             "ψ",
             "ψ (deg)",
@@ -430,67 +476,110 @@ pub fn paper_figures(run: &Run, agent: u32) -> Result<Vec<Figure>, FigureError> 
             "est_psi_rad",
             "leader_psi_rad",
             "psi_rad",
-            "ref_psi_rad",
         ),
     ];
-    let mut panels = Vec::new();
-    for (sym, unit, k, est, lead, _, _) in axes {
-        let mut series: Vec<Series> = agents
+    // The rows of agent i up to time `end`.
+    let upto = |i: u32, end: f64| time(i).partition_point(|&s| s <= end);
+    let tolerance = |lead: &str| transient::tolerance_of(t.col(first, lead));
+    // Every agent's `signal` column against the leader's, per component (plus the agent's
+    // offset dᵢ when `offsets`): what a transient window is cut from.
+    let deviations = |signal: fn(&Axis) -> &'static str, offsets: bool| {
+        let deviations: Vec<transient::Deviation> = axes
             .iter()
-            .map(|&i| {
-                line(
-                    Some(format!("agent {i}")),
-                    agent_color(i),
-                    false,
-                    time(i),
-                    &scaled(t.col(i, est), k),
-                )
+            .enumerate()
+            .flat_map(|(c, axis)| {
+                let (own, lead) = (signal(axis), axis.4);
+                agents.iter().map(move |&i| {
+                    let d = if offsets { offset(i)[c] } else { 0.0 };
+                    transient::Deviation {
+                        t: time(i),
+                        error: t
+                            .col(i, own)
+                            .iter()
+                            .zip(t.col(i, lead))
+                            .map(|(a, b)| a - (b + d))
+                            .collect(),
+                        tolerance: tolerance(lead),
+                    }
+                })
             })
             .collect();
-        series.push(line(
-            Some("leader".into()),
-            BLACK,
-            true,
-            time(first),
-            &scaled(t.col(first, lead), k),
-        ));
-        panels.push(panel(
+        transient::window(time(first), &deviations)
+    };
+    // Fig. 4: the cooperative estimator; the transient of x̂ᵢ − x₀, ŷᵢ − y₀, ψ̂ᵢ − ψ₀.
+    let window = deviations(|a| a.3, false);
+    let mut panels = Vec::new();
+    for (sym, unit, k, est, lead, _) in axes {
+        let series = |end: f64, legend: bool| {
+            let mut series: Vec<Series> = agents
+                .iter()
+                .map(|&i| {
+                    let n = upto(i, end);
+                    line(
+                        legend.then(|| format!("agent {i}")),
+                        agent_color(i),
+                        false,
+                        &time(i)[..n],
+                        &scaled(&t.col(i, est)[..n], k),
+                    )
+                })
+                .collect();
+            let n = upto(first, end);
+            series.push(line(
+                legend.then(|| "leader".into()),
+                BLACK,
+                true,
+                &time(first)[..n],
+                &scaled(&t.col(first, lead)[..n], k),
+            ));
+            series
+        };
+        whole_and_transient(
+            &mut panels,
             &format!("every agent's estimate of the leader's {sym}₀, and {sym}₀ (dashed)"),
-            unit,
+            (sym, unit),
+            &window,
             series,
-        ));
+        );
     }
-    figs.push(time_figure(
+    figs.push(transient_figure(
         "estimator",
-        "Cooperative estimator (Fig. 4)",
+        "Cooperative estimator (Fig. 4); right: its transient",
         panels,
     ));
 
-    // Fig. 5: tracking of η₀ + dᵢ.
+    // Fig. 5: tracking of η₀ + dᵢ; the transient of ηᵢ − (η₀ + dᵢ).
+    let window = deviations(|a| a.5, true);
     let mut panels = Vec::new();
-    for (c, (sym, unit, k, _, lead, own, _)) in axes.into_iter().enumerate() {
-        let mut series = Vec::new();
-        for &i in &agents {
-            series.push(line(
-                Some(format!("agent {i}")),
-                agent_color(i),
-                false,
-                time(i),
-                &scaled(t.col(i, own), k),
-            ));
-            let d = offset(i)[c];
-            let reference: Vec<f64> = t.col(i, lead).iter().map(|v| (v + d) * k).collect();
-            series.push(line(None, agent_color(i), true, time(i), &reference));
-        }
-        panels.push(panel(
+    for (c, (sym, unit, k, _, lead, own)) in axes.into_iter().enumerate() {
+        let series = |end: f64, legend: bool| {
+            let mut series = Vec::new();
+            for &i in &agents {
+                let n = upto(i, end);
+                series.push(line(
+                    legend.then(|| format!("agent {i}")),
+                    agent_color(i),
+                    false,
+                    &time(i)[..n],
+                    &scaled(&t.col(i, own)[..n], k),
+                ));
+                let d = offset(i)[c];
+                let reference: Vec<f64> = t.col(i, lead)[..n].iter().map(|v| (v + d) * k).collect();
+                series.push(line(None, agent_color(i), true, &time(i)[..n], &reference));
+            }
+            series
+        };
+        whole_and_transient(
+            &mut panels,
             &format!("{sym}ᵢ (solid) and its reference {sym}₀ + dᵢ (dashed)"),
-            unit,
+            (sym, unit),
+            &window,
             series,
-        ));
+        );
     }
-    figs.push(time_figure(
+    figs.push(transient_figure(
         "tracking",
-        "Formation tracking (Fig. 5)",
+        "Formation tracking (Fig. 5); right: its transient",
         panels,
     ));
 

@@ -2,7 +2,8 @@
 //! (sent zero-copy over iceoryx2: loaned from shared memory and written in place), their
 //! conversions to and from the simulation's types, the names of the services both the
 //! creating and the opening side use, and the `agent` command line ([`AgentCommand`]),
-//! written by the supervisor and parsed by the agent with the same code.
+//! written by the supervisor and parsed by the agent with the same code. What crosses a network
+//! is [`net`]: explicit little-endian encodings of the same messages, never these layouts.
 //!
 //! Each payload has a stable `#[type_name]`, so any process that declares the same layout
 //! (an outside client, e.g. the iceoryx2 Python package of the same version) can open the
@@ -18,6 +19,10 @@
 //! | `agent/<i>/record` | [`Record`] | agent i | supervisor |
 //! | `agent/<i>/telemetry` | [`Telemetry`] | agent i | outside tools (live telemetry) |
 //! | `agent/<i>/final` | `[f64]` (the final-state vector) | agent i | supervisor |
+
+pub mod host;
+pub mod net;
+pub mod signed;
 
 use std::path::PathBuf;
 
