@@ -85,7 +85,9 @@ fn bad_options_exit_2_naming_the_option_and_its_value() {
     let err = refused(&["--key-file", &short]);
     assert!(err.contains(&format!("key file {short}: 5 bytes")), "{err}");
     let file = key_file(dir.path(), &[7; 32], 0o600);
-    let err = refused(&["--work-dir", &format!("{file}/runs")]);
+    // An agent binary that exists, so that the work directory is what is refused.
+    let agent = env!("CARGO_BIN_EXE_shoal-host");
+    let err = refused(&["--agent-bin", agent, "--work-dir", &format!("{file}/runs")]);
     assert!(
         err.contains(&format!("--work-dir {file}/runs: cannot make it")),
         "{err}"
