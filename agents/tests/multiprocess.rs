@@ -96,7 +96,19 @@ fn a_stalled_agent_is_named_after_the_step_timeout() {
         let out = dir.path().to_path_buf();
         let run = std::thread::spawn(move || run_multi_process(&p, &out, &mp));
         // Stop agent 2 (SIGSTOP) once the agents run: the lockstep stalls at that step.
+        let t0 = std::time::Instant::now();
         let pid = loop {
+            if run.is_finished() {
+                panic!(
+                    "the run ended before agent 2 was seen: {:?}",
+                    run.join().unwrap().err()
+                );
+            }
+            assert!(
+                t0.elapsed() < Duration::from_secs(30),
+                "agent 2 of run {} not seen within 30 s",
+                iox.opts.run_id
+            );
             let found = std::process::Command::new("pgrep")
                 .args([
                     "-f",
