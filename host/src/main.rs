@@ -16,8 +16,9 @@ use shoal::wire::signed::Key;
 #[derive(Debug, Parser)]
 #[command(name = "shoal-host", version, long_about = None)]
 struct Cli {
-    /// Where to listen for the supervisor and the other hosts, a zenoh TCP endpoint
-    /// (loopback unless you name another address).
+    /// Where to listen for the supervisor and the other hosts, a zenoh TCP endpoint, or a
+    /// QUIC one (`quic/ADDR:PORT`: TLS 1.3, certificates in --zenoh-config); loopback unless
+    /// you name another address.
     #[arg(
         long,
         value_name = "tcp/ADDR:PORT",
@@ -34,7 +35,7 @@ struct Cli {
     /// iceoryx2 root directory of the runs' services on this machine.
     #[arg(long, value_name = "DIR")]
     iox_root: Option<PathBuf>,
-    /// A zenoh configuration file to start from (TLS or mTLS, say); --listen, the lease
+    /// A zenoh configuration file to start from (QUIC's TLS or mTLS certificates, say); --listen, the lease
     /// and multicast scouting (off) are set over it.
     #[arg(long, value_name = "FILE")]
     zenoh_config: Option<PathBuf>,

@@ -61,14 +61,23 @@ fn bad_options_exit_2_naming_the_option_and_its_value() {
         "udp/127.0.0.1:7501",
         "tcp/127.0.0.1",
         "tcp/127.0.0.1:port",
+        "quic/127.0.0.1",
         "7501",
     ] {
         let err = refused(&["--listen", listen]);
         assert!(
-            err.contains(&format!("--listen {listen}: a zenoh TCP endpoint")),
+            err.contains(&format!("--listen {listen}: a zenoh TCP")),
             "{err}"
         );
     }
+    // zenoh's tls/ links are refused, saying why and what to use.
+    let err = refused(&["--listen", "tls/127.0.0.1:7501"]);
+    assert!(
+        err.contains("--listen tls/127.0.0.1:7501: zenoh's tls/ links can stall"),
+        "{err}"
+    );
+    assert!(err.contains("eclipse-zenoh/zenoh#2557"), "{err}");
+    assert!(err.contains("\"quic/ADDR:PORT\""), "{err}");
     let missing = dir.path().join("no-agent");
     let err = refused(&["--agent-bin", missing.to_str().unwrap()]);
     assert!(

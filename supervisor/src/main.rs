@@ -148,7 +148,7 @@ struct RunArgs {
     /// Sign the run's plans with the key in this file (as every host's --key-file).
     #[arg(long, value_name = "FILE", requires = "hosts")]
     key_file: Option<PathBuf>,
-    /// A zenoh configuration file the supervisor's session starts from (TLS, say).
+    /// A zenoh configuration file the supervisor's session starts from (QUIC's TLS certificates, say).
     #[arg(long, value_name = "FILE", requires = "hosts")]
     zenoh_config: Option<PathBuf>,
     /// End host NAME (of --hosts) at the first step boundary at or after T simulated

@@ -12,6 +12,15 @@ use std::time::{Duration, Instant};
 
 use common::{free_port, root, shm_files, stderr, supervisor};
 
+/// A UDP port nobody uses now (a QUIC endpoint's).
+fn free_udp_port() -> u16 {
+    std::net::UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
 /// The daemon binary, beside the supervisor (a workspace build makes both).
 fn host_bin() -> PathBuf {
     let p = Path::new(env!("CARGO_BIN_EXE_supervisor")).with_file_name("shoal-host");
@@ -47,6 +56,20 @@ impl Host {
     fn start_with(test: &str, name: &str, extra: &[&str]) -> Self {
         let endpoint = format!("tcp/127.0.0.1:{}", free_port());
         Self::launch(test, name, endpoint, None, None, extra)
+    }
+
+    /// A daemon listening on a QUIC endpoint (TLS 1.3), with zenoh configuration file `config`.
+    fn start_quic(test: &str, name: &str, config: &Path) -> Self {
+        let endpoint = format!("quic/127.0.0.1:{}", free_udp_port());
+        let config = config.to_str().unwrap();
+        Self::launch(
+            test,
+            name,
+            endpoint,
+            None,
+            None,
+            &["--zenoh-config", config],
+        )
     }
 
     /// A daemon in network namespace `netns`, listening on `ip`.
@@ -102,21 +125,29 @@ impl Host {
         c.args(&self.extra);
         self.child = Some(c.spawn().expect("shoal-host starts"));
         // Listening means set up (it removes what a killed daemon before it left first).
-        let (ip, port) = self.endpoint["tcp/".len()..].rsplit_once(':').unwrap();
+        // A TCP connection tells; a QUIC (UDP) socket is looked up.
+        let (proto, addr) = self.endpoint.split_once('/').unwrap();
+        let (ip, port) = addr.rsplit_once(':').unwrap();
         let t0 = Instant::now();
-        let listening = || match &self.netns {
-            None => std::net::TcpStream::connect((ip, port.parse::<u16>().unwrap())).is_ok(),
-            Some(ns) => Command::new("ip")
-                .args([
-                    "netns",
-                    "exec",
-                    ns,
+        let listening = || match (&self.netns, proto) {
+            (None, "tcp") => {
+                std::net::TcpStream::connect((ip, port.parse::<u16>().unwrap())).is_ok()
+            }
+            (ns, _) => {
+                let ss = [
                     "ss",
-                    "-Htln",
+                    if proto == "tcp" { "-Htln" } else { "-Huln" },
                     &format!("sport = :{port}"),
-                ])
-                .output()
-                .is_ok_and(|o| !o.stdout.is_empty()),
+                ];
+                let o = match ns {
+                    None => Command::new(ss[0]).args(&ss[1..]).output(),
+                    Some(ns) => Command::new("ip")
+                        .args(["netns", "exec", ns])
+                        .args(ss)
+                        .output(),
+                };
+                o.is_ok_and(|o| !o.stdout.is_empty())
+            }
         };
         while !listening() {
             assert!(
@@ -374,6 +405,125 @@ fn a_plan_signed_with_another_key_is_refused_on_both_sides_and_nothing_starts() 
     assert_eq!(logs[0].matches("accepted").count(), 1, "{}", logs[0]);
 }
 
+/// A certificate authority of its own in `dir/<tag>/`, a certificate it signed for 127.0.0.1
+/// (for listening and connecting), and a zenoh configuration file for mutual TLS with them
+/// (zenoh's QUIC links take the `transport.link.tls` keys)
+/// that trusts `trust`'s authority (`None`: its own).
+fn mtls_config(dir: &Path, tag: &str, trust: Option<&str>) -> PathBuf {
+    let root = dir.join(trust.unwrap_or(tag)).join("ca.pem");
+    use rcgen::{
+        BasicConstraints, CertificateParams, DnType, ExtendedKeyUsagePurpose, IsCa, Issuer,
+        KeyPair, KeyUsagePurpose,
+    };
+    let dir = dir.join(tag);
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut ca = CertificateParams::new(Vec::<String>::new()).unwrap();
+    ca.is_ca = IsCa::Ca(BasicConstraints::Unconstrained);
+    ca.distinguished_name
+        .push(DnType::CommonName, format!("shoal test CA {tag}"));
+    ca.key_usages = vec![
+        KeyUsagePurpose::KeyCertSign,
+        KeyUsagePurpose::DigitalSignature,
+    ];
+    let ca_key = KeyPair::generate().unwrap();
+    let ca_cert = ca.self_signed(&ca_key).unwrap();
+    let issuer = Issuer::new(ca, ca_key);
+    let mut node = CertificateParams::new(vec!["127.0.0.1".to_string()]).unwrap();
+    node.distinguished_name
+        .push(DnType::CommonName, format!("shoal test node {tag}"));
+    node.use_authority_key_identifier_extension = true;
+    node.key_usages = vec![KeyUsagePurpose::DigitalSignature];
+    node.extended_key_usages = vec![
+        ExtendedKeyUsagePurpose::ServerAuth,
+        ExtendedKeyUsagePurpose::ClientAuth,
+    ];
+    let node_key = KeyPair::generate().unwrap();
+    let node_cert = node.signed_by(&node_key, &issuer).unwrap();
+    let ca_pem = dir.join("ca.pem");
+    let cert_pem = dir.join("node.pem");
+    let key_pem = dir.join("node-key.pem");
+    std::fs::write(&ca_pem, ca_cert.pem()).unwrap();
+    std::fs::write(&cert_pem, node_cert.pem()).unwrap();
+    std::fs::write(&key_pem, node_key.serialize_pem()).unwrap();
+    std::fs::set_permissions(&key_pem, std::fs::Permissions::from_mode(0o600)).unwrap();
+    let config = dir.join("zenoh.json5");
+    let (ca, cert, key) = (root.display(), cert_pem.display(), key_pem.display());
+    std::fs::write(
+        &config,
+        format!(
+            r#"{{
+  transport: {{ link: {{ tls: {{
+    root_ca_certificate: "{ca}",
+    listen_certificate: "{cert}",
+    listen_private_key: "{key}",
+    connect_certificate: "{cert}",
+    connect_private_key: "{key}",
+    enable_mtls: true,
+    verify_name_on_connect: true,
+  }} }} }},
+}}
+"#
+        ),
+    )
+    .unwrap();
+    config
+}
+
+#[test]
+fn a_ring_over_quic_with_mutual_tls_gives_the_in_process_bits_and_a_stranger_is_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    let ours = mtls_config(tmp.path(), "ours", None);
+    let mut hosts = [
+        Host::start_quic("quic", "a", &ours),
+        Host::start_quic("quic", "b", &ours),
+    ];
+    let file = hosts_file(tmp.path(), &[(&hosts[0], Some(&[1, 2])), (&hosts[1], None)]);
+    let reference = tmp.path().join("in-process");
+    in_process("topologies/ring.toml", "4", &reference);
+    let out = tmp.path().join("hosts");
+    let o = on_hosts(
+        "topologies/ring.toml",
+        "4",
+        &file,
+        &out,
+        &["--zenoh-config", ours.to_str().unwrap(), "--quiet"],
+    );
+    if !o.status.success() {
+        let logs: Vec<String> = hosts.iter_mut().map(Host::stop).collect();
+        panic!("{}\nhost a:\n{}\nhost b:\n{}", stderr(&o), logs[0], logs[1]);
+    }
+    assert_eq!(sha(&out), sha(&reference));
+    // A supervisor that trusts the hosts' authority but whose own certificate another
+    // authority signed is refused by the daemons (mutual TLS): it finds no daemon, and no
+    // daemon starts anything.
+    let theirs = mtls_config(tmp.path(), "theirs", Some("ours"));
+    let stranger = tmp.path().join("stranger");
+    let o = on_hosts(
+        "topologies/ring.toml",
+        "2",
+        &file,
+        &stranger,
+        &["--zenoh-config", theirs.to_str().unwrap(), "--quiet"],
+    );
+    let err = stderr(&o);
+    assert!(!o.status.success(), "{err}");
+    assert!(err.contains("no shoal-host daemon answered"), "{err}");
+    assert!(err.contains("certificates"), "{err}");
+    // Its outputs are those of a run that never stepped: the telemetry header alone.
+    assert!(!stranger.join("summary.json").exists());
+    assert_eq!(rows(&stranger.join("telemetry.csv")), 1);
+    // Nor does a supervisor without certificates.
+    let plain = tmp.path().join("plain");
+    let o = on_hosts("topologies/ring.toml", "2", &file, &plain, &["--quiet"]);
+    let err = stderr(&o);
+    assert!(!o.status.success(), "{err}");
+    assert!(err.contains("no shoal-host daemon answered"), "{err}");
+    let logs = assert_clean(&mut hosts);
+    for l in &logs {
+        assert_eq!(l.matches("accepted").count(), 1, "{l}");
+    }
+}
+
 #[test]
 fn bad_hosts_files_are_refused_naming_the_key() {
     let tmp = tempfile::tempdir().unwrap();
@@ -390,6 +540,10 @@ fn bad_hosts_files_are_refused_naming_the_key() {
         (
             "[[hosts]]\nname = \"a\"\nendpoint = \"udp/127.0.0.1:1\"\n",
             "hosts[0].endpoint",
+        ),
+        (
+            "[[hosts]]\nname = \"a\"\nendpoint = \"tls/127.0.0.1:1\"\n",
+            "hosts[0].endpoint = \"tls/127.0.0.1:1\": zenoh's tls/ links can stall",
         ),
         (
             "[[hosts]]\nname = \"a\"\nendpoint = \"tcp/127.0.0.1:1\"\n[[hosts]]\nname = \"a\"\nendpoint = \"tcp/127.0.0.1:2\"\n",

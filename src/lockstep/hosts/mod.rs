@@ -111,7 +111,7 @@ pub enum HostsError {
     },
     /// No daemon answered for a host.
     #[error(
-        "host {host}: no shoal-host daemon answered at {endpoint} within {secs:.0} s (is `shoal-host --listen {endpoint}` running there?){found}"
+        "host {host}: no shoal-host daemon answered at {endpoint} within {secs:.0} s (is `shoal-host --listen {endpoint}` running there?){found}{hint}"
     )]
     NotFound {
         /// The host.
@@ -122,6 +122,8 @@ pub enum HostsError {
         secs: f64,
         /// The daemons that did answer.
         found: String,
+        /// What else to check (a QUIC endpoint's certificates).
+        hint: String,
     },
     /// A daemon refused the plan.
     #[error("host {host} refused the run: {why}")]
@@ -288,7 +290,7 @@ pub struct MultiHost {
     pub hosts_source: String,
     /// The key the plans are signed with (the daemons' `--key-file`).
     pub key_file: Option<PathBuf>,
-    /// A zenoh configuration file the supervisor's session starts from (TLS, say).
+    /// A zenoh configuration file the supervisor's session starts from (QUIC's TLS certificates, say).
     pub zenoh_config: Option<PathBuf>,
     /// Names the run (zenoh keys, every host's iceoryx2 services).
     pub run_id: String,
@@ -372,7 +374,6 @@ pub fn plan_key(zid: &str) -> String {
     format!("shoal/daemon/{zid}/plan")
 }
 
-/// A zenoh peer configuration: `file`'s if given (TLS, say), then multicast scouting off,
 /// A lease of `s` seconds, if it is one shoal takes: 0.1 to 60 s (NaN-safe).
 pub fn lease_from_secs(s: f64) -> Result<Duration, String> {
     if s.is_finite() && (0.1..=60.0).contains(&s) {
@@ -383,13 +384,15 @@ pub fn lease_from_secs(s: f64) -> Result<Duration, String> {
 }
 
 /// Whether `endpoint` is one this build can listen on or connect to: `tcp/ADDR:PORT`, and
-/// `tls/ADDR:PORT` with the `tls` feature. The error says what is expected.
+/// `quic/ADDR:PORT` (TLS 1.3 over QUIC) with the `quic` feature. zenoh's `tls/…` links are
+/// refused, saying why (decision B18). The error says what is expected.
 pub fn check_endpoint(endpoint: &str) -> Result<(), String> {
-    let protocols: &[&str] = if cfg!(feature = "tls") {
-        &["tcp", "tls"]
+    let protocols: &[&str] = if cfg!(feature = "quic") {
+        &["tcp", "quic"]
     } else {
         &["tcp"]
     };
+    let proto = endpoint.split_once('/').map(|(p, _)| p);
     let ok = endpoint.split_once('/').is_some_and(|(proto, addr)| {
         protocols.contains(&proto)
             && addr
@@ -398,17 +401,30 @@ pub fn check_endpoint(endpoint: &str) -> Result<(), String> {
     });
     if ok {
         Ok(())
-    } else if cfg!(feature = "tls") {
-        Err("a zenoh TCP or TLS endpoint, e.g. \"tcp/127.0.0.1:7501\" or \"tls/host:7501\"".into())
+    } else if proto == Some("tls") {
+        Err(if cfg!(feature = "quic") {
+            "zenoh's tls/ links can stall under a run's two-way traffic (eclipse-zenoh/zenoh#2557); \
+             use \"quic/ADDR:PORT\": TLS 1.3 with the same certificates and keys"
+        } else {
+            "zenoh's tls/ links can stall under a run's two-way traffic (eclipse-zenoh/zenoh#2557); \
+             TLS between hosts is QUIC's (\"quic/ADDR:PORT\"), which needs the `quic` feature"
+        }
+        .into())
+    } else if cfg!(feature = "quic") {
+        Err(
+            "a zenoh TCP or QUIC endpoint, e.g. \"tcp/127.0.0.1:7501\" or \"quic/host:7501\""
+                .into(),
+        )
     } else {
         Err(
-            "a zenoh TCP endpoint, e.g. \"tcp/127.0.0.1:7501\" (TLS needs the `tls` feature)"
+            "a zenoh TCP endpoint, e.g. \"tcp/127.0.0.1:7501\" (QUIC needs the `quic` feature)"
                 .into(),
         )
     }
 }
 
-/// `listen` and `connect` endpoints, and the link lease.
+/// A zenoh peer configuration: `file`'s if given (certificates and keys for QUIC, say), then
+/// multicast scouting off, `listen` and `connect` endpoints, and the link lease.
 pub fn zenoh_config(
     file: Option<&Path>,
     listen: &[String],
@@ -439,4 +455,33 @@ pub fn zenoh_config(
     }
     set("transport/link/tx/lease", lease.as_millis().to_string())?;
     Ok(c)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::check_endpoint;
+
+    #[test]
+    fn endpoints_are_tcp_or_quic_and_tls_is_refused_saying_why() {
+        assert!(check_endpoint("tcp/127.0.0.1:7501").is_ok());
+        assert!(check_endpoint("tcp/host.example:7501").is_ok());
+        assert_eq!(
+            check_endpoint("quic/127.0.0.1:7501").is_ok(),
+            cfg!(feature = "quic")
+        );
+        let tls = check_endpoint("tls/127.0.0.1:7501").unwrap_err();
+        assert!(tls.contains("eclipse-zenoh/zenoh#2557"), "{tls}");
+        assert!(tls.contains("quic/ADDR:PORT"), "{tls}");
+        for bad in [
+            "udp/127.0.0.1:7501",
+            "tcp/127.0.0.1",
+            "tcp/:7501",
+            "tcp/127.0.0.1:70000",
+            "quic/127.0.0.1",
+            "127.0.0.1:7501",
+        ] {
+            let e = check_endpoint(bad).unwrap_err();
+            assert!(e.starts_with("a zenoh TCP"), "{bad}: {e}");
+        }
+    }
 }

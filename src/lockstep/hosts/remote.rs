@@ -643,6 +643,13 @@ fn find_daemons(session: &zenoh::Session, mh: &MultiHost) -> Result<Vec<String>,
                 } else {
                     format!("; daemons found at {}", list.join(", "))
                 },
+                hint: if e.endpoint.starts_with("quic/") {
+                    "; over QUIC both sides need certificates the other trusts (the \
+                     transport.link.tls keys of --zenoh-config, here and on the host)"
+                        .into()
+                } else {
+                    String::new()
+                },
             });
         }
         std::thread::sleep(Duration::from_millis(100));
