@@ -10,16 +10,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{free_port, root, shm_files, stderr, supervisor};
-
-/// A UDP port nobody uses now (a QUIC endpoint's).
-fn free_udp_port() -> u16 {
-    std::net::UdpSocket::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
+use common::{free_port, free_udp_port, root, shm_files, stderr, supervisor};
 
 /// The daemon binary, beside the supervisor (a workspace build makes both).
 fn host_bin() -> PathBuf {
@@ -407,14 +398,14 @@ fn a_plan_signed_with_another_key_is_refused_on_both_sides_and_nothing_starts() 
 
 /// A certificate authority of its own in `dir/<tag>/`, a certificate it signed for 127.0.0.1
 /// (for listening and connecting), and a zenoh configuration file for mutual TLS with them
-/// (zenoh's QUIC links take the `transport.link.tls` keys)
-/// that trusts `trust`'s authority (`None`: its own).
+/// that trusts `trust`'s authority (`None`: its own). zenoh's QUIC links take the
+/// `transport.link.tls` keys.
 fn mtls_config(dir: &Path, tag: &str, trust: Option<&str>) -> PathBuf {
-    let root = dir.join(trust.unwrap_or(tag)).join("ca.pem");
     use rcgen::{
         BasicConstraints, CertificateParams, DnType, ExtendedKeyUsagePurpose, IsCa, Issuer,
         KeyPair, KeyUsagePurpose,
     };
+    let root = dir.join(trust.unwrap_or(tag)).join("ca.pem");
     let dir = dir.join(tag);
     std::fs::create_dir_all(&dir).unwrap();
     let mut ca = CertificateParams::new(Vec::<String>::new()).unwrap();

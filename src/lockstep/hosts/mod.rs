@@ -392,16 +392,14 @@ pub fn check_endpoint(endpoint: &str) -> Result<(), String> {
     } else {
         &["tcp"]
     };
-    let proto = endpoint.split_once('/').map(|(p, _)| p);
-    let ok = endpoint.split_once('/').is_some_and(|(proto, addr)| {
-        protocols.contains(&proto)
-            && addr
-                .rsplit_once(':')
-                .is_some_and(|(host, port)| !host.is_empty() && port.parse::<u16>().is_ok())
-    });
+    let (proto, addr) = endpoint.split_once('/').unwrap_or(("", ""));
+    let ok = protocols.contains(&proto)
+        && addr
+            .rsplit_once(':')
+            .is_some_and(|(host, port)| !host.is_empty() && port.parse::<u16>().is_ok());
     if ok {
         Ok(())
-    } else if proto == Some("tls") {
+    } else if proto == "tls" {
         Err(if cfg!(feature = "quic") {
             "zenoh's tls/ links can stall under a run's two-way traffic (eclipse-zenoh/zenoh#2557); \
              use \"quic/ADDR:PORT\": TLS 1.3 with the same certificates and keys"

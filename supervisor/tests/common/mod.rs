@@ -86,3 +86,12 @@ pub fn free_port() -> u16 {
         .unwrap()
         .port()
 }
+
+/// A UDP port on 127.0.0.1 that nobody used a moment ago (a QUIC endpoint's).
+pub fn free_udp_port() -> u16 {
+    std::net::UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
