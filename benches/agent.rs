@@ -17,14 +17,16 @@
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use shoal::Vec6;
-use shoal::agent::Agent;
-use shoal::channel::{LinksInto, Message};
-use shoal::controller::Mode;
-use shoal::leader::{LeaderTrajectory, a0_matrix};
-use shoal::observer::{Coupling, Estimate, ObserverGains, derivative};
-use shoal::rbf::weights_from;
-use shoal::scenario::{NeighbourHold, Scenario};
-use shoal::weights::Knowledge;
+use shoal::config::scenario::Scenario;
+use shoal::model::agent::Agent;
+use shoal::model::agent::Message;
+use shoal::model::controller::Mode;
+use shoal::model::leader::{LeaderTrajectory, a0_matrix};
+use shoal::model::observer::NeighbourHold;
+use shoal::model::observer::{Coupling, Estimate, ObserverGains, derivative};
+use shoal::model::rbf::weights_from;
+use shoal::model::weights::Knowledge;
+use shoal::world::channel::LinksInto;
 use std::hint::black_box;
 
 fn bench(c: &mut Criterion) {
@@ -40,7 +42,7 @@ fn bench(c: &mut Criterion) {
             let mut leader = LeaderTrajectory::new(a0, Vec6::from(s.leader.chi0), s.dt_s);
             // Agent 1 hears the leader; warm it up for 2 s so the weights are not all zero.
             let links = LinksInto::ideal(1, &[(0, 1.0)], s.dt_s);
-            let mut agent = Agent::new(&s, &links, 1, Mode::Learn, None);
+            let mut agent = Agent::new(&s.agent(1).unwrap(), &links, Mode::Learn, None);
             let estimate = |l: &LeaderTrajectory| {
                 Message::of_leader(Estimate {
                     chi: *l.state(),
@@ -59,9 +61,8 @@ fn bench(c: &mut Criterion) {
                 weights: agent.weights().to_vec(),
             };
             let mut recall = Agent::rejoin(
-                &s,
+                &s.agent(1).unwrap(),
                 &links,
-                1,
                 &knowledge,
                 agent.current_step(),
                 (agent.eta(), agent.nu()),

@@ -2,11 +2,11 @@
 //! outputs (`cargo bench --bench lockstep`): the simulation cost per 1 ms of simulated time.
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use shoal::controller::Mode;
-use shoal::lockstep::Lockstep;
-use shoal::plan::Plan;
-use shoal::scenario::{PAPER_SOURCE, Scenario};
-use shoal::topology::Topology;
+use shoal::config::plan::Plan;
+use shoal::config::scenario::{PAPER_SOURCE, Scenario};
+use shoal::model::controller::Mode;
+use shoal::run::in_process::Lockstep;
+use shoal::world::topology::Topology;
 
 fn bench(c: &mut Criterion) {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));

@@ -3,7 +3,7 @@
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use shoal::Vec3;
-use shoal::rbf::{Lattice, LatticeSpec, weights_from};
+use shoal::model::rbf::{Lattice, LatticeSpec, weights_from};
 use std::hint::black_box;
 
 fn lattice(p: u32) -> Lattice {

@@ -1,5 +1,5 @@
 //! Exit statuses of shoal's binaries, as named constants: `supervisor` maps a run's error to
-//! one ([`crate::error::RunError::exit_status`]), `agent` exits with one, and the supervisor
+//! one ([`crate::run::error::RunError::exit_status`]), `agent` exits with one, and the supervisor
 //! reads an agent's status back through the same constants ([`AgentExit`]), never by
 //! matching an error's text.
 

@@ -6,9 +6,9 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
-use shoal::controller::Mode;
-use shoal::lockstep::Lockstep;
-use shoal::scenario::Scenario;
+use shoal::config::scenario::Scenario;
+use shoal::model::controller::Mode;
+use shoal::run::in_process::Lockstep;
 
 struct Counting;
 
@@ -40,7 +40,7 @@ static GLOBAL: Counting = Counting;
 
 #[test]
 fn lockstep_steps_do_not_allocate() {
-    use shoal::scenario::NeighbourHold::{Model, Zoh};
+    use shoal::model::observer::NeighbourHold::{Model, Zoh};
     for (mode, substeps, hold) in [
         (Mode::Learn, 1, Zoh),
         (Mode::Learn, 4, Zoh),

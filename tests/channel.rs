@@ -4,16 +4,19 @@
 
 mod common;
 
-use shoal::agent::Agent;
-use shoal::channel::{LinkParams, LinksInto, Message};
-use shoal::controller::Mode;
-use shoal::leader::{LeaderTrajectory, a0_matrix};
-use shoal::lockstep::{Lockstep, run_in_process};
-use shoal::observer::{self, Coupling, Estimate, ObserverGains};
-use shoal::plan::Plan;
-use shoal::scenario::{NeighbourHold, PAPER_SOURCE, Scenario};
-use shoal::topology::Topology;
+use shoal::config::plan::Plan;
+use shoal::config::scenario::{PAPER_SOURCE, Scenario};
+use shoal::model::agent::Agent;
+use shoal::model::agent::Message;
+use shoal::model::controller::Mode;
+use shoal::model::leader::{LeaderTrajectory, a0_matrix};
+use shoal::model::observer::NeighbourHold;
+use shoal::model::observer::{self, Coupling, Estimate, ObserverGains};
+use shoal::run::in_process::Lockstep;
+use shoal::world::channel::{LinkParams, LinksInto};
+use shoal::world::topology::Topology;
 use shoal::{Vec3, Vec6};
+use shoal_test_support::run_in_process;
 
 fn short(seconds: f64) -> Scenario {
     let mut s = Scenario::paper();
@@ -21,7 +24,7 @@ fn short(seconds: f64) -> Scenario {
     s
 }
 
-fn run(s: Scenario, topo: &str) -> shoal::metrics::Summary {
+fn run(s: Scenario, topo: &str) -> shoal::output::metrics::Summary {
     let p = common::plan(s, topo, Mode::Learn, None);
     let dir = tempfile::tempdir().unwrap();
     run_in_process(&p, dir.path()).unwrap()
@@ -44,7 +47,7 @@ fn the_defaults_written_out_and_any_seed_keep_the_ideal_runs_bits() {
     let mut s = short(1.0);
     s.seed = 987_654_321;
     s.channel = LinkParams {
-        model: Some(shoal::channel::LinkModel::Fixed),
+        model: Some(shoal::world::channel::LinkModel::Fixed),
         delay_s: Some(0.0),
         period_s: Some(s.dt_s),
         loss: Some(0.0),
@@ -177,7 +180,14 @@ fn the_model_hold_compensates_a_delay_exactly_at_consensus() {
             chi: *leader.state(),
             a: a0,
         };
-        let mut agent = Agent::rejoin(&s, links, 1, &k, 0, (v.eta0.into(), v.nu0.into()), start);
+        let mut agent = Agent::rejoin(
+            &s.agent(1).unwrap(),
+            links,
+            &k,
+            0,
+            (v.eta0.into(), v.nu0.into()),
+            start,
+        );
         let mut worst = 0.0f64;
         // 1 s until the first arrival, then 1 s on delayed estimates.
         for _ in 0..100 {
@@ -291,7 +301,7 @@ fn a_current_pushes_the_formation_and_saturation_caps_the_thrust() {
     let p = common::plan(s, "ring", Mode::Learn, None);
     let dir = tempfile::tempdir().unwrap();
     run_in_process(&p, dir.path()).unwrap();
-    let csv = shoal::figures::Columns::parse(
+    let csv = shoal::output::figures::Columns::parse(
         &std::fs::read_to_string(dir.path().join("telemetry.csv")).unwrap(),
         &dir.path().join("telemetry.csv"),
     )

@@ -4,10 +4,10 @@
 
 mod common;
 
-use shoal::controller::Mode;
-use shoal::faults::{Faults, RejoinObserver};
-use shoal::lockstep::run_in_process;
-use shoal::scenario::Scenario;
+use shoal::config::faults::{Faults, RejoinObserver};
+use shoal::config::scenario::Scenario;
+use shoal::model::controller::Mode;
+use shoal_test_support::run_in_process;
 
 #[test]
 fn rejoining_from_the_neighbours_disturbs_the_formation_far_less_than_from_zero() {
@@ -32,8 +32,9 @@ fn rejoining_from_the_neighbours_disturbs_the_formation_far_less_than_from_zero(
         run_in_process(&p, &dir.path().join(how.as_str())).unwrap()
     };
     let (nb, zero) = (run(RejoinObserver::Neighbours), run(RejoinObserver::Zero));
-    let peak =
-        |s: &shoal::metrics::Summary, agent: usize| s.restarts[0].effects[agent - 1].peak_error_m;
+    let peak = |s: &shoal::output::metrics::Summary, agent: usize| {
+        s.restarts[0].effects[agent - 1].peak_error_m
+    };
     // The restarted agent 3 and agent 4, which hears it.
     for agent in [3, 4] {
         assert!(

@@ -1,18 +1,18 @@
-//! The low-rank RK4 of `shoal::integration` against the plain dense RK4.
+//! The low-rank RK4 of `shoal::model::integration` against the plain dense RK4.
 
 mod common;
 
-use shoal::controller::Gains;
-use shoal::controller::Mode;
-use shoal::environment::Environment;
-use shoal::integration::{
+use shoal::config::scenario::Scenario;
+use shoal::model::controller::Gains;
+use shoal::model::controller::Mode;
+use shoal::model::integration::{
     Dynamics, Moment, PassExtras, Scratch, Small, reference_substep, substep,
 };
-use shoal::leader::{LeaderTrajectory, a0_matrix};
-use shoal::observer::{Coupling, Estimate, ObserverGains};
-use shoal::plant::Plant;
-use shoal::rbf::{Lattice, LatticeSpec};
-use shoal::scenario::Scenario;
+use shoal::model::leader::{LeaderTrajectory, a0_matrix};
+use shoal::model::observer::{Coupling, Estimate, ObserverGains};
+use shoal::model::plant::Plant;
+use shoal::model::rbf::Lattice;
+use shoal::world::environment::Environment;
 use shoal::{Vec3, Vec6};
 
 fn dynamics(s: &Scenario, id: usize, mode: Mode) -> Dynamics {
@@ -25,9 +25,9 @@ fn dynamics(s: &Scenario, id: usize, mode: Mode) -> Dynamics {
         },
         gains: Gains::from(&s.controller),
         offset: Vec3::from(v.offset),
-        lattice: Lattice::new(LatticeSpec::from(&s.lattice)),
+        lattice: Lattice::new(s.lattice),
         mode,
-        env: Environment::of(s, v.id),
+        env: Environment::of(&s.environment, v.tau_limit, s.seed),
     }
 }
 

@@ -2,12 +2,12 @@
 
 mod common;
 
-use shoal::controller::Mode;
-use shoal::leader::{LeaderTrajectory, a0_matrix, exact_state};
-use shoal::lockstep::Lockstep;
-use shoal::observer::{Coupling, Estimate, ObserverGains, derivative};
-use shoal::scenario::Scenario;
-use shoal::topology::Topology;
+use shoal::config::scenario::Scenario;
+use shoal::model::controller::Mode;
+use shoal::model::leader::{LeaderTrajectory, a0_matrix, exact_state};
+use shoal::model::observer::{Coupling, Estimate, ObserverGains, derivative};
+use shoal::run::in_process::Lockstep;
+use shoal::world::topology::Topology;
 use shoal::{Mat6, Vec6};
 
 /// The observer network as one continuous-time system (every node's current value feeds
@@ -166,8 +166,8 @@ fn lockstep_state_lag_is_the_zero_order_hold_and_shrinks_with_h() {
 /// leader's trajectory to rounding, where the zero-order hold falls ≈ h·|χ̇₀|/2 behind.
 #[test]
 fn the_model_hold_is_exact_at_consensus() {
-    use shoal::agent::Agent;
-    use shoal::scenario::NeighbourHold;
+    use shoal::model::agent::Agent;
+    use shoal::model::observer::NeighbourHold;
     let mut s = Scenario::paper();
     s.dt_s = 0.02;
     s.substeps = 20;
@@ -183,10 +183,10 @@ fn the_model_hold_is_exact_at_consensus() {
         };
         let v = s.vehicle(1).unwrap();
         let vehicle = (v.eta0.into(), v.nu0.into());
-        let links = shoal::channel::LinksInto::ideal(1, &[(0, 1.0)], s.dt_s);
-        let mut agent = Agent::rejoin(&s, &links, 1, &k, 0, vehicle, start);
+        let links = shoal::world::channel::LinksInto::ideal(1, &[(0, 1.0)], s.dt_s);
+        let mut agent = Agent::rejoin(&s.agent(1).unwrap(), &links, &k, 0, vehicle, start);
         agent
-            .step([&shoal::channel::Message::of_leader(start)])
+            .step([&shoal::model::agent::Message::of_leader(start)])
             .unwrap();
         let mut next = leader.clone();
         next.advance();

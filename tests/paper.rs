@@ -5,14 +5,13 @@ mod common;
 
 use std::path::Path;
 
-use shoal::agent::AgentError;
-use shoal::controller::Mode;
-use shoal::error::RunError;
-use shoal::lockstep::run_in_process;
-use shoal::metrics::Summary;
-use shoal::rbf::LatticeSpec;
-use shoal::scenario::Scenario;
-use shoal::weights::Knowledge;
+use shoal::config::scenario::Scenario;
+use shoal::model::agent::AgentError;
+use shoal::model::controller::Mode;
+use shoal::model::weights::Knowledge;
+use shoal::output::metrics::Summary;
+use shoal::run::error::RunError;
+use shoal_test_support::run_in_process;
 
 /// RMS of `tracking_error_m` per agent over t in [a, b], from telemetry.csv.
 fn telemetry_rms(out: &Path, a: f64, b: f64) -> Vec<f64> {
@@ -129,12 +128,8 @@ fn learning_then_recall_on_the_ring() {
     let zero_dir = dir.path().join("zero");
     std::fs::create_dir_all(&zero_dir).unwrap();
     for i in 1..=5u32 {
-        let mut k = Knowledge::load(
-            &learn_dir.join("weights"),
-            i,
-            &LatticeSpec::from(&Scenario::paper().lattice),
-        )
-        .unwrap();
+        let mut k =
+            Knowledge::load(&learn_dir.join("weights"), i, &Scenario::paper().lattice).unwrap();
         k.weights.iter_mut().for_each(|w| *w = 0.0);
         k.save(&zero_dir).unwrap();
     }

@@ -2,10 +2,10 @@
 
 mod common;
 
-use shoal::controller::Mode;
-use shoal::error::RunError;
-use shoal::plan::Plan;
-use shoal::scenario::{PAPER_TOML, Scenario, ScenarioError};
+use shoal::config::plan::Plan;
+use shoal::config::plan::PlanError;
+use shoal::config::scenario::{PAPER_TOML, Scenario, ScenarioError};
+use shoal::model::controller::Mode;
 
 fn with(edit: impl Fn(&str) -> String) -> Result<Scenario, ScenarioError> {
     Scenario::from_toml(&edit(PAPER_TOML), "bad.toml")
@@ -171,7 +171,7 @@ fn scenario_must_cover_exactly_the_topologys_agents() {
     s.vehicles[0].id = 9;
     let e = Plan::new(s, "bad.toml", t, &tsrc, Mode::Learn, None).unwrap_err();
     let msg = e.to_string();
-    assert!(matches!(e, RunError::Mismatch { .. }), "{msg}");
+    assert!(matches!(e, PlanError::Mismatch { .. }), "{msg}");
     assert!(
         msg.contains("bad.toml") && msg.contains("ring.toml"),
         "{msg}"
@@ -209,7 +209,7 @@ fn recall_needs_weights_and_learning_checks_them() {
     // A kill needs weights to restart with.
     let e = Plan::new(Scenario::paper(), "p", t.clone(), &tsrc, Mode::Learn, None)
         .unwrap()
-        .with_faults(shoal::faults::Faults {
+        .with_faults(shoal::config::faults::Faults {
             kills: vec!["2@1".parse().unwrap()],
             ..Default::default()
         })

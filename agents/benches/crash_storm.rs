@@ -17,11 +17,11 @@ use std::time::{Duration, Instant};
 
 use clap::Parser;
 use common::{Iox, chaos};
-use shoal::controller::Mode;
-use shoal::faults::{Faults, Reason, RejoinObserver};
-use shoal::lockstep::run_in_process;
-use shoal::plan::Plan;
-use shoal::scenario::Scenario;
+use shoal::config::faults::{Faults, Reason, RejoinObserver};
+use shoal::config::plan::Plan;
+use shoal::config::scenario::Scenario;
+use shoal::model::controller::Mode;
+use shoal_test_support::run_in_process;
 
 #[derive(Debug, Parser)]
 struct Args {

@@ -24,12 +24,13 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use clap::Parser;
-use shoal::controller::Mode;
-use shoal::lockstep::hosts::remote::{assign, run_multi_host_with};
-use shoal::lockstep::hosts::{HostsFile, MultiHost};
-use shoal::plan::Plan;
-use shoal::scenario::Scenario;
-use shoal::topology::Topology;
+use shoal::config::plan::Plan;
+use shoal::config::scenario::Scenario;
+use shoal::model::controller::Mode;
+use shoal::output::Outputs;
+use shoal::run::hosts::{HostsFile, MultiHost};
+use shoal::run::{Backend, Run};
+use shoal::world::topology::Topology;
 
 #[derive(Debug, Parser)]
 struct Args {
@@ -205,7 +206,12 @@ fn measure(file: &Path, n: u32, steps: u64) -> (Vec<f64>, f64) {
     mh.trivial_agents = true;
     mh.quiet = true;
     mh.step_timeout = Duration::from_secs(60);
-    let parts = assign(&p, &mh).unwrap();
+    let run = Run::new(
+        p,
+        Backend::MultiHost(Box::new(mh)),
+        Outputs::files(dir.path().join("out")),
+    )
+    .unwrap();
     let (c0, _) = cpu();
     let mut times = Vec::new();
     let mut last = Instant::now();
@@ -216,7 +222,7 @@ fn measure(file: &Path, n: u32, steps: u64) -> (Vec<f64>, f64) {
         }
         last = now;
     };
-    run_multi_host_with(&p, &dir.path().join("out"), &mh, &parts, &mut progress).unwrap();
+    run.execute(&mut progress).unwrap();
     let (c1, _) = cpu();
     (times, c1 - c0)
 }
@@ -531,7 +537,7 @@ fn failover(runs: u32) {
         all.push((detect, restart));
         a.stop();
         // What the killed daemon left in iceoryx2.
-        let left = shoal::lockstep::ipc::IpcOptions {
+        let left = shoal::run::ipc::IpcOptions {
             run_id: "bench".into(),
             prefix: Some(b.prefix.clone()),
             root: Some(b.dir.path().join("iox")),

@@ -32,13 +32,13 @@ use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::{Duration, Instant};
 
 use clap::Parser;
-use shoal::controller::Mode;
-use shoal::lockstep::ipc::{IpcOptions, MultiProcess, run_multi_process_with};
-use shoal::lockstep::run_in_process_with;
-use shoal::metrics::Summary;
-use shoal::plan::Plan;
-use shoal::scenario::Scenario;
-use shoal::topology::Topology;
+use shoal::config::plan::Plan;
+use shoal::config::scenario::Scenario;
+use shoal::model::controller::Mode;
+use shoal::output::metrics::Summary;
+use shoal::run::ipc::{IpcOptions, MultiProcess};
+use shoal::world::topology::Topology;
+use shoal_test_support::{run_in_process_with, run_multi_process_with};
 
 #[derive(Debug, Parser)]
 struct Args {
@@ -586,7 +586,7 @@ fn event_round_trip<S: iceoryx2::service::Service>(kind: &str, rounds: u64, tag:
 }
 
 fn events_table(rounds: u64) {
-    use shoal::lockstep::ipc::ports::WakeService;
+    use shoal::run::ipc::ports::WakeService;
     println!(
         "wake-up mechanism: notify + wait round trips between two processes, {rounds} after {WARMUP} warm-up"
     );
@@ -615,7 +615,7 @@ fn main() {
         let (prefix, root) = (&args.event_iox[0], &args.event_iox[1]);
         match kind.as_str() {
             "default" => event_echo::<iceoryx2::service::ipc::Service>(prefix, root, false),
-            _ => event_echo::<shoal::lockstep::ipc::ports::WakeService>(prefix, root, true),
+            _ => event_echo::<shoal::run::ipc::ports::WakeService>(prefix, root, true),
         }
         return;
     }

@@ -1,12 +1,12 @@
 //! `agent`: one AUV's onboard computer (its observer and controller) in a multi-process run.
 //! Started by `supervisor`; argument parsing and exit statuses only: the command line is
-//! `shoal::wire::AgentCommand`, the agent `shoal::agent::Agent`, and its side of the
-//! protocol `shoal::lockstep::ipc::agent`.
+//! `shoal::wire::AgentCommand`, the agent `shoal::model::agent::Agent`, and its side of the
+//! protocol `shoal::run::ipc::agent`.
 
 use std::process::ExitCode;
 
 use shoal::exit;
-use shoal::lockstep::ipc::{AgentProcessError, run_agent_process};
+use shoal::run::ipc::{AgentProcessError, run_agent_process};
 use shoal::wire::AgentCommand;
 
 fn main() -> ExitCode {

@@ -9,14 +9,14 @@ use std::time::{Duration, Instant};
 
 use common::Iox;
 use common::chaos::{self, agent_pid};
-use shoal::controller::Mode;
-use shoal::error::RunError;
-use shoal::faults::{Faults, Reason, RejoinObserver};
-use shoal::lockstep::ipc::{IpcError, run_multi_process};
-use shoal::lockstep::run_in_process;
-use shoal::metrics::Summary;
-use shoal::plan::Plan;
-use shoal::scenario::Scenario;
+use shoal::config::faults::{Faults, Reason, RejoinObserver};
+use shoal::config::plan::Plan;
+use shoal::config::scenario::Scenario;
+use shoal::model::controller::Mode;
+use shoal::output::metrics::Summary;
+use shoal::run::error::BackendError;
+use shoal::run::error::RunError;
+use shoal_test_support::{run_in_process, run_multi_process};
 
 /// W̄ of a 1 s learning run on the ring (in-process), in `dir/learn/weights`.
 fn learned(dir: &Path) -> PathBuf {
@@ -293,7 +293,7 @@ fn crashes_beyond_the_budget_stop_the_run_cleanly() {
     assert!(
         matches!(
             err,
-            RunError::Ipc(IpcError::RestartBudget {
+            RunError::Backend(BackendError::RestartBudget {
                 agent: 2,
                 max: 1,
                 ..

@@ -6,12 +6,11 @@ mod common;
 use std::time::Duration;
 
 use common::{Iox, plan, root};
-use shoal::controller::Mode;
-use shoal::lockstep::ipc::run_multi_process;
-use shoal::lockstep::run_in_process;
-use shoal::plan::Plan;
-use shoal::scenario::{PAPER_SOURCE, Scenario};
-use shoal::topology::Topology;
+use shoal::config::plan::Plan;
+use shoal::config::scenario::{PAPER_SOURCE, Scenario};
+use shoal::model::controller::Mode;
+use shoal::world::topology::Topology;
+use shoal_test_support::{run_in_process, run_multi_process};
 
 fn same_bits(topo: &str, substeps: u32, tag: &str) {
     // §16's lockstep, 1 ms substeps.
@@ -19,7 +18,7 @@ fn same_bits(topo: &str, substeps: u32, tag: &str) {
     s.duration_s = 0.5;
     s.substeps = substeps;
     s.dt_s = 0.001 * f64::from(substeps);
-    s.neighbour_hold = shoal::scenario::NeighbourHold::Zoh;
+    s.neighbour_hold = shoal::model::observer::NeighbourHold::Zoh;
     same_bits_of(s, topo, tag);
 }
 
@@ -234,7 +233,7 @@ fn the_model_hold_with_a_long_communication_step_gives_the_same_bits_as_in_proce
     s.duration_s = 0.5;
     s.dt_s = 0.005;
     s.substeps = 5;
-    s.neighbour_hold = shoal::scenario::NeighbourHold::Model;
+    s.neighbour_hold = shoal::model::observer::NeighbourHold::Model;
     same_bits_of(s, "ring", "model");
 }
 

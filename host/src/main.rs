@@ -1,14 +1,14 @@
 //! `shoal-host`: the host daemon of a multi-host run. It serves one run after another
 //! until SIGINT or SIGTERM: the supervisor (`supervisor --hosts hosts.toml`) sends it each
-//! run's plan over zenoh, and it runs its agents there ([`shoal::lockstep::hosts::daemon`]).
+//! run's plan over zenoh, and it runs its agents there ([`shoal::run::hosts::daemon`]).
 
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Parser;
 use shoal::exit;
-use shoal::lockstep::hosts::daemon::{DaemonOptions, serve};
-use shoal::lockstep::hosts::{DEFAULT_LEASE, HostsError, lease_from_secs};
+use shoal::run::hosts::daemon::{DaemonOptions, serve};
+use shoal::run::hosts::{DEFAULT_LEASE, HostsError, lease_from_secs};
 use shoal::wire::signed::Key;
 
 /// The host daemon of a multi-host shoal run: runs the agents the supervisor assigns to this

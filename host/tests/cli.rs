@@ -2,6 +2,7 @@
 //! before anything listens, and a daemon stopped by SIGTERM exits 0 and leaves nothing behind.
 //! (Runs across daemons are supervisor/tests/hosts.rs.)
 
+use shoal_test_support::free_port;
 use std::io::Read;
 use std::os::unix::fs::PermissionsExt;
 use std::path::Path;
@@ -12,14 +13,6 @@ const BAD_INPUT: i32 = 2;
 
 fn host() -> Command {
     Command::new(env!("CARGO_BIN_EXE_shoal-host"))
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
 }
 
 /// Runs the daemon with `args` on a port of its own, expecting it to refuse them at once.

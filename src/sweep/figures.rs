@@ -10,7 +10,7 @@ use plotters::prelude::*;
 
 use super::spec::{Sweep, show};
 use super::table::{KPI_COLUMNS, Outcome, Status};
-use crate::figures::{FigureError, agent_color, install_font, tick};
+use crate::output::figures::{FigureError, agent_color, install_font, tick};
 
 /// Lines per panel before the other axes are pooled.
 pub const MAX_LINES: usize = 8;

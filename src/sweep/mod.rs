@@ -18,12 +18,12 @@
 //! ```
 //! A key is any scenario key by its path (`controller.k1`, `lattice.points_per_axis`,
 //! `channel.loss`, `fleet.formation`, `vehicles[2].mass_kg`), `topology` (a file or a
-//! generated graph, [`crate::topology::Generated`]; in a sweep N may be written `N`, taken from
+//! generated graph, [`crate::world::topology::Generated`]; in a sweep N may be written `N`, taken from
 //! `agents`, and a random graph's SEED `*`, the run's seed), `agents` (N of such a topology,
 //! and so of the scenario's `[fleet]`), or `topology.<path>` (a key of the topology file, e.g.
 //! `topology.edges[0].loss`). Integers are taken for float keys. Every value of every axis is
 //! checked against the base before anything runs, and then every run is planned
-//! ([`crate::plan::Plan::new`]): an unknown key, a value of the wrong type, a value out of range
+//! ([`crate::config::plan::Plan::new`]): an unknown key, a value of the wrong type, a value out of range
 //! or a combination that does not fit is refused, naming the axis or the run, and nothing is
 //! written.
 //!
@@ -57,8 +57,8 @@ pub use runner::{AgentProcesses, Finished, Options, run, run_dir};
 pub use spec::{Axis, Point, Sweep};
 pub use table::{Kpi, Outcome, Status};
 
-use crate::figures::FigureError;
-use crate::lockstep::signals::Signal;
+use crate::output::figures::FigureError;
+use crate::run::signals::Signal;
 
 /// What each run keeps besides `summary.json` and `resolved.toml` (`--keep`).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -69,7 +69,7 @@ pub struct Keep {
     pub weights: bool,
     /// The run's figures and report.md (implies the telemetry they are drawn from).
     pub figures: bool,
-    /// `run.mcap` ([`crate::viewer`]).
+    /// `run.mcap` ([`crate::output::viewer`]).
     pub mcap: bool,
 }
 
@@ -115,7 +115,7 @@ pub enum SweepError {
         message: String,
     },
     /// Keys, values or runs that cannot be run; nothing was written.
-    #[error("{file}: invalid sweep:{}", crate::scenario::bullet_list(problems))]
+    #[error("{file}: invalid sweep:{}", crate::check::bullet_list(problems))]
     Invalid {
         /// The file.
         file: String,

@@ -9,7 +9,7 @@ use super::figures::draw_all;
 use super::progress::clock;
 use super::spec::{Sweep, show};
 use super::table::{KPI_COLUMNS, Outcome, Status};
-use crate::weights::write_atomic;
+use crate::model::weights::write_atomic;
 
 /// The KPIs in the report's table (indices into [`KPI_COLUMNS`]).
 const TABLE: [usize; 5] = [1, 2, 4, 6, 7];

@@ -11,13 +11,14 @@ use super::progress::Progress;
 use super::spec::{Point, Sweep};
 use super::table::{Kpi, Outcome, Status, csv, params};
 use super::{Keep, SweepError};
-use crate::error::RunError;
-use crate::lockstep::ipc::{IpcError, IpcOptions, MultiProcess, run_multi_process_with};
-use crate::lockstep::run_in_process_with;
-use crate::lockstep::signals::{catch_termination_signals, stop_requested};
-use crate::metrics::Summary;
-use crate::plan::{Outputs, Plan};
-use crate::weights::write_atomic;
+use crate::config::plan::Plan;
+use crate::model::weights::write_atomic;
+use crate::output::Outputs;
+use crate::output::metrics::Summary;
+use crate::run::error::RunError;
+use crate::run::ipc::{IpcOptions, MultiProcess};
+use crate::run::signals::{catch_termination_signals, stop_requested};
+use crate::run::{Backend, Run};
 
 /// How the runs of a multi-process sweep start their agents.
 #[derive(Debug, Clone)]
@@ -60,6 +61,66 @@ pub struct Finished {
     pub wall_s: f64,
     /// The files of `figures/` and `report.md`.
     pub files: Vec<PathBuf>,
+}
+
+impl Options {
+    /// The options of a sweep of `sweep` into `out` (default `runs/sweep-<name>`) with `jobs`
+    /// runs at once (default: one per core); not resumed, not replaced, in-process, keeping
+    /// nothing but summaries.
+    pub fn new(sweep: &Sweep, out: Option<PathBuf>, jobs: Option<usize>) -> Self {
+        Self {
+            out: out.unwrap_or_else(|| PathBuf::from("runs").join(format!("sweep-{}", sweep.name))),
+            jobs: jobs.unwrap_or_else(|| {
+                std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get)
+            }),
+            resume: false,
+            fresh: false,
+            multi_process: None,
+            keep: Keep::default(),
+        }
+    }
+
+    /// What the sweep does, in one line: `sweep smoke of 8 runs (2 axes, 2 seeds), 2 at once,
+    /// in-process -> runs/sweep-smoke`.
+    pub fn describe(&self, sweep: &Sweep) -> String {
+        format!(
+            "sweep {} of {} runs ({} axes{}), {} at once{} -> {}",
+            sweep.name,
+            sweep.points().len(),
+            sweep.axes.len(),
+            if sweep.seeds.is_empty() {
+                String::new()
+            } else {
+                format!(", {} seeds", sweep.seeds.len())
+            },
+            self.jobs,
+            if self.multi_process.is_some() {
+                ", agent processes"
+            } else {
+                ", in-process"
+            },
+            self.out.display()
+        )
+    }
+}
+
+impl Finished {
+    /// What the sweep did, in two lines: the runs by status and the wall time, then where
+    /// the outputs are.
+    pub fn describe(&self, out: &Path) -> String {
+        let count = |s: Status| self.outcomes.iter().filter(|o| o.status == s).count();
+        format!(
+            "{} runs: {} completed, {} diverged, {} failed ({} were complete already); wall {:.1} s\noutputs in {}: sweep.csv, report.md, {} figure files",
+            self.outcomes.len(),
+            count(Status::Ok),
+            count(Status::Diverged),
+            count(Status::Failed),
+            self.skipped,
+            self.wall_s,
+            out.display(),
+            self.files.len().saturating_sub(1)
+        )
+    }
 }
 
 /// The directory of run `index`.
@@ -139,15 +200,7 @@ pub fn run(
     let mut plans = Vec::with_capacity(points.len());
     for p in &points {
         match sweep.plan(p) {
-            Ok(mut plan) => {
-                plan.outputs = Outputs {
-                    telemetry: opts.keep.telemetry || opts.keep.figures,
-                    weights: opts.keep.weights,
-                    mcap: opts.keep.mcap,
-                    live: None,
-                };
-                plans.push(plan);
-            }
+            Ok(plan) => plans.push(plan),
             Err(e) => problems.push(format!("run {} ({}): {e}", p.index, describe(sweep, p))),
         }
     }
@@ -306,36 +359,45 @@ fn execute(
         std::fs::remove_file(&result_file).map_err(out_err(&result_file))?;
     }
     let t0 = Instant::now();
-    let ran =
-        std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| match &opts.multi_process {
-            None => run_in_process_with(plan, &dir, tick),
-            Some(a) => {
-                let mut mp = MultiProcess::new(
-                    a.agent_bin.clone(),
-                    IpcOptions {
-                        run_id: format!("sweep{pid}-{}", point.index),
-                        prefix: a.prefix.clone(),
-                        root: a.root.clone(),
-                    },
-                );
-                mp.step_timeout = a.step_timeout;
-                mp.weights_dir = weights.map(Path::to_path_buf);
-                run_multi_process_with(plan, &dir, &mp, tick)
-            }
-        }));
+    let backend = match &opts.multi_process {
+        None => Backend::InProcess,
+        Some(a) => {
+            let mut mp = MultiProcess::new(
+                a.agent_bin.clone(),
+                IpcOptions {
+                    run_id: format!("sweep{pid}-{}", point.index),
+                    prefix: a.prefix.clone(),
+                    root: a.root.clone(),
+                },
+            );
+            mp.step_timeout = a.step_timeout;
+            mp.weights_dir = weights.map(Path::to_path_buf);
+            Backend::MultiProcess(mp)
+        }
+    };
+    let outputs = Outputs {
+        telemetry: opts.keep.telemetry || opts.keep.figures,
+        weights: opts.keep.weights,
+        mcap: opts.keep.mcap,
+        ..Outputs::summary_only(&dir)
+    };
+    let ran = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        Run::new(plan.clone(), backend, outputs).and_then(|r| r.execute(tick))
+    }));
     let wall_s = t0.elapsed().as_secs_f64();
     let (status, reason, kpi, wall_s) = match ran {
-        Ok(Ok(summary)) => {
+        Ok(Ok(outcome)) => {
+            let summary = outcome.summary;
             let mut reason = String::new();
             if opts.keep.figures
-                && let Err(e) = crate::report::figures_and_report(&dir, 1)
+                && let Err(e) = crate::output::report::figures_and_report(&dir, 1)
             {
                 reason = format!("figures: {e}");
             }
             (Status::Ok, reason, Some(Kpi::of(&summary)), summary.wall_s)
         }
-        Ok(Err(RunError::Interrupted { signal, .. }))
-        | Ok(Err(RunError::Ipc(IpcError::Interrupted { signal, .. }))) => {
+        Ok(Err(RunError::Interrupted(i))) => {
+            let signal = i.signal;
             return Err(SweepError::Interrupted {
                 signal,
                 finished: 0,

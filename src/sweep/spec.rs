@@ -7,10 +7,10 @@ use serde::Deserialize;
 use toml::Value;
 
 use super::SweepError;
-use crate::controller::Mode;
-use crate::plan::Plan;
-use crate::scenario::{PAPER_SOURCE, Scenario};
-use crate::topology::{Generated, Topology, TopologyFile};
+use crate::config::plan::Plan;
+use crate::config::scenario::{PAPER_SOURCE, Scenario};
+use crate::model::controller::Mode;
+use crate::world::topology::{Generated, Topology, TopologyFile};
 
 /// The sweep file as written.
 #[derive(Debug, Clone, Deserialize)]

@@ -1,4 +1,4 @@
-//! The messages of a multi-host run ([`crate::lockstep::hosts`]), in [`super::net`]'s
+//! The messages of a multi-host run ([`crate::run::hosts`]), in [`super::net`]'s
 //! encoding: what the supervisor sends a host daemon ([`Down`]), what a daemon sends back
 //! ([`Up`]), the run's plan a daemon accepts only under its key ([`PlanMsg`], signed with
 //! [`super::signed`]) and its answer ([`PlanReply`]), and a daemon's greeting ([`Hello`]).
@@ -33,7 +33,7 @@
 use super::net::{DecodeError, Reader, Writer};
 use super::{Control, EstimateMsg, Record, Rejoin};
 use crate::exit::AgentExit;
-use crate::observer::Estimate;
+use crate::model::observer::Estimate;
 use crate::{Mat6, Vec6};
 
 /// What the supervisor (or, for [`Down::Estimates`], another host) sends a host daemon.
@@ -107,7 +107,7 @@ pub enum Up {
     Final {
         /// The agent.
         agent: u32,
-        /// [`crate::agent::Agent::final_state`].
+        /// [`crate::model::agent::Agent::final_state`].
         state: Vec<f64>,
         /// Its process's peak resident memory, KiB.
         peak_rss_kib: Option<u64>,
@@ -592,7 +592,7 @@ mod tests {
             step,
             3,
             1,
-            &crate::channel::Message::of_leader(Estimate::zero()),
+            &crate::model::agent::Message::of_leader(Estimate::zero()),
         );
         m.chi[2] = -0.0;
         m.a[7] = f64::from_bits(0x7ff8_0000_0000_0001);

@@ -20,21 +20,23 @@
 //! | `agent/<i>/telemetry` | [`Telemetry`] | agent i | outside tools (live telemetry) |
 //! | `agent/<i>/final` | `[f64]` (the final-state vector) | agent i | supervisor |
 
+#[cfg(feature = "hosts")]
 pub mod host;
 pub mod net;
+#[cfg(feature = "hosts")]
 pub mod signed;
 
 use std::path::PathBuf;
 
 use iceoryx2::prelude::ZeroCopySend;
 
-use crate::agent::{StepReport, WEIGHT_SAMPLE_LEN};
-use crate::channel::Message;
-use crate::controller::Mode;
-use crate::observer::Estimate;
+use crate::model::agent::Message;
+use crate::model::agent::{StepReport, WEIGHT_SAMPLE_LEN};
+use crate::model::controller::Mode;
+use crate::model::observer::Estimate;
 use crate::{Mat6, Vec3, Vec6};
 
-/// What node j sends at t_k ([`crate::channel::Message`]): its observer estimate
+/// What node j sends at t_k ([`crate::model::agent::Message`]): its observer estimate
 /// (χ̂(t_k), Â(t_k)) and its true position, which only the receiver's channel model reads.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
@@ -161,7 +163,7 @@ pub struct Record {
     pub nn: [f64; 3],
     /// Σ|Ŵₖ| at t_k.
     pub w_abs_sum: [f64; 3],
-    /// [`crate::agent::StepReport::w_sample`].
+    /// [`crate::model::agent::StepReport::w_sample`].
     pub w_sample: [f64; WEIGHT_SAMPLE_LEN],
     /// η(t_{k+1}): the vehicle after the step, kept by the supervisor for a restart.
     pub eta_end: [f64; 3],
@@ -230,7 +232,8 @@ impl Record {
         }
     }
 
-    /// The step report it carries (a [`record_kind::STEP`] record).
+    /// The step report it carries (a [`record_kind::STEP`] record), but for Â(t_k), which
+    /// is the estimate the agent published for t_k and is left zero here.
     pub fn report(&self) -> StepReport {
         StepReport {
             step: self.step,
@@ -238,6 +241,9 @@ impl Record {
             eta: Vec3::from(self.eta),
             nu: Vec3::from(self.nu),
             chi_hat: Vec6::from(self.chi_hat),
+            // Not in the record: the agent published it as its estimate at t_k, and the
+            // receiver holds that ([`crate::run::coordinator`] fills it in).
+            a_hat: Mat6::zeros(),
             eta_ref: Vec3::from(self.eta_ref),
             alpha: Vec3::from(self.alpha),
             tau: Vec3::from(self.tau),
@@ -361,7 +367,7 @@ impl ServiceNames<'_> {
 }
 
 /// Where and how a restarted agent process joins (`agent --rejoin-step …`; semantics in
-/// [`crate::faults`]).
+/// [`crate::config::faults`]).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Rejoin {
     /// The step boundary k it joins at.
@@ -371,7 +377,7 @@ pub struct Rejoin {
     /// ν(t_k).
     pub nu: [f64; 3],
     /// Its observer's restart value, (χ̂, Â) at t_k (the supervisor's
-    /// [`crate::faults::rejoin_estimate`]).
+    /// [`crate::config::faults::rejoin_estimate`]).
     pub estimate: Estimate,
 }
 
@@ -383,7 +389,7 @@ pub struct AgentCommand {
     pub id: u32,
     /// The run's `resolved.toml`.
     pub resolved: PathBuf,
-    /// The run's output directory (a learned W̄ goes to `OUT/weights.partial/`).
+    /// The run's work directory (a learned W̄ goes to `weights.partial/` there).
     pub out: PathBuf,
     /// Where W̄ is loaded from (recall, or a restart).
     pub weights: Option<PathBuf>,
@@ -414,7 +420,7 @@ struct AgentCli {
     /// The run's resolved.toml (scenario, topology and mode), written by the supervisor.
     #[arg(long, value_name = "FILE")]
     resolved: PathBuf,
-    /// The run's output directory (learned W̄ goes to OUT/weights.partial/).
+    /// The run's work directory (learned W̄ goes to weights.partial/ there).
     #[arg(long, value_name = "DIR")]
     out: PathBuf,
     /// Directory with agent-<i>.wbar (recall mode, and restarts).

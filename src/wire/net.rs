@@ -16,7 +16,7 @@
 //! | [`Control`] | seq u64, frontier u64, phase u32 |
 //! | [`Record`] | kind u32, incarnation u32, step u64, t_s f64, then η, ν, χ̂, η̂_d, α, τ, ŴᵀS, Σ\|Ŵ\|, the weight sample, η_end, ν_end, χ̂_end, Â_end as f64 in the field order of [`Record`] |
 
-use crate::agent::WEIGHT_SAMPLE_LEN;
+use crate::model::agent::WEIGHT_SAMPLE_LEN;
 use crate::wire::{Control, EstimateMsg, Record};
 
 /// The format's version: a change of any encoding gives a new one.

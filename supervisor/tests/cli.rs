@@ -596,10 +596,10 @@ fn kills_with_unusable_weights_are_refused_before_the_run_starts() {
     let mid = corrupt.len() / 2;
     corrupt[mid] ^= 0x55;
     // Agent 3's knowledge from an 8-point lattice.
-    let mut k = shoal::weights::Knowledge::load(
+    let mut k = shoal::model::weights::Knowledge::load(
         &w,
         3,
-        &shoal::rbf::LatticeSpec::from(&shoal::scenario::Scenario::paper().lattice),
+        &shoal::config::scenario::Scenario::paper().lattice,
     )
     .unwrap();
     k.lattice.points_per_axis = 8;
@@ -701,9 +701,9 @@ fn a_learning_run_stopped_by_sigint_leaves_no_weights_or_all_of_them() {
             assert_eq!(o.status.code(), Some(130), "{delay_ms} ms: {}", stderr(&o));
         }
         if wdir.exists() {
-            let spec = shoal::rbf::LatticeSpec::from(&shoal::scenario::Scenario::paper().lattice);
+            let spec = shoal::config::scenario::Scenario::paper().lattice;
             for i in 1..=5 {
-                shoal::weights::Knowledge::load(&wdir, i, &spec)
+                shoal::model::weights::Knowledge::load(&wdir, i, &spec)
                     .unwrap_or_else(|e| panic!("{delay_ms} ms: {e}"));
             }
         }
@@ -777,7 +777,7 @@ fn every_run_writes_the_figures_and_a_report_and_plot_redraws_them() {
     for (name, bytes) in &files {
         assert!(bytes.len() > 20_000, "{name}: only {} bytes", bytes.len());
         if name.ends_with(".gif") {
-            // The animation (its frames are checked in shoal::figures::animation): a GIF of
+            // The animation (its frames are checked in shoal::output::figures::animation): a GIF of
             // 640 × 640 pixels.
             assert_eq!(name, "formation.gif");
             assert_eq!(&bytes[..6], b"GIF89a", "{name}");

@@ -7,10 +7,11 @@ use std::path::Path;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
-use shoal::error::RunError;
-use shoal::lockstep::ipc::{MultiProcess, run_multi_process_with};
-use shoal::metrics::Summary;
-use shoal::plan::Plan;
+use shoal::config::plan::Plan;
+use shoal::output::metrics::Summary;
+use shoal::run::error::RunError;
+use shoal::run::ipc::MultiProcess;
+use shoal_test_support::run_multi_process_with;
 
 /// Draw `i` of the seeded stream `seed` (SplitMix64 of seed + i: counter-based, so the
 /// schedule is the same on every run).

@@ -1,0 +1,5 @@
+//! Configuration.
+pub mod faults;
+pub mod fleet;
+pub mod plan;
+pub mod scenario;

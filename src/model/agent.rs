@@ -1,0 +1,566 @@
+//! One AUV agent: its vehicle, its layer-1 observer and its layer-2 controller, and
+//! [`Agent::step`], the only code that advances an agent. The in-process runner and the
+//! agent process both call it, so both produce the same bits.
+//!
+//! Contract of a step k (model-decisions §16–17): given the messages its in-neighbours
+//! sent at t_k, the agent passes them through its links ([`crate::world::channel`]: on the default
+//! ideal channel it then holds exactly the t_k estimates), and integrates (η, ν, χ̂, Â, Ŵ)
+//! from t_k to t_{k+1} with `substeps` RK4 substeps on the estimates it holds: fixed
+//! (`neighbour_hold = "zoh"`) or each χ̂ⱼ propagated with its own Âⱼ from the time it was
+//! sent (`"model"`, decisions B11, B13); an in-neighbour never heard from contributes
+//! nothing. It adds Ŵ(t_{k+1}) into its W̄ window if t_{k+1} is in it (learning); checks
+//! the new state for divergence (model-decisions §15); and reports the quantities at t_k.
+//! The agent reads no clock, no global information and nothing of its neighbours but what
+//! its links hold.
+
+use sha2::Digest;
+
+use crate::model::controller::{ControllerConfig, Gains, Mode};
+use crate::model::integration::{self, Dynamics, Moment, Scratch, Small};
+use crate::model::observer::{Coupling, Estimate, NeighbourHold, ObserverGains};
+use crate::model::plant::{Plant, VehicleConfig};
+use crate::model::rbf::{self, Lattice, LatticeSpec, Weights};
+use crate::model::weights::{Knowledge, WindowMean};
+use crate::world::channel::{Links, LinksInto};
+use crate::world::environment::{Environment, EnvironmentConfig};
+use crate::{Mat6, Vec3};
+
+/// What node j sends at t_k: its estimate, and its true position (x, y), m, which only the
+/// channel's physics reads (range), never an observer.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Message {
+    /// (χ̂ⱼ(t_k), Âⱼ(t_k)), or (χ₀, A₀) for node 0.
+    pub estimate: Estimate,
+    /// The sender's (x, y) at t_k, m (node 0: the virtual leader's).
+    pub position: [f64; 2],
+}
+
+impl Message {
+    /// Node 0's message: the leader's exact (χ₀, A₀), sent from the leader's position.
+    pub fn of_leader(estimate: Estimate) -> Self {
+        Self {
+            position: [estimate.chi[0], estimate.chi[1]],
+            estimate,
+        }
+    }
+}
+
+/// Why an agent stopped.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum AgentError {
+    /// The state became non-finite or absurdly large.
+    #[error("agent {agent} diverged at t = {t_s} s: {quantity} = {value:e} {why}")]
+    Diverged {
+        /// The agent.
+        agent: u32,
+        /// Simulated time of the state found, s.
+        t_s: f64,
+        /// Which quantity, e.g. `nu[2] (r, rad/s)`.
+        quantity: String,
+        /// Its value.
+        value: f64,
+        /// "is not finite" or "exceeds divergence_limit = …".
+        why: String,
+    },
+}
+
+/// What an agent reports for the start t_k of a step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepReport {
+    /// k.
+    pub step: u64,
+    /// t_k, s.
+    pub t_s: f64,
+    /// η(t_k).
+    pub eta: Vec3,
+    /// ν(t_k).
+    pub nu: Vec3,
+    /// χ̂(t_k) (the estimate of the leader's state).
+    pub chi_hat: nalgebra::Vector6<f64>,
+    /// Â(t_k) (the estimate of the leader's matrix A₀).
+    pub a_hat: Mat6,
+    /// η̂_d(t_k) = η̂ + dᵢ*, the reference the controller tracks.
+    pub eta_ref: Vec3,
+    /// α(t_k).
+    pub alpha: Vec3,
+    /// τ(t_k).
+    pub tau: Vec3,
+    /// ŴᵀS(Z(t_k)) (learning) or W̄ᵀS(Z(t_k)) (recall).
+    pub nn: Vec3,
+    /// Σ|Ŵₖ| at t_k, per output.
+    pub w_abs_sum: Vec3,
+    /// A sample of individual weights at t_k: Ŵₖ (or W̄ₖ) at the [`WEIGHT_SAMPLE`] neurons
+    /// [`Agent::sampled_neurons`], index 8(k − 1) + m.
+    pub w_sample: [f64; WEIGHT_SAMPLE_LEN],
+}
+
+/// Neurons per output in [`StepReport::w_sample`].
+pub const WEIGHT_SAMPLE: usize = 8;
+/// Length of [`StepReport::w_sample`] (three outputs).
+pub const WEIGHT_SAMPLE_LEN: usize = 3 * WEIGHT_SAMPLE;
+
+impl StepReport {
+    /// An all-zero report for step `step` at `t_s` (benchmarks with trivial agents).
+    pub fn zero(step: u64, t_s: f64) -> Self {
+        Self {
+            step,
+            t_s,
+            eta: Vec3::zeros(),
+            nu: Vec3::zeros(),
+            chi_hat: nalgebra::Vector6::zeros(),
+            a_hat: Mat6::zeros(),
+            eta_ref: Vec3::zeros(),
+            alpha: Vec3::zeros(),
+            tau: Vec3::zeros(),
+            nn: Vec3::zeros(),
+            w_abs_sum: Vec3::zeros(),
+            w_sample: [0.0; WEIGHT_SAMPLE_LEN],
+        }
+    }
+}
+
+/// What one agent is made of: its vehicle and the scenario's tables that concern one agent
+/// ([`crate::config::scenario::Scenario::agent`] gathers them).
+#[derive(Debug, Clone, Copy)]
+pub struct Setup<'a> {
+    /// The vehicle (its id is the agent's).
+    pub vehicle: &'a VehicleConfig,
+    /// Layer-1 gains.
+    pub observer: &'a ObserverGains,
+    /// Layer-2 gains.
+    pub controller: &'a ControllerConfig,
+    /// The RBF lattice.
+    pub lattice: LatticeSpec,
+    /// The water and the sensors.
+    pub environment: &'a EnvironmentConfig,
+    /// How in-neighbours' estimates are held over a step.
+    pub neighbour_hold: NeighbourHold,
+    /// The communication step h, s.
+    pub dt_s: f64,
+    /// RK4 substeps per step.
+    pub substeps: u32,
+    /// The divergence limit (model-decisions §15).
+    pub divergence_limit: f64,
+    /// The W̄ window, s.
+    pub learning_window_s: [f64; 2],
+    /// The scenario seed.
+    pub seed: u64,
+}
+
+/// One agent.
+#[derive(Debug, Clone)]
+pub struct Agent {
+    id: u32,
+    dynamics: Dynamics,
+    dt: f64,
+    substeps: u32,
+    divergence_limit: f64,
+    step: u64,
+    x: Small,
+    w: Weights,
+    w_abs_sum: Vec3,
+    window: Option<WindowMean>,
+    window_s: [f64; 2],
+    scratch: Scratch,
+    sampled: [usize; WEIGHT_SAMPLE],
+    hold: NeighbourHold,
+    /// The couplings at every half substep (model hold), reused every step.
+    sched: Vec<Coupling>,
+    /// What it hears of its in-neighbours.
+    links: Links<Estimate>,
+}
+
+impl Agent {
+    /// The agent of a validated `setup` at t = 0 with the paper's initial conditions (zero
+    /// observer, Ŵ = 0 when learning), hearing its in-neighbours over `links`
+    /// ([`crate::world::topology::Topology::links_into`]). `recall` must be given in recall
+    /// mode (W̄, checked by [`Knowledge::load`]) and is ignored when learning.
+    ///
+    /// # Panics
+    /// If recall mode lacks knowledge, or it does not fit the lattice.
+    pub fn new(
+        setup: &Setup<'_>,
+        links: &LinksInto,
+        mode: Mode,
+        recall: Option<&Knowledge>,
+    ) -> Self {
+        let v = setup.vehicle;
+        let id = v.id;
+        let lattice = Lattice::new(setup.lattice);
+        let len = 3 * lattice.neurons();
+        let (w, window) = match mode {
+            Mode::Learn => (
+                rbf::zero_weights(len),
+                Some(WindowMean::for_window(
+                    setup.learning_window_s,
+                    setup.dt_s,
+                    len,
+                )),
+            ),
+            Mode::Recall => {
+                let k = recall.expect("recall mode needs W-bar");
+                assert_eq!(k.weights.len(), len, "W-bar has the lattice's size");
+                (rbf::weights_from(&k.weights), None)
+            }
+        };
+        let scratch = Scratch::new(&lattice);
+        let sampled = lattice.neurons_around(&Vec3::zeros());
+        let mut agent = Self {
+            id,
+            dynamics: Dynamics {
+                plant: Plant::new(v),
+                observer: *setup.observer,
+                gains: Gains::from(setup.controller),
+                offset: Vec3::from(v.offset),
+                lattice,
+                mode,
+                env: Environment::of(setup.environment, v.tau_limit, setup.seed),
+            },
+            dt: setup.dt_s,
+            substeps: setup.substeps,
+            divergence_limit: setup.divergence_limit,
+            step: 0,
+            x: Small {
+                eta: Vec3::from(v.eta0),
+                nu: Vec3::from(v.nu0),
+                est: Estimate::zero(),
+            },
+            w,
+            w_abs_sum: Vec3::zeros(),
+            window,
+            window_s: setup.learning_window_s,
+            scratch,
+            sampled,
+            hold: setup.neighbour_hold,
+            sched: match setup.neighbour_hold {
+                NeighbourHold::Zoh => Vec::new(),
+                NeighbourHold::Model => {
+                    vec![Coupling::zoh(std::iter::empty()); 2 * setup.substeps as usize + 1]
+                }
+            },
+            links: Links::new(links, setup.seed),
+        };
+        let n = agent.dynamics.lattice.neurons();
+        agent.w_abs_sum =
+            Vec3::from_fn(|k, _| agent.w[k * n..(k + 1) * n].iter().map(|x| x.abs()).sum());
+        if let Some(win) = agent.window.as_mut() {
+            win.add(0, &agent.w);
+        }
+        agent
+    }
+
+    /// The agent of `setup` restarted at step boundary `step` (docs: [`crate::config::faults`]): its vehicle at
+    /// η, ν, its observer at `estimate`, and the constant-W̄ law of eq. (42) with `knowledge`,
+    /// whatever the run's mode. Everything else an agent remembers is gone, its links'
+    /// inboxes too.
+    ///
+    /// # Panics
+    /// As [`Agent::new`].
+    pub fn rejoin(
+        setup: &Setup<'_>,
+        links: &LinksInto,
+        knowledge: &Knowledge,
+        step: u64,
+        (eta, nu): (Vec3, Vec3),
+        estimate: Estimate,
+    ) -> Self {
+        let mut agent = Self::new(setup, links, Mode::Recall, Some(knowledge));
+        agent.step = step;
+        agent.x = Small {
+            eta,
+            nu,
+            est: estimate,
+        };
+        agent
+    }
+
+    /// The agent id.
+    pub fn id(&self) -> u32 {
+        self.id
+    }
+
+    /// The current step k (the state is at t_k).
+    pub fn current_step(&self) -> u64 {
+        self.step
+    }
+
+    /// Learning or recall.
+    pub fn mode(&self) -> Mode {
+        self.dynamics.mode
+    }
+
+    /// The simulated vehicle (for evaluation; the controller never uses it).
+    pub fn plant(&self) -> &Plant {
+        &self.dynamics.plant
+    }
+
+    /// The lattice.
+    pub fn lattice(&self) -> &Lattice {
+        &self.dynamics.lattice
+    }
+
+    /// The formation offset dᵢ*.
+    pub fn offset(&self) -> Vec3 {
+        self.dynamics.offset
+    }
+
+    /// The estimate this agent publishes at the current step: (χ̂(t_k), Â(t_k)).
+    pub fn estimate(&self) -> Estimate {
+        self.x.est
+    }
+
+    /// What it sends at the current step: its estimate and its true position at t_k.
+    pub fn message(&self) -> Message {
+        Message {
+            estimate: self.x.est,
+            position: [self.x.eta.x, self.x.eta.y],
+        }
+    }
+
+    /// η(t_k).
+    pub fn eta(&self) -> Vec3 {
+        self.x.eta
+    }
+
+    /// ν(t_k).
+    pub fn nu(&self) -> Vec3 {
+        self.x.nu
+    }
+
+    /// Ŵ (learning) or W̄ (recall), output-major.
+    pub fn weights(&self) -> &[f64] {
+        &self.w
+    }
+
+    /// The neurons whose weights [`StepReport::w_sample`] holds: the 2×2×2 around Z = 0
+    /// ([`Lattice::neurons_around`]).
+    pub fn sampled_neurons(&self) -> [usize; WEIGHT_SAMPLE] {
+        self.sampled
+    }
+
+    /// What it hears of its in-neighbours (counts and held estimates).
+    pub fn links(&self) -> &Links<Estimate> {
+        &self.links
+    }
+
+    /// Advances the agent from t_k to t_{k+1} (see the module docs), from the messages the
+    /// nodes of its links (`links().nodes()`: every node it hears in some epoch, ascending)
+    /// sent at t_k, in that order, as its links deliver them and held
+    /// over the step as the scenario's `neighbour_hold` says.
+    pub fn step<'a>(
+        &mut self,
+        messages: impl IntoIterator<Item = &'a Message>,
+    ) -> Result<StepReport, AgentError> {
+        let k = self.step;
+        let position = [self.x.eta.x, self.x.eta.y];
+        self.links.receive(
+            k,
+            position,
+            messages.into_iter().map(|m| (m.position, m.estimate)),
+        );
+        match self.hold {
+            NeighbourHold::Zoh => {
+                let c = Coupling::zoh(
+                    self.links
+                        .held()
+                        .filter_map(|h| h.message.map(|(_, e)| (h.weight, e))),
+                );
+                self.advance(|_| [&c; 3])
+            }
+            NeighbourHold::Model => {
+                // The coupling at every half substep: Σⱼ aᵢⱼ e^{Âⱼτ} χ̂ⱼ(t_k), τ = m·h_s/2,
+                // χ̂ⱼ(t_k) = e^{Âⱼ(t_k − t_s)} χ̂ⱼ(t_s) for an estimate sent at t_s.
+                let mut sched = std::mem::take(&mut self.sched);
+                let half = self.dt / f64::from(self.substeps) / 2.0;
+                for c in sched.iter_mut() {
+                    *c = Coupling::zoh(std::iter::empty());
+                }
+                for h in self.links.held() {
+                    let Some((age, e)) = h.message else { continue };
+                    let w = h.weight;
+                    let phi = (e.a * half).exp();
+                    let mut chi = if age == 0 {
+                        e.chi
+                    } else {
+                        (e.a * (age as f64 * self.dt)).exp() * e.chi
+                    };
+                    for c in sched.iter_mut() {
+                        c.chi_sum += chi * w;
+                        c.a_sum += e.a * w;
+                        c.degree += w;
+                        chi = phi * chi;
+                    }
+                }
+                let r = self.advance(|sub| {
+                    let m = 2 * sub as usize;
+                    [&sched[m], &sched[m + 1], &sched[m + 2]]
+                });
+                self.sched = sched;
+                r
+            }
+        }
+    }
+
+    fn advance<'c>(
+        &mut self,
+        coupling: impl Fn(u32) -> integration::SubstepCoupling<'c>,
+    ) -> Result<StepReport, AgentError> {
+        let h = self.dt / f64::from(self.substeps);
+        let k = self.step;
+        let noise = self.dynamics.env.noise_at(self.id, k);
+        let t_k = k as f64 * self.dt;
+        let before = self.x;
+        let abs_before = self.w_abs_sum;
+        let n = self.dynamics.lattice.neurons();
+        let w_sample = std::array::from_fn(|i| {
+            self.w[(i / WEIGHT_SAMPLE) * n + self.sampled[i % WEIGHT_SAMPLE]]
+        });
+        let mut first = None;
+        for sub in 0..self.substeps {
+            // The step's last weight pass also forms Σ|Ŵ| (reported and checked) and adds Ŵ
+            // into the learning window.
+            let extras = if sub + 1 == self.substeps {
+                integration::PassExtras {
+                    accumulate: self.window.as_mut().and_then(|win| win.slot(k + 1)),
+                    abs_sum: true,
+                }
+            } else {
+                integration::PassExtras::default()
+            };
+            let (stage, abs) = integration::substep(
+                &self.dynamics,
+                &mut self.x,
+                &mut self.w,
+                coupling(sub),
+                h,
+                Moment {
+                    t: t_k + f64::from(sub) * h,
+                    noise,
+                },
+                &mut self.scratch,
+                extras,
+            );
+            if let Some(abs) = abs {
+                self.w_abs_sum = abs;
+            }
+            if sub == 0 {
+                first = Some(stage);
+            }
+        }
+        self.step = k + 1;
+        self.check_divergence()?;
+        let stage = first.expect("at least one substep");
+        Ok(StepReport {
+            step: k,
+            t_s: k as f64 * self.dt,
+            eta: before.eta,
+            nu: before.nu,
+            chi_hat: before.est.chi,
+            a_hat: before.est.a,
+            eta_ref: stage.eta_ref,
+            alpha: stage.backstep.alpha,
+            tau: stage.tau,
+            nn: stage.nn,
+            w_abs_sum: abs_before,
+            w_sample,
+        })
+    }
+
+    fn check_divergence(&self) -> Result<(), AgentError> {
+        const ETA: [&str; 3] = ["x, m", "y, m", "psi, rad"];
+        const NU: [&str; 3] = ["u, m/s", "v, m/s", "r, rad/s"];
+        let limit = self.divergence_limit;
+        let t_s = self.step as f64 * self.dt;
+        let fail = |quantity: String, value: f64| {
+            let why = if value.is_finite() {
+                format!("exceeds divergence_limit = {limit:e}")
+            } else {
+                "is not finite".to_string()
+            };
+            Err(AgentError::Diverged {
+                agent: self.id,
+                t_s,
+                quantity,
+                value,
+                why,
+            })
+        };
+        let bad = |v: f64| !(v.abs() <= limit);
+        for (i, (v, name)) in self.x.eta.iter().zip(ETA).enumerate() {
+            if bad(*v) {
+                return fail(format!("eta[{i}] ({name})"), *v);
+            }
+        }
+        for (i, (v, name)) in self.x.nu.iter().zip(NU).enumerate() {
+            if bad(*v) {
+                return fail(format!("nu[{i}] ({name})"), *v);
+            }
+        }
+        for i in 0..6 {
+            if bad(self.x.est.chi[i]) {
+                return fail(format!("chi_hat[{i}]"), self.x.est.chi[i]);
+            }
+        }
+        for (i, v) in self.x.est.a.iter().enumerate() {
+            if bad(*v) {
+                return fail(format!("a_hat[{}][{}]", i % 6, i / 6), *v);
+            }
+        }
+        for k in 0..3 {
+            // Σ|Ŵₖ| is NaN or ∞ as soon as one weight is.
+            if !self.w_abs_sum[k].is_finite() {
+                return fail(format!("w_hat[{k}] (sum of |weights|)"), self.w_abs_sum[k]);
+            }
+        }
+        Ok(())
+    }
+
+    /// W̄ from the learning window, or `None` in recall mode or if no step fell in the
+    /// window.
+    pub fn knowledge(&self) -> Option<Knowledge> {
+        let win = self.window.as_ref()?;
+        Some(Knowledge {
+            agent: self.id,
+            lattice: *self.dynamics.lattice.spec(),
+            window_s: self.window_s,
+            samples: win.count(),
+            weights: win.mean()?,
+        })
+    }
+
+    /// The final-state vector: η, ν, χ̂, Â (row-major) and Ŵ (output-major), in that order.
+    /// `final_state_sha256` is the SHA-256 of the little-endian bytes of these vectors,
+    /// agents in order ([`hash_final_states`]).
+    pub fn final_state(&self) -> Vec<f64> {
+        let mut v = Vec::with_capacity(48 + self.w.len());
+        v.extend(self.x.eta.iter());
+        v.extend(self.x.nu.iter());
+        v.extend(self.x.est.chi.iter());
+        let a: &Mat6 = &self.x.est.a;
+        for r in 0..6 {
+            for c in 0..6 {
+                v.push(a[(r, c)]);
+            }
+        }
+        v.extend(self.w.iter());
+        v
+    }
+}
+
+/// The length of the small part of [`Agent::final_state`] (η, ν, χ̂, Â).
+pub const FINAL_STATE_HEAD: usize = 3 + 3 + 6 + 36;
+
+/// SHA-256 (hex) of the little-endian bytes of the agents' final-state vectors, in order.
+pub fn hash_final_states<'a>(states: impl IntoIterator<Item = &'a [f64]>) -> String {
+    let mut hasher = sha2::Sha256::new();
+    for s in states {
+        for v in s {
+            hasher.update(v.to_le_bytes());
+        }
+    }
+    hasher
+        .finalize()
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
+}

@@ -1,0 +1,160 @@
+//! The contract between the run's evaluation and its outputs: the [`Sink`] trait, what it is
+//! fed ([`Row`], [`End`], [`FinalAgent`]) and [`OutputError`].
+
+use std::path::PathBuf;
+
+use crate::model::agent::StepReport;
+use crate::model::weights::{Knowledge, WeightsError};
+use crate::output::figures::FigureError;
+use crate::output::metrics::{RestartRecord, Summary};
+use crate::world::channel::Monitor;
+
+/// One agent at the end of a run, as the outputs need it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FinalAgent {
+    /// [`crate::model::agent::Agent::final_state`].
+    pub state: Vec<f64>,
+    /// The W̄ the approximation error is taken with: the learned mean (learning) or the
+    /// loaded one (recall).
+    pub wbar: Vec<f64>,
+}
+
+/// Why an output could not be produced.
+#[derive(Debug, thiserror::Error)]
+pub enum OutputError {
+    /// Writing a file failed.
+    #[error("{file}: {source}", file = file.display())]
+    Write {
+        /// The file.
+        file: PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// Saving W̄ failed.
+    #[error(transparent)]
+    Weights(#[from] WeightsError),
+    /// The MCAP log could not be created or written ([`crate::output::viewer`]).
+    #[error("{file}: {source}", file = file.display())]
+    Mcap {
+        /// The file.
+        file: PathBuf,
+        /// What failed.
+        source: foxglove::FoxgloveError,
+    },
+    /// The live server could not listen on the address.
+    #[error("--foxglove {addr}: cannot serve there ({source})")]
+    Serve {
+        /// The address.
+        addr: std::net::SocketAddr,
+        /// What failed.
+        source: foxglove::FoxgloveError,
+    },
+    /// Drawing the figures or the report failed.
+    #[error(transparent)]
+    Figures(#[from] FigureError),
+    /// Outputs that this build or this combination cannot produce (the message names the
+    /// option and what it needs).
+    #[error("{0}")]
+    Unsupported(String),
+}
+
+impl OutputError {
+    /// Whether the error is the caller's (a bad or busy live address, an output this build
+    /// lacks), not the run's.
+    pub fn is_bad_input(&self) -> bool {
+        matches!(
+            self,
+            OutputError::Serve { .. } | OutputError::Unsupported(_)
+        )
+    }
+
+    /// The exit status ([`crate::exit`]): bad input for the caller's errors (and figures
+    /// whose run directory lacks a file, [`FigureError::exit_status`]), else failure.
+    pub fn exit_status(&self) -> u8 {
+        match self {
+            OutputError::Figures(f) => f.exit_status(),
+            e if e.is_bad_input() => crate::exit::BAD_INPUT,
+            _ => crate::exit::FAILURE,
+        }
+    }
+}
+
+/// An `OutputError::Write` maker for `map_err`.
+pub(crate) fn write_err(file: &std::path::Path) -> impl FnOnce(std::io::Error) -> OutputError + '_ {
+    move |source| OutputError::Write {
+        file: file.to_path_buf(),
+        source,
+    }
+}
+
+/// One telemetry row: agent `id`'s evaluated report of step `step` (t_k = `t_s`), `values`
+/// the row's columns after `agent` in [`crate::output::columns::TELEMETRY_COLUMNS`] order
+/// (then the run's optional columns, [`crate::output::columns::telemetry_header`]).
+#[derive(Debug, Clone, Copy)]
+pub struct Row<'a> {
+    /// k.
+    pub step: u64,
+    /// t_k, s.
+    pub t_s: f64,
+    /// The agent.
+    pub id: u32,
+    /// The columns after `agent`.
+    pub values: &'a [f64],
+    /// The report the row was made from.
+    pub report: &'a StepReport,
+    /// ‖Âᵢ(t_k) − A₀‖_F, the estimate of the leader's matrix against the true one.
+    pub a_hat_error: f64,
+}
+
+/// How a run ended, as its sinks are told.
+#[derive(Debug, Clone, Copy)]
+pub enum End<'a> {
+    /// Every step ran: the state after step `step − 1`.
+    Completed {
+        /// The number of steps.
+        step: u64,
+        /// The summary (metrics, restarts, links, `final_state_sha256`).
+        summary: &'a Summary,
+        /// Every agent at the end, in id order.
+        finals: &'a [FinalAgent],
+        /// The W̄ learned (learning agents that were never restarted).
+        learned: &'a [Knowledge],
+    },
+    /// The run stopped early at step `step`.
+    Stopped {
+        /// The last step recorded.
+        step: u64,
+        /// `diverged`, `interrupted` or `failed`.
+        status: &'static str,
+        /// Why, as the error says it.
+        text: &'a str,
+    },
+}
+
+/// An output fed by the [`crate::output::recorder::Recorder`], step by step, in order: for step k the
+/// restarts at boundary k, the links, then every agent's report and the telemetry rows that
+/// became due; at the end [`Sink::finish`] once, however the run ended.
+pub trait Sink {
+    /// Agents that rejoined at boundary k, before step k's reports.
+    fn restarted(&mut self, _k: u64, _restarts: &[RestartRecord]) {}
+    /// Step k's links as the agents see them (`monitor`), and every node's position at t_k
+    /// (index = node, 0 the leader).
+    fn links(
+        &mut self,
+        _k: u64,
+        _positions: &[[f64; 2]],
+        _monitor: &Monitor,
+    ) -> Result<(), OutputError> {
+        Ok(())
+    }
+    /// Agent `id`'s report of step k.
+    fn report(&mut self, _id: u32, _report: &StepReport) -> Result<(), OutputError> {
+        Ok(())
+    }
+    /// A telemetry row (every `output.telemetry_interval_s`).
+    fn row(&mut self, _row: &Row<'_>) -> Result<(), OutputError> {
+        Ok(())
+    }
+    /// The run ended.
+    fn finish(&mut self, end: &End<'_>) -> Result<(), OutputError>;
+}

@@ -1,0 +1,190 @@
+//! The in-process backend: every node of a run in this process, advanced one step for all
+//! agents at a time. The reference that every other backend must reproduce bit for bit.
+//!
+//! Step k: node 0 sends (χ₀(t_k), A₀) and every agent its (χ̂(t_k), Â(t_k)), each with its
+//! position ([`crate::model::agent::Message`]); then every agent, in id order (the order is
+//! irrelevant: each reads only the t_k messages), steps on the messages of the nodes it
+//! hears, ascending j, through its links. A planned kill at boundary k replaces the
+//! agent before step k ([`Lockstep::restart`], semantics in [`crate::config::faults`]).
+
+use std::collections::BTreeMap;
+use std::time::Instant;
+
+use super::lockstep::{Backend, Final, StepOutput, restart_record};
+use crate::config::faults::{Reason, RejoinObserver, rejoin_value};
+use crate::config::plan::Plan;
+use crate::config::scenario::Scenario;
+use crate::model::agent::Message;
+use crate::model::agent::{Agent, AgentError, StepReport};
+use crate::model::controller::Mode;
+use crate::model::leader::LeaderTrajectory;
+use crate::model::observer::Estimate;
+use crate::model::weights::Knowledge;
+use crate::run::error::StepError;
+use crate::world::channel::LinksInto;
+
+/// Every node of a run in one process, advanced one lockstep step at a time.
+#[derive(Debug, Clone)]
+pub struct Lockstep {
+    leader: LeaderTrajectory,
+    agents: Vec<Agent>,
+    /// The links into agent index i − 1 (with the nodes it hears, ascending).
+    links: Vec<LinksInto>,
+    /// What each node sent at the current step (index = node).
+    published: Vec<Message>,
+}
+
+impl Lockstep {
+    /// All nodes of `plan` at t = 0.
+    pub fn new(plan: &Plan) -> Self {
+        let agents = plan.agents();
+        Self {
+            leader: LeaderTrajectory::of(&plan.scenario.leader, plan.scenario.dt_s),
+            published: vec![Message::of_leader(Estimate::zero()); agents.len() + 1],
+            agents,
+            links: plan.links.clone(),
+        }
+    }
+
+    /// The leader (its state is χ₀ at the current step).
+    pub fn leader(&self) -> &LeaderTrajectory {
+        &self.leader
+    }
+
+    /// The agents, in id order.
+    pub fn agents(&self) -> &[Agent] {
+        &self.agents
+    }
+
+    /// Restarts agents `ids` at the current step boundary k (docs: [`crate::config::faults`]): each
+    /// starts afresh from its vehicle's η(t_k), ν(t_k) with the W̄ `knowledge(id)`, empty
+    /// inboxes, and an observer from `how` over the t_k estimates its fresh links deliver at
+    /// once (on an ideal channel: every in-neighbour's, as published; those of in-neighbours
+    /// restarting at k too from before they went down).
+    pub fn restart<'k>(
+        &mut self,
+        scenario: &Scenario,
+        ids: &[u32],
+        how: RejoinObserver,
+        knowledge: impl Fn(u32) -> &'k Knowledge,
+    ) {
+        let k = self.leader.step();
+        let mut current: Vec<Message> = Vec::with_capacity(self.agents.len() + 1);
+        current.push(Message::of_leader(self.leader.estimate()));
+        current.extend(self.agents.iter().map(Agent::message));
+        for &id in ids {
+            let idx = id as usize - 1;
+            let old = &self.agents[idx];
+            let vehicle = (old.eta(), old.nu());
+            let est = rejoin_value(
+                &self.links[idx],
+                scenario.seed,
+                how,
+                k,
+                vehicle.0,
+                self.links[idx].nodes.iter().map(|&j| &current[j as usize]),
+            );
+            let links = &self.links[idx];
+            let setup = scenario
+                .agent(id)
+                .expect("validated: every agent has a vehicle");
+            self.agents[idx] = Agent::rejoin(&setup, links, knowledge(id), k, vehicle, est);
+        }
+    }
+
+    /// Step k: every node publishes its t_k estimate, then every agent steps on its
+    /// in-neighbours' published values; `on_report(index, report)` sees each agent's report
+    /// for t_k. On divergence the step stops at that agent.
+    pub fn step(&mut self, mut on_report: impl FnMut(usize, StepReport)) -> Result<(), AgentError> {
+        self.published[0] = Message::of_leader(self.leader.estimate());
+        for (slot, a) in self.published[1..].iter_mut().zip(&self.agents) {
+            *slot = a.message();
+        }
+        for (idx, agent) in self.agents.iter_mut().enumerate() {
+            let published = &self.published;
+            let messages = self.links[idx]
+                .nodes
+                .iter()
+                .map(|&j| &published[j as usize]);
+            on_report(idx, agent.step(messages)?);
+        }
+        self.leader.advance();
+        Ok(())
+    }
+}
+
+/// The in-process backend of [`super::lockstep::drive`]: a [`Lockstep`] and the plan's planned kills.
+pub struct InProcess<'p> {
+    plan: &'p Plan,
+    lockstep: Lockstep,
+    /// Planned kills by boundary.
+    schedule: BTreeMap<u64, Vec<u32>>,
+    restarted: Vec<bool>,
+    reports: Vec<StepReport>,
+}
+
+impl<'p> InProcess<'p> {
+    /// Every agent of `plan` at t = 0.
+    pub fn new(plan: &'p Plan) -> Self {
+        let lockstep = Lockstep::new(plan);
+        let n = lockstep.agents.len();
+        Self {
+            plan,
+            lockstep,
+            schedule: plan.faults.schedule(plan.scenario.dt_s),
+            restarted: vec![false; n],
+            reports: Vec::with_capacity(n),
+        }
+    }
+}
+
+impl Backend for InProcess<'_> {
+    fn step(&mut self, k: u64) -> Result<StepOutput<'_>, StepError> {
+        let plan = self.plan;
+        let mut restarts = Vec::new();
+        if let Some(ids) = self.schedule.get(&k) {
+            let started = Instant::now();
+            self.lockstep
+                .restart(&plan.scenario, ids, plan.faults.rejoin_observer, |id| {
+                    plan.restart_knowledge(id)
+                        .expect("checked by Plan::with_faults")
+                });
+            let ms = started.elapsed().as_secs_f64() * 1e3;
+            for &id in ids {
+                self.restarted[id as usize - 1] = true;
+                restarts.push(restart_record(plan, id, k, Reason::Scheduled, ms, 1));
+            }
+        }
+        self.reports.clear();
+        let reports = &mut self.reports;
+        self.lockstep
+            .step(|_, r| reports.push(r))
+            .map_err(StepError::Diverged)?;
+        Ok(StepOutput {
+            restarts,
+            reports: &self.reports,
+        })
+    }
+
+    fn finish(&mut self) -> Result<Vec<Final>, StepError> {
+        let mut finals = Vec::with_capacity(self.lockstep.agents.len());
+        for (agent, &restarted) in self.lockstep.agents.iter().zip(&self.restarted) {
+            // A restarted agent runs its reloaded W̄ (recall) and has learned nothing to save.
+            let learned = match agent.mode() {
+                Mode::Learn => Some(
+                    agent
+                        .knowledge()
+                        .expect("planned: the W-bar window holds a step"),
+                ),
+                Mode::Recall => None,
+            };
+            finals.push(Final {
+                state: agent.final_state(),
+                restarted,
+                learned,
+                peak_rss_kib: None,
+            });
+        }
+        Ok(finals)
+    }
+}

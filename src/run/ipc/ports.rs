@@ -1,0 +1,548 @@
+//! The run's iceoryx2 services and the ports on them: created by the supervisor, sized from
+//! the topology and the window ([`Sizes`]), and opened by each agent. Names and payloads are
+//! the wire contract ([`crate::wire`]).
+
+use core::fmt::Debug;
+
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
+use iceoryx2_bb_elementary_traits::testing::abandonable::Abandonable;
+use iceoryx2_cal::shm_allocator::bump_allocator::BumpAllocator;
+use iceoryx2_cal::shm_allocator::pool_allocator::PoolAllocator;
+
+use super::{IpcOptions, Svc, iox, iox_at};
+use crate::run::error::BackendError;
+use crate::wire::{Control, EstimateMsg, Record, Telemetry};
+use crate::world::topology::Topology;
+
+/// The service type of the agents' `wake` events: iceoryx2's `ipc::Service` with its event
+/// on a process-shared semaphore (a futex) instead of a Unix datagram socket. A notification
+/// then costs no system call while the listener is running, and a wakeup about half of the
+/// socket's (BENCHMARKS.md, "Event mechanisms"). Its listener cannot wait with a timeout
+/// (iceoryx2's semaphore timed wait polls), only block: so only agents wait on it, which
+/// end with their supervisor (`PR_SET_PDEATHSIG`). Its services live under their own
+/// prefix ([`IpcOptions::wake_config`]), apart from the run's other services.
+#[derive(Debug, Clone)]
+pub struct WakeService {}
+
+impl iceoryx2::service::Service for WakeService {
+    type StaticStorage = iceoryx2_cal::static_storage::recommended::Ipc;
+    type ConfigSerializer = iceoryx2_cal::serialize::recommended::Recommended;
+    type PersistentDynamicStorage<T: Debug + Send + Sync + ZeroCopySend + 'static> =
+        iceoryx2_cal::dynamic_storage::recommended::PersistentIpc<T>;
+    type Bag = iceoryx2_cal::bag::recommended::Recommended;
+    type DynamicStorage<T: Debug + Send + Sync + ZeroCopySend + 'static> =
+        iceoryx2_cal::dynamic_storage::recommended::Ipc<T>;
+    type ServiceNameHasher = iceoryx2_cal::hash::recommended::Recommended;
+    type SharedMemory = iceoryx2_cal::shared_memory::recommended::Ipc<PoolAllocator>;
+    type ResizableSharedMemory =
+        iceoryx2_cal::resizable_shared_memory::recommended::Ipc<PoolAllocator>;
+    type Connection = iceoryx2_cal::zero_copy_connection::recommended::Ipc;
+    type Event = iceoryx2_cal::event::SemaphoreShmCountingBitSet;
+    type Monitoring = iceoryx2_cal::monitoring::recommended::Ipc;
+    type Reactor = iceoryx2_cal::reactor::recommended::Ipc;
+    type ArcThreadSafetyPolicy<T: Send + Debug + Abandonable> =
+        iceoryx2_cal::arc_sync_policy::single_threaded::SingleThreaded<T>;
+    type BlackboardMgmt<K: Send + Sync + Debug + ZeroCopySend + 'static> =
+        iceoryx2_cal::dynamic_storage::recommended::Ipc<K>;
+    type BlackboardPayload = iceoryx2_cal::shared_memory::recommended::Ipc<BumpAllocator>;
+    type UniqueId = iceoryx2::unique_id_generator::unique_system_id::UniqueSystemId;
+}
+
+impl iceoryx2::service::internal::ServiceInternal<WakeService> for WakeService {}
+
+/// A process's two iceoryx2 nodes: one for the run's services, one for the wake events.
+pub struct Nodes {
+    /// The run's services.
+    pub main: Node<Svc>,
+    /// The wake events.
+    pub wake: Node<WakeService>,
+}
+
+impl Nodes {
+    /// Both nodes of a process named `name`; the supervisor's handle SIGINT and SIGTERM
+    /// (`catch_signals`: its waits report them), an agent's leave them alone.
+    pub fn create(
+        opts: &IpcOptions,
+        name: &str,
+        catch_signals: bool,
+    ) -> Result<Self, BackendError> {
+        let name = NodeName::new(name).map_err(iox("node name"))?;
+        let mode = if catch_signals {
+            SignalHandlingMode::HandleTerminationRequests
+        } else {
+            SignalHandlingMode::Disabled
+        };
+        fn node<S: iceoryx2::service::Service>(
+            name: &NodeName,
+            cfg: &Config,
+            mode: SignalHandlingMode,
+            what: &'static str,
+        ) -> Result<Node<S>, BackendError> {
+            NodeBuilder::new()
+                .name(name)
+                .config(cfg)
+                .signal_handling_mode(mode)
+                .create::<S>()
+                .map_err(iox(what))
+        }
+        Ok(Self {
+            main: node(&name, &opts.config()?, mode, "create the process's node")?,
+            wake: node(
+                &name,
+                &opts.wake_config()?,
+                mode,
+                "create the process's wake node",
+            )?,
+        })
+    }
+
+    /// Removes what dead processes left on both nodes' prefixes.
+    pub fn cleanup_dead(&self) {
+        self.main.try_cleanup_dead_nodes();
+        self.wake.try_cleanup_dead_nodes();
+    }
+}
+
+/// Spare ports and nodes on a service beyond what the run needs: for the ports of a
+/// restarted process while its dead predecessor's are not cleaned up yet, and for outside
+/// tools (a live telemetry subscriber).
+const SPARE: usize = 4;
+
+/// Keeps services alive while their ports are used.
+type Keep = Vec<Box<dyn std::any::Any>>;
+
+/// Buffer sizes, in samples, from the window W (the supervisor keeps every agent within W
+/// steps of the last step it handed on, so at most W + 1 estimates of one sender are unread
+/// at a time, and a restarted sender re-sends at most as many again).
+#[derive(Debug, Clone, Copy)]
+pub struct Sizes {
+    /// An estimate subscriber.
+    pub estimate: usize,
+    /// A record subscriber.
+    pub record: usize,
+    /// The per-in-neighbour cache of an agent (a power of two).
+    pub cache: usize,
+    window: usize,
+}
+
+impl Sizes {
+    /// The sizes for a run window of `window` steps.
+    pub fn new(window: u64) -> Self {
+        let w = window as usize;
+        Self {
+            estimate: 2 * w + 8,
+            // Records are unread for at most a window of steps, and a few signals.
+            record: w + 16,
+            cache: (2 * w + 4).next_power_of_two(),
+            window: w,
+        }
+    }
+
+    /// Agent i's replay subscriber, for `in_degree` in-neighbours: a replay sends at most
+    /// W + 1 estimates of each (and the agent takes them at its next wakeup); on a host of
+    /// a multi-host run the estimates of in-neighbours on other hosts arrive here too, at
+    /// most W + 1 of each unread.
+    pub fn replay(&self, in_degree: usize) -> usize {
+        2 * (in_degree + 1) * (self.window + 2) + 8
+    }
+}
+
+fn create_pubsub<T: std::fmt::Debug + ZeroCopySend + 'static>(
+    node: &Node<Svc>,
+    name: &str,
+    subscribers: usize,
+    buffer: usize,
+    nodes: usize,
+) -> Result<PortFactory<Svc, T, ()>, BackendError> {
+    node.service_builder(&service_name(name)?)
+        .publish_subscribe::<T>()
+        .max_publishers(2)
+        .max_subscribers(subscribers.max(1))
+        .max_nodes(nodes)
+        .history_size(0)
+        .subscriber_max_buffer_size(buffer)
+        .enable_safe_overflow(true)
+        .create()
+        .map_err(iox_at(|| format!("create {name}")))
+}
+
+fn open_pubsub<T: std::fmt::Debug + ZeroCopySend + 'static>(
+    node: &Node<Svc>,
+    name: &str,
+) -> Result<PortFactory<Svc, T, ()>, BackendError> {
+    node.service_builder(&service_name(name)?)
+        .publish_subscribe::<T>()
+        .open()
+        .map_err(iox_at(|| {
+            format!("open {name} (is the supervisor running?)")
+        }))
+}
+
+fn service_name(name: &str) -> Result<ServiceName, BackendError> {
+    ServiceName::new(name).map_err(iox_at(|| format!("service name {name:?}")))
+}
+
+fn subscriber<T: std::fmt::Debug + ZeroCopySend + 'static>(
+    svc: &PortFactory<Svc, T, ()>,
+    buffer: usize,
+    what: &str,
+) -> Result<Subscriber<Svc, T, ()>, BackendError> {
+    svc.subscriber_builder()
+        .buffer_size(buffer)
+        .create()
+        .map_err(iox_at(|| format!("{what} subscriber")))
+}
+
+fn publisher<T: std::fmt::Debug + ZeroCopySend + 'static>(
+    svc: &PortFactory<Svc, T, ()>,
+    what: &str,
+) -> Result<Publisher<Svc, T, ()>, BackendError> {
+    svc.publisher_builder()
+        .create()
+        .map_err(iox_at(|| format!("{what} publisher")))
+}
+
+/// The supervisor's ports (it creates every service of the run).
+pub struct SupervisorPorts {
+    /// Node 0's estimates.
+    pub leader: Publisher<Svc, EstimateMsg, ()>,
+    /// Agent i's replay service at index i − 1.
+    pub replay: Vec<Publisher<Svc, EstimateMsg, ()>>,
+    /// The control state.
+    pub control: Publisher<Svc, Control, ()>,
+    /// Agent i's wake event at index i − 1.
+    pub wake: Vec<Notifier<WakeService>>,
+    /// The agents' acknowledgements.
+    pub done: Listener<Svc>,
+    /// Agent i's records at index i − 1.
+    pub records: Vec<Subscriber<Svc, Record, ()>>,
+    /// Agent i's final state at index i − 1.
+    pub finals: Vec<Subscriber<Svc, [f64], ()>>,
+    _services: Keep,
+}
+
+impl SupervisorPorts {
+    /// Creates every service of a run of `topology` with these buffer sizes.
+    pub fn create(
+        nodes: &Nodes,
+        opts: &IpcOptions,
+        topology: &Topology,
+        sizes: Sizes,
+    ) -> Result<Self, BackendError> {
+        let (node, wake_node) = (&nodes.main, &nodes.wake);
+        let names = opts.names();
+        let n = topology.agents();
+        let nodes = n as usize + 1 + 2 * SPARE;
+        let mut keep: Keep = Vec::new();
+        let mut leader = None;
+        for j in 0..=n {
+            // Two spare: a restarted subscriber while its predecessor is not cleaned up yet.
+            let subs = topology.out_neighbours(j).len() + 2;
+            let svc = create_pubsub::<EstimateMsg>(
+                node,
+                &names.estimate(j),
+                subs,
+                sizes.estimate,
+                nodes,
+            )?;
+            if j == 0 {
+                leader = Some(publisher(&svc, "leader estimate")?);
+            }
+            keep.push(Box::new(svc));
+        }
+        let control_svc =
+            create_pubsub::<Control>(node, &names.control(), n as usize + SPARE, 4, nodes)?;
+        let control = publisher(&control_svc, "control")?;
+        keep.push(Box::new(control_svc));
+        let done_svc = node
+            .service_builder(&service_name(&names.done())?)
+            .event()
+            .max_notifiers(n as usize + 2 * SPARE)
+            .max_listeners(2)
+            .max_nodes(nodes)
+            .create()
+            .map_err(iox("create the done event"))?;
+        let done = done_svc
+            .listener_builder()
+            .create()
+            .map_err(iox("done listener"))?;
+        keep.push(Box::new(done_svc));
+        let (mut replay, mut wake, mut records, mut finals) =
+            (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        for i in 1..=n {
+            let hears = topology.in_neighbours(i);
+            let r = create_pubsub::<EstimateMsg>(
+                node,
+                &names.replay(i),
+                2,
+                sizes.replay(hears.len()),
+                nodes,
+            )?;
+            replay.push(publisher(&r, "replay")?);
+            keep.push(Box::new(r));
+            let agents_heard = hears.iter().filter(|(j, _)| *j > 0).count();
+            let w = wake_node
+                .service_builder(&service_name(&names.wake(i))?)
+                .event()
+                .max_notifiers(agents_heard + 1 + SPARE)
+                .max_listeners(1 + SPARE)
+                .max_nodes(nodes)
+                .create()
+                .map_err(iox_at(|| format!("create {}", names.wake(i))))?;
+            wake.push(
+                w.notifier_builder()
+                    .create()
+                    .map_err(iox("wake notifier"))?,
+            );
+            keep.push(Box::new(w));
+            let rec = create_pubsub::<Record>(node, &names.record(i), 2, sizes.record, nodes)?;
+            records.push(subscriber(&rec, sizes.record, "record")?);
+            keep.push(Box::new(rec));
+            let tel = create_pubsub::<Telemetry>(node, &names.telemetry(i), SPARE, 8, nodes)?;
+            keep.push(Box::new(tel));
+            let fin: PortFactory<Svc, [f64], ()> = node
+                .service_builder(&service_name(&names.final_state(i))?)
+                .publish_subscribe::<[f64]>()
+                .max_publishers(2)
+                .max_subscribers(2)
+                .max_nodes(nodes)
+                .subscriber_max_buffer_size(2)
+                .create()
+                .map_err(iox("create the final-state service"))?;
+            finals.push(
+                fin.subscriber_builder()
+                    .buffer_size(2)
+                    .create()
+                    .map_err(iox("final-state subscriber"))?,
+            );
+            keep.push(Box::new(fin));
+        }
+        Ok(Self {
+            leader: leader.expect("node 0 exists"),
+            replay,
+            control,
+            wake,
+            done,
+            records,
+            finals,
+            _services: keep,
+        })
+    }
+}
+
+/// An agent process's ports.
+pub struct AgentPorts {
+    /// A subscriber per in-neighbour, in the order of `hears`.
+    pub hears: Vec<Subscriber<Svc, EstimateMsg, ()>>,
+    /// What the supervisor replays to this agent.
+    pub replay: Subscriber<Svc, EstimateMsg, ()>,
+    /// This agent's estimates.
+    pub estimate: Publisher<Svc, EstimateMsg, ()>,
+    /// The supervisor's control state.
+    pub control: Subscriber<Svc, Control, ()>,
+    /// This agent's wake event.
+    pub wake: Listener<WakeService>,
+    /// The out-neighbours' wake events.
+    pub out: Vec<Notifier<WakeService>>,
+    /// The supervisor's `done` event.
+    pub done: Notifier<Svc>,
+    /// This agent's records.
+    pub record: Publisher<Svc, Record, ()>,
+    /// This agent's public telemetry.
+    pub telemetry: Publisher<Svc, Telemetry, ()>,
+    /// This agent's final state.
+    pub final_state: Publisher<Svc, [f64], ()>,
+    _services: Keep,
+}
+
+impl AgentPorts {
+    /// Agent `id`'s ports: it hears `hears` (ascending node ids), is heard by the agents
+    /// `outs`, and its final-state vector has `state_len` values.
+    pub fn open(
+        nodes: &Nodes,
+        opts: &IpcOptions,
+        id: u32,
+        (hears, outs): (&[(u32, f64)], &[u32]),
+        state_len: usize,
+        sizes: Sizes,
+    ) -> Result<Self, BackendError> {
+        let (node, wake_node) = (&nodes.main, &nodes.wake);
+        let names = opts.names();
+        let mut keep: Keep = Vec::new();
+        let mut subs = Vec::with_capacity(hears.len());
+        for &(j, _) in hears {
+            let svc = open_pubsub::<EstimateMsg>(node, &names.estimate(j))?;
+            subs.push(subscriber(&svc, sizes.estimate, "estimate")?);
+            keep.push(Box::new(svc));
+        }
+        let rsvc = open_pubsub::<EstimateMsg>(node, &names.replay(id))?;
+        let replay = subscriber(&rsvc, sizes.replay(hears.len()), "replay")?;
+        keep.push(Box::new(rsvc));
+        let own = open_pubsub::<EstimateMsg>(node, &names.estimate(id))?;
+        let estimate = publisher(&own, "estimate")?;
+        keep.push(Box::new(own));
+        let csvc = open_pubsub::<Control>(node, &names.control())?;
+        let control = subscriber(&csvc, 4, "control")?;
+        keep.push(Box::new(csvc));
+        let open_wake = |name: String| {
+            wake_node
+                .service_builder(&service_name(&name)?)
+                .event()
+                .open()
+                .map_err(iox_at(|| {
+                    format!("open {name} (is the supervisor running?)")
+                }))
+        };
+        let wsvc = open_wake(names.wake(id))?;
+        let wake = wsvc
+            .listener_builder()
+            .create()
+            .map_err(iox("wake listener"))?;
+        keep.push(Box::new(wsvc));
+        let mut out = Vec::with_capacity(outs.len());
+        for &j in outs {
+            let svc = open_wake(names.wake(j))?;
+            out.push(
+                svc.notifier_builder()
+                    .create()
+                    .map_err(iox("out-neighbour notifier"))?,
+            );
+            keep.push(Box::new(svc));
+        }
+        let dsvc = node
+            .service_builder(&service_name(&names.done())?)
+            .event()
+            .open()
+            .map_err(iox("open the done event (is the supervisor running?)"))?;
+        let done = dsvc
+            .notifier_builder()
+            .create()
+            .map_err(iox("done notifier"))?;
+        keep.push(Box::new(dsvc));
+        let rec = open_pubsub::<Record>(node, &names.record(id))?;
+        let record = publisher(&rec, "record")?;
+        keep.push(Box::new(rec));
+        let tel = open_pubsub::<Telemetry>(node, &names.telemetry(id))?;
+        let telemetry = publisher(&tel, "telemetry")?;
+        keep.push(Box::new(tel));
+        let fin: PortFactory<Svc, [f64], ()> = node
+            .service_builder(&service_name(&names.final_state(id))?)
+            .publish_subscribe::<[f64]>()
+            .open()
+            .map_err(iox("open the final-state service"))?;
+        let final_state = fin
+            .publisher_builder()
+            .initial_max_slice_len(state_len)
+            .create()
+            .map_err(iox("final-state publisher"))?;
+        keep.push(Box::new(fin));
+        Ok(Self {
+            hears: subs,
+            replay,
+            estimate,
+            control,
+            wake,
+            out,
+            done,
+            record,
+            telemetry,
+            final_state,
+            _services: keep,
+        })
+    }
+}
+
+/// Sends `v` on `p` (loaned and written in place).
+pub fn send<T: std::fmt::Debug + ZeroCopySend + Copy>(
+    p: &Publisher<Svc, T, ()>,
+    v: T,
+    what: &str,
+) -> Result<(), BackendError> {
+    let sample = p
+        .loan_uninit()
+        .map_err(iox_at(|| format!("loan for {what}")))?;
+    sample
+        .write_payload(v)
+        .send()
+        .map_err(iox_at(|| format!("send {what}")))?;
+    Ok(())
+}
+
+/// A host daemon's relay for agent `to`, which runs on another host: `to`'s wake event
+/// (nobody else listens on it on this host) and subscribers to the estimates of `to`'s
+/// in-neighbours on this host ([`crate::run::hosts`]).
+pub struct RelayPorts {
+    /// `agent/<to>/wake`: an in-neighbour here has published.
+    pub wake: Listener<WakeService>,
+    /// The in-neighbours' estimates, in the order of `from`.
+    pub estimates: Vec<Subscriber<Svc, EstimateMsg, ()>>,
+    _services: Keep,
+}
+
+impl RelayPorts {
+    /// Opens the relay's ports on services the daemon created.
+    pub fn open(
+        nodes: &Nodes,
+        opts: &IpcOptions,
+        to: u32,
+        from: &[u32],
+        sizes: Sizes,
+    ) -> Result<Self, BackendError> {
+        let names = opts.names();
+        let mut keep: Keep = Vec::new();
+        let w = nodes
+            .wake
+            .service_builder(&service_name(&names.wake(to))?)
+            .event()
+            .open()
+            .map_err(iox_at(|| format!("open {}", names.wake(to))))?;
+        let wake = w
+            .listener_builder()
+            .create()
+            .map_err(iox("relay listener"))?;
+        keep.push(Box::new(w));
+        let mut estimates = Vec::with_capacity(from.len());
+        for &j in from {
+            let svc = open_pubsub::<EstimateMsg>(&nodes.main, &names.estimate(j))?;
+            estimates.push(subscriber(&svc, sizes.estimate, "relayed estimate")?);
+            keep.push(Box::new(svc));
+        }
+        Ok(Self {
+            wake,
+            estimates,
+            _services: keep,
+        })
+    }
+}
+
+/// A second listener on the run's `done` event (a host daemon's, on a thread of its own).
+pub struct DonePort {
+    /// The listener.
+    pub done: Listener<Svc>,
+    _service: Keep,
+}
+
+impl DonePort {
+    /// Opens it on the service the daemon created.
+    pub fn open(nodes: &Nodes, opts: &IpcOptions) -> Result<Self, BackendError> {
+        let svc = nodes
+            .main
+            .service_builder(&service_name(&opts.names().done())?)
+            .event()
+            .open()
+            .map_err(iox("open the done event"))?;
+        let done = svc
+            .listener_builder()
+            .create()
+            .map_err(iox("done listener"))?;
+        Ok(Self {
+            done,
+            _service: vec![Box::new(svc)],
+        })
+    }
+}

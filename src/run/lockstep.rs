@@ -1,0 +1,183 @@
+//! The lockstep (model-decisions §16–17) and the one run loop that drives it.
+//!
+//! Simulated time advances in steps of h. Step k of agent i integrates its vehicle, observer
+//! and network over [t_k, t_k + h] from its own state at t_k and its in-neighbours'
+//! estimates at t_k, nothing else ([`crate::model::agent::Agent::step`]). Because no agent
+//! ever reads a value other than the t_k estimates of its in-neighbours, the result does not
+//! depend on where or when the steps run: every backend gives the same bits.
+//!
+//! A backend ([`Backend`]) computes the steps; [`drive`] is the one loop that drives any of
+//! them and does everything else: planned-restart and crash records in order, the outputs
+//! ([`crate::output::recorder::Recorder`], fed with the true leader χ₀(t_k)), progress, the
+//! final states and the final W̄ policy. The backends ([`crate::run::Backend`] chooses one):
+//!
+//! * [`crate::run::in_process::InProcess`]: every node in this process, one step for all
+//!   agents at a time (the reference, `supervisor --in-process`);
+//! * [`crate::run::ipc`]: one process per agent over iceoryx2 shared memory, without a global
+//!   barrier: each agent starts step k as soon as its in-neighbours' t_k estimates are there
+//!   (`supervisor` by default);
+//! * [`crate::run::hosts`] (the `hosts` feature): the agents on the host daemons of several
+//!   machines, over zenoh.
+//!
+//! A backend delivers the steps to the loop in order, k = 0, 1, …, each with every agent's
+//! report for t_k and the restarts that took effect at boundary k (before step k); how far
+//! its agents run ahead of what the loop has taken is its own business.
+
+use super::signals;
+use crate::config::faults::Reason;
+use crate::config::plan::Plan;
+use crate::model::agent::StepReport;
+use crate::model::controller::Mode;
+use crate::model::leader::LeaderTrajectory;
+use crate::model::weights::Knowledge;
+use crate::output::FinalAgent;
+use crate::output::memory::Memory;
+use crate::output::metrics::{RestartRecord, Summary};
+use crate::output::recorder::Recorder;
+use crate::run::error::{Interrupted, StepError};
+
+/// What a backend delivers for step k.
+#[derive(Debug)]
+pub struct StepOutput<'a> {
+    /// Restarts that took effect at boundary k, before step k (any order).
+    pub restarts: Vec<RestartRecord>,
+    /// Every agent's report for step k, index = agent id − 1.
+    pub reports: &'a [StepReport],
+}
+
+/// An agent at the end of a run.
+#[derive(Debug)]
+pub struct Final {
+    /// [`crate::model::agent::Agent::final_state`].
+    pub state: Vec<f64>,
+    /// Whether it was restarted during the run (it then runs the reloaded W̄ and has learned
+    /// nothing of its own).
+    pub restarted: bool,
+    /// The W̄ it learned, handed over in memory: `None` in recall, for a restarted agent, or a
+    /// benchmark's trivial agent.
+    pub learned: Option<Knowledge>,
+    /// Its process's peak resident memory, KiB (agents in their own process).
+    pub peak_rss_kib: Option<u64>,
+}
+
+/// A way of computing the lockstep's steps. [`drive`] calls [`Backend::step`] for k = 0, 1,
+/// … up to the last step, then [`Backend::finish`] once; a backend dropped before it
+/// finished stops whatever it started.
+pub trait Backend {
+    /// Step k: every agent's report for t_k, and the restarts at boundary k.
+    fn step(&mut self, k: u64) -> Result<StepOutput<'_>, StepError>;
+    /// After the last step: every agent's final state, in id order.
+    fn finish(&mut self) -> Result<Vec<Final>, StepError>;
+}
+
+/// The `summary.json` entry of a restart of `agent` at boundary `k` (its effects are filled
+/// in by the [`Recorder`]).
+pub fn restart_record(
+    plan: &Plan,
+    agent: u32,
+    k: u64,
+    reason: Reason,
+    downtime_wall_ms: f64,
+    attempts: u32,
+) -> RestartRecord {
+    RestartRecord {
+        agent,
+        step: k,
+        t_s: k as f64 * plan.scenario.dt_s,
+        reason,
+        downtime_wall_ms,
+        attempts,
+        rejoin_observer: plan.faults.rejoin_observer,
+        effects: Vec::new(),
+    }
+}
+
+/// Why the loop stopped: the backend's reason, or an output that failed.
+#[derive(Debug, thiserror::Error)]
+pub enum DriveError {
+    /// The backend stopped.
+    #[error(transparent)]
+    Step(#[from] StepError),
+    /// An output could not be written.
+    #[error(transparent)]
+    Output(#[from] crate::output::OutputError),
+}
+
+/// What a completed run leaves: its summary, every agent at the end, the in-memory outputs.
+pub struct Completed {
+    /// The summary.
+    pub summary: Summary,
+    /// Every agent at the end, in id order.
+    pub finals: Vec<FinalAgent>,
+    /// The telemetry and W̄ in memory, if asked for.
+    pub memory: Option<Memory>,
+}
+
+/// The one run loop: steps `backend` through `plan` into `recorder`, calling `progress(k)`
+/// after every completed step k; SIGINT and SIGTERM stop it at the next step boundary. On an
+/// error the recorder is left to the caller to close; on success it is finished.
+pub fn drive<B: Backend>(
+    plan: &Plan,
+    backend: &mut B,
+    recorder: &mut Option<Recorder>,
+    progress: &mut dyn FnMut(u64),
+) -> Result<Completed, DriveError> {
+    let s = &plan.scenario;
+    let rec = recorder.as_mut().expect("a recorder to drive");
+    // The true leader, for the outputs (tracking is measured against it).
+    let mut leader = LeaderTrajectory::of(&s.leader, s.dt_s);
+    for k in 0..s.steps() {
+        if let Some(signal) = signals::stop_requested() {
+            return Err(StepError::from(Interrupted { step: k, signal }).into());
+        }
+        let step = backend.step(k)?;
+        if !step.restarts.is_empty() {
+            let mut restarts = step.restarts;
+            restarts.sort_by_key(|r| r.agent);
+            rec.restarted(k, restarts);
+        }
+        let chi0 = *leader.state();
+        rec.step(k, step.reports, &chi0)?;
+        rec.end_step();
+        leader.advance();
+        progress(k);
+    }
+    let finals = backend.finish()?;
+    if finals.iter().any(|f| f.peak_rss_kib.is_some()) {
+        rec.agent_memory(finals.iter().map(|f| f.peak_rss_kib.unwrap_or(0)).collect());
+    }
+    let (outputs, learned) = final_weights(plan, finals);
+    let rec = recorder.take().expect("a recorder to finish");
+    let (summary, memory) = rec.finish(plan, leader.step(), leader.state(), &outputs, &learned)?;
+    Ok(Completed {
+        summary,
+        finals: outputs,
+        memory,
+    })
+}
+
+/// The final W̄ policy: a recall agent, and one that restarted, is measured with the W̄ it ran
+/// on (the loaded one); a learning agent with what it learned, which is saved.
+fn final_weights(plan: &Plan, finals: Vec<Final>) -> (Vec<FinalAgent>, Vec<Knowledge>) {
+    let mut learned = Vec::new();
+    let mut outputs = Vec::with_capacity(finals.len());
+    for (idx, f) in finals.into_iter().enumerate() {
+        let wbar = if plan.mode == Mode::Recall || f.restarted {
+            plan.knowledge[idx].weights.clone()
+        } else {
+            match f.learned {
+                Some(k) => {
+                    let w = k.weights.clone();
+                    learned.push(k);
+                    w
+                }
+                None => vec![0.0; f.state.len() - crate::model::agent::FINAL_STATE_HEAD],
+            }
+        };
+        outputs.push(FinalAgent {
+            state: f.state,
+            wbar,
+        });
+    }
+    (outputs, learned)
+}

@@ -1,0 +1,280 @@
+//! Running a run: [`Run`], the one entry point every front calls (the `supervisor` binary,
+//! `supervisor sweep`, the Python package, any other program). It takes a validated
+//! [`Plan`], a [`Backend`] and the [`Outputs`] wanted, runs the one run loop
+//! ([`lockstep::drive`]) on that backend, and returns the [`Outcome`]: the summary (with
+//! `final_state_sha256`), every agent's final state and W̄, the in-memory telemetry if asked
+//! for, the files written. The choice of backend exists here and nowhere else.
+//!
+//! ```no_run
+//! use shoal::config::plan::Plan;
+//! use shoal::config::scenario::{PAPER_SOURCE, Scenario};
+//! use shoal::model::controller::Mode;
+//! use shoal::output::Outputs;
+//! use shoal::run::{Backend, Run};
+//! use shoal::world::topology::Topology;
+//!
+//! let mut scenario = Scenario::paper();
+//! scenario.duration_s = 10.0;
+//! let topology = Topology::from_arg("ring:5").unwrap();
+//! let plan = Plan::new(scenario, PAPER_SOURCE, topology, "ring:5", Mode::Learn, None).unwrap();
+//! let run = Run::new(plan, Backend::InProcess, Outputs::memory()).unwrap();
+//! let outcome = run.execute(&mut |_step| {}).unwrap();
+//! println!("{}", outcome.summary.final_state_sha256);
+//! let telemetry = &outcome.memory.unwrap().telemetry; // (K, N, C) in memory
+//! # let _ = telemetry;
+//! ```
+//!
+//! The modules: [`lockstep`] (the loop and the [`lockstep::Backend`] trait), the backends
+//! ([`in_process`], [`ipc`] with the [`coordinator`] it shares with [`hosts`]), [`signals`]
+//! (SIGINT/SIGTERM as a stop request at the next step) and [`error`].
+
+pub mod coordinator;
+pub mod error;
+#[cfg(feature = "hosts")]
+pub mod hosts;
+pub mod in_process;
+pub mod ipc;
+pub mod lockstep;
+pub mod progress;
+pub mod signals;
+
+use std::path::PathBuf;
+
+use crate::config::plan::Plan;
+use crate::output::memory::Memory;
+use crate::output::metrics::Summary;
+use crate::output::recorder::Recorder;
+use crate::output::{FinalAgent, OutputError, Outputs};
+use error::{RunError, StepError};
+use lockstep::{Completed, DriveError};
+
+/// Where a run's agents run.
+#[derive(Debug, Clone)]
+pub enum Backend {
+    /// Every agent inside this process: the reference, one step for all agents at a time
+    /// ([`in_process`]).
+    InProcess,
+    /// One `agent` process per vehicle on this machine, over iceoryx2 ([`ipc`]).
+    MultiProcess(ipc::MultiProcess),
+    /// The agents on the host daemons (`shoal-host`) of several machines, over zenoh
+    /// ([`hosts`]; the `hosts` feature).
+    #[cfg(feature = "hosts")]
+    MultiHost(Box<hosts::MultiHost>),
+}
+
+impl Backend {
+    /// `in-process`, `multi-process` or `multi-host`.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Backend::InProcess => "in-process",
+            Backend::MultiProcess(_) => "multi-process",
+            #[cfg(feature = "hosts")]
+            Backend::MultiHost(_) => "multi-host",
+        }
+    }
+}
+
+/// What a completed run returns.
+#[derive(Debug)]
+pub struct Outcome {
+    /// The summary (also `summary.json` when the run writes files), with
+    /// `final_state_sha256`.
+    pub summary: Summary,
+    /// Every agent at the end, in id order: its final state and the W̄ it is measured with.
+    pub finals: Vec<FinalAgent>,
+    /// The telemetry and W̄ in memory ([`Outputs::memory`]).
+    pub memory: Option<Memory>,
+    /// The figure files and `report.md` drawn ([`Outputs::figures`]).
+    pub files: Vec<PathBuf>,
+}
+
+/// One run, ready to go (module docs).
+#[derive(Debug)]
+pub struct Run {
+    plan: Plan,
+    backend: Backend,
+    outputs: Outputs,
+    /// Where each host's agents are (multi-host runs).
+    #[cfg(feature = "hosts")]
+    parts: Option<crate::world::topology::partition::Partition>,
+}
+
+impl Run {
+    /// A run of `plan` on `backend` producing `outputs`, checked before anything starts: the
+    /// outputs fit each other and this build, and a multi-host run's agents are assigned to
+    /// its hosts with its planned host losses (`--kill-host`) turned into planned kills at
+    /// their boundaries (in the plan's faults).
+    pub fn new(plan: Plan, backend: Backend, outputs: Outputs) -> Result<Self, RunError> {
+        if let Some(agent) = outputs.figures {
+            if outputs.dir.is_none() || !outputs.telemetry {
+                return Err(OutputError::Unsupported(
+                    "the figures are drawn from a run directory's telemetry: they need a directory and the telemetry"
+                        .into(),
+                )
+                .into());
+            }
+            if !(1..=plan.topology.agents()).contains(&agent) {
+                return Err(RunError::usage(format!(
+                    "--agent {agent} is not an agent of {} (agents are 1..={})",
+                    plan.topology_source,
+                    plan.topology.agents()
+                )));
+            }
+        }
+        if outputs.live.is_some() && !crate::features::LIVE {
+            return Err(
+                OutputError::Unsupported(crate::features::missing("--foxglove", "live")).into(),
+            );
+        }
+        #[cfg(feature = "hosts")]
+        let mut backend = backend;
+        #[cfg(feature = "hosts")]
+        let (plan, parts) = match &mut backend {
+            Backend::MultiHost(mh) => {
+                let (plan, parts) = hosts::prepare(plan, mh)?;
+                (plan, Some(parts))
+            }
+            _ => (plan, None),
+        };
+        Ok(Self {
+            plan,
+            backend,
+            outputs,
+            #[cfg(feature = "hosts")]
+            parts,
+        })
+    }
+
+    /// The plan (with any planned kills a host loss added).
+    pub fn plan(&self) -> &Plan {
+        &self.plan
+    }
+
+    /// The backend.
+    pub fn backend(&self) -> &Backend {
+        &self.backend
+    }
+
+    /// The outputs.
+    pub fn outputs(&self) -> &Outputs {
+        &self.outputs
+    }
+
+    /// What the run is, in one line (and, for a multi-host run, a line per host with its
+    /// agents): `multi-process, run id ring-4711 learn run of <built-in paper scenario> on
+    /// topologies/ring.toml (5 agents, 300 s, h = 0.02 s x 20 substeps) -> runs/ring-learn`.
+    pub fn describe(&self) -> String {
+        let how = match &self.backend {
+            Backend::InProcess => "in-process".to_string(),
+            Backend::MultiProcess(m) => format!("multi-process, run id {}", m.ipc.run_id),
+            #[cfg(feature = "hosts")]
+            Backend::MultiHost(mh) => format!(
+                "multi-host ({} hosts of {}), run id {}",
+                mh.hosts.hosts.len(),
+                mh.hosts_source,
+                mh.run_id
+            ),
+        };
+        let p = &self.plan;
+        let s = &p.scenario;
+        let to = match (&self.outputs.dir, self.outputs.memory) {
+            (Some(d), _) => d.display().to_string(),
+            (None, true) => "memory".to_string(),
+            (None, false) => "nowhere".to_string(),
+        };
+        #[allow(unused_mut)]
+        let mut text = format!(
+            "{how} {} run of {} on {} ({} agents, {} s, h = {} s x {} substeps) -> {to}",
+            p.mode.as_str(),
+            p.scenario_source,
+            p.topology_source,
+            p.topology.agents(),
+            s.duration_s,
+            s.dt_s,
+            s.substeps,
+        );
+        #[cfg(feature = "hosts")]
+        if let (Backend::MultiHost(mh), Some(parts)) = (&self.backend, &self.parts) {
+            let names: Vec<&str> = mh.hosts.hosts.iter().map(|h| h.name.as_str()).collect();
+            text.push('\n');
+            text.push_str(parts.describe(&p.topology, &names).trim_end());
+        }
+        text
+    }
+
+    /// Runs it, calling `progress(k)` after every step k the outputs have taken (a
+    /// progress display; the run reads no clock). Outputs are kept however the run ends:
+    /// the telemetry so far is flushed and `run.mcap` finished on divergence, a failure or
+    /// SIGINT/SIGTERM (caught from here on: the run stops at its next step, in order).
+    pub fn execute(&self, progress: &mut dyn FnMut(u64)) -> Result<Outcome, RunError> {
+        signals::catch_termination_signals();
+        let plan = &self.plan;
+        let mut recorder = Some(Recorder::create(plan, &self.outputs)?);
+        let driven: Result<Completed, DriveError> = match &self.backend {
+            Backend::InProcess => {
+                let mut b = in_process::InProcess::new(plan);
+                lockstep::drive(plan, &mut b, &mut recorder, progress)
+            }
+            Backend::MultiProcess(mp) => {
+                let driven = match ipc::start(plan, mp) {
+                    Ok(mut b) => lockstep::drive(plan, &mut b, &mut recorder, progress),
+                    Err(e) => Err(e.into()),
+                };
+                // The agents are gone (the backend dropped): clean up after them.
+                match (driven, mp.ipc.remove_isolated_leftovers()) {
+                    (Ok(_), Err(e)) => Err(StepError::from(e).into()),
+                    (d, _) => d,
+                }
+            }
+            #[cfg(feature = "hosts")]
+            Backend::MultiHost(mh) => {
+                let parts = self.parts.as_ref().expect("assigned by Run::new");
+                match hosts::remote::start(plan, mh, parts) {
+                    Ok(mut b) => lockstep::drive(plan, &mut b, &mut recorder, progress),
+                    Err(e) => Err(e.into()),
+                }
+            }
+        };
+        let completed = match driven {
+            Ok(c) => c,
+            Err(e) => return Err(self.stopped(recorder, e)),
+        };
+        let files = match (self.outputs.figures, &self.outputs.dir) {
+            (Some(agent), Some(dir)) => {
+                crate::output::report::figures_and_report(dir, agent).map_err(OutputError::from)?
+            }
+            _ => Vec::new(),
+        };
+        Ok(Outcome {
+            summary: completed.summary,
+            finals: completed.finals,
+            memory: completed.memory,
+            files,
+        })
+    }
+
+    /// The run stopped on `e`: the outputs keep what they have, and the error says why (an
+    /// output that fails to close replaces it).
+    fn stopped(&self, recorder: Option<Recorder>, e: DriveError) -> RunError {
+        let (status, text, error) = match e {
+            DriveError::Step(StepError::Diverged(source)) => (
+                "diverged",
+                source.to_string(),
+                RunError::Diverged {
+                    source,
+                    out: self.outputs.dir.clone(),
+                },
+            ),
+            DriveError::Step(StepError::Interrupted(i)) => ("interrupted", i.to_string(), i.into()),
+            DriveError::Step(StepError::Backend(b)) => ("failed", b.to_string(), b.into()),
+            DriveError::Output(o) => ("failed", o.to_string(), o.into()),
+        };
+        match recorder {
+            Some(r) => match r.stopped(status, &text) {
+                Ok(()) => error,
+                Err(e) => e.into(),
+            },
+            None => error,
+        }
+    }
+}

@@ -1,0 +1,252 @@
+//! `supervisor`'s command line: every option, its help and the rule of its value. What the
+//! options mean is the library's (`shoal::run::Run`, `shoal::sweep`); this only parses.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use clap::{Parser, ValueEnum};
+use shoal::config::faults::{DEFAULT_MAX_RESTARTS, DEFAULT_RESTART_WINDOW_S, Kill, RejoinObserver};
+use shoal::run::error::RunError;
+use shoal::run::ipc::agent_binary;
+use shoal::sweep::AgentProcesses;
+
+/// A `--kill-host NAME@T`: parsed and checked by the multi-host backend when this build has
+/// it, else kept as given (and refused with the command that builds it).
+#[cfg(feature = "hosts")]
+pub type HostKillArg = shoal::run::hosts::failover::HostKill;
+/// A `--kill-host NAME@T`: parsed and checked by the multi-host backend when this build has
+/// it, else kept as given (and refused with the command that builds it).
+#[cfg(not(feature = "hosts"))]
+pub type HostKillArg = String;
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum ModeArg {
+    /// The DDL learning law (eqs. ddlfeedback, robustlaw); writes W̄ to OUT/weights/.
+    Learn,
+    /// The constant-W̄ law of eq. (42) with W̄ loaded from --weights.
+    Recall,
+}
+
+/// Simulate N AUVs following a virtual leader in formation (two-layer cooperative
+/// estimator + deterministic-learning controller). Every run writes the paper's figures to
+/// OUT/figures/ and a report to OUT/report.md.
+#[derive(Debug, Parser)]
+#[command(version, about, long_about = None, subcommand_negates_reqs = true)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub cmd: Option<Cmd>,
+    #[command(flatten)]
+    pub run: RunArgs,
+}
+
+#[derive(Debug, clap::Subcommand)]
+pub enum Cmd {
+    /// Draw the figures (OUT/figures/) and report.md of a run directory again.
+    Plot {
+        /// A run's output directory (with resolved.toml and telemetry.csv).
+        run_dir: PathBuf,
+        /// The agent of the weight-trajectory and function-approximation figures.
+        #[arg(long, default_value_t = 1, allow_negative_numbers = true, value_parser = agent_id)]
+        agent: u32,
+    },
+    /// Overlay the tracking errors of a learning and a recall run (Fig. 10) and print both
+    /// runs' metrics side by side.
+    Compare {
+        /// The learning run's directory.
+        learn_dir: PathBuf,
+        /// The recall run's directory.
+        recall_dir: PathBuf,
+        /// Where the figure goes. Default: RECALL_DIR/figures/.
+        #[arg(long, value_name = "DIR")]
+        out: Option<PathBuf>,
+    },
+    /// Run a scenario over axes of keys and seeds (SWEEP.toml, see the README), in parallel;
+    /// writes DIR/sweep.csv (a row per run: parameters, status, KPIs), DIR/figures/ and
+    /// DIR/report.md.
+    Sweep(SweepArgs),
+}
+
+#[derive(Debug, clap::Args)]
+pub struct SweepArgs {
+    /// The sweep file.
+    pub sweep: PathBuf,
+    /// Output directory. Default: runs/sweep-<name>.
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// Runs at once. Default: the number of cores.
+    #[arg(short = 'j', long, value_name = "N", allow_negative_numbers = true, value_parser = jobs)]
+    pub jobs: Option<usize>,
+    /// Finish the sweep in DIR: skip the runs that are complete, run the rest.
+    #[arg(long)]
+    pub resume: bool,
+    /// Replace a sweep that DIR holds already.
+    #[arg(long, conflicts_with = "resume")]
+    pub fresh: bool,
+    /// Run every run's agents as `agent` processes (default: in-process).
+    #[arg(long)]
+    pub multi_process: bool,
+    /// What each run keeps besides summary.json and resolved.toml: a comma-separated list of
+    /// telemetry, weights, figures, mcap (figures imply telemetry).
+    #[arg(long, value_name = "LIST", default_value = "")]
+    pub keep: shoal::sweep::Keep,
+    /// Agent processes (with --multi-process).
+    #[command(flatten)]
+    pub agents: AgentArgs,
+    /// Print nothing but errors.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+/// How agent processes are started and isolated (multi-process runs).
+#[derive(Debug, clap::Args)]
+pub struct AgentArgs {
+    /// The `agent` binary (default: the one beside this executable).
+    #[arg(long, value_name = "FILE")]
+    pub agent_bin: Option<PathBuf>,
+    /// iceoryx2 shared-memory prefix, to isolate runs (default: iceoryx2's).
+    #[arg(long)]
+    pub iox_prefix: Option<String>,
+    /// iceoryx2 root path, to isolate runs (default: iceoryx2's).
+    #[arg(long, value_name = "DIR")]
+    pub iox_root: Option<PathBuf>,
+    /// An agent that does not finish a step within this many seconds stops the run.
+    #[arg(long, value_name = "S", default_value = "10", allow_negative_numbers = true, value_parser = positive)]
+    pub step_timeout_s: f64,
+}
+
+impl AgentArgs {
+    /// The options, with the `agent` binary found (and checked to exist).
+    pub fn processes(&self) -> Result<AgentProcesses, RunError> {
+        Ok(AgentProcesses {
+            agent_bin: agent_binary(self.agent_bin.as_deref())?,
+            prefix: self.iox_prefix.clone(),
+            root: self.iox_root.clone(),
+            step_timeout: Duration::from_secs_f64(self.step_timeout_s),
+        })
+    }
+}
+
+#[derive(Debug, clap::Args)]
+pub struct RunArgs {
+    /// Run every agent inside this process (the reference lockstep runner) instead of one
+    /// `agent` process per vehicle.
+    #[arg(long)]
+    pub in_process: bool,
+    /// Agent processes.
+    #[command(flatten)]
+    pub agents: AgentArgs,
+    /// Run the agents on the host daemons (`shoal-host`) of this file over zenoh:
+    /// [[hosts]] tables with `name`, `endpoint` ("tcp/127.0.0.1:7501") and optionally
+    /// `agents = [1, 2]` (the rest are spread with few edges between hosts, printed).
+    /// This process runs no agents then.
+    #[arg(long, value_name = "FILE", conflicts_with = "in_process")]
+    pub hosts: Option<PathBuf>,
+    /// Sign the run's plans with the key in this file (as every host's --key-file).
+    #[arg(long, value_name = "FILE", requires = "hosts")]
+    pub key_file: Option<PathBuf>,
+    /// A zenoh configuration file the supervisor's session starts from (QUIC's TLS certificates, say).
+    #[arg(long, value_name = "FILE", requires = "hosts")]
+    pub zenoh_config: Option<PathBuf>,
+    /// End host NAME (of --hosts) at the first step boundary at or after T simulated
+    /// seconds, once its agents have parked there, and restart them on the other hosts
+    /// with W̄ from --weights (a planned host failover: the same bits on every rerun).
+    /// Repeatable, one host per boundary.
+    #[arg(long, value_name = "NAME@T", requires = "hosts")]
+    pub kill_host: Vec<HostKillArg>,
+    /// Names the run's iceoryx2 services shoal/<run-id>/... (default: <topology>-<pid>).
+    #[arg(long)]
+    pub run_id: Option<String>,
+    /// Communication graph (TOML): node 0 is the leader, edge j->i means i hears j; [[edges]] for one graph or [[epochs]] for a switching one, each edge optionally with its own [channel] keys. Or a generated graph: ring:N, chain:N, star:N, complete:N, random:N:P:SEED.
+    #[arg(long, value_name = "FILE|GRAPH", required = true)]
+    pub topology: Option<PathBuf>,
+    /// Scenario (TOML). Default: the built-in paper scenario (scenarios/paper.toml).
+    #[arg(long, value_name = "FILE")]
+    pub scenario: Option<PathBuf>,
+    /// Override the scenario's duration_s (simulated seconds).
+    #[arg(long, value_name = "T", allow_negative_numbers = true, value_parser = positive)]
+    pub duration_s: Option<f64>,
+    /// Learning (DDL) or recall (constant W̄, eq. 42).
+    #[arg(long, value_enum, default_value = "learn")]
+    pub mode: ModeArg,
+    /// Directory holding agent-<i>.wbar files, e.g. runs/ring-learn/weights: what recall
+    /// runs on, and what an agent that restarts reloads (either mode).
+    #[arg(long, value_name = "DIR")]
+    pub weights: Option<PathBuf>,
+    /// Kill agent AGENT's process (SIGKILL) at the first step boundary at or after T
+    /// simulated seconds, and restart it with W̄ from --weights. Repeatable. In-process
+    /// runs replace the agent at that boundary the same way.
+    #[arg(long, value_name = "AGENT@T")]
+    pub kill: Vec<Kill>,
+    /// How a restarted agent's observer starts: from zero, or from the mean of the
+    /// estimates its in-neighbours published for its restart boundary.
+    #[arg(long, value_name = "HOW", default_value = "neighbours")]
+    pub rejoin_observer: RejoinObserver,
+    /// Unplanned restarts (crashed agents) allowed within --restart-window-s; one more stops
+    /// the run (exit status 4). Planned kills do not count.
+    #[arg(long, value_name = "N", default_value_t = DEFAULT_MAX_RESTARTS, allow_negative_numbers = true, value_parser = whole_number)]
+    pub max_restarts: u32,
+    /// The restart budget's window, wall-clock seconds.
+    #[arg(long, value_name = "S", default_value_t = DEFAULT_RESTART_WINDOW_S, allow_negative_numbers = true, value_parser = positive)]
+    pub restart_window_s: f64,
+    /// Output directory. Default: runs/<topology name>-<mode>. A new run replaces the
+    /// previous run's files there.
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// The agent of the weight-trajectory and function-approximation figures.
+    #[arg(long, default_value_t = 1, allow_negative_numbers = true, value_parser = agent_id)]
+    pub agent: u32,
+    /// Print nothing but errors (no progress either).
+    #[arg(long)]
+    pub quiet: bool,
+    /// When stderr is not a terminal, a progress line every this many seconds.
+    #[arg(long, value_name = "S", default_value_t = 5.0, allow_negative_numbers = true, value_parser = non_negative)]
+    pub progress_interval_s: f64,
+    /// Serve the run live over the Foxglove WebSocket protocol (the channels of run.mcap) on
+    /// ADDR, host:port; without ADDR on 127.0.0.1:8765 (loopback: name another address to
+    /// serve beyond this machine). In Foxglove: Open connection, ws://ADDR.
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = shoal::output::viewer::DEFAULT_LIVE_ADDR)]
+    pub foxglove: Option<std::net::SocketAddr>,
+}
+
+/// A number of seconds that must be > 0.
+fn positive(s: &str) -> Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(v) if v > 0.0 && v.is_finite() => Ok(v),
+        Ok(v) => Err(format!("must be > 0 and finite (got {v})")),
+        Err(_) => Err(format!("must be a number > 0 (got {s:?})")),
+    }
+}
+
+/// A number of seconds that must be >= 0.
+fn non_negative(s: &str) -> Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(v) if v >= 0.0 && v.is_finite() => Ok(v),
+        Ok(v) => Err(format!("must be >= 0 and finite (got {v})")),
+        Err(_) => Err(format!("must be a number >= 0 (got {s:?})")),
+    }
+}
+
+/// A number of parallel runs: a whole number >= 1.
+fn jobs(s: &str) -> Result<usize, String> {
+    match s.trim().parse::<usize>() {
+        Ok(v) if v >= 1 => Ok(v),
+        _ => Err(format!("must be a whole number >= 1 (got {s:?})")),
+    }
+}
+
+/// A whole number >= 0.
+fn whole_number(s: &str) -> Result<u32, String> {
+    s.trim()
+        .parse::<u32>()
+        .map_err(|_| format!("must be a whole number >= 0 (got {s:?})"))
+}
+
+/// An agent id: a whole number >= 1 (checked against the topology later).
+fn agent_id(s: &str) -> Result<u32, String> {
+    match s.trim().parse::<u32>() {
+        Ok(v) if v >= 1 => Ok(v),
+        _ => Err(format!(
+            "must be an agent id, a whole number >= 1 (got {s:?})"
+        )),
+    }
+}

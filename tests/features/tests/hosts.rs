@@ -1,0 +1,1237 @@
+//! Multi-host runs on one machine: every host daemon (`shoal-host`) its own process with its
+//! own iceoryx2 prefix and root (so no shared memory can short-circuit zenoh), zenoh over
+//! 127.0.0.1 with multicast scouting off, ports of the test's own.
+
+use std::io::Read;
+use std::os::unix::fs::PermissionsExt;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use shoal_test_support::{
+    SIGCONT, SIGSTOP, SIGTERM, bin, command_output, free_port, free_udp_port, root, shm_files,
+    signal, stderr,
+};
+
+/// The supervisor, built with the `hosts` feature (`--workspace --all-features`).
+fn supervisor_bin() -> PathBuf {
+    bin("supervisor")
+}
+
+/// Runs `supervisor ARGS` in the repository root.
+fn supervisor(args: &[&str]) -> std::process::Output {
+    command_output(&supervisor_bin(), args)
+}
+
+/// The daemon binary (a workspace build with the `hosts` feature makes it).
+fn host_bin() -> PathBuf {
+    bin("shoal-host")
+}
+
+/// A host daemon of a test, stopped (SIGTERM) and checked when dropped.
+struct Host {
+    name: String,
+    endpoint: String,
+    prefix: String,
+    key: Option<PathBuf>,
+    /// The network namespace it runs in (`None`: this one).
+    netns: Option<String>,
+    /// More arguments of the daemon.
+    extra: Vec<String>,
+    child: Option<Child>,
+    dir: tempfile::TempDir,
+}
+
+impl Host {
+    fn start(test: &str, name: &str, key: Option<&Path>) -> Self {
+        let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+        Self::launch(test, name, endpoint, key, None, &[])
+    }
+
+    /// A daemon with more arguments.
+    fn start_with(test: &str, name: &str, extra: &[&str]) -> Self {
+        let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+        Self::launch(test, name, endpoint, None, None, extra)
+    }
+
+    /// A daemon listening on a QUIC endpoint (TLS 1.3), with zenoh configuration file `config`.
+    fn start_quic(test: &str, name: &str, config: &Path) -> Self {
+        let endpoint = format!("quic/127.0.0.1:{}", free_udp_port());
+        let config = config.to_str().unwrap();
+        Self::launch(
+            test,
+            name,
+            endpoint,
+            None,
+            None,
+            &["--zenoh-config", config],
+        )
+    }
+
+    /// A daemon in network namespace `netns`, listening on `ip`.
+    fn start_in(test: &str, name: &str, netns: &str, ip: &str) -> Self {
+        Self::launch(test, name, format!("tcp/{ip}:7501"), None, Some(netns), &[])
+    }
+
+    fn launch(
+        test: &str,
+        name: &str,
+        endpoint: String,
+        key: Option<&Path>,
+        netns: Option<&str>,
+        extra: &[&str],
+    ) -> Self {
+        let mut h = Self {
+            name: name.into(),
+            endpoint,
+            prefix: format!("shoal_h{}_{test}_{name}_", std::process::id()),
+            key: key.map(Path::to_path_buf),
+            netns: netns.map(String::from),
+            extra: extra.iter().map(|s| s.to_string()).collect(),
+            child: None,
+            dir: tempfile::tempdir().unwrap(),
+        };
+        h.restart();
+        h
+    }
+
+    /// Starts the daemon (again: with the same endpoint, prefix and root).
+    fn restart(&mut self) {
+        assert!(self.child.is_none(), "host {} runs", self.name);
+        let mut c = match &self.netns {
+            None => Command::new(host_bin()),
+            Some(ns) => {
+                // `ip netns exec` execs the daemon: the child is the daemon.
+                let mut c = Command::new("ip");
+                c.args(["netns", "exec", ns]).arg(host_bin());
+                c
+            }
+        };
+        c.args(["--listen", &self.endpoint, "--iox-prefix", &self.prefix])
+            .arg("--iox-root")
+            .arg(self.dir.path().join("iox"))
+            .arg("--work-dir")
+            .arg(self.dir.path().join("work"))
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped());
+        if let Some(k) = &self.key {
+            c.arg("--key-file").arg(k);
+        }
+        c.args(&self.extra);
+        self.child = Some(c.spawn().expect("shoal-host starts"));
+        // Listening means set up (it removes what a killed daemon before it left first).
+        // A TCP connection tells; a QUIC (UDP) socket is looked up.
+        let (proto, addr) = self.endpoint.split_once('/').unwrap();
+        let (ip, port) = addr.rsplit_once(':').unwrap();
+        let t0 = Instant::now();
+        let listening = || match (&self.netns, proto) {
+            (None, "tcp") => {
+                std::net::TcpStream::connect((ip, port.parse::<u16>().unwrap())).is_ok()
+            }
+            (ns, _) => {
+                let ss = [
+                    "ss",
+                    if proto == "tcp" { "-Htln" } else { "-Huln" },
+                    &format!("sport = :{port}"),
+                ];
+                let o = match ns {
+                    None => Command::new(ss[0]).args(&ss[1..]).output(),
+                    Some(ns) => Command::new("ip")
+                        .args(["netns", "exec", ns])
+                        .args(ss)
+                        .output(),
+                };
+                o.is_ok_and(|o| !o.stdout.is_empty())
+            }
+        };
+        while !listening() {
+            assert!(
+                t0.elapsed() < Duration::from_secs(20),
+                "host {} does not listen on {}",
+                self.name,
+                self.endpoint
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    fn pid(&self) -> u32 {
+        self.child.as_ref().expect("it runs").id()
+    }
+
+    /// Sends the daemon `sig`.
+    fn signal(&self, sig: i32) {
+        assert!(signal(self.pid(), sig), "kill {sig}");
+    }
+
+    /// SIGKILLs the daemon (its agents go with it) and returns what it printed.
+    fn kill_9(&mut self) -> String {
+        let mut c = self.child.take().expect("it runs");
+        c.kill().unwrap();
+        c.wait().unwrap();
+        let mut err = String::new();
+        c.stderr.take().unwrap().read_to_string(&mut err).unwrap();
+        err
+    }
+
+    /// SIGTERMs the daemon and returns what it printed.
+    fn stop(&mut self) -> String {
+        let Some(mut c) = self.child.take() else {
+            return String::new();
+        };
+        signal(c.id(), SIGTERM);
+        let t0 = Instant::now();
+        while c.try_wait().unwrap().is_none() {
+            assert!(
+                t0.elapsed() < Duration::from_secs(10),
+                "host {} did not stop on SIGTERM",
+                self.name
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let mut err = String::new();
+        c.stderr.take().unwrap().read_to_string(&mut err).unwrap();
+        err
+    }
+}
+
+impl Drop for Host {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+/// hosts.toml for `hosts`, with each host's agents as given (`None`: partitioned).
+fn hosts_file(dir: &Path, hosts: &[(&Host, Option<&[u32]>)]) -> PathBuf {
+    let mut s = String::new();
+    for (h, agents) in hosts {
+        s.push_str(&format!(
+            "[[hosts]]\nname = \"{}\"\nendpoint = \"{}\"\n",
+            h.name, h.endpoint
+        ));
+        if let Some(a) = agents {
+            s.push_str(&format!("agents = {a:?}\n"));
+        }
+    }
+    let p = dir.join("hosts.toml");
+    std::fs::write(&p, s).unwrap();
+    p
+}
+
+fn sha(dir: &Path) -> String {
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    s["final_state_sha256"].as_str().unwrap().to_string()
+}
+
+fn rows(file: &Path) -> usize {
+    std::fs::read_to_string(file).unwrap().lines().count()
+}
+
+/// The in-process run of `topology` for `duration` s into `out`.
+fn in_process(topology: &str, duration: &str, out: &Path) {
+    in_process_with(topology, duration, out, &[]);
+}
+
+fn in_process_with(topology: &str, duration: &str, out: &Path, extra: &[&str]) {
+    let mut args = vec![
+        "--in-process",
+        "--topology",
+        topology,
+        "--duration-s",
+        duration,
+        "--quiet",
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    let o = supervisor(&args);
+    assert!(o.status.success(), "{}", stderr(&o));
+}
+
+/// The run of `topology` on `hosts` into `out`.
+fn on_hosts(
+    topology: &str,
+    duration: &str,
+    hosts: &Path,
+    out: &Path,
+    extra: &[&str],
+) -> std::process::Output {
+    let mut args = vec![
+        "--topology",
+        topology,
+        "--duration-s",
+        duration,
+        "--out",
+        out.to_str().unwrap(),
+        "--hosts",
+        hosts.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    supervisor(&args)
+}
+
+fn assert_clean(hosts: &mut [Host]) -> Vec<String> {
+    let logs: Vec<String> = hosts.iter_mut().map(Host::stop).collect();
+    for h in hosts.iter() {
+        assert!(
+            shm_files(&h.prefix).is_empty(),
+            "host {} left {:?} in /dev/shm",
+            h.name,
+            shm_files(&h.prefix)
+        );
+    }
+    logs
+}
+
+#[test]
+fn a_ring_across_two_hosts_gives_the_in_process_bits_and_leaves_nothing() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut hosts = [
+        Host::start("ring2", "a", None),
+        Host::start("ring2", "b", None),
+    ];
+    let file = hosts_file(tmp.path(), &[(&hosts[0], Some(&[1, 2])), (&hosts[1], None)]);
+    let reference = tmp.path().join("in-process");
+    in_process("topologies/ring.toml", "4", &reference);
+    let out = tmp.path().join("hosts");
+    let o = on_hosts("topologies/ring.toml", "4", &file, &out, &[]);
+    let err = stderr(&o);
+    assert!(o.status.success(), "{err}");
+    assert!(err.contains("host a: agents 1-2"), "{err}");
+    assert!(err.contains("host b: agents 3-5"), "{err}");
+    assert!(err.contains("edges between agents cross hosts"), "{err}");
+    assert_eq!(sha(&out), sha(&reference));
+    assert_eq!(
+        rows(&out.join("telemetry.csv")),
+        rows(&reference.join("telemetry.csv"))
+    );
+    // The learned W̄ came back from the hosts.
+    for i in 1..=5 {
+        assert!(
+            out.join(format!("weights/agent-{i}.wbar")).is_file(),
+            "agent {i}"
+        );
+    }
+    // A daemon serves the next run too: recall on the learned W̄, now partitioned.
+    let file = hosts_file(tmp.path(), &[(&hosts[0], None), (&hosts[1], None)]);
+    let weights = out.join("weights");
+    let recall = tmp.path().join("recall");
+    let o = on_hosts(
+        "topologies/ring.toml",
+        "2",
+        &file,
+        &recall,
+        &[
+            "--mode",
+            "recall",
+            "--weights",
+            weights.to_str().unwrap(),
+            "--quiet",
+        ],
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let reference = tmp.path().join("recall-in-process");
+    recall_in_process("2", &weights, &[], &reference);
+    assert_eq!(sha(&recall), sha(&reference));
+    let logs = assert_clean(&mut hosts);
+    for l in &logs {
+        assert_eq!(l.matches("accepted").count(), 2, "{l}");
+        assert_eq!(l.matches("ended").count(), 2, "{l}");
+    }
+}
+
+#[test]
+fn a_plan_signed_with_another_key_is_refused_on_both_sides_and_nothing_starts() {
+    let tmp = tempfile::tempdir().unwrap();
+    let key = |name: &str, bytes: &[u8]| {
+        let p = tmp.path().join(name);
+        std::fs::write(&p, bytes).unwrap();
+        std::fs::set_permissions(&p, std::fs::Permissions::from_mode(0o600)).unwrap();
+        p
+    };
+    let host_key = key("host.key", b"0123456789abcdef0123456789abcdef\n");
+    let other = key("other.key", b"fedcba9876543210fedcba9876543210\n");
+    let mut hosts = [Host::start("key", "a", Some(&host_key))];
+    let file = hosts_file(tmp.path(), &[(&hosts[0], None)]);
+    let out = tmp.path().join("run");
+    let o = on_hosts(
+        "topologies/ring.toml",
+        "1",
+        &file,
+        &out,
+        &["--key-file", other.to_str().unwrap()],
+    );
+    let err = stderr(&o);
+    assert!(!o.status.success(), "{err}");
+    assert!(err.contains("host a refused the run"), "{err}");
+    assert!(err.contains("not signed with this host's key"), "{err}");
+    // Without a key at all: refused before any plan is sent.
+    let o = on_hosts("topologies/ring.toml", "1", &file, &out, &[]);
+    let err = stderr(&o);
+    assert!(!o.status.success(), "{err}");
+    assert!(err.contains("this supervisor has no --key-file"), "{err}");
+    // With the host's key it runs.
+    let o = on_hosts(
+        "topologies/ring.toml",
+        "1",
+        &file,
+        &out,
+        &["--key-file", host_key.to_str().unwrap(), "--quiet"],
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let logs = assert_clean(&mut hosts);
+    assert!(
+        logs[0].contains("refused a run: the plan is not signed with this host's key"),
+        "{}",
+        logs[0]
+    );
+    assert_eq!(logs[0].matches("accepted").count(), 1, "{}", logs[0]);
+}
+
+/// A certificate authority of its own in `dir/<tag>/`, a certificate it signed for 127.0.0.1
+/// (for listening and connecting), and a zenoh configuration file for mutual TLS with them
+/// that trusts `trust`'s authority (`None`: its own). zenoh's QUIC links take the
+/// `transport.link.tls` keys.
+fn mtls_config(dir: &Path, tag: &str, trust: Option<&str>) -> PathBuf {
+    use rcgen::{
+        BasicConstraints, CertificateParams, DnType, ExtendedKeyUsagePurpose, IsCa, Issuer,
+        KeyPair, KeyUsagePurpose,
+    };
+    let root = dir.join(trust.unwrap_or(tag)).join("ca.pem");
+    let dir = dir.join(tag);
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut ca = CertificateParams::new(Vec::<String>::new()).unwrap();
+    ca.is_ca = IsCa::Ca(BasicConstraints::Unconstrained);
+    ca.distinguished_name
+        .push(DnType::CommonName, format!("shoal test CA {tag}"));
+    ca.key_usages = vec![
+        KeyUsagePurpose::KeyCertSign,
+        KeyUsagePurpose::DigitalSignature,
+    ];
+    let ca_key = KeyPair::generate().unwrap();
+    let ca_cert = ca.self_signed(&ca_key).unwrap();
+    let issuer = Issuer::new(ca, ca_key);
+    let mut node = CertificateParams::new(vec!["127.0.0.1".to_string()]).unwrap();
+    node.distinguished_name
+        .push(DnType::CommonName, format!("shoal test node {tag}"));
+    node.use_authority_key_identifier_extension = true;
+    node.key_usages = vec![KeyUsagePurpose::DigitalSignature];
+    node.extended_key_usages = vec![
+        ExtendedKeyUsagePurpose::ServerAuth,
+        ExtendedKeyUsagePurpose::ClientAuth,
+    ];
+    let node_key = KeyPair::generate().unwrap();
+    let node_cert = node.signed_by(&node_key, &issuer).unwrap();
+    let ca_pem = dir.join("ca.pem");
+    let cert_pem = dir.join("node.pem");
+    let key_pem = dir.join("node-key.pem");
+    std::fs::write(&ca_pem, ca_cert.pem()).unwrap();
+    std::fs::write(&cert_pem, node_cert.pem()).unwrap();
+    std::fs::write(&key_pem, node_key.serialize_pem()).unwrap();
+    std::fs::set_permissions(&key_pem, std::fs::Permissions::from_mode(0o600)).unwrap();
+    let config = dir.join("zenoh.json5");
+    let (ca, cert, key) = (root.display(), cert_pem.display(), key_pem.display());
+    std::fs::write(
+        &config,
+        format!(
+            r#"{{
+  transport: {{ link: {{ tls: {{
+    root_ca_certificate: "{ca}",
+    listen_certificate: "{cert}",
+    listen_private_key: "{key}",
+    connect_certificate: "{cert}",
+    connect_private_key: "{key}",
+    enable_mtls: true,
+    verify_name_on_connect: true,
+  }} }} }},
+}}
+"#
+        ),
+    )
+    .unwrap();
+    config
+}
+
+#[test]
+fn a_ring_over_quic_with_mutual_tls_gives_the_in_process_bits_and_a_stranger_is_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    let ours = mtls_config(tmp.path(), "ours", None);
+    let mut hosts = [
+        Host::start_quic("quic", "a", &ours),
+        Host::start_quic("quic", "b", &ours),
+    ];
+    let file = hosts_file(tmp.path(), &[(&hosts[0], Some(&[1, 2])), (&hosts[1], None)]);
+    let reference = tmp.path().join("in-process");
+    in_process("topologies/ring.toml", "4", &reference);
+    let out = tmp.path().join("hosts");
+    let o = on_hosts(
+        "topologies/ring.toml",
+        "4",
+        &file,
+        &out,
+        &["--zenoh-config", ours.to_str().unwrap(), "--quiet"],
+    );
+    if !o.status.success() {
+        let logs: Vec<String> = hosts.iter_mut().map(Host::stop).collect();
+        panic!("{}\nhost a:\n{}\nhost b:\n{}", stderr(&o), logs[0], logs[1]);
+    }
+    assert_eq!(sha(&out), sha(&reference));
+    // A supervisor that trusts the hosts' authority but whose own certificate another
+    // authority signed is refused by the daemons (mutual TLS): it finds no daemon, and no
+    // daemon starts anything.
+    let theirs = mtls_config(tmp.path(), "theirs", Some("ours"));
+    let stranger = tmp.path().join("stranger");
+    let o = on_hosts(
+        "topologies/ring.toml",
+        "2",
+        &file,
+        &stranger,
+        &["--zenoh-config", theirs.to_str().unwrap(), "--quiet"],
+    );
+    let err = stderr(&o);
+    assert!(!o.status.success(), "{err}");
+    assert!(err.contains("no shoal-host daemon answered"), "{err}");
+    assert!(err.contains("certificates"), "{err}");
+    // Its outputs are those of a run that never stepped: the telemetry header alone.
+    assert!(!stranger.join("summary.json").exists());
+    assert_eq!(rows(&stranger.join("telemetry.csv")), 1);
+    // Nor does a supervisor without certificates.
+    let plain = tmp.path().join("plain");
+    let o = on_hosts("topologies/ring.toml", "2", &file, &plain, &["--quiet"]);
+    let err = stderr(&o);
+    assert!(!o.status.success(), "{err}");
+    assert!(err.contains("no shoal-host daemon answered"), "{err}");
+    let logs = assert_clean(&mut hosts);
+    for l in &logs {
+        assert_eq!(l.matches("accepted").count(), 1, "{l}");
+    }
+}
+
+#[test]
+fn bad_hosts_files_are_refused_naming_the_key() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cases = [
+        ("", "missing field `hosts`"),
+        (
+            "[[hosts]]\nname = \"a\"\nendpoint = \"tcp/127.0.0.1:1\"\nport = 3\n",
+            "unknown field",
+        ),
+        (
+            "[[hosts]]\nname = \"a b\"\nendpoint = \"tcp/127.0.0.1:1\"\n",
+            "hosts[0].name",
+        ),
+        (
+            "[[hosts]]\nname = \"a\"\nendpoint = \"udp/127.0.0.1:1\"\n",
+            "hosts[0].endpoint",
+        ),
+        (
+            "[[hosts]]\nname = \"a\"\nendpoint = \"tls/127.0.0.1:1\"\n",
+            "hosts[0].endpoint = \"tls/127.0.0.1:1\": zenoh's tls/ links can stall",
+        ),
+        (
+            "[[hosts]]\nname = \"a\"\nendpoint = \"tcp/127.0.0.1:1\"\n[[hosts]]\nname = \"a\"\nendpoint = \"tcp/127.0.0.1:2\"\n",
+            "hosts[1].name",
+        ),
+        (
+            "[[hosts]]\nname = \"a\"\nendpoint = \"tcp/127.0.0.1:1\"\nagents = [9]\n",
+            "hosts[0].agents: 9 is not an agent",
+        ),
+        (
+            "lease_s = -1\n[[hosts]]\nname = \"a\"\nendpoint = \"tcp/127.0.0.1:1\"\n",
+            "lease_s",
+        ),
+    ];
+    for (text, want) in cases {
+        let p = tmp.path().join("hosts.toml");
+        std::fs::write(&p, text).unwrap();
+        let out = tmp.path().join("run");
+        let o = on_hosts("topologies/ring.toml", "1", &p, &out, &[]);
+        let err = stderr(&o);
+        assert_eq!(o.status.code(), Some(2), "{text}: {err}");
+        assert!(err.contains("hosts.toml"), "{text}: {err}");
+        assert!(err.contains(want), "{text}: want {want:?} in {err}");
+        assert!(!out.exists(), "{text}: nothing is written");
+    }
+    // A daemon that is not there is named.
+    let p = tmp.path().join("hosts.toml");
+    std::fs::write(
+        &p,
+        format!(
+            "[[hosts]]\nname = \"gone\"\nendpoint = \"tcp/127.0.0.1:{}\"\n",
+            free_port()
+        ),
+    )
+    .unwrap();
+    let o = supervisor(&[
+        "--topology",
+        "topologies/ring.toml",
+        "--duration-s",
+        "1",
+        "--out",
+        tmp.path().join("run2").to_str().unwrap(),
+        "--hosts",
+        p.to_str().unwrap(),
+    ]);
+    let err = stderr(&o);
+    assert!(!o.status.success(), "{err}");
+    assert!(
+        err.contains("host gone: no shoal-host daemon answered"),
+        "{err}"
+    );
+    let _ = root();
+}
+
+/// hosts.toml's text with a lease line first.
+fn with_lease(file: &Path, lease_s: f64) {
+    let text = std::fs::read_to_string(file).unwrap();
+    std::fs::write(file, format!("lease_s = {lease_s}\n{text}")).unwrap();
+}
+
+/// W̄ of a 1 s learning run on the ring (in-process), what restarted agents reload.
+fn learned(dir: &Path) -> PathBuf {
+    let out = dir.join("learn");
+    in_process("topologies/ring.toml", "1", &out);
+    out.join("weights")
+}
+
+fn summary(dir: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap()
+}
+
+/// Every step of every agent is in telemetry.csv once (h = [`DT_S`]).
+fn assert_every_step_once(out: &Path, steps: u64, agents: usize) {
+    let mut seen = vec![Vec::new(); agents];
+    let text = std::fs::read_to_string(out.join("telemetry.csv")).unwrap();
+    for line in text.lines().skip(1) {
+        let mut f = line.split(',');
+        let t: f64 = f.next().unwrap().parse().unwrap();
+        let a: usize = f.next().unwrap().parse().unwrap();
+        seen[a - 1].push((t / DT_S).round() as u64);
+    }
+    let want: Vec<u64> = (0..steps).collect();
+    for (idx, st) in seen.iter_mut().enumerate() {
+        st.sort_unstable();
+        assert!(
+            *st == want,
+            "agent {}: telemetry steps lost or duplicated",
+            idx + 1
+        );
+    }
+}
+
+/// A supervisor running in the background, its stderr read line by line as it comes.
+struct Running {
+    child: Child,
+    lines: std::sync::mpsc::Receiver<(Instant, String)>,
+    seen: Vec<String>,
+}
+
+impl Running {
+    fn start(args: &[&str]) -> Self {
+        let mut child = Command::new(supervisor_bin())
+            .current_dir(root())
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("supervisor starts");
+        let err = child.stderr.take().unwrap();
+        let (tx, lines) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            use std::io::BufRead;
+            for l in std::io::BufReader::new(err).lines().map_while(Result::ok) {
+                if tx.send((Instant::now(), l)).is_err() {
+                    return;
+                }
+            }
+        });
+        Self {
+            child,
+            lines,
+            seen: Vec::new(),
+        }
+    }
+
+    /// The recall run on the ring of `duration` s on the hosts of `file`, with W̄ `weights`.
+    fn recall_on_hosts(duration: &str, weights: &Path, file: &Path, out: &Path) -> Self {
+        Self::start(&[
+            "--topology",
+            "topologies/ring.toml",
+            "--duration-s",
+            duration,
+            "--mode",
+            "recall",
+            "--weights",
+            weights.to_str().unwrap(),
+            "--hosts",
+            file.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ])
+    }
+
+    /// When the first line containing `what` came (within `timeout`).
+    fn wait_for(&mut self, what: &str, timeout: Duration) -> Instant {
+        let until = Instant::now() + timeout;
+        loop {
+            let left = until.saturating_duration_since(Instant::now());
+            match self.lines.recv_timeout(left) {
+                Ok((at, l)) => {
+                    let hit = l.contains(what);
+                    self.seen.push(l);
+                    if hit {
+                        return at;
+                    }
+                }
+                Err(_) => panic!(
+                    "no {what:?} within {timeout:?}; the supervisor printed:\n{}",
+                    self.seen.join("\n")
+                ),
+            }
+        }
+    }
+
+    /// Waits for the end; whether it succeeded, and all it printed.
+    fn finish(mut self) -> (bool, String) {
+        let ok = self.child.wait().unwrap().success();
+        while let Ok((_, l)) = self.lines.recv_timeout(Duration::from_secs(5)) {
+            self.seen.push(l);
+        }
+        (ok, self.seen.join("\n"))
+    }
+}
+
+/// Waits until the run writing into `out` has passed `t_s` simulated seconds.
+fn wait_until_past(out: &Path, agents: usize, t_s: f64, dt_s: f64) {
+    let lines = 1 + agents * (t_s / dt_s) as usize;
+    shoal_test_support::wait_for_lines(&out.join("telemetry.csv"), lines, 120);
+    assert!(
+        rows(&out.join("telemetry.csv")) >= lines,
+        "the run did not pass {t_s} s"
+    );
+}
+
+/// The in-process recall run on the ring with `kills`, into `out`.
+fn recall_in_process(duration: &str, weights: &Path, kills: &[String], out: &Path) {
+    let mut args = vec![
+        "--in-process",
+        "--topology",
+        "topologies/ring.toml",
+        "--duration-s",
+        duration,
+        "--quiet",
+        "--mode",
+        "recall",
+        "--weights",
+        weights.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    for k in kills {
+        args.extend(["--kill", k.as_str()]);
+    }
+    let o = supervisor(&args);
+    assert!(o.status.success(), "{}", stderr(&o));
+}
+
+/// The restarts of summary.json as `--kill AGENT@T` arguments.
+fn restarts_as_kills(s: &serde_json::Value, dt_s: f64) -> Vec<String> {
+    s["restarts"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| {
+            let step = r["step"].as_u64().unwrap();
+            format!("{}@{}", r["agent"], step as f64 * dt_s)
+        })
+        .collect()
+}
+
+const DT_S: f64 = 0.02;
+
+#[test]
+fn a_host_killed_mid_run_fails_over_and_the_run_completes_with_every_row() {
+    let tmp = tempfile::tempdir().unwrap();
+    let w = learned(tmp.path());
+    let mut hosts = [Host::start("fo9", "a", None), Host::start("fo9", "b", None)];
+    let file = hosts_file(tmp.path(), &[(&hosts[0], Some(&[1, 2])), (&hosts[1], None)]);
+    let out = tmp.path().join("hosts");
+    // Recall at consensus (the ring's observers agree to ~1e-8 by 30 s) with the
+    // neighbours' rejoin: a restart there is invisible in the tracking metrics.
+    let mut run = Running::recall_on_hosts("60", &w, &file, &out);
+    wait_until_past(&out, 5, 32.0, DT_S);
+    let killed_at = Instant::now();
+    let log_b = hosts[1].kill_9();
+    let seen = run.wait_for("host b is gone", Duration::from_secs(10));
+    let detect = seen - killed_at;
+    eprintln!("host b SIGKILLed: failover after {detect:?}");
+    assert!(detect < Duration::from_secs(3), "detected after {detect:?}");
+    let (ok, err) = run.finish();
+    assert!(ok, "{err}");
+    assert!(err.contains("its agents move: 3->a, 4->a, 5->a"), "{err}");
+    assert!(log_b.contains("accepted"), "{log_b}");
+    let s = summary(&out);
+    let restarts = s["restarts"].as_array().unwrap();
+    let mut agents: Vec<u64> = restarts
+        .iter()
+        .map(|r| r["agent"].as_u64().unwrap())
+        .collect();
+    agents.sort_unstable();
+    assert_eq!(agents, [3, 4, 5], "{restarts:?}");
+    assert!(
+        restarts.iter().all(|r| r["reason"] == "crashed"),
+        "{restarts:?}"
+    );
+    // Every step of every agent is in the telemetry once.
+    assert_every_step_once(&out, 3000, 5);
+    // The tracking metrics are the fault-free run's to 1e-9 m.
+    let free = tmp.path().join("fault-free");
+    recall_in_process("60", &w, &[], &free);
+    let free = summary(&free);
+    for (a, b) in s["agents"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .zip(free["agents"].as_array().unwrap())
+    {
+        for key in ["tracking_rms_m", "tracking_max_m"] {
+            let (x, y) = (a[key].as_f64().unwrap(), b[key].as_f64().unwrap());
+            assert!(
+                (x - y).abs() <= 1e-9,
+                "agent {}: {key} {x} against {y}",
+                a["id"]
+            );
+        }
+    }
+    // A daemon started again on the killed one's prefix and root removes what it left.
+    hosts[1].restart();
+    assert_clean(&mut hosts);
+}
+
+#[test]
+fn a_silent_host_is_detected_within_the_lease_and_the_run_completes() {
+    let tmp = tempfile::tempdir().unwrap();
+    let w = learned(tmp.path());
+    // A host's silence is noticed within its own lease (its --lease-s, which its zenoh
+    // links announce); hosts.toml's is the supervisor's.
+    let lease = Duration::from_millis(500);
+    let mut hosts = [
+        Host::start_with("stop", "a", &["--lease-s", "0.5"]),
+        Host::start_with("stop", "b", &["--lease-s", "0.5"]),
+    ];
+    let file = hosts_file(tmp.path(), &[(&hosts[0], Some(&[1, 2])), (&hosts[1], None)]);
+    with_lease(&file, lease.as_secs_f64());
+    let out = tmp.path().join("hosts");
+    let mut run = Running::recall_on_hosts("40", &w, &file, &out);
+    wait_until_past(&out, 5, 5.0, DT_S);
+    let stopped_at = Instant::now();
+    hosts[1].signal(SIGSTOP);
+    let seen = run.wait_for("host b is gone", Duration::from_secs(10));
+    let detect = seen - stopped_at;
+    eprintln!("host b SIGSTOPped: detected after {detect:?} (lease {lease:?})");
+    hosts[1].signal(SIGCONT);
+    // zenoh closes a link that has been silent for the lease; its keep-alives go every
+    // quarter lease.
+    assert!(
+        detect <= lease + lease / 2,
+        "detected after {detect:?}, lease {lease:?}"
+    );
+    let (ok, err) = run.finish();
+    assert!(ok, "{err}");
+    assert!(err.contains("its liveliness token vanished"), "{err}");
+    assert_every_step_once(&out, 2000, 5);
+    // The host that woke up again ended its part of the run and removed it.
+    let t0 = Instant::now();
+    while !shm_files(&hosts[1].prefix).is_empty() && t0.elapsed() < Duration::from_secs(10) {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let logs = assert_clean(&mut hosts);
+    assert!(
+        logs[1].contains("the supervisor is gone") || logs[1].contains("ended"),
+        "{}",
+        logs[1]
+    );
+}
+
+#[test]
+fn a_planned_host_loss_gives_the_same_bits_every_time_on_three_hosts() {
+    let tmp = tempfile::tempdir().unwrap();
+    let w = learned(tmp.path());
+    let mut hosts = [
+        Host::start("kh", "a", None),
+        Host::start("kh", "b", None),
+        Host::start("kh", "c", None),
+    ];
+    let file = hosts_file(
+        tmp.path(),
+        &[
+            (&hosts[0], Some(&[1, 2])),
+            (&hosts[1], Some(&[3])),
+            (&hosts[2], None),
+        ],
+    );
+    let run = |name: &str| {
+        let out = tmp.path().join(name);
+        let o = on_hosts(
+            "topologies/ring.toml",
+            "3",
+            &file,
+            &out,
+            &[
+                "--mode",
+                "recall",
+                "--weights",
+                w.to_str().unwrap(),
+                "--kill-host",
+                "b@1",
+                "--kill-host",
+                "c@2",
+            ],
+        );
+        let err = stderr(&o);
+        assert!(o.status.success(), "{err}");
+        assert!(err.contains("host b is ended as planned"), "{err}");
+        assert!(err.contains("host c is ended as planned"), "{err}");
+        out
+    };
+    let (first, second) = (run("first"), run("second"));
+    assert_eq!(sha(&first), sha(&second));
+    let s = summary(&first);
+    assert!(
+        s["restarts"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|r| r["reason"] == "scheduled"),
+        "{}",
+        s["restarts"]
+    );
+    // Agent 3 at 1 s, and then everything on host c at 2 s (4, 5 and whoever went there).
+    let kills = restarts_as_kills(&s, DT_S);
+    assert!(kills.contains(&"3@1".to_string()), "{kills:?}");
+    assert!(
+        kills.contains(&"4@2".to_string()) && kills.contains(&"5@2".to_string()),
+        "{kills:?}"
+    );
+    let reference = tmp.path().join("in-process");
+    recall_in_process("3", &w, &kills, &reference);
+    assert_eq!(sha(&first), sha(&reference), "kills {kills:?}");
+    // Bad input is named, and nothing is started.
+    for (k, want) in [
+        ("d@1", "no host \"d\""),
+        ("a@9", "not before the end"),
+        ("a@x", "not a number"),
+    ] {
+        let o = on_hosts(
+            "topologies/ring.toml",
+            "3",
+            &file,
+            &tmp.path().join("bad"),
+            &["--weights", w.to_str().unwrap(), "--kill-host", k],
+        );
+        let err = stderr(&o);
+        assert_eq!(o.status.code(), Some(2), "{k}: {err}");
+        assert!(err.contains(want), "{k}: want {want:?} in {err}");
+    }
+    let o = on_hosts(
+        "topologies/ring.toml",
+        "3",
+        &file,
+        &tmp.path().join("bad"),
+        &["--kill-host", "b@1"],
+    );
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("needs --weights"), "{}", stderr(&o));
+    let logs = assert_clean(&mut hosts);
+    for l in &logs {
+        assert_eq!(l.matches("accepted").count(), 2, "{l}");
+    }
+}
+
+#[test]
+fn a_star_and_a_twenty_agent_ring_on_three_hosts_give_the_in_process_bits() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut hosts = [
+        Host::start("three", "a", None),
+        Host::start("three", "b", None),
+        Host::start("three", "c", None),
+    ];
+    let file = hosts_file(
+        tmp.path(),
+        &[(&hosts[0], None), (&hosts[1], None), (&hosts[2], None)],
+    );
+    let fleet = ["--scenario", "scenarios/fleet.toml"];
+    for (topology, duration, extra) in [
+        ("topologies/star.toml", "3", &[][..]),
+        ("ring:20", "1", &fleet[..]),
+    ] {
+        let reference = tmp
+            .path()
+            .join(format!("{}-in-process", topology.replace(['/', ':'], "-")));
+        in_process_with(topology, duration, &reference, extra);
+        let out = tmp.path().join(topology.replace(['/', ':'], "-"));
+        let o = on_hosts(topology, duration, &file, &out, extra);
+        let err = stderr(&o);
+        assert!(o.status.success(), "{topology}: {err}");
+        for h in ["a", "b", "c"] {
+            assert!(
+                err.contains(&format!("host {h}: agents")),
+                "{topology}: {err}"
+            );
+        }
+        assert_eq!(sha(&out), sha(&reference), "{topology}");
+    }
+    assert_clean(&mut hosts);
+}
+
+/// Processes whose command line holds `text`.
+fn processes_with(text: &str) -> Vec<u32> {
+    let mut found = Vec::new();
+    for e in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        if let Ok(c) = std::fs::read(e.path().join("cmdline"))
+            && String::from_utf8_lossy(&c).contains(text)
+            && pid != std::process::id()
+        {
+            found.push(pid);
+        }
+    }
+    found
+}
+
+#[test]
+fn the_supervisors_death_stops_every_hosts_agents_and_the_hosts_serve_the_next_run() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut hosts = [
+        Host::start("sup9", "a", None),
+        Host::start("sup9", "b", None),
+    ];
+    let file = hosts_file(tmp.path(), &[(&hosts[0], None), (&hosts[1], None)]);
+    let out = tmp.path().join("killed");
+    let mut run = Running::start(&[
+        "--topology",
+        "topologies/ring.toml",
+        "--duration-s",
+        "60",
+        "--hosts",
+        file.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    wait_until_past(&out, 5, 2.0, DT_S);
+    let agents = |h: &Host| {
+        let mut p = processes_with(&format!("--iox-prefix\u{0}{}", h.prefix));
+        p.retain(|&pid| pid != h.pid());
+        p
+    };
+    assert_eq!(agents(&hosts[0]).len() + agents(&hosts[1]).len(), 5);
+    run.child.kill().unwrap();
+    let killed_at = Instant::now();
+    let _ = run.finish();
+    while hosts.iter().any(|h| !agents(h).is_empty()) {
+        assert!(
+            killed_at.elapsed() < Duration::from_secs(5),
+            "agents still run {:?} after the supervisor was killed",
+            killed_at.elapsed()
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    eprintln!(
+        "every host's agents stopped {:?} after the supervisor's SIGKILL",
+        killed_at.elapsed()
+    );
+    let next = tmp.path().join("next");
+    let o = on_hosts("topologies/ring.toml", "1", &file, &next, &["--quiet"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let logs = assert_clean(&mut hosts);
+    for l in &logs {
+        assert!(
+            l.contains("the supervisor is gone; its agents here were stopped"),
+            "{l}"
+        );
+        assert_eq!(l.matches("accepted").count(), 2, "{l}");
+    }
+}
+
+/// Two network namespaces joined by a veth pair (10.77.<k>.1 and .2), each end delayed by
+/// `tc netem` where the kernel has it; removed (with the pair) when dropped.
+struct Netns {
+    names: [String; 2],
+    /// Why the link is not delayed (the kernel has no netem), if it is not.
+    undelayed: Option<String>,
+}
+
+impl Netns {
+    /// `Err`: why this machine cannot (not root, no `ip netns`, no netem).
+    fn new(tag: &str, delay: &str) -> Result<Self, String> {
+        let pid = std::process::id();
+        let names = [format!("shoal{tag}a{pid}"), format!("shoal{tag}b{pid}")];
+        let mut ns = Self {
+            names,
+            undelayed: None,
+        };
+        let [a, b] = &ns.names;
+        let (va, vb) = (format!("sva{pid}"), format!("svb{pid}"));
+        let k = pid % 250;
+        let steps: Vec<Vec<String>> = [
+            format!("netns add {a}"),
+            format!("netns add {b}"),
+            format!("link add {va} type veth peer name {vb}"),
+            format!("link set {va} netns {a}"),
+            format!("link set {vb} netns {b}"),
+            format!("-n {a} addr add 10.77.{k}.1/24 dev {va}"),
+            format!("-n {b} addr add 10.77.{k}.2/24 dev {vb}"),
+            format!("-n {a} link set {va} up"),
+            format!("-n {b} link set {vb} up"),
+            format!("-n {a} link set lo up"),
+            format!("-n {b} link set lo up"),
+        ]
+        .iter()
+        .map(|s| s.split(' ').map(String::from).collect())
+        .collect();
+        for args in steps {
+            let o = Command::new("ip")
+                .args(&args)
+                .output()
+                .map_err(|e| format!("ip: {e}"))?;
+            if !o.status.success() {
+                return Err(format!(
+                    "`ip {}` failed: {}",
+                    args.join(" "),
+                    String::from_utf8_lossy(&o.stderr).trim()
+                ));
+            }
+        }
+        for (n, v) in [(a, &va), (b, &vb)] {
+            let o = Command::new("tc")
+                .args([
+                    "-n", n, "qdisc", "add", "dev", v, "root", "netem", "delay", delay,
+                ])
+                .output()
+                .map_err(|e| format!("tc: {e}"))?;
+            if !o.status.success() {
+                ns.undelayed = Some(format!(
+                    "`tc qdisc add … netem delay {delay}` failed: {}",
+                    String::from_utf8_lossy(&o.stderr).trim()
+                ));
+                break;
+            }
+        }
+        Ok(ns)
+    }
+
+    fn ip(&self, side: usize) -> String {
+        format!("10.77.{}.{}", std::process::id() % 250, side + 1)
+    }
+}
+
+impl Drop for Netns {
+    fn drop(&mut self) {
+        for n in &self.names {
+            let _ = Command::new("ip").args(["netns", "del", n]).output();
+        }
+    }
+}
+
+#[test]
+fn hosts_in_two_network_namespaces_over_a_delayed_veth_give_the_in_process_bits() {
+    let ns = match Netns::new("t", "2ms") {
+        Ok(ns) => ns,
+        Err(why) => {
+            // Loud; CI (root, with ip and tc) sets SHOAL_REQUIRE_NETNS and fails here.
+            eprintln!(
+                "SKIPPED hosts_in_two_network_namespaces_over_a_delayed_veth_give_the_in_process_bits: this machine cannot make network namespaces: {why}"
+            );
+            assert!(
+                std::env::var_os("SHOAL_REQUIRE_NETNS").is_none(),
+                "SHOAL_REQUIRE_NETNS is set, and the network-namespace test cannot run: {why}"
+            );
+            return;
+        }
+    };
+    if let Some(why) = &ns.undelayed {
+        // This machine's kernel may lack sch_netem: the namespaces still separate the hosts.
+        eprintln!(
+            "NOT DELAYED: the veth link between the namespaces has no netem delay here: {why}"
+        );
+    }
+    let tmp = tempfile::tempdir().unwrap();
+    let mut hosts = [
+        Host::start_in("ns", "a", &ns.names[0], &ns.ip(0)),
+        Host::start_in("ns", "b", &ns.names[1], &ns.ip(1)),
+    ];
+    let file = hosts_file(tmp.path(), &[(&hosts[0], Some(&[1, 2])), (&hosts[1], None)]);
+    let reference = tmp.path().join("in-process");
+    in_process("topologies/ring.toml", "2", &reference);
+    // The supervisor runs in host a's namespace: host b is across the delayed link.
+    let out = tmp.path().join("hosts");
+    let o = Command::new("ip")
+        .args(["netns", "exec", &ns.names[0]])
+        .arg(supervisor_bin())
+        .current_dir(root())
+        .args([
+            "--topology",
+            "topologies/ring.toml",
+            "--duration-s",
+            "2",
+            "--quiet",
+            "--out",
+        ])
+        .arg(&out)
+        .arg("--hosts")
+        .arg(&file)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(sha(&out), sha(&reference));
+    assert_clean(&mut hosts);
+}
+
+#[test]
+fn agents_killed_on_a_remote_host_are_restarted_there_with_the_in_process_bits() {
+    let tmp = tempfile::tempdir().unwrap();
+    let w = learned(tmp.path());
+    let mut hosts = [
+        Host::start("kill", "a", None),
+        Host::start("kill", "b", None),
+    ];
+    let file = hosts_file(tmp.path(), &[(&hosts[0], Some(&[1, 2])), (&hosts[1], None)]);
+    let kills = ["3@1.5".to_string(), "1@2".to_string(), "5@2".to_string()];
+    let out = tmp.path().join("hosts");
+    let mut extra = vec![
+        "--mode",
+        "recall",
+        "--weights",
+        w.to_str().unwrap(),
+        "--quiet",
+    ];
+    for k in &kills {
+        extra.extend(["--kill", k.as_str()]);
+    }
+    let o = on_hosts("topologies/ring.toml", "3", &file, &out, &extra);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let s = summary(&out);
+    let restarts = s["restarts"].as_array().unwrap();
+    assert_eq!(restarts.len(), 3, "{restarts:?}");
+    assert!(
+        restarts.iter().all(|r| r["reason"] == "scheduled"),
+        "{restarts:?}"
+    );
+    let reference = tmp.path().join("in-process");
+    recall_in_process("3", &w, &kills, &reference);
+    assert_eq!(sha(&out), sha(&reference));
+    // No failover: each host ran its own agents' restarts.
+    let logs = assert_clean(&mut hosts);
+    for l in &logs {
+        assert_eq!(l.matches("accepted").count(), 1, "{l}");
+        assert_eq!(l.matches("ended").count(), 1, "{l}");
+    }
+}
