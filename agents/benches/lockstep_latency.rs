@@ -586,7 +586,7 @@ fn event_round_trip<S: iceoryx2::service::Service>(kind: &str, rounds: u64, tag:
 }
 
 fn events_table(rounds: u64) {
-    use shoal::run::ipc::ports::WakeService;
+    use shoal::run::ipc::service::WakeService;
     println!(
         "wake-up mechanism: notify + wait round trips between two processes, {rounds} after {WARMUP} warm-up"
     );
@@ -615,7 +615,7 @@ fn main() {
         let (prefix, root) = (&args.event_iox[0], &args.event_iox[1]);
         match kind.as_str() {
             "default" => event_echo::<iceoryx2::service::ipc::Service>(prefix, root, false),
-            _ => event_echo::<shoal::run::ipc::ports::WakeService>(prefix, root, true),
+            _ => event_echo::<shoal::run::ipc::service::WakeService>(prefix, root, true),
         }
         return;
     }

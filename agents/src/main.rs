@@ -6,7 +6,7 @@
 use std::process::ExitCode;
 
 use shoal::exit;
-use shoal::run::ipc::{AgentProcessError, run_agent_process};
+use shoal::run::ipc::agent::{AgentProcessError, run_agent_process};
 use shoal::wire::AgentCommand;
 
 fn main() -> ExitCode {

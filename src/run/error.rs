@@ -87,7 +87,7 @@ pub enum BackendError {
     /// The multi-host machinery failed ([`crate::run::hosts`]).
     #[cfg(feature = "hosts")]
     #[error(transparent)]
-    Hosts(Box<crate::run::hosts::HostsError>),
+    Hosts(Box<crate::run::hosts::error::HostsError>),
 }
 
 impl BackendError {
@@ -107,8 +107,8 @@ impl BackendError {
 }
 
 #[cfg(feature = "hosts")]
-impl From<crate::run::hosts::HostsError> for BackendError {
-    fn from(e: crate::run::hosts::HostsError) -> Self {
+impl From<crate::run::hosts::error::HostsError> for BackendError {
+    fn from(e: crate::run::hosts::error::HostsError) -> Self {
         BackendError::Hosts(Box::new(e))
     }
 }

@@ -216,7 +216,7 @@ impl Run {
                 lockstep::drive(plan, &mut b, &mut recorder, progress)
             }
             Backend::MultiProcess(mp) => {
-                let driven = match ipc::start(plan, mp) {
+                let driven = match ipc::supervisor::start(plan, mp) {
                     Ok(mut b) => lockstep::drive(plan, &mut b, &mut recorder, progress),
                     Err(e) => Err(e.into()),
                 };

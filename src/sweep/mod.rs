@@ -43,6 +43,7 @@
 //! `inf` where an agent never converged, empty where a run did not complete),
 //! `DIR/figures/` ([`figures`]) and `DIR/report.md` ([`report`]).
 
+pub mod error;
 pub mod figures;
 pub mod progress;
 pub mod report;
@@ -50,134 +51,8 @@ pub mod runner;
 pub mod spec;
 pub mod table;
 
-use std::path::PathBuf;
-
+pub use error::SweepError;
 pub use progress::{Console, Progress, Silent};
-pub use runner::{AgentProcesses, Finished, Options, run, run_dir};
+pub use runner::{AgentProcesses, Finished, Keep, Options, run, run_dir};
 pub use spec::{Axis, Point, Sweep};
 pub use table::{Kpi, Outcome, Status};
-
-use crate::output::figures::FigureError;
-use crate::run::signals::Signal;
-
-/// What each run keeps besides `summary.json` and `resolved.toml` (`--keep`).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub struct Keep {
-    /// `telemetry.csv`, `weights_sample.csv`, `links.csv`.
-    pub telemetry: bool,
-    /// `weights/` (learning runs).
-    pub weights: bool,
-    /// The run's figures and report.md (implies the telemetry they are drawn from).
-    pub figures: bool,
-    /// `run.mcap` ([`crate::output::viewer`]).
-    pub mcap: bool,
-}
-
-impl std::str::FromStr for Keep {
-    type Err = String;
-    /// A comma-separated list of `telemetry`, `weights`, `figures`, `mcap`.
-    fn from_str(s: &str) -> Result<Self, String> {
-        let mut k = Keep::default();
-        for part in s.split(',').map(str::trim).filter(|p| !p.is_empty()) {
-            match part {
-                "telemetry" => k.telemetry = true,
-                "weights" => k.weights = true,
-                "figures" => k.figures = true,
-                "mcap" => k.mcap = true,
-                other => {
-                    return Err(format!(
-                        "{other:?} is not an output a run can keep (telemetry, weights, figures, mcap)"
-                    ));
-                }
-            }
-        }
-        Ok(k)
-    }
-}
-
-/// Why a sweep did not complete.
-#[derive(Debug, thiserror::Error)]
-pub enum SweepError {
-    /// The sweep file could not be read.
-    #[error("{file}: cannot read the sweep: {source}")]
-    Read {
-        /// The file.
-        file: String,
-        /// The I/O error.
-        source: std::io::Error,
-    },
-    /// Not TOML, or not the schema.
-    #[error("{file}: {message}")]
-    Parse {
-        /// The file.
-        file: String,
-        /// The parser's message.
-        message: String,
-    },
-    /// Keys, values or runs that cannot be run; nothing was written.
-    #[error("{file}: invalid sweep:{}", crate::check::bullet_list(problems))]
-    Invalid {
-        /// The file.
-        file: String,
-        /// One line per problem, naming the axis or the run.
-        problems: Vec<String>,
-    },
-    /// The output directory holds a sweep already.
-    #[error("{dir} holds a sweep already: --resume to finish it, --fresh to replace it, or another --out", dir = dir.display())]
-    Exists {
-        /// The directory.
-        dir: PathBuf,
-    },
-    /// `--resume` with another sweep file than the one the directory was started with.
-    #[error("{dir} was started with another sweep file than {file} (its copy is {dir}/sweep.toml): resume with that one, or --fresh", dir = dir.display(), file = file.display())]
-    Changed {
-        /// The directory.
-        dir: PathBuf,
-        /// The sweep file given.
-        file: PathBuf,
-    },
-    /// Writing an output failed.
-    #[error("{file}: {source}", file = file.display())]
-    Output {
-        /// The file.
-        file: PathBuf,
-        /// The I/O error.
-        source: std::io::Error,
-    },
-    /// Drawing the figures failed.
-    #[error(transparent)]
-    Figure(#[from] FigureError),
-    /// SIGINT or SIGTERM stopped the sweep; the finished runs and their rows are kept.
-    #[error("stopped by {signal}: {finished} of {total} runs finished (sweep.csv has their rows); `--resume` runs the rest into {dir}", dir = dir.display())]
-    Interrupted {
-        /// Which signal.
-        signal: Signal,
-        /// Runs finished.
-        finished: usize,
-        /// Runs in all.
-        total: usize,
-        /// The output directory.
-        dir: PathBuf,
-    },
-}
-
-impl SweepError {
-    /// The process exit status ([`crate::exit`]).
-    pub fn exit_status(&self) -> u8 {
-        use crate::exit;
-        match self {
-            SweepError::Read { .. }
-            | SweepError::Parse { .. }
-            | SweepError::Invalid { .. }
-            | SweepError::Exists { .. }
-            | SweepError::Changed { .. } => exit::BAD_INPUT,
-            SweepError::Output { .. } => exit::FAILURE,
-            SweepError::Figure(f) => f.exit_status(),
-            SweepError::Interrupted {
-                signal: Signal::Int,
-                ..
-            } => exit::SIGINT,
-            SweepError::Interrupted { .. } => exit::SIGTERM,
-        }
-    }
-}

@@ -4,7 +4,7 @@
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-use super::SweepError;
+use super::error::SweepError;
 use super::figures::draw_all;
 use super::progress::clock;
 use super::spec::{Sweep, show};

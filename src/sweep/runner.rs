@@ -7,10 +7,10 @@ use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
+use super::error::SweepError;
 use super::progress::Progress;
 use super::spec::{Point, Sweep};
 use super::table::{Kpi, Outcome, Status, csv, params};
-use super::{Keep, SweepError};
 use crate::config::plan::Plan;
 use crate::model::weights::write_atomic;
 use crate::output::Outputs;
@@ -19,6 +19,41 @@ use crate::run::error::RunError;
 use crate::run::ipc::{IpcOptions, MultiProcess};
 use crate::run::signals::{catch_termination_signals, stop_requested};
 use crate::run::{Backend, Run};
+
+/// What each run keeps besides `summary.json` and `resolved.toml` (`--keep`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Keep {
+    /// `telemetry.csv`, `weights_sample.csv`, `links.csv`.
+    pub telemetry: bool,
+    /// `weights/` (learning runs).
+    pub weights: bool,
+    /// The run's figures and report.md (implies the telemetry they are drawn from).
+    pub figures: bool,
+    /// `run.mcap` ([`crate::output::viewer`]).
+    pub mcap: bool,
+}
+
+impl std::str::FromStr for Keep {
+    type Err = String;
+    /// A comma-separated list of `telemetry`, `weights`, `figures`, `mcap`.
+    fn from_str(s: &str) -> Result<Self, String> {
+        let mut k = Keep::default();
+        for part in s.split(',').map(str::trim).filter(|p| !p.is_empty()) {
+            match part {
+                "telemetry" => k.telemetry = true,
+                "weights" => k.weights = true,
+                "figures" => k.figures = true,
+                "mcap" => k.mcap = true,
+                other => {
+                    return Err(format!(
+                        "{other:?} is not an output a run can keep (telemetry, weights, figures, mcap)"
+                    ));
+                }
+            }
+        }
+        Ok(k)
+    }
+}
 
 /// How the runs of a multi-process sweep start their agents.
 #[derive(Debug, Clone)]

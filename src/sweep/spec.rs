@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use serde::Deserialize;
 use toml::Value;
 
-use super::SweepError;
+use super::error::SweepError;
 use crate::config::plan::Plan;
 use crate::config::scenario::{PAPER_SOURCE, Scenario};
 use crate::model::controller::Mode;

@@ -28,7 +28,7 @@ use crate::model::weights::{STAGING_DIR, file_name, write_atomic};
 use crate::run::error::BackendError;
 use crate::run::ipc::children::Children;
 use crate::run::ipc::ports::{DonePort, Nodes, RelayPorts, Sizes, SupervisorPorts, send};
-use crate::run::ipc::{IpcOptions, iox};
+use crate::run::ipc::service::{IpcOptions, iox};
 use crate::run::signals::stop_requested;
 use crate::wire::host::{Down, Hello, PlanMsg, PlanReply, Up};
 use crate::wire::signed::{Key, verify};

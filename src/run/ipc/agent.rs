@@ -10,7 +10,7 @@ use iceoryx2::port::listener::ListenerWaitError;
 use iceoryx2::port::subscriber::Subscriber;
 
 use super::ports::{AgentPorts, Nodes, Sizes, send};
-use super::{IpcOptions, Svc, iox};
+use super::service::{IpcOptions, Svc, iox};
 use crate::config::plan::PlanError;
 use crate::config::plan::Resolved;
 use crate::model::agent::Message;

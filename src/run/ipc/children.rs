@@ -9,8 +9,7 @@ use std::time::{Duration, Instant};
 
 use iceoryx2::prelude::*;
 
-use super::ports::WakeService;
-use super::{Svc, remove_dead};
+use super::service::{Svc, WakeService, remove_dead};
 use crate::exit::AgentExit;
 use crate::run::coordinator::Gone;
 use crate::run::error::BackendError;

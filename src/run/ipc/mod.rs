@@ -79,22 +79,13 @@
 pub mod agent;
 pub mod children;
 pub mod ports;
+pub mod service;
 pub mod supervisor;
 
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use iceoryx2::prelude::*;
-
-pub use agent::{AgentProcessError, run_agent_process};
-
-pub use supervisor::start;
-
-use crate::run::error::BackendError;
-use crate::wire::ServiceNames;
-
-/// The iceoryx2 service type of every service of a run.
-pub type Svc = ipc::Service;
+pub use service::{IpcOptions, Svc};
 
 /// The window of a run whose steps have `substeps` RK4 substeps, unless
 /// [`MultiProcess::window`] sets one: about 512 substeps of run-ahead, at least 32 and at most
@@ -102,169 +93,6 @@ pub type Svc = ipc::Service;
 /// for a CPU to take their records (BENCHMARKS.md, "The window").
 pub fn default_window(substeps: u32) -> u64 {
     (512 / u64::from(substeps.max(1))).clamp(32, 256)
-}
-
-/// An `BackendError::Iceoryx` maker for `map_err` (allocates nothing unless it fails: these
-/// calls are on every step).
-pub(crate) fn iox<E: std::fmt::Debug>(what: &'static str) -> impl FnOnce(E) -> BackendError {
-    move |e| BackendError::Iceoryx {
-        what: what.to_string(),
-        detail: format!("{e:?}"),
-    }
-}
-
-/// [`iox`] with a context formatted only if it fails.
-pub(crate) fn iox_at<E: std::fmt::Debug>(
-    what: impl FnOnce() -> String,
-) -> impl FnOnce(E) -> BackendError {
-    move |e| BackendError::Iceoryx {
-        what: what(),
-        detail: format!("{e:?}"),
-    }
-}
-
-/// How a run's processes find each other.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct IpcOptions {
-    /// Names the run's services (`shoal/<run-id>/…`).
-    pub run_id: String,
-    /// iceoryx2 shared-memory prefix (default: iceoryx2's).
-    pub prefix: Option<String>,
-    /// iceoryx2 root path (default: iceoryx2's).
-    pub root: Option<PathBuf>,
-}
-
-impl IpcOptions {
-    /// The iceoryx2 configuration: iceoryx2's defaults, with the prefix and root if given
-    /// (never reads a config file), and without iceoryx2's automatic sweeps for dead nodes.
-    /// By default every node creation, node drop and service open lists every node of the
-    /// prefix and inspects each: O(N) per call, O(N²) for a run's start (12 s of the start
-    /// of a 100-agent run, BENCHMARKS.md, "Many agents"). shoal sweeps where processes die
-    /// instead: the supervisor before it starts a run and once it has started a dead agent's
-    /// replacement ([`children`]), and an agent whose ports do not open at once.
-    pub fn config(&self) -> Result<Config, BackendError> {
-        let mut cfg = Config::default();
-        cfg.global.node.cleanup_dead_nodes_on_creation = false;
-        cfg.global.node.cleanup_dead_nodes_on_destruction = false;
-        cfg.global.service.cleanup_dead_nodes_on_open = false;
-        if let Some(p) = &self.prefix {
-            cfg.global.prefix =
-                FileName::new(p.as_bytes()).map_err(iox_at(|| format!("prefix {p:?}")))?;
-        }
-        if let Some(r) = &self.root {
-            let mut s = r.display().to_string();
-            if !s.ends_with('/') {
-                s.push('/');
-            }
-            cfg.global.set_root_path(
-                &iceoryx2::prelude::Path::new(s.as_bytes())
-                    .map_err(iox_at(|| format!("root {s:?}")))?,
-            );
-        }
-        Ok(cfg)
-    }
-
-    /// The configuration of the agents' wake events ([`ports::WakeService`]): the same root,
-    /// and the prefix with a `w` appended, so the two service types never see each other's
-    /// nodes.
-    pub fn wake_config(&self) -> Result<Config, BackendError> {
-        let mut cfg = self.config()?;
-        let p = format!("{}w", cfg.global.prefix);
-        cfg.global.prefix =
-            FileName::new(p.as_bytes()).map_err(iox_at(|| format!("prefix {p:?}")))?;
-        Ok(cfg)
-    }
-
-    /// The run's service names.
-    pub fn names(&self) -> ServiceNames<'_> {
-        ServiceNames {
-            run_id: &self.run_id,
-        }
-    }
-
-    /// `shoal/<run-id>/node/<j>/estimate`.
-    pub fn estimate_service(&self, j: u32) -> String {
-        self.names().estimate(j)
-    }
-
-    /// After a run with its own prefix: removes what dead nodes left (also of processes
-    /// killed while they created their node); then, if no iceoryx2 node of this prefix and
-    /// root is alive, removes the prefix's management segments in /dev/shm and the empty
-    /// `services/` and `nodes/` folders under the root, so the run leaves nothing behind.
-    /// With iceoryx2's default prefix (shared by every iceoryx2 application) nothing is
-    /// touched.
-    pub fn remove_isolated_leftovers(&self) -> Result<(), BackendError> {
-        if self.prefix.is_none() {
-            return Ok(());
-        }
-        let (cfg, wake) = (self.config()?, self.wake_config()?);
-        if remove_dead::<Svc>(&cfg)? + remove_dead::<ports::WakeService>(&wake)? > 0 {
-            return Ok(());
-        }
-        if let Some(root) = &self.root {
-            // A process killed while it created its node leaves files iceoryx2 reports as
-            // already cleaned up: `nodes/<prefix><id>.*` and `nodes/<id>/<prefix>…` (the
-            // wake prefix starts with the run's prefix).
-            remove_node_files(root, &cfg.global.prefix.to_string());
-        }
-        // SAFETY: no node of these prefixes is alive any more, so no process uses the
-        // segments.
-        unsafe { iceoryx2::testing::remove_global_mgmt_segment::<Svc>(&self.config()?) }
-            .map_err(iox("remove the prefix's management segment"))?;
-        unsafe {
-            iceoryx2::testing::remove_global_mgmt_segment::<ports::WakeService>(
-                &self.wake_config()?,
-            )
-        }
-        .map_err(iox("remove the wake prefix's management segment"))?;
-        if let Some(root) = &self.root {
-            for sub in ["services", "nodes"] {
-                let _ = std::fs::remove_dir(root.join(sub));
-            }
-            let _ = std::fs::remove_dir(root);
-        }
-        Ok(())
-    }
-}
-
-/// Removes what the dead nodes of `cfg`'s prefix left; returns how many are alive.
-pub(super) fn remove_dead<S: iceoryx2::service::Service>(
-    cfg: &Config,
-) -> Result<usize, BackendError> {
-    let mut alive = 0usize;
-    Node::<S>::list(cfg, |state| {
-        match state {
-            NodeState::Alive(_) => alive += 1,
-            NodeState::Dead(view) => {
-                let _ = view.try_remove_stale_resources();
-            }
-            _ => {}
-        }
-        CallbackProgression::Continue
-    })
-    .map_err(iox("list nodes"))?;
-    Ok(alive)
-}
-
-/// Removes the node files under `root` whose names start with `prefix`.
-fn remove_node_files(root: &Path, prefix: &str) {
-    let ours = |e: &std::fs::DirEntry| e.file_name().to_string_lossy().starts_with(prefix);
-    for e in std::fs::read_dir(root.join("nodes"))
-        .into_iter()
-        .flatten()
-        .flatten()
-    {
-        if e.path().is_dir() {
-            for f in std::fs::read_dir(e.path()).into_iter().flatten().flatten() {
-                if ours(&f) {
-                    let _ = std::fs::remove_file(f.path());
-                }
-            }
-            let _ = std::fs::remove_dir(e.path());
-        } else if ours(&e) {
-            let _ = std::fs::remove_file(e.path());
-        }
-    }
 }
 
 /// The `agent` binary: `given`, or the one beside this executable; an error naming it if it

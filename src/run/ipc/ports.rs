@@ -10,50 +10,11 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
-use iceoryx2_bb_elementary_traits::testing::abandonable::Abandonable;
-use iceoryx2_cal::shm_allocator::bump_allocator::BumpAllocator;
-use iceoryx2_cal::shm_allocator::pool_allocator::PoolAllocator;
 
-use super::{IpcOptions, Svc, iox, iox_at};
+use super::service::{IpcOptions, Svc, WakeService, iox, iox_at};
 use crate::run::error::BackendError;
 use crate::wire::{Control, EstimateMsg, Record, Telemetry};
 use crate::world::topology::Topology;
-
-/// The service type of the agents' `wake` events: iceoryx2's `ipc::Service` with its event
-/// on a process-shared semaphore (a futex) instead of a Unix datagram socket. A notification
-/// then costs no system call while the listener is running, and a wakeup about half of the
-/// socket's (BENCHMARKS.md, "Event mechanisms"). Its listener cannot wait with a timeout
-/// (iceoryx2's semaphore timed wait polls), only block: so only agents wait on it, which
-/// end with their supervisor (`PR_SET_PDEATHSIG`). Its services live under their own
-/// prefix ([`IpcOptions::wake_config`]), apart from the run's other services.
-#[derive(Debug, Clone)]
-pub struct WakeService {}
-
-impl iceoryx2::service::Service for WakeService {
-    type StaticStorage = iceoryx2_cal::static_storage::recommended::Ipc;
-    type ConfigSerializer = iceoryx2_cal::serialize::recommended::Recommended;
-    type PersistentDynamicStorage<T: Debug + Send + Sync + ZeroCopySend + 'static> =
-        iceoryx2_cal::dynamic_storage::recommended::PersistentIpc<T>;
-    type Bag = iceoryx2_cal::bag::recommended::Recommended;
-    type DynamicStorage<T: Debug + Send + Sync + ZeroCopySend + 'static> =
-        iceoryx2_cal::dynamic_storage::recommended::Ipc<T>;
-    type ServiceNameHasher = iceoryx2_cal::hash::recommended::Recommended;
-    type SharedMemory = iceoryx2_cal::shared_memory::recommended::Ipc<PoolAllocator>;
-    type ResizableSharedMemory =
-        iceoryx2_cal::resizable_shared_memory::recommended::Ipc<PoolAllocator>;
-    type Connection = iceoryx2_cal::zero_copy_connection::recommended::Ipc;
-    type Event = iceoryx2_cal::event::SemaphoreShmCountingBitSet;
-    type Monitoring = iceoryx2_cal::monitoring::recommended::Ipc;
-    type Reactor = iceoryx2_cal::reactor::recommended::Ipc;
-    type ArcThreadSafetyPolicy<T: Send + Debug + Abandonable> =
-        iceoryx2_cal::arc_sync_policy::single_threaded::SingleThreaded<T>;
-    type BlackboardMgmt<K: Send + Sync + Debug + ZeroCopySend + 'static> =
-        iceoryx2_cal::dynamic_storage::recommended::Ipc<K>;
-    type BlackboardPayload = iceoryx2_cal::shared_memory::recommended::Ipc<BumpAllocator>;
-    type UniqueId = iceoryx2::unique_id_generator::unique_system_id::UniqueSystemId;
-}
-
-impl iceoryx2::service::internal::ServiceInternal<WakeService> for WakeService {}
 
 /// A process's two iceoryx2 nodes: one for the run's services, one for the wake events.
 pub struct Nodes {

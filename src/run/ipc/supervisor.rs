@@ -6,9 +6,10 @@
 
 use std::time::Duration;
 
+use super::MultiProcess;
 use super::children::Children;
 use super::ports::{Nodes, Sizes, SupervisorPorts, send};
-use super::{MultiProcess, iox};
+use super::service::iox;
 use crate::config::plan::{Plan, Resolved};
 use crate::model::rbf::LatticeSpec;
 use crate::model::weights::{Knowledge, STAGING_DIR, write_atomic};
