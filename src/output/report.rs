@@ -87,10 +87,10 @@ fn describe_environment(s: &crate::config::scenario::Scenario) -> Option<String>
     (!parts.is_empty()).then(|| parts.join("; "))
 }
 
-/// The text of `report.md` for `run`, with its `figures` inlined.
+/// The text of `report.md` for `run`, with its `figures` inlined: the status, the
+/// configuration, the metrics and restarts, the figures, and the model decisions that apply.
 pub fn report(run: &Run, figures: &[PathBuf]) -> String {
     let r = &run.resolved;
-    let s = &r.scenario;
     let mut md = String::new();
     let _ = writeln!(
         md,
@@ -112,9 +112,42 @@ pub fn report(run: &Run, figures: &[PathBuf]) -> String {
         }
     };
     let _ = writeln!(md, "{status}\n\n## Configuration\n");
+    configuration(&mut md, r);
+    if let Some(x) = &run.summary {
+        metrics(&mut md, x);
+    }
+    md.push_str("\n## Figures\n\n");
+    for f in figures
+        .iter()
+        .filter(|f| f.extension().is_some_and(|e| e == "png" || e == "gif"))
+    {
+        let rel = f.strip_prefix(&run.dir).unwrap_or(f);
+        let name = f
+            .file_stem()
+            .map_or_else(String::new, |n| n.to_string_lossy().into_owned());
+        let name = match f.extension().is_some_and(|e| e == "gif") {
+            true => format!("{name} (animation)"),
+            false => name,
+        };
+        let _ = writeln!(md, "![{name}]({})\n", rel.display());
+    }
+    md.push_str("## Model decisions that apply (docs/model-decisions.md)\n\n");
+    for line in decisions(run) {
+        let _ = writeln!(md, "- {line}");
+    }
+    md
+}
+
+/// `[a, b] s`.
+fn window(w: [f64; 2]) -> String {
+    format!("[{}, {}] s", fmt_f(w[0]), fmt_f(w[1]))
+}
+
+/// The configuration table: the fixed rows, then the edges with link keys of their own.
+fn configuration(md: &mut String, r: &crate::config::plan::Resolved) {
+    let s = &r.scenario;
     let c = &s.controller;
     let l = &s.lattice;
-    let window = |w: [f64; 2]| format!("[{}, {}] s", fmt_f(w[0]), fmt_f(w[1]));
     let mut rows: Vec<(&str, String)> = vec![
         ("mode", r.mode.as_str().into()),
         ("scenario", r.scenario_source.clone()),
@@ -209,69 +242,62 @@ pub fn report(run: &Run, figures: &[PathBuf]) -> String {
     {
         let _ = writeln!(md, "| {k} | {} |", v.replace('|', "\\|"));
     }
-    if let Some(x) = &run.summary {
+}
+
+/// The metrics per agent and the restarts of a completed run.
+fn metrics(md: &mut String, x: &crate::output::metrics::Summary) {
+    let _ = writeln!(
+        md,
+        "\n## Metrics (`summary.json`, window {})\n",
+        window(x.metrics_window_s)
+    );
+    md.push_str("| agent | tracking RMS (m) | tracking max (m) | heading RMS (rad) | observer error | approx. rel. RMS k = 1, 2, 3 | restarts | recovery (s) | peak after rejoin (m) |\n|---|---|---|---|---|---|---|---|---|\n");
+    for a in &x.agents {
         let _ = writeln!(
             md,
-            "\n## Metrics (`summary.json`, window {})\n",
-            window(x.metrics_window_s)
+            "| {} | {} | {} | {} | {} | {}, {}, {} | {} | {} | {} |",
+            a.id,
+            fmt_f(a.tracking_rms_m),
+            fmt_f(a.tracking_max_m),
+            fmt_f(a.heading_rms_rad),
+            fmt_f(a.observer_error_final),
+            fmt_f(a.approx_rel_rms[0]),
+            fmt_f(a.approx_rel_rms[1]),
+            fmt_f(a.approx_rel_rms[2]),
+            a.restarts,
+            opt(a.recovery_s),
+            opt(a.peak_error_after_rejoin_m)
         );
-        md.push_str("| agent | tracking RMS (m) | tracking max (m) | heading RMS (rad) | observer error | approx. rel. RMS k = 1, 2, 3 | restarts | recovery (s) | peak after rejoin (m) |\n|---|---|---|---|---|---|---|---|---|\n");
-        for a in &x.agents {
+    }
+    if !x.restarts.is_empty() {
+        let _ = writeln!(
+            md,
+            "\n## Restarts (recovered: back under {} m)\n",
+            fmt_f(x.recovery_threshold_m)
+        );
+        md.push_str("| agent | t (s) | reason | attempts | down (wall ms) | own peak error (m) | own recovery (s) |\n|---|---|---|---|---|---|---|\n");
+        for rs in &x.restarts {
+            let own = &rs.effects[rs.agent as usize - 1];
             let _ = writeln!(
                 md,
-                "| {} | {} | {} | {} | {} | {}, {}, {} | {} | {} | {} |",
-                a.id,
-                fmt_f(a.tracking_rms_m),
-                fmt_f(a.tracking_max_m),
-                fmt_f(a.heading_rms_rad),
-                fmt_f(a.observer_error_final),
-                fmt_f(a.approx_rel_rms[0]),
-                fmt_f(a.approx_rel_rms[1]),
-                fmt_f(a.approx_rel_rms[2]),
-                a.restarts,
-                opt(a.recovery_s),
-                opt(a.peak_error_after_rejoin_m)
+                "| {} | {} | {} | {} | {:.1} | {} | {} |",
+                rs.agent,
+                fmt_f(rs.t_s),
+                rs.reason.as_str(),
+                rs.attempts,
+                rs.downtime_wall_ms,
+                fmt_f(own.peak_error_m),
+                opt(own.recovery_s)
             );
         }
-        if !x.restarts.is_empty() {
-            let _ = writeln!(
-                md,
-                "\n## Restarts (recovered: back under {} m)\n",
-                fmt_f(x.recovery_threshold_m)
-            );
-            md.push_str("| agent | t (s) | reason | attempts | down (wall ms) | own peak error (m) | own recovery (s) |\n|---|---|---|---|---|---|---|\n");
-            for rs in &x.restarts {
-                let own = &rs.effects[rs.agent as usize - 1];
-                let _ = writeln!(
-                    md,
-                    "| {} | {} | {} | {} | {:.1} | {} | {} |",
-                    rs.agent,
-                    fmt_f(rs.t_s),
-                    rs.reason.as_str(),
-                    rs.attempts,
-                    rs.downtime_wall_ms,
-                    fmt_f(own.peak_error_m),
-                    opt(own.recovery_s)
-                );
-            }
-        }
     }
-    md.push_str("\n## Figures\n\n");
-    for f in figures
-        .iter()
-        .filter(|f| f.extension().is_some_and(|e| e == "png" || e == "gif"))
-    {
-        let rel = f.strip_prefix(&run.dir).unwrap_or(f);
-        let name = f
-            .file_stem()
-            .map_or_else(String::new, |n| n.to_string_lossy().into_owned());
-        let name = match f.extension().is_some_and(|e| e == "gif") {
-            true => format!("{name} (animation)"),
-            false => name,
-        };
-        let _ = writeln!(md, "![{name}]({})\n", rel.display());
-    }
-    md.push_str("## Model decisions that apply (docs/model-decisions.md)\n\n");
+}
+
+/// The model decisions (docs/model-decisions.md) that apply to `run`.
+fn decisions(run: &Run) -> Vec<String> {
+    let r = &run.resolved;
+    let s = &r.scenario;
+    let c = &s.controller;
     let mut d: Vec<String> = vec![
         "§1–§3, §10–§11: the Fossen 3-DOF plant with the sign fixes, Z = ν, s(Z) = exp(−‖Z − μ‖²/γ²).".into(),
         match s.neighbour_hold {
@@ -315,10 +341,7 @@ pub fn report(run: &Run, figures: &[PathBuf]) -> String {
     if run.summary.as_ref().is_some_and(|x| !x.restarts.is_empty()) {
         d.push("B9–B10: restarts at a step boundary from the vehicle's state and W̄; recovery against `metrics.recovery_threshold_m`.".into());
     }
-    for line in d {
-        let _ = writeln!(md, "- {line}");
-    }
-    md
+    d
 }
 
 /// Writes `run.dir/report.md` (atomically); returns its path.

@@ -10,7 +10,7 @@ use plotters::prelude::*;
 
 use super::spec::{Sweep, show};
 use super::table::{KPI_COLUMNS, Outcome, Status};
-use crate::output::figures::{FigureError, agent_color, install_font, tick};
+use crate::output::figures::{Drawable, FigureError, agent_color, render_files, tick};
 
 /// Lines per panel before the other axes are pooled.
 pub const MAX_LINES: usize = 8;
@@ -207,6 +207,26 @@ fn lines(sweep: &Sweep, a: usize, ok: &[&Outcome], c: usize) -> Vec<Line> {
         .collect()
 }
 
+/// One sweep figure: a KPI per panel over an axis.
+struct Drawing<'a> {
+    title: &'a str,
+    x_label: &'a str,
+    panels: &'a [Panel],
+    left_out: &'a [(usize, usize)],
+}
+
+impl Drawable for Drawing<'_> {
+    fn draw_on<DB: DrawingBackend>(
+        &self,
+        root: DrawingArea<DB, plotters::coord::Shift>,
+    ) -> Result<(), String>
+    where
+        DB::ErrorType: 'static,
+    {
+        draw(root, self.title, self.x_label, self.panels, self.left_out)
+    }
+}
+
 fn render(
     name: &str,
     title: &str,
@@ -215,35 +235,13 @@ fn render(
     left_out: &[(usize, usize)],
     dir: &Path,
 ) -> Result<Vec<PathBuf>, FigureError> {
-    install_font();
-    std::fs::create_dir_all(dir).map_err(|source| FigureError::Read {
-        file: dir.to_path_buf(),
-        source,
-    })?;
-    let size = (1300, 3 * 360 + 40);
-    let png = dir.join(format!("{name}.png"));
-    let svg = dir.join(format!("{name}.svg"));
-    let err = |file: &Path| {
-        let file = file.to_path_buf();
-        move |why: String| FigureError::Draw { file, why }
+    let d = Drawing {
+        title,
+        x_label,
+        panels,
+        left_out,
     };
-    draw(
-        BitMapBackend::new(&png, size).into_drawing_area(),
-        title,
-        x_label,
-        panels,
-        left_out,
-    )
-    .map_err(err(&png))?;
-    draw(
-        SVGBackend::new(&svg, size).into_drawing_area(),
-        title,
-        x_label,
-        panels,
-        left_out,
-    )
-    .map_err(err(&svg))?;
-    Ok(vec![png, svg])
+    Ok(render_files(&d, name, (1300, 3 * 360 + 40), dir)?.to_vec())
 }
 
 fn draw<DB: DrawingBackend>(

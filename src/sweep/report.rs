@@ -48,8 +48,43 @@ pub fn write(
 ) -> Result<Vec<PathBuf>, SweepError> {
     let fig_dir = out.join("figures");
     let mut files = draw_all(sweep, &fig_dir, outcomes)?;
-    let count = |s: Status| outcomes.iter().filter(|o| o.status == s).count();
     let mut r = String::new();
+    overview(&mut r, sweep, outcomes, wall_s);
+    axes(&mut r, sweep);
+    kpis(&mut r, sweep, outcomes);
+    incomplete(&mut r, outcomes);
+    let _ = writeln!(r, "\n## Figures\n");
+    let pngs: Vec<&PathBuf> = files
+        .iter()
+        .filter(|f| f.extension().is_some_and(|e| e == "png"))
+        .collect();
+    if pngs.is_empty() {
+        let _ = writeln!(r, "None (no axis has two values).");
+    }
+    for f in pngs {
+        let name = f.file_name().expect("a file").to_string_lossy();
+        let _ = writeln!(r, "![{name}](figures/{name})\n");
+    }
+    let _ = writeln!(
+        r,
+        "\n## Columns of sweep.csv\n\n`index`, one column per axis, `seed`, `status` (ok, diverged, failed), `reason`, `wall_s`, `agents`, then:\n"
+    );
+    for (c, what) in KPI_COLUMNS {
+        let _ = writeln!(r, "- `{c}`: {what}");
+    }
+    let _ = writeln!(r, "- `final_state_sha256`: the run's");
+    let path = out.join("report.md");
+    write_atomic(&path, r.as_bytes()).map_err(|source| SweepError::Output {
+        file: path.clone(),
+        source,
+    })?;
+    files.push(path);
+    Ok(files)
+}
+
+/// The title and the table of what was swept and how the runs ended.
+fn overview(r: &mut String, sweep: &Sweep, outcomes: &[Outcome], wall_s: f64) {
+    let count = |s: Status| outcomes.iter().filter(|o| o.status == s).count();
     let _ = writeln!(r, "# Sweep `{}`\n", sweep.name);
     let _ = writeln!(r, "| | |\n|---|---|");
     let _ = writeln!(
@@ -88,6 +123,10 @@ pub fn write(
         clock(wall_s),
         clock(run_wall)
     );
+}
+
+/// The axes: their values and which vary together.
+fn axes(r: &mut String, sweep: &Sweep) {
     let _ = writeln!(r, "## Axes\n");
     if sweep.axes.is_empty() {
         let _ = writeln!(r, "None: every run is the base scenario (with its seed).\n");
@@ -114,6 +153,10 @@ pub fn write(
         }
         r.push('\n');
     }
+}
+
+/// The KPIs per point: the mean over its completed runs, and their range.
+fn kpis(r: &mut String, sweep: &Sweep, outcomes: &[Outcome]) {
     let _ = writeln!(
         r,
         "## KPIs per point\n\nThe mean over the point's completed runs (its seeds), and their range where they differ.\n"
@@ -147,6 +190,10 @@ pub fn write(
         }
         let _ = writeln!(r, "| {} |", row.join(" | "));
     }
+}
+
+/// The runs that diverged or failed, with why.
+fn incomplete(r: &mut String, outcomes: &[Outcome]) {
     let bad: Vec<&Outcome> = outcomes.iter().filter(|o| o.status != Status::Ok).collect();
     if !bad.is_empty() {
         let _ = writeln!(
@@ -164,31 +211,4 @@ pub fn write(
             );
         }
     }
-    let _ = writeln!(r, "\n## Figures\n");
-    let pngs: Vec<&PathBuf> = files
-        .iter()
-        .filter(|f| f.extension().is_some_and(|e| e == "png"))
-        .collect();
-    if pngs.is_empty() {
-        let _ = writeln!(r, "None (no axis has two values).");
-    }
-    for f in pngs {
-        let name = f.file_name().expect("a file").to_string_lossy();
-        let _ = writeln!(r, "![{name}](figures/{name})\n");
-    }
-    let _ = writeln!(
-        r,
-        "\n## Columns of sweep.csv\n\n`index`, one column per axis, `seed`, `status` (ok, diverged, failed), `reason`, `wall_s`, `agents`, then:\n"
-    );
-    for (c, what) in KPI_COLUMNS {
-        let _ = writeln!(r, "- `{c}`: {what}");
-    }
-    let _ = writeln!(r, "- `final_state_sha256`: the run's");
-    let path = out.join("report.md");
-    write_atomic(&path, r.as_bytes()).map_err(|source| SweepError::Output {
-        file: path.clone(),
-        source,
-    })?;
-    files.push(path);
-    Ok(files)
 }

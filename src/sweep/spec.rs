@@ -7,10 +7,10 @@ use serde::Deserialize;
 use toml::Value;
 
 use super::error::SweepError;
-use crate::config::plan::Plan;
+use crate::config::plan::{Plan, PlanError};
 use crate::config::scenario::{PAPER_SOURCE, Scenario};
 use crate::model::controller::Mode;
-use crate::world::topology::{Generated, Topology, TopologyFile};
+use crate::world::topology::{Generated, Topology, TopologyError, TopologyFile};
 
 /// The sweep file as written.
 #[derive(Debug, Clone, Deserialize)]
@@ -114,6 +114,27 @@ pub struct Sweep {
     pub axes: Vec<Axis>,
     /// The seeds every point is run with (empty: once, with the scenario's seed).
     pub seeds: Vec<u64>,
+}
+
+/// Why a point of a sweep cannot run: a key or value it cannot set, its topology, or its
+/// plan. The messages name the key and value; the sweep adds the axis or the run.
+#[derive(Debug, thiserror::Error)]
+pub enum PointError {
+    /// A key path or value that cannot be set (e.g. `vehicles` has 5 entries, no [7]).
+    #[error("{0}")]
+    Key(String),
+    /// The point's topology.
+    #[error(transparent)]
+    Topology(#[from] TopologyError),
+    /// The point's plan (scenario and topology together, W̄).
+    #[error(transparent)]
+    Plan(#[from] PlanError),
+}
+
+impl From<String> for PointError {
+    fn from(s: String) -> Self {
+        PointError::Key(s)
+    }
 }
 
 /// A path's segments: `vehicles[2].mass_kg` → key, index, key.
@@ -246,6 +267,98 @@ pub fn show(v: &Value) -> String {
     }
 }
 
+/// The axes of `f`: each key of `[axes]` a group of its own, the keys of each `[[zip]]` one
+/// group, numbered 0.. in order; lists checked (not empty, not set twice, a zip's of one
+/// length).
+fn axes_of(f: &SweepFile, set: &[(String, Value)], problems: &mut Vec<String>) -> Vec<Axis> {
+    let mut axes = Vec::new();
+    let mut flat = Vec::new();
+    leaves(&f.axes, "", &mut flat);
+    for (key, v) in flat {
+        let group = axes.len();
+        axes.push((key, v, group, "axes".to_string()));
+    }
+    for (z, table) in f.zip.iter().enumerate() {
+        let mut flat = Vec::new();
+        leaves(table, "", &mut flat);
+        if flat.is_empty() {
+            problems.push(format!("zip[{z}] names no key"));
+        }
+        let group = axes.len();
+        for (key, v) in flat {
+            axes.push((key, v, group, format!("zip[{z}]")));
+        }
+    }
+    let mut checked = Vec::new();
+    for (key, v, group, table) in axes {
+        let Value::Array(values) = v else {
+            problems.push(format!(
+                "{table}.{key} must be a list of values (got {})",
+                show(&v)
+            ));
+            continue;
+        };
+        if values.is_empty() {
+            problems.push(format!("{table}.{key} lists no value"));
+            continue;
+        }
+        if set.iter().any(|(k, _)| *k == key) || checked.iter().any(|a: &Axis| a.key == key) {
+            problems.push(format!("{table}.{key} is set twice"));
+            continue;
+        }
+        checked.push(Axis { key, values, group });
+    }
+    // The groups, numbered 0.. in order.
+    let mut groups: Vec<usize> = checked.iter().map(|a| a.group).collect();
+    groups.dedup();
+    for a in &mut checked {
+        a.group = groups.iter().position(|g| *g == a.group).expect("listed");
+    }
+    for g in 0..groups.len() {
+        let members: Vec<&Axis> = checked.iter().filter(|a| a.group == g).collect();
+        let n = members[0].values.len();
+        if members.iter().any(|a| a.values.len() != n) {
+            let lens: Vec<String> = members
+                .iter()
+                .map(|a| format!("{} has {}", a.key, a.values.len()))
+                .collect();
+            problems.push(format!(
+                "the keys of a [[zip]] vary together and need as many values each: {}",
+                lens.join(", ")
+            ));
+        }
+    }
+    checked
+}
+
+/// The seeds of `f` (`seeds = n` or a list; empty: the scenario's own).
+fn seeds_of(
+    f: &SweepFile,
+    set: &[(String, Value)],
+    axes: &[Axis],
+    problems: &mut Vec<String>,
+) -> Vec<u64> {
+    let seeds = match &f.seeds {
+        None => Vec::new(),
+        Some(Seeds::Count(0)) => {
+            problems.push("seeds must be >= 1 (got 0)".into());
+            Vec::new()
+        }
+        Some(Seeds::Count(n)) => (0..*n).collect(),
+        Some(Seeds::List(l)) if l.is_empty() => {
+            problems.push("seeds lists no seed".into());
+            Vec::new()
+        }
+        Some(Seeds::List(l)) => l.clone(),
+    };
+    if !seeds.is_empty()
+        && (set.iter().any(|(k, _)| k == "seed") || axes.iter().any(|a| a.key == "seed"))
+    {
+        problems.push("give the seeds either as `seeds` or as the key `seed`, not both".into());
+    }
+    seeds
+}
+
 /// The pieces of one run, before it is planned.
 #[derive(Debug, Clone)]
 pub struct Prepared {
@@ -303,81 +416,8 @@ impl Sweep {
         let mut problems = Vec::new();
         let mut set = Vec::new();
         leaves(&f.set, "", &mut set);
-        let mut axes = Vec::new();
-        let mut flat = Vec::new();
-        leaves(&f.axes, "", &mut flat);
-        for (key, v) in flat {
-            let group = axes.len();
-            axes.push((key, v, group, "axes".to_string()));
-        }
-        for (z, table) in f.zip.iter().enumerate() {
-            let mut flat = Vec::new();
-            leaves(table, "", &mut flat);
-            if flat.is_empty() {
-                problems.push(format!("zip[{z}] names no key"));
-            }
-            let group = axes.len();
-            for (key, v) in flat {
-                axes.push((key, v, group, format!("zip[{z}]")));
-            }
-        }
-        let mut checked = Vec::new();
-        for (key, v, group, table) in axes {
-            let Value::Array(values) = v else {
-                problems.push(format!(
-                    "{table}.{key} must be a list of values (got {})",
-                    show(&v)
-                ));
-                continue;
-            };
-            if values.is_empty() {
-                problems.push(format!("{table}.{key} lists no value"));
-                continue;
-            }
-            if set.iter().any(|(k, _)| *k == key) || checked.iter().any(|a: &Axis| a.key == key) {
-                problems.push(format!("{table}.{key} is set twice"));
-                continue;
-            }
-            checked.push(Axis { key, values, group });
-        }
-        // The groups, numbered 0.. in order.
-        let mut groups: Vec<usize> = checked.iter().map(|a| a.group).collect();
-        groups.dedup();
-        for a in &mut checked {
-            a.group = groups.iter().position(|g| *g == a.group).expect("listed");
-        }
-        for g in 0..groups.len() {
-            let members: Vec<&Axis> = checked.iter().filter(|a| a.group == g).collect();
-            let n = members[0].values.len();
-            if members.iter().any(|a| a.values.len() != n) {
-                let lens: Vec<String> = members
-                    .iter()
-                    .map(|a| format!("{} has {}", a.key, a.values.len()))
-                    .collect();
-                problems.push(format!(
-                    "the keys of a [[zip]] vary together and need as many values each: {}",
-                    lens.join(", ")
-                ));
-            }
-        }
-        let seeds = match f.seeds {
-            None => Vec::new(),
-            Some(Seeds::Count(0)) => {
-                problems.push("seeds must be >= 1 (got 0)".into());
-                Vec::new()
-            }
-            Some(Seeds::Count(n)) => (0..n).collect(),
-            Some(Seeds::List(l)) if l.is_empty() => {
-                problems.push("seeds lists no seed".into());
-                Vec::new()
-            }
-            Some(Seeds::List(l)) => l,
-        };
-        if !seeds.is_empty()
-            && (set.iter().any(|(k, _)| k == "seed") || checked.iter().any(|a| a.key == "seed"))
-        {
-            problems.push("give the seeds either as `seeds` or as the key `seed`, not both".into());
-        }
+        let checked = axes_of(&f, &set, &mut problems);
+        let seeds = seeds_of(&f, &set, &checked, &mut problems);
         let sweep = Sweep {
             file: file.to_path_buf(),
             text: text.to_string(),
@@ -397,19 +437,29 @@ impl Sweep {
         if !problems.is_empty() {
             return Err(invalid(problems));
         }
-        // Each scenario key alone over the base and [set] (unknown keys, wrong types); then
-        // the first point, and every other value of every axis with the other axes at their
-        // first values: the problems are named by their axis.
+        let problems = sweep.check_values();
+        if problems.is_empty() {
+            Ok(sweep)
+        } else {
+            Err(invalid(problems))
+        }
+    }
+
+    /// Every value checked before anything runs: each scenario key alone over the base and
+    /// `[set]` (unknown keys, wrong types); then the first point, and every other value of
+    /// every axis with the other axes at their first values. The problems are named by
+    /// their axis.
+    fn check_values(&self) -> Vec<String> {
         let mut problems = Vec::new();
-        let mut base = sweep.base.clone();
-        for (k, v) in &sweep.set {
+        let mut base = self.base.clone();
+        for (k, v) in &self.set {
             if let Target::Scenario(path) = Target::of(k)
                 && let Err(e) = set_path(&mut base, &path, v.clone())
             {
                 problems.push(format!("set.{k}: {e}"));
             }
         }
-        for axis in &sweep.axes {
+        for axis in &self.axes {
             let Target::Scenario(path) = Target::of(&axis.key) else {
                 continue;
             };
@@ -423,11 +473,11 @@ impl Sweep {
             }
         }
         if !problems.is_empty() {
-            return Err(invalid(problems));
+            return problems;
         }
-        let firsts: Vec<Option<&Value>> = sweep.axes.iter().map(|a| a.values.first()).collect();
-        if let Err(e) = sweep.prepare_with(&firsts, None) {
-            let what: Vec<String> = sweep
+        let firsts: Vec<Option<&Value>> = self.axes.iter().map(|a| a.values.first()).collect();
+        if let Err(e) = self.prepare_with(&firsts, None) {
+            let what: Vec<String> = self
                 .axes
                 .iter()
                 .map(|a| format!("{} = {}", a.key, show(&a.values[0])))
@@ -438,21 +488,17 @@ impl Sweep {
                 format!("the first point ({}): {e}", what.join(", "))
             });
         } else {
-            for (a, axis) in sweep.axes.iter().enumerate() {
+            for (a, axis) in self.axes.iter().enumerate() {
                 for v in &axis.values[1..] {
                     let mut one = firsts.clone();
                     one[a] = Some(v);
-                    if let Err(e) = sweep.prepare_with(&one, None) {
+                    if let Err(e) = self.prepare_with(&one, None) {
                         problems.push(format!("axes `{}` = {}: {e}", axis.key, show(v)));
                     }
                 }
             }
         }
-        if problems.is_empty() {
-            Ok(sweep)
-        } else {
-            Err(invalid(problems))
-        }
+        problems
     }
 
     /// Every run: the groups crossed (the first varies slowest), the axes of a group
@@ -502,30 +548,29 @@ impl Sweep {
     }
 
     /// The scenario and topology of `point`.
-    pub fn prepare(&self, point: &Point) -> Result<Prepared, String> {
+    pub fn prepare(&self, point: &Point) -> Result<Prepared, PointError> {
         let values: Vec<Option<&Value>> = point.values.iter().map(Some).collect();
         self.prepare_with(&values, point.seed)
     }
 
     /// The plan of `point` (everything validated, nothing written).
-    pub fn plan(&self, point: &Point) -> Result<Plan, String> {
+    pub fn plan(&self, point: &Point) -> Result<Plan, PointError> {
         let p = self.prepare(point)?;
-        Plan::new(
+        Ok(Plan::new(
             p.scenario,
             &self.scenario_source,
             p.topology,
             &p.topology_source,
             self.mode,
             self.weights.as_deref(),
-        )
-        .map_err(|e| e.to_string())
+        )?)
     }
 
     fn prepare_with(
         &self,
         values: &[Option<&Value>],
         seed: Option<u64>,
-    ) -> Result<Prepared, String> {
+    ) -> Result<Prepared, PointError> {
         let mut scenario = self.base.clone();
         let mut topology = self.topology.clone();
         let mut agents: Option<u32> = None;
@@ -586,7 +631,7 @@ impl Sweep {
         agents: Option<u32>,
         seed: u64,
         keys: &[(String, Value)],
-    ) -> Result<(Topology, String), String> {
+    ) -> Result<(Topology, String), PointError> {
         const ATTEMPTS: u64 = 1000;
         let mut last = String::new();
         for attempt in 0..ATTEMPTS {
@@ -594,14 +639,16 @@ impl Sweep {
             let spec = format!("{}:{}:{}:{graph_seed}", parts[0], parts[1], parts[2]);
             match self.topology(&spec, agents, seed, keys) {
                 Ok(t) => return Ok(t),
-                Err(e) if e.contains("no directed spanning tree") => last = e,
+                Err(e @ PointError::Topology(TopologyError::Unreachable { .. })) => {
+                    last = e.to_string()
+                }
                 Err(e) => return Err(e),
             }
         }
-        Err(format!(
+        Err(PointError::Key(format!(
             "{}: none of {ATTEMPTS} graphs drawn for seed {seed} has a spanning tree rooted at the leader (the last: {last})",
             parts.join(":")
-        ))
+        )))
     }
 
     /// The topology `spec` (placeholders filled in) with `keys` set.
@@ -611,7 +658,7 @@ impl Sweep {
         agents: Option<u32>,
         seed: u64,
         keys: &[(String, Value)],
-    ) -> Result<(Topology, String), String> {
+    ) -> Result<(Topology, String), PointError> {
         // Placeholders (N, *) make a spec invalid, not a path: parse says which it is.
         let generated = Generated::parse(spec).is_some();
         let (t, source) = if generated {
@@ -628,24 +675,24 @@ impl Sweep {
             let spec = parts.join(":");
             let g = Generated::parse(&spec)
                 .expect("a generator's name")
-                .map_err(|e| e.to_string())?;
-            (g.topology().map_err(|e| e.to_string())?, spec)
+                .map_err(|e| PointError::Key(e.to_string()))?;
+            (g.topology()?, spec)
         } else {
             let path = if Path::new(spec).is_absolute() {
                 PathBuf::from(spec)
             } else {
                 self.file.parent().unwrap_or(Path::new("")).join(spec)
             };
-            let t = Topology::load(&path).map_err(|e| e.to_string())?;
+            let t = Topology::load(&path)?;
             (t, path.display().to_string())
         };
         if let Some(n) = agents
             && n != t.agents()
         {
-            return Err(format!(
+            return Err(PointError::Key(format!(
                 "agents = {n} but topology {source} has {} agents (write N in a generated topology, e.g. \"ring:N\", to take it from agents)",
                 t.agents()
-            ));
+            )));
         }
         if keys.is_empty() {
             return Ok((t, source));
@@ -660,7 +707,7 @@ impl Sweep {
                 e.to_string().trim_end()
             )
         })?;
-        let t = Topology::new(file, &source).map_err(|e| e.to_string())?;
+        let t = Topology::new(file, &source)?;
         Ok((t, source))
     }
 }

@@ -448,241 +448,311 @@ pub fn paper_figures(run: &Run, agent: u32) -> Result<Vec<Figure>, FigureError> 
             run.dir.display()
         )));
     }
-    let t = &run.telemetry;
-    let first = agents[0];
-    let time = |i: u32| t.col(i, "t_s");
-    let s = &run.resolved.scenario;
-    let offset = |i: u32| s.vehicle(i).map_or([0.0; 3], |v| v.offset);
-    let mut figs = Vec::new();
+    let v = View::new(run);
+    let mut figs = vec![v.estimator(), v.tracking(), v.formation(), v.weights_norm()];
+    figs.extend(v.weights(agent));
+    // Fig. 9: function approximation over the last part of the run.
+    figs.push(approximation(run, agent)?);
+    // Tracking error, log scale, restarts marked.
+    figs.push(tracking_error_figure(
+        "tracking_error",
+        "Tracking error ‖(x, y) − (x₀, y₀) − d‖ on a log scale; restarts as vertical dashed lines",
+        &[(run, false)],
+    ));
+    if let Some(l) = &run.links {
+        figs.push(links_figure(l));
+    }
+    Ok(figs)
+}
 
-    // Figs. 4 and 5, each with the whole run on the left and its transient on the right:
-    // per component its symbol, unit, scale and the columns of the estimate, the leader and
-    // the agent.
-    type Axis = (
-        &'static str,
-        &'static str,
-        f64,
-        &'static str,
-        &'static str,
-        &'static str,
-    );
-    let axes: [Axis; 3] = [
-        ("x", "x (m)", 1.0, "est_x_m", "leader_x_m", "x_m"),
-        ("y", "y (m)", 1.0, "est_y_m", "leader_y_m", "y_m"),
-        (
-            "ψ",
-            "ψ (deg)",
-            DEG,
-            "est_psi_rad",
-            "leader_psi_rad",
-            "psi_rad",
-        ),
-    ];
-    // The rows of agent i up to time `end`.
-    let upto = |i: u32, end: f64| time(i).partition_point(|&s| s <= end);
-    let tolerance = |lead: &str| transient::tolerance_of(t.col(first, lead));
-    // Every agent's `signal` column against the leader's, per component (plus the agent's
-    // offset dᵢ when `offsets`): what a transient window is cut from.
-    let deviations = |signal: fn(&Axis) -> &'static str, offsets: bool| {
-        let deviations: Vec<transient::Deviation> = axes
+/// A component of Figs. 4 and 5: its symbol, unit, scale and the columns of the estimate,
+/// the leader and the agent.
+type Axis = (
+    &'static str,
+    &'static str,
+    f64,
+    &'static str,
+    &'static str,
+    &'static str,
+);
+
+/// The components x, y, ψ of Figs. 4 and 5.
+const AXES: [Axis; 3] = [
+    ("x", "x (m)", 1.0, "est_x_m", "leader_x_m", "x_m"),
+    ("y", "y (m)", 1.0, "est_y_m", "leader_y_m", "y_m"),
+    (
+        "ψ",
+        "ψ (deg)",
+        DEG,
+        "est_psi_rad",
+        "leader_psi_rad",
+        "psi_rad",
+    ),
+];
+
+/// A run as the paper's figures read it: its telemetry by agent, the first agent's time
+/// (which the leader's columns share), the agents' offsets.
+struct View<'a> {
+    run: &'a Run,
+    t: &'a Columns,
+    agents: Vec<u32>,
+    first: u32,
+}
+
+impl<'a> View<'a> {
+    fn new(run: &'a Run) -> Self {
+        let agents = run.agents();
+        Self {
+            run,
+            t: &run.telemetry,
+            first: agents[0],
+            agents,
+        }
+    }
+
+    fn time(&self, i: u32) -> &'a [f64] {
+        self.t.col(i, "t_s")
+    }
+
+    fn offset(&self, i: u32) -> [f64; 3] {
+        self.run
+            .resolved
+            .scenario
+            .vehicle(i)
+            .map_or([0.0; 3], |v| v.offset)
+    }
+
+    /// The rows of agent i up to time `end`.
+    fn upto(&self, i: u32, end: f64) -> usize {
+        self.time(i).partition_point(|&s| s <= end)
+    }
+
+    /// The transient window of every agent's `signal` column against the leader's, per
+    /// component (plus the agent's offset dᵢ when `offsets`).
+    fn window(&self, signal: fn(&Axis) -> &'static str, offsets: bool) -> transient::Window {
+        let t = self.t;
+        let deviations: Vec<transient::Deviation> = AXES
             .iter()
             .enumerate()
             .flat_map(|(c, axis)| {
                 let (own, lead) = (signal(axis), axis.4);
-                agents.iter().map(move |&i| {
-                    let d = if offsets { offset(i)[c] } else { 0.0 };
+                let tolerance = transient::tolerance_of(t.col(self.first, lead));
+                self.agents.iter().map(move |&i| {
+                    let d = if offsets { self.offset(i)[c] } else { 0.0 };
                     transient::Deviation {
-                        t: time(i),
+                        t: self.time(i),
                         error: t
                             .col(i, own)
                             .iter()
                             .zip(t.col(i, lead))
                             .map(|(a, b)| a - (b + d))
                             .collect(),
-                        tolerance: tolerance(lead),
+                        tolerance,
                     }
                 })
             })
             .collect();
-        transient::window(time(first), &deviations)
-    };
-    // Fig. 4: the cooperative estimator; the transient of x̂ᵢ − x₀, ŷᵢ − y₀, ψ̂ᵢ − ψ₀.
-    let window = deviations(|a| a.3, false);
-    let mut panels = Vec::new();
-    for (sym, unit, k, est, lead, _) in axes {
-        let series = |end: f64, legend: bool| {
-            let mut series: Vec<Series> = agents
-                .iter()
-                .map(|&i| {
-                    let n = upto(i, end);
-                    line(
+        transient::window(self.time(self.first), &deviations)
+    }
+
+    /// Fig. 4: the cooperative estimator; the transient of x̂ᵢ − x₀, ŷᵢ − y₀, ψ̂ᵢ − ψ₀.
+    fn estimator(&self) -> Figure {
+        let (t, first) = (self.t, self.first);
+        let window = self.window(|a| a.3, false);
+        let mut panels = Vec::new();
+        for (sym, unit, k, est, lead, _) in AXES {
+            let series = |end: f64, legend: bool| {
+                let mut series: Vec<Series> = self
+                    .agents
+                    .iter()
+                    .map(|&i| {
+                        let n = self.upto(i, end);
+                        line(
+                            legend.then(|| format!("agent {i}")),
+                            agent_color(i),
+                            false,
+                            &self.time(i)[..n],
+                            &scaled(&t.col(i, est)[..n], k),
+                        )
+                    })
+                    .collect();
+                let n = self.upto(first, end);
+                series.push(line(
+                    legend.then(|| "leader".into()),
+                    BLACK,
+                    true,
+                    &self.time(first)[..n],
+                    &scaled(&t.col(first, lead)[..n], k),
+                ));
+                series
+            };
+            whole_and_transient(
+                &mut panels,
+                &format!("every agent's estimate of the leader's {sym}₀, and {sym}₀ (dashed)"),
+                (sym, unit),
+                &window,
+                series,
+            );
+        }
+        transient_figure(
+            "estimator",
+            "Cooperative estimator (Fig. 4); right: its transient",
+            panels,
+        )
+    }
+
+    /// Fig. 5: tracking of η₀ + dᵢ; the transient of ηᵢ − (η₀ + dᵢ).
+    fn tracking(&self) -> Figure {
+        let t = self.t;
+        let window = self.window(|a| a.5, true);
+        let mut panels = Vec::new();
+        for (c, (sym, unit, k, _, lead, own)) in AXES.into_iter().enumerate() {
+            let series = |end: f64, legend: bool| {
+                let mut series = Vec::new();
+                for &i in &self.agents {
+                    let n = self.upto(i, end);
+                    series.push(line(
                         legend.then(|| format!("agent {i}")),
                         agent_color(i),
                         false,
-                        &time(i)[..n],
-                        &scaled(&t.col(i, est)[..n], k),
-                    )
-                })
-                .collect();
-            let n = upto(first, end);
-            series.push(line(
-                legend.then(|| "leader".into()),
-                BLACK,
-                true,
-                &time(first)[..n],
-                &scaled(&t.col(first, lead)[..n], k),
+                        &self.time(i)[..n],
+                        &scaled(&t.col(i, own)[..n], k),
+                    ));
+                    let d = self.offset(i)[c];
+                    let reference: Vec<f64> =
+                        t.col(i, lead)[..n].iter().map(|v| (v + d) * k).collect();
+                    series.push(line(
+                        None,
+                        agent_color(i),
+                        true,
+                        &self.time(i)[..n],
+                        &reference,
+                    ));
+                }
+                series
+            };
+            whole_and_transient(
+                &mut panels,
+                &format!("{sym}ᵢ (solid) and its reference {sym}₀ + dᵢ (dashed)"),
+                (sym, unit),
+                &window,
+                series,
+            );
+        }
+        transient_figure(
+            "tracking",
+            "Formation tracking (Fig. 5); right: its transient",
+            panels,
+        )
+    }
+
+    /// Fig. 6: the formation in the plane: the paths, and at five instants spokes from the
+    /// leader to every vehicle, and dots.
+    fn formation(&self) -> Figure {
+        let (t, first) = (self.t, self.first);
+        let path = |label: String, color: RGBColor, x: &[f64], y: &[f64]| Series {
+            label: Some(label),
+            color,
+            dashed: false,
+            marker: false,
+            points: decimate_path(x, y),
+        };
+        let mut series = Vec::new();
+        for &i in &self.agents {
+            series.push(path(
+                format!("agent {i}"),
+                agent_color(i),
+                t.col(i, "x_m"),
+                t.col(i, "y_m"),
             ));
-            series
-        };
-        whole_and_transient(
-            &mut panels,
-            &format!("every agent's estimate of the leader's {sym}₀, and {sym}₀ (dashed)"),
-            (sym, unit),
-            &window,
-            series,
-        );
-    }
-    figs.push(transient_figure(
-        "estimator",
-        "Cooperative estimator (Fig. 4); right: its transient",
-        panels,
-    ));
-
-    // Fig. 5: tracking of η₀ + dᵢ; the transient of ηᵢ − (η₀ + dᵢ).
-    let window = deviations(|a| a.5, true);
-    let mut panels = Vec::new();
-    for (c, (sym, unit, k, _, lead, own)) in axes.into_iter().enumerate() {
-        let series = |end: f64, legend: bool| {
-            let mut series = Vec::new();
-            for &i in &agents {
-                let n = upto(i, end);
-                series.push(line(
-                    legend.then(|| format!("agent {i}")),
-                    agent_color(i),
-                    false,
-                    &time(i)[..n],
-                    &scaled(&t.col(i, own)[..n], k),
-                ));
-                let d = offset(i)[c];
-                let reference: Vec<f64> = t.col(i, lead)[..n].iter().map(|v| (v + d) * k).collect();
-                series.push(line(None, agent_color(i), true, &time(i)[..n], &reference));
-            }
-            series
-        };
-        whole_and_transient(
-            &mut panels,
-            &format!("{sym}ᵢ (solid) and its reference {sym}₀ + dᵢ (dashed)"),
-            (sym, unit),
-            &window,
-            series,
-        );
-    }
-    figs.push(transient_figure(
-        "tracking",
-        "Formation tracking (Fig. 5); right: its transient",
-        panels,
-    ));
-
-    // Fig. 6: the formation in the plane.
-    let path = |label: String, color: RGBColor, x: &[f64], y: &[f64]| Series {
-        label: Some(label),
-        color,
-        dashed: false,
-        marker: false,
-        points: decimate_path(x, y),
-    };
-    let mut series = Vec::new();
-    for &i in &agents {
+        }
         series.push(path(
-            format!("agent {i}"),
-            agent_color(i),
-            t.col(i, "x_m"),
-            t.col(i, "y_m"),
+            "leader".into(),
+            BLACK,
+            t.col(first, "leader_x_m"),
+            t.col(first, "leader_y_m"),
         ));
-    }
-    series.push(path(
-        "leader".into(),
-        BLACK,
-        t.col(first, "leader_x_m"),
-        t.col(first, "leader_y_m"),
-    ));
-    // The formation at five instants: spokes from the leader to every vehicle, and dots.
-    let rows = time(first).len();
-    for frac in [0.0, 0.25, 0.5, 0.75, 1.0] {
-        let r = ((rows - 1) as f64 * frac) as usize;
-        let at = |i: u32, c: &str| t.col(i, c).get(r).copied();
-        let (Some(lx), Some(ly)) = (at(first, "leader_x_m"), at(first, "leader_y_m")) else {
-            continue;
-        };
-        for &i in &agents {
-            let (Some(x), Some(y)) = (at(i, "x_m"), at(i, "y_m")) else {
+        let rows = self.time(first).len();
+        for frac in [0.0, 0.25, 0.5, 0.75, 1.0] {
+            let r = ((rows - 1) as f64 * frac) as usize;
+            let at = |i: u32, c: &str| t.col(i, c).get(r).copied();
+            let (Some(lx), Some(ly)) = (at(first, "leader_x_m"), at(first, "leader_y_m")) else {
                 continue;
             };
+            for &i in &self.agents {
+                let (Some(x), Some(y)) = (at(i, "x_m"), at(i, "y_m")) else {
+                    continue;
+                };
+                series.push(Series {
+                    label: None,
+                    color: RGBColor(110, 110, 110),
+                    dashed: false,
+                    marker: false,
+                    points: vec![(lx, ly), (x, y)],
+                });
+                series.push(Series {
+                    label: None,
+                    color: agent_color(i),
+                    dashed: false,
+                    marker: true,
+                    points: vec![(x, y)],
+                });
+            }
             series.push(Series {
                 label: None,
-                color: RGBColor(110, 110, 110),
-                dashed: false,
-                marker: false,
-                points: vec![(lx, ly), (x, y)],
-            });
-            series.push(Series {
-                label: None,
-                color: agent_color(i),
+                color: BLACK,
                 dashed: false,
                 marker: true,
-                points: vec![(x, y)],
+                points: vec![(lx, ly)],
             });
         }
-        series.push(Series {
-            label: None,
-            color: BLACK,
-            dashed: false,
-            marker: true,
-            points: vec![(lx, ly)],
-        });
+        Figure {
+            name: "formation".into(),
+            title: "Formation in the plane (Fig. 6): paths, the leader's (black), the formation at 0, ¼, ½, ¾, end"
+                .into(),
+            panels: vec![Panel {
+                title: "paths".into(),
+                x_label: "x (m)".into(),
+                y_label: "y (m)".into(),
+                log_y: false,
+                series,
+                vlines: Vec::new(),
+            }],
+            cols: 1,
+            panel_px: (1100, 1000),
+        }
     }
-    figs.push(Figure {
-        name: "formation".into(),
-        title: "Formation in the plane (Fig. 6): paths, the leader's (black), the formation at 0, ¼, ½, ¾, end"
-            .into(),
-        panels: vec![Panel {
-            title: "paths".into(),
-            x_label: "x (m)".into(),
-            y_label: "y (m)".into(),
-            log_y: false,
-            series,
-            vlines: Vec::new(),
-        }],
-        cols: 1,
-        panel_px: (1100, 1000),
-    });
 
-    // Fig. 7: Σ|Ŵₖ|.
-    let panels = (1..=3)
-        .map(|k| {
-            let series = agents
-                .iter()
-                .map(|&i| {
-                    line(
-                        Some(format!("agent {i}")),
-                        agent_color(i),
-                        false,
-                        time(i),
-                        t.col(i, &format!("w_abs_sum_{k}")),
-                    )
-                })
-                .collect();
-            panel(&format!("Σ|Ŵ{k}|"), "Σ|W| (1)", series)
-        })
-        .collect();
-    figs.push(time_figure(
-        "weights_norm",
-        "Convergence of the weights: Σ|Ŵₖ| (Fig. 7)",
-        panels,
-    ));
+    /// Fig. 7: Σ|Ŵₖ|.
+    fn weights_norm(&self) -> Figure {
+        let panels = (1..=3)
+            .map(|k| {
+                let series = self
+                    .agents
+                    .iter()
+                    .map(|&i| {
+                        line(
+                            Some(format!("agent {i}")),
+                            agent_color(i),
+                            false,
+                            self.time(i),
+                            self.t.col(i, &format!("w_abs_sum_{k}")),
+                        )
+                    })
+                    .collect();
+                panel(&format!("Σ|Ŵ{k}|"), "Σ|W| (1)", series)
+            })
+            .collect();
+        time_figure(
+            "weights_norm",
+            "Convergence of the weights: Σ|Ŵₖ| (Fig. 7)",
+            panels,
+        )
+    }
 
-    // Fig. 8: individual weights of one agent.
-    if let Some(w) = &run.weights_sample {
+    /// Fig. 8: individual weights of one agent (with `weights_sample.csv`).
+    fn weights(&self, agent: u32) -> Option<Figure> {
+        let w = self.run.weights_sample.as_ref()?;
         let names = w.names();
         let tw = w.col(agent, "t_s");
         let panels = (1..=3)
@@ -709,26 +779,12 @@ pub fn paper_figures(run: &Run, agent: u32) -> Result<Vec<Figure>, FigureError> 
                 )
             })
             .collect();
-        figs.push(time_figure(
+        Some(time_figure(
             &format!("weights_agent{agent}"),
             &format!("Weight trajectories of agent {agent} (Fig. 8)"),
             panels,
-        ));
+        ))
     }
-
-    // Fig. 9: function approximation over the last part of the run.
-    figs.push(approximation(run, agent)?);
-
-    // Tracking error, log scale, restarts marked.
-    figs.push(tracking_error_figure(
-        "tracking_error",
-        "Tracking error ‖(x, y) − (x₀, y₀) − d‖ on a log scale; restarts as vertical dashed lines",
-        &[(run, false)],
-    ));
-    if let Some(l) = &run.links {
-        figs.push(links_figure(l));
-    }
-    Ok(figs)
 }
 
 /// The `links` figure from `links.csv`: one panel per receiving agent, a line per
@@ -1112,24 +1168,69 @@ where
     root.present().map_err(|e| e.to_string())
 }
 
+/// A figure that draws itself on any plotters backend: a [`Figure`] of the paper's, or a
+/// sweep's ([`crate::sweep::figures`]). [`render_files`] makes its PNG and SVG.
+pub trait Drawable {
+    /// Draws on `root` (the whole canvas).
+    fn draw_on<DB: DrawingBackend>(&self, root: DrawingArea<DB, Shift>) -> Result<(), String>
+    where
+        DB::ErrorType: 'static;
+}
+
+impl Drawable for Figure {
+    fn draw_on<DB: DrawingBackend>(&self, root: DrawingArea<DB, Shift>) -> Result<(), String>
+    where
+        DB::ErrorType: 'static,
+    {
+        draw(root, self)
+    }
+}
+
 /// Draws `fig` as `dir/<name>.png` and `dir/<name>.svg`.
 pub fn render(fig: &Figure, dir: &Path) -> Result<[PathBuf; 2], FigureError> {
+    let rows = fig.panels.len().div_ceil(fig.cols) as u32;
+    let size = (fig.panel_px.0 * fig.cols as u32, fig.panel_px.1 * rows + 40);
+    render_files(fig, &fig.name, size, dir)
+}
+
+/// Draws `what` at `size` pixels as `dir/<name>.png` (drawn in memory, encoded by the `png`
+/// crate) and `dir/<name>.svg`, with the bundled font; makes `dir`.
+pub fn render_files(
+    what: &impl Drawable,
+    name: &str,
+    size: (u32, u32),
+    dir: &Path,
+) -> Result<[PathBuf; 2], FigureError> {
     install_font();
     std::fs::create_dir_all(dir).map_err(|source| FigureError::Read {
         file: dir.to_path_buf(),
         source,
     })?;
-    let rows = fig.panels.len().div_ceil(fig.cols) as u32;
-    let size = (fig.panel_px.0 * fig.cols as u32, fig.panel_px.1 * rows + 40);
-    let png = dir.join(format!("{}.png", fig.name));
-    let svg = dir.join(format!("{}.svg", fig.name));
+    let png = dir.join(format!("{name}.png"));
+    let svg = dir.join(format!("{name}.svg"));
     let err = |file: &Path| {
         let file = file.to_path_buf();
         move |why: String| FigureError::Draw { file, why }
     };
-    draw(BitMapBackend::new(&png, size).into_drawing_area(), fig).map_err(err(&png))?;
-    draw(SVGBackend::new(&svg, size).into_drawing_area(), fig).map_err(err(&svg))?;
+    let mut rgb = vec![255u8; size.0 as usize * size.1 as usize * 3];
+    what.draw_on(BitMapBackend::with_buffer(&mut rgb, size).into_drawing_area())
+        .map_err(err(&png))?;
+    write_png(&png, size, &rgb).map_err(err(&png))?;
+    what.draw_on(SVGBackend::new(&svg, size).into_drawing_area())
+        .map_err(err(&svg))?;
     Ok([png, svg])
+}
+
+/// `rgb` (8-bit RGB, row-major, `size` pixels) as a PNG file.
+fn write_png(file: &Path, size: (u32, u32), rgb: &[u8]) -> Result<(), String> {
+    let f = std::fs::File::create(file).map_err(|e| e.to_string())?;
+    let mut e = png::Encoder::new(std::io::BufWriter::new(f), size.0, size.1);
+    e.set_color(png::ColorType::Rgb);
+    e.set_depth(png::BitDepth::Eight);
+    e.set_adaptive_filter(png::AdaptiveFilterType::Adaptive);
+    let mut w = e.write_header().map_err(|e| e.to_string())?;
+    w.write_image_data(rgb).map_err(|e| e.to_string())?;
+    w.finish().map_err(|e| e.to_string())
 }
 
 #[cfg(test)]

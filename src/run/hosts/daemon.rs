@@ -326,19 +326,7 @@ fn setup(
         .iter()
         .position(|h| *h == plan.host)
         .ok_or_else(|| HostsError::Setup(format!("host {} is not in the plan", plan.host)))?;
-    let setup_err = |what: &str, e: std::io::Error| HostsError::Setup(format!("{what}: {e}"));
-    std::fs::create_dir_all(dir).map_err(|e| setup_err(&dir.display().to_string(), e))?;
-    let resolved = dir.join("resolved.toml");
-    std::fs::write(&resolved, &plan.resolved)
-        .map_err(|e| setup_err(&resolved.display().to_string(), e))?;
-    let weights = (!plan.weights.is_empty()).then(|| dir.join("weights"));
-    if let Some(w) = &weights {
-        std::fs::create_dir_all(w).map_err(|e| setup_err(&w.display().to_string(), e))?;
-        for (agent, bytes) in &plan.weights {
-            write_atomic(&w.join(file_name(*agent)), bytes)
-                .map_err(|e| setup_err(&w.display().to_string(), e))?;
-        }
-    }
+    let (resolved, weights) = write_run_dir(dir, &plan)?;
     let (_, topology) = Resolved::load(&resolved).map_err(|e| HostsError::Setup(e.to_string()))?;
     let n = topology.agents();
     if plan.host_of.len() != n as usize {
@@ -366,6 +354,79 @@ fn setup(
     let local: Vec<u32> = (1..=n)
         .filter(|&i| plan.host_of[i as usize - 1] as usize == me)
         .collect();
+    let (up, downs, (sub, token, watch)) = channels(session, keys, &plan, me, &tx)?;
+    let relays = start_relays(&ipc, &plan, &topology, me, sizes, &downs)?;
+    let done_stop = Arc::new(AtomicBool::new(false));
+    let done_thread = start_done_relay(&ipc, done_stop.clone(), tx)?;
+    let command = AgentCommand {
+        id: 0,
+        resolved,
+        out: dir.to_path_buf(),
+        weights,
+        run_id: plan.run_id.clone(),
+        iox_prefix: o.iox_prefix.clone(),
+        iox_root: o.iox_root.clone(),
+        trivial: plan.trivial,
+        incarnation: 0,
+        window: plan.window,
+        rejoin: None,
+    };
+    let (host_of, lost) = (plan.host_of.clone(), vec![false; plan.hosts.len()]);
+    Ok((
+        HostRun {
+            plan,
+            dir: dir.to_path_buf(),
+            ipc,
+            me,
+            host_of,
+            lost,
+            topology,
+            sizes,
+            local,
+            ports,
+            children,
+            command,
+            up,
+            downs,
+            relays,
+            done_stop,
+            done_thread: Some(done_thread),
+            linked: false,
+            _nodes: nodes,
+        },
+        (sub, token, watch),
+    ))
+}
+
+/// The run's directory on this host: `resolved.toml` and the W̄ files of the plan; returns
+/// their paths (no W̄: `None`).
+fn write_run_dir(dir: &Path, plan: &PlanMsg) -> Result<(PathBuf, Option<PathBuf>), HostsError> {
+    let setup_err = |what: &str, e: std::io::Error| HostsError::Setup(format!("{what}: {e}"));
+    std::fs::create_dir_all(dir).map_err(|e| setup_err(&dir.display().to_string(), e))?;
+    let resolved = dir.join("resolved.toml");
+    std::fs::write(&resolved, &plan.resolved)
+        .map_err(|e| setup_err(&resolved.display().to_string(), e))?;
+    let weights = (!plan.weights.is_empty()).then(|| dir.join("weights"));
+    if let Some(w) = &weights {
+        std::fs::create_dir_all(w).map_err(|e| setup_err(&w.display().to_string(), e))?;
+        for (agent, bytes) in &plan.weights {
+            write_atomic(&w.join(file_name(*agent)), bytes)
+                .map_err(|e| setup_err(&w.display().to_string(), e))?;
+        }
+    }
+    Ok((resolved, weights))
+}
+
+/// The zenoh side of this host in a run: its publisher up to the supervisor, one down to each
+/// other host, and (kept alive) its subscription to what comes down, its liveliness token
+/// and its watch on the supervisor's.
+fn channels(
+    session: &zenoh::Session,
+    keys: &Keys,
+    plan: &PlanMsg,
+    me: usize,
+    tx: &mpsc::Sender<Msg>,
+) -> Result<(Arc<zenoh::pubsub::Publisher<'static>>, Downs, Keepalive), HostsError> {
     let publisher = |key: String| {
         session
             .declare_publisher(key)
@@ -413,6 +474,19 @@ fn setup(
         })
         .wait()
         .map_err(zerr("watch the supervisor"))?;
+    Ok((up, downs, (sub, token, watch)))
+}
+
+/// The relays of this host: a thread for every agent elsewhere that hears an agent here.
+fn start_relays(
+    ipc: &IpcOptions,
+    plan: &PlanMsg,
+    topology: &Topology,
+    me: usize,
+    sizes: Sizes,
+    downs: &Downs,
+) -> Result<Vec<Relay>, HostsError> {
+    let n = topology.agents();
     // The relays: every agent elsewhere that hears an agent here.
     let mut relays = Vec::new();
     for i in 1..=n {
@@ -429,48 +503,9 @@ fn setup(
         if from.is_empty() {
             continue;
         }
-        relays.push(start_relay(&ipc, me, i, from, h, sizes, downs.clone())?);
+        relays.push(start_relay(ipc, me, i, from, h, sizes, downs.clone())?);
     }
-    let done_stop = Arc::new(AtomicBool::new(false));
-    let done_thread = start_done_relay(&ipc, done_stop.clone(), tx)?;
-    let command = AgentCommand {
-        id: 0,
-        resolved,
-        out: dir.to_path_buf(),
-        weights,
-        run_id: plan.run_id.clone(),
-        iox_prefix: o.iox_prefix.clone(),
-        iox_root: o.iox_root.clone(),
-        trivial: plan.trivial,
-        incarnation: 0,
-        window: plan.window,
-        rejoin: None,
-    };
-    let (host_of, lost) = (plan.host_of.clone(), vec![false; plan.hosts.len()]);
-    Ok((
-        HostRun {
-            plan,
-            dir: dir.to_path_buf(),
-            ipc,
-            me,
-            host_of,
-            lost,
-            topology,
-            sizes,
-            local,
-            ports,
-            children,
-            command,
-            up,
-            downs,
-            relays,
-            done_stop,
-            done_thread: Some(done_thread),
-            linked: false,
-            _nodes: nodes,
-        },
-        (sub, token, watch),
-    ))
+    Ok(relays)
 }
 
 /// Starts a thread that opens its iceoryx2 ports with `open` (on the thread: the ports stay

@@ -50,6 +50,83 @@ struct Pending {
     killed: Vec<u32>,
 }
 
+/// The zenoh channels of the supervisor's side of a run: what each host sends up and its
+/// liveliness (into one receiver), the supervisor's own token, a publisher down to each host.
+struct Channels {
+    rx: mpsc::Receiver<Event>,
+    subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
+    watch: zenoh::pubsub::Subscriber<()>,
+    alive: zenoh::liveliness::LivelinessToken,
+    downs: Vec<zenoh::pubsub::Publisher<'static>>,
+}
+
+impl Channels {
+    /// Declares them on `session` for run `run_id` and the hosts `names`.
+    fn open(session: &zenoh::Session, run_id: &str, names: &[String]) -> Result<Self, HostsError> {
+        let keys = Keys::new(run_id);
+        let (tx, rx) = mpsc::channel();
+        let mut subscribers = Vec::new();
+        for (h, name) in names.iter().enumerate() {
+            let tx = tx.clone();
+            let sub = session
+                .declare_subscriber(keys.up(name))
+                .callback(move |s| {
+                    let bytes = s.payload().to_bytes();
+                    let _ = tx.send(match Up::from_bytes(&bytes) {
+                        Ok(u) => Event::Up(h, u),
+                        Err(e) => Event::Bad(h, e),
+                    });
+                })
+                .wait()
+                .map_err(zerr("subscribe to a host"))?;
+            subscribers.push(sub);
+        }
+        let watch_names = names.to_vec();
+        let prefix = keys.host_alive("");
+        let watch = session
+            .liveliness()
+            .declare_subscriber(keys.host_alive("*"))
+            .callback(move |s| {
+                let k = s.key_expr().as_str();
+                if let Some(h) = k
+                    .strip_prefix(&prefix)
+                    .and_then(|n| watch_names.iter().position(|m| m == n))
+                {
+                    let _ = tx.send(match s.kind() {
+                        SampleKind::Delete => Event::Gone(h),
+                        SampleKind::Put => Event::Back(h),
+                    });
+                }
+            })
+            .wait()
+            .map_err(zerr("watch the hosts"))?;
+        let alive = session
+            .liveliness()
+            .declare_token(keys.supervisor_alive())
+            .wait()
+            .map_err(zerr("declare the supervisor's token"))?;
+        let mut downs = Vec::new();
+        for name in names {
+            downs.push(
+                session
+                    .declare_publisher(keys.down(name))
+                    .congestion_control(CongestionControl::Block)
+                    .priority(Priority::RealTime)
+                    .express(true)
+                    .wait()
+                    .map_err(zerr("declare a publisher to a host"))?,
+            );
+        }
+        Ok(Self {
+            rx,
+            subscribers,
+            watch,
+            alive,
+            downs,
+        })
+    }
+}
+
 /// The agents of a run on the host daemons.
 pub struct RemoteAgents {
     session: zenoh::Session,
@@ -120,60 +197,7 @@ impl RemoteAgents {
         let cfg = zenoh_config(mh.zenoh_config.as_deref(), &[], &endpoints, lease)?;
         let session = zenoh::open(cfg).wait().map_err(zerr("open a session"))?;
         let zids = find_daemons(&session, mh)?;
-        let keys = Keys::new(&mh.run_id);
-        let (tx, rx) = mpsc::channel();
-        let mut subscribers = Vec::new();
-        for (h, name) in names.iter().enumerate() {
-            let tx = tx.clone();
-            let sub = session
-                .declare_subscriber(keys.up(name))
-                .callback(move |s| {
-                    let bytes = s.payload().to_bytes();
-                    let _ = tx.send(match Up::from_bytes(&bytes) {
-                        Ok(u) => Event::Up(h, u),
-                        Err(e) => Event::Bad(h, e),
-                    });
-                })
-                .wait()
-                .map_err(zerr("subscribe to a host"))?;
-            subscribers.push(sub);
-        }
-        let watch_names = names.clone();
-        let prefix = keys.host_alive("");
-        let watch = session
-            .liveliness()
-            .declare_subscriber(keys.host_alive("*"))
-            .callback(move |s| {
-                let k = s.key_expr().as_str();
-                if let Some(h) = k
-                    .strip_prefix(&prefix)
-                    .and_then(|n| watch_names.iter().position(|m| m == n))
-                {
-                    let _ = tx.send(match s.kind() {
-                        SampleKind::Delete => Event::Gone(h),
-                        SampleKind::Put => Event::Back(h),
-                    });
-                }
-            })
-            .wait()
-            .map_err(zerr("watch the hosts"))?;
-        let alive = session
-            .liveliness()
-            .declare_token(keys.supervisor_alive())
-            .wait()
-            .map_err(zerr("declare the supervisor's token"))?;
-        let mut downs = Vec::new();
-        for name in &names {
-            downs.push(
-                session
-                    .declare_publisher(keys.down(name))
-                    .congestion_control(CongestionControl::Block)
-                    .priority(Priority::RealTime)
-                    .express(true)
-                    .wait()
-                    .map_err(zerr("declare a publisher to a host"))?,
-            );
-        }
+        let channels = Channels::open(&session, &mh.run_id, &names)?;
         let n = plan.topology.agents() as usize;
         let mut host_of = vec![0usize; n];
         for (h, agents) in parts.hosts.iter().enumerate() {
@@ -184,14 +208,14 @@ impl RemoteAgents {
         let resolved = toml::to_string(&Resolved::of(plan)).expect("the resolved run serialises");
         let leader_hosts = leader_hosts(&plan.topology, &host_of);
         let h_count = names.len();
-        let mut me = Self {
+        let me = Self {
             session,
             names,
-            downs,
-            rx,
-            _subscribers: subscribers,
-            _alive: Some(alive),
-            _watch: Some(watch),
+            downs: channels.downs,
+            rx: channels.rx,
+            _subscribers: channels.subscribers,
+            _alive: Some(channels.alive),
+            _watch: Some(channels.watch),
             host_of,
             leader_hosts,
             records: vec![VecDeque::new(); n],
@@ -225,6 +249,24 @@ impl RemoteAgents {
             deferred: Vec::new(),
             quiet: mh.quiet,
         };
+        me.send_plans(plan, mh, parts, &zids, key.as_ref(), &resolved, window)?;
+        me.wait_linked(mh)
+    }
+
+    /// Sends every host its plan (signed with `key`, if any) and waits for its answer: a
+    /// refusal stops the run before any agent starts.
+    #[allow(clippy::too_many_arguments)]
+    fn send_plans(
+        &self,
+        plan: &Plan,
+        mh: &MultiHost,
+        parts: &Partition,
+        zids: &[String],
+        key: Option<&Key>,
+        resolved: &str,
+        window: u64,
+    ) -> Result<(), HostsError> {
+        let n = plan.topology.agents() as usize;
         // Every host gets its plan; a refusal stops the run before any agent starts. A host
         // creates every agent's services before it answers (so that it can take over any
         // agent): four hosts of a 400-agent run on one machine took longer than 10 s.
@@ -237,21 +279,21 @@ impl RemoteAgents {
                 .collect();
             let msg = PlanMsg {
                 run_id: mh.run_id.clone(),
-                host: me.names[h].clone(),
-                resolved: resolved.clone(),
+                host: self.names[h].clone(),
+                resolved: resolved.to_string(),
                 window,
                 trivial: mh.trivial_agents,
-                hosts: me.names.clone(),
-                host_of: me.host_of.iter().map(|&h| h as u32).collect(),
+                hosts: self.names.clone(),
+                host_of: self.host_of.iter().map(|&h| h as u32).collect(),
                 weights,
             };
-            let bytes = match &key {
+            let bytes = match key {
                 Some(k) => sign(k, msg.to_bytes()),
                 None => msg.to_bytes(),
             };
-            let reply = ask(&me.session, &plan_key(zid), bytes, plan_timeout).map_err(|why| {
+            let reply = ask(&self.session, &plan_key(zid), bytes, plan_timeout).map_err(|why| {
                 HostsError::Refused {
-                    host: me.names[h].clone(),
+                    host: self.names[h].clone(),
                     why,
                 }
             })?;
@@ -259,37 +301,41 @@ impl RemoteAgents {
                 Ok(PlanReply::Accepted) => {}
                 Ok(PlanReply::Refused(why)) => {
                     return Err(HostsError::Refused {
-                        host: me.names[h].clone(),
+                        host: self.names[h].clone(),
                         why,
                     });
                 }
                 Err(source) => {
                     return Err(HostsError::Decode {
-                        from: format!("host {}", me.names[h]),
+                        from: format!("host {}", self.names[h]),
                         source,
                     });
                 }
             }
         }
-        // Every host reaches the others and us; we reach every host.
+        Ok(())
+    }
+
+    /// Waits until every host reaches the others and us, and we reach every host.
+    fn wait_linked(mut self, mh: &MultiHost) -> Result<Self, HostsError> {
         let deadline = Instant::now() + mh.find_timeout;
         loop {
-            me.pump(Duration::from_millis(20)).map_err(|e| match e {
+            self.pump(Duration::from_millis(20)).map_err(|e| match e {
                 BackendError::Hosts(h) => *h,
                 other => HostsError::Setup(other.to_string()),
             })?;
-            let ours = me
+            let ours = self
                 .downs
                 .iter()
                 .all(|p| p.matching_status().wait().is_ok_and(|m| m.matching()));
-            if ours && me.linked.iter().all(|&l| l) {
-                return Ok(me);
+            if ours && self.linked.iter().all(|&l| l) {
+                return Ok(self);
             }
             if Instant::now() >= deadline {
-                let late: Vec<&str> = me
+                let late: Vec<&str> = self
                     .names
                     .iter()
-                    .zip(&me.linked)
+                    .zip(&self.linked)
                     .filter(|(_, l)| !**l)
                     .map(|(n, _)| n.as_str())
                     .collect();

@@ -84,6 +84,15 @@ pub enum TopologyError {
         /// One line per problem, naming the key and value.
         problems: Vec<String>,
     },
+    /// A valid graph, but without a directed spanning tree rooted at the leader (Assumption
+    /// 2), in some epoch or dwell window: nothing else is wrong with it.
+    #[error("{file}: invalid topology:{}", bullet_list(problems))]
+    Unreachable {
+        /// The topology file.
+        file: String,
+        /// One line per epoch or window, naming the agents node 0 cannot reach.
+        problems: Vec<String>,
+    },
 }
 
 /// The topology file as written (see the module docs).
@@ -373,7 +382,10 @@ impl Topology {
             }
         }
         if !p.0.is_empty() {
-            return Err(invalid(p.0));
+            return Err(TopologyError::Unreachable {
+                file: file.to_string(),
+                problems: p.0,
+            });
         }
         let mut in_neighbours: Vec<Vec<(u32, f64)>> = vec![Vec::new(); nn + 1];
         for ep in &epochs {
