@@ -169,12 +169,6 @@ impl Scratch {
             ended_high: false,
         }
     }
-
-    /// Forgets the cached first-stage output. Call it whenever the state or the weights
-    /// change other than through [`substep`].
-    pub fn invalidate(&mut self) {
-        self.cached = None;
-    }
 }
 
 /// The neighbours' coupling at the start, the middle and the end of one substep (RK4's

@@ -232,19 +232,6 @@ impl Plant {
         self.mass.matrix() * alpha_dot + self.internal_forces(nu)
     }
 
-    /// F at time `t` in `current` (still water: [`Plant::unknown_f`]); with a current F
-    /// depends on t and ψ as well, which the network (Z = ν) cannot resolve.
-    pub fn unknown_f_in(
-        &self,
-        eta: &Vec3,
-        nu: &Vec3,
-        alpha_dot: &Vec3,
-        t: f64,
-        current: Option<&Current>,
-    ) -> Vec3 {
-        self.mass.matrix() * alpha_dot + self.forces(eta, nu, t, current)
-    }
-
     /// Kinetic energy ½ νᵀ M ν, J.
     pub fn kinetic_energy(&self, nu: &Vec3) -> f64 {
         0.5 * nu.dot(&(self.mass.matrix() * nu))

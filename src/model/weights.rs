@@ -342,12 +342,6 @@ pub fn publish_staged(out: &Path) -> std::io::Result<()> {
     File::open(out)?.sync_all()
 }
 
-/// Removes agent `agent`'s file from `OUT/weights.partial/`, if present (an agent that was
-/// restarted writes no W̄, but its earlier process may have saved one before it died).
-pub fn discard_staged_agent(out: &Path, agent: u32) {
-    let _ = std::fs::remove_file(out.join(STAGING_DIR).join(file_name(agent)));
-}
-
 /// Removes `OUT/weights.partial/` (a run that did not complete), if present.
 pub fn discard_staged(out: &Path) {
     let _ = std::fs::remove_dir_all(out.join(STAGING_DIR));

@@ -84,13 +84,6 @@ impl Telemetry {
         let n = self.columns.len();
         self.values[(k * self.agents + a) * n + c]
     }
-
-    /// Column `name` of every row and agent, (K, N) row-major (a copy).
-    pub fn series(&self, name: &str) -> Option<Vec<f64>> {
-        let c = self.column(name)?;
-        let n = self.columns.len();
-        Some(self.values.iter().skip(c).step_by(n).copied().collect())
-    }
 }
 
 /// The in-memory sink (module docs).

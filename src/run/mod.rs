@@ -150,11 +150,6 @@ impl Run {
         &self.plan
     }
 
-    /// The backend.
-    pub fn backend(&self) -> &Backend {
-        &self.backend
-    }
-
     /// The outputs.
     pub fn outputs(&self) -> &Outputs {
         &self.outputs
@@ -164,12 +159,13 @@ impl Run {
     /// agents): `multi-process, run id ring-4711 learn run of <built-in paper scenario> on
     /// topologies/ring.toml (5 agents, 300 s, h = 0.02 s x 20 substeps) -> runs/ring-learn`.
     pub fn describe(&self) -> String {
+        let name = self.backend.name();
         let how = match &self.backend {
-            Backend::InProcess => "in-process".to_string(),
-            Backend::MultiProcess(m) => format!("multi-process, run id {}", m.ipc.run_id),
+            Backend::InProcess => name.to_string(),
+            Backend::MultiProcess(m) => format!("{name}, run id {}", m.ipc.run_id),
             #[cfg(feature = "hosts")]
             Backend::MultiHost(mh) => format!(
-                "multi-host ({} hosts of {}), run id {}",
+                "{name} ({} hosts of {}), run id {}",
                 mh.hosts.hosts.len(),
                 mh.hosts_source,
                 mh.run_id

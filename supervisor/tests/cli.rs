@@ -1080,3 +1080,60 @@ fn a_run_over_an_imperfect_channel_draws_the_links_figure_and_reports_the_world(
     );
     assert!(!report.contains("B13:"), "{report}");
 }
+
+/// An option of a feature this build lacks is refused with exit 2, naming the feature and
+/// the command that builds it, before anything is written; in a build with the feature the
+/// option is taken (and its own bad input refused as such).
+#[test]
+fn options_of_features_this_build_lacks_are_refused_naming_the_build_command() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    let hosts = dir.path().join("no-such-hosts.toml");
+    let o = supervisor(&[
+        "--topology",
+        "topologies/ring.toml",
+        "--hosts",
+        hosts.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--quiet",
+    ]);
+    let err = stderr(&o);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    let refusal = "--hosts needs the 'hosts' feature, which this build does not have: cargo build --release --features hosts";
+    if cfg!(feature = "hosts") {
+        assert!(
+            !err.contains(refusal) && err.contains("no-such-hosts.toml"),
+            "{err}"
+        );
+    } else {
+        assert!(err.contains(refusal), "{err}");
+    }
+    assert!(!out.exists(), "the output directory was made");
+
+    let o = supervisor(&[
+        "--topology",
+        "topologies/ring.toml",
+        "--in-process",
+        "--duration-s",
+        "0.1",
+        "--foxglove",
+        "192.0.2.1:8765",
+        "--out",
+        out.to_str().unwrap(),
+        "--quiet",
+    ]);
+    let err = stderr(&o);
+    let refusal = "--foxglove needs the 'live' feature, which this build does not have: cargo build --release --features live";
+    if cfg!(feature = "live") {
+        // 192.0.2.1 (TEST-NET-1) is no address of this machine: refused as a bad address.
+        assert!(
+            !err.contains(refusal) && err.contains("--foxglove 192.0.2.1:8765"),
+            "{err}"
+        );
+    } else {
+        assert!(err.contains(refusal), "{err}");
+    }
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(!out.exists(), "the output directory was made");
+}

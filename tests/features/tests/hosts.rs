@@ -345,6 +345,49 @@ fn a_ring_across_two_hosts_gives_the_in_process_bits_and_leaves_nothing() {
     }
 }
 
+/// The multi-host backend through the library's entry point, not the binary: the same
+/// `final_state_sha256`, telemetry in memory and W̄ as in-process, nothing written.
+#[test]
+fn the_entry_point_on_two_hosts_gives_the_in_process_bits_in_memory() {
+    use shoal::config::scenario::Scenario;
+    use shoal::output::Outputs;
+    use shoal::run::hosts::{HostsFile, MultiHost};
+    use shoal::run::{Backend, Run};
+    let tmp = tempfile::tempdir().unwrap();
+    let mut hosts = [Host::start("api", "a", None), Host::start("api", "b", None)];
+    let file = hosts_file(tmp.path(), &[(&hosts[0], None), (&hosts[1], None)]);
+    let mut s = Scenario::paper();
+    s.duration_s = 1.0;
+    let plan = shoal_test_support::plan(s, "ring", shoal::model::controller::Mode::Learn, None);
+    let run = |backend| {
+        Run::new(plan.clone(), backend, Outputs::memory())
+            .unwrap()
+            .execute(&mut |_| {})
+            .unwrap()
+    };
+    let reference = run(Backend::InProcess);
+    let mut mh = MultiHost::new(
+        HostsFile::load(&file).unwrap(),
+        &file.display().to_string(),
+        format!("api-{}", std::process::id()),
+    );
+    mh.quiet = true;
+    let across = run(Backend::MultiHost(Box::new(mh)));
+    assert_eq!(
+        across.summary.final_state_sha256,
+        reference.summary.final_state_sha256
+    );
+    let (a, b) = (reference.memory.unwrap(), across.memory.unwrap());
+    let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    assert_eq!(bits(&a.telemetry.values), bits(&b.telemetry.values));
+    assert_eq!(bits(&a.wbar), bits(&b.wbar));
+    assert!(
+        a.wbar.iter().any(|w| *w != 0.0),
+        "W-bar came back from the hosts"
+    );
+    assert_clean(&mut hosts);
+}
+
 #[test]
 fn a_plan_signed_with_another_key_is_refused_on_both_sides_and_nothing_starts() {
     let tmp = tempfile::tempdir().unwrap();
