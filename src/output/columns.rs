@@ -81,8 +81,9 @@ pub const SATURATION_COLUMNS: [(&str, &str); 3] = [
 /// The header of `links.csv` (module docs).
 pub const LINKS_COLUMNS: [&str; 7] = ["t_s", "agent", "from", "age_s", "sent", "delivered", "lost"];
 
-/// The header of `telemetry.csv`: [`TELEMETRY_COLUMNS`], then the optional columns the run has.
-pub fn telemetry_header(noise: bool, saturation: bool) -> Vec<String> {
+/// The columns of `telemetry.csv`: [`TELEMETRY_COLUMNS`], then the optional columns the run
+/// has.
+pub fn telemetry_columns(noise: bool, saturation: bool) -> impl Iterator<Item = &'static str> {
     TELEMETRY_COLUMNS
         .iter()
         .chain(if noise { &NOISE_COLUMNS[..] } else { &[] })
@@ -91,7 +92,13 @@ pub fn telemetry_header(noise: bool, saturation: bool) -> Vec<String> {
         } else {
             &[]
         })
-        .map(|(c, _)| c.to_string())
+        .map(|(c, _)| *c)
+}
+
+/// The header of `telemetry.csv` ([`telemetry_columns`]).
+pub fn telemetry_header(noise: bool, saturation: bool) -> Vec<String> {
+    telemetry_columns(noise, saturation)
+        .map(str::to_string)
         .collect()
 }
 

@@ -20,7 +20,7 @@
 //! step at which some agent has no row (its last row after a restart at the very end) holds
 //! NaN there. [`Memory`] also keeps every agent's W̄ at the end, one array (N, 3, P³).
 
-use crate::output::columns::{NOISE_COLUMNS, SATURATION_COLUMNS, TELEMETRY_COLUMNS};
+use crate::output::columns::telemetry_columns;
 use crate::output::sink::{End, OutputError, Row, Sink};
 
 /// The in-memory columns of the observer's estimate beyond telemetry.csv's three.
@@ -107,16 +107,8 @@ impl Memory {
     /// An empty memory for `agents` agents whose telemetry has the noise and saturation
     /// columns as said.
     pub fn new(agents: usize, noise: bool, saturation: bool) -> Self {
-        let csv: Vec<&str> = TELEMETRY_COLUMNS[2..]
-            .iter()
-            .chain(if noise { &NOISE_COLUMNS[..] } else { &[] })
-            .chain(if saturation {
-                &SATURATION_COLUMNS[..]
-            } else {
-                &[]
-            })
-            .map(|(c, _)| *c)
-            .collect();
+        // telemetry.csv's columns after `t_s` and `agent`.
+        let csv: Vec<&str> = telemetry_columns(noise, saturation).skip(2).collect();
         let mut columns: Vec<String> = Vec::with_capacity(csv.len() + EST_REST.len() + 1);
         for c in &csv {
             columns.push(c.to_string());

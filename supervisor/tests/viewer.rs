@@ -6,7 +6,7 @@ mod common;
 
 use std::path::Path;
 
-use common::{check_mcap, check_rerun, shm_files, stderr, supervisor, wait_for_lines};
+use common::{check_mcap, check_rerun, stderr, supervisor, wait_for_lines};
 use shoal_test_support::cli::{self, run_args, sigint};
 
 /// An isolated iceoryx2 prefix, root and run id for a multi-process run.
@@ -16,16 +16,17 @@ fn iox_args(tag: &str, dir: &Path) -> Vec<String> {
 
 /// `supervisor` with [`run_args`], waited for.
 fn run(extra: &[&str], duration_s: &str, out: &Path) -> std::process::Output {
-    let args = run_args(extra, duration_s, out);
-    supervisor(&args.iter().map(String::as_str).collect::<Vec<_>>())
+    cli::run(
+        Path::new(env!("CARGO_BIN_EXE_supervisor")),
+        extra,
+        duration_s,
+        out,
+    )
 }
 
 /// Nothing of the run with iceoryx2 tag `tag` is left in /dev/shm.
 fn assert_left_nothing(tag: &str) {
-    assert_eq!(
-        shm_files(&cli::iox_prefix("viewer", tag)),
-        Vec::<String>::new()
-    );
+    cli::assert_left_nothing("viewer", tag);
 }
 
 #[test]

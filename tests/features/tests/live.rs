@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use shoal_test_support::cli::{self, run_args, sigint};
-use shoal_test_support::{bin, check_mcap, command_output, free_port, shm_files, stderr};
+use shoal_test_support::{bin, check_mcap, command_output, free_port, stderr};
 
 /// The supervisor, built with the `live` feature (`--workspace --all-features`).
 fn supervisor_bin() -> PathBuf {
@@ -20,16 +20,12 @@ fn supervisor(args: &[&str]) -> std::process::Output {
 
 /// `supervisor` with [`run_args`], waited for.
 fn run(extra: &[&str], duration_s: &str, out: &Path) -> std::process::Output {
-    let args = run_args(extra, duration_s, out);
-    supervisor(&args.iter().map(String::as_str).collect::<Vec<_>>())
+    cli::run(&supervisor_bin(), extra, duration_s, out)
 }
 
 /// Nothing of the run with iceoryx2 tag `tag` is left in /dev/shm.
 fn assert_left_nothing(tag: &str) {
-    assert_eq!(
-        shm_files(&cli::iox_prefix("live", tag)),
-        Vec::<String>::new()
-    );
+    cli::assert_left_nothing("live", tag);
 }
 
 /// A 300 s run in the background (multi-process with `iox` = (tag, dir)).

@@ -326,6 +326,21 @@ pub mod cli {
         a
     }
 
+    /// `bin` with [`run_args`], waited for.
+    pub fn run(bin: &Path, extra: &[&str], duration_s: &str, out: &Path) -> std::process::Output {
+        let args = run_args(extra, duration_s, out);
+        super::command_output(bin, &args.iter().map(String::as_str).collect::<Vec<_>>())
+    }
+
+    /// Nothing of test group `group`'s run `tag` is left in /dev/shm.
+    pub fn assert_left_nothing(group: &str, tag: &str) {
+        assert_eq!(
+            super::shm_files(&iox_prefix(group, tag)),
+            Vec::<String>::new(),
+            "{group}/{tag}: left in /dev/shm"
+        );
+    }
+
     /// The iceoryx2 prefix of test group `group`'s run `tag` in this process.
     pub fn iox_prefix(group: &str, tag: &str) -> String {
         format!("shoal_{group}{}_{tag}_", std::process::id())
