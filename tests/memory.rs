@@ -16,6 +16,7 @@ fn the_columns_in_memory_are_telemetry_csv_and_wbar_the_files() {
     // limits (the optional columns).
     let mut s = Scenario::load(&common::root().join("scenarios/acoustic.toml")).unwrap();
     s.duration_s = 20.0;
+    let spec = s.lattice;
     let p = common::plan(s, "ring", Mode::Learn, None);
     let dir = tempfile::tempdir().unwrap();
     let mut outputs = Outputs::files(dir.path());
@@ -61,8 +62,7 @@ fn the_columns_in_memory_are_telemetry_csv_and_wbar_the_files() {
     assert!(t.get(t.rows() - 1, 0, chi + 3).is_finite());
 
     // W̄ in memory is the files'.
-    let spec = Scenario::paper().lattice;
-    assert_eq!(m.neurons, 4096);
+    assert_eq!(m.neurons, (spec.points_per_axis as usize).pow(3));
     for i in 1..=t.agents as u32 {
         let k = Knowledge::load(&dir.path().join("weights"), i, &spec).unwrap();
         let at = (i as usize - 1) * 3 * m.neurons;

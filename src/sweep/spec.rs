@@ -637,12 +637,13 @@ impl Sweep {
         for attempt in 0..ATTEMPTS {
             let graph_seed = seed.wrapping_add(attempt << 32);
             let spec = format!("{}:{}:{}:{graph_seed}", parts[0], parts[1], parts[2]);
+            let unreachable = match Generated::parse(&spec) {
+                Some(Ok(g)) => !g.unreachable().is_empty(),
+                _ => false,
+            };
             match self.topology(&spec, agents, seed, keys) {
-                Ok(t) => return Ok(t),
-                Err(e @ PointError::Topology(TopologyError::Unreachable { .. })) => {
-                    last = e.to_string()
-                }
-                Err(e) => return Err(e),
+                Err(e) if unreachable => last = e.to_string(),
+                other => return other,
             }
         }
         Err(PointError::Key(format!(

@@ -144,6 +144,22 @@ impl Generated {
         }
     }
 
+    /// The agents node 0 cannot reach in this graph (none: it has a directed spanning tree
+    /// rooted at the leader, Assumption 2), ascending.
+    pub fn unreachable(&self) -> Vec<u32> {
+        let n = self.agents() as usize;
+        let edges = self.edges();
+        super::unreachable_from_leader(n, |i| {
+            Box::new(
+                edges
+                    .clone()
+                    .into_iter()
+                    .filter(move |&(_, to)| to as usize == i)
+                    .map(|(from, _)| from),
+            )
+        })
+    }
+
     /// The graph, validated like a file (named by its spec in errors).
     pub fn topology(&self) -> Result<Topology, TopologyError> {
         let name = self.to_string();

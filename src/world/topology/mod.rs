@@ -84,15 +84,6 @@ pub enum TopologyError {
         /// One line per problem, naming the key and value.
         problems: Vec<String>,
     },
-    /// A valid graph, but without a directed spanning tree rooted at the leader (Assumption
-    /// 2), in some epoch or dwell window: nothing else is wrong with it.
-    #[error("{file}: invalid topology:{}", bullet_list(problems))]
-    Unreachable {
-        /// The topology file.
-        file: String,
-        /// One line per epoch or window, naming the agents node 0 cannot reach.
-        problems: Vec<String>,
-    },
 }
 
 /// The topology file as written (see the module docs).
@@ -238,7 +229,7 @@ fn check_edges(edges: &[Edge], n: u32, key: &str, p: &mut Problems) -> Vec<Vec<I
 }
 
 /// The agents of a graph (given by its in-edge lists) not reachable from node 0.
-fn unreachable_from_leader<'a>(
+pub(crate) fn unreachable_from_leader<'a>(
     n: usize,
     hears: impl Fn(usize) -> Box<dyn Iterator<Item = u32> + 'a>,
 ) -> Vec<u32> {
@@ -382,10 +373,7 @@ impl Topology {
             }
         }
         if !p.0.is_empty() {
-            return Err(TopologyError::Unreachable {
-                file: file.to_string(),
-                problems: p.0,
-            });
+            return Err(invalid(p.0));
         }
         let mut in_neighbours: Vec<Vec<(u32, f64)>> = vec![Vec::new(); nn + 1];
         for ep in &epochs {
