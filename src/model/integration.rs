@@ -22,7 +22,10 @@ use crate::Vec3;
 use crate::model::controller::{self, Backstep, Gains, Mode};
 use crate::model::observer::{self, Coupling, Estimate, ObserverGains};
 use crate::model::plant::Plant;
-use crate::model::rbf::{Activation, Lattice, accumulate_row, finish_rows, with_row_len};
+use crate::model::rbf::{
+    Activation, Lattice, MAX_POINTS_PER_AXIS, accumulate_row, accumulate_row_dyn, finish_rows,
+    finish_rows_dyn, with_row_len,
+};
 use crate::world::environment::{Environment, Noise};
 
 /// Butcher weights of classical RK4: stage s+1 starts at x + A[s]·h·k_s.
@@ -315,7 +318,8 @@ fn low_rank_update(
     with_row_len!(
         p,
         P,
-        update_rows::<P>(w, big_p, big_q, acts, next, extras, reverse)
+        update_rows::<P>(w, big_p, big_q, acts, next, extras, reverse),
+        update_rows_dyn(p, w, big_p, big_q, acts, next, extras, reverse)
     )
 }
 
@@ -489,6 +493,131 @@ fn update_group<const P: usize, const ACC: bool, const ABS: bool>(
             let a: &mut [f64; P] = (&mut acc[t * P..(t + 1) * P]).try_into().expect("P");
             for l in 0..P {
                 a[l] += row[l];
+            }
+        }
+    }
+}
+
+/// [`update_rows`] for a row length `p` that has no compiled kernels ([`with_row_len`]): the
+/// portable pass with `p` at run time, the same fused operations in the same order, so the
+/// same bits.
+#[inline(never)]
+#[allow(clippy::too_many_arguments)]
+fn update_rows_dyn(
+    p: usize,
+    w: &mut [f64],
+    big_p: f64,
+    big_q: &[Vec3; 4],
+    acts: &[Activation; 4],
+    next: &Activation,
+    extras: PassExtras<'_>,
+    reverse: bool,
+) -> (Vec3, Vec3) {
+    let args = (p, big_p, big_q, acts, next, reverse);
+    match (extras.accumulate, extras.abs_sum) {
+        (Some(acc), true) => update_all_dyn::<true, true>(w, acc, args),
+        (Some(acc), false) => update_all_dyn::<true, false>(w, acc, args),
+        (None, true) => update_all_dyn::<false, true>(w, &mut [], args),
+        (None, false) => update_all_dyn::<false, false>(w, &mut [], args),
+    }
+}
+
+/// [`update_all`] with the row length at run time.
+#[inline(always)]
+fn update_all_dyn<const ACC: bool, const ABS: bool>(
+    w: &mut [f64],
+    acc: &mut [f64],
+    (p, big_p, big_q, acts, next, reverse): (
+        usize,
+        f64,
+        &[Vec3; 4],
+        &[Activation; 4],
+        &Activation,
+        bool,
+    ),
+) -> (Vec3, Vec3) {
+    let uv: [&[f64]; 4] = std::array::from_fn(|r| acts[r].row_factors());
+    let er: [&[f64]; 4] = std::array::from_fn(|r| &acts[r].factors()[2][..p]);
+    let next_uv = next.row_factors();
+    let next_er = &next.factors()[2];
+    let rows = p * p;
+    let (mut abs, mut next_nn) = (Vec3::zeros(), Vec3::zeros());
+    for i in 0..3 {
+        let k = if reverse { 2 - i } else { i };
+        let coeff: [f64; 4] = std::array::from_fn(|r| big_q[r][k]);
+        let mut lanes = [0.0f64; MAX_POINTS_PER_AXIS];
+        let mut dot_acc = [[0.0f64; MAX_POINTS_PER_AXIS]; 4];
+        let wk = &mut w[k * rows * p..(k + 1) * rows * p];
+        let acc_k: &mut [f64] = if ACC {
+            &mut acc[k * rows * p..(k + 1) * rows * p]
+        } else {
+            &mut []
+        };
+        let mut ij = 0;
+        while ij < rows {
+            let g = (rows - ij).min(4);
+            let span = ij * p..(ij + g) * p;
+            let c: [[f64; 4]; 4] = std::array::from_fn(|t| {
+                std::array::from_fn(|r| if t < g { uv[r][ij + t] * coeff[r] } else { 0.0 })
+            });
+            let nuv: [f64; 4] = std::array::from_fn(|t| if t < g { next_uv[ij + t] } else { 0.0 });
+            let acc_rows: &mut [f64] = if ACC {
+                &mut acc_k[span.clone()]
+            } else {
+                &mut []
+            };
+            update_group_dyn::<ACC, ABS>(
+                p,
+                &mut wk[span],
+                acc_rows,
+                big_p,
+                &c,
+                &er,
+                &mut lanes[..p],
+                &nuv,
+                &mut dot_acc,
+            );
+            ij += g;
+        }
+        abs[k] = lanes[..p].iter().sum();
+        next_nn[k] = finish_rows_dyn(&dot_acc, p, next_er);
+    }
+    (abs, next_nn)
+}
+
+/// [`update_group`] for rows of `p`.
+#[allow(clippy::too_many_arguments)]
+#[inline(never)]
+fn update_group_dyn<const ACC: bool, const ABS: bool>(
+    p: usize,
+    rows: &mut [f64],
+    acc: &mut [f64],
+    big_p: f64,
+    c: &[[f64; 4]; 4],
+    er: &[&[f64]; 4],
+    lanes: &mut [f64],
+    nuv: &[f64; 4],
+    dot_acc: &mut [[f64; MAX_POINTS_PER_AXIS]; 4],
+) {
+    for (t, row) in rows.chunks_exact_mut(p).enumerate() {
+        let c = &c[t];
+        for l in 0..p {
+            let v = c[3].mul_add(
+                er[3][l],
+                c[2].mul_add(
+                    er[2][l],
+                    c[1].mul_add(er[1][l], c[0].mul_add(er[0][l], big_p * row[l])),
+                ),
+            );
+            row[l] = v;
+            if ABS {
+                lanes[l] += v.abs();
+            }
+        }
+        accumulate_row_dyn(&mut dot_acc[t][..p], nuv[t], row);
+        if ACC {
+            for (a, x) in acc[t * p..(t + 1) * p].iter_mut().zip(row.iter()) {
+                *a += x;
             }
         }
     }
@@ -971,6 +1100,66 @@ mod tests {
             assert_eq!(got.1, bits(&acc0), "P = {P}: no ACC leaves the sum alone");
         }
         check::<4>();
+        check::<8>();
+        check::<16>();
+        check::<24>();
+    }
+
+    /// The weight pass with the row length at run time (row lengths without compiled
+    /// kernels) gives the bits of the compiled pass, for every combination of extras.
+    #[test]
+    fn the_run_time_row_length_pass_is_bit_identical_to_the_compiled_one() {
+        fn check<const P: usize>() {
+            let lattice = Lattice::new(LatticeSpec {
+                points_per_axis: P as u32,
+                lower: [-100.0; 3],
+                upper: [100.0; 3],
+                width: 60.0,
+            });
+            let n = 3 * P * P * P;
+            let mut acts: [Activation; 4] = std::array::from_fn(|_| lattice.activation());
+            for (r, a) in acts.iter_mut().enumerate() {
+                lattice.activate(&Vec3::new(9.0 * r as f64 - 5.0, 2.5, 0.4 * r as f64), a);
+            }
+            let mut next = lattice.activation();
+            lattice.activate(&Vec3::new(1.5, -2.0, 0.25), &mut next);
+            let big_q: [Vec3; 4] = std::array::from_fn(|r| {
+                Vec3::new(0.3 - r as f64, 1.1 * r as f64, -0.7 + 0.2 * r as f64)
+            });
+            let w0: Vec<f64> = (0..n).map(|i| (i as f64 * 0.37).sin()).collect();
+            let acc0: Vec<f64> = (0..n).map(|i| (i as f64 * 0.11).cos()).collect();
+            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            for (with_acc, abs_sum) in [(true, true), (true, false), (false, true), (false, false)]
+            {
+                for reverse in [false, true] {
+                    let run = |dynamic: bool| {
+                        let (mut w, mut acc) = (w0.clone(), acc0.clone());
+                        let extras = PassExtras {
+                            accumulate: with_acc.then_some(&mut acc[..]),
+                            abs_sum,
+                        };
+                        let (abs, nn) = if dynamic {
+                            update_rows_dyn(P, &mut w, 0.999, &big_q, &acts, &next, extras, reverse)
+                        } else {
+                            update_rows::<P>(&mut w, 0.999, &big_q, &acts, &next, extras, reverse)
+                        };
+                        (
+                            bits(&w),
+                            bits(&acc),
+                            bits(abs.as_slice()),
+                            bits(nn.as_slice()),
+                        )
+                    };
+                    assert_eq!(
+                        run(true),
+                        run(false),
+                        "P = {P}, acc {with_acc}, abs {abs_sum}, reverse {reverse}"
+                    );
+                }
+            }
+        }
+        check::<3>();
+        check::<5>();
         check::<8>();
         check::<16>();
         check::<24>();

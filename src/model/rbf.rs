@@ -262,7 +262,12 @@ impl Activation {
         let p = self.p;
         assert_eq!(w.len(), p * p * p);
         let er = &self.e[2];
-        with_row_len!(p, P, dot_rows::<P>(w, &self.uv, er))
+        with_row_len!(
+            p,
+            P,
+            dot_rows::<P>(w, &self.uv, er),
+            dot_rows_dyn(p, w, &self.uv, er)
+        )
     }
 
     /// WₖᵀS for the three outputs of output-major weights `w` (length 3P³).
@@ -298,10 +303,14 @@ impl Activation {
     }
 }
 
-/// Calls `$body` with the const `$P` equal to the row length `$p` (2..=64, the range the
-/// scenario allows): compile-time row lengths keep per-lane accumulators in registers.
+/// Calls `$body` with the const `$P` equal to the row length `$p` where the kernels are
+/// compiled for it: every row length up to 16 and every multiple of 4 up to 64 (the ones with
+/// explicit-vector kernels, and those runs use: 16 is the paper's). Compile-time row lengths
+/// keep per-lane accumulators in registers. Any other length of 2..=64 runs `$other`, the
+/// same arithmetic in the same order with the length at run time (the same bits, a little
+/// slower; 36 fewer copies of every kernel to compile).
 macro_rules! with_row_len {
-    ($p:expr, $P:ident, $body:expr) => {
+    ($p:expr, $P:ident, $body:expr, $other:expr) => {
         match $p {
             2 => {
                 const $P: usize = 2;
@@ -363,198 +372,55 @@ macro_rules! with_row_len {
                 const $P: usize = 16;
                 $body
             }
-            17 => {
-                const $P: usize = 17;
-                $body
-            }
-            18 => {
-                const $P: usize = 18;
-                $body
-            }
-            19 => {
-                const $P: usize = 19;
-                $body
-            }
             20 => {
                 const $P: usize = 20;
-                $body
-            }
-            21 => {
-                const $P: usize = 21;
-                $body
-            }
-            22 => {
-                const $P: usize = 22;
-                $body
-            }
-            23 => {
-                const $P: usize = 23;
                 $body
             }
             24 => {
                 const $P: usize = 24;
                 $body
             }
-            25 => {
-                const $P: usize = 25;
-                $body
-            }
-            26 => {
-                const $P: usize = 26;
-                $body
-            }
-            27 => {
-                const $P: usize = 27;
-                $body
-            }
             28 => {
                 const $P: usize = 28;
-                $body
-            }
-            29 => {
-                const $P: usize = 29;
-                $body
-            }
-            30 => {
-                const $P: usize = 30;
-                $body
-            }
-            31 => {
-                const $P: usize = 31;
                 $body
             }
             32 => {
                 const $P: usize = 32;
                 $body
             }
-            33 => {
-                const $P: usize = 33;
-                $body
-            }
-            34 => {
-                const $P: usize = 34;
-                $body
-            }
-            35 => {
-                const $P: usize = 35;
-                $body
-            }
             36 => {
                 const $P: usize = 36;
-                $body
-            }
-            37 => {
-                const $P: usize = 37;
-                $body
-            }
-            38 => {
-                const $P: usize = 38;
-                $body
-            }
-            39 => {
-                const $P: usize = 39;
                 $body
             }
             40 => {
                 const $P: usize = 40;
                 $body
             }
-            41 => {
-                const $P: usize = 41;
-                $body
-            }
-            42 => {
-                const $P: usize = 42;
-                $body
-            }
-            43 => {
-                const $P: usize = 43;
-                $body
-            }
             44 => {
                 const $P: usize = 44;
-                $body
-            }
-            45 => {
-                const $P: usize = 45;
-                $body
-            }
-            46 => {
-                const $P: usize = 46;
-                $body
-            }
-            47 => {
-                const $P: usize = 47;
                 $body
             }
             48 => {
                 const $P: usize = 48;
                 $body
             }
-            49 => {
-                const $P: usize = 49;
-                $body
-            }
-            50 => {
-                const $P: usize = 50;
-                $body
-            }
-            51 => {
-                const $P: usize = 51;
-                $body
-            }
             52 => {
                 const $P: usize = 52;
-                $body
-            }
-            53 => {
-                const $P: usize = 53;
-                $body
-            }
-            54 => {
-                const $P: usize = 54;
-                $body
-            }
-            55 => {
-                const $P: usize = 55;
                 $body
             }
             56 => {
                 const $P: usize = 56;
                 $body
             }
-            57 => {
-                const $P: usize = 57;
-                $body
-            }
-            58 => {
-                const $P: usize = 58;
-                $body
-            }
-            59 => {
-                const $P: usize = 59;
-                $body
-            }
             60 => {
                 const $P: usize = 60;
-                $body
-            }
-            61 => {
-                const $P: usize = 61;
-                $body
-            }
-            62 => {
-                const $P: usize = 62;
-                $body
-            }
-            63 => {
-                const $P: usize = 63;
                 $body
             }
             64 => {
                 const $P: usize = 64;
                 $body
             }
+            other if (2..=$crate::model::rbf::MAX_POINTS_PER_AXIS).contains(&other) => $other,
             other => panic!("lattice points per axis must be in 2..=64 (got {other})"),
         }
     };
@@ -632,6 +498,43 @@ fn dot_rows_portable<const P: usize>(w: &[f64], uv: &[f64], er: &[f64]) -> f64 {
     finish_rows::<P>(&acc, er)
 }
 
+/// [`dot_rows_portable`] with the row length `p` at run time: the same fused operations on the
+/// same elements into the same accumulators, so the same bits.
+fn dot_rows_dyn(p: usize, w: &[f64], uv: &[f64], er: &[f64]) -> f64 {
+    let mut acc = [[0.0f64; MAX_POINTS_PER_AXIS]; 4];
+    let quads = w.chunks_exact(4 * p);
+    let first_tail_row = (w.len() - quads.remainder().len()) / p;
+    for (quad, c) in quads.clone().zip(uv.chunks_exact(4)) {
+        for g in 0..4 {
+            accumulate_row_dyn(&mut acc[g][..p], c[g], &quad[g * p..(g + 1) * p]);
+        }
+    }
+    for (t, row) in quads.remainder().chunks_exact(p).enumerate() {
+        let ij = first_tail_row + t;
+        accumulate_row_dyn(&mut acc[ij % 4][..p], uv[ij], row);
+    }
+    finish_rows_dyn(&acc, p, er)
+}
+
+/// [`accumulate_row`] for a row of any length.
+#[inline(always)]
+pub(crate) fn accumulate_row_dyn(acc: &mut [f64], c: f64, row: &[f64]) {
+    for (a, x) in acc.iter_mut().zip(row) {
+        *a = c.mul_add(*x, *a);
+    }
+}
+
+/// [`finish_rows`] for rows of `p`, the accumulators' first `p` lanes.
+#[inline(always)]
+pub(crate) fn finish_rows_dyn(acc: &[[f64; MAX_POINTS_PER_AXIS]; 4], p: usize, er: &[f64]) -> f64 {
+    let mut total = 0.0;
+    for l in 0..p {
+        let a = (acc[0][l] + acc[1][l]) + (acc[2][l] + acc[3][l]);
+        total = a.mul_add(er[l], total);
+    }
+    total
+}
+
 /// acc += c · row, fused.
 #[inline(always)]
 pub(crate) fn accumulate_row<const P: usize>(acc: &mut [f64; P], c: f64, row: &[f64; P]) {
@@ -673,6 +576,31 @@ pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The contraction with the row length at run time gives the compiled one's bits.
+    #[test]
+    fn the_run_time_row_length_dot_is_bit_identical_to_the_compiled_one() {
+        fn check<const P: usize>() {
+            let l = Lattice::new(LatticeSpec {
+                points_per_axis: P as u32,
+                ..LatticeSpec::default()
+            });
+            let mut act = l.activation();
+            l.activate(&Vec3::new(31.0, -12.5, 0.7), &mut act);
+            let w: Vec<f64> = (0..P * P * P).map(|i| (i as f64 * 0.53).cos()).collect();
+            let er = &act.factors()[2];
+            assert_eq!(
+                dot_rows_dyn(P, &w, act.row_factors(), er).to_bits(),
+                dot_rows::<P>(&w, act.row_factors(), er).to_bits(),
+                "P = {P}"
+            );
+        }
+        check::<2>();
+        check::<7>();
+        check::<8>();
+        check::<16>();
+        check::<24>();
+    }
 
     fn paper() -> Lattice {
         Lattice::new(LatticeSpec::default())
