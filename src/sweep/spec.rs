@@ -131,12 +131,6 @@ pub enum PointError {
     Plan(#[from] PlanError),
 }
 
-impl From<String> for PointError {
-    fn from(s: String) -> Self {
-        PointError::Key(s)
-    }
-}
-
 /// A path's segments: `vehicles[2].mass_kg` → key, index, key.
 #[derive(Debug, Clone, PartialEq)]
 enum Seg {
@@ -144,7 +138,7 @@ enum Seg {
     Index(usize),
 }
 
-fn segments(path: &str) -> Result<Vec<Seg>, String> {
+fn segments(path: &str) -> Result<Vec<Seg>, PointError> {
     let mut out = Vec::new();
     for part in path.split('.') {
         let (name, mut rest) = match part.find('[') {
@@ -152,17 +146,19 @@ fn segments(path: &str) -> Result<Vec<Seg>, String> {
             None => (part, ""),
         };
         if name.is_empty() {
-            return Err(format!("`{path}` is not a key path (an empty name)"));
+            return Err(PointError::Key(format!(
+                "`{path}` is not a key path (an empty name)"
+            )));
         }
         out.push(Seg::Key(name.to_string()));
         while !rest.is_empty() {
             let close = rest
                 .find(']')
                 .filter(|_| rest.starts_with('['))
-                .ok_or_else(|| format!("`{path}`: an index is written [n]"))?;
-            let i = rest[1..close]
-                .parse::<usize>()
-                .map_err(|_| format!("`{path}`: {:?} is not an index", &rest[1..close]))?;
+                .ok_or_else(|| PointError::Key(format!("`{path}`: an index is written [n]")))?;
+            let i = rest[1..close].parse::<usize>().map_err(|_| {
+                PointError::Key(format!("`{path}`: {:?} is not an index", &rest[1..close]))
+            })?;
             out.push(Seg::Index(i));
             rest = &rest[close + 1..];
         }
@@ -187,7 +183,7 @@ fn coerce(new: Value, old: Option<&Value>) -> Value {
 
 /// Sets the key at `path` of `root` to `v` (tables on the way are created; arrays must
 /// have the element).
-pub(crate) fn set_path(root: &mut Value, path: &str, v: Value) -> Result<(), String> {
+pub(crate) fn set_path(root: &mut Value, path: &str, v: Value) -> Result<(), PointError> {
     let segs = segments(path)?;
     let mut cur = root;
     let mut walked = String::new();
@@ -196,7 +192,9 @@ pub(crate) fn set_path(root: &mut Value, path: &str, v: Value) -> Result<(), Str
         match seg {
             Seg::Key(k) => {
                 let Value::Table(t) = cur else {
-                    return Err(format!("`{walked}` is not a table, it has no key `{k}`"));
+                    return Err(PointError::Key(format!(
+                        "`{walked}` is not a table, it has no key `{k}`"
+                    )));
                 };
                 if !walked.is_empty() {
                     walked.push('.');
@@ -213,11 +211,15 @@ pub(crate) fn set_path(root: &mut Value, path: &str, v: Value) -> Result<(), Str
             }
             Seg::Index(i) => {
                 let Value::Array(a) = cur else {
-                    return Err(format!("`{walked}` is not a list, it has no [{i}]"));
+                    return Err(PointError::Key(format!(
+                        "`{walked}` is not a list, it has no [{i}]"
+                    )));
                 };
                 let len = a.len();
                 let Some(slot) = a.get_mut(*i) else {
-                    return Err(format!("`{walked}` has {len} entries, no [{i}]"));
+                    return Err(PointError::Key(format!(
+                        "`{walked}` has {len} entries, no [{i}]"
+                    )));
                 };
                 walked.push_str(&format!("[{i}]"));
                 if last {
@@ -248,12 +250,12 @@ fn leaves(table: &toml::Table, prefix: &str, out: &mut Vec<(String, Value)>) {
 }
 
 /// The scenario a TOML value with overrides describes.
-fn scenario_of(v: Value) -> Result<Scenario, String> {
+fn scenario_of(v: Value) -> Result<Scenario, PointError> {
     Scenario::deserialize(v).map_err(|e| {
-        format!(
+        PointError::Key(format!(
             "not a valid scenario key or value: {}",
             e.to_string().trim_end()
-        )
+        ))
     })
 }
 
@@ -587,10 +589,10 @@ impl Sweep {
                     topology = v
                         .as_str()
                         .ok_or_else(|| {
-                            format!(
+                            PointError::Key(format!(
                                 "topology must be a file or a generated topology such as \"ring:10\" (got {})",
                                 show(v)
-                            )
+                            ))
                         })?
                         .to_string();
                 }
@@ -600,7 +602,10 @@ impl Sweep {
                             .and_then(|n| u32::try_from(n).ok())
                             .filter(|n| *n >= 1)
                             .ok_or_else(|| {
-                                format!("agents must be a whole number >= 1 (got {})", show(v))
+                                PointError::Key(format!(
+                                    "agents must be a whole number >= 1 (got {})",
+                                    show(v)
+                                ))
                             })?,
                     );
                 }
@@ -666,7 +671,9 @@ impl Sweep {
             let mut parts: Vec<String> = spec.split(':').map(str::to_string).collect();
             if parts.get(1).is_some_and(|n| n == "N") {
                 let n = agents.ok_or_else(|| {
-                    format!("topology {spec} takes N from `agents`, which is not set")
+                    PointError::Key(format!(
+                        "topology {spec} takes N from `agents`, which is not set"
+                    ))
                 })?;
                 parts[1] = n.to_string();
             }
@@ -700,13 +707,14 @@ impl Sweep {
         }
         let mut v = Value::try_from(t.file()).expect("a topology serialises");
         for (k, x) in keys {
-            set_path(&mut v, k, x.clone()).map_err(|e| format!("topology.{k}: {e}"))?;
+            set_path(&mut v, k, x.clone())
+                .map_err(|e| PointError::Key(format!("topology.{k}: {e}")))?;
         }
         let file = TopologyFile::deserialize(v).map_err(|e| {
-            format!(
+            PointError::Key(format!(
                 "not a valid topology key or value: {}",
                 e.to_string().trim_end()
-            )
+            ))
         })?;
         let t = Topology::new(file, &source)?;
         Ok((t, source))
@@ -940,11 +948,13 @@ mod tests {
         assert!(
             set_path(&mut v, "name.x", Value::Integer(1))
                 .unwrap_err()
+                .to_string()
                 .contains("`name` is not a table")
         );
         assert!(
             set_path(&mut v, "vehicles[x]", Value::Integer(1))
                 .unwrap_err()
+                .to_string()
                 .contains("is not an index")
         );
         assert!(set_path(&mut v, "a..b", Value::Integer(1)).is_err());
