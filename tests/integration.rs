@@ -82,6 +82,7 @@ fn compare(mode: Mode, substeps: usize) {
             let at = Moment {
                 t: 0.0,
                 noise: None,
+                tau: None,
             };
             let (fa, abs) = substep(&d, &mut xa, &mut wa, [&c; 3], h, at, &mut scratch, extras);
             assert_eq!(abs.is_some(), abs_sum && mode == Mode::Learn);

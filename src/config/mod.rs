@@ -7,5 +7,7 @@
 
 pub mod faults;
 pub mod fleet;
+pub mod keys;
 pub mod plan;
+pub mod request;
 pub mod scenario;

@@ -43,6 +43,10 @@ pub enum PlanError {
     /// Bad fault options.
     #[error(transparent)]
     Faults(#[from] FaultError),
+    /// A key path of the scenario that cannot be set to the value given
+    /// ([`crate::config::request::Request::set`]).
+    #[error(transparent)]
+    Key(#[from] crate::config::keys::KeyError),
     /// Inconsistent options (the message names the option and its rule).
     #[error("{0}")]
     Usage(String),

@@ -16,7 +16,7 @@
 use sha2::Digest;
 
 use crate::model::controller::{ControllerConfig, Gains, Mode};
-use crate::model::integration::{self, Dynamics, Moment, Scratch, Small};
+use crate::model::integration::{self, Drive, Dynamics, Moment, Scratch, Small};
 use crate::model::observer::{Coupling, Estimate, NeighbourHold, ObserverGains};
 use crate::model::plant::{Plant, VehicleConfig};
 use crate::model::rbf::{self, Lattice, LatticeSpec, Weights};
@@ -168,6 +168,8 @@ pub struct Agent {
     sched: Vec<Coupling>,
     /// What it hears of its in-neighbours.
     links: Links<Estimate>,
+    /// τ given from outside for its next steps, `None`: the paper's controller alone.
+    command: Option<Drive>,
 }
 
 impl Agent {
@@ -239,6 +241,7 @@ impl Agent {
                 }
             },
             links: Links::new(links, setup.seed),
+            command: None,
         };
         let n = agent.dynamics.lattice.neurons();
         agent.w_abs_sum =
@@ -343,6 +346,20 @@ impl Agent {
         &self.links
     }
 
+    /// Drives the vehicle from outside from its next step on, the τ held over each step
+    /// and applied through the thrusters' limits: [`Drive::Replace`] instead of the
+    /// controller's τ (the network neither acts nor learns: Ŵ stays as it is, no W̄ is
+    /// formed), [`Drive::Add`] on top of it (the controller and its learning go on). Its
+    /// observer (layer 1) runs as before. `None` hands it back to the paper's controller.
+    pub fn command(&mut self, drive: Option<Drive>) {
+        self.command = drive;
+    }
+
+    /// How it is driven from outside, if it is.
+    pub fn commanded(&self) -> Option<Drive> {
+        self.command
+    }
+
     /// Advances the agent from t_k to t_{k+1} (see the module docs), from the messages the
     /// nodes of its links (`links().nodes()`: every node it hears in some epoch, ascending)
     /// sent at t_k, in that order, as its links deliver them and held
@@ -421,7 +438,10 @@ impl Agent {
             // into the learning window.
             let extras = if sub + 1 == self.substeps {
                 integration::PassExtras {
-                    accumulate: self.window.as_mut().and_then(|win| win.slot(k + 1)),
+                    accumulate: match self.command {
+                        Some(Drive::Replace(_)) => None,
+                        _ => self.window.as_mut().and_then(|win| win.slot(k + 1)),
+                    },
                     abs_sum: true,
                 }
             } else {
@@ -436,6 +456,7 @@ impl Agent {
                 Moment {
                     t: t_k + f64::from(sub) * h,
                     noise,
+                    tau: self.command,
                 },
                 &mut self.scratch,
                 extras,

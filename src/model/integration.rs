@@ -60,6 +60,19 @@ pub struct Moment {
     pub t: f64,
     /// The measurement noise (`None`: exact).
     pub noise: Option<Noise>,
+    /// τ given from outside, held over the substep ([`Drive`]); `None`: the paper's
+    /// controller alone.
+    pub tau: Option<Drive>,
+}
+
+/// How a vehicle driven from outside takes the τ it is given.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Drive {
+    /// Instead of its controller's (an external vehicle: layer 2 is the caller's; the
+    /// network neither acts nor learns).
+    Replace(Vec3),
+    /// Added to its controller's (a residual: the controller and its learning go on).
+    Add(Vec3),
 }
 
 /// The ν the controller and its network see.
@@ -110,7 +123,8 @@ pub struct Stage {
 }
 
 /// The right-hand side of the small state at time `t`, given the network output `nn` at
-/// this stage and the sensors' `noise`.
+/// this stage, the sensors' `noise` and, for a vehicle driven from outside, how
+/// ([`Drive`]).
 pub fn stage_rhs(
     d: &Dynamics,
     x: &Small,
@@ -118,6 +132,7 @@ pub fn stage_rhs(
     nn: Vec3,
     t: f64,
     noise: Option<&Noise>,
+    external: Option<&Drive>,
 ) -> Stage {
     let est_dot = observer::derivative(&d.observer, &x.est, coupling);
     let eta_hat = x.est.chi.fixed_rows::<3>(0).into_owned();
@@ -128,7 +143,11 @@ pub fn stage_rhs(
         Some(n) => (x.eta + n.eta, x.nu + n.nu),
     };
     let b = controller::backstep(&d.gains, &eta_m, &nu_m, &eta_ref, &eta_ref_dot);
-    let tau = controller::torque(&d.gains, eta_m.z, &b, &nn);
+    let tau = match external {
+        None => controller::torque(&d.gains, eta_m.z, &b, &nn),
+        Some(Drive::Replace(t)) => *t,
+        Some(Drive::Add(r)) => controller::torque(&d.gains, eta_m.z, &b, &nn) + r,
+    };
     let (eta_dot, nu_dot) = d.plant.derivative_in(
         &x.eta,
         &x.nu,
@@ -212,7 +231,10 @@ pub fn substep(
     extras: PassExtras<'_>,
 ) -> (Stage, Option<Vec3>) {
     let noise = at.noise.as_ref();
-    let learn = d.mode == Mode::Learn;
+    let external = at.tau.as_ref();
+    // An external vehicle's network neither acts nor learns.
+    let replaced = matches!(external, Some(Drive::Replace(_)));
+    let learn = d.mode == Mode::Learn && !replaced;
     let c = d.gains.gamma * d.gains.sigma;
     let x0 = *x;
     let mut xs = x0;
@@ -231,6 +253,7 @@ pub fn substep(
         // ŴᵀS(ν) (bit for bit what dot3 gives) unless the state changed since.
         let z = sensed_nu(&xs.nu, noise);
         let mut nn = match (s, scratch.cached.take()) {
+            _ if replaced => Vec3::zeros(),
             (0, Some((nu, nn))) if nu == z => {
                 std::mem::swap(&mut scratch.acts[0], &mut scratch.next);
                 nn
@@ -250,7 +273,7 @@ pub fn substep(
             }
         }
         let t = at.t + STAGE_TIME[s] * h;
-        let stage = stage_rhs(d, &xs, coupling[STAGE_COUPLING[s]], nn, t, noise);
+        let stage = stage_rhs(d, &xs, coupling[STAGE_COUPLING[s]], nn, t, noise, external);
         sum = sum.add_scaled(&stage.deriv, B[s]);
         if learn {
             kp[s] = -c * p[s];
@@ -972,7 +995,7 @@ pub fn reference_substep(
                 .sum()
         });
         let t = at.t + STAGE_TIME[s] * h;
-        let stage = stage_rhs(d, &xs, coupling[STAGE_COUPLING[s]], nn, t, noise);
+        let stage = stage_rhs(d, &xs, coupling[STAGE_COUPLING[s]], nn, t, noise, None);
         sum_x = sum_x.add_scaled(&stage.deriv, B[s]);
         if learn {
             controller::weight_rate(&d.gains, &s_dense, &stage.backstep.z2, &ws, &mut kw);

@@ -20,13 +20,34 @@
 //! step at which some agent has no row (its last row after a restart at the very end) holds
 //! NaN there. [`Memory`] also keeps every agent's W̄ at the end, one array (N, 3, P³).
 
+use crate::model::weights::Knowledge;
 use crate::output::columns::telemetry_columns;
+use crate::output::figures::{FigureError, Run};
 use crate::output::sink::{End, OutputError, Row, Sink};
 
 /// The in-memory columns of the observer's estimate beyond telemetry.csv's three.
 const EST_REST: [&str; 3] = ["est_u_m_s", "est_v_m_s", "est_r_rad_s"];
 /// The column of ‖Âᵢ − A₀‖_F.
 pub const A_HAT_ERROR: &str = "a_hat_error";
+
+/// The quantities [`Telemetry::group`] knows, each a run of adjacent columns.
+pub const GROUPS: [&str; 15] = [
+    "eta",
+    "nu",
+    "chi_hat",
+    "a_hat_error",
+    "eta_ref",
+    "leader_eta",
+    "tau",
+    "alpha",
+    "nn",
+    "f",
+    "w_abs_sum",
+    "tracking_error",
+    "age",
+    "measured",
+    "tau_applied",
+];
 
 /// The telemetry of a run as an array (K, N, C) (module docs).
 #[derive(Debug, Clone, PartialEq, Default)]
@@ -41,6 +62,9 @@ pub struct Telemetry {
     pub t_s: Vec<f64>,
     /// K·N·C values, row-major (step, agent, column).
     pub values: Vec<f64>,
+    /// Columns with no values (NaN throughout): those telemetry.csv does not hold, when
+    /// read from a run directory ([`Memory::from_run`]); empty for a run's own.
+    pub absent: Vec<String>,
 }
 
 impl Telemetry {
@@ -175,5 +199,77 @@ impl Sink for Memory {
             self.wbar = finals.iter().flat_map(|f| f.wbar.iter().copied()).collect();
         }
         Ok(())
+    }
+}
+
+impl Memory {
+    /// The in-memory outputs of a run directory (`telemetry.csv` and, if present,
+    /// `weights/`): the same array as the run's own [`Memory`], value for value (the CSV's
+    /// numbers read back to the bit), except the columns telemetry.csv does not hold, which
+    /// are NaN and listed in [`Telemetry::absent`] (the rest of χ̂ and ‖Â − A₀‖). W̄ is the
+    /// learned one a learning run saved; empty for a recall run (it ran on another run's).
+    pub fn from_run(run: &Run) -> Result<Self, FigureError> {
+        let names = run.telemetry.names();
+        let has = |c: &str| names.iter().any(|n| n == c);
+        let agents = run.resolved.scenario.vehicles.len();
+        let (noise, saturation) = (has("meas_x_m"), has("tau_applied_u_n"));
+        let mut m = Memory::new(agents, noise, saturation);
+        let dt = run.resolved.scenario.dt_s;
+        // Every step that some agent has a row of, ascending.
+        let mut steps: Vec<u64> = Vec::new();
+        for a in run.telemetry.agents() {
+            steps.extend(
+                run.telemetry
+                    .col(a, "t_s")
+                    .iter()
+                    .map(|t| (t / dt).round() as u64),
+            );
+        }
+        steps.sort_unstable();
+        steps.dedup();
+        let c = m.telemetry.columns.len();
+        let width = agents * c;
+        m.telemetry.values = vec![f64::NAN; steps.len() * width];
+        m.telemetry.t_s = steps.iter().map(|&k| k as f64 * dt).collect();
+        let csv: Vec<&str> = telemetry_columns(noise, saturation).skip(2).collect();
+        for a in run.telemetry.agents() {
+            let idx = a as usize - 1;
+            if idx >= agents {
+                continue;
+            }
+            let t = run.telemetry.col(a, "t_s");
+            for (name, &to) in csv.iter().zip(&m.map) {
+                let col = run.telemetry.col(a, name);
+                for (r, &v) in col.iter().enumerate() {
+                    let k = (t[r] / dt).round() as u64;
+                    let row = steps.binary_search(&k).expect("a step of the rows");
+                    m.telemetry.values[row * width + idx * c + to] = v;
+                }
+            }
+            // t_k as the run computed it (k·h), the CSV's own where it has one.
+            for &tr in t {
+                let row = steps
+                    .binary_search(&((tr / dt).round() as u64))
+                    .expect("a step");
+                m.telemetry.t_s[row] = tr;
+            }
+        }
+        m.telemetry.steps = steps;
+        m.telemetry.absent = EST_REST
+            .iter()
+            .chain(std::iter::once(&A_HAT_ERROR))
+            .map(|s| s.to_string())
+            .collect();
+        let wdir = run.dir.join("weights");
+        if run.resolved.mode == crate::model::controller::Mode::Learn && wdir.is_dir() {
+            let spec = run.resolved.scenario.lattice;
+            let mut wbar = Vec::new();
+            for i in 1..=agents as u32 {
+                wbar.extend(Knowledge::load(&wdir, i, &spec)?.weights);
+            }
+            m.neurons = wbar.len() / (3 * agents.max(1));
+            m.wbar = wbar;
+        }
+        Ok(m)
     }
 }

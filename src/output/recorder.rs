@@ -338,14 +338,20 @@ impl Recorder {
     }
 
     /// The run stopped early (`status`: diverged, interrupted, failed; `text`: why): every
-    /// sink keeps what it has (the telemetry flushed, the log finished).
-    pub fn stopped(mut self, status: &'static str, text: &str) -> Result<(), OutputError> {
+    /// sink keeps what it has (the telemetry flushed, the log finished). Returns the
+    /// in-memory outputs so far, if asked for.
+    pub fn stopped(
+        mut self,
+        status: &'static str,
+        text: &str,
+    ) -> Result<Option<Memory>, OutputError> {
         let end = End::Stopped {
             step: self.last_k,
             status,
             text,
         };
-        self.finish_sinks(&end)
+        self.finish_sinks(&end)?;
+        Ok(self.memory.take())
     }
 
     /// Finishes every sink, in the reverse order of their creation (the log before the

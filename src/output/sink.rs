@@ -134,7 +134,7 @@ pub enum End<'a> {
 /// An output fed by the [`crate::output::recorder::Recorder`], step by step, in order: for step k the
 /// restarts at boundary k, the links, then every agent's report and the telemetry rows that
 /// became due; at the end [`Sink::finish`] once, however the run ended.
-pub trait Sink {
+pub trait Sink: Send {
     /// Agents that rejoined at boundary k, before step k's reports.
     fn restarted(&mut self, _k: u64, _restarts: &[RestartRecord]) {}
     /// Step k's links as the agents see them (`monitor`), and every node's position at t_k

@@ -27,7 +27,7 @@ use crate::model::weights::Knowledge;
 use crate::output::metrics::RestartRecord;
 use crate::run::error::{BackendError, Interrupted, StepError};
 use crate::run::lockstep::{Backend, Final, StepOutput, restart_record};
-use crate::run::signals::{catch_termination_signals, stop_requested};
+use crate::run::signals::Watch;
 use crate::wire::{Control, EstimateMsg, Record, Rejoin, phase, record_kind};
 
 /// An agent process that has gone.
@@ -227,7 +227,7 @@ struct Slot {
 }
 
 /// How a coordinated run is paced and what its agents are.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 pub struct CoordinatorOptions {
     /// How long one step may take before the run is stopped.
     pub step_timeout: Duration,
@@ -235,6 +235,8 @@ pub struct CoordinatorOptions {
     pub window: u64,
     /// Benchmarks only: agents skip the dynamics (they are not restarted, learn nothing).
     pub trivial_agents: bool,
+    /// Where the run learns that it should stop.
+    pub watch: Watch,
 }
 
 /// The backend of a run whose agents are processes of their own (docs: [`self`]).
@@ -272,7 +274,7 @@ impl<'p, A: Agents> Coordinator<'p, A> {
     /// t_0 estimates, the leader ahead and the first frontier.
     pub fn start(plan: &'p Plan, options: CoordinatorOptions, io: A) -> Result<Self, StepError> {
         debug_assert!(options.window >= 2, "a window of at least two steps");
-        catch_termination_signals();
+        options.watch.arm();
         let n = plan.topology.agents();
         let t = &plan.topology;
         let s = &plan.scenario;
@@ -336,7 +338,7 @@ impl<'p, A: Agents> Coordinator<'p, A> {
                 rejoin: None,
             })?;
         }
-        let deadline = Instant::now() + START_TIMEOUT.max(options.step_timeout);
+        let deadline = Instant::now() + START_TIMEOUT.max(sup.options.step_timeout);
         loop {
             sup.drain()?;
             let gone = sup.io.exited();
@@ -358,7 +360,7 @@ impl<'p, A: Agents> Coordinator<'p, A> {
                     step: 0,
                     reason: format!(
                         "not ready within {:.0} s (agents not ready: {waiting:?})",
-                        START_TIMEOUT.max(options.step_timeout).as_secs_f64()
+                        START_TIMEOUT.max(sup.options.step_timeout).as_secs_f64()
                     ),
                 }
                 .into());
@@ -857,7 +859,7 @@ impl<'p, A: Agents> Coordinator<'p, A> {
     /// Sleeps on the `done` event for at most a slice, noticing SIGINT and SIGTERM.
     fn wait(&mut self) -> Result<(), StepError> {
         let waited = self.io.wait(SLICE);
-        if let Some(signal) = stop_requested() {
+        if let Some(signal) = self.options.watch.requested() {
             return Err(Interrupted {
                 step: self.next,
                 signal,

@@ -161,6 +161,8 @@ pub enum RunError {
         source: AgentError,
         /// The output directory, if the run wrote one.
         out: Option<PathBuf>,
+        /// The in-memory outputs up to the divergence ([`crate::output::Outputs::memory`]).
+        so_far: Option<Box<crate::output::memory::Memory>>,
     },
     /// The backend failed (an agent died, timed out, iceoryx2 or the network failed); the
     /// outputs written so far are kept.

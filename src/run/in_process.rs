@@ -8,6 +8,7 @@
 //! agent before step k ([`Lockstep::restart`], semantics in [`crate::config::faults`]).
 
 use std::collections::BTreeMap;
+use std::sync::Arc;
 use std::time::Instant;
 
 use super::lockstep::{Backend, Final, StepOutput, restart_record};
@@ -20,7 +21,7 @@ use crate::model::controller::Mode;
 use crate::model::leader::LeaderTrajectory;
 use crate::model::observer::Estimate;
 use crate::model::weights::Knowledge;
-use crate::run::error::StepError;
+use crate::run::error::{RunError, StepError};
 use crate::world::channel::LinksInto;
 
 /// Every node of a run in one process, advanced one lockstep step at a time.
@@ -113,9 +114,10 @@ impl Lockstep {
     }
 }
 
-/// The in-process backend of [`super::lockstep::drive`]: a [`Lockstep`] and the plan's planned kills.
-pub struct InProcess<'p> {
-    plan: &'p Plan,
+/// The in-process backend of [`super::lockstep::drive`]: a [`Lockstep`], the plan's planned
+/// kills, and the vehicles its caller drives ([`InProcess::drive_externally`]).
+pub struct InProcess {
+    plan: Arc<Plan>,
     lockstep: Lockstep,
     /// Planned kills by boundary.
     schedule: BTreeMap<u64, Vec<u32>>,
@@ -123,32 +125,79 @@ pub struct InProcess<'p> {
     reports: Vec<StepReport>,
 }
 
-impl<'p> InProcess<'p> {
+impl InProcess {
     /// Every agent of `plan` at t = 0.
-    pub fn new(plan: &'p Plan) -> Self {
-        let lockstep = Lockstep::new(plan);
+    pub fn new(plan: Arc<Plan>) -> Self {
+        let lockstep = Lockstep::new(&plan);
         let n = lockstep.agents.len();
         Self {
+            schedule: plan.faults.schedule(plan.scenario.dt_s),
             plan,
             lockstep,
-            schedule: plan.faults.schedule(plan.scenario.dt_s),
             restarted: vec![false; n],
             reports: Vec::with_capacity(n),
         }
     }
+
+    /// The nodes as they are now (before the next step).
+    pub fn lockstep(&self) -> &Lockstep {
+        &self.lockstep
+    }
+
+    /// Every agent's report of the last step taken (empty before the first).
+    pub fn reports(&self) -> &[StepReport] {
+        &self.reports
+    }
+
+    /// Plans a restart of agent `id` at boundary `k` (before step k), as `--kill` does
+    /// (semantics in [`crate::config::faults`]): it reloads the plan's W̄ for it. A second
+    /// request for the same agent and boundary is the same restart. Refused (bad input)
+    /// for an agent the run does not have or without W̄ to reload.
+    pub fn kill(&mut self, id: u32, k: u64) -> Result<(), RunError> {
+        let n = self.lockstep.agents.len() as u32;
+        if !(1..=n).contains(&id) {
+            return Err(RunError::usage(format!(
+                "agent {id} is not an agent of this run (agents are 1..={n})"
+            )));
+        }
+        if self.plan.restart_knowledge(id).is_none() {
+            return Err(RunError::usage(format!(
+                "a restart of agent {id} needs W-bar to reload: give the weights/ directory of a learning run (as --kill needs --weights)"
+            )));
+        }
+        let ids = self.schedule.entry(k).or_default();
+        if !ids.contains(&id) {
+            ids.push(id);
+            ids.sort_unstable();
+        }
+        Ok(())
+    }
+
+    /// Drives agent `id` from outside from its next step on, or hands it back to its
+    /// controller (`None`) ([`crate::model::agent::Agent::command`]; a restart keeps it).
+    pub fn drive_externally(&mut self, id: u32, drive: Option<crate::model::integration::Drive>) {
+        self.lockstep.agents[id as usize - 1].command(drive);
+    }
 }
 
-impl Backend for InProcess<'_> {
+impl Backend for InProcess {
     fn step(&mut self, k: u64) -> Result<StepOutput<'_>, StepError> {
-        let plan = self.plan;
+        let plan = &*self.plan;
         let mut restarts = Vec::new();
         if let Some(ids) = self.schedule.get(&k) {
             let started = Instant::now();
+            let commands: Vec<_> = ids
+                .iter()
+                .map(|&id| self.lockstep.agents[id as usize - 1].commanded())
+                .collect();
             self.lockstep
                 .restart(&plan.scenario, ids, plan.faults.rejoin_observer, |id| {
                     plan.restart_knowledge(id)
-                        .expect("checked by Plan::with_faults")
+                        .expect("checked by Plan::with_faults and InProcess::kill")
                 });
+            for (&id, tau) in ids.iter().zip(commands) {
+                self.lockstep.agents[id as usize - 1].command(tau);
+            }
             let ms = started.elapsed().as_secs_f64() * 1e3;
             for &id in ids {
                 self.restarted[id as usize - 1] = true;
@@ -169,13 +218,10 @@ impl Backend for InProcess<'_> {
     fn finish(&mut self) -> Result<Vec<Final>, StepError> {
         let mut finals = Vec::with_capacity(self.lockstep.agents.len());
         for (agent, &restarted) in self.lockstep.agents.iter().zip(&self.restarted) {
-            // A restarted agent runs its reloaded W̄ (recall) and has learned nothing to save.
+            // A restarted agent runs its reloaded W̄ (recall) and has learned nothing to
+            // save; an agent driven from outside all along learned nothing either.
             let learned = match agent.mode() {
-                Mode::Learn => Some(
-                    agent
-                        .knowledge()
-                        .expect("planned: the W-bar window holds a step"),
-                ),
+                Mode::Learn => agent.knowledge(),
                 Mode::Recall => None,
             };
             finals.push(Final {

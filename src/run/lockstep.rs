@@ -23,7 +23,7 @@
 //! report for t_k and the restarts that took effect at boundary k (before step k); how far
 //! its agents run ahead of what the loop has taken is its own business.
 
-use super::signals;
+use super::signals::Watch;
 use crate::config::faults::Reason;
 use crate::config::plan::Plan;
 use crate::model::agent::StepReport;
@@ -113,47 +113,123 @@ pub struct Completed {
     pub memory: Option<Memory>,
 }
 
-/// The one run loop: steps `backend` through `plan` into `recorder`, calling `progress(k)`
-/// after every completed step k; SIGINT and SIGTERM stop it at the next step boundary. On an
-/// error the recorder is left to the caller to close; on success it is finished.
-pub fn drive<B: Backend>(
-    plan: &Plan,
-    backend: &mut B,
-    recorder: &mut Option<Recorder>,
-    progress: &mut dyn FnMut(u64),
-) -> Result<Completed, DriveError> {
-    let s = &plan.scenario;
-    let rec = recorder.as_mut().expect("a recorder to drive");
-    // The true leader, for the outputs (tracking is measured against it).
-    let mut leader = LeaderTrajectory::of(&s.leader, s.dt_s);
-    for k in 0..s.steps() {
-        if let Some(signal) = signals::stop_requested() {
+/// The run loop between two steps: the outputs, the true leader (the outputs measure
+/// tracking against it), the next step and where a stop request comes from. [`drive`]
+/// takes every step of a run through it; a caller that steps a run itself
+/// ([`crate::run::stepping::Sim`]) takes them one by one, through the same code.
+pub struct Loop {
+    recorder: Option<Recorder>,
+    leader: LeaderTrajectory,
+    next: u64,
+    steps: u64,
+    watch: Watch,
+}
+
+impl Loop {
+    /// The loop of `plan` at step 0, recording into `recorder`, stopped by `watch`.
+    pub fn new(plan: &Plan, recorder: Recorder, watch: Watch) -> Self {
+        let s = &plan.scenario;
+        Self {
+            recorder: Some(recorder),
+            leader: LeaderTrajectory::of(&s.leader, s.dt_s),
+            next: 0,
+            steps: s.steps(),
+            watch,
+        }
+    }
+
+    /// The next step k to take (`steps()` when every step is taken).
+    pub fn next_step(&self) -> u64 {
+        self.next
+    }
+
+    /// Whether every step of the run is taken.
+    pub fn done(&self) -> bool {
+        self.next >= self.steps
+    }
+
+    /// The true leader at the next step.
+    pub fn leader(&self) -> &LeaderTrajectory {
+        &self.leader
+    }
+
+    /// Takes step k = [`Loop::next_step`] of `backend` into the outputs (a stop request
+    /// first stops it at this boundary), then calls `progress(k)`.
+    pub fn step<B: Backend>(
+        &mut self,
+        backend: &mut B,
+        progress: &mut dyn FnMut(u64),
+    ) -> Result<(), DriveError> {
+        let k = self.next;
+        debug_assert!(k < self.steps, "a step of the run");
+        if let Some(signal) = self.watch.requested() {
             return Err(StepError::from(Interrupted { step: k, signal }).into());
         }
+        let rec = self.recorder.as_mut().expect("a recorder until the end");
         let step = backend.step(k)?;
         if !step.restarts.is_empty() {
             let mut restarts = step.restarts;
             restarts.sort_by_key(|r| r.agent);
             rec.restarted(k, restarts);
         }
-        let chi0 = *leader.state();
+        let chi0 = *self.leader.state();
         rec.step(k, step.reports, &chi0)?;
         rec.end_step();
-        leader.advance();
+        self.leader.advance();
+        self.next = k + 1;
         progress(k);
+        Ok(())
     }
-    let finals = backend.finish()?;
-    if finals.iter().any(|f| f.peak_rss_kib.is_some()) {
-        rec.agent_memory(finals.iter().map(|f| f.peak_rss_kib.unwrap_or(0)).collect());
+
+    /// After the last step: the backend's final states, the final W̄ policy, the summary;
+    /// every output is finished.
+    pub fn finish<B: Backend>(
+        &mut self,
+        plan: &Plan,
+        backend: &mut B,
+    ) -> Result<Completed, DriveError> {
+        debug_assert!(self.done(), "every step taken");
+        let finals = backend.finish()?;
+        let rec = self.recorder.as_mut().expect("a recorder to finish");
+        if finals.iter().any(|f| f.peak_rss_kib.is_some()) {
+            rec.agent_memory(finals.iter().map(|f| f.peak_rss_kib.unwrap_or(0)).collect());
+        }
+        let (outputs, learned) = final_weights(plan, finals);
+        let rec = self.recorder.take().expect("a recorder to finish");
+        let (summary, memory) = rec.finish(
+            plan,
+            self.leader.step(),
+            self.leader.state(),
+            &outputs,
+            &learned,
+        )?;
+        Ok(Completed {
+            summary,
+            finals: outputs,
+            memory,
+        })
     }
-    let (outputs, learned) = final_weights(plan, finals);
-    let rec = recorder.take().expect("a recorder to finish");
-    let (summary, memory) = rec.finish(plan, leader.step(), leader.state(), &outputs, &learned)?;
-    Ok(Completed {
-        summary,
-        finals: outputs,
-        memory,
-    })
+
+    /// The outputs, to close after the run stopped early (`None` once finished).
+    pub fn take_recorder(&mut self) -> Option<Recorder> {
+        self.recorder.take()
+    }
+}
+
+/// The one run loop: steps `backend` through the rest of the run in `lp`, calling
+/// `progress(k)` after every completed step k; a stop request (SIGINT, SIGTERM or the
+/// caller's flag) stops it at the next step boundary. On an error the outputs are left in
+/// `lp` for the caller to close; on success they are finished.
+pub fn drive<B: Backend>(
+    plan: &Plan,
+    backend: &mut B,
+    lp: &mut Loop,
+    progress: &mut dyn FnMut(u64),
+) -> Result<Completed, DriveError> {
+    while !lp.done() {
+        lp.step(backend, progress)?;
+    }
+    lp.finish(plan, backend)
 }
 
 /// The final W̄ policy: a recall agent, and one that restarted, is measured with the W̄ it ran

@@ -37,6 +37,7 @@ pub mod ipc;
 pub mod lockstep;
 pub mod progress;
 pub mod signals;
+pub mod stepping;
 
 use std::path::PathBuf;
 
@@ -46,7 +47,8 @@ use crate::output::metrics::Summary;
 use crate::output::recorder::Recorder;
 use crate::output::{FinalAgent, OutputError, Outputs};
 use error::{RunError, StepError};
-use lockstep::{Completed, DriveError};
+use lockstep::{Completed, DriveError, Loop};
+use signals::Watch;
 
 /// Where a run's agents run.
 #[derive(Debug, Clone)]
@@ -91,7 +93,8 @@ pub struct Outcome {
 /// One run, ready to go (module docs).
 #[derive(Debug)]
 pub struct Run {
-    plan: Plan,
+    plan: std::sync::Arc<Plan>,
+    watch: Watch,
     backend: Backend,
     outputs: Outputs,
     /// Where each host's agents are (multi-host runs).
@@ -137,7 +140,8 @@ impl Run {
             _ => (plan, None),
         };
         Ok(Self {
-            plan,
+            plan: std::sync::Arc::new(plan),
+            watch: Watch::Signals,
             backend,
             outputs,
             #[cfg(feature = "hosts")]
@@ -198,22 +202,32 @@ impl Run {
         text
     }
 
+    /// Stops the run when `watch` says so instead of on the process's SIGINT and SIGTERM
+    /// (the default, [`Watch::Signals`]): a front that keeps its own signal handlers (the
+    /// Python package) passes a [`signals::StopFlag`] it raises on Ctrl-C.
+    pub fn watched_by(mut self, watch: Watch) -> Self {
+        self.watch = watch;
+        self
+    }
+
     /// Runs it, calling `progress(k)` after every step k the outputs have taken (a
     /// progress display; the run reads no clock). Outputs are kept however the run ends:
     /// the telemetry so far is flushed and `run.mcap` finished on divergence, a failure or
-    /// SIGINT/SIGTERM (caught from here on: the run stops at its next step, in order).
+    /// a stop request (SIGINT/SIGTERM, caught from here on, or the caller's flag: the run
+    /// stops at its next step, in order).
     pub fn execute(&self, progress: &mut dyn FnMut(u64)) -> Result<Outcome, RunError> {
-        signals::catch_termination_signals();
-        let plan = &self.plan;
-        let mut recorder = Some(Recorder::create(plan, &self.outputs)?);
+        self.watch.arm();
+        let plan = &*self.plan;
+        let recorder = Recorder::create(plan, &self.outputs)?;
+        let mut lp = Loop::new(plan, recorder, self.watch.clone());
         let driven: Result<Completed, DriveError> = match &self.backend {
             Backend::InProcess => {
-                let mut b = in_process::InProcess::new(plan);
-                lockstep::drive(plan, &mut b, &mut recorder, progress)
+                let mut b = in_process::InProcess::new(self.plan.clone());
+                lockstep::drive(plan, &mut b, &mut lp, progress)
             }
             Backend::MultiProcess(mp) => {
-                let driven = match ipc::supervisor::start(plan, mp) {
-                    Ok(mut b) => lockstep::drive(plan, &mut b, &mut recorder, progress),
+                let driven = match ipc::supervisor::start(plan, mp, self.watch.clone()) {
+                    Ok(mut b) => lockstep::drive(plan, &mut b, &mut lp, progress),
                     Err(e) => Err(e.into()),
                 };
                 // The agents are gone (the backend dropped): clean up after them.
@@ -225,15 +239,15 @@ impl Run {
             #[cfg(feature = "hosts")]
             Backend::MultiHost(mh) => {
                 let parts = self.parts.as_ref().expect("assigned by Run::new");
-                match hosts::remote::start(plan, mh, parts) {
-                    Ok(mut b) => lockstep::drive(plan, &mut b, &mut recorder, progress),
+                match hosts::remote::start(plan, mh, parts, self.watch.clone()) {
+                    Ok(mut b) => lockstep::drive(plan, &mut b, &mut lp, progress),
                     Err(e) => Err(e.into()),
                 }
             }
         };
         let completed = match driven {
             Ok(c) => c,
-            Err(e) => return Err(self.stopped(recorder, e)),
+            Err(e) => return Err(stopped(lp.take_recorder(), e, self.outputs.dir.clone())),
         };
         let files = match (self.outputs.figures, &self.outputs.dir) {
             (Some(agent), Some(dir)) => {
@@ -248,29 +262,31 @@ impl Run {
             files,
         })
     }
+}
 
-    /// The run stopped on `e`: the outputs keep what they have, and the error says why (an
-    /// output that fails to close replaces it).
-    fn stopped(&self, recorder: Option<Recorder>, e: DriveError) -> RunError {
-        let (status, text, error) = match e {
-            DriveError::Step(StepError::Diverged(source)) => (
-                "diverged",
-                source.to_string(),
-                RunError::Diverged {
-                    source,
-                    out: self.outputs.dir.clone(),
-                },
-            ),
-            DriveError::Step(StepError::Interrupted(i)) => ("interrupted", i.to_string(), i.into()),
-            DriveError::Step(StepError::Backend(b)) => ("failed", b.to_string(), b.into()),
-            DriveError::Output(o) => ("failed", o.to_string(), o.into()),
-        };
-        match recorder {
-            Some(r) => match r.stopped(status, &text) {
-                Ok(()) => error,
-                Err(e) => e.into(),
-            },
-            None => error,
-        }
+/// The run stopped on `e`: the outputs keep what they have, and the error says why (an
+/// output that fails to close replaces it); a divergence carries the in-memory telemetry
+/// so far.
+pub(crate) fn stopped(recorder: Option<Recorder>, e: DriveError, out: Option<PathBuf>) -> RunError {
+    let (status, text) = match &e {
+        DriveError::Step(StepError::Diverged(source)) => ("diverged", source.to_string()),
+        DriveError::Step(StepError::Interrupted(i)) => ("interrupted", i.to_string()),
+        DriveError::Step(StepError::Backend(b)) => ("failed", b.to_string()),
+        DriveError::Output(o) => ("failed", o.to_string()),
+    };
+    let so_far = match recorder.map(|r| r.stopped(status, &text)) {
+        Some(Err(closing)) => return closing.into(),
+        Some(Ok(memory)) => memory,
+        None => None,
+    };
+    match e {
+        DriveError::Step(StepError::Diverged(source)) => RunError::Diverged {
+            source,
+            out,
+            so_far: so_far.map(Box::new),
+        },
+        DriveError::Step(StepError::Interrupted(i)) => i.into(),
+        DriveError::Step(StepError::Backend(b)) => b.into(),
+        DriveError::Output(o) => o.into(),
     }
 }

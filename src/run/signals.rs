@@ -66,3 +66,64 @@ pub fn stop_requested() -> Option<Signal> {
     let _ = LATCH.compare_exchange(0, v, Ordering::SeqCst, Ordering::SeqCst);
     latched(LATCH.load(Ordering::SeqCst))
 }
+
+/// A stop request made by the caller, from any thread: what a front that keeps the
+/// process's signal handlers (the Python package: Ctrl-C is Python's) uses to stop a run
+/// at its next step, as SIGINT would.
+#[derive(Debug, Clone, Default)]
+pub struct StopFlag(std::sync::Arc<AtomicU8>);
+
+impl StopFlag {
+    /// A flag nobody has raised.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Asks the run to stop as if `signal` had arrived (the first request wins).
+    pub fn request(&self, signal: Signal) {
+        let v = match signal {
+            Signal::Int => 1,
+            Signal::Term => 2,
+        };
+        let _ = self
+            .0
+            .compare_exchange(0, v, Ordering::SeqCst, Ordering::SeqCst);
+    }
+
+    /// The request, if one was made.
+    pub fn requested(&self) -> Option<Signal> {
+        match self.0.load(Ordering::SeqCst) {
+            1 => Some(Signal::Int),
+            2 => Some(Signal::Term),
+            _ => None,
+        }
+    }
+}
+
+/// Where a run learns that it should stop.
+#[derive(Debug, Clone, Default)]
+pub enum Watch {
+    /// SIGINT and SIGTERM of the process, caught from the run's start on
+    /// ([`catch_termination_signals`]; the CLI).
+    #[default]
+    Signals,
+    /// Only the caller's flag: the process's signal handlers are left as they are.
+    Flag(StopFlag),
+}
+
+impl Watch {
+    /// Makes the watch ready before a run starts (catches the signals it watches).
+    pub fn arm(&self) {
+        if let Watch::Signals = self {
+            catch_termination_signals();
+        }
+    }
+
+    /// The stop asked for, if any ([`stop_requested`] or the flag).
+    pub fn requested(&self) -> Option<Signal> {
+        match self {
+            Watch::Signals => stop_requested(),
+            Watch::Flag(f) => f.requested(),
+        }
+    }
+}

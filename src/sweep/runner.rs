@@ -17,7 +17,7 @@ use crate::output::Outputs;
 use crate::output::metrics::Summary;
 use crate::run::error::RunError;
 use crate::run::ipc::{IpcOptions, MultiProcess};
-use crate::run::signals::{catch_termination_signals, stop_requested};
+use crate::run::signals::Watch;
 use crate::run::{Backend, Run};
 
 /// What each run keeps besides `summary.json` and `resolved.toml` (`--keep`).
@@ -60,6 +60,8 @@ impl std::str::FromStr for Keep {
 pub struct AgentProcesses {
     /// The `agent` binary.
     pub agent_bin: PathBuf,
+    /// Arguments before the agent's own ([`crate::run::ipc::MultiProcess::agent_args`]).
+    pub agent_args: Vec<std::ffi::OsString>,
     /// iceoryx2 prefix (each run also gets its own run id).
     pub prefix: Option<String>,
     /// iceoryx2 root path.
@@ -83,6 +85,8 @@ pub struct Options {
     pub multi_process: Option<AgentProcesses>,
     /// What each run keeps besides summary.json and resolved.toml.
     pub keep: Keep,
+    /// Where the runs learn that they should stop (default: SIGINT and SIGTERM).
+    pub watch: Watch,
 }
 
 /// What a sweep did.
@@ -112,6 +116,7 @@ impl Options {
             fresh: false,
             multi_process: None,
             keep: Keep::default(),
+            watch: Watch::Signals,
         }
     }
 
@@ -247,7 +252,7 @@ pub fn run(
     }
     prepare_out(sweep, opts)?;
     // From here on SIGINT/SIGTERM stop the runs at their next step.
-    catch_termination_signals();
+    opts.watch.arm();
     let mut outcomes: Vec<Option<Outcome>> = points
         .iter()
         .map(|p| {
@@ -283,7 +288,7 @@ pub fn run(
                 (&next, &done_work, &todo, &plans, &points);
             scope.spawn(move || {
                 loop {
-                    if stop_requested().is_some() {
+                    if opts.watch.requested().is_some() {
                         break;
                     }
                     let t = next.fetch_add(1, Ordering::SeqCst);
@@ -331,7 +336,7 @@ pub fn run(
     })?;
     progress.done();
     let finished = outcomes.iter().filter(|o| o.is_some()).count();
-    if let Some(signal) = stop_requested() {
+    if let Some(signal) = opts.watch.requested() {
         return Err(SweepError::Interrupted {
             signal,
             finished,
@@ -405,6 +410,7 @@ fn execute(
                     root: a.root.clone(),
                 },
             );
+            mp.agent_args = a.agent_args.clone();
             mp.step_timeout = a.step_timeout;
             mp.weights_dir = weights.map(Path::to_path_buf);
             Backend::MultiProcess(mp)
@@ -417,7 +423,8 @@ fn execute(
         ..Outputs::summary_only(&dir)
     };
     let ran = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-        Run::new(plan.clone(), backend, outputs).and_then(|r| r.execute(tick))
+        Run::new(plan.clone(), backend, outputs)
+            .and_then(|r| r.watched_by(opts.watch.clone()).execute(tick))
     }));
     let wall_s = t0.elapsed().as_secs_f64();
     let (status, reason, kpi, wall_s) = match ran {

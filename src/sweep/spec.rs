@@ -7,6 +7,8 @@ use serde::Deserialize;
 use toml::Value;
 
 use super::error::SweepError;
+pub use crate::config::keys::show;
+use crate::config::keys::{KeyError, scenario_of, set_path};
 use crate::config::plan::{Plan, PlanError};
 use crate::config::scenario::{PAPER_SOURCE, Scenario};
 use crate::model::controller::Mode;
@@ -123,114 +125,15 @@ pub enum PointError {
     /// A key path or value that cannot be set (e.g. `vehicles` has 5 entries, no [7]).
     #[error("{0}")]
     Key(String),
+    /// A key path of the scenario or the topology file that cannot be set.
+    #[error(transparent)]
+    KeyPath(#[from] KeyError),
     /// The point's topology.
     #[error(transparent)]
     Topology(#[from] TopologyError),
     /// The point's plan (scenario and topology together, W̄).
     #[error(transparent)]
     Plan(#[from] PlanError),
-}
-
-/// A path's segments: `vehicles[2].mass_kg` → key, index, key.
-#[derive(Debug, Clone, PartialEq)]
-enum Seg {
-    Key(String),
-    Index(usize),
-}
-
-fn segments(path: &str) -> Result<Vec<Seg>, PointError> {
-    let mut out = Vec::new();
-    for part in path.split('.') {
-        let (name, mut rest) = match part.find('[') {
-            Some(i) => (&part[..i], &part[i..]),
-            None => (part, ""),
-        };
-        if name.is_empty() {
-            return Err(PointError::Key(format!(
-                "`{path}` is not a key path (an empty name)"
-            )));
-        }
-        out.push(Seg::Key(name.to_string()));
-        while !rest.is_empty() {
-            let close = rest
-                .find(']')
-                .filter(|_| rest.starts_with('['))
-                .ok_or_else(|| PointError::Key(format!("`{path}`: an index is written [n]")))?;
-            let i = rest[1..close].parse::<usize>().map_err(|_| {
-                PointError::Key(format!("`{path}`: {:?} is not an index", &rest[1..close]))
-            })?;
-            out.push(Seg::Index(i));
-            rest = &rest[close + 1..];
-        }
-    }
-    Ok(out)
-}
-
-/// A value to put where `old` was: integers become floats where the key holds a float
-/// (so `[1, 2]` works for a float key), element by element in arrays.
-fn coerce(new: Value, old: Option<&Value>) -> Value {
-    match (new, old) {
-        (Value::Integer(i), Some(Value::Float(_))) => Value::Float(i as f64),
-        (Value::Array(a), Some(Value::Array(o))) if !o.is_empty() => Value::Array(
-            a.into_iter()
-                .enumerate()
-                .map(|(k, v)| coerce(v, o.get(k).or(o.first())))
-                .collect(),
-        ),
-        (v, _) => v,
-    }
-}
-
-/// Sets the key at `path` of `root` to `v` (tables on the way are created; arrays must
-/// have the element).
-pub(crate) fn set_path(root: &mut Value, path: &str, v: Value) -> Result<(), PointError> {
-    let segs = segments(path)?;
-    let mut cur = root;
-    let mut walked = String::new();
-    for (n, seg) in segs.iter().enumerate() {
-        let last = n + 1 == segs.len();
-        match seg {
-            Seg::Key(k) => {
-                let Value::Table(t) = cur else {
-                    return Err(PointError::Key(format!(
-                        "`{walked}` is not a table, it has no key `{k}`"
-                    )));
-                };
-                if !walked.is_empty() {
-                    walked.push('.');
-                }
-                walked.push_str(k);
-                if last {
-                    let v = coerce(v, t.get(k));
-                    t.insert(k.clone(), v);
-                    return Ok(());
-                }
-                cur = t
-                    .entry(k.clone())
-                    .or_insert_with(|| Value::Table(toml::Table::new()));
-            }
-            Seg::Index(i) => {
-                let Value::Array(a) = cur else {
-                    return Err(PointError::Key(format!(
-                        "`{walked}` is not a list, it has no [{i}]"
-                    )));
-                };
-                let len = a.len();
-                let Some(slot) = a.get_mut(*i) else {
-                    return Err(PointError::Key(format!(
-                        "`{walked}` has {len} entries, no [{i}]"
-                    )));
-                };
-                walked.push_str(&format!("[{i}]"));
-                if last {
-                    *slot = coerce(v, Some(slot));
-                    return Ok(());
-                }
-                cur = slot;
-            }
-        }
-    }
-    Ok(())
 }
 
 /// `table`'s leaves as (dotted path, value): nested tables are walked, anything else is a
@@ -246,26 +149,6 @@ fn leaves(table: &toml::Table, prefix: &str, out: &mut Vec<(String, Value)>) {
             Value::Table(t) => leaves(t, &path, out),
             _ => out.push((path, v.clone())),
         }
-    }
-}
-
-/// The scenario a TOML value with overrides describes.
-fn scenario_of(v: Value) -> Result<Scenario, PointError> {
-    Scenario::deserialize(v).map_err(|e| {
-        PointError::Key(format!(
-            "not a valid scenario key or value: {}",
-            e.to_string().trim_end()
-        ))
-    })
-}
-
-/// A value as a sweep shows it (its TOML form, floats with their point, so a CSV reader
-/// types the column as written; strings without quotes).
-pub fn show(v: &Value) -> String {
-    match v {
-        Value::String(s) => s.clone(),
-        Value::Float(f) => ryu::Buffer::new().format(*f).to_string(),
-        other => other.to_string(),
     }
 }
 
@@ -928,35 +811,5 @@ mod tests {
             assert_eq!(s.prepare(&p).unwrap().topology_source, r.topology_source);
         }
         assert!(redrawn > 0);
-    }
-
-    #[test]
-    fn paths_reach_into_tables_and_lists_and_integers_become_floats() {
-        let mut v = Value::try_from(Scenario::paper()).unwrap();
-        set_path(&mut v, "vehicles[2].mass_kg", Value::Integer(21)).unwrap();
-        set_path(
-            &mut v,
-            "controller.k1",
-            toml::from_str::<toml::Table>("a = [1, 2, 3]").unwrap()["a"].clone(),
-        )
-        .unwrap();
-        set_path(&mut v, "fleet.spacing_m", Value::Float(3.0)).unwrap();
-        let s = Scenario::deserialize(v.clone()).unwrap();
-        assert_eq!(s.vehicles[2].mass_kg, 21.0);
-        assert_eq!(s.controller.k1, [1.0, 2.0, 3.0]);
-        assert_eq!(s.fleet.unwrap().spacing_m, 3.0);
-        assert!(
-            set_path(&mut v, "name.x", Value::Integer(1))
-                .unwrap_err()
-                .to_string()
-                .contains("`name` is not a table")
-        );
-        assert!(
-            set_path(&mut v, "vehicles[x]", Value::Integer(1))
-                .unwrap_err()
-                .to_string()
-                .contains("is not an index")
-        );
-        assert!(set_path(&mut v, "a..b", Value::Integer(1)).is_err());
     }
 }

@@ -119,6 +119,7 @@ impl AgentArgs {
     pub fn processes(&self) -> Result<AgentProcesses, RunError> {
         Ok(AgentProcesses {
             agent_bin: agent_binary(self.agent_bin.as_deref())?,
+            agent_args: Vec::new(),
             prefix: self.iox_prefix.clone(),
             root: self.iox_root.clone(),
             step_timeout: Duration::from_secs_f64(self.step_timeout_s),

@@ -11,8 +11,8 @@ use std::process::ExitCode;
 use clap::Parser;
 use cli::{Cli, Cmd, ModeArg, RunArgs, SweepArgs};
 use shoal::config::faults::Faults;
-use shoal::config::plan::{Plan, PlanError};
-use shoal::config::scenario::{PAPER_SOURCE, Scenario};
+use shoal::config::plan::Plan;
+use shoal::config::request::Request;
 use shoal::exit;
 use shoal::model::controller::Mode;
 use shoal::output::Outputs;
@@ -23,7 +23,6 @@ use shoal::run::ipc::{IpcOptions, MultiProcess};
 use shoal::run::progress::Progress;
 use shoal::run::{Backend, Run};
 use shoal::sweep::{Console, Options, Silent, Sweep, SweepError};
-use shoal::world::topology::Topology;
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
@@ -102,38 +101,22 @@ fn run(cli: &RunArgs) -> anyhow::Result<()> {
 
 /// The plan of a run: scenario (with `--duration-s`), topology, mode, W̄ and faults.
 fn plan(cli: &RunArgs) -> Result<Plan, RunError> {
-    let topology_path = cli.topology.as_ref().expect("clap requires --topology");
-    let topology_source = topology_path.display().to_string();
-    let topology = Topology::from_arg(&topology_source).map_err(PlanError::from)?;
-    let (mut scenario, scenario_source) = match &cli.scenario {
-        Some(p) => (
-            Scenario::load(p).map_err(PlanError::from)?,
-            p.display().to_string(),
-        ),
-        None => (Scenario::paper(), PAPER_SOURCE.to_string()),
-    };
-    if let Some(t) = cli.duration_s {
-        scenario.duration_s = t;
-    }
-    let mode = match cli.mode {
+    let topology = cli.topology.as_ref().expect("clap requires --topology");
+    let mut request = Request::new(topology.display().to_string());
+    request.scenario = cli.scenario.clone();
+    request.duration_s = cli.duration_s;
+    request.mode = match cli.mode {
         ModeArg::Learn => Mode::Learn,
         ModeArg::Recall => Mode::Recall,
     };
-    let plan = Plan::new(
-        scenario,
-        &scenario_source,
-        topology,
-        &topology_source,
-        mode,
-        cli.weights.as_deref(),
-    )?
-    .with_faults(Faults {
+    request.weights = cli.weights.clone();
+    request.faults = Faults {
         kills: cli.kill.clone(),
         rejoin_observer: cli.rejoin_observer,
         max_restarts: cli.max_restarts,
         restart_window_s: cli.restart_window_s,
-    })?;
-    Ok(plan)
+    };
+    Ok(request.plan()?)
 }
 
 /// The backend the options ask for.

@@ -343,6 +343,7 @@ fn setup(
     let ipc_err = |e: BackendError| HostsError::Setup(e.to_string());
     let mut children = Children::new(
         o.agent_bin.clone(),
+        Vec::new(),
         n as usize,
         ipc.config().map_err(ipc_err)?,
         ipc.wake_config().map_err(ipc_err)?,

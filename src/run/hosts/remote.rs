@@ -20,6 +20,7 @@ use crate::model::rbf::LatticeSpec;
 use crate::model::weights::{Knowledge, file_name};
 use crate::run::coordinator::{AgentStart, Agents, Coordinator, CoordinatorOptions, Gone};
 use crate::run::error::{BackendError, StepError};
+use crate::run::signals::Watch;
 use crate::wire::host::{Down, Hello, PlanMsg, PlanReply, Up};
 use crate::wire::record_kind;
 use crate::wire::signed::{Key, sign};
@@ -865,6 +866,7 @@ pub fn start<'p>(
     plan: &'p Plan,
     mh: &MultiHost,
     parts: &Partition,
+    watch: Watch,
 ) -> Result<MultiHostSupervisor<'p>, StepError> {
     let window = mh
         .window
@@ -875,6 +877,7 @@ pub fn start<'p>(
         step_timeout: mh.step_timeout,
         window,
         trivial_agents: mh.trivial_agents,
+        watch,
     };
     Coordinator::start(plan, options, io)
 }

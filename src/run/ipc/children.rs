@@ -18,6 +18,8 @@ use crate::wire::AgentCommand;
 /// Every agent's process (agent i at index i − 1; `None` while it has none).
 pub struct Children {
     bin: PathBuf,
+    /// Arguments before the agent's own (e.g. `-m shoal._agent` when `bin` is Python).
+    pre_args: Vec<std::ffi::OsString>,
     procs: Vec<Option<Child>>,
     /// The run's iceoryx2 configurations (its services, its wake events).
     cfg: Config,
@@ -27,11 +29,19 @@ pub struct Children {
 }
 
 impl Children {
-    /// No processes yet for `n` agents started from `bin`; `cfg` and `wake_cfg` are the
-    /// run's iceoryx2 configurations (for their dead-node lists).
-    pub fn new(bin: PathBuf, n: usize, cfg: Config, wake_cfg: Config) -> Self {
+    /// No processes yet for `n` agents started as `bin pre_args… <the agent's arguments>`;
+    /// `cfg` and `wake_cfg` are the run's iceoryx2 configurations (for their dead-node
+    /// lists).
+    pub fn new(
+        bin: PathBuf,
+        pre_args: Vec<std::ffi::OsString>,
+        n: usize,
+        cfg: Config,
+        wake_cfg: Config,
+    ) -> Self {
         Self {
             bin,
+            pre_args,
             procs: (0..n).map(|_| None).collect(),
             cfg,
             wake_cfg,
@@ -42,7 +52,9 @@ impl Children {
     /// Starts agent `cmd.id`'s process.
     pub fn spawn(&mut self, cmd: &AgentCommand) -> Result<(), BackendError> {
         let mut c = Command::new(&self.bin);
-        c.args(cmd.to_args()).stdin(Stdio::null());
+        c.args(&self.pre_args)
+            .args(cmd.to_args())
+            .stdin(Stdio::null());
         std::os::unix::process::CommandExt::process_group(&mut c, 0);
         let child = c.spawn().map_err(|source| BackendError::Spawn {
             bin: self.bin.clone(),

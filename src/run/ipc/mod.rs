@@ -117,8 +117,12 @@ pub fn agent_binary(given: Option<&Path>) -> Result<PathBuf, crate::run::error::
 /// Options of a multi-process run.
 #[derive(Debug, Clone)]
 pub struct MultiProcess {
-    /// The `agent` binary.
+    /// The `agent` binary (or a program that runs the library's agent, with
+    /// [`MultiProcess::agent_args`]).
     pub agent_bin: PathBuf,
+    /// Arguments before the agent's own: empty for the `agent` binary; the Python package
+    /// starts its agents as `python -m shoal._agent …`.
+    pub agent_args: Vec<std::ffi::OsString>,
     /// Names and isolates the run.
     pub ipc: IpcOptions,
     /// How long one step may take before the run is stopped.
@@ -138,6 +142,7 @@ impl MultiProcess {
     pub fn new(agent_bin: PathBuf, ipc: IpcOptions) -> Self {
         Self {
             agent_bin,
+            agent_args: Vec::new(),
             ipc,
             step_timeout: Duration::from_secs(10),
             weights_dir: None,

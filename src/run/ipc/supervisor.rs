@@ -15,6 +15,7 @@ use crate::model::rbf::LatticeSpec;
 use crate::model::weights::{Knowledge, STAGING_DIR, write_atomic};
 use crate::run::coordinator::{AgentStart, Agents, Coordinator, CoordinatorOptions, Gone};
 use crate::run::error::{BackendError, StepError};
+use crate::run::signals::Watch;
 use crate::wire::{AgentCommand, Control, EstimateMsg, Record};
 
 /// The multi-process backend (docs: [`super`]).
@@ -22,7 +23,11 @@ pub type Supervisor<'p> = Coordinator<'p, LocalAgents>;
 
 /// Creates the run's services and work directory, starts every agent and waits until all
 /// are ready ([`Coordinator::start`]).
-pub fn start<'p>(plan: &'p Plan, mp: &MultiProcess) -> Result<Supervisor<'p>, StepError> {
+pub fn start<'p>(
+    plan: &'p Plan,
+    mp: &MultiProcess,
+    watch: Watch,
+) -> Result<Supervisor<'p>, StepError> {
     let window = mp
         .window
         .unwrap_or_else(|| super::default_window(plan.scenario.substeps))
@@ -32,6 +37,7 @@ pub fn start<'p>(plan: &'p Plan, mp: &MultiProcess) -> Result<Supervisor<'p>, St
         step_timeout: mp.step_timeout,
         window,
         trivial_agents: mp.trivial_agents,
+        watch,
     };
     Coordinator::start(plan, options, io)
 }
@@ -70,6 +76,7 @@ impl LocalAgents {
         let n = plan.topology.agents();
         let mut children = Children::new(
             mp.agent_bin.clone(),
+            mp.agent_args.clone(),
             n as usize,
             mp.ipc.config()?,
             mp.ipc.wake_config()?,

@@ -1,0 +1,512 @@
+"""shoal from Python: cooperative AUV formation learning control, simulated.
+
+The system of *adaptive formation learning control of AUVs* (two layers: a cooperative
+estimator of the virtual leader over the graph, and a decentralized deterministic-learning
+controller with a Gaussian RBF network per vehicle), run by shoal's Rust library: the same
+entry point and the same bits as the ``supervisor`` command line.
+
+- :func:`run` runs a run on any backend and returns a :class:`Result` whose arrays are
+  numpy views of the run's in-memory telemetry (no copy);
+- :func:`load` reads a run directory written by the CLI (or by ``run(out=...)``) into the
+  same :class:`Result`;
+- :func:`sweep` runs a sweep file and returns sweep.csv's rows;
+- :class:`Sim` steps an in-process run, with vehicles the caller drives (``external``);
+- :mod:`shoal.env` has :class:`~shoal.env.FormationEnv`, a PettingZoo ``ParallelEnv``.
+
+Errors: bad input raises :class:`InputError` (a ``ValueError``) naming the file, key and
+value; a divergence raises :class:`Diverged` (agent, time, quantity, and the result so far);
+a run that fails otherwise raises :class:`RunFailed`; Ctrl-C stops a run at its next step
+and raises ``KeyboardInterrupt`` (no process or shared memory left behind). Runs release
+the GIL.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+from typing import Any, Dict, Iterable, List, Mapping, Optional, Sequence, Tuple, Union
+
+from . import _shoal
+from ._shoal import Diverged, InputError, RunFailed
+
+__all__ = [
+    "Diverged",
+    "InputError",
+    "Result",
+    "RunFailed",
+    "Sim",
+    "State",
+    "load",
+    "run",
+    "sweep",
+]
+
+PathLike = Union[str, "os.PathLike[str]"]
+
+#: The quantities a :class:`Result` has as attributes, each (K, N, width) (width 1: (K, N)).
+QUANTITIES = (
+    "eta",
+    "nu",
+    "chi_hat",
+    "a_hat_error",
+    "eta_ref",
+    "leader_eta",
+    "tau",
+    "alpha",
+    "nn",
+    "f",
+    "w_abs_sum",
+    "tracking_error",
+    "age",
+    "measured",
+    "tau_applied",
+)
+
+
+def _path(p: Optional[PathLike]) -> Optional[str]:
+    return None if p is None else os.fspath(p)
+
+
+class Result:
+    """A run's outputs: its summary, its telemetry as numpy arrays, W̄ per agent.
+
+    ``telemetry`` is one array (K, N, C): K telemetry rows (every
+    ``output.telemetry_interval_s``, as telemetry.csv), N agents in id order, C columns
+    (``columns``: telemetry.csv's after ``t_s`` and ``agent``, with the rest of the observer's
+    estimate beside its first three and ``a_hat_error`` = ‖Âᵢ − A₀‖_F). Every quantity is a
+    view into it, not a copy: ``eta``, ``nu``, ``tau``, ``eta_ref``, ``leader_eta``,
+    ``alpha``, ``nn``, ``f``, ``w_abs_sum`` (K, N, 3); ``chi_hat`` (K, N, 6);
+    ``tracking_error``, ``age``, ``a_hat_error`` (K, N); ``measured`` (K, N, 6) with sensor
+    noise and ``tau_applied`` (K, N, 3) with thrust limits, where the run has them. Any
+    column by name: ``result["u_m_s"]`` (K, N). A row where an agent had none (a restart at
+    the very end) is NaN.
+
+    Attributes:
+        summary: summary.json as a dict (``final_state_sha256``, per-agent metrics, …);
+            ``None`` for a run that did not complete.
+        t: (K,) simulated times, s.
+        steps: (K,) step indices k.
+        weights: (N, 3, neurons) W̄ per agent (the learned one, or the one a recall run or
+            a restarted agent ran on); empty (0, 3, 0) when the run has none.
+        files: the figure files and report.md drawn (``run(figures=True)``).
+        absent: columns with no values (a run directory's telemetry.csv does not hold the
+            rest of χ̂ or ‖Â − A₀‖); a quantity made of them raises ``KeyError``.
+    """
+
+    def __init__(self, native: Mapping[str, Any]) -> None:
+        self.telemetry = native["telemetry"]
+        self.t = native["t"]
+        self.steps = native["steps"]
+        self.columns: List[str] = list(native["columns"])
+        self.absent: List[str] = list(native["absent"])
+        self.weights = native["weights"]
+        self.files: List[str] = list(native["files"])
+        text = native["summary"]
+        self.summary: Optional[Dict[str, Any]] = None if text is None else json.loads(text)
+        self._groups: Dict[str, Tuple[int, int]] = dict(native["groups"])
+        self._index = {c: i for i, c in enumerate(self.columns)}
+
+    @property
+    def agents(self) -> int:
+        """N."""
+        return int(self.telemetry.shape[1])
+
+    def __getitem__(self, column: str) -> Any:
+        """Column ``column`` (a name of ``columns``), (K, N), a view."""
+        try:
+            i = self._index[column]
+        except KeyError:
+            raise KeyError(
+                f"{column!r} is not a telemetry column (columns: {', '.join(self.columns)})"
+            ) from None
+        if column in self.absent:
+            raise KeyError(f"{column!r} is not in this result (read from telemetry.csv, which does not hold it)")
+        return self.telemetry[:, :, i]
+
+    def quantity(self, name: str) -> Any:
+        """Quantity ``name`` (one of ``QUANTITIES``) as a view (K, N, width), (K, N) if width 1."""
+        g = self._groups.get(name)
+        if g is None:
+            raise KeyError(
+                f"{name!r}: this run has no such quantity (it has: {', '.join(self._groups)})"
+            )
+        first, width = g
+        missing = [c for c in self.columns[first : first + width] if c in self.absent]
+        if missing:
+            raise KeyError(
+                f"{name!r}: columns {', '.join(missing)} are not in this result "
+                "(read from telemetry.csv, which does not hold them; shoal.run keeps them)"
+            )
+        if width == 1:
+            return self.telemetry[:, :, first]
+        return self.telemetry[:, :, first : first + width]
+
+    def __getattr__(self, name: str) -> Any:
+        if name in QUANTITIES:
+            return self.quantity(name)
+        raise AttributeError(name)
+
+    def __dir__(self) -> Iterable[str]:
+        return list(super().__dir__()) + [q for q in QUANTITIES if q in self._groups]
+
+    def to_pandas(self) -> Any:
+        """The telemetry as a pandas DataFrame, one row per (step, agent) as telemetry.csv
+        (columns ``t_s``, ``agent``, then ``columns``). Needs pandas."""
+        try:
+            import pandas as pd
+        except ImportError as e:  # pragma: no cover - depends on the environment
+            raise ImportError("Result.to_pandas() needs pandas: pip install pandas") from e
+        import numpy as np
+
+        k, n, c = self.telemetry.shape
+        frame = pd.DataFrame(self.telemetry.reshape(k * n, c), columns=self.columns)
+        frame.insert(0, "agent", np.tile(np.arange(1, n + 1), k))
+        frame.insert(0, "t_s", np.repeat(self.t, n))
+        return frame
+
+    def __repr__(self) -> str:
+        sha = (self.summary or {}).get("final_state_sha256", "none")
+        return f"<shoal.Result: {self.telemetry.shape[0]} rows x {self.agents} agents, final_state_sha256 {sha[:12]}…>"
+
+
+def _kills(kill: Iterable[Union[str, Tuple[int, float]]]) -> List[Tuple[int, float]]:
+    out = []
+    for k in kill:
+        if isinstance(k, str):
+            agent, sep, t = k.partition("@")
+            try:
+                if not sep:
+                    raise ValueError
+                out.append((int(agent), float(t)))
+            except ValueError:
+                raise InputError(f"kill {k!r}: write AGENT@T_S, e.g. 3@150") from None
+        else:
+            agent, t = k
+            out.append((int(agent), float(t)))
+    return out
+
+
+def _wrap_diverged(e: Diverged) -> Diverged:
+    so_far = getattr(e, "result", None)
+    if isinstance(so_far, dict):
+        e.result = Result(so_far)
+    return e
+
+
+def run(
+    topology: PathLike,
+    *,
+    scenario: Optional[PathLike] = None,
+    duration_s: Optional[float] = None,
+    seed: Optional[int] = None,
+    set: Optional[Mapping[str, Any]] = None,
+    mode: str = "learn",
+    weights: Optional[PathLike] = None,
+    kill: Iterable[Union[str, Tuple[int, float]]] = (),
+    backend: str = "in-process",
+    out: Optional[PathLike] = None,
+    figures: bool = False,
+    agent: int = 1,
+    mcap: bool = True,
+    agent_bin: Optional[PathLike] = None,
+    iox_prefix: Optional[str] = None,
+    iox_root: Optional[PathLike] = None,
+    step_timeout_s: float = 10.0,
+    hosts: Optional[PathLike] = None,
+    key_file: Optional[PathLike] = None,
+) -> Result:
+    """Runs one run and returns its :class:`Result` (the same bits as the CLI).
+
+    Args:
+        topology: a topology file (``topologies/ring.toml``) or a generated graph
+            (``"ring:10"``, ``"random:20:0.2:7"``), as ``--topology``.
+        scenario: a scenario file; default: the built-in paper scenario.
+        duration_s: overrides the scenario's duration, s (``--duration-s``).
+        seed: overrides the scenario's seed.
+        set: key paths of the scenario and their values, as a sweep's ``[set]``:
+            ``{"channel.loss": 0.3, "vehicles[2].mass_kg": 21.0}``.
+        mode: ``"learn"`` or ``"recall"`` (recall needs ``weights``).
+        weights: the ``weights/`` directory of a learning run (recall; restarts).
+        kill: planned restarts, ``"3@150"`` or ``(3, 150.0)`` (``--kill``; need ``weights``).
+        backend: ``"in-process"`` (the reference), ``"multi-process"`` (one agent process per
+            vehicle over iceoryx2, started as ``python -m shoal._agent`` unless
+            ``agent_bin`` names the ``agent`` binary) or ``"multi-host"`` (``hosts=``; the
+            package built with the ``hosts`` feature).
+        out: also write the run directory as the CLI does (telemetry.csv, summary.json,
+            weights/, run.mcap unless ``mcap=False``); default: nothing is written.
+        figures: draw the paper's figures and report.md into ``out`` (for ``agent``).
+        iox_prefix, iox_root: isolate a multi-process run's shared memory.
+        step_timeout_s: a multi-process or multi-host step that takes longer stops the run.
+        hosts, key_file: the multi-host backend's hosts file and key (``--hosts``, ``--key-file``).
+
+    Raises:
+        InputError: bad input (nothing was run or written), the message naming it.
+        Diverged: a vehicle diverged; ``.result`` holds the run so far (in-process).
+        RunFailed: the run could not complete (an agent process died, a timeout, …).
+        KeyboardInterrupt: Ctrl-C, within one step.
+    """
+    try:
+        native = _shoal.run(
+            os.fspath(topology),
+            scenario=_path(scenario),
+            duration_s=duration_s,
+            seed=seed,
+            set=dict(set) if set is not None else None,
+            mode=mode,
+            weights=_path(weights),
+            kill=_kills(kill),
+            backend=backend,
+            out=_path(out),
+            figures=figures,
+            agent=agent,
+            mcap=mcap,
+            agent_bin=_path(agent_bin),
+            iox_prefix=iox_prefix,
+            iox_root=_path(iox_root),
+            step_timeout_s=step_timeout_s,
+            hosts=_path(hosts),
+            key_file=_path(key_file),
+        )
+    except Diverged as e:
+        raise _wrap_diverged(e)
+    return Result(native)
+
+
+def load(run_dir: PathLike) -> Result:
+    """The :class:`Result` of a run directory (``supervisor``'s ``OUT``, or ``run(out=...)``):
+    telemetry.csv's values to the bit, summary.json, and W̄ from ``weights/`` (learning
+    runs). telemetry.csv does not hold the last three components of χ̂ nor ‖Â − A₀‖: they
+    are listed in ``Result.absent`` and ``chi_hat``/``a_hat_error`` raise ``KeyError``.
+
+    Raises:
+        InputError: not a run directory, or a file in it that cannot be read.
+    """
+    return Result(_shoal.load(os.fspath(run_dir)))
+
+
+def sweep(
+    file: PathLike,
+    *,
+    out: Optional[PathLike] = None,
+    jobs: Optional[int] = None,
+    resume: bool = False,
+    fresh: bool = False,
+    backend: str = "in-process",
+    agent_bin: Optional[PathLike] = None,
+    iox_prefix: Optional[str] = None,
+    iox_root: Optional[PathLike] = None,
+    step_timeout_s: float = 10.0,
+    as_frame: Optional[bool] = None,
+) -> Any:
+    """Runs the sweep ``file`` as ``supervisor sweep`` does (into ``out``, default
+    ``runs/sweep-<name>``, with sweep.csv, figures and report.md) and returns sweep.csv's
+    rows: a pandas DataFrame if pandas is installed (or ``as_frame=True``), else a list of
+    dicts of str (``as_frame=False``).
+
+    Args:
+        jobs: runs at once (default: one per core).
+        resume: skip the runs whose result is complete in ``out``.
+        fresh: replace a different sweep already in ``out``.
+        backend: ``"in-process"`` or ``"multi-process"`` (each run's agents as processes).
+
+    Raises:
+        InputError: a bad sweep file (every problem named), or ``out`` holding another sweep.
+        RunFailed: a run failed for a reason other than its own divergence (diverged runs
+            are rows with status ``diverged``).
+        KeyboardInterrupt: Ctrl-C (the finished runs are kept; ``resume=True`` goes on).
+    """
+    dir_ = _shoal.sweep(
+        os.fspath(file),
+        out=_path(out),
+        jobs=jobs,
+        resume=resume,
+        fresh=fresh,
+        backend=backend,
+        agent_bin=_path(agent_bin),
+        iox_prefix=iox_prefix,
+        iox_root=_path(iox_root),
+        step_timeout_s=step_timeout_s,
+    )
+    path = os.path.join(dir_, "sweep.csv")
+    if as_frame is not False:
+        try:
+            import pandas as pd
+
+            return pd.read_csv(path)
+        except ImportError:
+            if as_frame:
+                raise ImportError("sweep(as_frame=True) needs pandas: pip install pandas") from None
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+class State:
+    """Every agent at the current time t_k of a :class:`Sim` (arrays by agent, id order).
+
+    Attributes:
+        step: k, the next step to take.
+        t: t_k, s.
+        eta, nu: (N, 3) η(t_k), ν(t_k).
+        chi_hat: (N, 6) each agent's estimate of the leader's state.
+        a_hat: (N, 6, 6) each agent's estimate of A₀.
+        eta_ref: (N, 3) η̂ᵢ + dᵢ*, the reference its layer 1 gives it.
+        reference: (N, 3) η₀ + dᵢ*, its true reference.
+        tau: (N, 3) the τ commanded over the last step (zeros before the first).
+        tracking_error: (N,) ‖(x, y) − the true reference's (x, y)‖, m.
+        leader: (6,) the leader's χ₀(t_k).
+    """
+
+    __slots__ = (
+        "step",
+        "t",
+        "eta",
+        "nu",
+        "chi_hat",
+        "a_hat",
+        "eta_ref",
+        "reference",
+        "tau",
+        "tracking_error",
+        "leader",
+    )
+
+    def __init__(self, native: Mapping[str, Any]) -> None:
+        for k in self.__slots__:
+            setattr(self, k, native[k])
+
+    def __getitem__(self, name: str) -> Any:
+        return getattr(self, name)
+
+    def __repr__(self) -> str:
+        return f"<shoal.State k={self.step} t={self.t} s, {len(self.tracking_error)} agents>"
+
+
+class Sim:
+    """An in-process run stepped by its caller.
+
+    ``Sim(topology, ...)`` takes the inputs of :func:`run` (scenario, duration_s, seed, set,
+    mode, weights). Stepped to its end it gives :func:`run`'s result bit for bit
+    (:meth:`finish`).
+
+    ``external`` lists vehicles the caller drives: each :meth:`step` takes their τ (N, N, N·m
+    in the body frame), held over the step and applied through the thrusters' limits,
+    instead of their controller's; their observer (layer 1) still runs and their estimates
+    still reach their neighbours. Their network neither acts nor learns. With
+    ``residual=True`` the τ given is added to the controller's instead (its learning goes on).
+
+    Example::
+
+        sim = shoal.Sim("ring:5", duration_s=120, external=[2])
+        while sim.steps_left:
+            s = sim.state()
+            sim.step(tau={2: my_law(s.eta[1], s.nu[1], s.eta_ref[1])})
+        result = sim.finish()
+    """
+
+    def __init__(
+        self,
+        topology: PathLike,
+        *,
+        scenario: Optional[PathLike] = None,
+        duration_s: Optional[float] = None,
+        seed: Optional[int] = None,
+        set: Optional[Mapping[str, Any]] = None,
+        mode: str = "learn",
+        weights: Optional[PathLike] = None,
+        external: Sequence[int] = (),
+        residual: bool = False,
+    ) -> None:
+        self._native = _shoal.NativeSim(
+            os.fspath(topology),
+            scenario=_path(scenario),
+            duration_s=duration_s,
+            seed=seed,
+            set=dict(set) if set is not None else None,
+            mode=mode,
+            weights=_path(weights),
+            external=[int(i) for i in external],
+            residual=residual,
+        )
+
+    def step(self, n: int = 1, tau: Optional[Mapping[int, Any]] = None) -> "Sim":
+        """Takes ``n`` communication steps (default 1). ``tau`` maps every external vehicle
+        to its τ (three numbers), held over the ``n`` steps.
+
+        Raises:
+            InputError: fewer than ``n`` steps left, or ``tau`` not naming exactly the
+                external vehicles, or a τ that is not three finite numbers (nothing done).
+            Diverged: a vehicle diverged (the run has ended; ``.result`` holds it so far).
+            KeyboardInterrupt: Ctrl-C, between two steps (the run is intact).
+        """
+        if n < 0:
+            raise InputError(f"step({n}): the number of steps must be >= 0")
+        pairs: List[Tuple[int, Tuple[float, float, float]]] = []
+        for vid, t in (tau or {}).items():
+            vals = [float(x) for x in (t.tolist() if hasattr(t, "tolist") else t)]
+            if len(vals) != 3:
+                raise InputError(
+                    f"tau for vehicle {vid}: give three numbers (tau_u N, tau_v N, tau_r N m), got {len(vals)}"
+                )
+            pairs.append((int(vid), (vals[0], vals[1], vals[2])))
+        try:
+            self._native.step(int(n), pairs)
+        except Diverged as e:
+            raise _wrap_diverged(e)
+        return self
+
+    def state(self) -> State:
+        """The :class:`State` at the current time (before the next step)."""
+        return State(self._native.state())
+
+    def kill(self, agent: int) -> None:
+        """Restarts ``agent`` at the next step boundary as ``--kill`` does: it reloads its W̄
+        from ``weights`` (so the Sim needs ``weights=``) and rejoins from its neighbours'
+        estimates; an external vehicle stays external."""
+        self._native.kill(int(agent))
+
+    def finish(self) -> Result:
+        """After the last step: the run's :class:`Result` (as :func:`run` returns it)."""
+        return Result(self._native.finish())
+
+    @property
+    def steps_left(self) -> int:
+        """Steps left to take."""
+        return int(self._native.steps_left)
+
+    @property
+    def next_step(self) -> int:
+        """The next step k."""
+        return int(self._native.next_step)
+
+    @property
+    def t(self) -> float:
+        """The current time t_k, s."""
+        return self._native.next_step * self._native.dt_s
+
+    @property
+    def dt_s(self) -> float:
+        """The communication step h, s."""
+        return float(self._native.dt_s)
+
+    @property
+    def duration_s(self) -> float:
+        """The run's duration, s."""
+        return float(self._native.duration_s)
+
+    @property
+    def agents(self) -> int:
+        """N."""
+        return int(self._native.agents)
+
+    @property
+    def external(self) -> List[int]:
+        """The vehicles the caller drives."""
+        return list(self._native.external)
+
+    def tau_limits(self) -> List[Optional[Tuple[float, float, float]]]:
+        """Each vehicle's thrust limits (τ_u, τ_v, τ_r), or None where it has none."""
+        return [None if l is None else tuple(l) for l in self._native.tau_limits()]
+
+    def __repr__(self) -> str:
+        return f"<shoal.Sim {self.agents} agents, k={self.next_step}, {self.steps_left} steps left>"

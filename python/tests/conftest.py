@@ -1,0 +1,79 @@
+"""Shared fixtures: the repository's root, the CLI binaries (built if missing: the README's
+test command builds them before it runs these tests), CLI runs into temporary directories,
+and a check that a test left nothing in /dev/shm."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _binary(name: str) -> Path:
+    path = ROOT / "target" / "release" / name
+    if not path.is_file():
+        # Loud, not skipped: build what the tests compare against.
+        print(f"conftest: {path} is missing, building it", file=sys.stderr)
+        subprocess.run(
+            ["cargo", "build", "--release", "-p", "shoal-supervisor", "-p", "shoal-agent"],
+            cwd=ROOT,
+            check=True,
+        )
+    return path
+
+
+@pytest.fixture(scope="session")
+def root() -> Path:
+    return ROOT
+
+
+@pytest.fixture(scope="session")
+def supervisor() -> Path:
+    _binary("agent")
+    return _binary("supervisor")
+
+
+@pytest.fixture
+def cli(supervisor, tmp_path):
+    """Runs `supervisor ARGS --out DIR --quiet` (cwd: the repository) and returns DIR."""
+
+    counter = [0]
+
+    def run(*args: str) -> Path:
+        counter[0] += 1
+        out = tmp_path / f"cli{counter[0]}"
+        proc = subprocess.run(
+            [str(supervisor), *args, "--out", str(out), "--quiet"],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+        )
+        assert proc.returncode == 0, f"supervisor {' '.join(args)}: {proc.stderr}"
+        return out
+
+    return run
+
+
+def read_telemetry(run_dir: Path):
+    """telemetry.csv as (header, array of rows)."""
+    path = Path(run_dir) / "telemetry.csv"
+    with open(path) as f:
+        header = f.readline().strip().split(",")
+    return header, np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+
+
+def shm_entries():
+    return set(os.listdir("/dev/shm"))
+
+
+@pytest.fixture
+def no_shm_left():
+    """Fails the test if it leaves an entry in /dev/shm."""
+    before = shm_entries()
+    yield
+    left = shm_entries() - before
+    assert not left, f"left in /dev/shm: {sorted(left)}"
