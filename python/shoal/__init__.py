@@ -44,24 +44,9 @@ __all__ = [
 
 PathLike = Union[str, "os.PathLike[str]"]
 
-#: The quantities a :class:`Result` has as attributes, each (K, N, width) (width 1: (K, N)).
-QUANTITIES = (
-    "eta",
-    "nu",
-    "chi_hat",
-    "a_hat_error",
-    "eta_ref",
-    "leader_eta",
-    "tau",
-    "alpha",
-    "nn",
-    "f",
-    "w_abs_sum",
-    "tracking_error",
-    "age",
-    "measured",
-    "tau_applied",
-)
+#: The quantities a :class:`Result` has as attributes, each (K, N, width) (width 1: (K, N)):
+#: ``eta``, ``nu``, ``chi_hat``, ``tau``, ``tracking_error``, … (the library's list).
+QUANTITIES = tuple(_shoal.GROUPS)
 
 
 def _path(p: Optional[PathLike]) -> Optional[str]:

@@ -18,6 +18,7 @@ class RunFailed(RuntimeError):
     """A run could not complete; the outputs so far are kept."""
 
 HOSTS: bool
+GROUPS: List[str]
 
 def run(
     topology: str,

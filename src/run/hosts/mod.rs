@@ -271,45 +271,6 @@ pub struct Keys {
 }
 
 impl Keys {
-    /// Prepares a multi-host run of `plan` on `mh`'s hosts ([`crate::run::Run::new`]): the key
-    /// file read, the agents assigned to the hosts ([`remote::assign`]), and the host losses of
-    /// `mh.kill_hosts` planned ([`failover::schedule`]): their agents' kills added to the plan,
-    /// the losses to `mh`. Returns the plan and the assignment.
-    pub fn prepare(plan: Plan, mh: &mut MultiHost) -> Result<(Plan, Partition), RunError> {
-        let bad = |e: HostsError| RunError::Backend(e.into());
-        if let Some(k) = &mh.key_file {
-            crate::wire::signed::Key::load(k).map_err(|e| bad(e.into()))?;
-        }
-        let parts = remote::assign(&plan, mh).map_err(bad)?;
-        let Some(first) = mh.kill_hosts.first() else {
-            return Ok((plan, parts));
-        };
-        if mh.weights_dir.is_none() {
-            return Err(RunError::usage(format!(
-                "--kill-host {first} needs --weights DIR: the host's agents restart elsewhere and reload their W-bar from there"
-            )));
-        }
-        let host_of: Vec<usize> = (1..=plan.topology.agents())
-            .map(|i| parts.host_of(i).expect("every agent has a host"))
-            .collect();
-        let names: Vec<String> = mh.hosts.hosts.iter().map(|h| h.name.clone()).collect();
-        let s = &plan.scenario;
-        let (losses, kills) = failover::schedule(
-            &plan.topology,
-            &host_of,
-            &names,
-            &mh.kill_hosts,
-            s.steps(),
-            s.dt_s,
-        )
-        .map_err(|e| RunError::usage(e.to_string()))?;
-        let mut faults = plan.faults.clone();
-        faults.kills.extend(kills);
-        let plan = plan.with_faults(faults)?;
-        mh.losses = losses;
-        Ok((plan, parts))
-    }
-
     /// The keys of run `run`.
     pub fn new(run: &str) -> Self {
         Self { run: run.into() }

@@ -868,10 +868,7 @@ pub fn start<'p>(
     parts: &Partition,
     watch: Watch,
 ) -> Result<MultiHostSupervisor<'p>, StepError> {
-    let window = mh
-        .window
-        .unwrap_or_else(|| crate::run::ipc::default_window(plan.scenario.substeps))
-        .max(2);
+    let window = crate::run::ipc::window(mh.window, plan.scenario.substeps);
     let io = RemoteAgents::create(plan, mh, window, parts).map_err(hosts_err)?;
     let options = CoordinatorOptions {
         step_timeout: mh.step_timeout,

@@ -95,6 +95,11 @@ pub fn default_window(substeps: u32) -> u64 {
     (512 / u64::from(substeps.max(1))).clamp(32, 256)
 }
 
+/// The window a run uses: `given`, or [`default_window`] of its substeps; at least 2.
+pub fn window(given: Option<u64>, substeps: u32) -> u64 {
+    given.unwrap_or_else(|| default_window(substeps)).max(2)
+}
+
 /// The `agent` binary: `given`, or the one beside this executable; an error naming it if it
 /// does not exist (bad input).
 pub fn agent_binary(given: Option<&Path>) -> Result<PathBuf, crate::run::error::RunError> {

@@ -28,10 +28,7 @@ pub fn start<'p>(
     mp: &MultiProcess,
     watch: Watch,
 ) -> Result<Supervisor<'p>, StepError> {
-    let window = mp
-        .window
-        .unwrap_or_else(|| super::default_window(plan.scenario.substeps))
-        .max(2);
+    let window = super::window(mp.window, plan.scenario.substeps);
     let io = LocalAgents::create(plan, mp, window)?;
     let options = CoordinatorOptions {
         step_timeout: mp.step_timeout,
