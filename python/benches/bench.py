@@ -2,9 +2,10 @@
 
 1. ``Sim.step()`` overhead per call: K calls of ``sim.step()`` against one ``sim.step(K)``
    on the same run, alternating, the difference per step (median of pairs);
-2. the handover of the arrays: ``Sim.finish()`` (the outcome and its (K, N, C) telemetry to
-   numpy) and reading every quantity's view, for runs of 60 s and 300 s: with no copy the
-   times do not grow with the run's length.
+2. the handover of the arrays: ``Sim.finish()`` (the summary, and the (K, N, C) telemetry
+   to numpy) and reading every quantity's view, for runs of 60 s and 300 s, with the default
+   metrics window and with one of 1 s (``finish`` also evaluates the learned network over the
+   metrics window): with no copy the handover does not grow with the run's length.
 
     python3 python/benches/bench.py [--pairs 7]
 """
@@ -18,31 +19,33 @@ import shoal
 RING = "topologies/ring.toml"
 
 
-def step_overhead(pairs: int, k: int) -> None:
+def step_overhead(pairs: int, k: int, label: str, overrides: dict) -> None:
     per_call, bulk = [], []
     for _ in range(pairs):
-        a = shoal.Sim(RING, duration_s=k * 0.02 + 1)
+        a = shoal.Sim(RING, duration_s=k * 0.02 + 1, set=overrides)
         t0 = time.perf_counter()
         for _ in range(k):
             a.step()
         per_call.append((time.perf_counter() - t0) / k)
-        b = shoal.Sim(RING, duration_s=k * 0.02 + 1)
+        b = shoal.Sim(RING, duration_s=k * 0.02 + 1, set=overrides)
         t0 = time.perf_counter()
         b.step(k)
         bulk.append((time.perf_counter() - t0) / k)
     diffs = [(x - y) * 1e6 for x, y in zip(per_call, bulk)]
-    print(f"Sim.step(): {k} calls of step() against step({k}), {pairs} pairs, the paper scenario, 5 agents")
+    print(f"Sim.step(): {k} calls of step() against step({k}), {pairs} pairs, {label}, 5 agents")
     print(f"  per step, one call each: median {statistics.median(per_call) * 1e6:.1f} us")
     print(f"  per step, one call for all: median {statistics.median(bulk) * 1e6:.1f} us")
     print(f"  overhead of a call: median {statistics.median(diffs):.1f} us (min {min(diffs):.1f}, max {max(diffs):.1f})")
 
 
-def handover(pairs: int) -> None:
-    print("the arrays: Sim.finish() and every quantity's view, by run length")
+def handover(pairs: int, fixed_window: bool) -> None:
+    what = "a 1 s metrics window" if fixed_window else "the default metrics window (the last 20 %)"
+    print(f"the arrays: Sim.finish() and every quantity's view, by run length, {what}")
     for duration in (60.0, 300.0):
         fin, views = [], []
+        overrides = {"metrics.window_s": [duration - 1.0, duration]} if fixed_window else None
         for _ in range(pairs):
-            sim = shoal.Sim(RING, duration_s=duration)
+            sim = shoal.Sim(RING, duration_s=duration, set=overrides)
             sim.step(sim.steps_left)
             t0 = time.perf_counter()
             r = sim.finish()
@@ -66,8 +69,13 @@ def main() -> None:
     ap.add_argument("--pairs", type=int, default=7)
     ap.add_argument("--steps", type=int, default=2000)
     a = ap.parse_args()
-    step_overhead(a.pairs, a.steps)
-    handover(a.pairs)
+    step_overhead(a.pairs, a.steps, "the paper scenario (16^3 neurons)", {})
+    step_overhead(a.pairs, a.steps, "a 4^3 lattice (a cheap step)", {"lattice.points_per_axis": 4})
+    # finish() evaluates the learned network over the metrics window (summary.json's
+    # approx_rel_rms): that grows with the window; with a window of 1 s what is left is the
+    # summary and the handover of the arrays.
+    handover(a.pairs, fixed_window=False)
+    handover(a.pairs, fixed_window=True)
 
 
 if __name__ == "__main__":

@@ -160,8 +160,11 @@ def test_divergence_raises_diverged_with_the_run_so_far():
     assert d.result.summary is None
 
 
+# Python's own Ctrl-C handler, whatever the child inherited: started from a background job
+# a process begins with SIGINT ignored, and Python then keeps it ignored.
 CHILD = r"""
-import sys, shoal
+import signal, sys, shoal
+signal.signal(signal.SIGINT, signal.default_int_handler)
 print("started", flush=True)
 try:
     shoal.run(topology=sys.argv[1], duration_s=300, backend=sys.argv[2], iox_prefix=sys.argv[3])
