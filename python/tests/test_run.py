@@ -195,3 +195,32 @@ def test_ctrl_c_interrupts_a_300_s_run_within_half_a_second_leaving_nothing(back
     assert took < 0.5, f"took {took:.3f} s to stop"
     left = shm_entries() - before
     assert not left, f"left in /dev/shm: {sorted(left)}"
+    agents = [p for p in Path("/proc").iterdir() if p.name.isdigit() and prefix in _cmdline(p)]
+    assert not agents, f"agent processes left: {agents}"
+
+
+def _cmdline(proc: Path) -> str:
+    try:
+        return (proc / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+    except OSError:
+        return ""
+
+
+def test_a_run_releases_the_gil():
+    import threading
+
+    done = threading.Event()
+    out = {}
+
+    def work():
+        out["r"] = shoal.run(topology=ROOT / "topologies/ring.toml", duration_s=30)
+        done.set()
+
+    t = threading.Thread(target=work)
+    t.start()
+    spins = 0
+    while not done.is_set():
+        spins += 1  # pure Python: runs only while the run does not hold the GIL
+    t.join()
+    assert out["r"].summary["final_state_sha256"]
+    assert spins > 100_000, spins
