@@ -171,7 +171,7 @@ pub(crate) fn multi_host(
     _: Option<PathBuf>,
 ) -> PyResult<Backend> {
     Err(InputError::new_err(
-        "backend=\"multi-host\" needs the package built with the `hosts` feature: pip install ./python --config-settings=build-args=\"--features hosts\"",
+        "backend=\"multi-host\" needs the package built with the `hosts` feature: MATURIN_PEP517_ARGS=\"--features hosts\" pip install ./python",
     ))
 }
 
