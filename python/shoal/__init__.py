@@ -33,6 +33,7 @@ from ._shoal import Diverged, InputError, RunFailed
 __all__ = [
     "Diverged",
     "InputError",
+    "MissingQuantity",
     "Result",
     "RunFailed",
     "Sim",
@@ -47,6 +48,11 @@ PathLike = Union[str, "os.PathLike[str]"]
 #: The quantities a :class:`Result` has as attributes, each (K, N, width) (width 1: (K, N)):
 #: ``eta``, ``nu``, ``chi_hat``, ``tau``, ``tracking_error``, … (the library's list).
 QUANTITIES = tuple(_shoal.GROUPS)
+
+
+class MissingQuantity(KeyError, AttributeError):
+    """A quantity or column this result does not have (a ``KeyError``, and an
+    ``AttributeError`` so that ``hasattr(result, "measured")`` is simply False)."""
 
 
 def _path(p: Optional[PathLike]) -> Optional[str]:
@@ -102,24 +108,24 @@ class Result:
         try:
             i = self._index[column]
         except KeyError:
-            raise KeyError(
+            raise MissingQuantity(
                 f"{column!r} is not a telemetry column (columns: {', '.join(self.columns)})"
             ) from None
         if column in self.absent:
-            raise KeyError(f"{column!r} is not in this result (read from telemetry.csv, which does not hold it)")
+            raise MissingQuantity(f"{column!r} is not in this result (read from telemetry.csv, which does not hold it)")
         return self.telemetry[:, :, i]
 
     def quantity(self, name: str) -> Any:
         """Quantity ``name`` (one of ``QUANTITIES``) as a view (K, N, width), (K, N) if width 1."""
         g = self._groups.get(name)
         if g is None:
-            raise KeyError(
+            raise MissingQuantity(
                 f"{name!r}: this run has no such quantity (it has: {', '.join(self._groups)})"
             )
         first, width = g
         missing = [c for c in self.columns[first : first + width] if c in self.absent]
         if missing:
-            raise KeyError(
+            raise MissingQuantity(
                 f"{name!r}: columns {', '.join(missing)} are not in this result "
                 "(read from telemetry.csv, which does not hold them; shoal.run keeps them)"
             )

@@ -54,6 +54,7 @@ def test_the_paper_scenario_gives_the_cli_bits_and_columns(cli, no_shm_left):
     assert np.array_equal(loaded.t, r.t)
     with pytest.raises(KeyError, match="est_u_m_s"):
         loaded.chi_hat
+    assert not hasattr(r, "measured")  # the paper scenario has no sensor noise
 
 
 def test_a_lossy_acoustic_scenario_with_a_seed_gives_the_cli_bits(cli, tmp_path):
