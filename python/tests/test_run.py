@@ -126,6 +126,7 @@ def test_to_pandas_has_a_row_per_step_and_agent():
         ({"mode": "recal"}, r"recal"),
         ({"backend": "gpu"}, r"gpu"),
         ({"kill": ["3@oops"]}, r"3@oops"),
+        ({"backend": "multi-process", "iox_root": "/tmp/" + "r" * 80}, r"too long together"),
     ],
 )
 def test_bad_inputs_raise_input_error_naming_key_and_value(kwargs, pattern, tmp_path):

@@ -124,6 +124,9 @@ impl Run {
                 )));
             }
         }
+        if let Backend::MultiProcess(mp) = &backend {
+            mp.ipc.check().map_err(RunError::usage)?;
+        }
         if outputs.live.is_some() && !crate::features::LIVE {
             return Err(
                 OutputError::Unsupported(crate::features::missing("--foxglove", "live")).into(),

@@ -403,6 +403,36 @@ fn a_missing_agent_binary_is_a_clear_error() {
 }
 
 #[test]
+fn an_iceoryx2_root_too_long_for_its_sockets_is_refused_naming_it() {
+    // A root and prefix of 73 bytes together: iceoryx2 would fail with a bare
+    // `ResourceCreationFailed` when it creates the run's first event socket.
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("never");
+    let root = std::path::Path::new("/tmp").join("r".repeat(57));
+    assert_eq!(
+        format!("{}/", root.display()).len() + "shoal_len_".len(),
+        73
+    );
+    let o = supervisor(&[
+        "--topology",
+        "topologies/ring.toml",
+        "--iox-root",
+        root.to_str().unwrap(),
+        "--iox-prefix",
+        "shoal_len_",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains(&*root.display().to_string()) && stderr(&o).contains("72 bytes"),
+        "{}",
+        stderr(&o)
+    );
+    assert!(!out.exists() && !root.exists());
+}
+
+#[test]
 fn sigint_and_sigterm_stop_every_agent_and_keep_the_outputs() {
     assert_agent_built();
     for (sig, code) in [("INT", 130), ("TERM", 143)] {

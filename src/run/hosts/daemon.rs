@@ -66,6 +66,21 @@ impl DaemonOptions {
             value: self.listen.clone(),
             message,
         })?;
+        let ipc = IpcOptions {
+            run_id: String::new(),
+            prefix: self.iox_prefix.clone(),
+            root: self.iox_root.clone(),
+        };
+        if let Err(message) = ipc.check() {
+            return Err(HostsError::Option {
+                option: "--iox-root",
+                value: self
+                    .iox_root
+                    .as_ref()
+                    .map_or_else(|| "(iceoryx2's)".into(), |r| r.display().to_string()),
+                message,
+            });
+        }
         if !self.agent_bin.is_file() {
             return Err(HostsError::Option {
                 option: "--agent-bin",

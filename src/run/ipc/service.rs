@@ -83,7 +83,42 @@ pub struct IpcOptions {
     pub root: Option<PathBuf>,
 }
 
+/// The longest iceoryx2 root path (with its trailing `/`) and prefix together that a run's
+/// event services leave room for: their listeners are Unix datagram sockets named under
+/// the root after the prefix, and a socket's path holds at most 107 bytes (measured with
+/// `supervisor --iox-root … --iox-prefix …`: 72 works, 73 fails with iceoryx2's bare
+/// `ResourceCreationFailed`).
+pub const MAX_ROOT_AND_PREFIX: usize = 72;
+
 impl IpcOptions {
+    /// Whether the root and the prefix leave room for the run's event sockets
+    /// ([`MAX_ROOT_AND_PREFIX`]); `Err` names both, their lengths and the limit.
+    pub fn check(&self) -> Result<(), String> {
+        let cfg = Config::default();
+        let root = match &self.root {
+            Some(r) => {
+                let mut s = r.display().to_string();
+                if !s.ends_with('/') {
+                    s.push('/');
+                }
+                s
+            }
+            None => cfg.global.root_path().to_string(),
+        };
+        let prefix = match &self.prefix {
+            Some(p) => p.clone(),
+            None => cfg.global.prefix.to_string(),
+        };
+        if root.len() + prefix.len() > MAX_ROOT_AND_PREFIX {
+            return Err(format!(
+                "iceoryx2 root {root:?} ({} bytes) and prefix {prefix:?} ({} bytes) are too long together: their event sockets' paths allow {MAX_ROOT_AND_PREFIX} bytes for both (give a shorter --iox-root or --iox-prefix)",
+                root.len(),
+                prefix.len()
+            ));
+        }
+        Ok(())
+    }
+
     /// The iceoryx2 configuration: iceoryx2's defaults, with the prefix and root if given
     /// (never reads a config file), and without iceoryx2's automatic sweeps for dead nodes.
     /// By default every node creation, node drop and service open lists every node of the
