@@ -17,22 +17,11 @@ use crate::{Diverged, InputError, RunFailed};
 /// `RunError` as the documented Python exception (`interrupt`: the `KeyboardInterrupt`
 /// that stopped it, if one did).
 pub(crate) fn run_error(py: Python<'_>, e: RunError, interrupt: Option<PyErr>, dt_s: f64) -> PyErr {
+    let text = e.to_string();
     match e {
-        RunError::Plan(p) => InputError::new_err(p.to_string()),
-        RunError::Interrupted(i) => {
-            interrupt.unwrap_or_else(|| PyKeyboardInterrupt::new_err(i.to_string()))
-        }
-        RunError::Diverged {
-            source,
-            so_far,
-            ref out,
-        } => {
-            let text = RunError::Diverged {
-                source: source.clone(),
-                so_far: None,
-                out: out.clone(),
-            }
-            .to_string();
+        RunError::Plan(_) => InputError::new_err(text),
+        RunError::Interrupted(_) => interrupt.unwrap_or_else(|| PyKeyboardInterrupt::new_err(text)),
+        RunError::Diverged { source, so_far, .. } => {
             let shoal::model::agent::AgentError::Diverged {
                 agent,
                 t_s,
@@ -48,19 +37,10 @@ pub(crate) fn run_error(py: Python<'_>, e: RunError, interrupt: Option<PyErr>, d
             step,
             exit: AgentExit::Diverged,
             ..
-        }) => {
-            let text = RunError::Backend(BackendError::AgentExited {
-                agent,
-                step,
-                exit: AgentExit::Diverged,
-                why: String::new(),
-            })
-            .to_string();
-            diverged(py, text, agent, step as f64 * dt_s, None, None, None)
-        }
-        RunError::Output(o) if o.is_bad_input() => InputError::new_err(o.to_string()),
-        RunError::Output(o) => PyOSError::new_err(o.to_string()),
-        other => RunFailed::new_err(other.to_string()),
+        }) => diverged(py, text, agent, step as f64 * dt_s, None, None, None),
+        RunError::Output(o) if o.is_bad_input() => InputError::new_err(text),
+        RunError::Output(_) => PyOSError::new_err(text),
+        _ => RunFailed::new_err(text),
     }
 }
 

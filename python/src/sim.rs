@@ -84,14 +84,9 @@ impl NativeSim {
             .collect();
         let dt_s = self.sim().plan().scenario.dt_s;
         // Checked at once for the n steps (nothing done if refused).
-        if n > self.sim().steps_left() {
-            return Err(run_error(
-                py,
-                self.sim().step(n, &tau).expect_err("refused"),
-                None,
-                dt_s,
-            ));
-        }
+        self.sim()
+            .check_step(n, &tau)
+            .map_err(|e| run_error(py, e, None, dt_s))?;
         let mut left = n;
         while left > 0 {
             let started = Instant::now();

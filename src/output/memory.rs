@@ -238,19 +238,22 @@ impl Memory {
                 continue;
             }
             let t = run.telemetry.col(a, "t_s");
+            // Each CSV row's row here, by its step.
+            let rows: Vec<usize> = t
+                .iter()
+                .map(|tr| {
+                    steps
+                        .binary_search(&((tr / dt).round() as u64))
+                        .expect("a step of the rows")
+                })
+                .collect();
             for (name, &to) in csv.iter().zip(&m.map) {
-                let col = run.telemetry.col(a, name);
-                for (r, &v) in col.iter().enumerate() {
-                    let k = (t[r] / dt).round() as u64;
-                    let row = steps.binary_search(&k).expect("a step of the rows");
+                for (&row, &v) in rows.iter().zip(run.telemetry.col(a, name)) {
                     m.telemetry.values[row * width + idx * c + to] = v;
                 }
             }
             // t_k as the run computed it (k·h), the CSV's own where it has one.
-            for &tr in t {
-                let row = steps
-                    .binary_search(&((tr / dt).round() as u64))
-                    .expect("a step");
+            for (&row, &tr) in rows.iter().zip(t) {
                 m.telemetry.t_s[row] = tr;
             }
         }

@@ -166,7 +166,9 @@ impl Sim {
         Ok(())
     }
 
-    fn check_step(&self, n: u64, tau: &[(u32, Vec3)]) -> Result<(), RunError> {
+    /// The error [`Sim::step`] would refuse `n` steps with `tau` with, if any (nothing is
+    /// done).
+    pub fn check_step(&self, n: u64, tau: &[(u32, Vec3)]) -> Result<(), RunError> {
         let left = self.steps_left();
         if n > left {
             return Err(RunError::usage(format!(
