@@ -9,7 +9,7 @@ use clap::Parser;
 use shoal::exit;
 use shoal::run::hosts::daemon::{DaemonOptions, serve};
 use shoal::run::hosts::{DEFAULT_LEASE, HostsError, lease_from_secs};
-use shoal::wire::signed::Key;
+use shoal::wire::sealed::Key;
 
 /// The host daemon of a multi-host shoal run: runs the agents the supervisor assigns to this
 /// machine, one run after another, until stopped.
@@ -25,10 +25,16 @@ struct Cli {
         default_value = "tcp/127.0.0.1:7501"
     )]
     listen: String,
-    /// Run only plans signed with the key in this file (private: mode 0600 or stricter;
-    /// at least 16 bytes). The supervisor's --key-file must hold the same key.
+    /// Run only plans sealed with the key in this file (private: mode 0600 or stricter;
+    /// at least 16 bytes), and seal every message of a run under it (a key of the run's
+    /// own); zenoh links are authenticated with it too. The supervisor's --key-file must
+    /// hold the same key.
     #[arg(long, value_name = "FILE")]
     key_file: Option<PathBuf>,
+    /// With --key-file: accept zenoh links that are not authenticated with the key (its
+    /// messages are still sealed). The supervisor must be given it too.
+    #[arg(long, requires = "key_file")]
+    no_link_auth: bool,
     /// iceoryx2 shared-memory prefix of the runs' services on this machine.
     #[arg(long, value_name = "P")]
     iox_prefix: Option<String>,
@@ -96,6 +102,7 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
     let o = DaemonOptions {
         listen: cli.listen.clone(),
         key,
+        link_auth: !cli.no_link_auth,
         iox_prefix: cli.iox_prefix.clone(),
         iox_root: cli.iox_root.clone(),
         agent_bin,

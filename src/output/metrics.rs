@@ -475,6 +475,47 @@ pub struct Summary {
     /// i held ([`crate::world::channel::LinkSummary`]).
     #[serde(default)]
     pub links: Vec<crate::world::channel::LinkSummary>,
+    /// Multi-host runs with a key file: the messages refused (forged, altered, replayed,
+    /// from a sender that may not send there) and dropped; absent otherwise.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rejected_messages: Option<RejectedMessages>,
+}
+
+/// The messages a multi-host run refused ([`crate::wire::sealed`]): how many, and where.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct RejectedMessages {
+    /// Every refused message.
+    pub total: u64,
+    /// By key expression and reason.
+    pub by_key: Vec<RejectedCount>,
+}
+
+/// Messages refused on one key expression for one reason.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RejectedCount {
+    /// The zenoh key expression they arrived on.
+    pub key: String,
+    /// Why (`forged`, `replayed`, `malformed`, `wrong_mode`, `wrong_sender`,
+    /// `faked_token_end`).
+    pub why: String,
+    /// How many.
+    pub count: u64,
+}
+
+impl RejectedMessages {
+    /// The line `supervisor` prints: `rejected messages: 0`, or the total and each key's.
+    pub fn line(&self) -> String {
+        let mut s = format!("rejected messages: {}", self.total);
+        if !self.by_key.is_empty() {
+            let each: Vec<String> = self
+                .by_key
+                .iter()
+                .map(|c| format!("{} {} on {}", c.count, c.why, c.key))
+                .collect();
+            s.push_str(&format!(" ({})", each.join(", ")));
+        }
+        s
+    }
 }
 
 impl Summary {
@@ -516,6 +557,9 @@ impl Summary {
                         "after {t:.3} s"
                     )),
             );
+        }
+        if let Some(r) = &self.rejected_messages {
+            let _ = writeln!(s, "{}", r.line());
         }
         let _ = write!(s, "final_state_sha256 {}", self.final_state_sha256);
         s

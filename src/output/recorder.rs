@@ -86,6 +86,7 @@ pub struct Recorder {
     this_leader: Vec6,
     recovery: Recovery,
     agent_peak_rss_kib: Vec<u64>,
+    rejected_messages: Option<crate::output::metrics::RejectedMessages>,
     started: Instant,
     /// The links as the agents see them.
     monitor: Monitor,
@@ -178,6 +179,7 @@ impl Recorder {
             this_leader: chi0,
             recovery: Recovery::new(s.metrics.recovery_threshold_m, dt),
             agent_peak_rss_kib: Vec::new(),
+            rejected_messages: None,
             started: Instant::now(),
             monitor,
             extra_pending: vec![[0.0; MAX_EXTRA]; vehicles.len()],
@@ -332,6 +334,11 @@ impl Recorder {
         self.agent_peak_rss_kib = peak_rss_kib;
     }
 
+    /// The messages the run refused (multi-host runs with a key file), for the summary.
+    pub fn rejected_messages(&mut self, r: crate::output::metrics::RejectedMessages) {
+        self.rejected_messages = Some(r);
+    }
+
     /// Closes a step whose every report was recorded.
     pub fn end_step(&mut self) {
         self.previous_leader = self.this_leader;
@@ -409,6 +416,7 @@ impl Recorder {
             agent_peak_rss_kib: std::mem::take(&mut self.agent_peak_rss_kib),
             seed: s.seed,
             links: self.monitor.summary(),
+            rejected_messages: self.rejected_messages.take(),
         };
         for (a, r) in summary.agents.iter_mut().zip(per_agent) {
             a.restarts = r.restarts;

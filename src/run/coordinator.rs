@@ -24,7 +24,7 @@ use crate::model::leader::LeaderTrajectory;
 use crate::model::observer::Estimate;
 use crate::model::rbf::LatticeSpec;
 use crate::model::weights::Knowledge;
-use crate::output::metrics::RestartRecord;
+use crate::output::metrics::{RejectedMessages, RestartRecord};
 use crate::run::error::{BackendError, Interrupted, StepError};
 use crate::run::lockstep::{Backend, Final, StepOutput, restart_record};
 use crate::run::signals::Watch;
@@ -93,6 +93,11 @@ pub trait Agents {
     /// be taken with [`Agents::record`]. On one machine they can at once; across hosts a
     /// marker goes to their hosts and back.
     fn flush(&mut self, agents: &[u32]) -> Result<(), BackendError>;
+    /// The messages refused so far, where they are authenticated (across hosts with a key
+    /// file).
+    fn rejected_messages(&mut self) -> Option<RejectedMessages> {
+        None
+    }
 }
 
 /// How often the supervisor looks for agent processes that have gone.
@@ -954,6 +959,10 @@ impl<A: Agents> Backend for Coordinator<'_, A> {
             });
         }
         Ok(finals)
+    }
+
+    fn rejected_messages(&mut self) -> Option<RejectedMessages> {
+        self.io.rejected_messages()
     }
 }
 

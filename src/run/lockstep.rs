@@ -32,7 +32,7 @@ use crate::model::leader::LeaderTrajectory;
 use crate::model::weights::Knowledge;
 use crate::output::FinalAgent;
 use crate::output::memory::Memory;
-use crate::output::metrics::{RestartRecord, Summary};
+use crate::output::metrics::{RejectedMessages, RestartRecord, Summary};
 use crate::output::recorder::Recorder;
 use crate::run::error::{Interrupted, StepError};
 
@@ -68,6 +68,11 @@ pub trait Backend {
     fn step(&mut self, k: u64) -> Result<StepOutput<'_>, StepError>;
     /// After the last step: every agent's final state, in id order.
     fn finish(&mut self) -> Result<Vec<Final>, StepError>;
+    /// After [`Backend::finish`]: the messages the backend refused, where it authenticates
+    /// them (multi-host runs with a key file).
+    fn rejected_messages(&mut self) -> Option<RejectedMessages> {
+        None
+    }
 }
 
 /// The `summary.json` entry of a restart of `agent` at boundary `k` (its effects are filled
@@ -193,6 +198,9 @@ impl Loop {
         let rec = self.recorder.as_mut().expect("a recorder to finish");
         if finals.iter().any(|f| f.peak_rss_kib.is_some()) {
             rec.agent_memory(finals.iter().map(|f| f.peak_rss_kib.unwrap_or(0)).collect());
+        }
+        if let Some(r) = backend.rejected_messages() {
+            rec.rejected_messages(r);
         }
         let (outputs, learned) = final_weights(plan, finals);
         let rec = self.recorder.take().expect("a recorder to finish");

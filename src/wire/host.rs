@@ -1,7 +1,6 @@
 //! The messages of a multi-host run ([`crate::run::hosts`]), in [`super::net`]'s
 //! encoding: what the supervisor sends a host daemon ([`Down`]), what a daemon sends back
-//! ([`Up`]), the run's plan a daemon accepts only under its key ([`PlanMsg`], signed with
-//! [`super::signed`]) and its answer ([`PlanReply`]), and a daemon's greeting ([`Hello`]).
+//! ([`Up`]), the run's plan a daemon accepts only under its key ([`PlanMsg`]) and its answer ([`PlanReply`]), and a daemon's greeting ([`Hello`]).
 //!
 //! | kind | message | body |
 //! |---|---|---|
@@ -25,10 +24,14 @@
 //! | 35 | [`Up::Failed`] | text |
 //! | 36 | [`Up::Linked`] | — |
 //! | 37 | [`Up::Ended`] | — |
-//! | 40 | [`PlanMsg`] | run id, host, resolved.toml (text), window u64, trivial u8, hosts (list of text), host of every agent (list of u32), W̄ files (list of agent u32 + bytes) |
+//! | 38 | [`Up::Rejected`] | list of (key expression text, reason text, count u64) |
+//! | 40 | [`PlanMsg`] | run id, host, resolved.toml (text), window u64, trivial u8, hosts (list of text), host of every agent (list of u32), W̄ files (list of agent u32 + bytes), run nonce 32 bytes, challenge 16 bytes, daemon zid (text), listen endpoint (text), expiry Unix ms u64, encrypt u8 |
 //! | 41 | [`PlanReply::Accepted`] | — |
 //! | 42 | [`PlanReply::Refused`] | text |
-//! | 43 | [`Hello`] | listen endpoint (text), shoal version (text), key u8 (1: it has a key file) |
+//! | 43 | [`Hello`] | listen endpoint (text), shoal version (text), key u8 (1: it has a key file), challenge 16 bytes, query 16 bytes |
+//!
+//! With a key file every one of them travels sealed ([`super::sealed`]); a plan, a greeting
+//! and a refusal of a plan that did not open travel as they are in a run without one.
 
 use super::net::{DecodeError, Reader, Writer};
 use super::{Control, EstimateMsg, Record, Rejoin};
@@ -131,6 +134,9 @@ pub enum Up {
     Linked,
     /// After [`Down::End`]: the host has stopped and removed everything of the run.
     Ended,
+    /// What the host refused so far, by key expression and reason (before
+    /// [`Up::Stopped`], and whenever it changed): cumulative counts.
+    Rejected(Vec<(String, String, u64)>),
 }
 
 /// A run's plan for one host.
@@ -152,6 +158,19 @@ pub struct PlanMsg {
     pub host_of: Vec<u32>,
     /// The W̄ files this host's agents may load (recall, restarts), by agent.
     pub weights: Vec<(u32, Vec<u8>)>,
+    /// The run's fresh nonce: the salt of its run key ([`super::sealed::Key::run_key`]).
+    pub nonce: [u8; 32],
+    /// The daemon's challenge from its greeting: a daemon runs a plan with its current
+    /// challenge only, and draws a new one once a plan opened (a replayed plan is refused).
+    pub challenge: [u8; 16],
+    /// The zenoh id of the daemon it is for.
+    pub daemon: String,
+    /// The `--listen` endpoint of the daemon it is for.
+    pub listen: String,
+    /// When it expires, ms since the Unix epoch (the supervisor's clock).
+    pub expires_unix_ms: u64,
+    /// Whether the run's messages are encrypted (the plan was, if so).
+    pub encrypt: bool,
 }
 
 /// A host's answer to a plan.
@@ -172,6 +191,10 @@ pub struct Hello {
     pub version: String,
     /// Whether it has a key file.
     pub keyed: bool,
+    /// The challenge a plan for it must carry ([`PlanMsg::challenge`]).
+    pub challenge: [u8; 16],
+    /// The query's nonce it answers (a greeting is not replayed to another query).
+    pub query: [u8; 16],
 }
 
 fn put_rejoin(w: &mut Writer, r: &Option<Rejoin>) {
@@ -401,6 +424,15 @@ impl Up {
             }
             Up::Linked => w = Writer::message(36),
             Up::Ended => w = Writer::message(37),
+            Up::Rejected(list) => {
+                w = Writer::message(38);
+                w.len(list.len());
+                for (key, why, n) in list {
+                    w.str(key);
+                    w.str(why);
+                    w.u64(*n);
+                }
+            }
         }
         w.into_bytes()
     }
@@ -454,6 +486,18 @@ impl Up {
             35 => Up::Failed(r.str("failed.why")?.to_string()),
             36 => Up::Linked,
             37 => Up::Ended,
+            38 => {
+                let n = r.len("rejected", 16)?;
+                let mut list = Vec::with_capacity(n);
+                for _ in 0..n {
+                    list.push((
+                        r.str("rejected.key")?.to_string(),
+                        r.str("rejected.why")?.to_string(),
+                        r.u64("rejected.count")?,
+                    ));
+                }
+                Up::Rejected(list)
+            }
             kind => return Err(DecodeError::Kind { kind }),
         };
         r.finish()?;
@@ -483,6 +527,12 @@ impl PlanMsg {
             w.u32(*agent);
             w.bytes(bytes);
         }
+        w.raw(&self.nonce);
+        w.raw(&self.challenge);
+        w.str(&self.daemon);
+        w.str(&self.listen);
+        w.u64(self.expires_unix_ms);
+        w.u8(u8::from(self.encrypt));
         w.into_bytes()
     }
 
@@ -510,6 +560,12 @@ impl PlanMsg {
         for _ in 0..n {
             weights.push((r.u32("weights.agent")?, r.bytes("weights.file")?.to_vec()));
         }
+        let nonce = r.raw("nonce")?;
+        let challenge = r.raw("challenge")?;
+        let daemon = r.str("daemon")?.to_string();
+        let listen = r.str("listen")?.to_string();
+        let expires_unix_ms = r.u64("expires_unix_ms")?;
+        let encrypt = r.u8("encrypt")? != 0;
         r.finish()?;
         if let Some(&bad) = host_of.iter().find(|&&h| h as usize >= hosts.len()) {
             return Err(DecodeError::Invalid {
@@ -527,6 +583,12 @@ impl PlanMsg {
             hosts,
             host_of,
             weights,
+            nonce,
+            challenge,
+            daemon,
+            listen,
+            expires_unix_ms,
+            encrypt,
         })
     }
 }
@@ -564,6 +626,8 @@ impl Hello {
         w.str(&self.listen);
         w.str(&self.version);
         w.u8(u8::from(self.keyed));
+        w.raw(&self.challenge);
+        w.raw(&self.query);
         w.into_bytes()
     }
 
@@ -577,6 +641,8 @@ impl Hello {
             listen: r.str("listen")?.to_string(),
             version: r.str("version")?.to_string(),
             keyed: r.u8("keyed")? != 0,
+            challenge: r.raw("challenge")?,
+            query: r.raw("query")?,
         };
         r.finish()?;
         Ok(h)
@@ -700,6 +766,7 @@ mod tests {
             Up::Failed("agent binary missing".into()),
             Up::Linked,
             Up::Ended,
+            Up::Rejected(vec![("shoal/run/r/up/a".into(), "forged".into(), 12)]),
         ];
         for u in &ups {
             let back = Up::from_bytes(&u.to_bytes()).unwrap();
@@ -714,6 +781,12 @@ mod tests {
             hosts: vec!["a".into(), "b".into()],
             host_of: vec![0, 1, 1, 0, 0],
             weights: vec![(2, vec![9; 10])],
+            nonce: [3; 32],
+            challenge: [4; 16],
+            daemon: "a1b2".into(),
+            listen: "tcp/127.0.0.1:7501".into(),
+            expires_unix_ms: 1_800_000_000_000,
+            encrypt: true,
         };
         assert_eq!(PlanMsg::from_bytes(&plan.to_bytes()).unwrap(), plan);
         for r in [PlanReply::Accepted, PlanReply::Refused("wrong key".into())] {
@@ -723,6 +796,8 @@ mod tests {
             listen: "tcp/127.0.0.1:7501".into(),
             version: "0.1.0".into(),
             keyed: true,
+            challenge: [1; 16],
+            query: [2; 16],
         };
         assert_eq!(Hello::from_bytes(&h.to_bytes()).unwrap(), h);
     }
@@ -738,6 +813,12 @@ mod tests {
             hosts: vec!["a".into()],
             host_of: vec![0, 1],
             weights: vec![],
+            nonce: [0; 32],
+            challenge: [0; 16],
+            daemon: String::new(),
+            listen: String::new(),
+            expires_unix_ms: 0,
+            encrypt: false,
         };
         let e = PlanMsg::from_bytes(&plan.to_bytes()).unwrap_err();
         assert!(e.to_string().contains("host_of"), "{e}");

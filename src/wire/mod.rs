@@ -24,7 +24,7 @@
 pub mod host;
 pub mod net;
 #[cfg(feature = "hosts")]
-pub mod signed;
+pub mod sealed;
 
 use std::path::PathBuf;
 

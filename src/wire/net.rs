@@ -140,6 +140,11 @@ impl Writer {
         self.buf.extend_from_slice(v);
     }
 
+    /// Bytes of a fixed length (no length before them).
+    pub fn raw(&mut self, v: &[u8]) {
+        self.buf.extend_from_slice(v);
+    }
+
     /// Text: its UTF-8 bytes as a byte string.
     pub fn str(&mut self, v: &str) {
         self.bytes(v.as_bytes());
@@ -256,6 +261,11 @@ impl<'a> Reader<'a> {
     pub fn bytes(&mut self, field: &'static str) -> Result<&'a [u8], DecodeError> {
         let n = self.len(field, 1)?;
         self.take(n, field)
+    }
+
+    /// `N` bytes (no length before them).
+    pub fn raw<const N: usize>(&mut self, field: &'static str) -> Result<[u8; N], DecodeError> {
+        self.array(field)
     }
 
     /// Text.

@@ -142,9 +142,19 @@ pub struct RunArgs {
     /// This process runs no agents then.
     #[arg(long, value_name = "FILE", conflicts_with = "in_process")]
     pub hosts: Option<PathBuf>,
-    /// Sign the run's plans with the key in this file (as every host's --key-file).
+    /// Seal the run's plans and every message of the run with the key in this file (as
+    /// every host's --key-file): forged, altered or replayed messages are dropped and
+    /// counted (summary.json's rejected_messages), and zenoh links are authenticated.
     #[arg(long, value_name = "FILE", requires = "hosts")]
     pub key_file: Option<PathBuf>,
+    /// With --key-file: encrypt the plans and every message of the run under its key
+    /// (XChaCha20-Poly1305), so that nobody without the key reads them even over TCP.
+    #[arg(long, requires = "key_file")]
+    pub encrypt: bool,
+    /// With --key-file: do not authenticate zenoh's links with the key (the hosts must be
+    /// started with --no-link-auth too); every message is still sealed.
+    #[arg(long, requires = "key_file")]
+    pub no_link_auth: bool,
     /// A zenoh configuration file the supervisor's session starts from (QUIC's TLS certificates, say).
     #[arg(long, value_name = "FILE", requires = "hosts")]
     pub zenoh_config: Option<PathBuf>,

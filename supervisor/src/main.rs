@@ -148,6 +148,8 @@ fn hosts_backend(cli: &RunArgs, file: &Path, run_id: String) -> Result<Backend, 
     let h = HostsFile::load(file).map_err(|e| RunError::Backend(e.into()))?;
     let mut mh = MultiHost::new(h, &file.display().to_string(), run_id);
     mh.key_file = cli.key_file.clone();
+    mh.encrypt = cli.encrypt;
+    mh.link_auth = !cli.no_link_auth;
     mh.zenoh_config = cli.zenoh_config.clone();
     mh.step_timeout = std::time::Duration::from_secs_f64(cli.agents.step_timeout_s);
     mh.weights_dir = cli.weights.clone();

@@ -20,6 +20,7 @@ use zenoh::Wait;
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::sample::SampleKind;
 
+use super::guard::{FAKED_END, Guard, Outlet, Tally, count, receive, still_alive};
 use super::{
     HostsError, Keys, check_endpoint, hello_key, plan_key, valid_name, zenoh_config, zerr,
 };
@@ -31,7 +32,7 @@ use crate::run::ipc::ports::{DonePort, Nodes, RelayPorts, Sizes, SupervisorPorts
 use crate::run::ipc::service::{IpcOptions, iox};
 use crate::run::signals::stop_requested;
 use crate::wire::host::{Down, Hello, PlanMsg, PlanReply, Up};
-use crate::wire::signed::{Key, verify};
+use crate::wire::sealed::{self, Inbox, Key, Origin, random};
 use crate::wire::{AgentCommand, Control, EstimateMsg, phase, record_kind};
 use crate::world::topology::Topology;
 
@@ -40,8 +41,10 @@ use crate::world::topology::Topology;
 pub struct DaemonOptions {
     /// Where it listens (a zenoh endpoint).
     pub listen: String,
-    /// The key plans must be signed with.
+    /// The key of the runs it serves: plans and every message sealed under it.
     pub key: Option<Key>,
+    /// With a key: authenticate zenoh's links with it (on unless `--no-link-auth`).
+    pub link_auth: bool,
     /// iceoryx2 prefix of its runs' services.
     pub iox_prefix: Option<String>,
     /// iceoryx2 root of its runs' services.
@@ -120,27 +123,42 @@ pub fn serve(o: &DaemonOptions) -> Result<(), HostsError> {
         root: o.iox_root.clone(),
     };
     let _ = earlier.remove_isolated_leftovers();
+    let gate = o
+        .key
+        .as_ref()
+        .filter(|_| o.link_auth)
+        .map(|k| (k, Some(o.work_dir.as_path())));
     let cfg = zenoh_config(
         o.zenoh_config.as_deref(),
         std::slice::from_ref(&o.listen),
         &[],
         o.lease,
+        gate,
     )?;
     let session = zenoh::open(cfg)
         .wait()
         .map_err(zerr("open a session (is the --listen endpoint free?)"))?;
     let zid = session.zid().to_string();
-    let hello = Hello {
-        listen: o.listen.clone(),
-        version: env!("CARGO_PKG_VERSION").into(),
-        keyed: o.key.is_some(),
-    }
-    .to_bytes();
+    let admission = Arc::new(Admission::new(&zid));
     let hk = hello_key(&zid);
+    let (ad, listen, key) = (admission.clone(), o.listen.clone(), o.key.clone());
     let _hello = session
         .declare_queryable(hk.clone())
         .callback(move |q| {
-            let _ = q.reply(hk.as_str(), hello.clone()).wait();
+            let query = q
+                .payload()
+                .and_then(|p| <[u8; 16]>::try_from(&p.to_bytes()[..]).ok())
+                .unwrap_or_default();
+            let hello = Hello {
+                listen: listen.clone(),
+                version: env!("CARGO_PKG_VERSION").into(),
+                keyed: key.is_some(),
+                challenge: ad.challenge(),
+                query,
+            };
+            let _ = q
+                .reply(hk.as_str(), greeting(key.as_ref(), &hk, &hello))
+                .wait();
         })
         .wait()
         .map_err(zerr("declare the greeting"))?;
@@ -181,7 +199,9 @@ pub fn serve(o: &DaemonOptions) -> Result<(), HostsError> {
         {
             let _ = t.join();
         }
-        let answer = match accept(o, &bytes, current.as_ref().map(|c| c.0.as_str())) {
+        let busy = current.as_ref().map(|c| c.0.clone());
+        let (accepted, reply_sealer) = admission.admit(o, &bytes, busy.as_deref());
+        let answer = match accepted {
             Err(why) => {
                 eprintln!("shoal-host: refused a run: {why}");
                 PlanReply::Refused(why)
@@ -212,26 +232,141 @@ pub fn serve(o: &DaemonOptions) -> Result<(), HostsError> {
                 }
             }
         };
-        let _ = q.reply(q.key_expr().clone(), answer.to_bytes()).wait();
+        let reply = match reply_sealer {
+            Some(sealer) => sealer.seal(&admission.key_expr, &answer.to_bytes()),
+            None => answer.to_bytes(),
+        };
+        let _ = q.reply(q.key_expr().clone(), reply).wait();
     }
+}
+
+/// What a daemon lets in: a plan sealed under its key for its plan key expression, made for
+/// it, with its current challenge, which it then replaces (so that a plan is run once).
+pub struct Admission {
+    zid: String,
+    key_expr: String,
+    challenge: std::sync::Mutex<[u8; 16]>,
+}
+
+impl Admission {
+    /// The admission of the daemon with zenoh id `zid`, with a fresh challenge.
+    pub fn new(zid: &str) -> Self {
+        Self {
+            zid: zid.to_string(),
+            key_expr: plan_key(zid),
+            challenge: std::sync::Mutex::new(random()),
+        }
+    }
+
+    /// The challenge a plan must carry now.
+    pub fn challenge(&self) -> [u8; 16] {
+        *self.challenge.lock().expect("the challenge")
+    }
+
+    /// The plan in `bytes` if this daemon (`o`, busy with run `busy`) may run it, or why
+    /// not; and the stream that seals the answer, if the plan opened under the daemon's key.
+    pub fn admit(
+        &self,
+        o: &DaemonOptions,
+        bytes: &[u8],
+        busy: Option<&str>,
+    ) -> (Result<PlanMsg, String>, Option<Arc<sealed::Sealer>>) {
+        let plan = match open_plan(o, &self.zid, bytes) {
+            Ok(plan) => plan,
+            Err(why) => return (Err(why), None),
+        };
+        let challenge = std::mem::replace(
+            &mut *self.challenge.lock().expect("the challenge"),
+            random(),
+        );
+        let me = plan.hosts.iter().position(|h| *h == plan.host).unwrap_or(0);
+        let sealer = Guard::new(o.key.as_ref(), &plan.nonce, &plan.run_id, plan.encrypt)
+            .sealer(me as u32 + 1, u32::MAX);
+        (accept(o, &self.zid, &challenge, plan, busy), sealer)
+    }
+}
+
+/// The greeting's bytes: sealed under `key`'s plan key for `key_expr` if there is one.
+fn greeting(key: Option<&Key>, key_expr: &str, hello: &Hello) -> Vec<u8> {
+    match key {
+        None => hello.to_bytes(),
+        Some(k) => {
+            let origin = Origin {
+                sender: u32::MAX,
+                stream: u32::from_le_bytes(random()),
+                seq: u64::from_le_bytes(random()),
+            };
+            sealed::seal(&k.plan_key(), key_expr, origin, false, &hello.to_bytes())
+        }
+    }
+}
+
+/// The plan in `bytes`: opened under this daemon's key (its plan key, for this daemon's
+/// plan key expression), or read as it is without one.
+fn open_plan(o: &DaemonOptions, zid: &str, bytes: &[u8]) -> Result<PlanMsg, String> {
+    let body = match &o.key {
+        Some(k) => sealed::open(&k.plan_key(), &plan_key(zid), bytes)
+            .map_err(|why| {
+                format!(
+                    "the plan is not sealed with this host's key (its --key-file; {why}); give the supervisor --key-file with the same key"
+                )
+            })?
+            .body,
+        None if sealed::body_unverified(bytes).is_some() || bytes.starts_with(&sealed::MAGIC) => {
+            return Err(
+                "the plan is sealed under a key file and this host has none (start it with --key-file)"
+                    .into(),
+            );
+        }
+        None => bytes.to_vec(),
+    };
+    PlanMsg::from_bytes(&body).map_err(|e| e.to_string())
 }
 
 fn why_dead() -> String {
     "the daemon's run thread ended before it was ready".into()
 }
 
-/// The plan in `bytes` if this daemon may run it.
-fn accept(o: &DaemonOptions, bytes: &[u8], busy: Option<&str>) -> Result<PlanMsg, String> {
-    let body = match &o.key {
-        Some(k) => verify(k, bytes).ok_or_else(|| {
-            "the plan is not signed with this host's key (its --key-file); give the supervisor --key-file with the same key".to_string()
-        })?,
-        None => bytes,
-    };
-    let plan = PlanMsg::from_bytes(body).map_err(|e| match o.key {
-        None => format!("{e} (a signed plan? this host has no --key-file)"),
-        Some(_) => e.to_string(),
-    })?;
+/// `plan` if this daemon may run it now: made for this daemon (its zenoh id and `--listen`)
+/// with its current challenge (so never run before: a replayed plan is refused), not
+/// expired (with a key), the daemon not busy, and names fit for zenoh keys.
+fn accept(
+    o: &DaemonOptions,
+    zid: &str,
+    challenge: &[u8; 16],
+    plan: PlanMsg,
+    busy: Option<&str>,
+) -> Result<PlanMsg, String> {
+    if plan.daemon != zid || plan.listen != o.listen {
+        return Err(format!(
+            "the plan is for the daemon {} at {}, this is {zid} at {} (a plan replayed to another daemon?)",
+            plan.daemon, plan.listen, o.listen
+        ));
+    }
+    if plan.challenge != *challenge {
+        return Err(
+            "the plan does not carry this daemon's current challenge: it was run already (a replayed plan) or it is stale (another run started since the supervisor's greeting); start the run again"
+                .into(),
+        );
+    }
+    if o.key.is_some() {
+        let now = super::remote::unix_ms();
+        let lifetime = super::remote::PLAN_LIFETIME.as_millis() as u64;
+        if now > plan.expires_unix_ms {
+            return Err(format!(
+                "the plan expired {:.1} s ago (a plan is valid for {} s; is this host's clock behind the supervisor's?)",
+                (now - plan.expires_unix_ms) as f64 / 1e3,
+                lifetime / 1000
+            ));
+        }
+        if plan.expires_unix_ms - now > 2 * lifetime {
+            return Err(format!(
+                "the plan expires in {:.0} s, more than a plan's {} s (is the supervisor's clock ahead of this host's?)",
+                (plan.expires_unix_ms - now) as f64 / 1e3,
+                lifetime / 1000
+            ));
+        }
+    }
     if let Some(run) = busy {
         return Err(format!("this host is busy with run {run}"));
     }
@@ -253,8 +388,9 @@ struct Relay {
     thread: JoinHandle<()>,
 }
 
-/// The publishers to the other hosts, by host index (`None`: this host).
-type Downs = Arc<Vec<Option<Arc<zenoh::pubsub::Publisher<'static>>>>>;
+/// The publishers to the other hosts, by host index (`None`: this host), unsealed: each
+/// relay seals with a stream of its own ([`Outlet::with_sealer`]).
+type Downs = Arc<Vec<Option<Outlet>>>;
 
 /// One run on this host.
 struct HostRun {
@@ -274,8 +410,19 @@ struct HostRun {
     ports: SupervisorPorts,
     children: Children,
     command: AgentCommand,
-    up: Arc<zenoh::pubsub::Publisher<'static>>,
+    session: zenoh::Session,
+    keys: Keys,
+    guard: Guard,
+    /// The streams of the relays: each new relay takes the next.
+    streams: u32,
+    up: Outlet,
     downs: Downs,
+    /// What opens what comes down (none in an open run).
+    inbox: Option<Arc<Inbox>>,
+    /// Faked ends of the supervisor's token.
+    faked: u64,
+    /// The refusals last reported up.
+    reported: Tally,
     relays: Vec<Relay>,
     done_stop: Arc<AtomicBool>,
     done_thread: Option<JoinHandle<()>>,
@@ -314,7 +461,7 @@ fn run(
         ),
         Err(e) => {
             eprintln!("shoal-host: run {}: {e}", r.plan.run_id);
-            let _ = r.up.put(Up::Failed(e.to_string()).to_bytes()).wait();
+            let _ = r.up.put(Up::Failed(e.to_string()).to_bytes());
         }
     }
     ending.store(true, Ordering::SeqCst);
@@ -370,8 +517,19 @@ fn setup(
     let local: Vec<u32> = (1..=n)
         .filter(|&i| plan.host_of[i as usize - 1] as usize == me)
         .collect();
-    let (up, downs, (sub, token, watch)) = channels(session, keys, &plan, me, &tx)?;
-    let relays = start_relays(&ipc, &plan, &topology, me, sizes, &downs)?;
+    let guard = Guard::new(o.key.as_ref(), &plan.nonce, &plan.run_id, plan.encrypt);
+    let (up, downs, inbox, (sub, token, watch)) = channels(session, keys, &plan, me, &tx, &guard)?;
+    let mut streams = 0;
+    let relays = start_relays(
+        &ipc,
+        &plan,
+        &topology,
+        me,
+        sizes,
+        &downs,
+        &guard,
+        &mut streams,
+    )?;
     let done_stop = Arc::new(AtomicBool::new(false));
     let done_thread = start_done_relay(&ipc, done_stop.clone(), tx)?;
     let command = AgentCommand {
@@ -402,8 +560,15 @@ fn setup(
             ports,
             children,
             command,
+            session: session.clone(),
+            keys: keys.clone(),
+            guard,
+            streams,
             up,
             downs,
+            inbox,
+            faked: 0,
+            reported: Tally::new(),
             relays,
             done_stop,
             done_thread: Some(done_thread),
@@ -433,19 +598,20 @@ fn write_run_dir(dir: &Path, plan: &PlanMsg) -> Result<(PathBuf, Option<PathBuf>
     Ok((resolved, weights))
 }
 
-/// The zenoh side of this host in a run: its publisher up to the supervisor, one down to each
-/// other host, and (kept alive) its subscription to what comes down, its liveliness token
-/// and its watch on the supervisor's.
+/// The zenoh side of this host in a run: its outlet up to the supervisor, one down to each
+/// other host, the inbox of what comes down, and (kept alive) its subscription to it, its
+/// liveliness token and its watch on the supervisor's.
 fn channels(
     session: &zenoh::Session,
     keys: &Keys,
     plan: &PlanMsg,
     me: usize,
     tx: &mpsc::Sender<Msg>,
-) -> Result<(Arc<zenoh::pubsub::Publisher<'static>>, Downs, Keepalive), HostsError> {
-    let publisher = |key: String| {
+    guard: &Guard,
+) -> Result<(Outlet, Downs, Option<Arc<Inbox>>, Keepalive), HostsError> {
+    let publisher = |key: &str| {
         session
-            .declare_publisher(key)
+            .declare_publisher(key.to_string())
             .congestion_control(CongestionControl::Block)
             .priority(Priority::RealTime)
             .express(true)
@@ -453,20 +619,32 @@ fn channels(
             .map(Arc::new)
             .map_err(zerr("declare a publisher"))
     };
-    let up = publisher(keys.up(&plan.host))?;
+    let sender = me as u32 + 1;
+    let up_key = keys.up(&plan.host);
+    let up = Outlet::new(publisher(&up_key)?, up_key, guard.sealer(sender, 0));
     let mut downs = Vec::new();
     for (h, name) in plan.hosts.iter().enumerate() {
         downs.push(match h == me {
             true => None,
-            false => Some(publisher(keys.down(name))?),
+            false => {
+                let k = keys.down(name);
+                Some(Outlet::new(publisher(&k)?, k, None))
+            }
         });
     }
     let downs: Downs = Arc::new(downs);
-    let dtx = tx.clone();
+    // The supervisor (0) and every other host send here.
+    let senders = (0..=plan.hosts.len() as u32)
+        .filter(|&s| s != sender)
+        .collect();
+    let inbox = guard.inbox(&keys.down(&plan.host), senders);
+    let (dtx, dinbox) = (tx.clone(), inbox.clone());
     let sub = session
         .declare_subscriber(keys.down(&plan.host))
         .callback(move |s| {
-            let b = s.payload().to_bytes();
+            let Some(b) = receive(dinbox.as_deref(), &s.payload().to_bytes()) else {
+                return;
+            };
             let _ = dtx.send(match Down::from_bytes(&b) {
                 Ok(d) => Msg::Down(Box::new(d)),
                 Err(e) => Msg::Bad(e.to_string()),
@@ -490,10 +668,11 @@ fn channels(
         })
         .wait()
         .map_err(zerr("watch the supervisor"))?;
-    Ok((up, downs, (sub, token, watch)))
+    Ok((up, downs, inbox, (sub, token, watch)))
 }
 
 /// The relays of this host: a thread for every agent elsewhere that hears an agent here.
+#[allow(clippy::too_many_arguments)]
 fn start_relays(
     ipc: &IpcOptions,
     plan: &PlanMsg,
@@ -501,6 +680,8 @@ fn start_relays(
     me: usize,
     sizes: Sizes,
     downs: &Downs,
+    guard: &Guard,
+    streams: &mut u32,
 ) -> Result<Vec<Relay>, HostsError> {
     let n = topology.agents();
     // The relays: every agent elsewhere that hears an agent here.
@@ -519,9 +700,22 @@ fn start_relays(
         if from.is_empty() {
             continue;
         }
-        relays.push(start_relay(ipc, me, i, from, h, sizes, downs.clone())?);
+        let outs = relay_outlets(downs, guard, me, streams);
+        relays.push(start_relay(ipc, me, i, from, h, sizes, outs)?);
     }
     Ok(relays)
+}
+
+/// The outlets of a new relay: `downs` with a stream of its own (the next of `streams`).
+fn relay_outlets(downs: &Downs, guard: &Guard, me: usize, streams: &mut u32) -> Downs {
+    *streams += 1;
+    let sealer = guard.sealer(me as u32 + 1, *streams);
+    Arc::new(
+        downs
+            .iter()
+            .map(|o| o.as_ref().map(|o| o.with_sealer(sealer.clone())))
+            .collect(),
+    )
 }
 
 /// Starts a thread that opens its iceoryx2 ports with `open` (on the thread: the ports stay
@@ -590,7 +784,7 @@ fn start_relay(
                     list: std::mem::take(&mut list),
                 };
                 if let Some(Some(p)) = downs.get(tg.load(Ordering::SeqCst)) {
-                    let _ = p.put(d.to_bytes()).wait();
+                    let _ = p.put(d.to_bytes());
                 }
             }
         }
@@ -638,8 +832,33 @@ impl HostRun {
     fn up(&self, u: &Up) -> Result<(), HostsError> {
         self.up
             .put(u.to_bytes())
-            .wait()
             .map_err(zerr("send to the supervisor"))
+    }
+
+    /// What this host refused so far.
+    fn tally(&self) -> Tally {
+        let mut t = Tally::new();
+        if let Some(i) = &self.inbox {
+            count(&mut t, i);
+        }
+        if self.faked > 0 {
+            t.insert((self.keys.supervisor_alive(), FAKED_END.into()), self.faked);
+        }
+        t
+    }
+
+    /// Reports what this host refused to the supervisor, if it changed.
+    fn report_rejected(&mut self) -> Result<(), HostsError> {
+        let t = self.tally();
+        if t != self.reported {
+            let list = t
+                .iter()
+                .map(|((k, why), n)| (k.clone(), why.clone(), *n))
+                .collect();
+            self.up(&Up::Rejected(list))?;
+            self.reported = t;
+        }
+        Ok(())
     }
 
     /// Runs until the supervisor ends the run (`true`) or goes away (`false`).
@@ -652,7 +871,7 @@ impl HostRun {
             if !self.linked {
                 let all = std::iter::once(&self.up)
                     .chain(self.downs.iter().flatten())
-                    .all(|p| p.matching_status().wait().is_ok_and(|m| m.matching()));
+                    .all(Outlet::matching);
                 if all {
                     self.linked = true;
                     self.up(&Up::Linked)?;
@@ -672,7 +891,14 @@ impl HostRun {
                     Msg::Bad(e) => {
                         return Err(HostsError::Setup(format!("a message to this host: {e}")));
                     }
-                    Msg::SupervisorGone => return Ok(false),
+                    Msg::SupervisorGone => {
+                        let key = self.keys.supervisor_alive();
+                        if !still_alive(&self.session, &key, Duration::from_millis(500)) {
+                            return Ok(false);
+                        }
+                        // Another session's token of that name ended.
+                        self.faked += 1;
+                    }
                 }
                 next = rx.try_recv().ok();
             }
@@ -683,6 +909,7 @@ impl HostRun {
                 checked = Instant::now();
                 let gone = self.children.exited();
                 self.forward_records()?;
+                self.report_rejected()?;
                 if !gone.is_empty() {
                     for g in gone {
                         self.up(&Up::Exited {
@@ -742,6 +969,7 @@ impl HostRun {
             Down::Sweep => self.children.sweep_if_any_went(),
             Down::StopAll { grace_ms } => {
                 self.children.stop_all(Duration::from_millis(grace_ms));
+                self.report_rejected()?;
                 self.up(&Up::Stopped)?;
             }
             Down::Marker(seq) => {
@@ -827,15 +1055,8 @@ impl HostRun {
                 })
                 .collect();
             if !from.is_empty() {
-                let r = start_relay(
-                    &self.ipc,
-                    self.me,
-                    i,
-                    from,
-                    h as usize,
-                    self.sizes,
-                    self.downs.clone(),
-                )?;
+                let outs = relay_outlets(&self.downs, &self.guard, self.me, &mut self.streams);
+                let r = start_relay(&self.ipc, self.me, i, from, h as usize, self.sizes, outs)?;
                 self.relays.push(r);
             }
         }
@@ -930,14 +1151,135 @@ impl HostRun {
         if let Some(t) = self.done_thread.take() {
             let _ = t.join();
         }
-        let (ipc, dir, up) = (self.ipc.clone(), self.dir.clone(), self.up.clone());
+        let (ipc, dir) = (self.ipc.clone(), self.dir.clone());
+        let up = self.up.with_sealer(None);
+        let up = std::mem::replace(&mut self.up, up);
         drop(self);
         let _ = ipc.remove_isolated_leftovers();
         let _ = std::fs::remove_dir_all(dir);
-        let _ = up.put(Up::Ended.to_bytes()).wait();
+        let _ = up.put(Up::Ended.to_bytes());
     }
 }
 
 fn bad(agent: u32) -> HostsError {
     HostsError::Setup(format!("agent {agent} is not an agent of this host"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::run::hosts::guard::seal_plan;
+
+    fn options(key: Option<Key>) -> DaemonOptions {
+        DaemonOptions {
+            listen: "tcp/127.0.0.1:7501".into(),
+            key,
+            link_auth: true,
+            iox_prefix: None,
+            iox_root: None,
+            agent_bin: PathBuf::from("agent"),
+            zenoh_config: None,
+            lease: Duration::from_secs(1),
+            work_dir: PathBuf::from("/nonexistent"),
+        }
+    }
+
+    fn plan(a: &Admission, expires_unix_ms: u64) -> PlanMsg {
+        PlanMsg {
+            run_id: "r".into(),
+            host: "a".into(),
+            resolved: String::new(),
+            window: 2,
+            trivial: false,
+            hosts: vec!["a".into()],
+            host_of: vec![0],
+            weights: vec![],
+            nonce: random(),
+            challenge: a.challenge(),
+            daemon: a.zid.clone(),
+            listen: "tcp/127.0.0.1:7501".into(),
+            expires_unix_ms,
+            encrypt: false,
+        }
+    }
+
+    fn now() -> u64 {
+        crate::run::hosts::remote::unix_ms()
+    }
+
+    #[test]
+    fn a_plan_is_admitted_once_for_its_daemon_only_and_before_it_expires() {
+        let key = Key::from_bytes(b"0123456789abcdef0123");
+        let o = options(Some(key.clone()));
+        let a = Admission::new("d1");
+        let bytes = seal_plan(Some(&key), "d1", &plan(&a, now() + 60_000));
+        let (first, sealer) = a.admit(&o, &bytes, None);
+        assert!(first.is_ok(), "{first:?}");
+        assert!(sealer.is_some(), "the answer is sealed under the run's key");
+        // The same bytes again (a captured plan replayed): refused, naming why.
+        let (again, _) = a.admit(&o, &bytes, None);
+        let why = again.unwrap_err();
+        assert!(why.contains("a replayed plan"), "{why}");
+        // A plan for this daemon replayed to another: refused (its challenge and zid
+        // differ; the key expression is in the tag).
+        let b = Admission::new("d2");
+        let (other, sealer) = b.admit(
+            &o,
+            &seal_plan(Some(&key), "d1", &plan(&a, now() + 60_000)),
+            None,
+        );
+        assert!(
+            other
+                .unwrap_err()
+                .contains("not sealed with this host's key")
+        );
+        assert!(
+            sealer.is_none(),
+            "a plan that did not open gets a plain answer"
+        );
+        let mut p = plan(&b, now() + 60_000);
+        p.daemon = "d1".into();
+        let (other, _) = b.admit(&o, &seal_plan(Some(&key), "d2", &p), None);
+        let why = other.unwrap_err();
+        assert!(why.contains("replayed to another daemon"), "{why}");
+        // Expired, or valid for too long (clocks apart).
+        let (old, _) = a.admit(
+            &o,
+            &seal_plan(Some(&key), "d1", &plan(&a, now() - 1_000)),
+            None,
+        );
+        let why = old.unwrap_err();
+        assert!(why.contains("expired"), "{why}");
+        let (far, _) = a.admit(
+            &o,
+            &seal_plan(Some(&key), "d1", &plan(&a, now() + 3_600_000)),
+            None,
+        );
+        let why = far.unwrap_err();
+        assert!(why.contains("clock ahead"), "{why}");
+        // Sealed under another key, altered, or not sealed at all.
+        let other_key = Key::from_bytes(b"0123456789abcdef0124");
+        let (forged, _) = a.admit(
+            &o,
+            &seal_plan(Some(&other_key), "d1", &plan(&a, now() + 60_000)),
+            None,
+        );
+        assert!(
+            forged
+                .unwrap_err()
+                .contains("not sealed with this host's key")
+        );
+        let mut flipped = seal_plan(Some(&key), "d1", &plan(&a, now() + 60_000));
+        flipped[30] ^= 1;
+        assert!(a.admit(&o, &flipped, None).0.is_err());
+        let (plain, _) = a.admit(&o, &plan(&a, now() + 60_000).to_bytes(), None);
+        assert!(plain.unwrap_err().contains("not sealed"));
+        // A daemon with no key says that it has none.
+        let (keyless, _) = Admission::new("d1").admit(&options(None), &bytes, None);
+        assert!(keyless.unwrap_err().contains("this host has none"));
+        // Busy.
+        let bytes = seal_plan(Some(&key), "d1", &plan(&a, now() + 60_000));
+        let (busy, _) = a.admit(&o, &bytes, Some("earlier"));
+        assert!(busy.unwrap_err().contains("busy with run earlier"));
+    }
 }

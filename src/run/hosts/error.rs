@@ -2,7 +2,7 @@
 //! ([`crate::run::error::BackendError::Hosts`]), naming the file, option, host or message.
 
 use crate::wire::net::DecodeError;
-use crate::wire::signed::KeyError;
+use crate::wire::sealed::KeyError;
 use crate::world::topology::partition::PartitionError;
 
 /// Errors of the multi-host machinery.

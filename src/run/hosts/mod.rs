@@ -55,6 +55,7 @@
 pub mod daemon;
 pub mod error;
 pub mod failover;
+pub mod guard;
 pub mod remote;
 
 pub use error::HostsError;
@@ -178,8 +179,13 @@ pub struct MultiHost {
     pub hosts: HostsFile,
     /// Where hosts.toml came from (for errors).
     pub hosts_source: String,
-    /// The key the plans are signed with (the daemons' `--key-file`).
+    /// The key of the run (the daemons' `--key-file`): every message sealed under it.
     pub key_file: Option<PathBuf>,
+    /// With a key file: encrypt the plans and every message of the run (`--encrypt`).
+    pub encrypt: bool,
+    /// With a key file: authenticate zenoh's links with the key (on unless
+    /// `--no-link-auth`; the daemons must agree).
+    pub link_auth: bool,
     /// A zenoh configuration file the supervisor's session starts from (QUIC's TLS certificates, say).
     pub zenoh_config: Option<PathBuf>,
     /// Names the run (zenoh keys, every host's iceoryx2 services).
@@ -211,6 +217,8 @@ impl MultiHost {
             hosts,
             hosts_source: hosts_source.to_string(),
             key_file: None,
+            encrypt: false,
+            link_auth: true,
             zenoh_config: None,
             run_id,
             step_timeout: Duration::from_secs(10),
@@ -231,8 +239,16 @@ impl MultiHost {
 /// the losses to `mh`. Returns the plan and the assignment.
 pub fn prepare(plan: Plan, mh: &mut MultiHost) -> Result<(Plan, Partition), RunError> {
     let bad = |e: HostsError| RunError::Backend(e.into());
-    if let Some(k) = &mh.key_file {
-        crate::wire::signed::Key::load(k).map_err(|e| bad(e.into()))?;
+    match &mh.key_file {
+        Some(k) => {
+            crate::wire::sealed::Key::load(k).map_err(|e| bad(e.into()))?;
+        }
+        None if mh.encrypt => {
+            return Err(RunError::usage(
+                "--encrypt needs --key-file: the run's messages are encrypted under its key",
+            ));
+        }
+        None => {}
     }
     let parts = remote::assign(&plan, mh).map_err(bad)?;
     let Some(first) = mh.kill_hosts.first() else {
@@ -355,12 +371,14 @@ pub fn check_endpoint(endpoint: &str) -> Result<(), String> {
 }
 
 /// A zenoh peer configuration: `file`'s if given (certificates and keys for QUIC, say), then
-/// multicast scouting off, `listen` and `connect` endpoints, and the link lease.
+/// multicast scouting off, `listen` and `connect` endpoints, the link lease, and with `gate`
+/// the key's link authentication ([`guard::gate`]).
 pub fn zenoh_config(
     file: Option<&Path>,
     listen: &[String],
     connect: &[String],
     lease: Duration,
+    gate: Option<(&crate::wire::sealed::Key, Option<&Path>)>,
 ) -> Result<zenoh::Config, HostsError> {
     let mut c = match file {
         Some(p) => zenoh::Config::from_file(p).map_err(|e| HostsError::File {
@@ -385,6 +403,9 @@ pub fn zenoh_config(
         set("connect/endpoints", json(connect))?;
     }
     set("transport/link/tx/lease", lease.as_millis().to_string())?;
+    if let Some((key, dictionary)) = gate {
+        guard::gate(&mut c, key, dictionary)?;
+    }
     Ok(c)
 }
 

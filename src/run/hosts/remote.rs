@@ -5,7 +5,7 @@
 
 use std::collections::VecDeque;
 use std::path::Path;
-use std::sync::mpsc;
+use std::sync::{Arc, mpsc};
 use std::time::{Duration, Instant};
 
 use zenoh::Wait;
@@ -13,17 +13,19 @@ use zenoh::qos::{CongestionControl, Priority};
 use zenoh::sample::SampleKind;
 
 use super::failover::{PlannedLoss, reassign};
+use super::guard::{FAKED_END, Guard, Outlet, Tally, count, receive, seal_plan, still_alive};
 use super::{HostsError, Keys, MultiHost, hello_key, plan_key, zenoh_config, zerr};
 use crate::config::plan::{Plan, Resolved};
 use crate::exit::AgentExit;
 use crate::model::rbf::LatticeSpec;
 use crate::model::weights::{Knowledge, file_name};
+use crate::output::metrics::{RejectedCount, RejectedMessages};
 use crate::run::coordinator::{AgentStart, Agents, Coordinator, CoordinatorOptions, Gone};
 use crate::run::error::{BackendError, StepError};
 use crate::run::signals::Watch;
 use crate::wire::host::{Down, Hello, PlanMsg, PlanReply, Up};
 use crate::wire::record_kind;
-use crate::wire::signed::{Key, sign};
+use crate::wire::sealed::{self, Inbox, Key, random};
 use crate::wire::{Control, EstimateMsg, Record};
 use crate::world::topology::Topology;
 use crate::world::topology::partition::{Partition, partition};
@@ -56,24 +58,36 @@ struct Pending {
 struct Channels {
     rx: mpsc::Receiver<Event>,
     subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
+    inboxes: Vec<Arc<Inbox>>,
     watch: zenoh::pubsub::Subscriber<()>,
     alive: zenoh::liveliness::LivelinessToken,
-    downs: Vec<zenoh::pubsub::Publisher<'static>>,
+    downs: Vec<Outlet>,
 }
 
 impl Channels {
-    /// Declares them on `session` for run `run_id` and the hosts `names`.
-    fn open(session: &zenoh::Session, run_id: &str, names: &[String]) -> Result<Self, HostsError> {
+    /// Declares them on `session` for run `run_id` and the hosts `names`, under `guard`.
+    fn open(
+        session: &zenoh::Session,
+        run_id: &str,
+        names: &[String],
+        guard: &Guard,
+    ) -> Result<Self, HostsError> {
         let keys = Keys::new(run_id);
         let (tx, rx) = mpsc::channel();
         let mut subscribers = Vec::new();
+        let mut inboxes = Vec::new();
         for (h, name) in names.iter().enumerate() {
             let tx = tx.clone();
+            // Only host h sends on its up key.
+            let inbox = guard.inbox(&keys.up(name), vec![h as u32 + 1]);
+            inboxes.extend(inbox.clone());
             let sub = session
                 .declare_subscriber(keys.up(name))
                 .callback(move |s| {
-                    let bytes = s.payload().to_bytes();
-                    let _ = tx.send(match Up::from_bytes(&bytes) {
+                    let Some(body) = receive(inbox.as_deref(), &s.payload().to_bytes()) else {
+                        return;
+                    };
+                    let _ = tx.send(match Up::from_bytes(&body) {
                         Ok(u) => Event::Up(h, u),
                         Err(e) => Event::Bad(h, e),
                     });
@@ -106,21 +120,23 @@ impl Channels {
             .declare_token(keys.supervisor_alive())
             .wait()
             .map_err(zerr("declare the supervisor's token"))?;
+        // One stream for everything the supervisor sends.
+        let sealer = guard.sealer(0, 0);
         let mut downs = Vec::new();
         for name in names {
-            downs.push(
-                session
-                    .declare_publisher(keys.down(name))
-                    .congestion_control(CongestionControl::Block)
-                    .priority(Priority::RealTime)
-                    .express(true)
-                    .wait()
-                    .map_err(zerr("declare a publisher to a host"))?,
-            );
+            let p = session
+                .declare_publisher(keys.down(name))
+                .congestion_control(CongestionControl::Block)
+                .priority(Priority::RealTime)
+                .express(true)
+                .wait()
+                .map_err(zerr("declare a publisher to a host"))?;
+            downs.push(Outlet::new(Arc::new(p), keys.down(name), sealer.clone()));
         }
         Ok(Self {
             rx,
             subscribers,
+            inboxes,
             watch,
             alive,
             downs,
@@ -133,8 +149,19 @@ pub struct RemoteAgents {
     session: zenoh::Session,
     names: Vec<String>,
     /// The publisher of what each host is sent.
-    downs: Vec<zenoh::pubsub::Publisher<'static>>,
+    downs: Vec<Outlet>,
     rx: mpsc::Receiver<Event>,
+    /// What opens each host's messages (none in an open run).
+    inboxes: Vec<Arc<Inbox>>,
+    /// The run's keys.
+    keys: Keys,
+    /// Whether the run is sealed (a key file).
+    sealed: bool,
+    /// What the supervisor refused itself outside the inboxes (greetings, plan replies,
+    /// faked token ends).
+    tally: Tally,
+    /// What each host reported it refused (cumulative).
+    host_tallies: Vec<Vec<(String, String, u64)>>,
     _subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
     _alive: Option<zenoh::liveliness::LivelinessToken>,
     _watch: Option<zenoh::pubsub::Subscriber<()>>,
@@ -195,10 +222,15 @@ impl RemoteAgents {
         let names: Vec<String> = hosts.iter().map(|h| h.name.clone()).collect();
         let endpoints: Vec<String> = hosts.iter().map(|h| h.endpoint.clone()).collect();
         let lease = mh.hosts.lease();
-        let cfg = zenoh_config(mh.zenoh_config.as_deref(), &[], &endpoints, lease)?;
+        let gate = key.as_ref().filter(|_| mh.link_auth).map(|k| (k, None));
+        let cfg = zenoh_config(mh.zenoh_config.as_deref(), &[], &endpoints, lease, gate)?;
         let session = zenoh::open(cfg).wait().map_err(zerr("open a session"))?;
-        let zids = find_daemons(&session, mh)?;
-        let channels = Channels::open(&session, &mh.run_id, &names)?;
+        let mut tally = Tally::new();
+        let daemons = find_daemons(&session, mh, key.as_ref(), &mut tally)?;
+        // The run's own key: salted with a nonce no earlier run had.
+        let nonce: [u8; 32] = random();
+        let guard = Guard::new(key.as_ref(), &nonce, &mh.run_id, mh.encrypt);
+        let channels = Channels::open(&session, &mh.run_id, &names, &guard)?;
         let n = plan.topology.agents() as usize;
         let mut host_of = vec![0usize; n];
         for (h, agents) in parts.hosts.iter().enumerate() {
@@ -209,11 +241,16 @@ impl RemoteAgents {
         let resolved = toml::to_string(&Resolved::of(plan)).expect("the resolved run serialises");
         let leader_hosts = leader_hosts(&plan.topology, &host_of);
         let h_count = names.len();
-        let me = Self {
+        let mut me = Self {
             session,
             names,
             downs: channels.downs,
             rx: channels.rx,
+            inboxes: channels.inboxes,
+            keys: Keys::new(&mh.run_id),
+            sealed: key.is_some(),
+            tally,
+            host_tallies: vec![Vec::new(); h_count],
             _subscribers: channels.subscribers,
             _alive: Some(channels.alive),
             _watch: Some(channels.watch),
@@ -250,30 +287,30 @@ impl RemoteAgents {
             deferred: Vec::new(),
             quiet: mh.quiet,
         };
-        me.send_plans(plan, mh, parts, &zids, key.as_ref(), &resolved, window)?;
+        let seal = key.as_ref().map(|k| (k, &guard));
+        me.send_plans(plan, mh, parts, &daemons, seal, (&resolved, window, nonce))?;
         me.wait_linked(mh)
     }
 
-    /// Sends every host its plan (signed with `key`, if any) and waits for its answer: a
-    /// refusal stops the run before any agent starts.
-    #[allow(clippy::too_many_arguments)]
+    /// Sends every host its plan (sealed with `seal`'s key file, if any: the run's guard
+    /// opens the answers) and waits for its answer: a refusal stops the run before any agent
+    /// starts.
     fn send_plans(
-        &self,
+        &mut self,
         plan: &Plan,
         mh: &MultiHost,
         parts: &Partition,
-        zids: &[String],
-        key: Option<&Key>,
-        resolved: &str,
-        window: u64,
+        daemons: &[(String, Hello)],
+        seal: Option<(&Key, &Guard)>,
+        (resolved, window, nonce): (&str, u64, [u8; 32]),
     ) -> Result<(), HostsError> {
         let n = plan.topology.agents() as usize;
         // Every host gets its plan; a refusal stops the run before any agent starts. A host
         // creates every agent's services before it answers (so that it can take over any
         // agent): four hosts of a 400-agent run on one machine took longer than 10 s.
         let plan_timeout = mh.find_timeout + Duration::from_millis(100) * n as u32;
-        // Every host gets its plan; a refusal stops the run before any agent starts.
-        for (h, zid) in zids.iter().enumerate() {
+        let expires_unix_ms = unix_ms() + PLAN_LIFETIME.as_millis() as u64;
+        for (h, (zid, hello)) in daemons.iter().enumerate() {
             let weights = parts.hosts[h]
                 .iter()
                 .filter_map(|&i| plan.restart_knowledge(i).map(|k| (i, k.to_bytes())))
@@ -287,16 +324,32 @@ impl RemoteAgents {
                 hosts: self.names.clone(),
                 host_of: self.host_of.iter().map(|&h| h as u32).collect(),
                 weights,
+                nonce,
+                challenge: hello.challenge,
+                daemon: zid.clone(),
+                listen: hello.listen.clone(),
+                expires_unix_ms,
+                encrypt: mh.encrypt,
             };
-            let bytes = match key {
-                Some(k) => sign(k, msg.to_bytes()),
-                None => msg.to_bytes(),
-            };
-            let reply = ask(&self.session, &plan_key(zid), bytes, plan_timeout).map_err(|why| {
-                HostsError::Refused {
-                    host: self.names[h].clone(),
-                    why,
-                }
+            let key_expr = plan_key(zid);
+            let bytes = seal_plan(seal.map(|(k, _)| k), zid, &msg);
+            // The daemon answers under the run's key; with a key file an answer that does
+            // not open is counted and passed over (a refusal of a plan that did not open
+            // comes as it is: it is the last resort's reason).
+            let inbox = seal.and_then(|(_, g)| g.inbox(&key_expr, vec![h as u32 + 1]));
+            let asked = ask(
+                &self.session,
+                &key_expr,
+                bytes,
+                plan_timeout,
+                inbox.as_deref(),
+            );
+            if let Some(i) = &inbox {
+                count(&mut self.tally, i);
+            }
+            let reply = asked.map_err(|why| HostsError::Refused {
+                host: self.names[h].clone(),
+                why,
             })?;
             match PlanReply::from_bytes(&reply) {
                 Ok(PlanReply::Accepted) => {}
@@ -325,10 +378,7 @@ impl RemoteAgents {
                 BackendError::Hosts(h) => *h,
                 other => HostsError::Setup(other.to_string()),
             })?;
-            let ours = self
-                .downs
-                .iter()
-                .all(|p| p.matching_status().wait().is_ok_and(|m| m.matching()));
+            let ours = self.downs.iter().all(Outlet::matching);
             if ours && self.linked.iter().all(|&l| l) {
                 return Ok(self);
             }
@@ -351,8 +401,22 @@ impl RemoteAgents {
     fn send(&self, h: usize, d: &Down) -> Result<(), BackendError> {
         self.downs[h]
             .put(d.to_bytes())
-            .wait()
             .map_err(|e| hosts_err(zerr("send to a host")(e)))
+    }
+
+    /// Everything refused in the run so far: by the supervisor (the hosts' messages,
+    /// greetings, plan answers, faked token ends) and by every host (as each last reported).
+    fn rejected(&self) -> Tally {
+        let mut t = self.tally.clone();
+        for i in &self.inboxes {
+            count(&mut t, i);
+        }
+        for list in &self.host_tallies {
+            for (key, why, n) in list {
+                *t.entry((key.clone(), why.clone())).or_insert(0) += n;
+            }
+        }
+        t
     }
 
     /// Takes what has arrived, waiting up to `first` for the first event.
@@ -410,6 +474,7 @@ impl RemoteAgents {
                 Up::Stopped => self.stopped[h] = true,
                 Up::Linked => self.linked[h] = true,
                 Up::Ended => self.finished[h] = true,
+                Up::Rejected(list) => self.host_tallies[h] = list,
                 Up::Failed(why) => {
                     self.failure.get_or_insert(HostsError::Failed {
                         host: self.names[h].clone(),
@@ -427,6 +492,12 @@ impl RemoteAgents {
                 if self.lost[h] || self.ended {
                     self.stopped[h] = true;
                     self.lost[h] = true;
+                    return;
+                }
+                let key = self.keys.host_alive(&self.names[h]);
+                if still_alive(&self.session, &key, Duration::from_millis(500)) {
+                    // Another session's token of that name ended: not the host's.
+                    *self.tally.entry((key, FAKED_END.into())).or_insert(0) += 1;
                     return;
                 }
                 if let Err(e) = self.fail_over(h, true) {
@@ -578,12 +649,24 @@ fn leader_hosts(t: &Topology, host_of: &[usize]) -> Vec<usize> {
     hosts
 }
 
-/// Asks `key` with `payload`; the first reply's bytes, or why there is none.
+/// How long a plan may wait to be run: a daemon refuses it after that.
+pub const PLAN_LIFETIME: Duration = Duration::from_secs(120);
+
+/// Now, ms since the Unix epoch (a plan's expiry; never in the simulation).
+pub fn unix_ms() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_millis() as u64)
+}
+
+/// Asks `key` with `payload`; the first reply's bytes (through `inbox`, if any: the first
+/// reply it opens), or why there is none.
 fn ask(
     session: &zenoh::Session,
     key: &str,
     payload: Vec<u8>,
     timeout: Duration,
+    inbox: Option<&Inbox>,
 ) -> Result<Vec<u8>, String> {
     let replies = session
         .get(key)
@@ -591,53 +674,109 @@ fn ask(
         .timeout(timeout)
         .wait()
         .map_err(|e| format!("zenoh: {e}"))?;
-    match replies.recv() {
-        Ok(r) => match r.result() {
-            Ok(s) => Ok(s.payload().to_bytes().into_owned()),
-            Err(e) => Err(format!(
-                "it answered with an error: {}",
-                String::from_utf8_lossy(&e.payload().to_bytes())
-            )),
+    let mut plain = None;
+    while let Ok(r) = replies.recv() {
+        let bytes = match r.result() {
+            Ok(s) => s.payload().to_bytes().into_owned(),
+            Err(e) => {
+                plain.get_or_insert(format!(
+                    "it answered with an error: {}",
+                    String::from_utf8_lossy(&e.payload().to_bytes())
+                ));
+                continue;
+            }
+        };
+        let Some(inbox) = inbox else {
+            return Ok(bytes);
+        };
+        if let Some(body) = inbox.take(&bytes) {
+            return Ok(body);
+        }
+        if let Ok(PlanReply::Refused(why)) = PlanReply::from_bytes(&bytes) {
+            plain.get_or_insert(why);
+        }
+    }
+    Err(plain.unwrap_or_else(|| format!("no answer within {:.0} s", timeout.as_secs_f64())))
+}
+
+/// The label under which greetings that do not open are counted.
+const HELLO_KEYS: &str = "shoal/daemon/*/hello";
+
+/// The greeting in a reply's `bytes`: with `key`, only one sealed under it for `key_expr`
+/// that answers `query`; without, any (a sealed one is read unverified, to say that the
+/// daemon has a key).
+fn greeting(bytes: &[u8], key_expr: &str, key: Option<&Key>, query: &[u8; 16]) -> Option<Hello> {
+    match key {
+        Some(k) => {
+            let m = sealed::open(&k.plan_key(), key_expr, bytes).ok()?;
+            Hello::from_bytes(&m.body)
+                .ok()
+                .filter(|h| h.query == *query)
+        }
+        None => match sealed::body_unverified(bytes) {
+            Some(body) => Hello::from_bytes(body).ok(),
+            None => Hello::from_bytes(bytes).ok(),
         },
-        Err(_) => Err(format!("no answer within {:.0} s", timeout.as_secs_f64())),
     }
 }
 
-/// The zenoh id of each host's daemon: the daemon whose `--listen` is the host's endpoint.
-fn find_daemons(session: &zenoh::Session, mh: &MultiHost) -> Result<Vec<String>, HostsError> {
+/// Each host's daemon, its zenoh id and greeting: the daemon whose `--listen` is the host's
+/// endpoint (with `key`, one whose greeting is sealed under it; the others are counted in
+/// `tally`).
+fn find_daemons(
+    session: &zenoh::Session,
+    mh: &MultiHost,
+    key: Option<&Key>,
+    tally: &mut Tally,
+) -> Result<Vec<(String, Hello)>, HostsError> {
     let hosts = &mh.hosts.hosts;
     let mut found: Vec<(String, Hello)> = Vec::new();
+    // The endpoints of daemons whose greeting did not open under `key`.
+    let mut others: Vec<String> = Vec::new();
     let deadline = Instant::now() + mh.find_timeout;
     loop {
+        let query: [u8; 16] = random();
         let replies = session
             .get(hello_key("*"))
+            .payload(query.to_vec())
             .timeout(Duration::from_millis(500))
             .wait()
             .map_err(zerr("ask for the daemons"))?;
         while let Ok(r) = replies.recv() {
             let Ok(s) = r.result() else { continue };
-            let zid = s
-                .key_expr()
-                .as_str()
+            let key_expr = s.key_expr().as_str().to_string();
+            let zid = key_expr
                 .trim_start_matches("shoal/daemon/")
                 .trim_end_matches("/hello")
                 .to_string();
-            if let Ok(h) = Hello::from_bytes(&s.payload().to_bytes())
-                && !found.iter().any(|(z, _)| *z == zid)
-            {
-                found.push((zid, h));
+            match greeting(&s.payload().to_bytes(), &key_expr, key, &query) {
+                Some(h) => {
+                    if let Some(f) = found.iter_mut().find(|(z, _)| *z == zid) {
+                        // The latest challenge.
+                        f.1 = h;
+                    } else {
+                        found.push((zid, h));
+                    }
+                }
+                None if key.is_some() => {
+                    *tally
+                        .entry((HELLO_KEYS.into(), "forged".into()))
+                        .or_insert(0) += 1;
+                    // A daemon with another key says where it listens all the same.
+                    if let Some(h) = greeting(&s.payload().to_bytes(), &key_expr, None, &query)
+                        && !others.contains(&h.listen)
+                    {
+                        others.push(h.listen);
+                    }
+                }
+                None => {}
             }
         }
-        let zids: Vec<Option<String>> = hosts
+        let chosen: Vec<Option<&(String, Hello)>> = hosts
             .iter()
-            .map(|e| {
-                found
-                    .iter()
-                    .find(|(_, h)| h.listen == e.endpoint)
-                    .map(|(z, _)| z.clone())
-            })
+            .map(|e| found.iter().find(|(_, h)| h.listen == e.endpoint))
             .collect();
-        if zids.iter().all(Option::is_some) {
+        if chosen.iter().all(Option::is_some) {
             if let Some((_, h)) = found
                 .iter()
                 .find(|(_, h)| h.version != env!("CARGO_PKG_VERSION"))
@@ -649,7 +788,7 @@ fn find_daemons(session: &zenoh::Session, mh: &MultiHost) -> Result<Vec<String>,
                     env!("CARGO_PKG_VERSION")
                 )));
             }
-            if mh.key_file.is_none()
+            if key.is_none()
                 && let Some((_, h)) = found.iter().find(|(_, h)| h.keyed)
             {
                 return Err(HostsError::Refused {
@@ -657,19 +796,47 @@ fn find_daemons(session: &zenoh::Session, mh: &MultiHost) -> Result<Vec<String>,
                         .iter()
                         .find(|e| e.endpoint == h.listen)
                         .map_or(h.listen.clone(), |e| e.name.clone()),
-                    why: "it runs only plans signed with its --key-file, and this supervisor has no --key-file".into(),
+                    why: "it runs only plans sealed with its --key-file, and this supervisor has no --key-file".into(),
                 });
             }
-            return Ok(zids.into_iter().map(Option::unwrap).collect());
+            return Ok(chosen
+                .into_iter()
+                .map(|c| c.expect("all found").clone())
+                .collect());
         }
         if Instant::now() >= deadline {
-            let (k, e) = hosts
+            let k = chosen
                 .iter()
-                .enumerate()
-                .find(|(k, _)| zids[*k].is_none())
+                .position(Option::is_none)
                 .expect("one is missing");
-            let _ = k;
+            let e = &hosts[k];
+            if others.contains(&e.endpoint) {
+                return Err(HostsError::Refused {
+                    host: e.name.clone(),
+                    why: "its greeting is not sealed with this supervisor's key: the daemon has another --key-file".into(),
+                });
+            }
             let list: Vec<&str> = found.iter().map(|(_, h)| h.listen.as_str()).collect();
+            let mut hint = String::new();
+            if e.endpoint.starts_with("quic/") {
+                hint.push_str(
+                    "; over QUIC both sides need certificates the other trusts (the \
+                     transport.link.tls keys of --zenoh-config, here and on the host)",
+                );
+            }
+            if key.is_none() {
+                hint.push_str(
+                    "; a daemon started with --key-file refuses links from a supervisor \
+                     without the same --key-file",
+                );
+            } else {
+                hint.push_str(if mh.link_auth {
+                    "; with --key-file zenoh refuses links to a daemon without the same key \
+                     file (or started with --no-link-auth: both sides must agree)"
+                } else {
+                    "; with --no-link-auth the daemon must have it too, and the same key file"
+                });
+            }
             return Err(HostsError::NotFound {
                 host: e.name.clone(),
                 endpoint: e.endpoint.clone(),
@@ -679,13 +846,7 @@ fn find_daemons(session: &zenoh::Session, mh: &MultiHost) -> Result<Vec<String>,
                 } else {
                     format!("; daemons found at {}", list.join(", "))
                 },
-                hint: if e.endpoint.starts_with("quic/") {
-                    "; over QUIC both sides need certificates the other trusts (the \
-                     transport.link.tls keys of --zenoh-config, here and on the host)"
-                        .into()
-                } else {
-                    String::new()
-                },
+                hint,
             });
         }
         std::thread::sleep(Duration::from_millis(100));
@@ -825,6 +986,23 @@ impl Agents for RemoteAgents {
 
     fn wait(&mut self, slice: Duration) -> Result<(), BackendError> {
         self.pump(slice)
+    }
+
+    fn rejected_messages(&mut self) -> Option<RejectedMessages> {
+        if !self.sealed {
+            return None;
+        }
+        let _ = self.pump(Duration::ZERO);
+        let by_key: Vec<RejectedCount> = self
+            .rejected()
+            .into_iter()
+            .filter(|(_, n)| *n > 0)
+            .map(|((key, why), count)| RejectedCount { key, why, count })
+            .collect();
+        Some(RejectedMessages {
+            total: by_key.iter().map(|c| c.count).sum(),
+            by_key,
+        })
     }
 
     fn flush(&mut self, agents: &[u32]) -> Result<(), BackendError> {

@@ -2,291 +2,15 @@
 //! own iceoryx2 prefix and root (so no shared memory can short-circuit zenoh), zenoh over
 //! 127.0.0.1 with multicast scouting off, ports of the test's own.
 
-use std::io::Read;
 use std::os::unix::fs::PermissionsExt;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
-use shoal_test_support::{
-    SIGCONT, SIGSTOP, SIGTERM, bin, command_output, free_port, free_udp_port, root, shm_files,
-    signal, stderr,
-};
+use shoal_test_support::{SIGCONT, SIGSTOP, free_port, root, shm_files, stderr};
 
-/// The supervisor, built with the `hosts` feature (`--workspace --all-features`).
-fn supervisor_bin() -> PathBuf {
-    bin("supervisor")
-}
-
-/// Runs `supervisor ARGS` in the repository root.
-fn supervisor(args: &[&str]) -> std::process::Output {
-    command_output(&supervisor_bin(), args)
-}
-
-/// The daemon binary (a workspace build with the `hosts` feature makes it).
-fn host_bin() -> PathBuf {
-    bin("shoal-host")
-}
-
-/// A host daemon of a test, stopped (SIGTERM) and checked when dropped.
-struct Host {
-    name: String,
-    endpoint: String,
-    prefix: String,
-    key: Option<PathBuf>,
-    /// The network namespace it runs in (`None`: this one).
-    netns: Option<String>,
-    /// More arguments of the daemon.
-    extra: Vec<String>,
-    child: Option<Child>,
-    dir: tempfile::TempDir,
-}
-
-impl Host {
-    fn start(test: &str, name: &str, key: Option<&Path>) -> Self {
-        let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-        Self::launch(test, name, endpoint, key, None, &[])
-    }
-
-    /// A daemon with more arguments.
-    fn start_with(test: &str, name: &str, extra: &[&str]) -> Self {
-        let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-        Self::launch(test, name, endpoint, None, None, extra)
-    }
-
-    /// A daemon listening on a QUIC endpoint (TLS 1.3), with zenoh configuration file `config`.
-    fn start_quic(test: &str, name: &str, config: &Path) -> Self {
-        let endpoint = format!("quic/127.0.0.1:{}", free_udp_port());
-        let config = config.to_str().unwrap();
-        Self::launch(
-            test,
-            name,
-            endpoint,
-            None,
-            None,
-            &["--zenoh-config", config],
-        )
-    }
-
-    /// A daemon in network namespace `netns`, listening on `ip`.
-    fn start_in(test: &str, name: &str, netns: &str, ip: &str) -> Self {
-        Self::launch(test, name, format!("tcp/{ip}:7501"), None, Some(netns), &[])
-    }
-
-    fn launch(
-        test: &str,
-        name: &str,
-        endpoint: String,
-        key: Option<&Path>,
-        netns: Option<&str>,
-        extra: &[&str],
-    ) -> Self {
-        let mut h = Self {
-            name: name.into(),
-            endpoint,
-            prefix: format!("shoal_h{}_{test}_{name}_", std::process::id()),
-            key: key.map(Path::to_path_buf),
-            netns: netns.map(String::from),
-            extra: extra.iter().map(|s| s.to_string()).collect(),
-            child: None,
-            dir: tempfile::tempdir().unwrap(),
-        };
-        h.restart();
-        h
-    }
-
-    /// Starts the daemon (again: with the same endpoint, prefix and root).
-    fn restart(&mut self) {
-        assert!(self.child.is_none(), "host {} runs", self.name);
-        let mut c = match &self.netns {
-            None => Command::new(host_bin()),
-            Some(ns) => {
-                // `ip netns exec` execs the daemon: the child is the daemon.
-                let mut c = Command::new("ip");
-                c.args(["netns", "exec", ns]).arg(host_bin());
-                c
-            }
-        };
-        c.args(["--listen", &self.endpoint, "--iox-prefix", &self.prefix])
-            .arg("--iox-root")
-            .arg(self.dir.path().join("iox"))
-            .arg("--work-dir")
-            .arg(self.dir.path().join("work"))
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped());
-        if let Some(k) = &self.key {
-            c.arg("--key-file").arg(k);
-        }
-        c.args(&self.extra);
-        self.child = Some(c.spawn().expect("shoal-host starts"));
-        // Listening means set up (it removes what a killed daemon before it left first).
-        // A TCP connection tells; a QUIC (UDP) socket is looked up.
-        let (proto, addr) = self.endpoint.split_once('/').unwrap();
-        let (ip, port) = addr.rsplit_once(':').unwrap();
-        let t0 = Instant::now();
-        let listening = || match (&self.netns, proto) {
-            (None, "tcp") => {
-                std::net::TcpStream::connect((ip, port.parse::<u16>().unwrap())).is_ok()
-            }
-            (ns, _) => {
-                let ss = [
-                    "ss",
-                    if proto == "tcp" { "-Htln" } else { "-Huln" },
-                    &format!("sport = :{port}"),
-                ];
-                let o = match ns {
-                    None => Command::new(ss[0]).args(&ss[1..]).output(),
-                    Some(ns) => Command::new("ip")
-                        .args(["netns", "exec", ns])
-                        .args(ss)
-                        .output(),
-                };
-                o.is_ok_and(|o| !o.stdout.is_empty())
-            }
-        };
-        while !listening() {
-            assert!(
-                t0.elapsed() < Duration::from_secs(20),
-                "host {} does not listen on {}",
-                self.name,
-                self.endpoint
-            );
-            std::thread::sleep(Duration::from_millis(20));
-        }
-    }
-
-    fn pid(&self) -> u32 {
-        self.child.as_ref().expect("it runs").id()
-    }
-
-    /// Sends the daemon `sig`.
-    fn signal(&self, sig: i32) {
-        assert!(signal(self.pid(), sig), "kill {sig}");
-    }
-
-    /// SIGKILLs the daemon (its agents go with it) and returns what it printed.
-    fn kill_9(&mut self) -> String {
-        let mut c = self.child.take().expect("it runs");
-        c.kill().unwrap();
-        c.wait().unwrap();
-        let mut err = String::new();
-        c.stderr.take().unwrap().read_to_string(&mut err).unwrap();
-        err
-    }
-
-    /// SIGTERMs the daemon and returns what it printed.
-    fn stop(&mut self) -> String {
-        let Some(mut c) = self.child.take() else {
-            return String::new();
-        };
-        signal(c.id(), SIGTERM);
-        let t0 = Instant::now();
-        while c.try_wait().unwrap().is_none() {
-            assert!(
-                t0.elapsed() < Duration::from_secs(10),
-                "host {} did not stop on SIGTERM",
-                self.name
-            );
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        let mut err = String::new();
-        c.stderr.take().unwrap().read_to_string(&mut err).unwrap();
-        err
-    }
-}
-
-impl Drop for Host {
-    fn drop(&mut self) {
-        if let Some(mut c) = self.child.take() {
-            let _ = c.kill();
-            let _ = c.wait();
-        }
-    }
-}
-
-/// hosts.toml for `hosts`, with each host's agents as given (`None`: partitioned).
-fn hosts_file(dir: &Path, hosts: &[(&Host, Option<&[u32]>)]) -> PathBuf {
-    let mut s = String::new();
-    for (h, agents) in hosts {
-        s.push_str(&format!(
-            "[[hosts]]\nname = \"{}\"\nendpoint = \"{}\"\n",
-            h.name, h.endpoint
-        ));
-        if let Some(a) = agents {
-            s.push_str(&format!("agents = {a:?}\n"));
-        }
-    }
-    let p = dir.join("hosts.toml");
-    std::fs::write(&p, s).unwrap();
-    p
-}
-
-fn sha(dir: &Path) -> String {
-    let s: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
-    s["final_state_sha256"].as_str().unwrap().to_string()
-}
-
-fn rows(file: &Path) -> usize {
-    std::fs::read_to_string(file).unwrap().lines().count()
-}
-
-/// The in-process run of `topology` for `duration` s into `out`.
-fn in_process(topology: &str, duration: &str, out: &Path) {
-    in_process_with(topology, duration, out, &[]);
-}
-
-fn in_process_with(topology: &str, duration: &str, out: &Path, extra: &[&str]) {
-    let mut args = vec![
-        "--in-process",
-        "--topology",
-        topology,
-        "--duration-s",
-        duration,
-        "--quiet",
-        "--out",
-        out.to_str().unwrap(),
-    ];
-    args.extend_from_slice(extra);
-    let o = supervisor(&args);
-    assert!(o.status.success(), "{}", stderr(&o));
-}
-
-/// The run of `topology` on `hosts` into `out`.
-fn on_hosts(
-    topology: &str,
-    duration: &str,
-    hosts: &Path,
-    out: &Path,
-    extra: &[&str],
-) -> std::process::Output {
-    let mut args = vec![
-        "--topology",
-        topology,
-        "--duration-s",
-        duration,
-        "--out",
-        out.to_str().unwrap(),
-        "--hosts",
-        hosts.to_str().unwrap(),
-    ];
-    args.extend_from_slice(extra);
-    supervisor(&args)
-}
-
-fn assert_clean(hosts: &mut [Host]) -> Vec<String> {
-    let logs: Vec<String> = hosts.iter_mut().map(Host::stop).collect();
-    for h in hosts.iter() {
-        assert!(
-            shm_files(&h.prefix).is_empty(),
-            "host {} left {:?} in /dev/shm",
-            h.name,
-            shm_files(&h.prefix)
-        );
-    }
-    logs
-}
+mod cluster;
+use cluster::*;
 
 #[test]
 fn a_ring_across_two_hosts_gives_the_in_process_bits_and_leaves_nothing() {
@@ -389,51 +113,84 @@ fn the_entry_point_on_two_hosts_gives_the_in_process_bits_in_memory() {
 }
 
 #[test]
-fn a_plan_signed_with_another_key_is_refused_on_both_sides_and_nothing_starts() {
+fn a_daemon_with_a_key_refuses_links_and_plans_without_it_and_nothing_starts() {
     let tmp = tempfile::tempdir().unwrap();
-    let key = |name: &str, bytes: &[u8]| {
-        let p = tmp.path().join(name);
-        std::fs::write(&p, bytes).unwrap();
-        std::fs::set_permissions(&p, std::fs::Permissions::from_mode(0o600)).unwrap();
-        p
-    };
-    let host_key = key("host.key", b"0123456789abcdef0123456789abcdef\n");
-    let other = key("other.key", b"fedcba9876543210fedcba9876543210\n");
-    let mut hosts = [Host::start("key", "a", Some(&host_key))];
-    let file = hosts_file(tmp.path(), &[(&hosts[0], None)]);
+    let host_key = key_file(
+        tmp.path(),
+        "host.key",
+        b"0123456789abcdef0123456789abcdef\n",
+    );
+    let other = key_file(
+        tmp.path(),
+        "other.key",
+        b"fedcba9876543210fedcba9876543210\n",
+    );
+    let (hk, ok) = (host_key.to_str().unwrap(), other.to_str().unwrap());
+    // zenoh's link authentication (the default with a key): a supervisor with another key,
+    // or none, cannot even reach the daemon.
+    let mut gated = [Host::start_keyed("key", "a", &host_key, &[])];
+    let file = hosts_file(tmp.path(), &[(&gated[0], None)]);
     let out = tmp.path().join("run");
     let o = on_hosts(
         "topologies/ring.toml",
         "1",
         &file,
         &out,
-        &["--key-file", other.to_str().unwrap()],
+        &["--key-file", ok],
     );
     let err = stderr(&o);
     assert!(!o.status.success(), "{err}");
-    assert!(err.contains("host a refused the run"), "{err}");
-    assert!(err.contains("not signed with this host's key"), "{err}");
-    // Without a key at all: refused before any plan is sent.
+    assert!(err.contains("no shoal-host daemon answered"), "{err}");
+    assert!(
+        err.contains("zenoh refuses links to a daemon without the same key"),
+        "{err}"
+    );
     let o = on_hosts("topologies/ring.toml", "1", &file, &out, &[]);
     let err = stderr(&o);
     assert!(!o.status.success(), "{err}");
-    assert!(err.contains("this supervisor has no --key-file"), "{err}");
-    // With the host's key it runs.
+    assert!(
+        err.contains("a daemon started with --key-file refuses"),
+        "{err}"
+    );
+    // With the host's key it runs, and says that it refused nothing.
     let o = on_hosts(
         "topologies/ring.toml",
         "1",
         &file,
         &out,
-        &["--key-file", host_key.to_str().unwrap(), "--quiet"],
+        &["--key-file", hk],
     );
     assert!(o.status.success(), "{}", stderr(&o));
-    let logs = assert_clean(&mut hosts);
-    assert!(
-        logs[0].contains("refused a run: the plan is not signed with this host's key"),
-        "{}",
-        logs[0]
-    );
+    let table = String::from_utf8_lossy(&o.stdout);
+    assert!(table.contains("\nrejected messages: 0\n"), "{table}");
+    assert_eq!(summary(&out)["rejected_messages"]["total"], 0);
+    let logs = assert_clean(&mut gated);
     assert_eq!(logs[0].matches("accepted").count(), 1, "{}", logs[0]);
+    // Without the link gate on both sides the daemon reads the plan, and refuses it.
+    let mut open = [Host::start_keyed(
+        "key",
+        "b",
+        &host_key,
+        &["--no-link-auth"],
+    )];
+    let file = hosts_file(tmp.path(), &[(&open[0], None)]);
+    let o = on_hosts(
+        "topologies/ring.toml",
+        "1",
+        &file,
+        &out,
+        &["--key-file", ok, "--no-link-auth"],
+    );
+    let err = stderr(&o);
+    assert!(!o.status.success(), "{err}");
+    assert!(err.contains("host b refused the run"), "{err}");
+    assert!(err.contains("the daemon has another --key-file"), "{err}");
+    let o = on_hosts("topologies/ring.toml", "1", &file, &out, &[]);
+    let err = stderr(&o);
+    assert!(!o.status.success(), "{err}");
+    assert!(err.contains("this supervisor has no --key-file"), "{err}");
+    let logs = assert_clean(&mut open);
+    assert_eq!(logs[0].matches("accepted").count(), 0, "{}", logs[0]);
 }
 
 /// A certificate authority of its own in `dir/<tag>/`, a certificate it signed for 127.0.0.1
@@ -628,175 +385,6 @@ fn bad_hosts_files_are_refused_naming_the_key() {
     );
     let _ = root();
 }
-
-/// hosts.toml's text with a lease line first.
-fn with_lease(file: &Path, lease_s: f64) {
-    let text = std::fs::read_to_string(file).unwrap();
-    std::fs::write(file, format!("lease_s = {lease_s}\n{text}")).unwrap();
-}
-
-/// W̄ of a 1 s learning run on the ring (in-process), what restarted agents reload.
-fn learned(dir: &Path) -> PathBuf {
-    let out = dir.join("learn");
-    in_process("topologies/ring.toml", "1", &out);
-    out.join("weights")
-}
-
-fn summary(dir: &Path) -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap()
-}
-
-/// Every step of every agent is in telemetry.csv once (h = [`DT_S`]).
-fn assert_every_step_once(out: &Path, steps: u64, agents: usize) {
-    let mut seen = vec![Vec::new(); agents];
-    let text = std::fs::read_to_string(out.join("telemetry.csv")).unwrap();
-    for line in text.lines().skip(1) {
-        let mut f = line.split(',');
-        let t: f64 = f.next().unwrap().parse().unwrap();
-        let a: usize = f.next().unwrap().parse().unwrap();
-        seen[a - 1].push((t / DT_S).round() as u64);
-    }
-    let want: Vec<u64> = (0..steps).collect();
-    for (idx, st) in seen.iter_mut().enumerate() {
-        st.sort_unstable();
-        assert!(
-            *st == want,
-            "agent {}: telemetry steps lost or duplicated",
-            idx + 1
-        );
-    }
-}
-
-/// A supervisor running in the background, its stderr read line by line as it comes.
-struct Running {
-    child: Child,
-    lines: std::sync::mpsc::Receiver<(Instant, String)>,
-    seen: Vec<String>,
-}
-
-impl Running {
-    fn start(args: &[&str]) -> Self {
-        let mut child = Command::new(supervisor_bin())
-            .current_dir(root())
-            .args(args)
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped())
-            .spawn()
-            .expect("supervisor starts");
-        let err = child.stderr.take().unwrap();
-        let (tx, lines) = std::sync::mpsc::channel();
-        std::thread::spawn(move || {
-            use std::io::BufRead;
-            for l in std::io::BufReader::new(err).lines().map_while(Result::ok) {
-                if tx.send((Instant::now(), l)).is_err() {
-                    return;
-                }
-            }
-        });
-        Self {
-            child,
-            lines,
-            seen: Vec::new(),
-        }
-    }
-
-    /// The recall run on the ring of `duration` s on the hosts of `file`, with W̄ `weights`.
-    fn recall_on_hosts(duration: &str, weights: &Path, file: &Path, out: &Path) -> Self {
-        Self::start(&[
-            "--topology",
-            "topologies/ring.toml",
-            "--duration-s",
-            duration,
-            "--mode",
-            "recall",
-            "--weights",
-            weights.to_str().unwrap(),
-            "--hosts",
-            file.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-        ])
-    }
-
-    /// When the first line containing `what` came (within `timeout`).
-    fn wait_for(&mut self, what: &str, timeout: Duration) -> Instant {
-        let until = Instant::now() + timeout;
-        loop {
-            let left = until.saturating_duration_since(Instant::now());
-            match self.lines.recv_timeout(left) {
-                Ok((at, l)) => {
-                    let hit = l.contains(what);
-                    self.seen.push(l);
-                    if hit {
-                        return at;
-                    }
-                }
-                Err(_) => panic!(
-                    "no {what:?} within {timeout:?}; the supervisor printed:\n{}",
-                    self.seen.join("\n")
-                ),
-            }
-        }
-    }
-
-    /// Waits for the end; whether it succeeded, and all it printed.
-    fn finish(mut self) -> (bool, String) {
-        let ok = self.child.wait().unwrap().success();
-        while let Ok((_, l)) = self.lines.recv_timeout(Duration::from_secs(5)) {
-            self.seen.push(l);
-        }
-        (ok, self.seen.join("\n"))
-    }
-}
-
-/// Waits until the run writing into `out` has passed `t_s` simulated seconds.
-fn wait_until_past(out: &Path, agents: usize, t_s: f64, dt_s: f64) {
-    let lines = 1 + agents * (t_s / dt_s) as usize;
-    shoal_test_support::wait_for_lines(&out.join("telemetry.csv"), lines, 120);
-    assert!(
-        rows(&out.join("telemetry.csv")) >= lines,
-        "the run did not pass {t_s} s"
-    );
-}
-
-/// The in-process recall run on the ring with `kills`, into `out`.
-fn recall_in_process(duration: &str, weights: &Path, kills: &[String], out: &Path) {
-    let mut args = vec![
-        "--in-process",
-        "--topology",
-        "topologies/ring.toml",
-        "--duration-s",
-        duration,
-        "--quiet",
-        "--mode",
-        "recall",
-        "--weights",
-        weights.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-    ];
-    for k in kills {
-        args.extend(["--kill", k.as_str()]);
-    }
-    let o = supervisor(&args);
-    assert!(o.status.success(), "{}", stderr(&o));
-}
-
-/// The restarts of summary.json as `--kill AGENT@T` arguments.
-fn restarts_as_kills(s: &serde_json::Value, dt_s: f64) -> Vec<String> {
-    s["restarts"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|r| {
-            let step = r["step"].as_u64().unwrap();
-            format!("{}@{}", r["agent"], step as f64 * dt_s)
-        })
-        .collect()
-}
-
-const DT_S: f64 = 0.02;
 
 #[test]
 fn a_host_killed_mid_run_fails_over_and_the_run_completes_with_every_row() {

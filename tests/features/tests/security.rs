@@ -1,0 +1,300 @@
+//! A multi-host run that nobody else can read, stop or steer (issue 24, decision B22): a
+//! rogue zenoh session with no key, connected to a daemon during a two-host recall run,
+//! publishes random bytes, bit-flipped copies and replays of what it captured on every key
+//! it saw, and declares (and drops) fake liveliness tokens; the run completes with the
+//! fault-free run's `final_state_sha256` and reports what it refused. With `--encrypt` the
+//! rogue decodes nothing it captured; with zenoh's link authentication (the default) it
+//! cannot reach the daemon at all.
+
+use std::path::Path;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use shoal::wire::host::{Down, Up};
+use shoal::wire::sealed;
+use shoal_test_support::stderr;
+use zenoh::Wait;
+
+mod cluster;
+use cluster::*;
+
+/// What a rogue session captured: (key expression, payload), the first `CAP` of them.
+type Captured = Arc<Mutex<Vec<(String, Vec<u8>)>>>;
+const CAP: usize = 4000;
+
+/// A zenoh peer with no key, connected to `endpoint`, capturing everything under `shoal/**`.
+struct Rogue {
+    session: zenoh::Session,
+    captured: Captured,
+    _sub: zenoh::pubsub::Subscriber<()>,
+}
+
+impl Rogue {
+    fn connect(endpoint: &str) -> Result<Self, String> {
+        let cfg = shoal::run::hosts::zenoh_config(
+            None,
+            &[],
+            &[endpoint.to_string()],
+            Duration::from_secs(1),
+            None,
+        )
+        .unwrap();
+        let session = zenoh::open(cfg).wait().map_err(|e| e.to_string())?;
+        let captured: Captured = Arc::default();
+        let c = captured.clone();
+        let _sub = session
+            .declare_subscriber("shoal/**")
+            .callback(move |s| {
+                let mut c = c.lock().unwrap();
+                if c.len() < CAP {
+                    c.push((
+                        s.key_expr().to_string(),
+                        s.payload().to_bytes().into_owned(),
+                    ));
+                }
+            })
+            .wait()
+            .unwrap();
+        Ok(Self {
+            session,
+            captured,
+            _sub,
+        })
+    }
+
+    fn captured(&self) -> Vec<(String, Vec<u8>)> {
+        self.captured.lock().unwrap().clone()
+    }
+
+    /// Waits until it captured `n` messages on the run's keys (`false`: none within `t`).
+    fn wait_for(&self, n: usize, t: Duration) -> bool {
+        let until = Instant::now() + t;
+        while Instant::now() < until {
+            let c = self.captured();
+            if c.iter()
+                .filter(|(k, _)| k.starts_with("shoal/run/"))
+                .count()
+                >= n
+            {
+                return true;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        false
+    }
+
+    /// On every key it saw: random bytes, bit-flipped copies and verbatim replays of what it
+    /// captured there; and a fake host token and a fake supervisor token, declared and
+    /// dropped. Returns how many messages it sent.
+    fn attack(&self, run_id: &str) -> usize {
+        let captured = self.captured();
+        let mut keys: Vec<&str> = captured
+            .iter()
+            .map(|(k, _)| k.as_str())
+            .filter(|k| k.starts_with("shoal/run/"))
+            .collect();
+        keys.sort_unstable();
+        keys.dedup();
+        let mut sent = 0;
+        let mut x = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            x
+        };
+        for round in 0..3 {
+            for key in &keys {
+                let bytes: Vec<u8> = (0..64).map(|_| next() as u8).collect();
+                self.session.put(*key, bytes).wait().unwrap();
+                sent += 1;
+                for (k, m) in captured.iter().filter(|(k, _)| k == key).take(20) {
+                    let mut flipped = m.clone();
+                    let i = (next() as usize) % flipped.len();
+                    flipped[i] ^= 1 << (next() % 8);
+                    self.session.put(k.as_str(), flipped).wait().unwrap();
+                    self.session.put(k.as_str(), m.clone()).wait().unwrap();
+                    sent += 2;
+                }
+            }
+            let host = self
+                .session
+                .liveliness()
+                .declare_token(format!("shoal/run/{run_id}/alive/host/a"))
+                .wait()
+                .unwrap();
+            let sup = self
+                .session
+                .liveliness()
+                .declare_token(format!("shoal/run/{run_id}/alive/supervisor"))
+                .wait()
+                .unwrap();
+            std::thread::sleep(Duration::from_millis(100 + 50 * round));
+            drop(host);
+            drop(sup);
+        }
+        sent
+    }
+}
+
+/// How many captured payloads on the run's keys decode as the run's messages.
+fn decodable(captured: &[(String, Vec<u8>)]) -> usize {
+    captured
+        .iter()
+        .filter(|(k, _)| k.contains("/up/") || k.contains("/down/"))
+        .filter(|(_, m)| {
+            let body = sealed::body_unverified(m).unwrap_or(m);
+            Down::from_bytes(body).is_ok() || Up::from_bytes(body).is_ok()
+        })
+        .count()
+}
+
+fn recall_args<'a>(
+    weights: &'a Path,
+    file: &'a Path,
+    out: &'a Path,
+    run_id: &'a str,
+    extra: &[&'a str],
+) -> Vec<&'a str> {
+    let mut a = vec![
+        "--topology",
+        "topologies/ring.toml",
+        "--duration-s",
+        "40",
+        "--mode",
+        "recall",
+        "--weights",
+        weights.to_str().unwrap(),
+        "--hosts",
+        file.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--run-id",
+        run_id,
+    ];
+    a.extend_from_slice(extra);
+    a
+}
+
+/// The rogue against a two-host recall run with `--no-link-auth` (the messages' own
+/// sealing alone holds the run); `encrypt`: with `--encrypt`.
+fn rogue_against_sealed_messages(test: &str, encrypt: bool) {
+    let tmp = tempfile::tempdir().unwrap();
+    let key = key_file(tmp.path(), "run.key", b"0123456789abcdef0123456789abcdef");
+    let weights = learned(tmp.path());
+    let reference = tmp.path().join("reference");
+    let o = supervisor(&[
+        "--in-process",
+        "--topology",
+        "topologies/ring.toml",
+        "--duration-s",
+        "40",
+        "--quiet",
+        "--mode",
+        "recall",
+        "--weights",
+        weights.to_str().unwrap(),
+        "--out",
+        reference.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let mut hosts = [
+        Host::start_keyed(test, "a", &key, &["--no-link-auth"]),
+        Host::start_keyed(test, "b", &key, &["--no-link-auth"]),
+    ];
+    let file = hosts_file(tmp.path(), &[(&hosts[0], None), (&hosts[1], None)]);
+    let out = tmp.path().join("hosts");
+    let run_id = format!("{test}-{}", std::process::id());
+    let rogue = Rogue::connect(&hosts[0].endpoint).unwrap();
+    let mut extra = vec!["--key-file", key.to_str().unwrap(), "--no-link-auth"];
+    if encrypt {
+        extra.push("--encrypt");
+    }
+    let mut run = Running::start(&recall_args(&weights, &file, &out, &run_id, &extra));
+    run.wait_for("host b: agents", Duration::from_secs(60));
+    assert!(
+        rogue.wait_for(50, Duration::from_secs(60)),
+        "the rogue, connected to host a without a key, saw the run's messages (no link gate)"
+    );
+    let sent = rogue.attack(&run_id);
+    let (ok, err) = run.finish();
+    assert!(ok, "the run survives the rogue:\n{err}");
+    assert_eq!(sha(&out), sha(&reference), "the rogue changed nothing");
+    let s = summary(&out);
+    let r = &s["rejected_messages"];
+    let total = r["total"].as_u64().unwrap();
+    assert!(total > 0, "{r}");
+    let count = |why: &str| -> u64 {
+        r["by_key"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|c| c["why"] == why)
+            .map(|c| c["count"].as_u64().unwrap())
+            .sum()
+    };
+    assert!(count("forged") > 0, "random bytes and flipped bits: {r}");
+    assert!(count("replayed") > 0, "verbatim replays: {r}");
+    assert!(
+        r["by_key"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|c| c["key"].as_str().unwrap().contains("/down/")),
+        "the hosts' refusals are in: {r}"
+    );
+    // The rogue sent more than it managed to have refused only if zenoh did not route all
+    // of it; never less refused than zero, never a message counted twice by one inbox.
+    assert!(total <= 4 * sent as u64, "{total} refused of {sent} sent");
+    let captured = rogue.captured();
+    let decoded = decodable(&captured);
+    if encrypt {
+        assert_eq!(decoded, 0, "nothing the rogue captured decodes");
+    } else {
+        assert!(decoded > 0, "the same check finds clear messages");
+    }
+    drop(rogue);
+    assert_clean(&mut hosts);
+}
+
+#[test]
+fn a_rogue_session_neither_stops_nor_changes_a_sealed_run_and_is_counted() {
+    rogue_against_sealed_messages("rogue", false);
+}
+
+#[test]
+fn a_rogue_session_reads_nothing_of_an_encrypted_run() {
+    rogue_against_sealed_messages("crypt", true);
+}
+
+#[test]
+fn with_link_authentication_a_rogue_session_cannot_reach_a_daemon() {
+    let tmp = tempfile::tempdir().unwrap();
+    let key = key_file(tmp.path(), "run.key", b"0123456789abcdef0123456789abcdef");
+    let mut hosts = [
+        Host::start_keyed("gate", "a", &key, &[]),
+        Host::start_keyed("gate", "b", &key, &[]),
+    ];
+    let file = hosts_file(tmp.path(), &[(&hosts[0], None), (&hosts[1], None)]);
+    let out = tmp.path().join("hosts");
+    // zenoh may refuse the session outright (its link failed), or open it with no link.
+    let rogue = Rogue::connect(&hosts[0].endpoint);
+    let o = on_hosts(
+        "topologies/ring.toml",
+        "2",
+        &file,
+        &out,
+        &["--key-file", key.to_str().unwrap(), "--quiet"],
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    if let Ok(rogue) = &rogue {
+        assert!(
+            rogue.captured().is_empty(),
+            "the rogue's session got no link, so no subscription: {:?}",
+            rogue.captured().first()
+        );
+    }
+    assert_eq!(summary(&out)["rejected_messages"]["total"], 0);
+    drop(rogue);
+    assert_clean(&mut hosts);
+}
