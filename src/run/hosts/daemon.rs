@@ -518,7 +518,12 @@ fn setup(
         .filter(|&i| plan.host_of[i as usize - 1] as usize == me)
         .collect();
     let guard = Guard::new(o.key.as_ref(), &plan.nonce, &plan.run_id, plan.encrypt);
-    let (up, downs, inbox, (sub, token, watch)) = channels(session, keys, &plan, me, &tx, &guard)?;
+    let Channels {
+        up,
+        downs,
+        inbox,
+        keepalive: (sub, token, watch),
+    } = channels(session, keys, &plan, me, &tx, &guard)?;
     let mut streams = 0;
     let relays = start_relays(
         &ipc,
@@ -598,6 +603,14 @@ fn write_run_dir(dir: &Path, plan: &PlanMsg) -> Result<(PathBuf, Option<PathBuf>
     Ok((resolved, weights))
 }
 
+/// What [`channels`] declares.
+struct Channels {
+    up: Outlet,
+    downs: Downs,
+    inbox: Option<Arc<Inbox>>,
+    keepalive: Keepalive,
+}
+
 /// The zenoh side of this host in a run: its outlet up to the supervisor, one down to each
 /// other host, the inbox of what comes down, and (kept alive) its subscription to it, its
 /// liveliness token and its watch on the supervisor's.
@@ -608,7 +621,7 @@ fn channels(
     me: usize,
     tx: &mpsc::Sender<Msg>,
     guard: &Guard,
-) -> Result<(Outlet, Downs, Option<Arc<Inbox>>, Keepalive), HostsError> {
+) -> Result<Channels, HostsError> {
     let publisher = |key: &str| {
         session
             .declare_publisher(key.to_string())
@@ -668,7 +681,12 @@ fn channels(
         })
         .wait()
         .map_err(zerr("watch the supervisor"))?;
-    Ok((up, downs, inbox, (sub, token, watch)))
+    Ok(Channels {
+        up,
+        downs,
+        inbox,
+        keepalive: (sub, token, watch),
+    })
 }
 
 /// The relays of this host: a thread for every agent elsewhere that hears an agent here.
