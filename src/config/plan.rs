@@ -92,6 +92,31 @@ pub struct Plan {
     pub fleet: Option<FleetConfig>,
 }
 
+/// The most memory the agents' RBF weights may take together, bytes: a run over it is refused
+/// before anything starts (each agent holds Ŵ and W̄, 3 × P³ weights each, 8 bytes a weight).
+pub const MAX_WEIGHT_BYTES: u64 = 16 << 30;
+
+/// Whether `agents` agents on `lattice` fit: at most [`crate::world::topology::MAX_AGENTS`]
+/// agents, and at most [`MAX_WEIGHT_BYTES`] of RBF weights.
+pub fn check_size(agents: u32, lattice: &crate::model::rbf::LatticeSpec) -> Result<(), PlanError> {
+    let max = crate::world::topology::MAX_AGENTS;
+    if agents > max {
+        return Err(PlanError::Usage(format!(
+            "the run has {agents} agents; shoal runs at most {max}"
+        )));
+    }
+    let p = u64::from(lattice.points_per_axis);
+    let bytes = u64::from(agents) * 2 * 3 * p * p * p * 8;
+    if bytes > MAX_WEIGHT_BYTES {
+        return Err(PlanError::Usage(format!(
+            "the run is too large: {agents} agents x 2 weight matrices of 3 x {p}^3 weights = {:.1} GiB of RBF weights, over shoal's limit of {} GiB; use fewer agents or a coarser lattice (lattice.points_per_axis)",
+            bytes as f64 / (1u64 << 30) as f64,
+            MAX_WEIGHT_BYTES >> 30
+        )));
+    }
+    Ok(())
+}
+
 impl Plan {
     /// Validates everything and loads W̄ from `weights_dir` (required in recall mode; in a
     /// learning run it is the knowledge restarted agents reload).
@@ -106,6 +131,7 @@ impl Plan {
         let mut scenario = scenario;
         let mut warnings = scenario.validate(scenario_source)?;
         let n = topology.agents();
+        check_size(n, &scenario.lattice)?;
         let mut problems = Vec::new();
         let fleet = scenario.fleet.take();
         if let Some(f) = &fleet {

@@ -71,9 +71,34 @@ fn bad_input_exits_2_and_writes_nothing() {
         text.replacen("mass_kg = 20.0", "mass_kg = -3.0", 1),
     )
     .unwrap();
+    let huge = dir.path().join("huge.toml");
+    std::fs::write(
+        &huge,
+        text.replacen("points_per_axis = 16", "points_per_axis = 64", 1),
+    )
+    .unwrap();
     let out = dir.path().join("never");
     let o_str = out.to_str().unwrap();
     let cases: Vec<(Vec<&str>, Vec<String>)> = vec![
+        (
+            vec![
+                "--in-process",
+                "--topology",
+                "ring:5000",
+                "--scenario",
+                huge.to_str().unwrap(),
+                "--out",
+                o_str,
+            ],
+            vec![
+                "too large: 5000 agents".into(),
+                "58.6 GiB of RBF weights, over shoal's limit of 16 GiB".into(),
+            ],
+        ),
+        (
+            vec!["--in-process", "--topology", "ring:1000000", "--out", o_str],
+            vec!["ring:1000000".into(), "1..=10000".into()],
+        ),
         (
             vec![
                 "--in-process",

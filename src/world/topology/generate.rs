@@ -53,10 +53,13 @@ fn bad(spec: &str, why: String) -> TopologyError {
 
 fn agents_of(spec: &str, s: &str) -> Result<u32, TopologyError> {
     match s.parse::<u32>() {
-        Ok(n) if (1..=10_000).contains(&n) => Ok(n),
+        Ok(n) if (1..=super::MAX_AGENTS).contains(&n) => Ok(n),
         _ => Err(bad(
             spec,
-            format!("the number of agents N must be a whole number in 1..=10000 (got {s:?})"),
+            format!(
+                "the number of agents N must be a whole number in 1..={} (got {s:?})",
+                super::MAX_AGENTS
+            ),
         )),
     }
 }

@@ -57,6 +57,9 @@ pub use generate::Generated;
 use crate::check::{Problems, bullet_list, whole_steps};
 use crate::world::channel::{Link, LinkParams, LinksInto};
 
+/// The most agents a topology may have (a file's or a generator's).
+pub const MAX_AGENTS: u32 = 10_000;
+
 /// Errors from reading, parsing or validating a topology.
 #[derive(Debug, thiserror::Error)]
 pub enum TopologyError {
@@ -283,8 +286,8 @@ impl Topology {
         };
         let n = parsed.agents;
         let mut p = Problems::default();
-        if n == 0 || n > 10_000 {
-            p.push(format!("agents must be in 1..=10000 (got {n})"));
+        if n == 0 || n > MAX_AGENTS {
+            p.push(format!("agents must be in 1..={MAX_AGENTS} (got {n})"));
             return Err(invalid(p.0));
         }
         let mut epochs = Vec::new();

@@ -298,3 +298,118 @@ fn with_link_authentication_a_rogue_session_cannot_reach_a_daemon() {
     drop(rogue);
     assert_clean(&mut hosts);
 }
+
+/// A member with the key (this test) asks a live daemon for its greeting: its zenoh id and
+/// challenge.
+fn greeting(session: &zenoh::Session, key: &sealed::Key) -> (String, shoal::wire::host::Hello) {
+    let query = [7u8; 16];
+    let until = Instant::now() + Duration::from_secs(20);
+    while Instant::now() < until {
+        let replies = session
+            .get(shoal::run::hosts::hello_key("*"))
+            .payload(query.to_vec())
+            .timeout(Duration::from_millis(500))
+            .wait()
+            .unwrap();
+        while let Ok(r) = replies.recv() {
+            let Ok(s) = r.result() else { continue };
+            let k = s.key_expr().as_str().to_string();
+            let m = sealed::open(&key.plan_key(), &k, &s.payload().to_bytes()).unwrap();
+            let h = shoal::wire::host::Hello::from_bytes(&m.body).unwrap();
+            assert_eq!(h.query, query, "the greeting answers this query");
+            let zid = k
+                .trim_start_matches("shoal/daemon/")
+                .trim_end_matches("/hello");
+            return (zid.to_string(), h);
+        }
+    }
+    panic!("no greeting");
+}
+
+/// The daemon's answer to `bytes` on its plan key (opened under the run's key if it is
+/// sealed; the refusal of a plan that did not open comes as it is).
+fn ask_plan(session: &zenoh::Session, zid: &str, bytes: Vec<u8>) -> String {
+    let replies = session
+        .get(shoal::run::hosts::plan_key(zid))
+        .payload(bytes)
+        .timeout(Duration::from_secs(20))
+        .wait()
+        .unwrap();
+    let r = replies.recv().expect("an answer");
+    let b = r.result().unwrap().payload().to_bytes().into_owned();
+    let body = sealed::body_unverified(&b).map_or(b.clone(), <[u8]>::to_vec);
+    format!(
+        "{:?}",
+        shoal::wire::host::PlanReply::from_bytes(&body).unwrap()
+    )
+}
+
+/// A plan sealed under the daemon's key that asks for 5 000 agents on a 64³ lattice is
+/// refused before anything starts, saying why; the same bytes sent again (a replayed
+/// plan) are refused as replayed.
+#[test]
+fn a_daemon_refuses_an_absurd_plan_and_its_replay_naming_why() {
+    use shoal::config::plan::Resolved;
+    use shoal::config::scenario::Scenario;
+    use shoal::wire::host::PlanMsg;
+    let tmp = tempfile::tempdir().unwrap();
+    let key_path = key_file(tmp.path(), "run.key", b"0123456789abcdef0123456789abcdef");
+    let key = sealed::Key::load(&key_path).unwrap();
+    let mut hosts = [Host::start_keyed("absurd", "a", &key_path, &[])];
+    let cfg = shoal::run::hosts::zenoh_config(
+        None,
+        &[],
+        &[hosts[0].endpoint.clone()],
+        Duration::from_secs(1),
+        Some((&key, None)),
+    )
+    .unwrap();
+    let session = zenoh::open(cfg).wait().unwrap();
+    let (zid, hello) = greeting(&session, &key);
+    let plan = shoal_test_support::plan(
+        Scenario::paper(),
+        "ring",
+        shoal::model::controller::Mode::Learn,
+        None,
+    );
+    // The supervisor would refuse to plan this; a plan is bytes from outside the daemon.
+    let mut resolved = Resolved::of(&plan);
+    resolved.scenario.lattice.points_per_axis = 64;
+    resolved.topology = shoal::world::topology::Topology::from_arg("ring:5000")
+        .unwrap()
+        .file()
+        .clone();
+    let msg = PlanMsg {
+        run_id: "absurd".into(),
+        host: "a".into(),
+        resolved: toml::to_string(&resolved).unwrap(),
+        window: 32,
+        trivial: false,
+        hosts: vec!["a".into()],
+        host_of: vec![0; 5000],
+        weights: vec![],
+        nonce: sealed::random(),
+        challenge: hello.challenge,
+        daemon: zid.clone(),
+        listen: hello.listen.clone(),
+        expires_unix_ms: shoal::run::hosts::remote::unix_ms() + 60_000,
+        encrypt: false,
+    };
+    let bytes = shoal::run::hosts::guard::seal_plan(Some(&key), &zid, &msg);
+    let first = ask_plan(&session, &zid, bytes.clone());
+    assert!(first.contains("too large"), "{first}");
+    assert!(first.contains("GiB of RBF weights"), "{first}");
+    let again = ask_plan(&session, &zid, bytes);
+    assert!(again.contains("a replayed plan"), "{again}");
+    let _ = session.close().wait();
+    let logs = assert_clean(&mut hosts);
+    assert!(logs[0].contains("too large"), "{}", logs[0]);
+    assert_eq!(logs[0].matches("accepted").count(), 0, "{}", logs[0]);
+    assert!(
+        std::fs::read_dir(hosts[0].dir.path().join("work"))
+            .unwrap()
+            .filter_map(Result::ok)
+            .all(|e| e.file_name().to_string_lossy().starts_with('.')),
+        "nothing of the refused run is left in the daemon's work directory"
+    );
+}
