@@ -413,3 +413,80 @@ fn a_daemon_refuses_an_absurd_plan_and_its_replay_naming_why() {
         "nothing of the refused run is left in the daemon's work directory"
     );
 }
+
+/// The peak resident memory of process `pid`, KiB.
+fn peak_kib(pid: u32) -> u64 {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap();
+    let l = s.lines().find(|l| l.starts_with("VmHWM:")).unwrap();
+    l.split_whitespace().nth(1).unwrap().parse().unwrap()
+}
+
+/// A rogue without the key floods the run's keys with garbage (as fast as it can, aiming
+/// at 10⁵ messages a second) during a two-host recall run without the link gate: the run
+/// completes with the fault-free bits, the daemons' memory does not grow with the flood,
+/// and the refused messages are counted. (The slowdown is measured in BENCHMARKS.md.)
+#[test]
+fn a_flood_of_garbage_neither_changes_the_run_nor_grows_memory() {
+    let tmp = tempfile::tempdir().unwrap();
+    let key = key_file(tmp.path(), "run.key", b"0123456789abcdef0123456789abcdef");
+    let weights = learned(tmp.path());
+    let mut hosts = [
+        Host::start_keyed("flood", "a", &key, &["--no-link-auth"]),
+        Host::start_keyed("flood", "b", &key, &["--no-link-auth"]),
+    ];
+    let file = hosts_file(tmp.path(), &[(&hosts[0], None), (&hosts[1], None)]);
+    let extra = ["--key-file", key.to_str().unwrap(), "--no-link-auth"];
+    // A quiet run first: its bits, and the daemons' memory after a run.
+    let quiet = tmp.path().join("quiet");
+    let o = supervisor(&recall_args(&weights, &file, &quiet, "flood-q", &extra));
+    assert!(o.status.success(), "{}", stderr(&o));
+    let before: Vec<u64> = hosts.iter().map(|h| peak_kib(h.pid())).collect();
+    let rogue = Rogue::connect(&hosts[0].endpoint).unwrap();
+    let run_id = format!("flood-{}", std::process::id());
+    let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let (s, st, rid) = (rogue.session.clone(), stop.clone(), run_id.clone());
+    let flooder = std::thread::spawn(move || {
+        let keys = [
+            format!("shoal/run/{rid}/down/a"),
+            format!("shoal/run/{rid}/down/b"),
+            format!("shoal/run/{rid}/up/a"),
+        ];
+        let mut sent = 0u64;
+        let t0 = Instant::now();
+        while !st.load(std::sync::atomic::Ordering::SeqCst) {
+            for k in &keys {
+                let _ = s.put(k.as_str(), vec![sent as u8; 64]).wait();
+                sent += 1;
+            }
+        }
+        (sent, t0.elapsed())
+    });
+    let out = tmp.path().join("flooded");
+    let o = supervisor(&recall_args(&weights, &file, &out, &run_id, &extra));
+    stop.store(true, std::sync::atomic::Ordering::SeqCst);
+    let (sent, took) = flooder.join().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(sha(&out), sha(&quiet), "the flood changed nothing");
+    let refused = summary(&out)["rejected_messages"]["total"]
+        .as_u64()
+        .unwrap();
+    let wall = |d: &Path| summary(d)["wall_s"].as_f64().unwrap();
+    eprintln!(
+        "flood: {sent} messages in {:.2} s ({:.0}/s), {refused} refused and counted; run wall {:.2} s flooded, {:.2} s quiet",
+        took.as_secs_f64(),
+        sent as f64 / took.as_secs_f64(),
+        wall(&out),
+        wall(&quiet)
+    );
+    assert!(refused > 0, "the flood reached the run and was counted");
+    for (h, b) in hosts.iter().zip(before) {
+        let after = peak_kib(h.pid());
+        assert!(
+            after < b + 64 * 1024,
+            "host {}: peak memory {b} KiB before the flood, {after} KiB after",
+            h.name
+        );
+    }
+    drop(rogue);
+    assert_clean(&mut hosts);
+}
