@@ -233,12 +233,11 @@ pub fn seal(key: &Subkey, key_expr: &str, origin: Origin, encrypt: bool, body: &
     let head = header(&origin, encrypt);
     let mut out = Vec::with_capacity(OVERHEAD + body.len());
     out.extend_from_slice(&head);
+    out.extend_from_slice(body);
     let tag = if encrypt {
-        out.extend_from_slice(body);
         let aad = associated(key_expr, &head, None);
         aead.encrypt_inout_detached(&nonce(&origin), &aad, (&mut out[HEADER_BYTES..]).into())
     } else {
-        out.extend_from_slice(body);
         let aad = associated(key_expr, &head, Some(body));
         aead.encrypt_inout_detached(&nonce(&origin), &aad, (&mut [][..]).into())
     }
@@ -442,11 +441,6 @@ impl Inbox {
         }
         *seen = m.origin.seq;
         Ok(m.body)
-    }
-
-    /// The key expression.
-    pub fn key_expr(&self) -> &str {
-        &self.key_expr
     }
 
     /// What it refused so far.

@@ -1,6 +1,6 @@
 //! The host daemon (`shoal-host`): serves one run after another on this machine. For a run
-//! it accepts a plan signed with its key, writes the run's `resolved.toml` and W̄ files into
-//! a directory of its own, creates the run's iceoryx2 services under its own prefix and
+//! it accepts a plan sealed under its key and made for it ([`Admission`]), writes the run's
+//! `resolved.toml` and W̄ files into a directory of its own, creates the run's iceoryx2 services under its own prefix and
 //! root, and then does towards its agents what the supervisor does on one machine (it starts,
 //! wakes, replays to and kills them, takes their records and final states), as the
 //! supervisor's messages say; it relays its agents' estimates to the agents on other hosts
@@ -661,7 +661,8 @@ fn channels(
     let sub = session
         .declare_subscriber(keys.down(&plan.host))
         .callback(move |s| {
-            let Some(b) = receive(dinbox.as_deref(), &s.payload().to_bytes()) else {
+            let bytes = s.payload().to_bytes();
+            let Some(b) = receive(dinbox.as_deref(), &bytes) else {
                 return;
             };
             let _ = dtx.send(match Down::from_bytes(&b) {
@@ -1176,8 +1177,7 @@ impl HostRun {
             let _ = t.join();
         }
         let (ipc, dir) = (self.ipc.clone(), self.dir.clone());
-        let up = self.up.with_sealer(None);
-        let up = std::mem::replace(&mut self.up, up);
+        let up = self.up.clone();
         drop(self);
         let _ = ipc.remove_isolated_leftovers();
         let _ = std::fs::remove_dir_all(dir);

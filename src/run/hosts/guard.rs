@@ -18,6 +18,7 @@
 //!   that keeps a fake token of a dead host delays its failover until the step timeout: the
 //!   gate is what stops that.)
 
+use std::borrow::Cow;
 use std::collections::BTreeMap;
 use std::path::Path;
 use std::sync::Arc;
@@ -86,15 +87,16 @@ impl Guard {
 }
 
 /// The body of a message that arrived through `inbox` (none: the run is open, the bytes are
-/// the body), or `None` if the inbox refused it (it counted it).
-pub fn receive(inbox: Option<&Inbox>, bytes: &[u8]) -> Option<Vec<u8>> {
+/// the body, not copied), or `None` if the inbox refused it (it counted it).
+pub fn receive<'a>(inbox: Option<&Inbox>, bytes: &'a [u8]) -> Option<Cow<'a, [u8]>> {
     match inbox {
-        None => Some(bytes.to_vec()),
-        Some(i) => i.take(bytes),
+        None => Some(Cow::Borrowed(bytes)),
+        Some(i) => i.take(bytes).map(Cow::Owned),
     }
 }
 
 /// A publisher on one of the run's keys with the stream that seals what it sends.
+#[derive(Clone)]
 pub struct Outlet {
     publisher: Arc<zenoh::pubsub::Publisher<'static>>,
     key_expr: String,

@@ -13,8 +13,8 @@
 //!
 //! | key | what | from → to |
 //! |---|---|---|
-//! | `shoal/daemon/<zid>/hello` (queryable) | [`crate::wire::host::Hello`]: the daemon's `--listen` | supervisor ↔ daemon |
-//! | `shoal/daemon/<zid>/plan` (queryable) | a signed [`crate::wire::host::PlanMsg`] → `PlanReply` | supervisor ↔ daemon |
+//! | `shoal/daemon/<zid>/hello` (queryable) | [`crate::wire::host::Hello`]: the daemon's `--listen` and challenge (sealed with a key) | supervisor ↔ daemon |
+//! | `shoal/daemon/<zid>/plan` (queryable) | a sealed [`crate::wire::host::PlanMsg`] → `PlanReply` (sealed) | supervisor ↔ daemon |
 //! | `shoal/run/<run>/down/<host>` | [`crate::wire::host::Down`] | supervisor, other hosts → host |
 //! | `shoal/run/<run>/up/<host>` | [`crate::wire::host::Up`] | host → supervisor |
 //! | `shoal/run/<run>/alive/supervisor` (liveliness) | the supervisor is there | |

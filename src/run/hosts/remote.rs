@@ -1,7 +1,7 @@
 //! The supervisor's side of a multi-host run: [`RemoteAgents`], the coordinator's agents
 //! on the host daemons, reached over zenoh ([`super`] module docs). [`start`] finds the
 //! daemons of hosts.toml, assigns the agents ([`crate::world::topology::partition`]), sends each
-//! daemon its signed plan and waits until every host reaches every other.
+//! daemon its sealed plan and waits until every host reaches every other.
 
 use std::collections::VecDeque;
 use std::path::Path;
@@ -84,7 +84,8 @@ impl Channels {
             let sub = session
                 .declare_subscriber(keys.up(name))
                 .callback(move |s| {
-                    let Some(body) = receive(inbox.as_deref(), &s.payload().to_bytes()) else {
+                    let bytes = s.payload().to_bytes();
+                    let Some(body) = receive(inbox.as_deref(), &bytes) else {
                         return;
                     };
                     let _ = tx.send(match Up::from_bytes(&body) {
@@ -155,8 +156,6 @@ pub struct RemoteAgents {
     inboxes: Vec<Arc<Inbox>>,
     /// The run's keys.
     keys: Keys,
-    /// Whether the run is sealed (a key file).
-    sealed: bool,
     /// What the supervisor refused itself outside the inboxes (greetings, plan replies,
     /// faked token ends).
     tally: Tally,
@@ -248,7 +247,6 @@ impl RemoteAgents {
             rx: channels.rx,
             inboxes: channels.inboxes,
             keys: Keys::new(&mh.run_id),
-            sealed: key.is_some(),
             tally,
             host_tallies: vec![Vec::new(); h_count],
             _subscribers: channels.subscribers,
@@ -989,7 +987,8 @@ impl Agents for RemoteAgents {
     }
 
     fn rejected_messages(&mut self) -> Option<RejectedMessages> {
-        if !self.sealed {
+        // An open run (no key file) has no inboxes and refuses nothing.
+        if self.inboxes.is_empty() {
             return None;
         }
         let _ = self.pump(Duration::ZERO);

@@ -149,29 +149,16 @@ fn decodable(captured: &[(String, Vec<u8>)]) -> usize {
         .count()
 }
 
-fn recall_args<'a>(
+/// The 40 s recall run on the ring on the hosts of `file`, named `run_id`, with `extra`.
+fn sealed_recall<'a>(
     weights: &'a Path,
     file: &'a Path,
     out: &'a Path,
     run_id: &'a str,
     extra: &[&'a str],
 ) -> Vec<&'a str> {
-    let mut a = vec![
-        "--topology",
-        "topologies/ring.toml",
-        "--duration-s",
-        "40",
-        "--mode",
-        "recall",
-        "--weights",
-        weights.to_str().unwrap(),
-        "--hosts",
-        file.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "--run-id",
-        run_id,
-    ];
+    let mut a = recall_args("40", weights, file, out);
+    a.extend(["--run-id", run_id]);
     a.extend_from_slice(extra);
     a
 }
@@ -183,21 +170,7 @@ fn rogue_against_sealed_messages(test: &str, encrypt: bool) {
     let key = key_file(tmp.path(), "run.key", b"0123456789abcdef0123456789abcdef");
     let weights = learned(tmp.path());
     let reference = tmp.path().join("reference");
-    let o = supervisor(&[
-        "--in-process",
-        "--topology",
-        "topologies/ring.toml",
-        "--duration-s",
-        "40",
-        "--quiet",
-        "--mode",
-        "recall",
-        "--weights",
-        weights.to_str().unwrap(),
-        "--out",
-        reference.to_str().unwrap(),
-    ]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    recall_in_process("40", &weights, &[], &reference);
     let mut hosts = [
         Host::start_keyed(test, "a", &key, &["--no-link-auth"]),
         Host::start_keyed(test, "b", &key, &["--no-link-auth"]),
@@ -210,7 +183,7 @@ fn rogue_against_sealed_messages(test: &str, encrypt: bool) {
     if encrypt {
         extra.push("--encrypt");
     }
-    let mut run = Running::start(&recall_args(&weights, &file, &out, &run_id, &extra));
+    let mut run = Running::start(&sealed_recall(&weights, &file, &out, &run_id, &extra));
     run.wait_for("host b: agents", Duration::from_secs(60));
     assert!(
         rogue.wait_for(50, Duration::from_secs(60)),
@@ -438,7 +411,7 @@ fn a_flood_of_garbage_neither_changes_the_run_nor_grows_memory() {
     let extra = ["--key-file", key.to_str().unwrap(), "--no-link-auth"];
     // A quiet run first: its bits, and the daemons' memory after a run.
     let quiet = tmp.path().join("quiet");
-    let o = supervisor(&recall_args(&weights, &file, &quiet, "flood-q", &extra));
+    let o = supervisor(&sealed_recall(&weights, &file, &quiet, "flood-q", &extra));
     assert!(o.status.success(), "{}", stderr(&o));
     let before: Vec<u64> = hosts.iter().map(|h| peak_kib(h.pid())).collect();
     let rogue = Rogue::connect(&hosts[0].endpoint).unwrap();
@@ -462,7 +435,7 @@ fn a_flood_of_garbage_neither_changes_the_run_nor_grows_memory() {
         (sent, t0.elapsed())
     });
     let out = tmp.path().join("flooded");
-    let o = supervisor(&recall_args(&weights, &file, &out, &run_id, &extra));
+    let o = supervisor(&sealed_recall(&weights, &file, &out, &run_id, &extra));
     stop.store(true, std::sync::atomic::Ordering::SeqCst);
     let (sent, took) = flooder.join().unwrap();
     assert!(o.status.success(), "{}", stderr(&o));

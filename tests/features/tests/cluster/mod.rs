@@ -339,6 +339,30 @@ pub fn assert_every_step_once(out: &Path, steps: u64, agents: usize) {
     }
 }
 
+/// The arguments of the recall run on the ring of `duration` s on the hosts of `file`, with
+/// W̄ `weights`, into `out`.
+pub fn recall_args<'a>(
+    duration: &'a str,
+    weights: &'a Path,
+    file: &'a Path,
+    out: &'a Path,
+) -> Vec<&'a str> {
+    vec![
+        "--topology",
+        "topologies/ring.toml",
+        "--duration-s",
+        duration,
+        "--mode",
+        "recall",
+        "--weights",
+        weights.to_str().unwrap(),
+        "--hosts",
+        file.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]
+}
+
 /// A supervisor running in the background, its stderr read line by line as it comes.
 pub struct Running {
     pub child: Child,
@@ -375,20 +399,7 @@ impl Running {
 
     /// The recall run on the ring of `duration` s on the hosts of `file`, with W̄ `weights`.
     pub fn recall_on_hosts(duration: &str, weights: &Path, file: &Path, out: &Path) -> Self {
-        Self::start(&[
-            "--topology",
-            "topologies/ring.toml",
-            "--duration-s",
-            duration,
-            "--mode",
-            "recall",
-            "--weights",
-            weights.to_str().unwrap(),
-            "--hosts",
-            file.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-        ])
+        Self::start(&recall_args(duration, weights, file, out))
     }
 
     /// When the first line containing `what` came (within `timeout`).
