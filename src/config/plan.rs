@@ -106,7 +106,8 @@ pub fn check_size(agents: u32, lattice: &crate::model::rbf::LatticeSpec) -> Resu
         )));
     }
     let p = u64::from(lattice.points_per_axis);
-    let bytes = u64::from(agents) * 2 * 3 * p * p * p * 8;
+    // Saturating: a lattice from outside may be any u32 (p³ alone overflows u64).
+    let bytes = [2, 3, p, p, p, 8].iter().fold(u64::from(agents), |b, &f| b.saturating_mul(f));
     if bytes > MAX_WEIGHT_BYTES {
         return Err(PlanError::Usage(format!(
             "the run is too large: {agents} agents x 2 weight matrices of 3 x {p}^3 weights = {:.1} GiB of RBF weights, over shoal's limit of {} GiB; use fewer agents or a coarser lattice (lattice.points_per_axis)",
@@ -335,7 +336,7 @@ impl Resolved {
             })
     }
 
-    /// Reads `resolved.toml` and validates its topology.
+    /// Reads `resolved.toml` ([`Resolved::parse`]).
     pub fn load(path: &Path) -> Result<(Self, Topology), PlanError> {
         let file = path.display().to_string();
         let text = std::fs::read_to_string(path).map_err(|source| {
@@ -344,13 +345,23 @@ impl Resolved {
                 source,
             })
         })?;
-        let r: Resolved = toml::from_str(&text).map_err(|e| {
+        Self::parse(&text, &file)
+    }
+
+    /// Parses `resolved.toml`'s text (`file` names it in errors) and checks all of it, as
+    /// every reader gets it from outside its process (an agent from the supervisor, a host
+    /// daemon in a plan): the scenario validated, the topology, and the run's size
+    /// ([`check_size`]).
+    pub fn parse(text: &str, file: &str) -> Result<(Self, Topology), PlanError> {
+        let r: Resolved = toml::from_str(text).map_err(|e| {
             PlanError::Scenario(ScenarioError::Parse {
-                file: file.clone(),
+                file: file.to_string(),
                 message: e.to_string().trim_end().to_string(),
             })
         })?;
-        let topology = Topology::new(r.topology.clone(), &file)?;
+        r.scenario.validate(file)?;
+        let topology = Topology::new(r.topology.clone(), file)?;
+        check_size(topology.agents(), &r.scenario.lattice)?;
         Ok((r, topology))
     }
 }

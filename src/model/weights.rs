@@ -165,6 +165,17 @@ pub struct Knowledge {
     pub weights: Vec<f64>,
 }
 
+/// A W̄ file of this postcard body: the magic, the format version, the body, and the
+/// SHA-256 of all that (the fuzz harness frames arbitrary bodies with it).
+pub fn file_bytes(body: &[u8]) -> Vec<u8> {
+    let mut bytes = MAGIC.to_vec();
+    bytes.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+    bytes.extend_from_slice(body);
+    let digest = Sha256::digest(&bytes);
+    bytes.extend_from_slice(&digest);
+    bytes
+}
+
 /// The file name of agent `agent`'s weights.
 pub fn file_name(agent: u32) -> String {
     format!("agent-{agent}.wbar")
@@ -173,12 +184,7 @@ pub fn file_name(agent: u32) -> String {
 impl Knowledge {
     /// Encodes the file bytes.
     pub fn to_bytes(&self) -> Vec<u8> {
-        let mut bytes = MAGIC.to_vec();
-        bytes.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
-        bytes.extend(postcard::to_stdvec(self).expect("knowledge encodes"));
-        let digest = Sha256::digest(&bytes);
-        bytes.extend_from_slice(&digest);
-        bytes
+        file_bytes(&postcard::to_stdvec(self).expect("knowledge encodes"))
     }
 
     /// Decodes and checks file bytes; `file` names the file in errors.
@@ -214,6 +220,15 @@ impl Knowledge {
             return Err(corrupt(format!(
                 "learning window [{a}, {b}] s with {} samples is not a window W-bar was averaged over",
                 k.samples
+            )));
+        }
+        // The lattice before its size: P from a file may be any u32 (and 3·P³ overflow).
+        let mut problems = crate::check::Problems::default();
+        k.lattice.check("lattice", &mut problems);
+        if !problems.is_empty() {
+            return Err(corrupt(format!(
+                "not a lattice W-bar is learned on: {}",
+                problems.0.join("; ")
             )));
         }
         let p = k.lattice.points_per_axis as usize;
@@ -381,6 +396,25 @@ mod tests {
             .map(|e| e.unwrap().file_name())
             .collect();
         assert_eq!(names.len(), 1, "{names:?}");
+    }
+
+    /// Found by the fuzzer (issue 24): a file with a well-formed checksum over a lattice of
+    /// NaN bounds, or of P = 0, decoded; P near u32::MAX overflowed 3·P³.
+    #[test]
+    fn a_file_with_a_lattice_no_run_has_is_corrupt() {
+        let file = Path::new("odd.wbar");
+        for (points, upper) in [(0, 1.0), (u32::MAX, 1.0), (16, f64::NAN)] {
+            let mut k = sample(1);
+            k.lattice.points_per_axis = points;
+            k.lattice.upper[0] = upper;
+            let body = postcard::to_stdvec(&k).unwrap();
+            let e = Knowledge::from_bytes(&file_bytes(&body), file).unwrap_err();
+            assert!(
+                matches!(&e, WeightsError::Corrupt { reason, .. } if reason.contains("not a lattice")),
+                "{e}"
+            );
+            assert!(e.to_string().contains("odd.wbar"), "{e}");
+        }
     }
 
     #[test]

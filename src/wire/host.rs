@@ -468,6 +468,14 @@ impl Up {
                 let signal = (code != u32::MAX).then_some(code as i32);
                 let exit = match how {
                     0 => AgentExit::Status(code as i32),
+                    // One encoding per exit: these two carry no code.
+                    1 | 2 if code != u32::MAX => {
+                        return Err(DecodeError::Invalid {
+                            what: "exited",
+                            field: "code",
+                            detail: format!("is {code}, not u32::MAX (none) for how {how}"),
+                        });
+                    }
                     1 => AgentExit::BadInput,
                     2 => AgentExit::Diverged,
                     3 => AgentExit::Killed(signal),
@@ -834,5 +842,19 @@ mod tests {
             Down::from_bytes(&b).unwrap_err(),
             DecodeError::Trailing { extra: 1, .. }
         ));
+    }
+
+    /// Found by the fuzzer (issue 24): an exit without a code decoded whatever code it
+    /// carried, so two encodings meant one message.
+    #[test]
+    fn an_exit_without_a_code_has_one_encoding() {
+        for exit in [AgentExit::BadInput, AgentExit::Diverged] {
+            let mut b = Up::Exited { agent: 1, exit }.to_bytes();
+            assert_eq!(Up::from_bytes(&b).unwrap(), Up::Exited { agent: 1, exit });
+            let n = b.len();
+            b[n - 4..].copy_from_slice(&93u32.to_le_bytes());
+            let e = Up::from_bytes(&b).unwrap_err().to_string();
+            assert!(e.contains("`code` is 93"), "{e}");
+        }
     }
 }

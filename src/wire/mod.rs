@@ -26,6 +26,7 @@ pub mod net;
 #[cfg(feature = "hosts")]
 pub mod sealed;
 
+use std::ffi::OsString;
 use std::path::PathBuf;
 
 use iceoryx2::prelude::ZeroCopySend;
@@ -484,45 +485,53 @@ fn join_numbers<'a>(v: impl IntoIterator<Item = &'a f64>) -> String {
 }
 
 impl AgentCommand {
-    /// The arguments (after the program name) that start this agent.
-    pub fn to_args(&self) -> Vec<String> {
-        let mut a = vec![
-            "--id".to_string(),
-            self.id.to_string(),
+    /// The arguments (after the program name) that start this agent. Paths are passed as
+    /// they are, bytes that are not UTF-8 included ([`AgentCommand::parse_from`] gives
+    /// the same command back).
+    pub fn to_args(&self) -> Vec<OsString> {
+        let mut a: Vec<OsString> = vec![
+            "--id".into(),
+            self.id.to_string().into(),
             "--resolved".into(),
-            self.resolved.display().to_string(),
+            self.resolved.clone().into(),
             "--out".into(),
-            self.out.display().to_string(),
+            self.out.clone().into(),
             "--run-id".into(),
-            self.run_id.clone(),
+            self.run_id.clone().into(),
             "--incarnation".into(),
-            self.incarnation.to_string(),
+            self.incarnation.to_string().into(),
             "--window".into(),
-            self.window.to_string(),
+            self.window.to_string().into(),
         ];
         if let Some(w) = &self.weights {
-            a.extend(["--weights".into(), w.display().to_string()]);
+            a.extend(["--weights".into(), w.clone().into()]);
         }
         if let Some(p) = &self.iox_prefix {
-            a.extend(["--iox-prefix".into(), p.clone()]);
+            a.extend(["--iox-prefix".into(), p.into()]);
         }
         if let Some(r) = &self.iox_root {
-            a.extend(["--iox-root".into(), r.display().to_string()]);
+            a.extend(["--iox-root".into(), r.clone().into()]);
         }
         if self.trivial {
             a.push("--trivial".into());
         }
         if let Some(r) = &self.rejoin {
-            a.extend(["--rejoin-step".into(), r.step.to_string()]);
+            a.extend(["--rejoin-step".into(), r.step.to_string().into()]);
             // `=`: the first number may be negative.
-            a.push(format!(
-                "--rejoin-state={}",
-                join_numbers(r.eta.iter().chain(&r.nu))
-            ));
-            a.push(format!(
-                "--rejoin-estimate={}",
-                join_numbers(r.estimate.chi.iter().chain(r.estimate.a.as_slice()))
-            ));
+            a.push(
+                format!(
+                    "--rejoin-state={}",
+                    join_numbers(r.eta.iter().chain(&r.nu))
+                )
+                .into(),
+            );
+            a.push(
+                format!(
+                    "--rejoin-estimate={}",
+                    join_numbers(r.estimate.chi.iter().chain(r.estimate.a.as_slice()))
+                )
+                .into(),
+            );
         }
         a
     }
@@ -599,7 +608,7 @@ mod tests {
                 estimate: e,
             }),
         };
-        let mut args = vec!["agent".to_string()];
+        let mut args: Vec<OsString> = vec!["agent".into()];
         args.extend(cmd.to_args());
         let back = AgentCommand::parse_from(&args).unwrap();
         assert_eq!(back, cmd);
@@ -614,9 +623,33 @@ mod tests {
             trivial: true,
             ..cmd
         };
-        let mut args = vec!["agent".to_string()];
+        let mut args: Vec<OsString> = vec!["agent".into()];
         args.extend(fresh.to_args());
         assert_eq!(AgentCommand::parse_from(&args).unwrap(), fresh);
+    }
+
+    /// Found by the fuzzer (issue 24): a path that is not UTF-8 came back from `to_args`
+    /// with its bytes replaced.
+    #[test]
+    fn paths_that_are_not_utf8_reach_the_agent_as_they_are() {
+        use std::os::unix::ffi::OsStrExt;
+        let odd = PathBuf::from(std::ffi::OsStr::from_bytes(b"run/resolved.\xff\xfe.toml"));
+        let cmd = AgentCommand {
+            id: 3,
+            resolved: odd.clone(),
+            out: odd.clone(),
+            weights: Some(odd.clone()),
+            run_id: "r".into(),
+            iox_prefix: None,
+            iox_root: Some(odd),
+            trivial: false,
+            incarnation: 0,
+            window: 4,
+            rejoin: None,
+        };
+        let mut args: Vec<OsString> = vec!["agent".into()];
+        args.extend(cmd.to_args());
+        assert_eq!(AgentCommand::parse_from(&args).unwrap(), cmd);
     }
 
     #[test]

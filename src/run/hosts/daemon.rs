@@ -489,14 +489,10 @@ fn setup(
         .position(|h| *h == plan.host)
         .ok_or_else(|| HostsError::Setup(format!("host {} is not in the plan", plan.host)))?;
     let (resolved, weights) = write_run_dir(dir, &plan)?;
-    let (r, topology) = Resolved::load(&resolved).map_err(|e| HostsError::Setup(e.to_string()))?;
+    let (_, topology) = Resolved::load(&resolved).map_err(|e| HostsError::Setup(e.to_string()))?;
+    // (Resolved::load checked the scenario, topology and size before anything starts: the
+    // plan came from outside this process.)
     let n = topology.agents();
-    // Checked here, before anything starts: the plan came from outside this process.
-    r.scenario
-        .validate(&resolved.display().to_string())
-        .map_err(|e| HostsError::Setup(e.to_string()))?;
-    crate::config::plan::check_size(n, &r.scenario.lattice)
-        .map_err(|e| HostsError::Setup(e.to_string()))?;
     if plan.host_of.len() != n as usize {
         return Err(HostsError::Setup(format!(
             "the plan places {} agents, the topology has {n}",
