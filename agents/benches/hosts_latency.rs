@@ -12,6 +12,9 @@
 //! * `--failover R`: R runs of the paper's five agents (recall) on two hosts with host b
 //!   (agents 3–5) SIGKILLed mid-run: the time until the supervisor names it gone, and until
 //!   its agents are running again on host a;
+//! * `--sealing R`: R rounds of three two-host runs (the ring cut in two) alternating:
+//!   without a key, with a key file (every message sealed), and with `--encrypt`; the p50
+//!   and p99 per step each adds (median over rounds of the pairwise differences);
 //! * a model of wall time per simulated second for 1 000 and 10 000 agents on 10 and 100
 //!   hosts from the measured costs, and the largest run this machine takes against it.
 //!
@@ -46,6 +49,9 @@ struct Args {
     /// netem delay of the network-namespace rows ("" or "0": none).
     #[arg(long, default_value = "1ms")]
     netem: String,
+    /// Rounds of the sealing rows (no key, key, key + encrypt; 0: none).
+    #[arg(long, default_value_t = 3)]
+    sealing: u32,
     /// Failover runs (0: none).
     #[arg(long, default_value_t = 3)]
     failover: u32,
@@ -95,6 +101,10 @@ struct Daemon {
 
 impl Daemon {
     fn start(tag: &str, ip: &str, netns: Option<&str>) -> Self {
+        Self::start_keyed(tag, ip, netns, None)
+    }
+
+    fn start_keyed(tag: &str, ip: &str, netns: Option<&str>, key: Option<&Path>) -> Self {
         let dir = tempfile::tempdir().unwrap();
         let port = if netns.is_some() { 7501 } else { free_port() };
         let endpoint = format!("tcp/{ip}:{port}");
@@ -114,6 +124,11 @@ impl Daemon {
             .arg(dir.path().join("iox"))
             .arg("--work-dir")
             .arg(dir.path().join("work"))
+            .args(
+                key.map(|k| ["--key-file".as_ref(), k.as_os_str()])
+                    .into_iter()
+                    .flatten(),
+            )
             .stdin(Stdio::null())
             .stdout(Stdio::null())
             .stderr(Stdio::null())
@@ -193,8 +208,15 @@ fn trivial_plan(n: u32, steps: u64) -> Plan {
     Plan::new(s, "bench", Topology::ring(n), "ring", Mode::Learn, None).unwrap()
 }
 
+/// A keyed run: the key file, and whether it is encrypted.
+type Keyed<'a> = Option<(&'a Path, bool)>;
+
 /// One multi-host run: the per-step times after the warm-up and this process's CPU.
 fn measure(file: &Path, n: u32, steps: u64) -> (Vec<f64>, f64) {
+    measure_keyed(file, n, steps, None)
+}
+
+fn measure_keyed(file: &Path, n: u32, steps: u64, keyed: Keyed<'_>) -> (Vec<f64>, f64) {
     let hosts = HostsFile::load(file).unwrap();
     let p = trivial_plan(n, WARMUP + steps);
     let dir = tempfile::tempdir().unwrap();
@@ -205,6 +227,10 @@ fn measure(file: &Path, n: u32, steps: u64) -> (Vec<f64>, f64) {
     );
     mh.trivial_agents = true;
     mh.quiet = true;
+    if let Some((key, encrypt)) = keyed {
+        mh.key_file = Some(key.to_path_buf());
+        mh.encrypt = encrypt;
+    }
     mh.step_timeout = Duration::from_secs(60);
     let run = Run::new(
         p,
@@ -243,11 +269,22 @@ fn stats(mut us: Vec<f64>) -> (f64, f64, f64) {
 
 /// A run on `daemons` (in this namespace, or in `netns_sup`'s through `ip netns exec`).
 fn run_on(dir: &Path, daemons: Vec<Daemon>, n: u32, steps: u64, netns_sup: Option<&str>) -> Row {
+    run_keyed(dir, daemons, n, steps, netns_sup, None)
+}
+
+fn run_keyed(
+    dir: &Path,
+    daemons: Vec<Daemon>,
+    n: u32,
+    steps: u64,
+    netns_sup: Option<&str>,
+    keyed: Keyed<'_>,
+) -> Row {
     let refs: Vec<&Daemon> = daemons.iter().collect();
     let file = hosts_file(dir, &refs, n);
     let (_, k0) = cpu();
     let (times, sup) = match netns_sup {
-        None => measure(&file, n, steps),
+        None => measure_keyed(&file, n, steps, keyed),
         Some(ns) => {
             let o = Command::new("ip")
                 .args(["netns", "exec", ns])
@@ -445,6 +482,64 @@ fn per_step(args: &Args) -> Vec<(u32, Row, Row)> {
     fits
 }
 
+/// Two hosts on loopback without a key, with one, and with `--encrypt`, alternating: what
+/// sealing every message adds per step.
+fn sealing(args: &Args) {
+    let dir = tempfile::tempdir().unwrap();
+    let key = dir.path().join("run.key");
+    std::fs::write(&key, "a key of this bench, 32 bytes or more").unwrap();
+    std::fs::set_permissions(&key, std::os::unix::fs::PermissionsExt::from_mode(0o600)).unwrap();
+    println!(
+        "\nsealed messages (issue 24): two hosts on loopback, trivial agents, directed ring; {} steps after {WARMUP}; {} rounds alternating",
+        args.steps, args.sealing
+    );
+    let kinds: [(&str, Keyed<'_>); 3] = [
+        ("two hosts, no key", None),
+        ("two hosts, key file (sealed)", Some((&key, false))),
+        ("two hosts, key file + --encrypt", Some((&key, true))),
+    ];
+    for &n in args.agents.iter().filter(|&&n| n > 0) {
+        let mut rows: [Vec<Row>; 3] = Default::default();
+        for r in 0..args.sealing {
+            for (k, (name, keyed)) in kinds.iter().enumerate() {
+                let key = keyed.map(|(k, _)| k);
+                let daemons = vec![
+                    Daemon::start_keyed(&format!("s{k}ar{r}"), "127.0.0.1", None, key),
+                    Daemon::start_keyed(&format!("s{k}br{r}"), "127.0.0.1", None, key),
+                ];
+                let row = run_keyed(dir.path(), daemons, n, args.steps, None, *keyed);
+                print_row(n, name, &row);
+                rows[k].push(row);
+            }
+        }
+        let med = |v: Vec<f64>| stats(v).0;
+        for k in 1..3 {
+            let added50 = med(rows[0]
+                .iter()
+                .zip(&rows[k])
+                .map(|(a, b)| b.p50 - a.p50)
+                .collect());
+            let added99 = med(rows[0]
+                .iter()
+                .zip(&rows[k])
+                .map(|(a, b)| b.p99 - a.p99)
+                .collect());
+            let ratio = med(rows[0]
+                .iter()
+                .zip(&rows[k])
+                .map(|(a, b)| b.p50 / a.p50)
+                .collect());
+            println!(
+                "{n:>5} {:<34} {added50:>8.1} {added99:>8.1}   (median over rounds of the difference; p50 ratio {ratio:.3})",
+                format!(
+                    "added by {}, us",
+                    ["", "sealing", "sealing + encryption"][k]
+                )
+            );
+        }
+    }
+}
+
 /// The paper's five agents (recall on W̄ of a 1 s learning run) on two hosts, host b
 /// SIGKILLed mid-run: detection and failover times.
 fn failover(runs: u32) {
@@ -614,6 +709,9 @@ fn main() {
         Vec::new()
     };
     model(&fits);
+    if args.sealing > 0 {
+        sealing(&args);
+    }
     if args.failover > 0 {
         failover(args.failover);
     }

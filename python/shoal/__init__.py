@@ -206,6 +206,8 @@ def run(
     step_timeout_s: float = 10.0,
     hosts: Optional[PathLike] = None,
     key_file: Optional[PathLike] = None,
+    encrypt: bool = False,
+    link_auth: bool = True,
 ) -> Result:
     """Runs one run and returns its :class:`Result` (the same bits as the CLI).
 
@@ -229,7 +231,12 @@ def run(
         figures: draw the paper's figures and report.md into ``out`` (for ``agent``).
         iox_prefix, iox_root: isolate a multi-process run's shared memory.
         step_timeout_s: a multi-process or multi-host step that takes longer stops the run.
-        hosts, key_file: the multi-host backend's hosts file and key (``--hosts``, ``--key-file``).
+        hosts, key_file: the multi-host backend's hosts file and key (``--hosts``, ``--key-file``):
+            with a key, every message of the run is sealed under it (README "Who can read,
+            stop or steer a run").
+        encrypt: with ``key_file``, also encrypt every message of the run (``--encrypt``).
+        link_auth: with ``key_file``, zenoh's link authentication (``False``:
+            ``--no-link-auth``, for daemons started with it).
 
     Raises:
         InputError: bad input (nothing was run or written), the message naming it.
@@ -258,6 +265,8 @@ def run(
             step_timeout_s=step_timeout_s,
             hosts=_path(hosts),
             key_file=_path(key_file),
+            encrypt=encrypt,
+            link_auth=link_auth,
         )
     except Diverged as e:
         raise _wrap_diverged(e)

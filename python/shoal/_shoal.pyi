@@ -41,6 +41,8 @@ def run(
     step_timeout_s: float = ...,
     hosts: Optional[str] = ...,
     key_file: Optional[str] = ...,
+    encrypt: bool = ...,
+    link_auth: bool = ...,
 ) -> Dict[str, Any]: ...
 def load(dir: str) -> Dict[str, Any]: ...
 def sweep(

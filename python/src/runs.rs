@@ -106,16 +106,44 @@ pub(crate) fn backend(
     weights: Option<PathBuf>,
     hosts: Option<PathBuf>,
     key_file: Option<PathBuf>,
+    guard: Guarding,
 ) -> PyResult<Backend> {
     if !(step_timeout_s > 0.0 && step_timeout_s.is_finite()) {
         return Err(InputError::new_err(format!(
             "step_timeout_s must be a positive number of seconds (got {step_timeout_s})"
         )));
     }
-    if hosts.is_some() && backend != "multi-host" {
-        return Err(InputError::new_err(format!(
-            "hosts= is for backend=\"multi-host\" (got backend={backend:?})"
-        )));
+    for (given, what) in [
+        (hosts.is_some(), "hosts="),
+        (key_file.is_some(), "key_file="),
+        (guard.encrypt, "encrypt=True"),
+        (!guard.link_auth, "link_auth=False"),
+    ] {
+        if given && backend != "multi-host" {
+            return Err(InputError::new_err(format!(
+                "{what} is for backend=\"multi-host\" (got backend={backend:?})"
+            )));
+        }
+    }
+    if key_file.is_none() {
+        for (given, what, why) in [
+            (
+                guard.encrypt,
+                "encrypt=True",
+                "the run's messages are encrypted under its key",
+            ),
+            (
+                !guard.link_auth,
+                "link_auth=False",
+                "without a key there is no link gate to turn off",
+            ),
+        ] {
+            if given {
+                return Err(InputError::new_err(format!(
+                    "{what} needs key_file=: {why}"
+                )));
+            }
+        }
     }
     match backend {
         "in-process" => Ok(Backend::InProcess),
@@ -134,11 +162,20 @@ pub(crate) fn backend(
             mp.weights_dir = weights;
             Ok(Backend::MultiProcess(mp))
         }
-        "multi-host" => multi_host(plan, hosts, key_file, step_timeout_s, weights),
+        "multi-host" => multi_host(plan, hosts, key_file, guard, step_timeout_s, weights),
         other => Err(InputError::new_err(format!(
             "backend must be \"in-process\", \"multi-process\" or \"multi-host\" (got {other:?})"
         ))),
     }
+}
+
+/// A keyed multi-host run's options beyond the key (`--encrypt`, `--no-link-auth`).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Guarding {
+    /// Encrypt every message under the run key.
+    pub encrypt: bool,
+    /// zenoh's link authentication (off: `--no-link-auth`).
+    pub link_auth: bool,
 }
 
 #[cfg(feature = "hosts")]
@@ -146,6 +183,7 @@ pub(crate) fn multi_host(
     plan: &Plan,
     hosts: Option<PathBuf>,
     key_file: Option<PathBuf>,
+    guard: Guarding,
     step_timeout_s: f64,
     weights: Option<PathBuf>,
 ) -> PyResult<Backend> {
@@ -156,6 +194,8 @@ pub(crate) fn multi_host(
     let h = HostsFile::load(&file).map_err(|e| InputError::new_err(e.to_string()))?;
     let mut mh = MultiHost::new(h, &file.display().to_string(), run_id(plan));
     mh.key_file = key_file;
+    mh.encrypt = guard.encrypt;
+    mh.link_auth = guard.link_auth;
     mh.step_timeout = Duration::from_secs_f64(step_timeout_s);
     mh.weights_dir = weights;
     mh.quiet = true;
@@ -167,6 +207,7 @@ pub(crate) fn multi_host(
     _: &Plan,
     _: Option<PathBuf>,
     _: Option<PathBuf>,
+    _: Guarding,
     _: f64,
     _: Option<PathBuf>,
 ) -> PyResult<Backend> {
@@ -177,7 +218,7 @@ pub(crate) fn multi_host(
 
 /// One run (docs: `shoal.run`).
 #[pyfunction]
-#[pyo3(signature = (topology, *, scenario=None, duration_s=None, seed=None, set=None, mode="learn", weights=None, kill=Vec::new(), backend="in-process", out=None, figures=false, agent=1, mcap=true, agent_bin=None, iox_prefix=None, iox_root=None, step_timeout_s=10.0, hosts=None, key_file=None))]
+#[pyo3(signature = (topology, *, scenario=None, duration_s=None, seed=None, set=None, mode="learn", weights=None, kill=Vec::new(), backend="in-process", out=None, figures=false, agent=1, mcap=true, agent_bin=None, iox_prefix=None, iox_root=None, step_timeout_s=10.0, hosts=None, key_file=None, encrypt=false, link_auth=true))]
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn run(
     py: Python<'_>,
@@ -200,6 +241,8 @@ pub(crate) fn run(
     step_timeout_s: f64,
     hosts: Option<PathBuf>,
     key_file: Option<PathBuf>,
+    encrypt: bool,
+    link_auth: bool,
 ) -> PyResult<Py<PyDict>> {
     let req = request(
         topology,
@@ -226,6 +269,7 @@ pub(crate) fn run(
         weights,
         hosts,
         key_file,
+        Guarding { encrypt, link_auth },
     )?;
     let mut outputs = match out {
         Some(dir) => Outputs {

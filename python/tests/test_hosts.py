@@ -36,7 +36,7 @@ def free_port() -> int:
 
 
 class Daemon:
-    def __init__(self, name: str, tmp):
+    def __init__(self, name: str, tmp, key_file=None):
         # iceoryx2's events are Unix sockets under the root: a path of at most 108 bytes,
         # so a short directory rather than pytest's long tmp_path.
         tmp = Path(tempfile.mkdtemp(prefix="shp"))
@@ -53,7 +53,8 @@ class Daemon:
                 "--iox-prefix", self.prefix,
                 "--iox-root", str(tmp / f"{name}-iox"),
                 "--work-dir", str(tmp / f"{name}-work"),
-            ],
+            ]
+            + (["--key-file", str(key_file)] if key_file else []),
             stdin=subprocess.DEVNULL,
             stdout=subprocess.DEVNULL,
             stderr=subprocess.PIPE,
@@ -93,6 +94,53 @@ def test_two_hosts_give_the_in_process_bits(tmp_path):
             h.stop()
     left = {e for e in shm_entries() - before if "shoal_py" in e}
     assert not left, f"left in /dev/shm: {sorted(left)}"
+
+
+def test_a_keyed_encrypted_run_gives_the_in_process_bits_and_counts_no_forgery(tmp_path):
+    key = tmp_path / "run.key"
+    key.write_bytes(os.urandom(32).hex().encode())
+    key.chmod(0o600)
+    before = shm_entries()
+    hosts = [Daemon("a", tmp_path, key), Daemon("b", tmp_path, key)]
+    try:
+        file = tmp_path / "hosts.toml"
+        file.write_text(
+            "".join(f'[[hosts]]\nname = "{h.name}"\nendpoint = "{h.endpoint}"\n' for h in hosts)
+        )
+        reference = shoal.run(topology="ring:5", duration_s=2)
+        sealed = shoal.run(
+            topology="ring:5", duration_s=2, backend="multi-host", hosts=file, key_file=key, encrypt=True
+        )
+        assert sealed.summary["final_state_sha256"] == reference.summary["final_state_sha256"]
+        assert sealed.summary["rejected_messages"]["total"] == 0, sealed.summary["rejected_messages"]
+        assert "rejected_messages" not in reference.summary
+        # Without the key the daemons' link gate refuses the supervisor: nothing runs.
+        with pytest.raises(shoal.RunFailed):
+            shoal.run(topology="ring:5", duration_s=1, backend="multi-host", hosts=file, step_timeout_s=3)
+    finally:
+        for h in hosts:
+            h.stop()
+    left = {e for e in shm_entries() - before if "shoal_py" in e}
+    assert not left, f"left in /dev/shm: {sorted(left)}"
+
+
+@pytest.mark.parametrize(
+    "options, message",
+    [
+        ({"encrypt": True}, "encrypt=True needs key_file="),
+        ({"link_auth": False}, "link_auth=False needs key_file="),
+    ],
+)
+def test_the_guard_options_need_a_key(tmp_path, options, message):
+    file = tmp_path / "hosts.toml"
+    file.write_text('[[hosts]]\nname = "a"\nendpoint = "tcp/127.0.0.1:9"\n')
+    with pytest.raises(shoal.InputError, match=message):
+        shoal.run(topology="ring:5", duration_s=1, backend="multi-host", hosts=file, **options)
+
+
+def test_the_guard_options_are_for_the_multi_host_backend():
+    with pytest.raises(shoal.InputError, match="encrypt=True is for backend=\"multi-host\""):
+        shoal.run(topology="ring:5", duration_s=1, encrypt=True)
 
 
 def test_the_multi_host_backend_needs_a_hosts_file():
