@@ -13,6 +13,9 @@ pub const BAD_INPUT: u8 = 2;
 pub const DIVERGED: u8 = 3;
 /// Agent crashes beyond the restart budget; the telemetry so far is kept.
 pub const RESTART_BUDGET: u8 = 4;
+/// `supervisor sweep --collect` found runs without a result: the sweep's outputs were
+/// written from the others and the missing runs are named.
+pub const INCOMPLETE: u8 = 5;
 /// Stopped by SIGINT (128 + 2).
 pub const SIGINT: u8 = 130;
 /// Stopped by SIGTERM (128 + 15).

@@ -107,7 +107,9 @@ pub fn check_size(agents: u32, lattice: &crate::model::rbf::LatticeSpec) -> Resu
     }
     let p = u64::from(lattice.points_per_axis);
     // Saturating: a lattice from outside may be any u32 (p³ alone overflows u64).
-    let bytes = [2, 3, p, p, p, 8].iter().fold(u64::from(agents), |b, &f| b.saturating_mul(f));
+    let bytes = [2, 3, p, p, p, 8]
+        .iter()
+        .fold(u64::from(agents), |b, &f| b.saturating_mul(f));
     if bytes > MAX_WEIGHT_BYTES {
         return Err(PlanError::Usage(format!(
             "the run is too large: {agents} agents x 2 weight matrices of 3 x {p}^3 weights = {:.1} GiB of RBF weights, over shoal's limit of {} GiB; use fewer agents or a coarser lattice (lattice.points_per_axis)",

@@ -46,6 +46,29 @@ pub enum SweepError {
         /// The sweep file given.
         file: PathBuf,
     },
+    /// Options that do not go together, or a run or shard that is not the sweep's; nothing
+    /// was run or written. The message names the option and the value.
+    #[error("{0}")]
+    Conflict(String),
+    /// `--collect` in a directory that holds no sweep.
+    #[error("{dir} holds no sweep (no {dir}/sweep.toml): run the sweep, or its parts, into it first", dir = dir.display())]
+    NoSweep {
+        /// The directory.
+        dir: PathBuf,
+    },
+    /// `--collect` found runs without a complete result: the outputs were written from the
+    /// others, and the missing runs are named.
+    #[error("{count} of {total} runs have no result yet in {dir}: {missing}; sweep.csv, the figures and report.md have the other runs (run the missing ones with --runs {missing}, then --collect again)", dir = dir.display())]
+    Incomplete {
+        /// The missing runs, as `--runs` takes them (`3,5-9`).
+        missing: String,
+        /// How many.
+        count: usize,
+        /// The runs in all.
+        total: usize,
+        /// The directory.
+        dir: PathBuf,
+    },
     /// Writing an output failed.
     #[error("{file}: {source}", file = file.display())]
     Output {
@@ -80,7 +103,10 @@ impl SweepError {
             | SweepError::Parse { .. }
             | SweepError::Invalid { .. }
             | SweepError::Exists { .. }
-            | SweepError::Changed { .. } => exit::BAD_INPUT,
+            | SweepError::Changed { .. }
+            | SweepError::Conflict(_)
+            | SweepError::NoSweep { .. } => exit::BAD_INPUT,
+            SweepError::Incomplete { .. } => exit::INCOMPLETE,
             SweepError::Output { .. } => exit::FAILURE,
             SweepError::Figure(f) => f.exit_status(),
             SweepError::Interrupted {

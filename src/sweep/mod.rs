@@ -48,11 +48,15 @@ pub mod figures;
 pub mod progress;
 pub mod report;
 pub mod runner;
+pub mod select;
 pub mod spec;
 pub mod table;
 
 pub use error::SweepError;
 pub use progress::{Console, Progress, Silent};
-pub use runner::{AgentProcesses, Finished, Keep, Options, run, run_dir};
+pub use runner::{
+    AgentProcesses, Collected, Finished, Keep, Options, collect, plan_all, run, run_dir, run_point,
+};
+pub use select::{RunList, Selection, ShardSpec};
 pub use spec::{Axis, Point, Sweep};
-pub use table::{Kpi, Outcome, Status};
+pub use table::{Kpi, ListFormat, Outcome, Status, listing};

@@ -45,6 +45,7 @@ pub fn write(
     out: &Path,
     outcomes: &[Outcome],
     wall_s: f64,
+    missing: &[usize],
 ) -> Result<Vec<PathBuf>, SweepError> {
     let fig_dir = out.join("figures");
     let mut files = draw_all(sweep, &fig_dir, outcomes)?;
@@ -53,6 +54,15 @@ pub fn write(
     axes(&mut r, sweep);
     kpis(&mut r, sweep, outcomes);
     incomplete(&mut r, outcomes);
+    if !missing.is_empty() {
+        let _ = writeln!(
+            r,
+            "\n## Runs still missing\n\n{} runs have no result yet: {} (`supervisor sweep FILE --out DIR --runs {}` runs them; then `--collect` again).",
+            missing.len(),
+            super::select::ranges(missing),
+            super::select::ranges(missing)
+        );
+    }
     let _ = writeln!(r, "\n## Figures\n");
     let pngs: Vec<&PathBuf> = files
         .iter()

@@ -9,6 +9,7 @@ use std::time::{Duration, Instant};
 
 use super::error::SweepError;
 use super::progress::Progress;
+use super::select::{Selection, ranges};
 use super::spec::{Point, Sweep};
 use super::table::{Kpi, Outcome, Status, csv, params};
 use crate::config::plan::Plan;
@@ -87,13 +88,19 @@ pub struct Options {
     pub keep: Keep,
     /// Where the runs learn that they should stop (default: SIGINT and SIGTERM).
     pub watch: Watch,
+    /// Which runs this process runs (default: all of them; [`super::select`]). A part
+    /// (a shard, a list of runs) finishes what is not complete in `out`, as `resume` does,
+    /// and writes only its runs' directories: `--collect` ([`collect`]) writes the rest.
+    pub select: Selection,
 }
 
 /// What a sweep did.
 #[derive(Debug, Clone)]
 pub struct Finished {
-    /// Every run's outcome, by index.
+    /// The outcome of every run selected, by index.
     pub outcomes: Vec<Outcome>,
+    /// Which runs were selected (the files below are written only for all of them).
+    pub selection: Selection,
     /// How many were found complete and not run again (`--resume`).
     pub skipped: usize,
     /// Wall time of this invocation, s.
@@ -117,6 +124,7 @@ impl Options {
             multi_process: None,
             keep: Keep::default(),
             watch: Watch::Signals,
+            select: Selection::All,
         }
     }
 
@@ -124,7 +132,7 @@ impl Options {
     /// in-process -> runs/sweep-smoke`.
     pub fn describe(&self, sweep: &Sweep) -> String {
         format!(
-            "sweep {} of {} runs ({} axes{}), {} at once{} -> {}",
+            "sweep {} of {} runs ({} axes{}){}, {} at once{} -> {}",
             sweep.name,
             sweep.points().len(),
             sweep.axes.len(),
@@ -132,6 +140,11 @@ impl Options {
                 String::new()
             } else {
                 format!(", {} seeds", sweep.seeds.len())
+            },
+            if self.select.is_part() {
+                format!(": {}", self.select)
+            } else {
+                String::new()
             },
             self.jobs,
             if self.multi_process.is_some() {
@@ -149,17 +162,28 @@ impl Finished {
     /// the outputs are.
     pub fn describe(&self, out: &Path) -> String {
         let count = |s: Status| self.outcomes.iter().filter(|o| o.status == s).count();
-        format!(
-            "{} runs: {} completed, {} diverged, {} failed ({} were complete already); wall {:.1} s\noutputs in {}: sweep.csv, report.md, {} figure files",
+        let runs = format!(
+            "{} runs: {} completed, {} diverged, {} failed ({} were complete already); wall {:.1} s",
             self.outcomes.len(),
             count(Status::Ok),
             count(Status::Diverged),
             count(Status::Failed),
             self.skipped,
             self.wall_s,
-            out.display(),
-            self.files.len().saturating_sub(1)
-        )
+        );
+        if self.selection.is_part() {
+            format!(
+                "{}: {runs}\nruns in {}/runs; once every part is done, --collect writes sweep.csv, figures and report.md",
+                self.selection,
+                out.display()
+            )
+        } else {
+            format!(
+                "{runs}\noutputs in {}: sweep.csv, report.md, {} figure files",
+                out.display(),
+                self.files.len().saturating_sub(1)
+            )
+        }
     }
 }
 
@@ -193,12 +217,60 @@ fn recorded(dir: &Path, point: &Point) -> Option<Outcome> {
     .then_some(o)
 }
 
+/// A name no other process, thread or machine sharing `out` uses: the host, the process and
+/// a count within it (for temporary files and directories beside what they become).
+fn unique_tag() -> String {
+    static COUNT: AtomicUsize = AtomicUsize::new(0);
+    let host = std::fs::read_to_string("/proc/sys/kernel/hostname")
+        .map(|h| h.trim().replace(['/', '.'], "_"))
+        .unwrap_or_else(|_| "host".into());
+    format!(
+        "{host}-{}-{}",
+        std::process::id(),
+        COUNT.fetch_add(1, Ordering::Relaxed)
+    )
+}
+
+/// Writes `text` as `path` unless it exists (atomic on NFS as well: a hard link of a
+/// complete temporary file), then checks that `path` holds `text`: the first of several
+/// processes to start a sweep in a directory keeps its sweep file there, the others compare.
+fn claim(path: &Path, text: &str, sweep: &Sweep, out: &Path) -> Result<(), SweepError> {
+    if !path.exists() {
+        let name = path.file_name().expect("a file name").to_string_lossy();
+        let tmp = path.with_file_name(format!(".{name}.{}", unique_tag()));
+        write_atomic(&tmp, text.as_bytes()).map_err(out_err(&tmp))?;
+        let linked = std::fs::hard_link(&tmp, path);
+        let _ = std::fs::remove_file(&tmp);
+        match linked {
+            Ok(()) => return Ok(()),
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {}
+            Err(e) => return Err(out_err(path)(e)),
+        }
+    }
+    let before = std::fs::read_to_string(path).map_err(out_err(path))?;
+    if before != text {
+        return Err(SweepError::Changed {
+            dir: out.to_path_buf(),
+            file: sweep.file.clone(),
+        });
+    }
+    Ok(())
+}
+
 /// Prepares `out`: refuses to mix two sweeps, keeps the sweep file's text beside the runs.
+/// A part of a sweep ([`Selection::is_part`]) expects other parts there: it finishes what
+/// is not complete and never removes anything.
 fn prepare_out(sweep: &Sweep, opts: &Options) -> Result<(), SweepError> {
     let out = &opts.out;
     let copy = out.join("sweep.toml");
+    if opts.fresh && opts.select.is_part() {
+        return Err(SweepError::Conflict(format!(
+            "--fresh with {}: replacing {} would remove what the other parts ran; run --fresh once without a part, or start in an empty --out",
+            opts.select,
+            out.display()
+        )));
+    }
     if copy.exists() {
-        let before = std::fs::read_to_string(&copy).map_err(out_err(&copy))?;
         if opts.fresh {
             for name in ["runs", "figures"] {
                 let p = out.join(name);
@@ -212,33 +284,20 @@ fn prepare_out(sweep: &Sweep, opts: &Options) -> Result<(), SweepError> {
                     std::fs::remove_file(&p).map_err(out_err(&p))?;
                 }
             }
-        } else if !opts.resume {
+        } else if !opts.resume && !opts.select.is_part() {
             return Err(SweepError::Exists { dir: out.clone() });
-        } else if before != sweep.text {
-            return Err(SweepError::Changed {
-                dir: out.clone(),
-                file: sweep.file.clone(),
-            });
         }
     }
     std::fs::create_dir_all(out.join("runs")).map_err(out_err(out))?;
-    write_atomic(&copy, sweep.text.as_bytes()).map_err(out_err(&copy))
+    claim(&copy, &sweep.text, sweep, out)
 }
 
-/// Runs `sweep` (module docs of [`crate::sweep`]): plans every run (any that cannot be
-/// planned stops the sweep before anything is written, naming the run and why), then runs
-/// what is not complete, `opts.jobs` at once. SIGINT and SIGTERM stop it after writing
-/// `sweep.csv` of the finished runs ([`SweepError::Interrupted`]).
-pub fn run(
-    sweep: &Sweep,
-    opts: &Options,
-    progress: &mut dyn Progress,
-) -> Result<Finished, SweepError> {
-    let started = Instant::now();
-    let points = sweep.points();
+/// Plans every run of `sweep` (what a sweep checks before anything runs): any that cannot
+/// be planned is refused, naming the run and why, all of them in one error.
+pub fn plan_all(sweep: &Sweep) -> Result<Vec<Plan>, SweepError> {
     let mut problems = Vec::new();
-    let mut plans = Vec::with_capacity(points.len());
-    for p in &points {
+    let mut plans = Vec::new();
+    for p in &sweep.points() {
         match sweep.plan(p) {
             Ok(plan) => plans.push(plan),
             Err(e) => problems.push(format!("run {} ({}): {e}", p.index, describe(sweep, p))),
@@ -250,22 +309,43 @@ pub fn run(
             problems,
         });
     }
+    Ok(plans)
+}
+
+/// Runs `sweep` (module docs of [`crate::sweep`]): plans every run (any that cannot be
+/// planned stops the sweep before anything is written, naming the run and why), then runs
+/// what is selected and not complete, `opts.jobs` at once. SIGINT and SIGTERM stop it after
+/// writing `sweep.csv` of the finished runs ([`SweepError::Interrupted`]). A part of a sweep
+/// ([`Options::select`]) writes only its runs' directories.
+pub fn run(
+    sweep: &Sweep,
+    opts: &Options,
+    progress: &mut dyn Progress,
+) -> Result<Finished, SweepError> {
+    let started = Instant::now();
+    let points = sweep.points();
+    opts.select
+        .check(points.len())
+        .map_err(SweepError::Conflict)?;
+    let plans = plan_all(sweep)?;
     prepare_out(sweep, opts)?;
+    let part = opts.select.is_part();
     // From here on SIGINT/SIGTERM stop the runs at their next step.
     opts.watch.arm();
     let mut outcomes: Vec<Option<Outcome>> = points
         .iter()
         .map(|p| {
-            if opts.resume {
+            if (opts.resume || part) && opts.select.has(p.index) {
                 recorded(&run_dir(&opts.out, p.index), p)
             } else {
                 None
             }
         })
         .collect();
+    let selected = (0..points.len()).filter(|&i| opts.select.has(i)).count();
     let skipped = outcomes.iter().filter(|o| o.is_some()).count();
     let todo: Vec<usize> = (0..points.len())
-        .filter(|&i| outcomes[i].is_none())
+        .filter(|&i| opts.select.has(i) && outcomes[i].is_none())
         .collect();
     let work = |plan: &Plan| {
         let p = u64::from(plan.scenario.lattice.points_per_axis);
@@ -275,8 +355,10 @@ pub fn run(
         .iter()
         .map(|&i| work(&plans[i]) * plans[i].scenario.steps())
         .sum();
-    progress.started(points.len(), skipped, total_work);
-    write_csv(sweep, &opts.out, &outcomes)?;
+    progress.started(selected, skipped, total_work);
+    if !part {
+        write_csv(sweep, &opts.out, &outcomes)?;
+    }
     let next = AtomicUsize::new(0);
     let done_work = AtomicU64::new(0);
     let (tx, rx) = mpsc::channel::<(usize, Result<Outcome, SweepError>)>();
@@ -320,7 +402,9 @@ pub fn run(
                 Ok((i, Ok(o))) => {
                     progress.finished(&o, &describe(sweep, &points[i]));
                     outcomes[i] = Some(o);
-                    write_csv(sweep, &opts.out, &outcomes)?;
+                    if !part {
+                        write_csv(sweep, &opts.out, &outcomes)?;
+                    }
                 }
                 Ok((_, Err(SweepError::Interrupted { .. }))) => {}
                 Ok((_, Err(e))) => {
@@ -340,20 +424,171 @@ pub fn run(
         return Err(SweepError::Interrupted {
             signal,
             finished,
-            total: points.len(),
+            total: selected,
             dir: opts.out.clone(),
         });
     }
     let outcomes: Vec<Outcome> = outcomes
         .into_iter()
-        .map(|o| o.expect("every run finished"))
+        .enumerate()
+        .filter(|(i, _)| opts.select.has(*i))
+        .map(|(_, o)| o.expect("every selected run finished"))
         .collect();
-    let files = super::report::write(sweep, &opts.out, &outcomes, started.elapsed().as_secs_f64())?;
+    let files = if part {
+        Vec::new()
+    } else {
+        super::report::write(
+            sweep,
+            &opts.out,
+            &outcomes,
+            started.elapsed().as_secs_f64(),
+            &[],
+        )?
+    };
     Ok(Finished {
         outcomes,
+        selection: opts.select.clone(),
         skipped,
         wall_s: started.elapsed().as_secs_f64(),
         files,
+    })
+}
+
+/// Runs point `index` of `sweep` into `opts.out` as a part of the sweep does (the unit of
+/// work of an outside executor: `shoal.sweep(..., executor=...)`): `out` must be the
+/// sweep's or empty; a run whose result is complete is not run again and its outcome is
+/// returned. Only this point is planned.
+pub fn run_point(sweep: &Sweep, index: usize, opts: &Options) -> Result<Outcome, SweepError> {
+    let points = sweep.points();
+    let Some(point) = points.get(index) else {
+        return Err(SweepError::Conflict(format!(
+            "run {index} is not a run of {} (runs 0..={})",
+            sweep.file.display(),
+            points.len().saturating_sub(1)
+        )));
+    };
+    let plan = sweep.plan(point).map_err(|e| SweepError::Invalid {
+        file: sweep.file.display().to_string(),
+        problems: vec![format!("run {index} ({}): {e}", describe(sweep, point))],
+    })?;
+    let opts = Options {
+        select: Selection::Runs(vec![index]),
+        ..opts.clone()
+    };
+    prepare_out(sweep, &opts)?;
+    if let Some(o) = recorded(&run_dir(&opts.out, index), point) {
+        return Ok(o);
+    }
+    opts.watch.arm();
+    execute(
+        &plan,
+        point,
+        &opts.out,
+        &opts,
+        sweep.weights.as_deref(),
+        std::process::id(),
+        &mut |_| {},
+    )
+}
+
+/// What `--collect` found and wrote.
+#[derive(Debug, Clone)]
+pub struct Collected {
+    /// The outcome of every run whose result is complete, by index.
+    pub outcomes: Vec<Outcome>,
+    /// The runs without one (sorted).
+    pub missing: Vec<usize>,
+    /// The runs in all.
+    pub total: usize,
+    /// sweep.csv, the figures and report.md.
+    pub files: Vec<PathBuf>,
+    /// The time the collection took, s.
+    pub wall_s: f64,
+}
+
+impl Collected {
+    /// Two lines: the runs found by status, the missing ones, where the outputs are.
+    pub fn describe(&self, out: &Path) -> String {
+        let count = |s: Status| self.outcomes.iter().filter(|o| o.status == s).count();
+        let missing = if self.missing.is_empty() {
+            "none missing".to_string()
+        } else {
+            format!(
+                "{} missing: {} (--runs {} runs them)",
+                self.missing.len(),
+                ranges(&self.missing),
+                ranges(&self.missing)
+            )
+        };
+        format!(
+            "collected {} of {} runs: {} completed, {} diverged, {} failed; {missing}; {:.1} s\noutputs in {}: sweep.csv, report.md, {} figure files",
+            self.outcomes.len(),
+            self.total,
+            count(Status::Ok),
+            count(Status::Diverged),
+            count(Status::Failed),
+            self.wall_s,
+            out.display(),
+            self.files.len().saturating_sub(1)
+        )
+    }
+
+    /// The error a collection with missing runs ends with ([`SweepError::Incomplete`]):
+    /// its outputs are written all the same.
+    pub fn incomplete(&self, out: &Path) -> Option<SweepError> {
+        (!self.missing.is_empty()).then(|| SweepError::Incomplete {
+            missing: ranges(&self.missing),
+            count: self.missing.len(),
+            total: self.total,
+            dir: out.to_path_buf(),
+        })
+    }
+}
+
+/// Writes sweep.csv, the figures and report.md of the sweep in `out` from its runs' results
+/// (after parts of it ran, on one machine or many): `out` must hold this sweep
+/// (`out/sweep.toml` the same file); the runs without a complete result are named in the
+/// report and in [`Collected::missing`]. Nothing is run and no run's directory is touched.
+pub fn collect(sweep: &Sweep, out: &Path) -> Result<Collected, SweepError> {
+    let started = Instant::now();
+    let copy = out.join("sweep.toml");
+    match std::fs::read_to_string(&copy) {
+        Ok(text) if text == sweep.text => {}
+        Ok(_) => {
+            return Err(SweepError::Changed {
+                dir: out.to_path_buf(),
+                file: sweep.file.clone(),
+            });
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            return Err(SweepError::NoSweep {
+                dir: out.to_path_buf(),
+            });
+        }
+        Err(e) => return Err(out_err(&copy)(e)),
+    }
+    let points = sweep.points();
+    let found: Vec<Option<Outcome>> = points
+        .iter()
+        .map(|p| recorded(&run_dir(out, p.index), p))
+        .collect();
+    let missing: Vec<usize> = (0..points.len()).filter(|&i| found[i].is_none()).collect();
+    write_csv(sweep, out, &found)?;
+    let outcomes: Vec<Outcome> = found.into_iter().flatten().collect();
+    let mut files = vec![out.join("sweep.csv")];
+    files.extend(super::report::write(
+        sweep,
+        out,
+        &outcomes,
+        started.elapsed().as_secs_f64(),
+        &missing,
+    )?);
+    Ok(Collected {
+        outcomes,
+        missing,
+        total: points.len(),
+        files,
+        wall_s: started.elapsed().as_secs_f64(),
     })
 }
 
@@ -393,11 +628,15 @@ fn execute(
     tick: &mut dyn FnMut(u64),
 ) -> Result<Outcome, SweepError> {
     let dir = run_dir(out, point.index);
-    // A run that did not finish before leaves its files: they are replaced.
-    let result_file = dir.join(RESULT);
-    if result_file.exists() {
-        std::fs::remove_file(&result_file).map_err(out_err(&result_file))?;
-    }
+    // The run is written into a directory of its own beside its final one, which it becomes
+    // in one rename once result.json is in it: a run's directory is there complete or not at
+    // all. What an earlier try of this run left (a process killed) is removed first.
+    remove_partials(out, point.index)?;
+    let partial = out
+        .join("runs")
+        .join(format!("{}{}", partial_prefix(point.index), unique_tag()));
+    std::fs::create_dir_all(&partial).map_err(out_err(&partial))?;
+    let result_file = partial.join(RESULT);
     let t0 = Instant::now();
     let backend = match &opts.multi_process {
         None => Backend::InProcess,
@@ -420,7 +659,7 @@ fn execute(
         telemetry: opts.keep.telemetry || opts.keep.figures,
         weights: opts.keep.weights,
         mcap: opts.keep.mcap,
-        ..Outputs::summary_only(&dir)
+        ..Outputs::summary_only(&partial)
     };
     let ran = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
         Run::new(plan.clone(), backend, outputs)
@@ -432,7 +671,7 @@ fn execute(
             let summary = outcome.summary;
             let mut reason = String::new();
             if opts.keep.figures
-                && let Err(e) = crate::output::report::figures_and_report(&dir, 1)
+                && let Err(e) = crate::output::report::figures_and_report(&partial, 1)
             {
                 reason = format!("figures: {e}");
             }
@@ -440,6 +679,7 @@ fn execute(
         }
         Ok(Err(RunError::Interrupted(i))) => {
             let signal = i.signal;
+            let _ = std::fs::remove_dir_all(&partial);
             return Err(SweepError::Interrupted {
                 signal,
                 finished: 0,
@@ -467,8 +707,60 @@ fn execute(
         wall_s,
         kpi,
     };
-    std::fs::create_dir_all(&dir).map_err(out_err(&dir))?;
     let json = serde_json::to_string_pretty(&o).expect("an outcome serialises");
     write_atomic(&result_file, format!("{json}\n").as_bytes()).map_err(out_err(&result_file))?;
-    Ok(o)
+    publish(&partial, &dir, point).map(|theirs| theirs.unwrap_or(o))
+}
+
+/// The start of the name of run `index`'s directories in the making (`runs/.0007.partial-…`).
+fn partial_prefix(index: usize) -> String {
+    format!(".{index:04}.partial-")
+}
+
+/// Removes what earlier tries of run `index` left in `out/runs` (directories in the making;
+/// a run's parts are disjoint, so none of them is in use).
+fn remove_partials(out: &Path, index: usize) -> Result<(), SweepError> {
+    let runs = out.join("runs");
+    let prefix = partial_prefix(index);
+    let entries = match std::fs::read_dir(&runs) {
+        Ok(e) => e,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(e) => return Err(out_err(&runs)(e)),
+    };
+    for e in entries.flatten() {
+        if e.file_name().to_string_lossy().starts_with(&prefix) {
+            let p = e.path();
+            std::fs::remove_dir_all(&p).map_err(out_err(&p))?;
+        }
+    }
+    Ok(())
+}
+
+/// Makes the complete run in `partial` the run's directory `dir`: a half-written `dir` (no
+/// complete result: a process killed before this scheme, or by hand) is replaced; if another
+/// process completed the same run first, its result stands and is returned.
+fn publish(partial: &Path, dir: &Path, point: &Point) -> Result<Option<Outcome>, SweepError> {
+    if dir.exists() {
+        if let Some(theirs) = recorded(dir, point) {
+            let _ = std::fs::remove_dir_all(partial);
+            return Ok(Some(theirs));
+        }
+        std::fs::remove_dir_all(dir).map_err(out_err(dir))?;
+    }
+    match std::fs::rename(partial, dir) {
+        Ok(()) => {}
+        Err(e) => match recorded(dir, point) {
+            Some(theirs) => {
+                let _ = std::fs::remove_dir_all(partial);
+                return Ok(Some(theirs));
+            }
+            None => return Err(out_err(dir)(e)),
+        },
+    }
+    if let Some(parent) = dir.parent()
+        && let Ok(d) = std::fs::File::open(parent)
+    {
+        d.sync_all().map_err(out_err(parent))?;
+    }
+    Ok(None)
 }

@@ -262,6 +262,71 @@ pub fn csv(sweep: &Sweep, outcomes: &[Outcome]) -> String {
     out
 }
 
+/// How `--list` prints the planned runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ListFormat {
+    /// `index`, one column per axis, `seed`: sweep.csv's first columns.
+    #[default]
+    Csv,
+    /// An array of `{"index", "params": {axis: value}, "seed"}`.
+    Json,
+}
+
+impl std::str::FromStr for ListFormat {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "csv" => Ok(ListFormat::Csv),
+            "json" => Ok(ListFormat::Json),
+            other => Err(format!("{other:?} is not a list format (csv, json)")),
+        }
+    }
+}
+
+/// The runs of `sweep` (every point: index, axis values, seed) in `format`.
+pub fn listing(sweep: &Sweep, format: ListFormat) -> String {
+    let points = sweep.points();
+    match format {
+        ListFormat::Csv => {
+            let mut header: Vec<String> = vec!["index".into()];
+            header.extend(sweep.axes.iter().map(|a| field(&a.key)));
+            header.push("seed".into());
+            let mut out = header.join(",");
+            out.push('\n');
+            for p in &points {
+                let _ = write!(out, "{}", p.index);
+                for v in params(p) {
+                    let _ = write!(out, ",{}", field(&v));
+                }
+                let _ = writeln!(out, ",{}", p.seed.map_or(String::new(), |s| s.to_string()));
+            }
+            out
+        }
+        ListFormat::Json => {
+            let rows: Vec<serde_json::Value> = points
+                .iter()
+                .map(|p| {
+                    let params: serde_json::Map<String, serde_json::Value> = sweep
+                        .axes
+                        .iter()
+                        .zip(&p.values)
+                        .map(|(a, v)| {
+                            (
+                                a.key.clone(),
+                                serde_json::to_value(v).unwrap_or(serde_json::Value::Null),
+                            )
+                        })
+                        .collect();
+                    serde_json::json!({"index": p.index, "params": params, "seed": p.seed})
+                })
+                .collect();
+            let mut out = serde_json::to_string_pretty(&rows).expect("a listing serialises");
+            out.push('\n');
+            out
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

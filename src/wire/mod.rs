@@ -518,13 +518,7 @@ impl AgentCommand {
         if let Some(r) = &self.rejoin {
             a.extend(["--rejoin-step".into(), r.step.to_string().into()]);
             // `=`: the first number may be negative.
-            a.push(
-                format!(
-                    "--rejoin-state={}",
-                    join_numbers(r.eta.iter().chain(&r.nu))
-                )
-                .into(),
-            );
+            a.push(format!("--rejoin-state={}", join_numbers(r.eta.iter().chain(&r.nu))).into());
             a.push(
                 format!(
                     "--rejoin-estimate={}",

@@ -92,6 +92,26 @@ pub struct SweepArgs {
     /// Agent processes (with --multi-process).
     #[command(flatten)]
     pub agents: AgentArgs,
+    /// Run only shard I of N (the runs whose index ≡ I mod N), as one of many processes on
+    /// one machine or many sharing DIR; `env:N` takes I from SHOAL_SHARD,
+    /// SLURM_ARRAY_TASK_ID or JOB_COMPLETION_INDEX, the first set. Finishes what is not
+    /// complete in DIR and writes only its runs: --collect writes sweep.csv and the report.
+    #[arg(long, value_name = "I/N", conflicts_with_all = ["runs", "fresh"])]
+    pub shard: Option<shoal::sweep::ShardSpec>,
+    /// Run only these runs (e.g. 3,5-9), as a shard does.
+    #[arg(long, value_name = "LIST", conflicts_with = "fresh")]
+    pub runs: Option<shoal::sweep::RunList>,
+    /// Run nothing: write sweep.csv, the figures and report.md in DIR from the results its
+    /// runs have (after shards ran); exit status 5 if runs are missing, naming them.
+    #[arg(long, conflicts_with_all = ["shard", "runs", "fresh", "resume", "list"])]
+    pub collect: bool,
+    /// Run nothing: print the planned runs (index, every axis value, seed) after checking
+    /// every one, as a sweep would.
+    #[arg(long, conflicts_with_all = ["shard", "runs", "fresh", "resume"])]
+    pub list: bool,
+    /// The format of --list: csv or json.
+    #[arg(long, value_name = "FORMAT", default_value = "csv", requires = "list")]
+    pub format: shoal::sweep::ListFormat,
     /// Print nothing but errors.
     #[arg(long)]
     pub quiet: bool,

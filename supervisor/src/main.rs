@@ -22,7 +22,7 @@ use shoal::run::error::RunError;
 use shoal::run::ipc::{IpcOptions, MultiProcess};
 use shoal::run::progress::Progress;
 use shoal::run::{Backend, Run};
-use shoal::sweep::{Console, Options, Silent, Sweep, SweepError};
+use shoal::sweep::{Console, Options, Selection, Silent, Sweep, SweepError};
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
@@ -188,10 +188,30 @@ fn compare_runs(learn: &Path, recall: &Path, out: Option<&Path>) -> anyhow::Resu
 fn sweep(args: &SweepArgs) -> anyhow::Result<()> {
     iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
     let sweep = Sweep::load(&args.sweep)?;
+    if args.list {
+        shoal::sweep::plan_all(&sweep)?;
+        print!("{}", shoal::sweep::listing(&sweep, args.format));
+        return Ok(());
+    }
     let mut opts = Options::new(&sweep, args.out.clone(), args.jobs);
+    if args.collect {
+        let collected = shoal::sweep::collect(&sweep, &opts.out)?;
+        if !args.quiet {
+            println!("{}", collected.describe(&opts.out));
+        }
+        return collected.incomplete(&opts.out).map_or(Ok(()), |e| Err(e.into()));
+    }
     opts.resume = args.resume;
     opts.fresh = args.fresh;
     opts.keep = args.keep;
+    if let Some(spec) = args.shard {
+        let (index, count) = spec
+            .resolve(|v| std::env::var(v).ok())
+            .map_err(SweepError::Conflict)?;
+        opts.select = Selection::Shard { index, count };
+    } else if let Some(runs) = &args.runs {
+        opts.select = Selection::Runs(runs.0.clone());
+    }
     if args.multi_process {
         opts.multi_process = Some(args.agents.processes()?);
     }
