@@ -9,7 +9,9 @@ entry point and the same bits as the ``supervisor`` command line.
   numpy views of the run's in-memory telemetry (no copy);
 - :func:`load` reads a run directory written by the CLI (or by ``run(out=...)``) into the
   same :class:`Result`;
-- :func:`sweep` runs a sweep file and returns sweep.csv's rows;
+- :func:`sweep` runs a sweep file and returns sweep.csv's rows, here or through any
+  ``concurrent.futures.Executor`` (Dask, Ray, mpi4py, a process pool): :func:`run_point`
+  runs one :class:`SweepPoint`;
 - :class:`Sim` steps an in-process run, with vehicles the caller drives (``external``);
 - :mod:`shoal.env` has :class:`~shoal.env.FormationEnv`, a PettingZoo ``ParallelEnv``.
 
@@ -25,6 +27,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+from dataclasses import dataclass
 from typing import Any, Dict, Iterable, List, Mapping, Optional, Sequence, Tuple, Union
 
 from . import _shoal
@@ -38,8 +41,10 @@ __all__ = [
     "RunFailed",
     "Sim",
     "State",
+    "SweepPoint",
     "load",
     "run",
+    "run_point",
     "sweep",
 ]
 
@@ -285,6 +290,53 @@ def load(run_dir: PathLike) -> Result:
     return Result(_shoal.load(os.fspath(run_dir)))
 
 
+@dataclass(frozen=True)
+class SweepPoint:
+    """One run of a sweep, for an executor: picklable, holding only paths and options, so
+    that any worker that sees the same files (a shared filesystem: the sweep file, its
+    scenario and topology files, W̄ for a recall sweep, and ``out``) runs it with
+    :func:`run_point`.
+
+    Attributes:
+        file: the sweep file (absolute).
+        out: the sweep's output directory (absolute), prepared by :func:`sweep`.
+        index: the run's index (sweep.csv's ``index``).
+        backend, agent_bin, iox_prefix, iox_root, step_timeout_s: as for :func:`sweep`.
+    """
+
+    file: str
+    out: str
+    index: int
+    backend: str = "in-process"
+    agent_bin: Optional[str] = None
+    iox_prefix: Optional[str] = None
+    iox_root: Optional[str] = None
+    step_timeout_s: float = 10.0
+
+
+def run_point(point: SweepPoint) -> Dict[str, Any]:
+    """Runs one run of a sweep into ``point.out/runs/<index>/`` (written beside it and renamed
+    when complete; a run whose result is there already is not run again) and returns its
+    result: result.json's fields (``index``, ``params``, ``seed``, ``status``, ``reason``,
+    ``wall_s``, ``kpi``). A run that diverges or fails is a result, not an exception.
+
+    Raises:
+        InputError: ``point.out`` holds another sweep, or the run cannot be planned here.
+        RunFailed: its directory cannot be written.
+    """
+    text = _shoal.sweep_point(
+        point.file,
+        point.out,
+        point.index,
+        backend=point.backend,
+        agent_bin=point.agent_bin,
+        iox_prefix=point.iox_prefix,
+        iox_root=point.iox_root,
+        step_timeout_s=point.step_timeout_s,
+    )
+    return json.loads(text)
+
+
 def sweep(
     file: PathLike,
     *,
@@ -298,6 +350,7 @@ def sweep(
     iox_root: Optional[PathLike] = None,
     step_timeout_s: float = 10.0,
     as_frame: Optional[bool] = None,
+    executor: Any = None,
 ) -> Any:
     """Runs the sweep ``file`` as ``supervisor sweep`` does (into ``out``, default
     ``runs/sweep-<name>``, with sweep.csv, figures and report.md) and returns sweep.csv's
@@ -305,29 +358,68 @@ def sweep(
     dicts of str (``as_frame=False``).
 
     Args:
-        jobs: runs at once (default: one per core).
+        jobs: runs at once (default: one per core; not with ``executor``).
         resume: skip the runs whose result is complete in ``out``.
         fresh: replace a different sweep already in ``out``.
         backend: ``"in-process"`` or ``"multi-process"`` (each run's agents as processes).
+        executor: a ``concurrent.futures.Executor`` (``ProcessPoolExecutor(4)``,
+            ``dask.distributed.Client().get_executor()``, ``mpi4py.futures.MPIPoolExecutor()``)
+            or anything with its ``map(fn, iterable)`` (Ray's ``ray.util.multiprocessing.Pool``):
+            every run is checked and planned here, ``out`` prepared, then each run
+            that is not complete is one call of :func:`run_point` on a :class:`SweepPoint`
+            through ``executor.map``; the table, figures and report are written here from
+            the results (``supervisor sweep --collect``). Workers on other machines need the
+            files of :class:`SweepPoint` at the same paths.
 
     Raises:
         InputError: a bad sweep file (every problem named), or ``out`` holding another sweep.
         RunFailed: a run failed for a reason other than its own divergence (diverged runs
-            are rows with status ``diverged``).
+            are rows with status ``diverged``), or, with ``executor``, runs without a result
+            (named) once the executor is done.
         KeyboardInterrupt: Ctrl-C (the finished runs are kept; ``resume=True`` goes on).
     """
-    dir_ = _shoal.sweep(
-        os.fspath(file),
-        out=_path(out),
-        jobs=jobs,
-        resume=resume,
-        fresh=fresh,
-        backend=backend,
-        agent_bin=_path(agent_bin),
-        iox_prefix=iox_prefix,
-        iox_root=_path(iox_root),
-        step_timeout_s=step_timeout_s,
-    )
+    if executor is None:
+        dir_ = _shoal.sweep(
+            os.fspath(file),
+            out=_path(out),
+            jobs=jobs,
+            resume=resume,
+            fresh=fresh,
+            backend=backend,
+            agent_bin=_path(agent_bin),
+            iox_prefix=iox_prefix,
+            iox_root=_path(iox_root),
+            step_timeout_s=step_timeout_s,
+        )
+    else:
+        if jobs is not None:
+            raise InputError(
+                "jobs= is for a sweep without an executor: the executor decides how many run at once"
+            )
+        if not callable(getattr(executor, "map", None)):
+            raise InputError(
+                "executor must be a concurrent.futures.Executor or have its map(fn, iterable)"
+                f" (got {type(executor).__name__}, which has no map)"
+            )
+        file_ = os.path.abspath(os.fspath(file))
+        dir_, todo = _shoal.sweep_pending(file_, out=_path(out), resume=resume, fresh=fresh)
+        dir_ = os.path.abspath(dir_)
+        points = [
+            SweepPoint(
+                file=file_,
+                out=dir_,
+                index=i,
+                backend=backend,
+                agent_bin=_path(agent_bin),
+                iox_prefix=iox_prefix,
+                iox_root=_path(iox_root),
+                step_timeout_s=step_timeout_s,
+            )
+            for i in todo
+        ]
+        for _ in executor.map(run_point, points):
+            pass
+        _shoal.sweep_collect(file_, dir_)
     path = os.path.join(dir_, "sweep.csv")
     if as_frame is not False:
         try:

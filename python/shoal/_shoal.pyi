@@ -58,6 +58,21 @@ def sweep(
     iox_root: Optional[str] = ...,
     step_timeout_s: float = ...,
 ) -> str: ...
+def sweep_pending(
+    file: str, *, out: Optional[str] = ..., resume: bool = ..., fresh: bool = ...
+) -> Tuple[str, List[int]]: ...
+def sweep_point(
+    file: str,
+    out: str,
+    index: int,
+    *,
+    backend: str = ...,
+    agent_bin: Optional[str] = ...,
+    iox_prefix: Optional[str] = ...,
+    iox_root: Optional[str] = ...,
+    step_timeout_s: float = ...,
+) -> str: ...
+def sweep_collect(file: str, out: str) -> str: ...
 def agent_main(argv: List[str]) -> int: ...
 
 class NativeSim:

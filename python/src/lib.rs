@@ -55,6 +55,9 @@ fn _shoal(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(runs::run, m)?)?;
     m.add_function(wrap_pyfunction!(runs::load, m)?)?;
     m.add_function(wrap_pyfunction!(runs::sweep, m)?)?;
+    m.add_function(wrap_pyfunction!(runs::sweep_pending, m)?)?;
+    m.add_function(wrap_pyfunction!(runs::sweep_point, m)?)?;
+    m.add_function(wrap_pyfunction!(runs::sweep_collect, m)?)?;
     m.add_function(wrap_pyfunction!(runs::agent_main, m)?)?;
     m.add_class::<sim::NativeSim>()?;
     m.add("HOSTS", cfg!(feature = "hosts"))?;

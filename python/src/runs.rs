@@ -310,13 +310,11 @@ pub(crate) fn load(py: Python<'_>, dir: PathBuf) -> PyResult<Py<PyDict>> {
     memory_dict(py, memory, summary, Vec::new())
 }
 
-/// A sweep (docs: `shoal.sweep`); returns the output directory (its sweep.csv holds the rows).
-#[pyfunction]
-#[pyo3(signature = (file, *, out=None, jobs=None, resume=false, fresh=false, backend="in-process", agent_bin=None, iox_prefix=None, iox_root=None, step_timeout_s=10.0))]
+/// The options of a sweep from Python's arguments (the backend checked).
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn sweep(
+fn sweep_options(
     py: Python<'_>,
-    file: PathBuf,
+    sw: &Sweep,
     out: Option<PathBuf>,
     jobs: Option<usize>,
     resume: bool,
@@ -326,12 +324,11 @@ pub(crate) fn sweep(
     iox_prefix: Option<String>,
     iox_root: Option<PathBuf>,
     step_timeout_s: f64,
-) -> PyResult<String> {
-    let sw = Sweep::load(&file).map_err(|e| sweep_error(e, None))?;
+) -> PyResult<Options> {
     if jobs == Some(0) {
         return Err(InputError::new_err("jobs must be at least 1 (got 0)"));
     }
-    let mut opts = Options::new(&sw, out, jobs);
+    let mut opts = Options::new(sw, out, jobs);
     opts.resume = resume;
     opts.fresh = fresh;
     match backend {
@@ -357,6 +354,40 @@ pub(crate) fn sweep(
             )));
         }
     }
+    Ok(opts)
+}
+
+/// A sweep (docs: `shoal.sweep`); returns the output directory (its sweep.csv holds the rows).
+#[pyfunction]
+#[pyo3(signature = (file, *, out=None, jobs=None, resume=false, fresh=false, backend="in-process", agent_bin=None, iox_prefix=None, iox_root=None, step_timeout_s=10.0))]
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn sweep(
+    py: Python<'_>,
+    file: PathBuf,
+    out: Option<PathBuf>,
+    jobs: Option<usize>,
+    resume: bool,
+    fresh: bool,
+    backend: &str,
+    agent_bin: Option<PathBuf>,
+    iox_prefix: Option<String>,
+    iox_root: Option<PathBuf>,
+    step_timeout_s: f64,
+) -> PyResult<String> {
+    let sw = Sweep::load(&file).map_err(|e| sweep_error(e, None))?;
+    let mut opts = sweep_options(
+        py,
+        &sw,
+        out,
+        jobs,
+        resume,
+        fresh,
+        backend,
+        agent_bin,
+        iox_prefix,
+        iox_root,
+        step_timeout_s,
+    )?;
     let flag = StopFlag::new();
     opts.watch = Watch::Flag(flag.clone());
     let dir = opts.out.display().to_string();
@@ -367,6 +398,76 @@ pub(crate) fn sweep(
     Ok(dir)
 }
 
+/// A sweep that an outside executor runs (docs: `shoal.sweep(executor=...)`): checks and
+/// plans every run, prepares the output directory; returns it and the runs to run.
+#[pyfunction]
+#[pyo3(signature = (file, *, out=None, resume=false, fresh=false))]
+pub(crate) fn sweep_pending(
+    file: PathBuf,
+    out: Option<PathBuf>,
+    resume: bool,
+    fresh: bool,
+) -> PyResult<(String, Vec<usize>)> {
+    let sw = Sweep::load(&file).map_err(|e| sweep_error(e, None))?;
+    let mut opts = Options::new(&sw, out, Some(1));
+    opts.resume = resume;
+    opts.fresh = fresh;
+    let todo = shoal::sweep::pending(&sw, &opts).map_err(|e| sweep_error(e, None))?;
+    Ok((opts.out.display().to_string(), todo))
+}
+
+/// One run of a sweep into its directory (docs: `shoal.run_point`); returns its result
+/// (result.json's text).
+#[pyfunction]
+#[pyo3(signature = (file, out, index, *, backend="in-process", agent_bin=None, iox_prefix=None, iox_root=None, step_timeout_s=10.0))]
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn sweep_point(
+    py: Python<'_>,
+    file: PathBuf,
+    out: PathBuf,
+    index: usize,
+    backend: &str,
+    agent_bin: Option<PathBuf>,
+    iox_prefix: Option<String>,
+    iox_root: Option<PathBuf>,
+    step_timeout_s: f64,
+) -> PyResult<String> {
+    let sw = Sweep::load(&file).map_err(|e| sweep_error(e, None))?;
+    let mut opts = sweep_options(
+        py,
+        &sw,
+        Some(out),
+        Some(1),
+        true,
+        false,
+        backend,
+        agent_bin,
+        iox_prefix,
+        iox_root,
+        step_timeout_s,
+    )?;
+    let flag = StopFlag::new();
+    opts.watch = Watch::Flag(flag.clone());
+    let (result, interrupt) = wait_interruptibly(py, &flag, move || {
+        shoal::sweep::run_point(&sw, index, &opts)
+    })?;
+    let outcome = result.map_err(|e| sweep_error(e, interrupt))?;
+    Ok(serde_json::to_string(&outcome).expect("an outcome serialises"))
+}
+
+/// sweep.csv, the figures and report.md from the runs' results (docs: `shoal.sweep`);
+/// returns the directory. Missing runs raise `RunFailed`, naming them, after writing.
+#[pyfunction]
+pub(crate) fn sweep_collect(file: PathBuf, out: PathBuf) -> PyResult<String> {
+    let sw = Sweep::load(&file).map_err(|e| sweep_error(e, None))?;
+    let c = shoal::sweep::collect(&sw, &out).map_err(|e| sweep_error(e, None))?;
+    if let Some(e) = c.incomplete(&out) {
+        return Err(sweep_error(e, None));
+    }
+    Ok(out.display().to_string())
+}
+
+/// The `agent` program of the Python package (`python -m shoal._agent`, for multi-process
 /// runs): parses `argv` as the `agent` binary does and returns its exit status.
 #[pyfunction]
 pub(crate) fn agent_main(py: Python<'_>, argv: Vec<OsString>) -> i32 {

@@ -55,7 +55,8 @@ pub mod table;
 pub use error::SweepError;
 pub use progress::{Console, Progress, Silent};
 pub use runner::{
-    AgentProcesses, Collected, Finished, Keep, Options, collect, plan_all, run, run_dir, run_point,
+    AgentProcesses, Collected, Finished, Keep, Options, collect, pending, plan_all, run, run_dir,
+    run_point,
 };
 pub use select::{RunList, Selection, ShardSpec};
 pub use spec::{Axis, Point, Sweep};

@@ -312,6 +312,39 @@ pub fn plan_all(sweep: &Sweep) -> Result<Vec<Plan>, SweepError> {
     Ok(plans)
 }
 
+/// What every way of running a sweep does first: checks the selection, plans every run,
+/// prepares `out` and reads the outcomes of the selected runs already complete there (with
+/// `resume`, or for a part).
+fn begin(sweep: &Sweep, opts: &Options) -> Result<(Vec<Plan>, Vec<Option<Outcome>>), SweepError> {
+    let points = sweep.points();
+    opts.select
+        .check(points.len())
+        .map_err(SweepError::Conflict)?;
+    let plans = plan_all(sweep)?;
+    prepare_out(sweep, opts)?;
+    let outcomes = points
+        .iter()
+        .map(|p| {
+            if (opts.resume || opts.select.is_part()) && opts.select.has(p.index) {
+                recorded(&run_dir(&opts.out, p.index), p)
+            } else {
+                None
+            }
+        })
+        .collect();
+    Ok((plans, outcomes))
+}
+
+/// Prepares a sweep that an outside executor runs point by point ([`run_point`], then
+/// [`collect`]): everything [`run`] checks and writes before its first run; returns the
+/// selected runs that are not complete in `opts.out`.
+pub fn pending(sweep: &Sweep, opts: &Options) -> Result<Vec<usize>, SweepError> {
+    let (_, outcomes) = begin(sweep, opts)?;
+    Ok((0..outcomes.len())
+        .filter(|&i| opts.select.has(i) && outcomes[i].is_none())
+        .collect())
+}
+
 /// Runs `sweep` (module docs of [`crate::sweep`]): plans every run (any that cannot be
 /// planned stops the sweep before anything is written, naming the run and why), then runs
 /// what is selected and not complete, `opts.jobs` at once. SIGINT and SIGTERM stop it after
@@ -324,24 +357,10 @@ pub fn run(
 ) -> Result<Finished, SweepError> {
     let started = Instant::now();
     let points = sweep.points();
-    opts.select
-        .check(points.len())
-        .map_err(SweepError::Conflict)?;
-    let plans = plan_all(sweep)?;
-    prepare_out(sweep, opts)?;
+    let (plans, mut outcomes) = begin(sweep, opts)?;
     let part = opts.select.is_part();
     // From here on SIGINT/SIGTERM stop the runs at their next step.
     opts.watch.arm();
-    let mut outcomes: Vec<Option<Outcome>> = points
-        .iter()
-        .map(|p| {
-            if (opts.resume || part) && opts.select.has(p.index) {
-                recorded(&run_dir(&opts.out, p.index), p)
-            } else {
-                None
-            }
-        })
-        .collect();
     let selected = (0..points.len()).filter(|&i| opts.select.has(i)).count();
     let skipped = outcomes.iter().filter(|o| o.is_some()).count();
     let todo: Vec<usize> = (0..points.len())

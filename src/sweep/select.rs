@@ -11,7 +11,8 @@ use std::fmt;
 use std::str::FromStr;
 
 /// The variables `--shard env:N` reads I from, in this order: the first that is set wins.
-pub const SHARD_VARIABLES: [&str; 3] = ["SHOAL_SHARD", "SLURM_ARRAY_TASK_ID", "JOB_COMPLETION_INDEX"];
+pub const SHARD_VARIABLES: [&str; 3] =
+    ["SHOAL_SHARD", "SLURM_ARRAY_TASK_ID", "JOB_COMPLETION_INDEX"];
 
 /// A shard as given: `I/N`, or `env:N` (I from [`SHARD_VARIABLES`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -34,7 +35,9 @@ fn count_of(s: &str) -> Result<usize, String> {
     match s.trim().parse::<usize>() {
         Ok(0) => Err("the count of shards N must be at least 1 (got 0)".into()),
         Ok(n) => Ok(n),
-        Err(_) => Err(format!("the count of shards N must be a whole number (got {s:?})")),
+        Err(_) => Err(format!(
+            "the count of shards N must be a whole number (got {s:?})"
+        )),
     }
 }
 
@@ -43,7 +46,9 @@ impl FromStr for ShardSpec {
     /// `I/N` (0 ≤ I < N) or `env:N`.
     fn from_str(s: &str) -> Result<Self, String> {
         if let Some(n) = s.strip_prefix("env:") {
-            return Ok(ShardSpec::Env { count: count_of(n)? });
+            return Ok(ShardSpec::Env {
+                count: count_of(n)?,
+            });
         }
         let Some((i, n)) = s.split_once('/') else {
             return Err(format!(
@@ -81,9 +86,8 @@ impl ShardSpec {
         match *self {
             ShardSpec::Fixed { index, count } => Ok((index, count)),
             ShardSpec::Env { count } => {
-                let Some((name, value)) = SHARD_VARIABLES
-                    .iter()
-                    .find_map(|&n| var(n).map(|v| (n, v)))
+                let Some((name, value)) =
+                    SHARD_VARIABLES.iter().find_map(|&n| var(n).map(|v| (n, v)))
                 else {
                     return Err(format!(
                         "--shard env:{count}: none of {} is set (the shard's index I, 0..={})",
@@ -230,7 +234,10 @@ mod tests {
             "2/4".parse::<ShardSpec>(),
             Ok(ShardSpec::Fixed { index: 2, count: 4 })
         );
-        assert_eq!("env:400".parse::<ShardSpec>(), Ok(ShardSpec::Env { count: 400 }));
+        assert_eq!(
+            "env:400".parse::<ShardSpec>(),
+            Ok(ShardSpec::Env { count: 400 })
+        );
         for (bad, says) in [
             ("4/4", "below N = 4"),
             ("1/0", "at least 1"),
@@ -256,18 +263,32 @@ mod tests {
             }
         };
         let spec = ShardSpec::Env { count: 4 };
-        assert_eq!(spec.resolve(env(&[("SLURM_ARRAY_TASK_ID", "3")])), Ok((3, 4)));
-        assert_eq!(spec.resolve(env(&[("JOB_COMPLETION_INDEX", "0")])), Ok((0, 4)));
+        assert_eq!(
+            spec.resolve(env(&[("SLURM_ARRAY_TASK_ID", "3")])),
+            Ok((3, 4))
+        );
+        assert_eq!(
+            spec.resolve(env(&[("JOB_COMPLETION_INDEX", "0")])),
+            Ok((0, 4))
+        );
         assert_eq!(
             spec.resolve(env(&[("JOB_COMPLETION_INDEX", "1"), ("SHOAL_SHARD", "2")])),
             Ok((2, 4))
         );
-        let e = spec.resolve(env(&[("SLURM_ARRAY_TASK_ID", "4")])).unwrap_err();
-        assert!(e.contains("SLURM_ARRAY_TASK_ID=4") && e.contains("--array=0-3"), "{e}");
+        let e = spec
+            .resolve(env(&[("SLURM_ARRAY_TASK_ID", "4")]))
+            .unwrap_err();
+        assert!(
+            e.contains("SLURM_ARRAY_TASK_ID=4") && e.contains("--array=0-3"),
+            "{e}"
+        );
         let e = spec.resolve(env(&[("SHOAL_SHARD", "x")])).unwrap_err();
         assert!(e.contains("SHOAL_SHARD=\"x\""), "{e}");
         let e = spec.resolve(env(&[])).unwrap_err();
-        assert!(e.contains("none of SHOAL_SHARD, SLURM_ARRAY_TASK_ID, JOB_COMPLETION_INDEX"), "{e}");
+        assert!(
+            e.contains("none of SHOAL_SHARD, SLURM_ARRAY_TASK_ID, JOB_COMPLETION_INDEX"),
+            "{e}"
+        );
     }
 
     #[test]
@@ -281,7 +302,11 @@ mod tests {
             assert!(bad.parse::<RunList>().is_err(), "{bad}");
         }
         let s = Selection::Runs(vec![1, 12]);
-        assert!(s.check(12).unwrap_err().contains("12 is not a run of this sweep (runs 0..=11)"));
+        assert!(
+            s.check(12)
+                .unwrap_err()
+                .contains("12 is not a run of this sweep (runs 0..=11)")
+        );
         assert!(s.check(13).is_ok());
     }
 

@@ -199,7 +199,9 @@ fn sweep(args: &SweepArgs) -> anyhow::Result<()> {
         if !args.quiet {
             println!("{}", collected.describe(&opts.out));
         }
-        return collected.incomplete(&opts.out).map_or(Ok(()), |e| Err(e.into()));
+        return collected
+            .incomplete(&opts.out)
+            .map_or(Ok(()), |e| Err(e.into()));
     }
     opts.resume = args.resume;
     opts.fresh = args.fresh;
