@@ -521,7 +521,7 @@ impl PlanMsg {
         w.str(&self.host);
         w.str(&self.resolved);
         w.u64(self.window);
-        w.u8(u8::from(self.trivial));
+        w.flag(self.trivial);
         w.len(self.hosts.len());
         for h in &self.hosts {
             w.str(h);
@@ -540,7 +540,7 @@ impl PlanMsg {
         w.str(&self.daemon);
         w.str(&self.listen);
         w.u64(self.expires_unix_ms);
-        w.u8(u8::from(self.encrypt));
+        w.flag(self.encrypt);
         w.into_bytes()
     }
 
@@ -554,7 +554,7 @@ impl PlanMsg {
         let host = r.str("host")?.to_string();
         let resolved = r.str("resolved")?.to_string();
         let window = r.u64("window")?;
-        let trivial = r.u8("trivial")? != 0;
+        let trivial = r.flag("trivial")?;
         let n = r.len("hosts", 4)?;
         let hosts = (0..n)
             .map(|_| r.str("hosts").map(str::to_string))
@@ -573,7 +573,7 @@ impl PlanMsg {
         let daemon = r.str("daemon")?.to_string();
         let listen = r.str("listen")?.to_string();
         let expires_unix_ms = r.u64("expires_unix_ms")?;
-        let encrypt = r.u8("encrypt")? != 0;
+        let encrypt = r.flag("encrypt")?;
         r.finish()?;
         if let Some(&bad) = host_of.iter().find(|&&h| h as usize >= hosts.len()) {
             return Err(DecodeError::Invalid {
@@ -633,7 +633,7 @@ impl Hello {
         let mut w = Writer::message(43);
         w.str(&self.listen);
         w.str(&self.version);
-        w.u8(u8::from(self.keyed));
+        w.flag(self.keyed);
         w.raw(&self.challenge);
         w.raw(&self.query);
         w.into_bytes()
@@ -648,7 +648,7 @@ impl Hello {
         let h = Self {
             listen: r.str("listen")?.to_string(),
             version: r.str("version")?.to_string(),
-            keyed: r.u8("keyed")? != 0,
+            keyed: r.flag("keyed")?,
             challenge: r.raw("challenge")?,
             query: r.raw("query")?,
         };
@@ -856,5 +856,24 @@ mod tests {
             let e = Up::from_bytes(&b).unwrap_err().to_string();
             assert!(e.contains("`code` is 93"), "{e}");
         }
+    }
+
+    /// Found by the fuzzer (issue 24; libfuzzer/regressions/wire_host): a flag read any
+    /// non-zero byte as true, so a greeting had 255 encodings of `keyed`.
+    #[test]
+    fn a_flag_is_0_or_1_and_nothing_else() {
+        let h = Hello {
+            listen: "tcp/127.0.0.1:7501".into(),
+            version: "0.1.0".into(),
+            keyed: true,
+            challenge: [1; 16],
+            query: [2; 16],
+        };
+        let mut b = h.to_bytes();
+        let at = b.len() - 33;
+        assert_eq!(b[at], 1, "keyed is the byte before the challenge and the query");
+        b[at] = 43;
+        let e = Hello::from_bytes(&b).unwrap_err().to_string();
+        assert!(e.contains("`keyed` is 43, not 0 or 1"), "{e}");
     }
 }

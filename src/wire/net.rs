@@ -101,6 +101,11 @@ impl Writer {
         self.buf.push(v);
     }
 
+    /// A flag: one byte, 0 or 1.
+    pub fn flag(&mut self, v: bool) {
+        self.buf.push(u8::from(v));
+    }
+
     /// A `u16`, little-endian.
     pub fn u16(&mut self, v: u16) {
         self.buf.extend_from_slice(&v.to_le_bytes());
@@ -206,6 +211,20 @@ impl<'a> Reader<'a> {
     /// A `u8`.
     pub fn u8(&mut self, field: &'static str) -> Result<u8, DecodeError> {
         Ok(self.array::<1>(field)?[0])
+    }
+
+    /// A flag: 0 or 1, any other byte refused (one encoding per value, so that what a
+    /// message says is what its bytes say).
+    pub fn flag(&mut self, field: &'static str) -> Result<bool, DecodeError> {
+        match self.u8(field)? {
+            0 => Ok(false),
+            1 => Ok(true),
+            b => Err(DecodeError::Invalid {
+                what: self.what,
+                field,
+                detail: format!("is {b}, not 0 or 1"),
+            }),
+        }
     }
 
     /// A `u16`.

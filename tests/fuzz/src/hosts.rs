@@ -6,9 +6,17 @@ use shoal::wire::host::{Down, Hello, PlanMsg, PlanReply, Up};
 use shoal::wire::net::DecodeError;
 use shoal::wire::sealed::{self, HEADER_BYTES, Inbox, Key, Origin, Refusal, Subkey};
 
-fn check<T>(data: &[u8], decode: fn(&[u8]) -> Result<T, DecodeError>, encode: fn(&T) -> Vec<u8>) -> Outcome {
+fn check<T>(
+    data: &[u8],
+    decode: fn(&[u8]) -> Result<T, DecodeError>,
+    encode: fn(&T) -> Vec<u8>,
+) -> Outcome {
     let m = decode(data).map_err(|e| e.to_string())?;
-    assert_eq!(encode(&m), data, "a decoded message re-encodes to other bytes");
+    assert_eq!(
+        encode(&m),
+        data,
+        "a decoded message re-encodes to other bytes"
+    );
     Ok(())
 }
 
@@ -74,7 +82,10 @@ pub fn sealed(data: &[u8]) -> Outcome {
                     let o = sealed::open(&key, KEY_EXPR, m).expect("what an inbox takes opens");
                     assert_eq!(o.body, body);
                     let seen = last.insert((o.origin.sender, o.origin.stream), o.origin.seq);
-                    assert!(seen < Some(o.origin.seq), "an inbox took a stream's number twice or out of order");
+                    assert!(
+                        seen < Some(o.origin.seq),
+                        "an inbox took a stream's number twice or out of order"
+                    );
                 }
             }
             let refused: u64 = inbox.rejected().values().sum();
@@ -95,7 +106,10 @@ pub fn sealed(data: &[u8]) -> Outcome {
             let encrypt = mode & 1 == 1;
             let mut s = sealed::seal(&key, KEY_EXPR, origin, encrypt, body);
             let m = sealed::open(&key, KEY_EXPR, &s).expect("a sealed message opens");
-            assert_eq!((m.origin, m.encrypted, &m.body[..]), (origin, encrypt, body));
+            assert_eq!(
+                (m.origin, m.encrypted, &m.body[..]),
+                (origin, encrypt, body)
+            );
             assert_eq!(sealed::body_unverified(&s).is_some(), !encrypt);
             let i = flip % s.len();
             s[i] ^= 1 << (flip % 8);

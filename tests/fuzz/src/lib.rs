@@ -105,7 +105,11 @@ fn round_trip<T: Encode>(data: &[u8]) -> Outcome {
     let (kind, t) = decode_as::<T>(data)?;
     let mut w = Writer::message(kind);
     w.put(&t);
-    assert_eq!(w.into_bytes(), data, "a decoded payload re-encodes to other bytes");
+    assert_eq!(
+        w.into_bytes(),
+        data,
+        "a decoded payload re-encodes to other bytes"
+    );
     Ok(())
 }
 
@@ -132,8 +136,9 @@ pub fn agent_command(data: &[u8]) -> Outcome {
         .chain(data.split(|&b| b == 0).map(std::ffi::OsStr::from_bytes));
     match AgentCommand::parse_from(args) {
         Ok(c) => {
-            let again = AgentCommand::parse_from(std::iter::once("agent".into()).chain(c.to_args()))
-                .unwrap_or_else(|e| panic!("to_args of {c:?} does not parse: {e}"));
+            let again =
+                AgentCommand::parse_from(std::iter::once("agent".into()).chain(c.to_args()))
+                    .unwrap_or_else(|e| panic!("to_args of {c:?} does not parse: {e}"));
             assert_eq!(again, c, "to_args does not give the same command");
             Ok(())
         }
@@ -162,7 +167,11 @@ pub fn knowledge(data: &[u8]) -> Outcome {
     match Knowledge::from_bytes(&bytes, file) {
         Ok(k) => {
             let again = Knowledge::from_bytes(&k.to_bytes(), file).expect("its own bytes decode");
-            assert_eq!(again.to_bytes(), k.to_bytes(), "W̄ does not survive its own encoding");
+            assert_eq!(
+                again.to_bytes(),
+                k.to_bytes(),
+                "W̄ does not survive its own encoding"
+            );
             match Knowledge::decode_for(&bytes, file, 1, &k.lattice) {
                 Ok(_) => assert_eq!(k.agent, 1),
                 Err(e) => return names(e, "fuzz.wbar"),
@@ -178,7 +187,10 @@ pub fn knowledge(data: &[u8]) -> Outcome {
 /// holding them is left out too; every other escape stays in.
 fn text(data: &[u8]) -> Option<&str> {
     let t = std::str::from_utf8(data).ok()?;
-    (!["/dev", "/proc", "/sys", "\\u", "\\U"].iter().any(|s| t.contains(s))).then_some(t)
+    (!["/dev", "/proc", "/sys", "\\u", "\\U"]
+        .iter()
+        .any(|s| t.contains(s)))
+    .then_some(t)
 }
 
 /// Scenario files: parsed, then validated; a scenario that parses serialises to TOML that
@@ -213,7 +225,11 @@ pub fn topology(data: &[u8]) -> Outcome {
         Ok(top) => {
             let written = toml::to_string(top.file()).expect("a topology serialises");
             let again = Topology::from_toml(&written, FILE).expect("a written topology parses");
-            assert_eq!(again.file(), top.file(), "a topology changes when written and read again");
+            assert_eq!(
+                again.file(),
+                top.file(),
+                "a topology changes when written and read again"
+            );
             Ok(())
         }
         Err(e) => names(e, FILE),

@@ -122,22 +122,58 @@ pub fn seeds() -> Vec<(&'static str, &'static str, Vec<u8>)> {
         (
             "wire_net",
             "control",
-            frame(2, &Control { seq: 9, frontier: 40, phase: 1, _pad: 0 }),
+            frame(
+                2,
+                &Control {
+                    seq: 9,
+                    frontier: 40,
+                    phase: 1,
+                    _pad: 0,
+                },
+            ),
         ),
         ("wire_net", "record", frame(3, &record())),
         ("agent_command", "first", command(None)),
         ("agent_command", "rejoin", command(Some(rejoin()))),
-        ("knowledge", "file", [&[0u8][..], &knowledge().to_bytes()].concat()),
+        (
+            "knowledge",
+            "file",
+            [&[0u8][..], &knowledge().to_bytes()].concat(),
+        ),
         (
             "knowledge",
             "body",
-            [&[1u8][..], &postcard::to_stdvec(&knowledge()).expect("encodes")].concat(),
+            [
+                &[1u8][..],
+                &postcard::to_stdvec(&knowledge()).expect("encodes"),
+            ]
+            .concat(),
         ),
-        ("scenario_toml", "paper", include_bytes!("../../../scenarios/paper.toml").to_vec()),
-        ("scenario_toml", "acoustic", include_bytes!("../../../scenarios/acoustic.toml").to_vec()),
-        ("scenario_toml", "fleet", include_bytes!("../../../scenarios/fleet.toml").to_vec()),
-        ("topology", "ring", include_bytes!("../../../topologies/ring.toml").to_vec()),
-        ("topology", "switching", include_bytes!("../../../topologies/switching.toml").to_vec()),
+        (
+            "scenario_toml",
+            "paper",
+            include_bytes!("../../../scenarios/paper.toml").to_vec(),
+        ),
+        (
+            "scenario_toml",
+            "acoustic",
+            include_bytes!("../../../scenarios/acoustic.toml").to_vec(),
+        ),
+        (
+            "scenario_toml",
+            "fleet",
+            include_bytes!("../../../scenarios/fleet.toml").to_vec(),
+        ),
+        (
+            "topology",
+            "ring",
+            include_bytes!("../../../topologies/ring.toml").to_vec(),
+        ),
+        (
+            "topology",
+            "switching",
+            include_bytes!("../../../topologies/switching.toml").to_vec(),
+        ),
         ("topology", "random", b"random:8:0.4:3".to_vec()),
         ("sweep_toml", "smoke", SWEEP.as_bytes().to_vec()),
         ("resolved_toml", "paper", resolved().into_bytes()),
@@ -157,7 +193,13 @@ fn hosts_seeds() -> Vec<(&'static str, &'static str, Vec<u8>)> {
     use shoal::exit::AgentExit;
     use shoal::wire::host::{Down, Hello, PlanMsg, PlanReply, Up};
     use shoal::wire::sealed::{self, Origin};
-    let control = Down::Control(Control { seq: 3, frontier: 10, phase: 1, _pad: 0 }).to_bytes();
+    let control = Down::Control(Control {
+        seq: 3,
+        frontier: 10,
+        phase: 1,
+        _pad: 0,
+    })
+    .to_bytes();
     let plan = PlanMsg {
         run_id: "ring-1".into(),
         host: "a".into(),
@@ -175,10 +217,21 @@ fn hosts_seeds() -> Vec<(&'static str, &'static str, Vec<u8>)> {
         encrypt: true,
     };
     let key = crate::hosts::key();
-    let origin = |seq| Origin { sender: 1, stream: 2, seq };
-    let seal = |seq, encrypt, body: &[u8]| sealed::seal(&key, crate::hosts::KEY_EXPR, origin(seq), encrypt, body);
+    let origin = |seq| Origin {
+        sender: 1,
+        stream: 2,
+        seq,
+    };
+    let seal = |seq, encrypt, body: &[u8]| {
+        sealed::seal(&key, crate::hosts::KEY_EXPR, origin(seq), encrypt, body)
+    };
     let mut inbox = vec![128u8];
-    for (seq, body) in [(1u64, &b"first"[..]), (2, b"second"), (2, b"again"), (1, b"older")] {
+    for (seq, body) in [
+        (1u64, &b"first"[..]),
+        (2, b"second"),
+        (2, b"again"),
+        (1, b"older"),
+    ] {
         let m = seal(seq, false, body);
         inbox.push(m.len() as u8);
         inbox.extend(m);

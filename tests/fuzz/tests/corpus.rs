@@ -69,7 +69,10 @@ fn every_seed_is_accepted() {
 
 #[test]
 fn every_corpus_directory_is_a_target() {
-    for d in inputs(&root().join("corpus")).iter().chain(&inputs(&root().join("regressions"))) {
+    for d in inputs(&root().join("corpus"))
+        .iter()
+        .chain(&inputs(&root().join("regressions")))
+    {
         let name = d.file_name().unwrap().to_str().unwrap();
         assert!(
             shoal_fuzz::ALL_TARGETS.contains(&name),
