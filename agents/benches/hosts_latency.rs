@@ -164,9 +164,16 @@ impl Daemon {
         }
     }
 
-    fn stop(mut self) {
+    fn stop(self) {
+        drop(self);
+    }
+}
+
+impl Drop for Daemon {
+    /// SIGTERM and wait, also when a measurement panicked.
+    fn drop(&mut self) {
         unsafe { libc::kill(self.child.id() as i32, libc::SIGTERM) };
-        self.child.wait().unwrap();
+        let _ = self.child.wait();
     }
 }
 
@@ -500,18 +507,40 @@ fn sealing(args: &Args) {
     ];
     for &n in args.agents.iter().filter(|&&n| n > 0) {
         let mut rows: [Vec<Row>; 3] = Default::default();
+        let mut failed = [0u32; 3];
         for r in 0..args.sealing {
+            let mut round = Vec::new();
             for (k, (name, keyed)) in kinds.iter().enumerate() {
                 let key = keyed.map(|(k, _)| k);
-                let daemons = vec![
-                    Daemon::start_keyed(&format!("s{k}ar{r}"), "127.0.0.1", None, key),
-                    Daemon::start_keyed(&format!("s{k}br{r}"), "127.0.0.1", None, key),
-                ];
-                let row = run_keyed(dir.path(), daemons, n, args.steps, None, *keyed);
-                print_row(n, name, &row);
-                rows[k].push(row);
+                // A run that fails is counted and its round left out of the pairs.
+                let row = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                    let daemons = vec![
+                        Daemon::start_keyed(&format!("s{k}ar{r}"), "127.0.0.1", None, key),
+                        Daemon::start_keyed(&format!("s{k}br{r}"), "127.0.0.1", None, key),
+                    ];
+                    run_keyed(dir.path(), daemons, n, args.steps, None, *keyed)
+                }));
+                match row {
+                    Ok(row) => {
+                        print_row(n, name, &row);
+                        round.push(row);
+                    }
+                    Err(_) => {
+                        println!("{n:>5} {name:<34} failed (round {r} left out)");
+                        failed[k] += 1;
+                    }
+                }
+            }
+            if round.len() == 3 {
+                for (k, row) in round.into_iter().enumerate() {
+                    rows[k].push(row);
+                }
             }
         }
+        println!(
+            "{n:>5} runs that failed: no key {}, key {}, key + encrypt {} of {} each",
+            failed[0], failed[1], failed[2], args.sealing
+        );
         let med = |v: Vec<f64>| stats(v).0;
         for k in 1..3 {
             let added50 = med(rows[0]

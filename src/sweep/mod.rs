@@ -38,6 +38,14 @@
 //! run whose `result.json` matches its point (and, if it completed, whose summary parses) and
 //! reruns the rest; `DIR/sweep.toml` keeps the sweep file, and resuming with another refuses.
 //!
+//! **Parts** ([`select`], issue 25, decision B23): `--shard I/N` (or `env:N`) and `--runs 3,5-9` run a part of
+//! the sweep into a `DIR` that other parts share, on this machine or others: each part plans every run,
+//! claims or compares `DIR/sweep.toml`, skips the runs complete there, writes each run beside its directory
+//! and renames it complete, and writes no shared file; [`collect`] (`--collect`) then writes the outputs
+//! below from the runs' results and names the missing ones ([`SweepError::Incomplete`]). An outside
+//! executor runs the same way: [`pending`] in the caller, [`run_point`] per run on a worker, [`collect`].
+//! [`listing`] (`--list`) prints the planned runs.
+//!
 //! **Outputs**: `DIR/sweep.csv` ([`table`]: `index`, one column per axis, `seed`, `status`,
 //! `reason`, `wall_s`, `agents`, the KPIs aggregated over agents, `final_state_sha256`;
 //! `inf` where an agent never converged, empty where a run did not complete),

@@ -871,7 +871,10 @@ mod tests {
         };
         let mut b = h.to_bytes();
         let at = b.len() - 33;
-        assert_eq!(b[at], 1, "keyed is the byte before the challenge and the query");
+        assert_eq!(
+            b[at], 1,
+            "keyed is the byte before the challenge and the query"
+        );
         b[at] = 43;
         let e = Hello::from_bytes(&b).unwrap_err().to_string();
         assert!(e.contains("`keyed` is 43, not 0 or 1"), "{e}");

@@ -238,7 +238,9 @@ fn bad_shard_specs_and_run_lists_exit_2_naming_the_option_and_value_and_write_no
     let dir = tempfile::tempdir().unwrap();
     let file = sweep_file(dir.path(), "six", SIX);
     let out = dir.path().join("out");
-    let cases: [(&[&str], &[(&str, &str)], &str); 9] = [
+    // The arguments, the environment, what the error says.
+    type Case<'a> = (&'a [&'a str], &'a [(&'a str, &'a str)], &'a str);
+    let cases: [Case<'_>; 9] = [
         (&["--shard", "3/3"], &[], "below N = 3"),
         (&["--shard", "x"], &[], "'x'"),
         (&["--shard", "1/0"], &[], "at least 1"),

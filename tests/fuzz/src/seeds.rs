@@ -117,7 +117,7 @@ duration_s = 5.0
 
 /// Every target's seeds: (target, seed name, bytes).
 pub fn seeds() -> Vec<(&'static str, &'static str, Vec<u8>)> {
-    let mut s: Vec<(&'static str, &'static str, Vec<u8>)> = vec![
+    let s: Vec<(&'static str, &'static str, Vec<u8>)> = vec![
         ("wire_net", "estimate", frame(1, &estimate(2))),
         (
             "wire_net",
@@ -184,7 +184,7 @@ pub fn seeds() -> Vec<(&'static str, &'static str, Vec<u8>)> {
         ),
     ];
     #[cfg(feature = "hosts")]
-    s.extend(hosts_seeds());
+    let s = [s, hosts_seeds()].concat();
     s
 }
 
