@@ -396,6 +396,13 @@ pub fn zenoh_config(
     };
     set("mode", "\"peer\"".into())?;
     set("scouting/multicast/enabled", "false".into())?;
+    // Hosts learn of each other by gossip (the supervisor connects to each); with the default
+    // strategy both ends of a pair open a link at once, and with link authentication that race
+    // left a pair unlinked in about one keyed run in six here. Only the greater zenoh id opens.
+    set(
+        "scouting/gossip/autoconnect_strategy",
+        "{ peer: { to_peer: \"greater-zid\", to_router: \"always\" } }".into(),
+    )?;
     if !listen.is_empty() {
         set("listen/endpoints", json(listen))?;
     }
