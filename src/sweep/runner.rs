@@ -161,13 +161,10 @@ impl Finished {
     /// What the sweep did, in two lines: the runs by status and the wall time, then where
     /// the outputs are.
     pub fn describe(&self, out: &Path) -> String {
-        let count = |s: Status| self.outcomes.iter().filter(|o| o.status == s).count();
         let runs = format!(
-            "{} runs: {} completed, {} diverged, {} failed ({} were complete already); wall {:.1} s",
+            "{} runs: {} ({} were complete already); wall {:.1} s",
             self.outcomes.len(),
-            count(Status::Ok),
-            count(Status::Diverged),
-            count(Status::Failed),
+            tally(&self.outcomes),
             self.skipped,
             self.wall_s,
         );
@@ -185,6 +182,17 @@ impl Finished {
             )
         }
     }
+}
+
+/// `3 completed, 1 diverged, 0 failed`.
+fn tally(outcomes: &[Outcome]) -> String {
+    let count = |s: Status| outcomes.iter().filter(|o| o.status == s).count();
+    format!(
+        "{} completed, {} diverged, {} failed",
+        count(Status::Ok),
+        count(Status::Diverged),
+        count(Status::Failed)
+    )
 }
 
 /// The directory of run `index`.
@@ -298,9 +306,9 @@ pub fn plan_all(sweep: &Sweep) -> Result<Vec<Plan>, SweepError> {
     let mut problems = Vec::new();
     let mut plans = Vec::new();
     for p in &sweep.points() {
-        match sweep.plan(p) {
+        match plan_point(sweep, p) {
             Ok(plan) => plans.push(plan),
-            Err(e) => problems.push(format!("run {} ({}): {e}", p.index, describe(sweep, p))),
+            Err(e) => problems.push(e),
         }
     }
     if !problems.is_empty() {
@@ -312,17 +320,24 @@ pub fn plan_all(sweep: &Sweep) -> Result<Vec<Plan>, SweepError> {
     Ok(plans)
 }
 
-/// What every way of running a sweep does first: checks the selection, plans every run,
-/// prepares `out` and reads the outcomes of the selected runs already complete there (with
-/// `resume`, or for a part).
-fn begin(sweep: &Sweep, opts: &Options) -> Result<(Vec<Plan>, Vec<Option<Outcome>>), SweepError> {
+/// The plan of one point, or the problem naming the run and why.
+fn plan_point(sweep: &Sweep, p: &Point) -> Result<Plan, String> {
+    sweep
+        .plan(p)
+        .map_err(|e| format!("run {} ({}): {e}", p.index, describe(sweep, p)))
+}
+
+/// What every way of running a sweep does first ([`Begun`]): checks the selection, plans
+/// every run, prepares `out` and reads the outcomes of the selected runs already complete
+/// there (with `resume`, or for a part).
+fn begin(sweep: &Sweep, opts: &Options) -> Result<Begun, SweepError> {
     let points = sweep.points();
     opts.select
         .check(points.len())
         .map_err(SweepError::Conflict)?;
     let plans = plan_all(sweep)?;
     prepare_out(sweep, opts)?;
-    let outcomes = points
+    let outcomes: Vec<Option<Outcome>> = points
         .iter()
         .map(|p| {
             if (opts.resume || opts.select.is_part()) && opts.select.has(p.index) {
@@ -332,17 +347,31 @@ fn begin(sweep: &Sweep, opts: &Options) -> Result<(Vec<Plan>, Vec<Option<Outcome
             }
         })
         .collect();
-    Ok((plans, outcomes))
+    let todo = (0..points.len())
+        .filter(|&i| opts.select.has(i) && outcomes[i].is_none())
+        .collect();
+    Ok(Begun {
+        plans,
+        outcomes,
+        todo,
+    })
+}
+
+/// A sweep ready to run ([`begin`]).
+struct Begun {
+    /// Every run's plan, by index.
+    plans: Vec<Plan>,
+    /// The outcome of every selected run complete already, by index.
+    outcomes: Vec<Option<Outcome>>,
+    /// The selected runs to run.
+    todo: Vec<usize>,
 }
 
 /// Prepares a sweep that an outside executor runs point by point ([`run_point`], then
 /// [`collect`]): everything [`run`] checks and writes before its first run; returns the
 /// selected runs that are not complete in `opts.out`.
 pub fn pending(sweep: &Sweep, opts: &Options) -> Result<Vec<usize>, SweepError> {
-    let (_, outcomes) = begin(sweep, opts)?;
-    Ok((0..outcomes.len())
-        .filter(|&i| opts.select.has(i) && outcomes[i].is_none())
-        .collect())
+    Ok(begin(sweep, opts)?.todo)
 }
 
 /// Runs `sweep` (module docs of [`crate::sweep`]): plans every run (any that cannot be
@@ -357,15 +386,16 @@ pub fn run(
 ) -> Result<Finished, SweepError> {
     let started = Instant::now();
     let points = sweep.points();
-    let (plans, mut outcomes) = begin(sweep, opts)?;
+    let Begun {
+        plans,
+        mut outcomes,
+        todo,
+    } = begin(sweep, opts)?;
     let part = opts.select.is_part();
     // From here on SIGINT/SIGTERM stop the runs at their next step.
     opts.watch.arm();
     let selected = (0..points.len()).filter(|&i| opts.select.has(i)).count();
     let skipped = outcomes.iter().filter(|o| o.is_some()).count();
-    let todo: Vec<usize> = (0..points.len())
-        .filter(|&i| opts.select.has(i) && outcomes[i].is_none())
-        .collect();
     let work = |plan: &Plan| {
         let p = u64::from(plan.scenario.lattice.points_per_axis);
         u64::from(plan.topology.agents()) * p * p * p
@@ -486,9 +516,9 @@ pub fn run_point(sweep: &Sweep, index: usize, opts: &Options) -> Result<Outcome,
             points.len().saturating_sub(1)
         )));
     };
-    let plan = sweep.plan(point).map_err(|e| SweepError::Invalid {
+    let plan = plan_point(sweep, point).map_err(|e| SweepError::Invalid {
         file: sweep.file.display().to_string(),
-        problems: vec![format!("run {index} ({}): {e}", describe(sweep, point))],
+        problems: vec![e],
     })?;
     let opts = Options {
         select: Selection::Runs(vec![index]),
@@ -519,7 +549,7 @@ pub struct Collected {
     pub missing: Vec<usize>,
     /// The runs in all.
     pub total: usize,
-    /// sweep.csv, the figures and report.md.
+    /// The files of `figures/` and report.md (as [`Finished::files`]).
     pub files: Vec<PathBuf>,
     /// The time the collection took, s.
     pub wall_s: f64,
@@ -528,7 +558,6 @@ pub struct Collected {
 impl Collected {
     /// Two lines: the runs found by status, the missing ones, where the outputs are.
     pub fn describe(&self, out: &Path) -> String {
-        let count = |s: Status| self.outcomes.iter().filter(|o| o.status == s).count();
         let missing = if self.missing.is_empty() {
             "none missing".to_string()
         } else {
@@ -540,12 +569,10 @@ impl Collected {
             )
         };
         format!(
-            "collected {} of {} runs: {} completed, {} diverged, {} failed; {missing}; {:.1} s\noutputs in {}: sweep.csv, report.md, {} figure files",
+            "collected {} of {} runs: {}; {missing}; {:.1} s\noutputs in {}: sweep.csv, report.md, {} figure files",
             self.outcomes.len(),
             self.total,
-            count(Status::Ok),
-            count(Status::Diverged),
-            count(Status::Failed),
+            tally(&self.outcomes),
             self.wall_s,
             out.display(),
             self.files.len().saturating_sub(1)
@@ -594,14 +621,13 @@ pub fn collect(sweep: &Sweep, out: &Path) -> Result<Collected, SweepError> {
     let missing: Vec<usize> = (0..points.len()).filter(|&i| found[i].is_none()).collect();
     write_csv(sweep, out, &found)?;
     let outcomes: Vec<Outcome> = found.into_iter().flatten().collect();
-    let mut files = vec![out.join("sweep.csv")];
-    files.extend(super::report::write(
+    let files = super::report::write(
         sweep,
         out,
         &outcomes,
         started.elapsed().as_secs_f64(),
         &missing,
-    )?);
+    )?;
     Ok(Collected {
         outcomes,
         missing,

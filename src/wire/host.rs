@@ -800,13 +800,7 @@ mod tests {
         for r in [PlanReply::Accepted, PlanReply::Refused("wrong key".into())] {
             assert_eq!(PlanReply::from_bytes(&r.to_bytes()).unwrap(), r);
         }
-        let h = Hello {
-            listen: "tcp/127.0.0.1:7501".into(),
-            version: "0.1.0".into(),
-            keyed: true,
-            challenge: [1; 16],
-            query: [2; 16],
-        };
+        let h = hello();
         assert_eq!(Hello::from_bytes(&h.to_bytes()).unwrap(), h);
     }
 
@@ -858,17 +852,21 @@ mod tests {
         }
     }
 
-    /// Found by the fuzzer (issue 24; libfuzzer/regressions/wire_host): a flag read any
-    /// non-zero byte as true, so a greeting had 255 encodings of `keyed`.
-    #[test]
-    fn a_flag_is_0_or_1_and_nothing_else() {
-        let h = Hello {
+    fn hello() -> Hello {
+        Hello {
             listen: "tcp/127.0.0.1:7501".into(),
             version: "0.1.0".into(),
             keyed: true,
             challenge: [1; 16],
             query: [2; 16],
-        };
+        }
+    }
+
+    /// Found by the fuzzer (issue 24; libfuzzer/regressions/wire_host): a flag read any
+    /// non-zero byte as true, so a greeting had 255 encodings of `keyed`.
+    #[test]
+    fn a_flag_is_0_or_1_and_nothing_else() {
+        let h = hello();
         let mut b = h.to_bytes();
         let at = b.len() - 33;
         assert_eq!(

@@ -4,7 +4,7 @@
 
 mod common;
 
-use common::{root, stderr, supervisor};
+use common::{root, rows_without_wall_time as rows, stderr, supervisor, sweep_file};
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
@@ -14,30 +14,6 @@ use std::time::{Duration, Instant};
 /// killed in the middle of one.
 const SIX: &str = "name = \"six\"\ntopology = \"ring:5\"\nseeds = 3\n\
     [set]\nduration_s = 20.0\nchannel.loss = 0.2\n[axes]\n\"controller.gamma\" = [5.0, 10.0]\n";
-
-fn sweep_file(dir: &Path, name: &str, text: &str) -> PathBuf {
-    let p = dir.join(format!("{name}.toml"));
-    std::fs::write(&p, text).unwrap();
-    p
-}
-
-/// sweep.csv's rows without `wall_s`.
-fn rows(dir: &Path) -> Vec<String> {
-    let text = std::fs::read_to_string(dir.join("sweep.csv"))
-        .unwrap_or_else(|e| panic!("{}/sweep.csv: {e}", dir.display()));
-    let header: Vec<&str> = text.lines().next().unwrap().split(',').collect();
-    let wall = header.iter().position(|c| *c == "wall_s").unwrap();
-    text.lines()
-        .map(|l| {
-            l.split(',')
-                .enumerate()
-                .filter(|(i, _)| *i != wall)
-                .map(|(_, f)| f)
-                .collect::<Vec<_>>()
-                .join(",")
-        })
-        .collect()
-}
 
 fn sweep_cmd(file: &Path, out: &Path, extra: &[&str]) -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_supervisor"));

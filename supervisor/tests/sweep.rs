@@ -2,38 +2,11 @@
 
 mod common;
 
-use common::{check_mcap, root, shm_files, stderr, supervisor};
+use common::{check_mcap, root, rows_without_wall_time, shm_files, stderr, supervisor, sweep_file};
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::Duration;
-
-/// `sweep.csv` without the wall_s column: what must not depend on the machine's speed.
-fn rows_without_wall_time(dir: &Path) -> Vec<String> {
-    let text = std::fs::read_to_string(dir.join("sweep.csv")).unwrap();
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let wall = header.iter().position(|c| *c == "wall_s").unwrap();
-    text.lines()
-        .map(|l| {
-            l.split(',')
-                .enumerate()
-                .filter(|(i, _)| *i != wall)
-                .map(|(_, f)| f)
-                .collect::<Vec<_>>()
-                .join(",")
-        })
-        .collect()
-}
-
-/// A sweep file in `dir` (its paths relative to the repository's `sweeps/`).
-fn sweep_file(dir: &Path, name: &str, text: &str) -> PathBuf {
-    let p = dir.join(format!("{name}.toml"));
-    // Relative paths in a sweep file start at the file: point them at the repository.
-    let text = text.replace("@root", &root().display().to_string());
-    std::fs::write(&p, text).unwrap();
-    p
-}
 
 #[test]
 fn the_smoke_sweep_writes_its_table_figures_and_report_and_a_second_time_the_same_rows() {
