@@ -7,6 +7,8 @@
 pub const HOSTS: bool = cfg!(feature = "hosts");
 /// Whether this build has the live Foxglove WebSocket view.
 pub const LIVE: bool = cfg!(feature = "live");
+/// Whether this build has the live ROS 2 topics (zenoh in rmw_zenoh's layout).
+pub const ROS2: bool = cfg!(feature = "ros2");
 
 /// The refusal of `option` by a build without `feature`, naming the command that builds it:
 /// `--hosts needs the 'hosts' feature: cargo build --release --features hosts`.

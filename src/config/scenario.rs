@@ -196,6 +196,10 @@ pub struct OutputConfig {
     /// under a quarter of telemetry.csv, docs/model-decisions.md B16).
     #[serde(default = "default_log_interval")]
     pub log_interval_s: f64,
+    /// Write the run as a ROS 2 bag, `OUT/rosbag/` ([`crate::output::ros2::bag`]; as
+    /// `--ros2-bag`), at `log_interval_s`. Default false.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub ros2_bag: bool,
 }
 
 fn default_name() -> String {
@@ -248,6 +252,7 @@ impl Default for OutputConfig {
             telemetry_interval_s: default_telemetry_interval(),
             weights_sample_interval_s: default_weights_sample_interval(),
             log_interval_s: default_log_interval(),
+            ros2_bag: false,
         }
     }
 }

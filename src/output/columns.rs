@@ -81,6 +81,16 @@ pub const SATURATION_COLUMNS: [(&str, &str); 3] = [
 /// The header of `links.csv` (module docs).
 pub const LINKS_COLUMNS: [&str; 7] = ["t_s", "agent", "from", "age_s", "sent", "delivered", "lost"];
 
+/// Where telemetry column `name` is in a [`crate::output::Row`]'s values (which start after
+/// `agent`). Panics on a name that is not a telemetry column.
+pub fn value_index(name: &str) -> usize {
+    TELEMETRY_COLUMNS
+        .iter()
+        .position(|(c, _)| *c == name)
+        .expect("a telemetry column")
+        - 2
+}
+
 /// The columns of `telemetry.csv`: [`TELEMETRY_COLUMNS`], then the optional columns the run
 /// has.
 pub fn telemetry_columns(noise: bool, saturation: bool) -> impl Iterator<Item = &'static str> {

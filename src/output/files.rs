@@ -53,6 +53,7 @@ fn clear_previous_run(out: &Path, mode: Mode) -> Result<(), OutputError> {
         }
     }
     discard_staged(out);
+    crate::output::ros2::bag::remove(out)?;
     let fdir = out.join("figures");
     if fdir.is_dir() {
         for e in std::fs::read_dir(&fdir).map_err(write_err(&fdir))? {

@@ -7,7 +7,8 @@
 //!   `links.csv`, `summary.json`, `weights/`, `resolved.toml`);
 //! * [`viewer::Viewer`]: `run.mcap` and the live Foxglove view;
 //! * [`memory::Memory`]: the telemetry as columns in memory (and W̄ per agent), for a caller
-//!   that wants the numbers rather than files.
+//!   that wants the numbers rather than files;
+//! * [`ros2::Topics`]: the ROS 2 bag `rosbag/` and the live ROS 2 topics.
 //!
 //! Every sink gets the same rows from the same reports, whichever backend computed them, so
 //! every backend writes the same files and the same columns. The paper's figures and
@@ -20,6 +21,7 @@ pub mod memory;
 pub mod metrics;
 pub mod recorder;
 pub mod report;
+pub mod ros2;
 pub mod sink;
 pub mod viewer;
 
@@ -48,6 +50,11 @@ pub struct Outputs {
     pub live: Option<std::net::SocketAddr>,
     /// Keep the telemetry in memory ([`memory::Memory`], returned in the outcome).
     pub memory: bool,
+    /// With `dir`: the ROS 2 bag `rosbag/` ([`ros2::bag`]; also when the scenario's
+    /// `output.ros2_bag` is true).
+    pub ros2_bag: bool,
+    /// Publish the run's ROS 2 topics live over zenoh ([`ros2::live`], the `ros2` feature).
+    pub ros2: Option<ros2::Ros2>,
 }
 
 impl Outputs {
@@ -61,6 +68,8 @@ impl Outputs {
             figures: None,
             live: None,
             memory: false,
+            ros2_bag: false,
+            ros2: None,
         }
     }
 
@@ -74,6 +83,8 @@ impl Outputs {
             figures: None,
             live: None,
             memory: true,
+            ros2_bag: false,
+            ros2: None,
         }
     }
 
@@ -87,6 +98,8 @@ impl Outputs {
             figures: None,
             live: None,
             memory: false,
+            ros2_bag: false,
+            ros2: None,
         }
     }
 }

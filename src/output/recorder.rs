@@ -22,6 +22,7 @@ use crate::output::metrics::{
     AgentSummary, Convergence, Evaluated, FunctionProbe, Recovery, RestartRecord, Summary,
     TrackingStats, observer_error, planar_error,
 };
+use crate::output::ros2::Session as Ros2Live;
 use crate::output::sink::{End, FinalAgent, OutputError, Row, Sink};
 use crate::output::viewer::{Columns as ViewerColumns, Live, Viewer};
 use crate::world::channel::Monitor;
@@ -100,6 +101,8 @@ pub struct Recorder {
     positions: Vec<[f64; 2]>,
     /// The last step recorded.
     last_k: u64,
+    /// The session of the live ROS 2 topics (`--ros2`), which a vehicle's driver shares.
+    ros2: Option<Ros2Live>,
 }
 
 impl Recorder {
@@ -111,6 +114,10 @@ impl Recorder {
         let s = &plan.scenario;
         let live = match outputs.live {
             Some(addr) => Some(Live::start(addr, &s.name)?),
+            None => None,
+        };
+        let ros2 = match &outputs.ros2 {
+            Some(r) => Some(Ros2Live::open(r)?),
             None => None,
         };
         let dt = s.dt_s;
@@ -152,6 +159,17 @@ impl Recorder {
             )?));
             rows = true;
         }
+        if let (Some(r), Some(link)) = (&outputs.ros2, &ros2) {
+            sinks.push(link.sink(plan, &r.external)?);
+            rows = true;
+        }
+        if let Some(out) = &outputs.dir
+            && (outputs.ros2_bag || s.output.ros2_bag)
+        {
+            let bag = crate::output::ros2::bag::Bag::create(out, plan.topology.agents())?;
+            sinks.push(Box::new(crate::output::ros2::Topics::new(plan, bag, &[])));
+            rows = true;
+        }
         let memory = outputs
             .memory
             .then(|| Memory::new(vehicles.len(), noise, saturation));
@@ -188,7 +206,13 @@ impl Recorder {
             positions: vec![[0.0; 2]; vehicles.len() + 1],
             envs,
             last_k: 0,
+            ros2,
         })
+    }
+
+    /// The live ROS 2 topics' session (`--ros2`), if the run has them.
+    pub fn ros2(&self) -> Option<&Ros2Live> {
+        self.ros2.as_ref()
     }
 
     /// Every sink, the in-memory one last.
@@ -274,6 +298,7 @@ impl Recorder {
             &self.offsets[idx],
             &self.extra_pending[idx][..extra_len],
         );
+        let leader = self.previous_leader;
         let row = Row {
             step: r.step,
             t_s: r.t_s,
@@ -281,6 +306,7 @@ impl Recorder {
             values: &values,
             report: r,
             a_hat_error: (r.a_hat - self.a0).norm(),
+            leader: &leader,
         };
         let written = self.each_sink(|s| s.row(&row));
         self.row = values;

@@ -49,6 +49,24 @@ pub enum OutputError {
         /// What failed.
         source: foxglove::FoxgloveError,
     },
+    /// The zenoh router of `--ros2` could not be reached (or configured).
+    #[error(
+        "--ros2: no zenoh router reachable at {router} ({detail}); start one (`ros2 run rmw_zenoh_cpp rmw_zenohd`, or `zenohd`) or name it with --ros2-router"
+    )]
+    Ros2Router {
+        /// The router's endpoint.
+        router: String,
+        /// What zenoh said.
+        detail: String,
+    },
+    /// A ROS 2 topic could not be declared or published.
+    #[error("ROS 2 over zenoh: cannot {what}: {detail}")]
+    Ros2 {
+        /// What failed.
+        what: String,
+        /// What zenoh said.
+        detail: String,
+    },
     /// Drawing the figures or the report failed.
     #[error(transparent)]
     Figures(#[from] FigureError),
@@ -64,7 +82,9 @@ impl OutputError {
     pub fn is_bad_input(&self) -> bool {
         matches!(
             self,
-            OutputError::Serve { .. } | OutputError::Unsupported(_)
+            OutputError::Serve { .. }
+                | OutputError::Unsupported(_)
+                | OutputError::Ros2Router { .. }
         )
     }
 
@@ -104,6 +124,8 @@ pub struct Row<'a> {
     pub report: &'a StepReport,
     /// ‖Âᵢ(t_k) − A₀‖_F, the estimate of the leader's matrix against the true one.
     pub a_hat_error: f64,
+    /// The leader's χ₀(t_k).
+    pub leader: &'a crate::Vec6,
 }
 
 /// How a run ended, as its sinks are told.
@@ -157,4 +179,58 @@ pub trait Sink: Send {
     }
     /// The run ended.
     fn finish(&mut self, end: &End<'_>) -> Result<(), OutputError>;
+}
+
+/// Which telemetry rows an output that samples them logs (`run.mcap`, the ROS 2 bag and
+/// topics): those of every `every`-th step, and each agent's last row however it falls
+/// (held until [`Cadence::held`] hands it over at the end).
+#[derive(Debug, Clone)]
+pub struct Cadence {
+    every: u64,
+    /// Per agent, its latest row not logged (step, t, values).
+    held: Vec<Option<(u64, f64, Vec<f64>)>>,
+}
+
+impl Cadence {
+    /// Every `every`-th step of `agents` agents.
+    pub fn new(every: u64, agents: usize) -> Self {
+        Self {
+            every: every.max(1),
+            held: vec![None; agents],
+        }
+    }
+
+    /// Steps between logged steps.
+    pub fn every(&self) -> u64 {
+        self.every
+    }
+
+    /// Whether step k is logged.
+    pub fn due(&self, k: u64) -> bool {
+        k.is_multiple_of(self.every)
+    }
+
+    /// Agent `id`'s row of step k: true if it is to be logged now; otherwise it is held.
+    pub fn take(&mut self, k: u64, t_s: f64, id: u32, values: &[f64]) -> bool {
+        let due = self.due(k);
+        let h = &mut self.held[id as usize - 1];
+        if due {
+            *h = None;
+            return true;
+        }
+        match h {
+            Some((hk, ht, hv)) => {
+                (*hk, *ht) = (k, t_s);
+                hv.clear();
+                hv.extend_from_slice(values);
+            }
+            None => *h = Some((k, t_s, values.to_vec())),
+        }
+        false
+    }
+
+    /// At the end: agent index `idx`'s held row, if its last row was not logged.
+    pub fn held(&mut self, idx: usize) -> Option<(u64, f64, Vec<f64>)> {
+        self.held[idx].take()
+    }
 }

@@ -23,6 +23,7 @@
 #[cfg(feature = "hosts")]
 pub mod host;
 pub mod net;
+pub mod ros2;
 #[cfg(feature = "hosts")]
 pub mod sealed;
 

@@ -237,6 +237,66 @@ pub struct RunArgs {
     /// serve beyond this machine). In Foxglove: Open connection, ws://ADDR.
     #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = shoal::output::viewer::DEFAULT_LIVE_ADDR)]
     pub foxglove: Option<std::net::SocketAddr>,
+    /// Write the run as a ROS 2 bag in OUT/rosbag/ (rosbag2: metadata.yaml and an MCAP
+    /// file of CDR messages; `ros2 bag info` / `ros2 bag play` read it), as the scenario's
+    /// output.ros2_bag = true.
+    #[arg(long)]
+    pub ros2_bag: bool,
+    /// Publish the run's ROS 2 topics live over zenoh as rmw_zenoh does (ROS 2 Jazzy+), in
+    /// ROS domain DOMAIN (default: $ROS_DOMAIN_ID, else 0), through the zenoh router of
+    /// --ros2-router (the `ros2` feature). No router there: exit status 2.
+    #[arg(long, value_name = "DOMAIN", num_args = 0..=1, default_missing_value = "env", value_parser = ros2_domain)]
+    pub ros2: Option<Ros2Domain>,
+    /// The zenoh router of --ros2 (rmw_zenohd's default).
+    #[arg(long, value_name = "ENDPOINT", default_value = shoal::wire::ros2::rmw::DEFAULT_ROUTER)]
+    pub ros2_router: String,
+    /// Vehicle I takes its τ from the ROS 2 topic /auv_I/cmd_wrench
+    /// (geometry_msgs/msg/WrenchStamped): before each step k its pose, odometry, reference and
+    /// /clock are published at t_k, and the step waits (up to --step-timeout-s) for the command
+    /// stamped t_k. Repeatable; implies --ros2 and runs in-process.
+    #[arg(long, value_name = "I", value_parser = agent_id, conflicts_with = "hosts")]
+    pub ros2_external: Vec<u32>,
+}
+
+/// `--ros2 [DOMAIN]`: a domain id, or `env` ($ROS_DOMAIN_ID, else 0).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Ros2Domain {
+    /// From the environment.
+    Env,
+    /// This one.
+    Id(u32),
+}
+
+/// A ROS domain id: 0..=232 (DDS's range; rmw_zenoh takes any whole number, ROS tools this).
+fn ros2_domain(s: &str) -> Result<Ros2Domain, String> {
+    if s == "env" {
+        return Ok(Ros2Domain::Env);
+    }
+    match s.trim().parse::<u32>() {
+        Ok(v) if v <= 232 => Ok(Ros2Domain::Id(v)),
+        _ => Err(format!(
+            "must be a ROS domain id, a whole number 0..=232 (got {s:?})"
+        )),
+    }
+}
+
+impl Ros2Domain {
+    /// The domain: this one, or $ROS_DOMAIN_ID (an error naming a bad value), else 0.
+    pub fn resolve(self) -> Result<u32, RunError> {
+        match self {
+            Ros2Domain::Id(d) => Ok(d),
+            Ros2Domain::Env => match std::env::var("ROS_DOMAIN_ID") {
+                Err(_) => Ok(0),
+                Ok(v) if v.trim().is_empty() => Ok(0),
+                Ok(v) => match ros2_domain(&v) {
+                    Ok(Ros2Domain::Id(d)) => Ok(d),
+                    _ => Err(RunError::usage(format!(
+                        "--ros2: ROS_DOMAIN_ID={v:?} is not a ROS domain id (a whole number 0..=232)"
+                    ))),
+                },
+            },
+        }
+    }
 }
 
 /// A number of seconds that must be > 0.

@@ -70,6 +70,17 @@ fn run(cli: &RunArgs) -> anyhow::Result<()> {
     let mut outputs = Outputs::files(cli.out.clone().unwrap_or_else(|| plan.default_out()));
     outputs.figures = Some(cli.agent);
     outputs.live = cli.foxglove;
+    outputs.ros2_bag = cli.ros2_bag;
+    if cli.ros2.is_some() || !cli.ros2_external.is_empty() {
+        let mut external = cli.ros2_external.clone();
+        external.sort_unstable();
+        external.dedup();
+        outputs.ros2 = Some(shoal::output::ros2::Ros2 {
+            domain: cli.ros2.unwrap_or(cli::Ros2Domain::Env).resolve()?,
+            router: cli.ros2_router.clone(),
+            external,
+        });
+    }
     let run_id = cli
         .run_id
         .clone()
@@ -124,7 +135,8 @@ fn backend(cli: &RunArgs, run_id: String) -> Result<Backend, RunError> {
     if let Some(file) = &cli.hosts {
         return hosts_backend(cli, file, run_id);
     }
-    if cli.in_process {
+    if cli.in_process || !cli.ros2_external.is_empty() {
+        // Vehicles driven from outside run in-process (as the Python package's `Sim`).
         return Ok(Backend::InProcess);
     }
     let p = cli.agents.processes()?;

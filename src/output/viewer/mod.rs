@@ -64,9 +64,9 @@ use foxglove::{
 
 use crate::Vec3;
 use crate::config::plan::Plan;
-use crate::output::columns::TELEMETRY_COLUMNS;
+use crate::output::columns::value_index as column;
 use crate::output::metrics::RestartRecord;
-use crate::output::sink::{End, OutputError, Row, Sink};
+use crate::output::sink::{Cadence, End, OutputError, Row, Sink};
 use crate::world::channel::Monitor;
 use scene::{Hull, Scene};
 
@@ -75,15 +75,6 @@ pub const MCAP_FILE: &str = "run.mcap";
 
 /// The live server's address unless one is given.
 pub const DEFAULT_LIVE_ADDR: &str = "127.0.0.1:8765";
-
-/// Where a telemetry row's values are (index into the values after `agent`).
-fn column(name: &str) -> usize {
-    TELEMETRY_COLUMNS
-        .iter()
-        .position(|(c, _)| *c == name)
-        .expect("a telemetry column")
-        - 2
-}
 
 /// The indices of x, y, ψ of the vehicle, its reference and the leader in a row's values.
 #[derive(Debug, Clone, Copy)]
@@ -180,11 +171,8 @@ pub struct Viewer {
     pending_k: Option<u64>,
     buf: Vec<u8>,
     agents: usize,
-    /// Steps between logged steps (`output.log_interval_s`).
-    every: u64,
-    /// Per agent, its latest telemetry row not logged (step, t, values): logged at the end
-    /// if it is the run's last.
-    held: Vec<Option<(u64, f64, Vec<f64>)>>,
+    /// The logged steps (`output.log_interval_s`) and the rows held for the end.
+    cadence: Cadence,
 }
 
 /// A log time in nanoseconds as a message timestamp.
@@ -265,9 +253,11 @@ impl Viewer {
             pending_k: None,
             buf: Vec::with_capacity(512),
             agents: n,
-            every: crate::check::whole_steps(s.output.log_interval_s, s.dt_s)
-                .expect("validated interval"),
-            held: vec![None; n],
+            cadence: Cadence::new(
+                crate::check::whole_steps(s.output.log_interval_s, s.dt_s)
+                    .expect("validated interval"),
+                n,
+            ),
             mcap: None,
             #[cfg(feature = "live")]
             server,
@@ -346,27 +336,16 @@ impl Viewer {
 
     /// Whether step k is a logged step (`output.log_interval_s`).
     pub fn due(&self, k: u64) -> bool {
-        k.is_multiple_of(self.every)
+        self.cadence.due(k)
     }
 
     /// A telemetry row of agent `id` at step k: `values` are the row's columns after
     /// `agent`, as written to telemetry.csv. Logged when k is [`Viewer::due`]; otherwise
     /// held, and logged at the end if no later row comes.
     pub fn row(&mut self, k: u64, t_s: f64, id: u32, values: &[f64]) {
-        let idx = id as usize - 1;
-        if !self.due(k) {
-            match &mut self.held[idx] {
-                Some((hk, ht, hv)) => {
-                    (*hk, *ht) = (k, t_s);
-                    hv.clear();
-                    hv.extend_from_slice(values);
-                }
-                h @ None => *h = Some((k, t_s, values.to_vec())),
-            }
-            return;
+        if self.cadence.take(k, t_s, id, values) {
+            self.log_row(k, t_s, id, values);
         }
-        self.held[idx] = None;
-        self.log_row(k, t_s, id, values);
     }
 
     fn log_row(&mut self, k: u64, t_s: f64, id: u32, values: &[f64]) {
@@ -444,7 +423,7 @@ impl Viewer {
         let ns = k * self.dt_ns;
         let u = self.scene.update(
             stamp(ns),
-            k % self.full_every < self.every,
+            k % self.full_every < self.cadence.every(),
             refs,
             positions,
             links,
@@ -519,7 +498,7 @@ impl Viewer {
         // The run's last rows, where they were not logged steps.
         self.send_transforms();
         for idx in 0..self.agents {
-            if let Some((hk, ht, hv)) = self.held[idx].take() {
+            if let Some((hk, ht, hv)) = self.cadence.held(idx) {
                 self.log_row(hk, ht, idx as u32 + 1, &hv);
             }
         }
