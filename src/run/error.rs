@@ -85,6 +85,28 @@ pub enum BackendError {
         window_s: f64,
     },
     /// The multi-host machinery failed ([`crate::run::hosts`]).
+    /// A vehicle driven from outside got no command for a step in time
+    /// ([`crate::run::external`]).
+    #[error(
+        "vehicle {vehicle}: no command on {topic} stamped t = {t_s} s (step {step}) within {timeout_s} s (--step-timeout-s){ignored}"
+    )]
+    NoCommand {
+        /// The vehicle.
+        vehicle: u32,
+        /// Where its commands come from (`/auv_2/cmd_wrench`).
+        topic: String,
+        /// The step.
+        step: u64,
+        /// t_k, s.
+        t_s: f64,
+        /// How long the step waited, s.
+        timeout_s: f64,
+        /// What was received and ignored, if anything (`; ignored: …`).
+        ignored: String,
+    },
+    /// The driver of vehicles driven from outside failed (it says how).
+    #[error("{0}")]
+    Driver(String),
     #[cfg(feature = "hosts")]
     #[error(transparent)]
     Hosts(Box<crate::run::hosts::error::HostsError>),

@@ -30,6 +30,7 @@
 
 pub mod coordinator;
 pub mod error;
+pub mod external;
 #[cfg(feature = "hosts")]
 pub mod hosts;
 pub mod in_process;
@@ -132,6 +133,20 @@ impl Run {
                 OutputError::Unsupported(crate::features::missing("--foxglove", "live")).into(),
             );
         }
+        if let Some(r) = &outputs.ros2 {
+            if !crate::features::ROS2 {
+                return Err(
+                    OutputError::Unsupported(crate::features::missing("--ros2", "ros2")).into(),
+                );
+            }
+            external::External::new(&plan, &r.external, false)?;
+            if !r.external.is_empty() && !matches!(backend, Backend::InProcess) {
+                return Err(RunError::usage(format!(
+                    "--ros2-external: vehicles driven from outside run in-process, not {}",
+                    backend.name()
+                )));
+            }
+        }
         #[cfg(feature = "hosts")]
         let mut backend = backend;
         #[cfg(feature = "hosts")]
@@ -222,11 +237,20 @@ impl Run {
         self.watch.arm();
         let plan = &*self.plan;
         let recorder = Recorder::create(plan, &self.outputs)?;
+        let ros2 = recorder.ros2().cloned();
         let mut lp = Loop::new(plan, recorder, self.watch.clone());
         let driven: Result<Completed, DriveError> = match &self.backend {
             Backend::InProcess => {
                 let mut b = in_process::InProcess::new(self.plan.clone());
-                lockstep::drive(plan, &mut b, &mut lp, progress)
+                match self
+                    .outputs
+                    .ros2
+                    .as_ref()
+                    .filter(|r| !r.external.is_empty())
+                {
+                    None => lockstep::drive(plan, &mut b, &mut lp, progress),
+                    Some(r) => self.driven_from_ros2(r, ros2.as_ref(), &mut b, &mut lp, progress),
+                }
             }
             Backend::MultiProcess(mp) => {
                 let driven = match ipc::supervisor::start(plan, mp, self.watch.clone()) {
@@ -264,6 +288,47 @@ impl Run {
             memory: completed.memory,
             files,
         })
+    }
+}
+
+impl Run {
+    /// The in-process run with vehicles `r.external` driven from ROS 2 over the run's
+    /// session ([`external::ros2`]).
+    #[cfg(feature = "ros2")]
+    fn driven_from_ros2(
+        &self,
+        r: &crate::output::ros2::Ros2,
+        session: Option<&crate::output::ros2::Session>,
+        b: &mut in_process::InProcess,
+        lp: &mut Loop,
+        progress: &mut dyn FnMut(u64),
+    ) -> Result<Completed, DriveError> {
+        let plan = &*self.plan;
+        let link = session.expect("opened with the outputs").link();
+        let ext = external::External::new(plan, &r.external, false)
+            .map_err(|e| StepError::Backend(error::BackendError::Driver(e.to_string())))?;
+        let mut source = external::ros2::Ros2Commands::new(
+            link,
+            plan,
+            ext.ids(),
+            r.step_timeout,
+            self.watch.clone(),
+        )?;
+        let mut d = external::Driven::new(b, &ext, &mut source);
+        lockstep::drive(plan, &mut d, lp, progress)
+    }
+
+    /// Without the `ros2` feature no run has ROS 2 outputs ([`Run::new`] refuses them).
+    #[cfg(not(feature = "ros2"))]
+    fn driven_from_ros2(
+        &self,
+        _r: &crate::output::ros2::Ros2,
+        _session: Option<&crate::output::ros2::Session>,
+        _b: &mut in_process::InProcess,
+        _lp: &mut Loop,
+        _progress: &mut dyn FnMut(u64),
+    ) -> Result<Completed, DriveError> {
+        unreachable!("refused by Run::new")
     }
 }
 

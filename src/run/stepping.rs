@@ -6,67 +6,32 @@
 //!
 //! Between steps the caller may read the [`State`] at the current time t_k, plan a restart
 //! of an agent at the next boundary (as `--kill`: it reloads the plan's W̄), and drive
-//! vehicles from outside: an *external* vehicle takes the τ its caller gives for each step
-//! (held over the step, through its thrusters' limits) instead of its controller's; its
-//! observer (layer 1) still runs and its estimates still reach its out-neighbours, so the
-//! rest of the formation sees no difference in who drives it. Its network neither acts nor
-//! learns (no W̄ of it is saved). With `residual`, the τ given is added to its controller's
-//! instead (the controller and its learning go on): a learned correction on top of the
-//! paper's law.
+//! vehicles from outside ([`crate::run::external`]: the τ it gives for a step is held over it;
+//! with `residual` it is added to the controller's).
 
 use std::sync::Arc;
 
 use crate::Vec3;
 use crate::config::plan::Plan;
-use crate::model::integration::Drive;
 use crate::output::Outputs;
-use crate::output::metrics::planar_error;
 use crate::output::recorder::Recorder;
 use crate::run::error::RunError;
+use crate::run::external::{Driven, External, Given};
 use crate::run::in_process::InProcess;
 use crate::run::lockstep::Loop;
 use crate::run::signals::{StopFlag, Watch};
 use crate::run::{Outcome, stopped};
 
-/// Every agent at the current time t_k of a [`Sim`], arrays row-major by agent (index =
-/// id − 1).
-#[derive(Debug, Clone, PartialEq)]
-pub struct State {
-    /// k, the next step to take.
-    pub step: u64,
-    /// t_k, s.
-    pub t_s: f64,
-    /// η(t_k), (N, 3).
-    pub eta: Vec<f64>,
-    /// ν(t_k), (N, 3).
-    pub nu: Vec<f64>,
-    /// χ̂(t_k), each agent's estimate of the leader's state, (N, 6).
-    pub chi_hat: Vec<f64>,
-    /// Â(t_k), each agent's estimate of A₀, (N, 6, 6) (row, column).
-    pub a_hat: Vec<f64>,
-    /// η̂ᵢ(t_k) + dᵢ*, the reference its layer 1 gives it (what its controller tracks),
-    /// (N, 3).
-    pub eta_ref: Vec<f64>,
-    /// η₀(t_k) + dᵢ*, its true reference, (N, 3).
-    pub reference: Vec<f64>,
-    /// The τ commanded over the last step (its controller's or its caller's; before the
-    /// thrusters' limits), (N, 3); zeros before the first step.
-    pub tau: Vec<f64>,
-    /// ‖(x, y) − the true reference's (x, y)‖ at t_k, m, (N,) (telemetry's
-    /// `tracking_error_m`).
-    pub tracking_error: Vec<f64>,
-    /// The leader's χ₀(t_k), (6,).
-    pub leader: Vec<f64>,
-}
+pub use crate::run::external::State;
 
 /// An in-process run stepped by its caller (module docs).
 pub struct Sim {
     plan: Arc<Plan>,
     backend: InProcess,
     lp: Loop,
-    external: Vec<u32>,
-    /// The external vehicles' τ is added to their controller's.
-    residual: bool,
+    external: External,
+    /// The τ of the external vehicles for the next steps.
+    given: Given,
     /// Set once the run can take no more steps (finished, diverged or stopped).
     ended: bool,
 }
@@ -76,47 +41,32 @@ impl Sim {
     /// `external` driven by the caller (τ = 0 until told otherwise), their τ added to their
     /// controller's if `residual`.
     pub fn new(plan: Plan, external: &[u32], residual: bool) -> Result<Self, RunError> {
-        let n = plan.topology.agents();
-        let mut external = external.to_vec();
-        external.sort_unstable();
-        external.dedup();
-        if let Some(bad) = external.iter().find(|&&id| !(1..=n).contains(&id)) {
-            return Err(RunError::usage(format!(
-                "external vehicle {bad} is not an agent of {} (agents are 1..={n})",
-                plan.topology_source
-            )));
-        }
+        let external = External::new(&plan, external, residual)?;
         let recorder = Recorder::create(&plan, &Outputs::memory())?;
         // The caller watches for Ctrl-C itself between steps; nothing raises this flag.
         let lp = Loop::new(&plan, recorder, Watch::Flag(StopFlag::new()));
         let plan = Arc::new(plan);
         let backend = InProcess::new(plan.clone());
-        let mut sim = Self {
+        let given = Given(
+            external
+                .ids()
+                .iter()
+                .map(|&id| (id, Vec3::zeros()))
+                .collect(),
+        );
+        Ok(Self {
             plan,
             backend,
             lp,
             external,
-            residual,
+            given,
             ended: false,
-        };
-        for id in sim.external.clone() {
-            sim.drive(id, Vec3::zeros());
-        }
-        Ok(sim)
-    }
-
-    fn drive(&mut self, id: u32, tau: Vec3) {
-        let d = if self.residual {
-            Drive::Add(tau)
-        } else {
-            Drive::Replace(tau)
-        };
-        self.backend.drive_externally(id, Some(d));
+        })
     }
 
     /// Whether the external vehicles' τ is added to their controller's.
     pub fn residual(&self) -> bool {
-        self.residual
+        self.external.residual()
     }
 
     /// The plan.
@@ -126,7 +76,7 @@ impl Sim {
 
     /// The vehicles driven from outside, ascending.
     pub fn external(&self) -> &[u32] {
-        &self.external
+        self.external.ids()
     }
 
     /// The next step k.
@@ -154,11 +104,12 @@ impl Sim {
     /// divergence ends the run: the error carries the telemetry so far.
     pub fn step(&mut self, n: u64, tau: &[(u32, Vec3)]) -> Result<(), RunError> {
         self.check_step(n, tau)?;
-        for &(id, t) in tau {
-            self.drive(id, t);
+        for (id, t) in &mut self.given.0 {
+            *t = tau.iter().find(|(j, _)| j == id).expect("checked").1;
         }
+        let mut driven = Driven::new(&mut self.backend, &self.external, &mut self.given);
         for _ in 0..n {
-            if let Err(e) = self.lp.step(&mut self.backend, &mut |_| {}) {
+            if let Err(e) = self.lp.step(&mut driven, &mut |_| {}) {
                 self.ended = true;
                 return Err(stopped(self.lp.take_recorder(), e, None));
             }
@@ -177,10 +128,10 @@ impl Sim {
             )));
         }
         for (i, (id, t)) in tau.iter().enumerate() {
-            if !self.external.contains(id) {
+            if !self.external.ids().contains(id) {
                 return Err(RunError::usage(format!(
                     "tau for vehicle {id}: it is not external (external: {:?})",
-                    self.external
+                    self.external.ids()
                 )));
             }
             if tau[..i].iter().any(|(j, _)| j == id) {
@@ -194,6 +145,7 @@ impl Sim {
         }
         if let Some(missing) = self
             .external
+            .ids()
             .iter()
             .find(|id| !tau.iter().any(|(j, _)| j == *id))
         {
@@ -217,42 +169,7 @@ impl Sim {
 
     /// Every agent at the current time (before the next step).
     pub fn state(&self) -> State {
-        let ls = self.backend.lockstep();
-        let agents = ls.agents();
-        let n = agents.len();
-        let chi0 = *ls.leader().state();
-        let leader_eta = chi0.fixed_rows::<3>(0).into_owned();
-        let mut s = State {
-            step: self.lp.next_step(),
-            t_s: self.lp.next_step() as f64 * self.plan.scenario.dt_s,
-            eta: Vec::with_capacity(3 * n),
-            nu: Vec::with_capacity(3 * n),
-            chi_hat: Vec::with_capacity(6 * n),
-            a_hat: Vec::with_capacity(36 * n),
-            eta_ref: Vec::with_capacity(3 * n),
-            reference: Vec::with_capacity(3 * n),
-            tau: vec![0.0; 3 * n],
-            tracking_error: Vec::with_capacity(n),
-            leader: chi0.iter().copied().collect(),
-        };
-        for a in agents {
-            let (eta, offset, est) = (a.eta(), a.offset(), a.estimate());
-            s.eta.extend(eta.iter());
-            s.nu.extend(a.nu().iter());
-            s.chi_hat.extend(est.chi.iter());
-            for r in 0..6 {
-                s.a_hat.extend((0..6).map(|c| est.a[(r, c)]));
-            }
-            s.eta_ref
-                .extend((est.chi.fixed_rows::<3>(0).into_owned() + offset).iter());
-            s.reference.extend((leader_eta + offset).iter());
-            s.tracking_error
-                .push(planar_error(&eta, &leader_eta, &offset));
-        }
-        for (i, r) in self.backend.reports().iter().enumerate() {
-            s.tau[3 * i..3 * i + 3].copy_from_slice(r.tau.as_slice());
-        }
-        s
+        State::of(&self.backend, self.lp.next_step(), self.plan.scenario.dt_s)
     }
 
     /// After the last step: the outcome, as [`crate::run::Run::execute`] returns it (the

@@ -79,6 +79,7 @@ fn run(cli: &RunArgs) -> anyhow::Result<()> {
             domain: cli.ros2.unwrap_or(cli::Ros2Domain::Env).resolve()?,
             router: cli.ros2_router.clone(),
             external,
+            step_timeout: std::time::Duration::from_secs_f64(cli.agents.step_timeout_s),
         });
     }
     let run_id = cli

@@ -80,6 +80,8 @@ pub struct Ros2 {
     pub router: String,
     /// The vehicles driven from ROS 2 (`--ros2-external`), ascending.
     pub external: Vec<u32>,
+    /// How long a step waits for their commands (`--step-timeout-s`).
+    pub step_timeout: std::time::Duration,
 }
 
 /// The live topics' zenoh session (`--ros2`), opened before anything is written; without
