@@ -84,7 +84,6 @@ pub enum BackendError {
         /// `--restart-window-s`.
         window_s: f64,
     },
-    /// The multi-host machinery failed ([`crate::run::hosts`]).
     /// A vehicle driven from outside got no command for a step in time
     /// ([`crate::run::external`]).
     #[error(
@@ -101,12 +100,13 @@ pub enum BackendError {
         t_s: f64,
         /// How long the step waited, s.
         timeout_s: f64,
-        /// What was received and ignored, if anything (`; ignored: …`).
+        /// What was received and ignored, if anything (`; N commands ignored, …`).
         ignored: String,
     },
     /// The driver of vehicles driven from outside failed (it says how).
     #[error("{0}")]
     Driver(String),
+    /// The multi-host machinery failed ([`crate::run::hosts`]).
     #[cfg(feature = "hosts")]
     #[error(transparent)]
     Hosts(Box<crate::run::hosts::error::HostsError>),

@@ -4,6 +4,7 @@
 //! creating and the opening side use, and the `agent` command line ([`AgentCommand`]),
 //! written by the supervisor and parsed by the agent with the same code. What crosses a network
 //! is [`net`]: explicit little-endian encodings of the same messages, never these layouts.
+//! What ROS 2 nodes read and send is [`ros2`] (message definitions, CDR, rmw_zenoh's layout).
 //!
 //! Each payload has a stable `#[type_name]`, so any process that declares the same layout
 //! (an outside client, e.g. the iceoryx2 Python package of the same version) can open the

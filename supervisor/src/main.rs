@@ -93,6 +93,23 @@ fn run(cli: &RunArgs) -> anyhow::Result<()> {
         if let Some(addr) = cli.foxglove {
             eprintln!("supervisor: live on ws://{addr} (Foxglove WebSocket protocol)");
         }
+        if let Some(r) = &run.outputs().ros2 {
+            let driven: Vec<String> = r
+                .external
+                .iter()
+                .map(|i| format!("/auv_{i}/cmd_wrench"))
+                .collect();
+            eprintln!(
+                "supervisor: ROS 2 topics in domain {} through the zenoh router at {}{}",
+                r.domain,
+                r.router,
+                if driven.is_empty() {
+                    String::new()
+                } else {
+                    format!("; τ from {}", driven.join(", "))
+                }
+            );
+        }
     }
     let mut progress = Progress::new(run.plan(), cli.quiet, cli.progress_interval_s);
     let outcome = run.execute(&mut |k| progress.step(k));

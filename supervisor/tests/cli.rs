@@ -1191,4 +1191,32 @@ fn options_of_features_this_build_lacks_are_refused_naming_the_build_command() {
     }
     assert_eq!(o.status.code(), Some(2), "{err}");
     assert!(!out.exists(), "the output directory was made");
+
+    // `--ros2` with no zenoh router at the endpoint (port 1 of loopback: nothing listens).
+    let o = supervisor(&[
+        "--topology",
+        "topologies/ring.toml",
+        "--in-process",
+        "--duration-s",
+        "0.1",
+        "--ros2",
+        "--ros2-router",
+        "tcp/127.0.0.1:1",
+        "--out",
+        out.to_str().unwrap(),
+        "--quiet",
+    ]);
+    let err = stderr(&o);
+    let refusal = "--ros2 needs the 'ros2' feature, which this build does not have: cargo build --release --features ros2";
+    if cfg!(feature = "ros2") {
+        assert!(
+            !err.contains(refusal)
+                && err.contains("--ros2: no zenoh router reachable at tcp/127.0.0.1:1"),
+            "{err}"
+        );
+    } else {
+        assert!(err.contains(refusal), "{err}");
+    }
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(!out.exists(), "the output directory was made");
 }

@@ -102,6 +102,16 @@ impl Link {
             namespace: "/".into(),
             name: NODE_NAME.into(),
         };
+        // As rmw_zenoh does at start: ask the router for the graph. Its answer comes after the
+        // declarations it forwarded when this session connected, so the subscribers already
+        // there are known before the first message goes out (none of it is lost to them).
+        let graph = session
+            .liveliness()
+            .get(format!("{}/{}/**", rmw::ADMIN_SPACE, r.domain))
+            .timeout(std::time::Duration::from_millis(CONNECT_TIMEOUT_MS))
+            .wait()
+            .map_err(zerr("ask the router for the ROS 2 graph"))?;
+        while graph.recv().is_ok() {}
         let token = session
             .liveliness()
             .declare_token(rmw::node_token(&node))

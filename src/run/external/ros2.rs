@@ -7,7 +7,11 @@
 //! `geometry_msgs/msg/WrenchStamped` on `/auv_I/cmd_wrench` whose header stamp is t_k: its
 //! force's x and y and its torque's z are τ = (X, Y, N) of step k, in the vehicle's body
 //! frame (`frame_id` empty or `auv_I`). Commands stamped earlier are stale and dropped; later
-//! ones are kept for their step. A command that does not decode, is not finite or names
+//! ones are kept for their step. While no command comes the step's state is published again
+//! (after 20 ms, then twice as long each time, at most every 500 ms), so a node that
+//! subscribed late, or whose subscription had not reached this session when the state went
+//! out, still gets it; a node answers each state it receives (a repeated command of the same
+//! stamp is the same command). A command that does not decode, is not finite or names
 //! another frame is ignored (counted, and named if the step then times out); nothing a
 //! publisher sends can stop the run but the absence of a command, which ends it after
 //! `--step-timeout-s` with an error naming the topic and the step.
@@ -33,6 +37,12 @@ use crate::wire::ros2::types;
 
 /// Commands kept for later steps per vehicle, at most.
 const MAX_PENDING: usize = 4096;
+
+/// A step's state is published again if no command came within this, then twice as long
+/// each time, up to [`MAX_RESEND`].
+const FIRST_RESEND: Duration = Duration::from_millis(20);
+/// The longest pause between two publications of a step's state.
+const MAX_RESEND: Duration = Duration::from_millis(500);
 
 /// The topic vehicle `id` takes its commands from.
 pub fn command_topic(id: u32) -> Topic {
@@ -216,7 +226,10 @@ impl Commands for Ros2Commands {
     ) -> Result<(), StepError> {
         self.publish(k, nodes)?;
         let ns = k * self.dt_ns;
-        let deadline = Instant::now() + self.timeout;
+        let start = Instant::now();
+        let deadline = start + self.timeout;
+        let mut resend = FIRST_RESEND;
+        let mut resend_at = start + resend;
         loop {
             // Whatever has arrived first, so that the step's own command is seen.
             while let Ok((slot, data)) = self.rx.try_recv() {
@@ -257,8 +270,16 @@ impl Commands for Ros2Commands {
                 }
                 .into());
             }
-            let wait = (deadline - now).min(Duration::from_millis(50));
-            if let Ok((slot, data)) = self.rx.recv_timeout(wait) {
+            if now >= resend_at {
+                // Nobody answered: the node may have missed the state (it subscribed late, or
+                // its subscription had not reached this session yet). Say it again, less and
+                // less often.
+                self.publish(k, nodes)?;
+                resend = (resend * 2).min(MAX_RESEND);
+                resend_at = now + resend;
+            }
+            let wait = deadline.min(resend_at) - now;
+            if let Ok((slot, data)) = self.rx.recv_timeout(wait.min(Duration::from_millis(50))) {
                 self.take(slot, &data, ns);
             }
         }

@@ -23,6 +23,7 @@
 //! | `hosts_toml` | hosts.toml (`HostsFile::parse`) | yes |
 //! | `resolved_toml` | a run's resolved.toml, as agents and host daemons read it ([`Resolved::parse`]) | no |
 //! | `figures_csv` | the CSV files figures are drawn from ([`Columns::parse`]) | no |
+//! | `ros2_command` | a ROS 2 node's command ([`decode_wrench_stamped`]) and rmw_zenoh's attachment ([`Attachment::decode`]) | no |
 
 use shoal::config::plan::Resolved;
 use shoal::config::scenario::Scenario;
@@ -30,6 +31,9 @@ use shoal::model::weights::Knowledge;
 use shoal::output::figures::Columns;
 use shoal::sweep::Sweep;
 use shoal::wire::net::{Encode, Reader, Writer};
+use shoal::wire::ros2::cdr;
+use shoal::wire::ros2::messages::decode_wrench_stamped;
+use shoal::wire::ros2::rmw::Attachment;
 use shoal::wire::{AgentCommand, Control, EstimateMsg, Record};
 use shoal::world::topology::{Generated, Topology};
 use std::path::Path;
@@ -63,10 +67,11 @@ pub const TARGETS: &[Target] = &[
     ("hosts_toml", hosts_toml),
     ("resolved_toml", resolved_toml),
     ("figures_csv", figures_csv),
+    ("ros2_command", ros2_command),
 ];
 
 /// Every target of any build, for the replay's check that each corpus has its target.
-pub const ALL_TARGETS: [&str; 11] = [
+pub const ALL_TARGETS: [&str; 12] = [
     "wire_net",
     "wire_host",
     "sealed",
@@ -78,6 +83,7 @@ pub const ALL_TARGETS: [&str; 11] = [
     "hosts_toml",
     "resolved_toml",
     "figures_csv",
+    "ros2_command",
 ];
 
 /// The name file decoders are given, which their errors must name.
@@ -263,5 +269,49 @@ pub fn figures_csv(data: &[u8]) -> Outcome {
     match Columns::parse(t, Path::new("fuzz.csv")) {
         Ok(_) => Ok(()),
         Err(e) => names(e, "fuzz.csv"),
+    }
+}
+
+/// A ROS 2 node's bytes (`--ros2-external`): the payload as a `WrenchStamped`, the same bytes
+/// as rmw_zenoh's attachment. A command that decodes encodes to one that decodes to the
+/// same values (bit for bit; CDR's padding bytes are not read, so they need not be zero) and
+/// is no longer than the input up to the padding some writers add at its end; an attachment
+/// re-encodes to the same bytes.
+pub fn ros2_command(data: &[u8]) -> Outcome {
+    let wrench = decode_wrench_stamped(data).map(|c| {
+        let mut buf = Vec::new();
+        let mut w = cdr::Writer::new(&mut buf);
+        w.i32(c.stamp.sec);
+        w.u32(c.stamp.nanosec);
+        w.string(&c.frame_id);
+        for v in c.force.iter().chain(&c.torque) {
+            w.f64(*v);
+        }
+        let again = decode_wrench_stamped(&buf).expect("a command re-encoded decodes");
+        let bits = |c: &shoal::wire::ros2::messages::WrenchCommand| {
+            (
+                c.stamp,
+                c.frame_id.clone(),
+                c.force.map(f64::to_bits),
+                c.torque.map(f64::to_bits),
+            )
+        };
+        assert_eq!(
+            bits(&again),
+            bits(&c),
+            "a command re-encoded decodes to another"
+        );
+        assert!(buf.len() <= data.len() && data.len() - buf.len() < 4);
+    });
+    match Attachment::decode(data) {
+        Some(a) => {
+            assert_eq!(
+                a.encode()[..],
+                data[..],
+                "an attachment re-encodes to other bytes"
+            );
+            Ok(())
+        }
+        None => wrench.map_err(|e| e.to_string()),
     }
 }

@@ -115,9 +115,33 @@ duration_s = 5.0
 "channel.loss" = [0.0, 0.3]
 "#;
 
+fn wrench(frame: &str) -> Vec<u8> {
+    let mut buf = Vec::new();
+    shoal::wire::ros2::messages::wrench_stamped(
+        &mut buf,
+        shoal::wire::ros2::messages::Stamp::of_ns(1_240_000_000),
+        frame,
+        [12.5, -3.0, 0.75],
+    );
+    buf
+}
+
 /// Every target's seeds: (target, seed name, bytes).
 pub fn seeds() -> Vec<(&'static str, &'static str, Vec<u8>)> {
     let s: Vec<(&'static str, &'static str, Vec<u8>)> = vec![
+        ("ros2_command", "wrench", wrench("auv_2")),
+        ("ros2_command", "wrench_no_frame", wrench("")),
+        (
+            "ros2_command",
+            "attachment",
+            shoal::wire::ros2::rmw::Attachment {
+                sequence: 3,
+                timestamp_ns: 1_766_000_000_000_000_000,
+                gid: [9; 16],
+            }
+            .encode()
+            .to_vec(),
+        ),
         ("wire_net", "estimate", frame(1, &estimate(2))),
         (
             "wire_net",
