@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import ROOT, read_telemetry
+from conftest import ROOT, read_telemetry, shm_entries
 
 import zenoh
 from rosbags.rosbag2 import Reader
@@ -232,7 +232,17 @@ def router(port: int):
     conf.insert_json5("mode", '"router"')
     conf.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
     conf.insert_json5("scouting/multicast/enabled", "false")
+    # The Python package's zenoh would make a shared-memory segment in /dev/shm and leave it.
+    conf.insert_json5("transport/shared_memory/enabled", "false")
     return zenoh.open(conf)
+
+
+@pytest.fixture(autouse=True)
+def nothing_left_in_dev_shm():
+    before = shm_entries()
+    yield
+    left = shm_entries() - before
+    assert not left, f"left in /dev/shm: {sorted(left)}"
 
 
 @pytest.fixture(scope="module")

@@ -154,6 +154,22 @@ pub enum VehicleTopic {
     Reference = 3,
 }
 
+impl VehicleTopic {
+    /// Every one, in order.
+    pub const ALL: [VehicleTopic; 4] = [
+        VehicleTopic::Pose,
+        VehicleTopic::Odom,
+        VehicleTopic::Wrench,
+        VehicleTopic::Reference,
+    ];
+    /// What a driven vehicle's driver publishes before each step.
+    pub const STATE: [VehicleTopic; 3] = [
+        VehicleTopic::Pose,
+        VehicleTopic::Odom,
+        VehicleTopic::Reference,
+    ];
+}
+
 /// The topics of a run of `n` agents: per agent (pose, odom, wrench, reference), then
 /// `/leader/pose`, `/leader/odom`, `/tf`, `/formation/markers`, `/clock` ([`Index`]).
 pub fn topics(n: u32) -> Vec<Topic> {
@@ -247,17 +263,19 @@ pub struct VehicleState {
     pub twist: [f64; 3],
     /// η̂ + d.
     pub reference: Planar,
+    /// τ = (X, Y, N) commanded over the step.
+    pub tau: [f64; 3],
 }
 
-/// Vehicle `id`'s message on its topic `t` (not the wrench) into `buf`.
+/// Vehicle `id`'s message on its topic `t` into `buf`.
 pub fn encode_vehicle(buf: &mut Vec<u8>, t: VehicleTopic, stamp: Stamp, id: u32, s: &VehicleState) {
     match t {
         VehicleTopic::Pose => messages::pose_stamped(buf, stamp, MAP_NED, &s.pose),
         VehicleTopic::Odom => {
             messages::odometry(buf, stamp, MAP_NED, &vehicle_frame(id), &s.pose, s.twist)
         }
+        VehicleTopic::Wrench => messages::wrench_stamped(buf, stamp, &vehicle_frame(id), s.tau),
         VehicleTopic::Reference => messages::pose_stamped(buf, stamp, MAP_NED, &s.reference),
-        VehicleTopic::Wrench => unreachable!("a wrench is not a state"),
     }
 }
 
@@ -332,19 +350,8 @@ impl<P: Publish> Topics<P> {
             skip,
             layout: Layout::new(),
             pending: None,
-            poses: vec![
-                Planar {
-                    x: 0.0,
-                    y: 0.0,
-                    psi: 0.0
-                };
-                n as usize
-            ],
-            leader: Planar {
-                x: 0.0,
-                y: 0.0,
-                psi: 0.0,
-            },
+            poses: vec![Planar::default(); n as usize],
+            leader: Planar::default(),
             edges: [(u64::MAX, Vec::new()), (u64::MAX, Vec::new())],
             scratch: Vec::new(),
             buf: Vec::with_capacity(1024),
@@ -395,23 +402,13 @@ impl<P: Publish> Topics<P> {
             pose: planar(l.eta),
             twist: [v[l.nu], v[l.nu + 1], v[l.nu + 2]],
             reference: planar(l.reference),
+            tau: [v[l.tau], v[l.tau + 1], v[l.tau + 2]],
         };
         self.poses[id as usize - 1] = state.pose;
-        for t in [
-            VehicleTopic::Pose,
-            VehicleTopic::Odom,
-            VehicleTopic::Reference,
-        ] {
+        for t in VehicleTopic::ALL {
             encode_vehicle(&mut self.buf, t, stamp, id, &state);
             self.put(self.index.vehicle(id, t), ns)?;
         }
-        messages::wrench_stamped(
-            &mut self.buf,
-            stamp,
-            &vehicle_frame(id),
-            [v[l.tau], v[l.tau + 1], v[l.tau + 2]],
-        );
-        self.put(self.index.vehicle(id, VehicleTopic::Wrench), ns)?;
         if id == self.n {
             self.step_done()?;
         }
@@ -491,11 +488,7 @@ impl<P: Publish> Topics<P> {
             ns: "links",
             id: 0,
             shape: Shape::LineList,
-            pose: Planar {
-                x: 0.0,
-                y: 0.0,
-                psi: 0.0,
-            },
+            pose: Planar::default(),
             scale: [0.05, 0.0, 0.0],
             color: [0.6, 0.6, 0.6, 0.8],
             points,

@@ -56,7 +56,8 @@ pub fn command_topic(id: u32) -> Topic {
 struct Vehicle {
     id: u32,
     topic: String,
-    state: [Publisher; 3],
+    /// Its publishers of [`VehicleTopic::STATE`].
+    state: Vec<Publisher>,
     /// Commands for later steps, by stamp (ns).
     pending: BTreeMap<u64, Vec3>,
 }
@@ -111,15 +112,14 @@ impl Ros2Commands {
                     })?,
             );
             tokens.push(link.declare(&t, Kind::Subscription)?.0);
-            let publisher = |vt: VehicleTopic| link.publisher(&topics[index.vehicle(id, vt)]);
+            let mut state = Vec::with_capacity(VehicleTopic::STATE.len());
+            for vt in VehicleTopic::STATE {
+                state.push(link.publisher(&topics[index.vehicle(id, vt)])?);
+            }
             vehicles.push(Vehicle {
                 id,
                 topic: t.name,
-                state: [
-                    publisher(VehicleTopic::Pose)?,
-                    publisher(VehicleTopic::Odom)?,
-                    publisher(VehicleTopic::Reference)?,
-                ],
+                state,
                 pending: BTreeMap::new(),
             });
         }
@@ -160,12 +160,9 @@ impl Ros2Commands {
                 pose: planar(&s.eta),
                 twist: [s.nu[i], s.nu[i + 1], s.nu[i + 2]],
                 reference: planar(&s.eta_ref),
+                tau: [s.tau[i], s.tau[i + 1], s.tau[i + 2]],
             };
-            for (p, t) in v.state.iter_mut().zip([
-                VehicleTopic::Pose,
-                VehicleTopic::Odom,
-                VehicleTopic::Reference,
-            ]) {
+            for (p, t) in v.state.iter_mut().zip(VehicleTopic::STATE) {
                 encode_vehicle(&mut self.buf, t, stamp, v.id, &state);
                 p.put(&self.buf).map_err(Self::driver)?;
             }

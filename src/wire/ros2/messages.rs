@@ -32,7 +32,7 @@ impl Stamp {
 }
 
 /// A planar pose: (x, y) and the rotation ψ about z, in a frame.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Planar {
     /// x, m.
     pub x: f64,
