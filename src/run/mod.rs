@@ -99,6 +99,8 @@ pub struct Run {
     watch: Watch,
     backend: Backend,
     outputs: Outputs,
+    /// The vehicles driven from ROS 2 (`--ros2-external`), checked against the plan.
+    external: Option<external::External>,
     /// Where each host's agents are (multi-host runs).
     #[cfg(feature = "hosts")]
     parts: Option<crate::world::topology::partition::Partition>,
@@ -140,7 +142,6 @@ impl Run {
                     OutputError::Unsupported(crate::features::missing("--ros2", "ros2")).into(),
                 );
             }
-            external::External::new(&plan, &r.external, false)?;
             if !r.external.is_empty() && !matches!(backend, Backend::InProcess) {
                 return Err(RunError::usage(format!(
                     "--ros2-external: vehicles driven from outside run in-process, not {}",
@@ -148,6 +149,10 @@ impl Run {
                 )));
             }
         }
+        let external = match outputs.ros2.as_ref().filter(|r| !r.external.is_empty()) {
+            Some(r) => Some(external::External::new(&plan, &r.external, false)?),
+            None => None,
+        };
         #[cfg(feature = "hosts")]
         let mut backend = backend;
         #[cfg(feature = "hosts")]
@@ -163,6 +168,7 @@ impl Run {
             watch: Watch::Signals,
             backend,
             outputs,
+            external,
             #[cfg(feature = "hosts")]
             parts,
         })
@@ -243,14 +249,11 @@ impl Run {
         let driven: Result<Completed, DriveError> = match &self.backend {
             Backend::InProcess => {
                 let mut b = in_process::InProcess::new(self.plan.clone());
-                match self
-                    .outputs
-                    .ros2
-                    .as_ref()
-                    .filter(|r| !r.external.is_empty())
-                {
+                match &self.external {
                     None => lockstep::drive(plan, &mut b, &mut lp, progress),
-                    Some(r) => self.driven_from_ros2(r, ros2.as_ref(), &mut b, &mut lp, progress),
+                    Some(ext) => {
+                        self.driven_from_ros2(ext, ros2.as_ref(), &mut b, &mut lp, progress)
+                    }
                 }
             }
             Backend::MultiProcess(mp) => {
@@ -293,21 +296,24 @@ impl Run {
 }
 
 impl Run {
-    /// The in-process run with vehicles `r.external` driven from ROS 2 over the run's
-    /// session ([`external::ros2`]).
+    /// The in-process run with vehicles `ext` driven from ROS 2 over the run's session
+    /// ([`external::ros2`]).
     #[cfg(feature = "ros2")]
     fn driven_from_ros2(
         &self,
-        r: &crate::output::ros2::Ros2,
+        ext: &external::External,
         session: Option<&crate::output::ros2::Session>,
         b: &mut in_process::InProcess,
         lp: &mut Loop,
         progress: &mut dyn FnMut(u64),
     ) -> Result<Completed, DriveError> {
         let plan = &*self.plan;
+        let r = self
+            .outputs
+            .ros2
+            .as_ref()
+            .expect("vehicles driven from ROS 2");
         let link = session.expect("opened with the outputs").link();
-        let ext = external::External::new(plan, &r.external, false)
-            .map_err(|e| StepError::Backend(error::BackendError::Driver(e.to_string())))?;
         let mut source = external::ros2::Ros2Commands::new(
             link,
             plan,
@@ -315,7 +321,7 @@ impl Run {
             r.step_timeout,
             self.watch.clone(),
         )?;
-        let mut d = external::Driven::new(b, &ext, &mut source);
+        let mut d = external::Driven::new(b, ext, &mut source);
         lockstep::drive(plan, &mut d, lp, progress)
     }
 
@@ -323,7 +329,7 @@ impl Run {
     #[cfg(not(feature = "ros2"))]
     fn driven_from_ros2(
         &self,
-        _r: &crate::output::ros2::Ros2,
+        _ext: &external::External,
         _session: Option<&crate::output::ros2::Session>,
         _b: &mut in_process::InProcess,
         _lp: &mut Loop,
