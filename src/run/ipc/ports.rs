@@ -24,6 +24,9 @@ pub struct Nodes {
     pub wake: Node<WakeService>,
 }
 
+/// Tries of a node's creation beyond the first.
+const NODE_ATTEMPTS: u64 = 4;
+
 impl Nodes {
     /// Both nodes of a process named `name`; the supervisor's handle SIGINT and SIGTERM
     /// (`catch_signals`: its waits report them), an agent's leave them alone.
@@ -44,12 +47,25 @@ impl Nodes {
             mode: SignalHandlingMode,
             what: &'static str,
         ) -> Result<Node<S>, BackendError> {
-            NodeBuilder::new()
-                .name(name)
-                .config(cfg)
-                .signal_handling_mode(mode)
-                .create::<S>()
-                .map_err(iox(what))
+            // Two processes creating their first node under one root at once can fail with
+            // InternalError (two runs of a `-j 2 --multi-process` sweep did once, in CI): a
+            // second try, a little later, finds what the other made.
+            let mut attempt = 0;
+            loop {
+                match NodeBuilder::new()
+                    .name(name)
+                    .config(cfg)
+                    .signal_handling_mode(mode)
+                    .create::<S>()
+                {
+                    Ok(n) => return Ok(n),
+                    Err(_) if attempt < NODE_ATTEMPTS => {
+                        attempt += 1;
+                        std::thread::sleep(std::time::Duration::from_millis(10 * attempt));
+                    }
+                    Err(e) => return Err(iox(what)(e)),
+                }
+            }
         }
         Ok(Self {
             main: node(&name, &opts.config()?, mode, "create the process's node")?,
