@@ -181,6 +181,11 @@ pub trait Sink: Send {
     fn finish(&mut self, end: &End<'_>) -> Result<(), OutputError>;
 }
 
+/// h in whole nanoseconds, as the logs stamp step k (k · h): `run.mcap`, the ROS 2 topics.
+pub fn dt_ns(dt_s: f64) -> u64 {
+    (dt_s * 1e9).round() as u64
+}
+
 /// Which telemetry rows an output that samples them logs (`run.mcap`, the ROS 2 bag and
 /// topics): those of every `every`-th step, and each agent's last row however it falls
 /// (held until [`Cadence::held`] hands it over at the end).

@@ -40,6 +40,7 @@ pub mod live;
 
 use crate::config::plan::Plan;
 use crate::output::columns::value_index;
+pub use crate::output::sink::dt_ns;
 use crate::output::sink::{Cadence, End, OutputError, Row, Sink};
 use crate::output::viewer::scene::Hull;
 use crate::wire::ros2::messages::{self, Marker, Planar, Shape, Stamp, Transform};
@@ -509,11 +510,6 @@ impl<P: Publish> Topics<P> {
         self.step_done()?;
         self.out.close(status)
     }
-}
-
-/// h in whole nanoseconds (as `run.mcap` stamps its steps).
-pub fn dt_ns(dt_s: f64) -> u64 {
-    (dt_s * 1e9).round() as u64
 }
 
 impl<P: Publish> Sink for Topics<P> {

@@ -218,7 +218,7 @@ impl Viewer {
         let hulls = (1..=n as u32)
             .map(|i| Hull::of_mass(s.vehicle(i).expect("validated").mass_kg))
             .collect();
-        let dt_ns = (s.dt_s * 1e9).round() as u64;
+        let dt_ns = crate::output::sink::dt_ns(s.dt_s);
         let mut v = Self {
             poses: (1..=n).map(|i| pose_ch(format!("/auv_{i}/pose"))).collect(),
             references: (1..=n)
