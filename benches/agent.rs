@@ -150,7 +150,7 @@ fn memory_floor(c: &mut Criterion, p: u32, len: usize) {
     // Cache-line aligned, as the simulator's weights.
     let mut w = weights_from(
         &(0..len)
-            .map(|i| (i as f64 * 0.37).sin())
+            .map(|i| libm::sin(i as f64 * 0.37))
             .collect::<Vec<_>>(),
     );
     // SAFETY (all calls below): AVX-512F was detected above.

@@ -23,7 +23,7 @@ fn bench(c: &mut Criterion) {
         // Cache-line aligned, as the simulator's weights.
         let w = weights_from(
             &(0..3 * n)
-                .map(|i| (i as f64 * 0.37).sin())
+                .map(|i| libm::sin(i as f64 * 0.37))
                 .collect::<Vec<_>>(),
         );
         let mut act = l.activation();

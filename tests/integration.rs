@@ -55,7 +55,7 @@ fn compare(mode: Mode, substeps: usize) {
     // Recall uses fixed non-trivial weights; learning starts from zero as in the paper.
     let w0: Vec<f64> = match mode {
         Mode::Learn => vec![0.0; n],
-        Mode::Recall => (0..n).map(|i| 5.0 * (i as f64 * 0.013).sin()).collect(),
+        Mode::Recall => (0..n).map(|i| 5.0 * libm::sin(i as f64 * 0.013)).collect(),
     };
     let (mut xa, mut wa, mut xb, mut wb) = (x0, w0.clone(), x0, w0);
     let mut scratch = Scratch::new(&d.lattice);

@@ -121,7 +121,7 @@ fn ring_converges_at_the_rate_of_h_slowest_eigenvalue() {
         "beta2 * lambda_min(H) = {predicted}"
     );
     let e = lockstep_a_errors("ring", &[10.0, 20.0]);
-    let observed = (e[0] / e[1]).ln() / 10.0;
+    let observed = libm::log(e[0] / e[1]) / 10.0;
     assert!(
         (observed - predicted).abs() < 0.02 * predicted,
         "observed decay rate {observed}, predicted {predicted} (errors {e:?})"
@@ -154,7 +154,7 @@ fn lockstep_state_lag_is_the_zero_order_hold_and_shrinks_with_h() {
         "lag {e1:e} at h = 1 ms, {e2:e} at 0.5 ms"
     );
     // About (h/2)·|χ̇₀| for the agent that hears the leader.
-    let chi_dot = 80.0f64.hypot(80.0).hypot(80f64.to_radians());
+    let chi_dot = libm::hypot(libm::hypot(80.0, 80.0), 80f64.to_radians());
     assert!(
         e1 > 0.3 * 0.5e-3 * chi_dot && e1 < 1.5 * 0.5e-3 * chi_dot,
         "lag {e1:e}"

@@ -122,9 +122,9 @@ pub fn slot(formation: Formation, k: u32, n: u32, s: f64) -> [f64; 2] {
     match formation {
         Formation::Circle if n < 2 => [0.0, 0.0],
         Formation::Circle => {
-            let radius = s / (2.0 * (std::f64::consts::PI / nf).sin());
+            let radius = s / (2.0 * libm::sin(std::f64::consts::PI / nf));
             let a = std::f64::consts::TAU * k / nf;
-            [radius * a.cos(), radius * a.sin()]
+            [radius * libm::cos(a), radius * libm::sin(a)]
         }
         Formation::Line => [0.0, (k - (nf - 1.0) / 2.0) * s],
         Formation::Wedge => {
@@ -169,8 +169,8 @@ pub fn expand(
             let a = std::f64::consts::TAU * a;
             let turn = f.heading_spread_rad * (2.0 * d.uniform() - 1.0);
             v.eta0 = [
-                chi0[0] + dx + r * a.cos(),
-                chi0[1] + dy + r * a.sin(),
+                chi0[0] + dx + r * libm::cos(a),
+                chi0[1] + dy + r * libm::sin(a),
                 chi0[2] + turn,
             ];
             v.nu0 = [0.0; 3];
@@ -238,13 +238,13 @@ mod tests {
         });
         let v = expand(&s, 50);
         assert_eq!(v.len(), 50);
-        let radius = 4.0 / (2.0 * (std::f64::consts::PI / 50.0).sin());
+        let radius = 4.0 / (2.0 * libm::sin(std::f64::consts::PI / 50.0));
         for (k, a) in v.iter().enumerate() {
             assert_eq!(a.id, k as u32 + 1);
-            let r = a.offset[0].hypot(a.offset[1]);
+            let r = libm::hypot(a.offset[0], a.offset[1]);
             assert!((r - radius).abs() < 1e-9, "agent {}: r = {r}", a.id);
             let b = &v[(k + 1) % 50];
-            let gap = (a.offset[0] - b.offset[0]).hypot(a.offset[1] - b.offset[1]);
+            let gap = libm::hypot(a.offset[0] - b.offset[0], a.offset[1] - b.offset[1]);
             assert!((gap - 4.0).abs() < 1e-9, "gap {gap}");
             // Starts on its slot, still, heading as the leader's.
             assert_eq!(a.eta0, [a.offset[0], 80.0 + a.offset[1], 0.0]);
@@ -323,8 +323,8 @@ mod tests {
         let mut moved = 0.0f64;
         for a in &v {
             let (dx, dy) = (a.eta0[0] - a.offset[0], a.eta0[1] - 80.0 - a.offset[1]);
-            assert!(dx.hypot(dy) <= 3.0);
-            moved = moved.max(dx.hypot(dy));
+            assert!(libm::hypot(dx, dy) <= 3.0);
+            moved = moved.max(libm::hypot(dx, dy));
             assert!(a.eta0[2].abs() <= 0.5);
         }
         assert!(moved > 1.0);

@@ -16,6 +16,7 @@
 use sha2::Digest;
 
 use crate::model::controller::{ControllerConfig, Gains, Mode};
+use crate::model::expm::expm;
 use crate::model::integration::{self, Drive, Dynamics, Moment, Scratch, Small};
 use crate::model::observer::{Coupling, Estimate, NeighbourHold, ObserverGains};
 use crate::model::plant::{Plant, VehicleConfig};
@@ -395,11 +396,11 @@ impl Agent {
                 for h in self.links.held() {
                     let Some((age, e)) = h.message else { continue };
                     let w = h.weight;
-                    let phi = (e.a * half).exp();
+                    let phi = expm(&(e.a * half));
                     let mut chi = if age == 0 {
                         e.chi
                     } else {
-                        (e.a * (age as f64 * self.dt)).exp() * e.chi
+                        expm(&(e.a * (age as f64 * self.dt))) * e.chi
                     };
                     for c in sched.iter_mut() {
                         c.chi_sum += chi * w;

@@ -9,6 +9,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::check::Problems;
+use crate::model::expm::expm;
 use crate::{Mat6, Vec6};
 
 /// A₀ from its rows.
@@ -37,7 +38,7 @@ pub fn assumption1_violation(a0: &Mat6) -> Option<String> {
 
 /// The exact solution χ₀(t) = e^{A₀t} χ₀(0).
 pub fn exact_state(a0: &Mat6, chi0: &Vec6, t: f64) -> Vec6 {
-    (a0 * t).exp() * chi0
+    expm(&(a0 * t)) * chi0
 }
 
 /// The leader's state at the step boundaries t_k = k h.
@@ -54,7 +55,7 @@ impl LeaderTrajectory {
     pub fn new(a0: Mat6, chi0: Vec6, h: f64) -> Self {
         Self {
             a0,
-            propagator: (a0 * h).exp(),
+            propagator: expm(&(a0 * h)),
             state: chi0,
             step: 0,
         }
@@ -166,7 +167,7 @@ mod tests {
             l.advance();
             if k % 997 == 0 || k == 300_000 {
                 let t = k as f64 * h;
-                let (s, c) = t.sin_cos();
+                let (s, c) = libm::sincos(t);
                 let want = Vec6::new(a * s, a * c, b * s, a * c, a * s, b * c);
                 worst = worst.max((l.state() - want).amax());
             }
@@ -176,7 +177,7 @@ mod tests {
         assert!(worst < 1e-8, "worst deviation {worst}");
         // The matrix exponential agrees with the closed form too.
         let t = 123.4;
-        let (si, co) = f64::sin_cos(t);
+        let (si, co) = libm::sincos(t);
         let want = Vec6::new(a * si, a * co, b * si, a * co, a * si, b * co);
         assert!((exact_state(&a0, &chi0, t) - want).amax() < 1e-9);
     }

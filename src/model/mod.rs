@@ -12,7 +12,9 @@
 
 pub mod agent;
 pub mod controller;
+pub mod expm;
 pub mod integration;
+pub mod kernels;
 pub mod leader;
 pub mod observer;
 pub mod plant;

@@ -173,9 +173,9 @@ impl Plant {
         let d = match self.delta {
             DeltaKind::None => Vec3::zeros(),
             DeltaKind::Auv2 => Vec3::new(0.2 * u * u + 0.3 * v, -0.95, 0.33 * r.abs()),
-            DeltaKind::Auv3 => Vec3::new(-0.58 + v.cos(), 0.23 * r * r * r, 0.74 * u * u),
+            DeltaKind::Auv3 => Vec3::new(-0.58 + libm::cos(v), 0.23 * r * r * r, 0.74 * u * u),
             DeltaKind::Auv4 => Vec3::new(-0.31, 0.0, 0.38 * u * u + v * v * v),
-            DeltaKind::Auv5 => Vec3::new(v.sin(), (u + r).cos(), -0.65),
+            DeltaKind::Auv5 => Vec3::new(libm::sin(v), libm::cos(u + r), -0.65),
         };
         // × 1 (every written vehicle) is exact: the paper's bits do not change.
         d.component_mul(&self.delta_scale)
@@ -436,7 +436,7 @@ mod tests {
         let r = rotation(0.3);
         // Surge along the body x-axis moves the vehicle along (cos ψ, sin ψ).
         let v = r * Vec3::new(1.0, 0.0, 0.0);
-        assert!((v.x - 0.3f64.cos()).abs() < 1e-15 && (v.y - 0.3f64.sin()).abs() < 1e-15);
+        assert!((v.x - libm::cos(0.3)).abs() < 1e-15 && (v.y - libm::sin(0.3)).abs() < 1e-15);
         assert!((r * r.transpose() - Mat3::identity()).norm() < 1e-15);
     }
 
@@ -526,9 +526,9 @@ mod tests {
         let want = [
             Vec3::zeros(),
             Vec3::new(0.2 * 4.0 - 0.15, -0.95, 0.33 * 0.3),
-            Vec3::new(-0.58 + (-0.5f64).cos(), 0.23 * 0.027, 0.74 * 4.0),
+            Vec3::new(-0.58 + libm::cos(-0.5), 0.23 * 0.027, 0.74 * 4.0),
             Vec3::new(-0.31, 0.0, 0.38 * 4.0 - 0.125),
-            Vec3::new((-0.5f64).sin(), 2.3f64.cos(), -0.65),
+            Vec3::new(libm::sin(-0.5), libm::cos(2.3), -0.65),
         ];
         for (v, w) in s.vehicles.iter_mut().zip(want) {
             assert!(

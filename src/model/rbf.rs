@@ -17,6 +17,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::Vec3;
 use crate::check::Problems;
+use crate::model::kernels;
 
 /// Bytes of a cache line (and of a 512-bit vector) on the project's machines.
 pub const CACHE_LINE: usize = 64;
@@ -131,7 +132,7 @@ impl Lattice {
         let centres = [axis(0), axis(1), axis(2)];
         let inv_width_sq = 1.0 / (spec.width * spec.width);
         let spacing: [f64; 3] = std::array::from_fn(|a| centres[a][1] - centres[a][0]);
-        let decay = spacing.map(|d| (-2.0 * d * d * inv_width_sq).exp());
+        let decay = spacing.map(|d| libm::exp(-2.0 * d * d * inv_width_sq));
         Self {
             spec,
             p,
@@ -204,13 +205,13 @@ impl Lattice {
             let (delta, q) = (self.spacing[a], self.decay[a]);
             let m = (((z[a] - c[0]) / delta).round().max(0.0) as usize).min(p - 1);
             let d = z[a] - c[m];
-            e[m] = (-d * d * self.inv_width_sq).exp();
-            let mut up = ((2.0 * d - delta) * delta * self.inv_width_sq).exp();
+            e[m] = libm::exp(-d * d * self.inv_width_sq);
+            let mut up = libm::exp((2.0 * d - delta) * delta * self.inv_width_sq);
             for i in m + 1..p {
                 e[i] = e[i - 1] * up;
                 up *= q;
             }
-            let mut down = ((-2.0 * d - delta) * delta * self.inv_width_sq).exp();
+            let mut down = libm::exp((-2.0 * d - delta) * delta * self.inv_width_sq);
             for i in (0..m).rev() {
                 e[i] = e[i + 1] * down;
                 down *= q;
@@ -228,7 +229,7 @@ impl Lattice {
     /// The reference for tests and benchmarks; the simulator never calls it.
     pub fn direct(&self, z: &Vec3) -> Vec<f64> {
         (0..self.neurons())
-            .map(|n| (-(z - self.centre(n)).norm_squared() * self.inv_width_sq).exp())
+            .map(|n| libm::exp(-(z - self.centre(n)).norm_squared() * self.inv_width_sq))
             .collect()
     }
 }
@@ -240,9 +241,6 @@ pub struct Activation {
     e: [Vec<f64>; 3],
     uv: Vec<f64>,
 }
-
-/// The largest supported P (lattice points per axis).
-pub const MAX_POINTS_PER_AXIS: usize = 64;
 
 impl Activation {
     /// The per-axis factors (e_u, e_v, e_r).
@@ -259,15 +257,7 @@ impl Activation {
     /// the inner sum runs along whole rows of P contiguous weights (it vectorises), and the
     /// summation order is fixed, so results are reproducible.
     pub fn dot(&self, w: &[f64]) -> f64 {
-        let p = self.p;
-        assert_eq!(w.len(), p * p * p);
-        let er = &self.e[2];
-        with_row_len!(
-            p,
-            P,
-            dot_rows::<P>(w, &self.uv, er),
-            dot_rows_dyn(p, w, &self.uv, er)
-        )
+        kernels::contract(self.p, w, &self.uv, &self.e[2])
     }
 
     /// WₖᵀS for the three outputs of output-major weights `w` (length 3P³).
@@ -290,7 +280,7 @@ impl Activation {
 
     /// S(Z)ᵀS(Z') = Πₐ (e_a · e'_a): 3P multiply-adds instead of P³.
     pub fn inner(&self, other: &Activation) -> f64 {
-        (0..3).map(|a| dot(&self.e[a], &other.e[a])).product()
+        (0..3).map(|a| kernels::dot(&self.e[a], &other.e[a])).product()
     }
 
     /// Writes the dense S(Z) (P³ values) into `out`.
@@ -303,304 +293,9 @@ impl Activation {
     }
 }
 
-/// Calls `$body` with the const `$P` equal to the row length `$p` where the kernels are
-/// compiled for it: every row length up to 16 and every multiple of 4 up to 64 (the ones with
-/// explicit-vector kernels, and those runs use: 16 is the paper's). Compile-time row lengths
-/// keep per-lane accumulators in registers. Any other length of 2..=64 runs `$other`, the
-/// same arithmetic in the same order with the length at run time (the same bits, a little
-/// slower; 36 fewer copies of every kernel to compile).
-macro_rules! with_row_len {
-    ($p:expr, $P:ident, $body:expr, $other:expr) => {
-        match $p {
-            2 => {
-                const $P: usize = 2;
-                $body
-            }
-            3 => {
-                const $P: usize = 3;
-                $body
-            }
-            4 => {
-                const $P: usize = 4;
-                $body
-            }
-            5 => {
-                const $P: usize = 5;
-                $body
-            }
-            6 => {
-                const $P: usize = 6;
-                $body
-            }
-            7 => {
-                const $P: usize = 7;
-                $body
-            }
-            8 => {
-                const $P: usize = 8;
-                $body
-            }
-            9 => {
-                const $P: usize = 9;
-                $body
-            }
-            10 => {
-                const $P: usize = 10;
-                $body
-            }
-            11 => {
-                const $P: usize = 11;
-                $body
-            }
-            12 => {
-                const $P: usize = 12;
-                $body
-            }
-            13 => {
-                const $P: usize = 13;
-                $body
-            }
-            14 => {
-                const $P: usize = 14;
-                $body
-            }
-            15 => {
-                const $P: usize = 15;
-                $body
-            }
-            16 => {
-                const $P: usize = 16;
-                $body
-            }
-            20 => {
-                const $P: usize = 20;
-                $body
-            }
-            24 => {
-                const $P: usize = 24;
-                $body
-            }
-            28 => {
-                const $P: usize = 28;
-                $body
-            }
-            32 => {
-                const $P: usize = 32;
-                $body
-            }
-            36 => {
-                const $P: usize = 36;
-                $body
-            }
-            40 => {
-                const $P: usize = 40;
-                $body
-            }
-            44 => {
-                const $P: usize = 44;
-                $body
-            }
-            48 => {
-                const $P: usize = 48;
-                $body
-            }
-            52 => {
-                const $P: usize = 52;
-                $body
-            }
-            56 => {
-                const $P: usize = 56;
-                $body
-            }
-            60 => {
-                const $P: usize = 60;
-                $body
-            }
-            64 => {
-                const $P: usize = 64;
-                $body
-            }
-            other if (2..=$crate::model::rbf::MAX_POINTS_PER_AXIS).contains(&other) => $other,
-            other => panic!("lattice points per axis must be in 2..=64 (got {other})"),
-        }
-    };
-}
-pub(crate) use with_row_len;
-
-/// Σ_(i,j) uv[(i,j)] · w[(i,j), ·] over rows of P weights, then the dot with `er`.
-///
-/// Row (i, j) goes into accumulator (i·P + j) mod 4 (four chains break the add latency),
-/// the four are combined as (a₀ + a₁) + (a₂ + a₃), and every multiply-add is fused
-/// (`mul_add`: one rounding, the same bits with or without hardware FMA).
-/// [`crate::model::integration`]'s weight update computes the same sum in the same order.
-#[inline(never)]
-fn dot_rows<const P: usize>(w: &[f64], uv: &[f64], er: &[f64]) -> f64 {
-    #[cfg(target_arch = "x86_64")]
-    if P.is_multiple_of(8) && w.len().is_multiple_of(4 * P) && is_x86_feature_detected!("avx512f") {
-        // SAFETY: this CPU has AVX-512F.
-        return unsafe { dot_rows512::<P>(w, uv, er) };
-    }
-    dot_rows_portable::<P>(w, uv, er)
-}
-
-/// [`dot_rows`] with 512-bit vectors (P a multiple of 8, whole quads of rows): the same
-/// fused operations on the same elements into the same accumulators (lane l is element l),
-/// so the same bits, with the 4·P/8 accumulators in registers.
-///
-/// # Safety
-/// The CPU must support AVX-512F.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-unsafe fn dot_rows512<const P: usize>(w: &[f64], uv: &[f64], er: &[f64]) -> f64 {
-    use std::arch::x86_64::*;
-    const MAX_VECTORS: usize = MAX_POINTS_PER_AXIS / 8;
-    let q = P / 8;
-    let rows = w.len() / P;
-    assert!(rows.is_multiple_of(4) && uv.len() >= rows && q <= MAX_VECTORS);
-    let mut a = [[_mm512_setzero_pd(); MAX_VECTORS]; 4];
-    // Loads through checked slices, not pointer offsets: the offsets' debug-build UB checks
-    // would cost more than the arithmetic.
-    for (quad, c4) in w.chunks_exact(4 * P).zip(uv.chunks_exact(4)) {
-        for (g, ag) in a.iter_mut().enumerate() {
-            let c = _mm512_set1_pd(c4[g]);
-            let row = &quad[g * P..(g + 1) * P];
-            for (at, x8) in ag.iter_mut().zip(row.chunks_exact(8)) {
-                // SAFETY: x8 holds 8 values.
-                let x = unsafe { _mm512_loadu_pd(x8.as_ptr()) };
-                *at = _mm512_fmadd_pd(c, x, *at);
-            }
-        }
-    }
-    let mut acc = [[0.0f64; P]; 4];
-    for (g, ag) in a.iter().enumerate() {
-        for (t, at) in ag.iter().enumerate().take(q) {
-            // SAFETY: 8t + 7 < P.
-            unsafe { _mm512_storeu_pd(acc[g].as_mut_ptr().add(8 * t), *at) };
-        }
-    }
-    finish_rows::<P>(&acc, er)
-}
-
-fn dot_rows_portable<const P: usize>(w: &[f64], uv: &[f64], er: &[f64]) -> f64 {
-    let mut acc = [[0.0f64; P]; 4];
-    let quads = w.chunks_exact(4 * P);
-    let first_tail_row = (w.len() - quads.remainder().len()) / P;
-    for (quad, c) in quads.clone().zip(uv.chunks_exact(4)) {
-        for g in 0..4 {
-            let row = quad[g * P..(g + 1) * P].try_into().expect("rows of P");
-            accumulate_row::<P>(&mut acc[g], c[g], row);
-        }
-    }
-    for (t, row) in quads.remainder().chunks_exact(P).enumerate() {
-        let ij = first_tail_row + t;
-        accumulate_row::<P>(&mut acc[ij % 4], uv[ij], row.try_into().expect("rows of P"));
-    }
-    finish_rows::<P>(&acc, er)
-}
-
-/// [`dot_rows_portable`] with the row length `p` at run time: the same fused operations on the
-/// same elements into the same accumulators, so the same bits.
-fn dot_rows_dyn(p: usize, w: &[f64], uv: &[f64], er: &[f64]) -> f64 {
-    let mut acc = [[0.0f64; MAX_POINTS_PER_AXIS]; 4];
-    let quads = w.chunks_exact(4 * p);
-    let first_tail_row = (w.len() - quads.remainder().len()) / p;
-    for (quad, c) in quads.clone().zip(uv.chunks_exact(4)) {
-        for g in 0..4 {
-            accumulate_row_dyn(&mut acc[g][..p], c[g], &quad[g * p..(g + 1) * p]);
-        }
-    }
-    for (t, row) in quads.remainder().chunks_exact(p).enumerate() {
-        let ij = first_tail_row + t;
-        accumulate_row_dyn(&mut acc[ij % 4][..p], uv[ij], row);
-    }
-    finish_rows_dyn(&acc, p, er)
-}
-
-/// [`accumulate_row`] for a row of any length.
-#[inline(always)]
-pub(crate) fn accumulate_row_dyn(acc: &mut [f64], c: f64, row: &[f64]) {
-    for (a, x) in acc.iter_mut().zip(row) {
-        *a = c.mul_add(*x, *a);
-    }
-}
-
-/// [`finish_rows`] for rows of `p`, the accumulators' first `p` lanes.
-#[inline(always)]
-pub(crate) fn finish_rows_dyn(acc: &[[f64; MAX_POINTS_PER_AXIS]; 4], p: usize, er: &[f64]) -> f64 {
-    let mut total = 0.0;
-    for l in 0..p {
-        let a = (acc[0][l] + acc[1][l]) + (acc[2][l] + acc[3][l]);
-        total = a.mul_add(er[l], total);
-    }
-    total
-}
-
-/// acc += c · row, fused.
-#[inline(always)]
-pub(crate) fn accumulate_row<const P: usize>(acc: &mut [f64; P], c: f64, row: &[f64; P]) {
-    for l in 0..P {
-        acc[l] = c.mul_add(row[l], acc[l]);
-    }
-}
-
-/// ((a₀ + a₁) + (a₂ + a₃)) · er, the last step of [`dot_rows`].
-#[inline(always)]
-pub(crate) fn finish_rows<const P: usize>(acc: &[[f64; P]; 4], er: &[f64]) -> f64 {
-    let mut total = 0.0;
-    for l in 0..P {
-        let a = (acc[0][l] + acc[1][l]) + (acc[2][l] + acc[3][l]);
-        total = a.mul_add(er[l], total);
-    }
-    total
-}
-
-/// Σ aₖbₖ with four independent fused accumulators (the order is fixed, so results are
-/// reproducible).
-#[inline]
-pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
-    let mut acc = [0.0f64; 4];
-    let (ca, cb) = (a.chunks_exact(4), b.chunks_exact(4));
-    let (ra, rb) = (ca.remainder(), cb.remainder());
-    for (x, y) in ca.zip(cb) {
-        for k in 0..4 {
-            acc[k] = x[k].mul_add(y[k], acc[k]);
-        }
-    }
-    let mut tail = 0.0;
-    for (x, y) in ra.iter().zip(rb) {
-        tail = x.mul_add(*y, tail);
-    }
-    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    /// The contraction with the row length at run time gives the compiled one's bits.
-    #[test]
-    fn the_run_time_row_length_dot_is_bit_identical_to_the_compiled_one() {
-        fn check<const P: usize>() {
-            let l = Lattice::new(LatticeSpec {
-                points_per_axis: P as u32,
-                ..LatticeSpec::default()
-            });
-            let mut act = l.activation();
-            l.activate(&Vec3::new(31.0, -12.5, 0.7), &mut act);
-            let w: Vec<f64> = (0..P * P * P).map(|i| (i as f64 * 0.53).cos()).collect();
-            let er = &act.factors()[2];
-            assert_eq!(
-                dot_rows_dyn(P, &w, act.row_factors(), er).to_bits(),
-                dot_rows::<P>(&w, act.row_factors(), er).to_bits(),
-                "P = {P}"
-            );
-        }
-        check::<2>();
-        check::<7>();
-        check::<8>();
-        check::<16>();
-        check::<24>();
-    }
 
     fn paper() -> Lattice {
         Lattice::new(LatticeSpec::default())
@@ -640,7 +335,7 @@ mod tests {
         let mut dense = vec![0.0; l.neurons()];
         // Deterministic pseudo-random weights and inputs (no RNG dependency needed).
         let w: Vec<f64> = (0..l.neurons())
-            .map(|n| (n as f64 * 0.7311).sin() * 3.0)
+            .map(|n| libm::sin(n as f64 * 0.7311) * 3.0)
             .collect();
         for z in [
             Vec3::new(0.0, 0.0, 0.0),
@@ -668,46 +363,5 @@ mod tests {
             let want_inner: f64 = direct.iter().zip(l.direct(&z2)).map(|(a, b)| a * b).sum();
             assert!((act.inner(&act2) - want_inner).abs() < 1e-11 * want_inner.max(1e-300));
         }
-    }
-}
-
-#[cfg(all(test, target_arch = "x86_64"))]
-mod simd_tests {
-    use super::*;
-
-    /// The contraction a run uses (the 512-bit one where the CPU has AVX-512F) and the
-    /// portable one give the same bits.
-    #[test]
-    fn the_512_bit_contraction_is_bit_identical() {
-        let avx512 = is_x86_feature_detected!("avx512f");
-        if !avx512 {
-            // Some machines of this kind are AMD EPYCs without AVX-512: there the dispatch
-            // never picks the 512-bit contraction; the dispatched one is still compared.
-            eprintln!(
-                "NOT COMPARED: this CPU lacks AVX-512F, so the 512-bit contraction (never used \
-                 on this CPU) is not checked here; the dispatched contraction is"
-            );
-        }
-        fn check<const P: usize>() {
-            let rows = P * P;
-            let w: Vec<f64> = (0..rows * P).map(|i| (i as f64 * 0.77).sin()).collect();
-            let uv: Vec<f64> = (0..rows).map(|i| (i as f64 * 0.13).cos()).collect();
-            let er: Vec<f64> = (0..P).map(|i| (-(i as f64) * 0.2).exp()).collect();
-            let a = dot_rows_portable::<P>(&w, &uv, &er);
-            assert_eq!(
-                a.to_bits(),
-                dot_rows::<P>(&w, &uv, &er).to_bits(),
-                "P = {P}, dispatched"
-            );
-            if is_x86_feature_detected!("avx512f") {
-                // SAFETY: checked just above.
-                let b = unsafe { dot_rows512::<P>(&w, &uv, &er) };
-                assert_eq!(a.to_bits(), b.to_bits(), "P = {P}");
-            }
-        }
-        check::<8>();
-        check::<16>();
-        check::<24>();
-        check::<64>();
     }
 }

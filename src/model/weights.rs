@@ -378,7 +378,7 @@ mod tests {
             lattice,
             window_s: [8.0, 10.0],
             samples: 2001,
-            weights: (0..3 * 64).map(|i| (i as f64).sin()).collect(),
+            weights: (0..3 * 64).map(|i| libm::sin(i as f64)).collect(),
         }
     }
 

@@ -89,7 +89,7 @@ pub fn observer_error(chi_hat: &Vec6, chi0: &Vec6) -> f64 {
 /// The planar distance of η to η₀ + d.
 pub fn planar_error(eta: &Vec3, leader_eta: &Vec3, offset: &Vec3) -> f64 {
     let e = eta - (leader_eta + offset);
-    e.x.hypot(e.y)
+    libm::hypot(e.x, e.y)
 }
 
 /// A step report with the true F at its time.

@@ -282,7 +282,7 @@ where
                     (a.min(p.2), b.max(p.3))
                 });
                 let log = log && lo > 0.0 && hi > 10.0 * lo;
-                let ty = |v: f64| if log { v.log10() } else { v };
+                let ty = |v: f64| if log { libm::log10(v) } else { v };
                 let xs: Vec<f64> = all.iter().map(|p| p.0).collect();
                 let (x0, x1) = range(&xs, 0.04);
                 let ys: Vec<f64> = all.iter().flat_map(|p| [ty(p.2), ty(p.3)]).collect();
@@ -356,7 +356,7 @@ where
                     (a.min(x.q[0]), b.max(x.q[4]))
                 });
                 let log = log && lo > 0.0 && hi > 10.0 * lo;
-                let ty = |v: f64| if log { v.log10() } else { v };
+                let ty = |v: f64| if log { libm::log10(v) } else { v };
                 let ys: Vec<f64> = present
                     .iter()
                     .flat_map(|b| [ty(b.q[0]), ty(b.q[4])])
@@ -469,7 +469,7 @@ where
         mesh.x_labels(x_ticks);
     }
     mesh.x_label_formatter(x_fmt)
-        .y_label_formatter(&|v| if log { tick(10f64.powf(*v)) } else { tick(*v) })
+        .y_label_formatter(&|v| if log { tick(libm::pow(10.0, *v)) } else { tick(*v) })
         .x_desc(labels.0)
         .y_desc(y_desc)
         .label_style(("sans-serif", 13))

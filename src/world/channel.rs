@@ -253,7 +253,7 @@ impl Link {
         match self.loss_range {
             None => self.loss,
             Some((r50, w)) => {
-                let l = 1.0 / (1.0 + (-(range_m - r50) / w).exp());
+                let l = 1.0 / (1.0 + libm::exp(-(range_m - r50) / w));
                 1.0 - (1.0 - self.loss) * (1.0 - l)
             }
         }
@@ -483,7 +483,7 @@ impl<T> Links<T> {
             let range = if self.ideal {
                 0.0
             } else {
-                (from[0] - position[0]).hypot(from[1] - position[1])
+                libm::hypot(from[0] - position[0], from[1] - position[1])
             };
             inbox.offer(link, self.seed, k, range, msg);
         }
@@ -551,7 +551,7 @@ impl<T> Links<T> {
             if !link.sends_at(k) {
                 continue;
             }
-            let range = (from[0] - position[0]).hypot(from[1] - position[1]);
+            let range = libm::hypot(from[0] - position[0], from[1] - position[1]);
             if link.fate(self.seed, k, range) == Some(k) {
                 heard.push(msg);
             }

@@ -41,7 +41,7 @@ pub struct Current {
 impl Current {
     /// (V_c(t), V̇_c(t)) in the earth frame.
     pub fn at(&self, t: f64) -> (Vec3, Vec3) {
-        let (s, c) = (self.omega * t + self.phase).sin_cos();
+        let (s, c) = libm::sincos(self.omega * t + self.phase);
         let v = Vec3::new(
             self.mean[0] + self.amplitude[0] * s,
             self.mean[1] + self.amplitude[1] * s,

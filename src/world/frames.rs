@@ -9,6 +9,6 @@ use crate::Mat3;
 /// R(ψ), the body-to-earth rotation (Fossen; model-decisions §1). The controller's J is the
 /// same matrix.
 pub fn rotation(psi: f64) -> Mat3 {
-    let (s, c) = psi.sin_cos();
+    let (s, c) = libm::sincos(psi);
     Mat3::new(c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0)
 }

@@ -1240,7 +1240,7 @@ mod tests {
     #[test]
     fn decimation_keeps_every_extreme() {
         let x: Vec<f64> = (0..100_000).map(f64::from).collect();
-        let mut y: Vec<f64> = x.iter().map(|t| (t * 1e-3).sin()).collect();
+        let mut y: Vec<f64> = x.iter().map(|t| libm::sin(t * 1e-3)).collect();
         y[31_337] = 50.0;
         y[77_777] = -40.0;
         let d = decimate(&x, &y);

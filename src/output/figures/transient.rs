@@ -155,7 +155,7 @@ mod tests {
         // after that.
         let slow: Vec<f64> = t
             .iter()
-            .map(|&s| 50.0 * (-s / 2.0).exp() * (3.0 * s).cos())
+            .map(|&s| 50.0 * libm::exp(-s / 2.0) * libm::cos(3.0 * s))
             .collect();
         let tol = tolerance_of(&[-50.0, 20.0, 50.0, f64::NAN]);
         assert_eq!(tol, 2.0);

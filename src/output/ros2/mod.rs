@@ -388,7 +388,7 @@ impl<P: Publish> Topics<P> {
             self.leader = planar(l.leader);
             let chi0 = Vec6::from_column_slice(chi0);
             let rate = (self.a0 * chi0).fixed_rows::<3>(0).into_owned();
-            let (s, c) = self.leader.psi.sin_cos();
+            let (s, c) = libm::sincos(self.leader.psi);
             let twist = [
                 c * rate[0] + s * rate[1],
                 -s * rate[0] + c * rate[1],

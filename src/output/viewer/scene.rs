@@ -37,7 +37,7 @@ impl Hull {
     /// (V = π/6 · L · D²): a 25 kg vehicle is 1.3 m long.
     pub fn of_mass(mass_kg: f64) -> Self {
         let v = mass_kg / RHO_KG_M3;
-        let length_m = (6.0 * SLENDERNESS * SLENDERNESS * v / std::f64::consts::PI).cbrt();
+        let length_m = libm::cbrt(6.0 * SLENDERNESS * SLENDERNESS * v / std::f64::consts::PI);
         Self {
             length_m,
             diameter_m: length_m / SLENDERNESS,
@@ -47,7 +47,7 @@ impl Hull {
 
 /// Rotation by ψ about the frame's z axis.
 pub fn yaw(psi: f64) -> Quaternion {
-    let (s, c) = (psi / 2.0).sin_cos();
+    let (s, c) = libm::sincos(psi / 2.0);
     Quaternion {
         x: 0.0,
         y: 0.0,

@@ -45,7 +45,7 @@ pub struct Planar {
 impl Planar {
     /// The quaternion (x, y, z, w) of the rotation ψ about z.
     pub fn quaternion(&self) -> [f64; 4] {
-        let (s, c) = (0.5 * self.psi).sin_cos();
+        let (s, c) = libm::sincos(0.5 * self.psi);
         [0.0, 0.0, s, c]
     }
 }

@@ -565,7 +565,7 @@ mod tests {
         let lam = ring.slowest_consensus_rate();
         let mu = 1.0 - lam;
         assert!(
-            (mu.powi(5) + mu.powi(4) - 1.0).abs() < 1e-9,
+            (mu * mu * mu * mu * mu + mu * mu * mu * mu - 1.0).abs() < 1e-9,
             "lambda = {lam}"
         );
         assert!((lam - 0.1433).abs() < 1e-3, "lambda = {lam}");

@@ -113,7 +113,7 @@ impl Track<'_> {
 /// The hull of a vehicle at (x, y) heading ψ, `len` long: nose, shoulders, stern, in the
 /// plane's coordinates (body x along (cos ψ, sin ψ), body y along (−sin ψ, cos ψ)).
 fn hull(x: f64, y: f64, psi: f64, len: f64) -> Vec<(f64, f64)> {
-    let (s, c) = psi.sin_cos();
+    let (s, c) = libm::sincos(psi);
     let (l, b) = (len / 2.0, len / 6.0);
     [
         (l, 0.0),
@@ -407,7 +407,7 @@ impl<'a> Scene<'a> {
                 continue;
             };
             let (dx, dy) = (b.0 - a.0, b.1 - a.1);
-            let d = dx.hypot(dy);
+            let d = libm::hypot(dx, dy);
             if d.is_nan() || d <= 1.2 * len {
                 continue; // too close to draw an arrow between them
             }
@@ -501,12 +501,12 @@ mod tests {
             let t = k as f64 * 0.02;
             // From (57.4, 55.7) m at t = 0: the upper right of the picture.
             let (lx, ly, lpsi) = (
-                80.0 * (t + 0.8).sin(),
-                80.0 * (t + 0.8).cos(),
-                1.4 * t.sin(),
+                80.0 * libm::sin(t + 0.8),
+                80.0 * libm::cos(t + 0.8),
+                1.4 * libm::sin(t),
             );
             for v in &scenario.vehicles {
-                let e = 10.0 * (-t).exp();
+                let e = 10.0 * libm::exp(-t);
                 let (x, y) = (lx + v.offset[0] + e, ly + v.offset[1] - e);
                 csv.push_str(&format!(
                     "{t},{},{x},{y},{},{lx},{ly},{lpsi}\n",
