@@ -580,7 +580,7 @@ fn event_round_trip<S: iceoryx2::service::Service>(kind: &str, rounds: u64, tag:
     drop((l, n));
     drop(node);
     event_options(&prefix, &root)
-        .remove_isolated_leftovers()
+        .remove_isolated_leftovers(shoal::run::ipc::service::Existing::NOTHING)
         .unwrap();
     us
 }

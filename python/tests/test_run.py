@@ -57,7 +57,7 @@ def test_the_paper_scenario_gives_the_cli_bits_and_columns(cli, no_shm_left):
     assert not hasattr(r, "measured")  # the paper scenario has no sensor noise
 
 
-def test_a_lossy_acoustic_scenario_with_a_seed_gives_the_cli_bits(cli, tmp_path):
+def test_a_lossy_acoustic_scenario_with_a_seed_gives_the_cli_bits_also_by_seed_and_set_flags(cli, tmp_path):
     text = (ROOT / "scenarios/acoustic.toml").read_text()
     text, seeds = re.subn(r"(?m)^seed = 1$", "seed = 3", text)
     assert seeds == 1
@@ -76,6 +76,10 @@ def test_a_lossy_acoustic_scenario_with_a_seed_gives_the_cli_bits(cli, tmp_path)
     assert r.summary["final_state_sha256"] == summary_of(d)["final_state_sha256"]
     assert r.summary["seed"] == 3
     assert_columns_equal(r, d)
+    # The CLI's own --seed and --set give the same run as seed= and set=.
+    flags = cli("--scenario", "scenarios/acoustic.toml", "--topology", "topologies/ring.toml",
+                "--duration-s", "30", "--in-process", "--seed", "3", "--set", "channel.loss=0.3")
+    assert summary_of(flags)["final_state_sha256"] == r.summary["final_state_sha256"]
     assert r.measured.shape[2] == 6 and r.tau_applied.shape[2] == 3
     other = shoal.run(
         scenario=ROOT / "scenarios/acoustic.toml",

@@ -126,6 +126,31 @@ pub fn scenario_of(v: Value) -> Result<Scenario, KeyError> {
     })
 }
 
+/// `KEY=VALUE` as `--set` takes it: the key path before the first `=`, the value after it
+/// as a TOML value (`0.3`, `true`, `[1, 2]`, `"text"`, `{ x = 1 }`), or, if it is not one,
+/// as the string it is (`acoustic`). Only the form is checked here; [`set_path`] and the
+/// scenario's validation check the key and the value, as for a sweep's and Python's `set`.
+pub fn assignment(text: &str) -> Result<(String, Value), KeyError> {
+    let Some((key, value)) = text.split_once('=') else {
+        return Err(KeyError(format!(
+            "`{text}` is not KEY=VALUE (e.g. channel.loss=0.3)"
+        )));
+    };
+    let key = key.trim();
+    segments(key)?;
+    let value = value.trim();
+    if value.is_empty() {
+        return Err(KeyError(format!("`{text}`: {key} is given no value")));
+    }
+    let parsed = toml::from_str::<toml::Table>(&format!("v = {value}"))
+        .ok()
+        .and_then(|mut t| t.remove("v"));
+    Ok((
+        key.to_string(),
+        parsed.unwrap_or_else(|| Value::String(value.to_string())),
+    ))
+}
+
 /// A value as a sweep shows it (its TOML form, floats with their point, so a CSV reader
 /// types the column as written; strings without quotes).
 pub fn show(v: &Value) -> String {
@@ -168,5 +193,19 @@ mod tests {
                 .contains("is not an index")
         );
         assert!(set_path(&mut v, "a..b", Value::Integer(1)).is_err());
+    }
+
+    #[test]
+    fn an_assignment_is_a_key_path_and_a_toml_value_or_a_word() {
+        let a = |t: &str| assignment(t).unwrap();
+        assert_eq!(a("channel.loss=0.3"), ("channel.loss".into(), Value::Float(0.3)));
+        assert_eq!(a(" seed = 7 "), ("seed".into(), Value::Integer(7)));
+        assert_eq!(a("channel.model=acoustic").1, Value::String("acoustic".into()));
+        assert_eq!(a("name=\"a b\"").1, Value::String("a b".into()));
+        assert_eq!(a("a=[1, 2]").1.as_array().map(Vec::len), Some(2));
+        assert_eq!(a("x=a=b").1, Value::String("a=b".into()));
+        for bad in ["channel.loss", "=0.3", "channel.loss=", "a..b=1", "v[x]=1"] {
+            assert!(assignment(bad).is_err(), "{bad}");
+        }
     }
 }

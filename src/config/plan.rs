@@ -50,6 +50,9 @@ pub enum PlanError {
     /// Inconsistent options (the message names the option and its rule).
     #[error("{0}")]
     Usage(String),
+    /// `SHOAL_ISA` names no instruction set of the kernels.
+    #[error(transparent)]
+    Isa(#[from] crate::model::kernels::IsaError),
 }
 
 impl PlanError {
@@ -131,6 +134,7 @@ impl Plan {
         mode: Mode,
         weights_dir: Option<&Path>,
     ) -> Result<Self, PlanError> {
+        crate::model::kernels::requested()?;
         let mut scenario = scenario;
         let mut warnings = scenario.validate(scenario_source)?;
         let n = topology.agents();

@@ -257,12 +257,13 @@ impl Run {
                 }
             }
             Backend::MultiProcess(mp) => {
+                let before = mp.ipc.existing();
                 let driven = match ipc::supervisor::start(plan, mp, self.watch.clone()) {
                     Ok(mut b) => lockstep::drive(plan, &mut b, &mut lp, progress),
                     Err(e) => Err(e.into()),
                 };
                 // The agents are gone (the backend dropped): clean up after them.
-                match (driven, mp.ipc.remove_isolated_leftovers()) {
+                match (driven, mp.ipc.remove_isolated_leftovers(before)) {
                     (Ok(_), Err(e)) => Err(StepError::from(e).into()),
                     (d, _) => d,
                 }

@@ -123,11 +123,13 @@ pub struct AgentArgs {
     /// The `agent` binary (default: the one beside this executable).
     #[arg(long, value_name = "FILE")]
     pub agent_bin: Option<PathBuf>,
-    /// iceoryx2 shared-memory prefix, to isolate runs (default: iceoryx2's).
-    #[arg(long)]
+    /// iceoryx2 shared-memory prefix, to isolate runs (default: $SHOAL_IOX_PREFIX, else
+    /// iceoryx2's).
+    #[arg(long, env = "SHOAL_IOX_PREFIX")]
     pub iox_prefix: Option<String>,
-    /// iceoryx2 root path, to isolate runs (default: iceoryx2's).
-    #[arg(long, value_name = "DIR")]
+    /// iceoryx2 root path, to isolate runs (default: $SHOAL_IOX_ROOT, else iceoryx2's). A
+    /// run removes only what it made there.
+    #[arg(long, value_name = "DIR", env = "SHOAL_IOX_ROOT")]
     pub iox_root: Option<PathBuf>,
     /// An agent that does not finish a step within this many seconds stops the run.
     #[arg(long, value_name = "S", default_value = "10", allow_negative_numbers = true, value_parser = positive)]
@@ -165,24 +167,29 @@ pub struct RunArgs {
     /// Seal the run's plans and every message of the run with the key in this file (as
     /// every host's --key-file): forged, altered or replayed messages are dropped and
     /// counted (summary.json's rejected_messages), and zenoh links are authenticated.
-    #[arg(long, value_name = "FILE", requires = "hosts")]
+    #[arg(long, value_name = "FILE")]
+    #[cfg_attr(feature = "hosts", arg(requires = "hosts"))]
     pub key_file: Option<PathBuf>,
     /// With --key-file: encrypt the plans and every message of the run under its key
     /// (XChaCha20-Poly1305), so that nobody without the key reads them even over TCP.
-    #[arg(long, requires = "key_file")]
+    #[arg(long)]
+    #[cfg_attr(feature = "hosts", arg(requires = "key_file"))]
     pub encrypt: bool,
     /// With --key-file: do not authenticate zenoh's links with the key (the hosts must be
     /// started with --no-link-auth too); every message is still sealed.
-    #[arg(long, requires = "key_file")]
+    #[arg(long)]
+    #[cfg_attr(feature = "hosts", arg(requires = "key_file"))]
     pub no_link_auth: bool,
     /// A zenoh configuration file the supervisor's session starts from (QUIC's TLS certificates, say).
-    #[arg(long, value_name = "FILE", requires = "hosts")]
+    #[arg(long, value_name = "FILE")]
+    #[cfg_attr(feature = "hosts", arg(requires = "hosts"))]
     pub zenoh_config: Option<PathBuf>,
     /// End host NAME (of --hosts) at the first step boundary at or after T simulated
     /// seconds, once its agents have parked there, and restart them on the other hosts
     /// with W̄ from --weights (a planned host failover: the same bits on every rerun).
     /// Repeatable, one host per boundary.
-    #[arg(long, value_name = "NAME@T", requires = "hosts")]
+    #[arg(long, value_name = "NAME@T")]
+    #[cfg_attr(feature = "hosts", arg(requires = "hosts"))]
     pub kill_host: Vec<HostKillArg>,
     /// Names the run's iceoryx2 services shoal/<run-id>/... (default: <topology>-<pid>).
     #[arg(long)]
@@ -196,6 +203,16 @@ pub struct RunArgs {
     /// Override the scenario's duration_s (simulated seconds).
     #[arg(long, value_name = "T", allow_negative_numbers = true, value_parser = positive)]
     pub duration_s: Option<f64>,
+    /// Override the scenario's seed: every random draw (channel losses, noise, a fleet's
+    /// spread) is keyed by it.
+    #[arg(long, value_name = "N", allow_negative_numbers = true, value_parser = seed)]
+    pub seed: Option<u64>,
+    /// Set one scenario key, as a sweep's [set] and Python's set= do: KEY a key path
+    /// (channel.loss, vehicles[2].mass_kg, controller.k1), VALUE a TOML value (0.3, true,
+    /// [1, 2, 3], "text"; a bare word is a string). Repeatable; applied in order, before
+    /// --duration-s and --seed.
+    #[arg(long = "set", value_name = "KEY=VALUE", value_parser = assignment)]
+    pub set: Vec<(String, toml::Value)>,
     /// Learning (DDL) or recall (constant W̄, eq. 42).
     #[arg(long, value_enum, default_value = "learn")]
     pub mode: ModeArg,
@@ -297,6 +314,18 @@ impl Ros2Domain {
             },
         }
     }
+}
+
+/// A seed: a whole number 0..=2^64 − 1.
+fn seed(s: &str) -> Result<u64, String> {
+    s.trim()
+        .parse::<u64>()
+        .map_err(|_| format!("must be a whole number 0..=18446744073709551615 (got {s:?})"))
+}
+
+/// `KEY=VALUE` of --set ([`shoal::config::keys::assignment`]).
+fn assignment(s: &str) -> Result<(String, toml::Value), String> {
+    shoal::config::keys::assignment(s).map_err(|e| e.to_string())
 }
 
 /// A number of seconds that must be > 0.

@@ -60,6 +60,7 @@ fn exit_status(e: &anyhow::Error) -> u8 {
 
 /// A single run (no subcommand).
 fn run(cli: &RunArgs) -> anyhow::Result<()> {
+    refuse_missing_features(cli)?;
     // iceoryx2 logs warnings (e.g. while it cleans up after a dead process) to stderr;
     // shoal reports what matters itself. IOX2_LOG_LEVEL overrides.
     iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
@@ -128,12 +129,42 @@ fn run(cli: &RunArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The plan of a run: scenario (with `--duration-s`), topology, mode, W̄ and faults.
+/// Refuses an option that needs a feature this build lacks, naming it and the command that
+/// builds it, whatever else is missing (before clap's "requires" would name another option).
+fn refuse_missing_features(cli: &RunArgs) -> Result<(), RunError> {
+    let given = [
+        ("--hosts", "hosts", cli.hosts.is_some()),
+        ("--key-file", "hosts", cli.key_file.is_some()),
+        ("--encrypt", "hosts", cli.encrypt),
+        ("--no-link-auth", "hosts", cli.no_link_auth),
+        ("--zenoh-config", "hosts", cli.zenoh_config.is_some()),
+        ("--kill-host", "hosts", !cli.kill_host.is_empty()),
+        ("--foxglove", "live", cli.foxglove.is_some()),
+        ("--ros2", "ros2", cli.ros2.is_some()),
+        ("--ros2-external", "ros2", !cli.ros2_external.is_empty()),
+    ];
+    for (option, feature, used) in given {
+        let built = match feature {
+            "hosts" => shoal::features::HOSTS,
+            "live" => shoal::features::LIVE,
+            _ => shoal::features::ROS2,
+        };
+        if used && !built {
+            return Err(RunError::usage(shoal::features::missing(option, feature)));
+        }
+    }
+    Ok(())
+}
+
+/// The plan of a run: scenario (with `--duration-s`, `--seed`, `--set`), topology, mode, W̄
+/// and faults.
 fn plan(cli: &RunArgs) -> Result<Plan, RunError> {
     let topology = cli.topology.as_ref().expect("clap requires --topology");
     let mut request = Request::new(topology.display().to_string());
     request.scenario = cli.scenario.clone();
     request.duration_s = cli.duration_s;
+    request.seed = cli.seed;
+    request.set = cli.set.clone();
     request.mode = match cli.mode {
         ModeArg::Learn => Mode::Learn,
         ModeArg::Recall => Mode::Recall,

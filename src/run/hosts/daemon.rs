@@ -29,7 +29,7 @@ use crate::model::weights::{STAGING_DIR, file_name, write_atomic};
 use crate::run::error::BackendError;
 use crate::run::ipc::children::Children;
 use crate::run::ipc::ports::{DonePort, Nodes, RelayPorts, Sizes, SupervisorPorts, send};
-use crate::run::ipc::service::{IpcOptions, iox};
+use crate::run::ipc::service::{Existing, IpcOptions, iox};
 use crate::run::signals::stop_requested;
 use crate::wire::host::{Down, Hello, PlanMsg, PlanReply, Up};
 use crate::wire::sealed::{self, Inbox, Key, Origin, random};
@@ -122,7 +122,7 @@ pub fn serve(o: &DaemonOptions) -> Result<(), HostsError> {
         prefix: o.iox_prefix.clone(),
         root: o.iox_root.clone(),
     };
-    let _ = earlier.remove_isolated_leftovers();
+    let _ = earlier.remove_isolated_leftovers(earlier.existing());
     let gate = o
         .key
         .as_ref()
@@ -397,6 +397,8 @@ struct HostRun {
     plan: PlanMsg,
     dir: PathBuf,
     ipc: IpcOptions,
+    /// The iceoryx2 folders there before the run: it leaves them.
+    before: Existing,
     /// This host's index.
     me: usize,
     /// The host index of agent i at i − 1 (a failover changes it).
@@ -557,6 +559,7 @@ fn setup(
         HostRun {
             plan,
             dir: dir.to_path_buf(),
+            before: ipc.existing(),
             ipc,
             me,
             host_of,
@@ -1172,10 +1175,10 @@ impl HostRun {
         if let Some(t) = self.done_thread.take() {
             let _ = t.join();
         }
-        let (ipc, dir) = (self.ipc.clone(), self.dir.clone());
+        let (ipc, dir, before) = (self.ipc.clone(), self.dir.clone(), self.before);
         let up = self.up.clone();
         drop(self);
-        let _ = ipc.remove_isolated_leftovers();
+        let _ = ipc.remove_isolated_leftovers(before);
         let _ = std::fs::remove_dir_all(dir);
         let _ = up.put(Up::Ended.to_bytes());
     }

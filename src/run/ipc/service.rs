@@ -171,13 +171,31 @@ impl IpcOptions {
         self.names().estimate(j)
     }
 
+    /// Which of the root and its `services/` and `nodes/` folders exist now: what
+    /// [`IpcOptions::remove_isolated_leftovers`] must leave after a run that starts now.
+    pub fn existing(&self) -> Existing {
+        match &self.root {
+            None => Existing {
+                root: true,
+                services: true,
+                nodes: true,
+            },
+            Some(r) => Existing {
+                root: r.exists(),
+                services: r.join("services").exists(),
+                nodes: r.join("nodes").exists(),
+            },
+        }
+    }
+
     /// After a run with its own prefix: removes what dead nodes left (also of processes
     /// killed while they created their node); then, if no iceoryx2 node of this prefix and
-    /// root is alive, removes the prefix's management segments in /dev/shm and the empty
-    /// `services/` and `nodes/` folders under the root, so the run leaves nothing behind.
-    /// With iceoryx2's default prefix (shared by every iceoryx2 application) nothing is
-    /// touched.
-    pub fn remove_isolated_leftovers(&self) -> Result<(), BackendError> {
+    /// root is alive, removes the prefix's management segments in /dev/shm and those of the
+    /// root and its `services/` and `nodes/` folders that are empty and were not there
+    /// `before` the run ([`IpcOptions::existing`]), so the run leaves nothing behind and
+    /// removes nothing it did not make. With iceoryx2's default prefix (shared by every
+    /// iceoryx2 application) nothing is touched.
+    pub fn remove_isolated_leftovers(&self, before: Existing) -> Result<(), BackendError> {
         if self.prefix.is_none() {
             return Ok(());
         }
@@ -200,13 +218,37 @@ impl IpcOptions {
         }
         .map_err(iox("remove the wake prefix's management segment"))?;
         if let Some(root) = &self.root {
-            for sub in ["services", "nodes"] {
-                let _ = std::fs::remove_dir(root.join(sub));
+            for (sub, existed) in [("services", before.services), ("nodes", before.nodes)] {
+                if !existed {
+                    let _ = std::fs::remove_dir(root.join(sub));
+                }
             }
-            let _ = std::fs::remove_dir(root);
+            if !before.root {
+                let _ = std::fs::remove_dir(root);
+            }
         }
         Ok(())
     }
+}
+
+/// Which of a run's iceoryx2 folders existed before it ([`IpcOptions::existing`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Existing {
+    /// The root.
+    pub root: bool,
+    /// `services/` under it.
+    pub services: bool,
+    /// `nodes/` under it.
+    pub nodes: bool,
+}
+
+impl Existing {
+    /// None of them: everything a run leaves may go (a test's or a benchmark's own root).
+    pub const NOTHING: Existing = Existing {
+        root: false,
+        services: false,
+        nodes: false,
+    };
 }
 
 /// Removes what the dead nodes of `cfg`'s prefix left; returns how many are alive.

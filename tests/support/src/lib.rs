@@ -233,7 +233,9 @@ impl Iox {
 impl Drop for Iox {
     fn drop(&mut self) {
         // A failed test may leave its run's segments: remove them (the run is over).
-        let _ = self.opts.remove_isolated_leftovers();
+        let _ = self
+            .opts
+            .remove_isolated_leftovers(shoal::run::ipc::service::Existing::NOTHING);
     }
 }
 
