@@ -10,6 +10,28 @@ pub const LIVE: bool = cfg!(feature = "live");
 /// Whether this build has the live ROS 2 topics (zenoh in rmw_zenoh's layout).
 pub const ROS2: bool = cfg!(feature = "ros2");
 
+/// The features this build has, in the order of Cargo.toml.
+pub const NAMES: &[&str] = &[
+    #[cfg(feature = "hosts")]
+    "hosts",
+    #[cfg(feature = "quic")]
+    "quic",
+    #[cfg(feature = "live")]
+    "live",
+    #[cfg(feature = "ros2")]
+    "ros2",
+];
+
+/// `features: hosts, quic` (or `features: none`), as `supervisor --version` prints it.
+pub fn describe() -> String {
+    let names = if NAMES.is_empty() {
+        "none".to_string()
+    } else {
+        NAMES.join(", ")
+    };
+    format!("features: {names}")
+}
+
 /// The refusal of `option` by a build without `feature`, naming the command that builds it:
 /// `--hosts needs the 'hosts' feature: cargo build --release --features hosts`.
 pub fn missing(option: &str, feature: &str) -> String {

@@ -40,6 +40,16 @@ pub mod sweep;
 pub mod wire;
 pub mod world;
 
+/// The Rust examples of README.md and of the manual, run as doctests (`cargo test --doc`; the
+/// other blocks of those pages are run by `python/tests/test_docs.py`).
+#[cfg(doctest)]
+pub mod docs_examples {
+    #[doc = include_str!("../README.md")]
+    pub struct Readme;
+    #[doc = include_str!("../docs/rust.md")]
+    pub struct Rust;
+}
+
 /// A 3-vector of `f64` (η, ν, τ, …).
 pub type Vec3 = nalgebra::Vector3<f64>;
 /// A 6-vector of `f64` (χ = col(η, ν)).

@@ -183,6 +183,16 @@ def _kills(kill: Iterable[Union[str, Tuple[int, float]]]) -> List[Tuple[int, flo
     return out
 
 
+def _iox_prefix(given: Optional[str]) -> Optional[str]:
+    """The iceoryx2 prefix: the one given, else ``$SHOAL_IOX_PREFIX`` (as the CLI's)."""
+    return given if given is not None else (os.environ.get("SHOAL_IOX_PREFIX") or None)
+
+
+def _iox_root(given: Optional[PathLike]) -> Optional[str]:
+    """The iceoryx2 root: the one given, else ``$SHOAL_IOX_ROOT`` (as the CLI's)."""
+    return _path(given) if given is not None else (os.environ.get("SHOAL_IOX_ROOT") or None)
+
+
 def _wrap_diverged(e: Diverged) -> Diverged:
     so_far = getattr(e, "result", None)
     if isinstance(so_far, dict):
@@ -234,7 +244,8 @@ def run(
         out: also write the run directory as the CLI does (telemetry.csv, summary.json,
             weights/, run.mcap unless ``mcap=False``); default: nothing is written.
         figures: draw the paper's figures and report.md into ``out`` (for ``agent``).
-        iox_prefix, iox_root: isolate a multi-process run's shared memory.
+        iox_prefix, iox_root: isolate a multi-process run's shared memory (default:
+            ``$SHOAL_IOX_PREFIX`` and ``$SHOAL_IOX_ROOT``, as the CLI's, else iceoryx2's).
         step_timeout_s: a multi-process or multi-host step that takes longer stops the run.
         hosts, key_file: the multi-host backend's hosts file and key (``--hosts``, ``--key-file``):
             with a key, every message of the run is sealed under it (README "Who can read,
@@ -265,8 +276,8 @@ def run(
             agent=agent,
             mcap=mcap,
             agent_bin=_path(agent_bin),
-            iox_prefix=iox_prefix,
-            iox_root=_path(iox_root),
+            iox_prefix=_iox_prefix(iox_prefix),
+            iox_root=_iox_root(iox_root),
             step_timeout_s=step_timeout_s,
             hosts=_path(hosts),
             key_file=_path(key_file),
@@ -387,8 +398,8 @@ def sweep(
             fresh=fresh,
             backend=backend,
             agent_bin=_path(agent_bin),
-            iox_prefix=iox_prefix,
-            iox_root=_path(iox_root),
+            iox_prefix=_iox_prefix(iox_prefix),
+            iox_root=_iox_root(iox_root),
             step_timeout_s=step_timeout_s,
         )
     else:
@@ -411,8 +422,8 @@ def sweep(
                 index=i,
                 backend=backend,
                 agent_bin=_path(agent_bin),
-                iox_prefix=iox_prefix,
-                iox_root=_path(iox_root),
+                iox_prefix=_iox_prefix(iox_prefix),
+                iox_root=_iox_root(iox_root),
                 step_timeout_s=step_timeout_s,
             )
             for i in todo

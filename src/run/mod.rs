@@ -5,7 +5,7 @@
 //! `final_state_sha256`), every agent's final state and W̄, the in-memory telemetry if asked
 //! for, the files written. The choice of backend exists here and nowhere else.
 //!
-//! ```no_run
+//! ```
 //! use shoal::config::plan::Plan;
 //! use shoal::config::scenario::{PAPER_SOURCE, Scenario};
 //! use shoal::model::controller::Mode;
@@ -186,7 +186,8 @@ impl Run {
 
     /// What the run is, in one line (and, for a multi-host run, a line per host with its
     /// agents): `multi-process, run id ring-4711 learn run of <built-in paper scenario> on
-    /// topologies/ring.toml (5 agents, 300 s, h = 0.02 s x 20 substeps) -> runs/ring-learn`.
+    /// topologies/ring.toml (5 agents, 300 s, h = 0.02 s x 20 substeps; avx2 kernels) ->
+    /// runs/ring-learn` (the instructions this process's kernels use, `model::kernels::isa`).
     pub fn describe(&self) -> String {
         let name = self.backend.name();
         let how = match &self.backend {
@@ -209,7 +210,7 @@ impl Run {
         };
         #[allow(unused_mut)]
         let mut text = format!(
-            "{how} {} run of {} on {} ({} agents, {} s, h = {} s x {} substeps) -> {to}",
+            "{how} {} run of {} on {} ({} agents, {} s, h = {} s x {} substeps; {} kernels) -> {to}",
             p.mode.as_str(),
             p.scenario_source,
             p.topology_source,
@@ -217,6 +218,7 @@ impl Run {
             s.duration_s,
             s.dt_s,
             s.substeps,
+            crate::model::kernels::isa().name(),
         );
         #[cfg(feature = "hosts")]
         if let (Backend::MultiHost(mh), Some(parts)) = (&self.backend, &self.parts) {

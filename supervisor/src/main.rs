@@ -8,7 +8,7 @@ mod cli;
 use std::path::Path;
 use std::process::ExitCode;
 
-use clap::Parser;
+use clap::{CommandFactory, FromArgMatches};
 use cli::{Cli, Cmd, ModeArg, RunArgs, SweepArgs};
 use shoal::config::faults::Faults;
 use shoal::config::plan::Plan;
@@ -25,7 +25,14 @@ use shoal::run::{Backend, Run};
 use shoal::sweep::{Console, Options, Selection, Silent, Sweep, SweepError};
 
 fn main() -> ExitCode {
-    let cli = Cli::parse();
+    // `--version` says what this build has: `supervisor 0.1.0 (features: hosts, quic)`.
+    let version: &'static str = Box::leak(
+        format!("{} ({})", env!("CARGO_PKG_VERSION"), shoal::features::describe()).into_boxed_str(),
+    );
+    let cli = match Cli::from_arg_matches(&Cli::command().version(version).get_matches()) {
+        Ok(c) => c,
+        Err(e) => e.exit(),
+    };
     let result = match &cli.cmd {
         None => run(&cli.run),
         Some(Cmd::Plot { run_dir, agent }) => plot(run_dir, *agent),
