@@ -4,12 +4,14 @@
     target/release/supervisor --topology topologies/ring.toml --run-id demo &
     python3 examples/live_telemetry.py demo [--agent 1] [--prefix P --root DIR]
 
-With no --prefix/--root it uses iceoryx2's default configuration, like a supervisor started
-without --iox-prefix/--iox-root. Prints the first five samples it receives (step, t_s, agent,
+--prefix and --root default to $SHOAL_IOX_PREFIX and $SHOAL_IOX_ROOT, as the supervisor's
+--iox-prefix and --iox-root do; with neither it uses iceoryx2's default configuration, like a
+supervisor started without them. Prints the first five samples it receives (step, t_s, agent,
 mode, eta) and OK; exits 1 if none arrive within 15 s.
 """
 import argparse
 import ctypes
+import os
 import sys
 import time
 
@@ -17,7 +19,7 @@ import iceoryx2 as iox2
 
 
 class Telemetry(ctypes.Structure):
-    """The layout of `shoal::Telemetry` (src/wire.rs)."""
+    """The layout of `shoal::Telemetry` (src/wire/mod.rs)."""
     _fields_ = [("step", ctypes.c_uint64), ("t_s", ctypes.c_double), ("agent", ctypes.c_uint32),
                 ("mode", ctypes.c_uint32)] + [(f, ctypes.c_double * 3)
                 for f in ("eta", "nu", "eta_ref", "tau", "w_abs_sum")]
@@ -31,8 +33,8 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("run_id")
     ap.add_argument("--agent", type=int, default=1)
-    ap.add_argument("--prefix")
-    ap.add_argument("--root")
+    ap.add_argument("--prefix", default=os.environ.get("SHOAL_IOX_PREFIX") or None)
+    ap.add_argument("--root", default=os.environ.get("SHOAL_IOX_ROOT") or None)
     args = ap.parse_args()
     iox2.set_log_level_from_env_or(iox2.LogLevel.Error)
     builder = iox2.NodeBuilder.new()

@@ -1,10 +1,12 @@
-"""Redraws the paper's Fig. 6 (the formation: every vehicle's path and the leader's) and
-Fig. 7 (the tracking errors) with matplotlib from ``shoal.run``, no files in between.
+"""Redraws the paper's Fig. 6 (the formation: every vehicle's path and the leader's) and Fig. 7
+(the norms of the learned weights, Σ|Ŵₖ|, as shoal's ``weights_norm`` figure), and the tracking
+errors (shoal's ``tracking_error`` figure; the paper has none), with matplotlib from
+``shoal.run``, no files in between.
 
     pip install ./python matplotlib
     python examples/paper_figures.py [--duration-s 300] [--out figures-py]
 
-writes ``fig6_formation.png`` and ``fig7_tracking_errors.png`` into ``--out``.
+writes ``fig6_formation.png``, ``fig7_weight_norms.png`` and ``tracking_errors.png`` into ``--out``.
 """
 
 import argparse
@@ -50,15 +52,26 @@ def main() -> None:
     ax.legend(loc="upper right", fontsize=8)
     fig.savefig(os.path.join(args.out, "fig6_formation.png"), dpi=120, bbox_inches="tight")
 
-    # Fig. 7: each vehicle's tracking error to its true reference, log scale.
+    # Fig. 7: the norms of the learned weights, Σ|Ŵₖ| for k = 1, 2, 3, every vehicle.
+    fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+    for k, ax in enumerate(axes):
+        for i in range(n):
+            ax.plot(r.t, r.w_abs_sum[:, i, k], lw=1, label=f"AUV {i + 1}")
+        ax.set_ylabel(f"Σ|Ŵ{k + 1}|")
+    axes[0].set_title("Fig. 7: norms of the learned weights")
+    axes[0].legend(fontsize=8)
+    axes[-1].set_xlabel("t (s)")
+    fig.savefig(os.path.join(args.out, "fig7_weight_norms.png"), dpi=120, bbox_inches="tight")
+
+    # Each vehicle's tracking error to its true reference, log scale (not one of the paper's).
     fig, ax = plt.subplots(figsize=(8, 4))
     for i in range(n):
         ax.semilogy(r.t, np.maximum(r.tracking_error[:, i], 1e-12), lw=1, label=f"AUV {i + 1}")
     ax.set_xlabel("t (s)")
     ax.set_ylabel("tracking error (m)")
-    ax.set_title("Fig. 7: tracking errors")
+    ax.set_title("tracking errors")
     ax.legend(fontsize=8)
-    fig.savefig(os.path.join(args.out, "fig7_tracking_errors.png"), dpi=120, bbox_inches="tight")
+    fig.savefig(os.path.join(args.out, "tracking_errors.png"), dpi=120, bbox_inches="tight")
     print(f"figures in {args.out}/")
 
 

@@ -53,12 +53,12 @@ def test_the_wheel_builds_and_installs_in_a_fresh_venv(tmp_path):
     assert out.stdout.strip() == shoal.run(topology="ring:5", duration_s=1).summary["final_state_sha256"]
 
 
-def test_the_example_redraws_fig_6_and_fig_7(tmp_path):
+def test_the_example_redraws_fig_6_fig_7_and_the_tracking_errors(tmp_path):
     out = tmp_path / "figs"
     subprocess.run(
         [sys.executable, str(ROOT / "examples/paper_figures.py"), "--duration-s", "20", "--out", str(out)],
         check=True,
         capture_output=True,
     )
-    for f in ["fig6_formation.png", "fig7_tracking_errors.png"]:
+    for f in ["fig6_formation.png", "fig7_weight_norms.png", "tracking_errors.png"]:
         assert (out / f).stat().st_size > 10_000, f

@@ -349,7 +349,9 @@ fn doc_block(doc: &str, file: &str) -> String {
         .find(&format!("`{file}`"))
         .unwrap_or_else(|| panic!("docs/cluster.md names no {file}"));
     let rest = &doc[at..];
-    let start = rest.find("```sh\n").expect("a sh block") + "```sh\n".len();
+    // A `sh` block, whatever its tags (`sh no-run: …`, docs/README.md).
+    let fence = rest.find("```sh").expect("a sh block");
+    let start = fence + rest[fence..].find('\n').expect("a fence line") + 1;
     let end = rest[start..].find("```").expect("the end of the block");
     rest[start..start + end].to_string()
 }
