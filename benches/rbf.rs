@@ -3,17 +3,9 @@
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use shoal::Vec3;
-use shoal::model::rbf::{Lattice, LatticeSpec, weights_from};
+use shoal::model::rbf::weights_from;
+use shoal_benches::lattice;
 use std::hint::black_box;
-
-fn lattice(p: u32) -> Lattice {
-    Lattice::new(LatticeSpec {
-        points_per_axis: p,
-        lower: [-100.0; 3],
-        upper: [100.0; 3],
-        width: 60.0,
-    })
-}
 
 fn bench(c: &mut Criterion) {
     let z = Vec3::new(61.0, -23.5, 1.2);

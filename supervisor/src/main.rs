@@ -27,7 +27,12 @@ use shoal::sweep::{Console, Options, Selection, Silent, Sweep, SweepError};
 fn main() -> ExitCode {
     // `--version` says what this build has: `supervisor 0.1.0 (features: hosts, quic)`.
     let version: &'static str = Box::leak(
-        format!("{} ({})", env!("CARGO_PKG_VERSION"), shoal::features::describe()).into_boxed_str(),
+        format!(
+            "{} ({})",
+            env!("CARGO_PKG_VERSION"),
+            shoal::features::describe()
+        )
+        .into_boxed_str(),
     );
     let cli = match Cli::from_arg_matches(&Cli::command().version(version).get_matches()) {
         Ok(c) => c,

@@ -282,7 +282,10 @@ pub fn contract(p: usize, w: &[f64], uv: &[f64], er: &[f64]) -> f64 {
     )
 }
 
-fn contract_with<L: RowLen>(len: L, w: &[f64], uv: &[f64], er: &[f64]) -> f64 {
+/// [`contract`] for rows of `len`, on the instruction set [`isa`] chose (benchmarks compare
+/// a [`Fixed`] with a [`Runtime`] of the same P this way).
+pub fn contract_with<L: RowLen>(len: L, w: &[f64], uv: &[f64], er: &[f64]) -> f64 {
+    assert!(w.len() == len.get().pow(3) && uv.len() >= len.get().pow(2) && er.len() >= len.get());
     let kernel = contract_kernel::<L>(isa());
     // SAFETY: `contract_kernel` gives only a kernel this CPU runs.
     unsafe { kernel(len, w, uv, er) }
@@ -341,18 +344,37 @@ pub fn weight_pass(
     with_row_len!(
         p,
         P,
-        pass_outputs(Fixed::<P>, w, accumulate, pass),
-        pass_outputs(Runtime::new(p), w, accumulate, pass)
+        pass_outputs(Fixed::<P>, isa(), w, accumulate, pass),
+        pass_outputs(Runtime::new(p), isa(), w, accumulate, pass)
     )
 }
 
-fn pass_outputs<L: RowLen>(
+/// [`weight_pass`] for rows of `len` on `isa` (which must not exceed [`Isa::supported`]):
+/// benchmarks compare a [`Fixed`] with a [`Runtime`] of the same P, and the instruction
+/// sets, this way.
+pub fn weight_pass_with<L: RowLen>(
     len: L,
+    isa: Isa,
     w: &mut [f64],
     accumulate: Option<&mut [f64]>,
     pass: &Pass<'_>,
 ) -> (Vec3, Vec3) {
-    let isa = isa();
+    assert!(
+        isa <= Isa::supported(),
+        "{} kernels on a CPU that runs {} at most",
+        isa.name(),
+        Isa::supported().name()
+    );
+    pass_outputs(len, isa, w, accumulate, pass)
+}
+
+fn pass_outputs<L: RowLen>(
+    len: L,
+    isa: Isa,
+    w: &mut [f64],
+    accumulate: Option<&mut [f64]>,
+    pass: &Pass<'_>,
+) -> (Vec3, Vec3) {
     let kernel: PassKernel<L> = match (accumulate.is_some(), pass.abs_sum) {
         (true, true) => pass_kernel::<L, true, true>(isa),
         (true, false) => pass_kernel::<L, true, false>(isa),
@@ -463,7 +485,9 @@ mod tests {
 
     fn check<const P: usize>() {
         let rows = P * P;
-        let uv: Vec<Vec<f64>> = (0..5).map(|r| data(rows, 0.13 + 0.01 * r as f64, 1.0)).collect();
+        let uv: Vec<Vec<f64>> = (0..5)
+            .map(|r| data(rows, 0.13 + 0.01 * r as f64, 1.0))
+            .collect();
         let er: Vec<Vec<f64>> = (0..5).map(|r| data(P, 0.7 + 0.1 * r as f64, 0.9)).collect();
         let f = PassFactors {
             uv: std::array::from_fn(|r| &uv[r][..]),
@@ -482,11 +506,31 @@ mod tests {
         for isa in isas() {
             let at = format!("P = {P}, {}", isa.name());
             let (fixed, rt) = (Fixed::<P>, Runtime::new(P));
-            assert_eq!(run_pass::<_, true, true>(fixed, isa, &w0, &acc0, &f), want, "{at}");
-            assert_eq!(run_pass::<_, true, true>(rt, isa, &w0, &acc0, &f), want, "{at}, run time");
-            assert_eq!(run_pass::<_, true, false>(fixed, isa, &w0, &acc0, &f), no_abs, "{at}");
-            assert_eq!(run_pass::<_, false, true>(fixed, isa, &w0, &acc0, &f), no_acc, "{at}");
-            assert_eq!(run_pass::<_, false, true>(rt, isa, &w0, &acc0, &f), no_acc, "{at}");
+            assert_eq!(
+                run_pass::<_, true, true>(fixed, isa, &w0, &acc0, &f),
+                want,
+                "{at}"
+            );
+            assert_eq!(
+                run_pass::<_, true, true>(rt, isa, &w0, &acc0, &f),
+                want,
+                "{at}, run time"
+            );
+            assert_eq!(
+                run_pass::<_, true, false>(fixed, isa, &w0, &acc0, &f),
+                no_abs,
+                "{at}"
+            );
+            assert_eq!(
+                run_pass::<_, false, true>(fixed, isa, &w0, &acc0, &f),
+                no_acc,
+                "{at}"
+            );
+            assert_eq!(
+                run_pass::<_, false, true>(rt, isa, &w0, &acc0, &f),
+                no_acc,
+                "{at}"
+            );
             // SAFETY: only instruction sets this CPU runs.
             unsafe {
                 let c = contract_kernel::<Fixed<P>>(isa)(fixed, &w0, &uv[0], &er[0]);
