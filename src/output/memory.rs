@@ -22,7 +22,8 @@
 
 use crate::model::weights::Knowledge;
 use crate::output::columns::telemetry_columns;
-use crate::output::figures::{FigureError, Run};
+use crate::output::figures::FigureError;
+use crate::output::figures::run_dir::Run;
 use crate::output::sink::{End, OutputError, Row, Sink};
 
 /// The in-memory columns of the observer's estimate beyond telemetry.csv's three.

@@ -6,7 +6,8 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use crate::model::controller::Mode;
-use crate::output::figures::{FigureError, Run};
+use crate::output::figures::FigureError;
+use crate::output::figures::run_dir::Run;
 
 fn fmt_f(v: f64) -> String {
     if v.is_nan() {
@@ -451,7 +452,7 @@ mod tests {
     use crate::config::plan::Resolved;
     use crate::config::scenario::Scenario;
     use crate::model::observer::NeighbourHold;
-    use crate::output::figures::Columns;
+    use crate::output::figures::csv::Columns;
     use crate::world::topology::Topology;
 
     fn report_of(scenario: Scenario) -> String {

@@ -10,7 +10,11 @@ use plotters::prelude::*;
 
 use super::spec::{Sweep, show};
 use super::table::{KPI_COLUMNS, Outcome, Status};
-use crate::output::figures::{Drawable, FigureError, agent_color, render_files, tick};
+use crate::output::figures::FigureError;
+use crate::output::figures::chart::agent_color;
+use crate::output::figures::draw::Drawable;
+use crate::output::figures::ticks::tick;
+use crate::output::figures::write::render_files;
 
 /// Lines per panel before the other axes are pooled.
 pub const MAX_LINES: usize = 8;
@@ -469,7 +473,13 @@ where
         mesh.x_labels(x_ticks);
     }
     mesh.x_label_formatter(x_fmt)
-        .y_label_formatter(&|v| if log { tick(libm::pow(10.0, *v)) } else { tick(*v) })
+        .y_label_formatter(&|v| {
+            if log {
+                tick(libm::pow(10.0, *v))
+            } else {
+                tick(*v)
+            }
+        })
         .x_desc(labels.0)
         .y_desc(y_desc)
         .label_style(("sans-serif", 13))

@@ -448,7 +448,7 @@ impl<P: Publish> Topics<P> {
     fn markers(&self, k: u64) -> Vec<Marker> {
         let mut m = Vec::with_capacity(self.n as usize + 2);
         for (i, (p, h)) in self.poses.iter().zip(&self.hulls).enumerate() {
-            let c = crate::output::figures::agent_color(i as u32 + 1);
+            let c = crate::output::figures::chart::agent_color(i as u32 + 1);
             m.push(Marker {
                 ns: "hulls",
                 id: i as i32 + 1,

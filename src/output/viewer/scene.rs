@@ -3,7 +3,7 @@
 //!
 //! * Each vehicle is an ellipsoid with a heading arrow in its own frame `auv_<i>`, sized as a
 //!   hull of the vehicle's mass ([`Hull::of_mass`]) and coloured as in the figures
-//!   ([`crate::output::figures::agent_color`]); the leader a grey sphere in frame `leader`. These
+//!   ([`crate::output::figures::chart::agent_color`]); the leader a grey sphere in frame `leader`. These
 //!   move with their frames, so they are sent only every [`Scene::FULL_EVERY_S`] of simulated
 //!   time (so that a viewer that joins late or seeks finds them).
 //! * The formation's reference points η₀ + dᵢ (small spheres in the agent's colour) and the
@@ -16,7 +16,7 @@ use foxglove::messages::{
     SceneEntity, SceneUpdate, SpherePrimitive, TextPrimitive, Timestamp, Vector3, line_primitive,
 };
 
-use crate::output::figures::agent_color;
+use crate::output::figures::chart::agent_color;
 
 /// Density of sea water, kg/m³: a hull displaces its own mass.
 const RHO_KG_M3: f64 = 1025.0;

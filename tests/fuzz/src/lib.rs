@@ -28,7 +28,7 @@
 use shoal::config::plan::Resolved;
 use shoal::config::scenario::Scenario;
 use shoal::model::weights::Knowledge;
-use shoal::output::figures::Columns;
+use shoal::output::figures::csv::Columns;
 use shoal::sweep::Sweep;
 use shoal::wire::net::{Encode, Reader, Writer};
 use shoal::wire::ros2::cdr;

@@ -43,7 +43,11 @@ use plotters::coord::Shift;
 use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 
-use super::{FigureError, Run, agent_color, install_font, tick};
+use super::FigureError;
+use super::chart::agent_color;
+use super::run_dir::Run;
+use super::ticks::tick;
+use super::write::install_font;
 use crate::world::topology::{Edge, TopologyFile};
 
 /// Frames of an animation whose run recorded at least that many rows.
@@ -488,7 +492,7 @@ mod tests {
     use crate::config::plan::Resolved;
     use crate::config::scenario::Scenario;
     use crate::model::controller::Mode;
-    use crate::output::figures::Columns;
+    use crate::output::figures::csv::Columns;
     use crate::world::topology::Topology;
 
     /// A run of the paper's five vehicles with `rows` rows at 20 ms: the leader on its
