@@ -123,7 +123,13 @@ pub fn draw_all(
                 )
             })
             .collect();
-        files.extend(render(&name, &title, &axis.key, &panels, &left_out, dir)?);
+        let drawing = Drawing {
+            title: &title,
+            x_label: &axis.key,
+            panels: &panels,
+            left_out: &left_out,
+        };
+        files.extend(render_files(&drawing, &name, SIZE_PX, dir)?);
     }
     Ok(files)
 }
@@ -216,7 +222,19 @@ struct Drawing<'a> {
     title: &'a str,
     x_label: &'a str,
     panels: &'a [Panel],
+    /// Per panel: (runs whose KPI is not finite, completed runs).
     left_out: &'a [(usize, usize)],
+}
+
+/// The size of a sweep figure (three rows of two panels and the title), pixels.
+const SIZE_PX: (u32, u32) = (1300, 3 * 360 + 40);
+
+/// A chart of one panel, y in log10 units on a log scale.
+type Chart<'a, DB> = ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// plotters' errors as text.
+fn text(x: impl std::fmt::Display) -> String {
+    x.to_string()
 }
 
 impl Drawable for Drawing<'_> {
@@ -227,246 +245,287 @@ impl Drawable for Drawing<'_> {
     where
         DB::ErrorType: 'static,
     {
-        draw(root, self.title, self.x_label, self.panels, self.left_out)
+        root.fill(&WHITE).map_err(text)?;
+        let root = root.titled(self.title, ("sans-serif", 22)).map_err(text)?;
+        let areas = root.split_evenly((3, 2));
+        for (((panel, area), &(c, log)), &(out, of)) in self
+            .panels
+            .iter()
+            .zip(&areas)
+            .zip(&DRAWN)
+            .zip(self.left_out)
+        {
+            let (kpi, _) = KPI_COLUMNS[c];
+            let caption = caption(panel, kpi, out, of);
+            let labels = Labels {
+                caption: &caption,
+                x: self.x_label,
+                y: kpi,
+            };
+            match panel {
+                Panel::Lines(lines) => draw_lines(area, &labels, lines, log)?,
+                Panel::Boxes(names, boxes) => draw_boxes(area, &labels, names, boxes, log)?,
+            }
+        }
+        root.present().map_err(text)
     }
 }
 
-fn render(
-    name: &str,
-    title: &str,
-    x_label: &str,
-    panels: &[Panel],
-    left_out: &[(usize, usize)],
-    dir: &Path,
-) -> Result<Vec<PathBuf>, FigureError> {
-    let d = Drawing {
-        title,
-        x_label,
-        panels,
-        left_out,
+/// A panel's caption: KPI `kpi`, `out` of `of` runs left out (not finite).
+fn caption(panel: &Panel, kpi: &str, out: usize, of: usize) -> String {
+    let empty = match panel {
+        Panel::Lines(lines) => lines.iter().all(|l| l.points.is_empty()),
+        Panel::Boxes(_, boxes) => boxes.iter().all(Option::is_none),
     };
-    Ok(render_files(&d, name, (1300, 3 * 360 + 40), dir)?.to_vec())
+    if empty {
+        format!("{kpi}: no finite value (never converged, or no run completed)")
+    } else if out > 0 {
+        format!("{kpi} ({out} of {of} runs not finite, e.g. never converged: left out)")
+    } else {
+        kpi.to_string()
+    }
 }
 
-fn draw<DB: DrawingBackend>(
-    root: DrawingArea<DB, plotters::coord::Shift>,
-    title: &str,
-    x_label: &str,
-    panels: &[Panel],
-    left_out: &[(usize, usize)],
+/// A panel's caption and axis labels.
+struct Labels<'a> {
+    caption: &'a str,
+    x: &'a str,
+    y: &'a str,
+}
+
+/// The y axis of a panel: log10 units on a log scale, asked for (`log`) and used only where
+/// the values from `lo` to `hi` span more than a decade.
+#[derive(Debug, Clone, Copy)]
+struct Scale {
+    log: bool,
+}
+
+impl Scale {
+    fn of(log: bool, lo: f64, hi: f64) -> Self {
+        Self {
+            log: log && lo > 0.0 && hi > 10.0 * lo,
+        }
+    }
+
+    /// A value in the chart's y units.
+    fn y(self, v: f64) -> f64 {
+        if self.log { libm::log10(v) } else { v }
+    }
+}
+
+/// A panel of lines: per line a band from min to max, a whisker and a dot (the mean) at each
+/// x, the means joined.
+fn draw_lines<DB: DrawingBackend>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    labels: &Labels,
+    lines: &[Line],
+    log: bool,
 ) -> Result<(), String>
 where
     DB::ErrorType: 'static,
 {
-    let e = |x: &dyn std::fmt::Display| x.to_string();
-    root.fill(&WHITE).map_err(|x| e(&x))?;
-    let root = root.titled(title, ("sans-serif", 22)).map_err(|x| e(&x))?;
-    let areas = root.split_evenly((3, 2));
-    for (((panel, area), &(c, log)), &(out, of)) in
-        panels.iter().zip(&areas).zip(&DRAWN).zip(left_out)
-    {
-        let (kpi, _) = KPI_COLUMNS[c];
-        let empty = match panel {
-            Panel::Lines(lines) => lines.iter().all(|l| l.points.is_empty()),
-            Panel::Boxes(_, boxes) => boxes.iter().all(Option::is_none),
-        };
-        let caption = if empty {
-            format!("{kpi}: no finite value (never converged, or no run completed)")
-        } else if out > 0 {
-            format!("{kpi} ({out} of {of} runs not finite, e.g. never converged: left out)")
-        } else {
-            kpi.to_string()
-        };
-        match panel {
-            Panel::Lines(lines) => {
-                let all: Vec<(f64, f64, f64, f64)> =
-                    lines.iter().flat_map(|l| l.points.clone()).collect();
-                // Log only where the values span more than a decade.
-                let (lo, hi) = all.iter().fold((f64::INFINITY, 0.0f64), |(a, b), p| {
-                    (a.min(p.2), b.max(p.3))
-                });
-                let log = log && lo > 0.0 && hi > 10.0 * lo;
-                let ty = |v: f64| if log { libm::log10(v) } else { v };
-                let xs: Vec<f64> = all.iter().map(|p| p.0).collect();
-                let (x0, x1) = range(&xs, 0.04);
-                let ys: Vec<f64> = all.iter().flat_map(|p| [ty(p.2), ty(p.3)]).collect();
-                let (y0, y1) = range(&ys, 0.08);
-                let x_fmt = |v: &f64| tick(*v);
-                let mut chart = panel_chart(
-                    area,
-                    &caption,
-                    (x0..x1, y0..y1),
-                    0,
-                    &x_fmt,
-                    (x_label, kpi),
-                    log,
-                )?;
-                let mut labelled = false;
-                for (i, l) in lines.iter().enumerate() {
-                    let color = agent_color(i as u32 + 1);
-                    if l.points.len() > 1 {
-                        let mut band: Vec<(f64, f64)> =
-                            l.points.iter().map(|p| (p.0, ty(p.3))).collect();
-                        band.extend(l.points.iter().rev().map(|p| (p.0, ty(p.2))));
-                        chart
-                            .draw_series(std::iter::once(Polygon::new(
-                                band,
-                                color.mix(0.15).filled(),
-                            )))
-                            .map_err(|x| e(&x))?;
-                    }
-                    for p in &l.points {
-                        chart
-                            .draw_series(std::iter::once(PathElement::new(
-                                vec![(p.0, ty(p.2)), (p.0, ty(p.3))],
-                                color.mix(0.6).stroke_width(1),
-                            )))
-                            .map_err(|x| e(&x))?;
-                    }
-                    chart
-                        .draw_series(
-                            l.points
-                                .iter()
-                                .map(|p| Circle::new((p.0, ty(p.1)), 4, color.filled())),
-                        )
-                        .map_err(|x| e(&x))?;
-                    let drawn = chart
-                        .draw_series(LineSeries::new(
-                            l.points.iter().map(|p| (p.0, ty(p.1))),
-                            color.stroke_width(2),
-                        ))
-                        .map_err(|x| e(&x))?;
-                    if let Some(label) = &l.label {
-                        labelled = true;
-                        drawn.label(label.as_str()).legend(move |(x, y)| {
-                            PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
-                        });
-                    }
-                }
-                if labelled {
-                    chart
-                        .configure_series_labels()
-                        .background_style(WHITE.mix(0.85))
-                        .border_style(RGBColor(160, 160, 160))
-                        .label_font(("sans-serif", 12))
-                        .position(SeriesLabelPosition::UpperRight)
-                        .draw()
-                        .map_err(|x| e(&x))?;
-                }
-            }
-            Panel::Boxes(names, boxes) => {
-                let present: Vec<&Boxed> = boxes.iter().flatten().collect();
-                let (lo, hi) = present.iter().fold((f64::INFINITY, 0.0f64), |(a, b), x| {
-                    (a.min(x.q[0]), b.max(x.q[4]))
-                });
-                let log = log && lo > 0.0 && hi > 10.0 * lo;
-                let ty = |v: f64| if log { libm::log10(v) } else { v };
-                let ys: Vec<f64> = present
-                    .iter()
-                    .flat_map(|b| [ty(b.q[0]), ty(b.q[4])])
-                    .collect();
-                let (y0, y1) = range(&ys, 0.08);
-                let n = names.len() as f64;
-                let x_fmt = |v: &f64| {
-                    let i = v.round();
-                    if (v - i).abs() < 1e-6 && i >= 0.0 && (i as usize) < names.len() {
-                        names[i as usize].clone()
-                    } else {
-                        String::new()
-                    }
-                };
-                let ticks = names.len().max(2) * 2 + 1;
-                let mut chart = panel_chart(
-                    area,
-                    &caption,
-                    (-0.6..n - 0.4, y0..y1),
-                    ticks,
-                    &x_fmt,
-                    (x_label, kpi),
-                    log,
-                )?;
-                for (i, b) in boxes.iter().enumerate() {
-                    let (x, color) = (i as f64, agent_color(i as u32 + 1));
-                    let Some(b) = b else {
-                        chart
-                            .draw_series(std::iter::once(Text::new(
-                                "no finite value",
-                                (x - 0.25, 0.5 * (y0 + y1)),
-                                ("sans-serif", 13).into_font(),
-                            )))
-                            .map_err(|x| e(&x))?;
-                        continue;
-                    };
-                    let q = b.q.map(ty);
-                    chart
-                        .draw_series([
-                            Rectangle::new(
-                                [(x - 0.3, q[1]), (x + 0.3, q[3])],
-                                color.mix(0.3).filled(),
-                            ),
-                            Rectangle::new(
-                                [(x - 0.3, q[1]), (x + 0.3, q[3])],
-                                color.stroke_width(1),
-                            ),
-                        ])
-                        .map_err(|x| e(&x))?;
-                    chart
-                        .draw_series([
-                            PathElement::new(
-                                vec![(x - 0.3, q[2]), (x + 0.3, q[2])],
-                                color.stroke_width(3),
-                            ),
-                            PathElement::new(vec![(x, q[0]), (x, q[1])], color.stroke_width(1)),
-                            PathElement::new(vec![(x, q[3]), (x, q[4])], color.stroke_width(1)),
-                            PathElement::new(
-                                vec![(x - 0.15, q[0]), (x + 0.15, q[0])],
-                                color.stroke_width(1),
-                            ),
-                            PathElement::new(
-                                vec![(x - 0.15, q[4]), (x + 0.15, q[4])],
-                                color.stroke_width(1),
-                            ),
-                        ])
-                        .map_err(|x| e(&x))?;
-                    chart
-                        .draw_series(std::iter::once(Text::new(
-                            format!("n = {}", b.n),
-                            (x + 0.05, q[4]),
-                            ("sans-serif", 12).into_font(),
-                        )))
-                        .map_err(|x| e(&x))?;
-                }
-            }
-        }
+    let all: Vec<(f64, f64, f64, f64)> = lines.iter().flat_map(|l| l.points.clone()).collect();
+    let (lo, hi) = all.iter().fold((f64::INFINITY, 0.0f64), |(a, b), p| {
+        (a.min(p.2), b.max(p.3))
+    });
+    let scale = Scale::of(log, lo, hi);
+    let ty = |v: f64| scale.y(v);
+    let xs: Vec<f64> = all.iter().map(|p| p.0).collect();
+    let (x0, x1) = range(&xs, 0.04);
+    let ys: Vec<f64> = all.iter().flat_map(|p| [ty(p.2), ty(p.3)]).collect();
+    let (y0, y1) = range(&ys, 0.08);
+    let x_fmt = |v: &f64| tick(*v);
+    let mut chart = panel_chart(area, labels, (x0..x1, y0..y1), 0, &x_fmt, scale)?;
+    let mut labelled = false;
+    for (i, l) in lines.iter().enumerate() {
+        labelled |= draw_line(&mut chart, l, agent_color(i as u32 + 1), scale)?;
     }
-    root.present().map_err(|x| e(&x))
+    if labelled {
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.85))
+            .border_style(RGBColor(160, 160, 160))
+            .label_font(("sans-serif", 12))
+            .position(SeriesLabelPosition::UpperRight)
+            .draw()
+            .map_err(text)?;
+    }
+    Ok(())
 }
 
-/// A panel's chart with its mesh drawn: `ranges` (y in log10 units when `log`), `x_ticks`
-/// labels on x (0: plotters' choice) formatted by `x_fmt`, `labels` (x, y).
-fn panel_chart<'a, DB: DrawingBackend>(
-    area: &'a DrawingArea<DB, plotters::coord::Shift>,
-    caption: &str,
-    ranges: (std::ops::Range<f64>, std::ops::Range<f64>),
-    x_ticks: usize,
-    x_fmt: &dyn Fn(&f64) -> String,
-    labels: (&str, &str),
-    log: bool,
-) -> Result<ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>, String>
+/// One line of a panel of lines, in `color`; whether it has a legend entry.
+fn draw_line<DB: DrawingBackend>(
+    chart: &mut Chart<'_, DB>,
+    l: &Line,
+    color: RGBColor,
+    scale: Scale,
+) -> Result<bool, String>
 where
     DB::ErrorType: 'static,
 {
+    let ty = |v: f64| scale.y(v);
+    if l.points.len() > 1 {
+        let mut band: Vec<(f64, f64)> = l.points.iter().map(|p| (p.0, ty(p.3))).collect();
+        band.extend(l.points.iter().rev().map(|p| (p.0, ty(p.2))));
+        chart
+            .draw_series(std::iter::once(Polygon::new(
+                band,
+                color.mix(0.15).filled(),
+            )))
+            .map_err(text)?;
+    }
+    for p in &l.points {
+        chart
+            .draw_series(std::iter::once(PathElement::new(
+                vec![(p.0, ty(p.2)), (p.0, ty(p.3))],
+                color.mix(0.6).stroke_width(1),
+            )))
+            .map_err(text)?;
+    }
+    chart
+        .draw_series(
+            l.points
+                .iter()
+                .map(|p| Circle::new((p.0, ty(p.1)), 4, color.filled())),
+        )
+        .map_err(text)?;
+    let drawn = chart
+        .draw_series(LineSeries::new(
+            l.points.iter().map(|p| (p.0, ty(p.1))),
+            color.stroke_width(2),
+        ))
+        .map_err(text)?;
+    let Some(label) = &l.label else {
+        return Ok(false);
+    };
+    drawn
+        .label(label.as_str())
+        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
+    Ok(true)
+}
+
+/// A panel of box plots, one per value `names` of the axis (a text where a value has none).
+fn draw_boxes<DB: DrawingBackend>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    labels: &Labels,
+    names: &[String],
+    boxes: &[Option<Boxed>],
+    log: bool,
+) -> Result<(), String>
+where
+    DB::ErrorType: 'static,
+{
+    let present: Vec<&Boxed> = boxes.iter().flatten().collect();
+    let (lo, hi) = present.iter().fold((f64::INFINITY, 0.0f64), |(a, b), x| {
+        (a.min(x.q[0]), b.max(x.q[4]))
+    });
+    let scale = Scale::of(log, lo, hi);
+    let ys: Vec<f64> = present
+        .iter()
+        .flat_map(|b| [scale.y(b.q[0]), scale.y(b.q[4])])
+        .collect();
+    let (y0, y1) = range(&ys, 0.08);
+    let n = names.len() as f64;
+    let x_fmt = |v: &f64| {
+        let i = v.round();
+        if (v - i).abs() < 1e-6 && i >= 0.0 && (i as usize) < names.len() {
+            names[i as usize].clone()
+        } else {
+            String::new()
+        }
+    };
+    let ticks = names.len().max(2) * 2 + 1;
+    let mut chart = panel_chart(area, labels, (-0.6..n - 0.4, y0..y1), ticks, &x_fmt, scale)?;
+    for (i, b) in boxes.iter().enumerate() {
+        let (x, color) = (i as f64, agent_color(i as u32 + 1));
+        match b {
+            Some(b) => draw_box(&mut chart, x, color, b, scale)?,
+            None => {
+                chart
+                    .draw_series(std::iter::once(Text::new(
+                        "no finite value",
+                        (x - 0.25, 0.5 * (y0 + y1)),
+                        ("sans-serif", 13).into_font(),
+                    )))
+                    .map_err(text)?;
+            }
+        }
+    }
+    Ok(())
+}
+
+/// One box plot at `x` in `color`: the quartiles' box, the median, the whiskers to min and
+/// max, and the number of runs.
+fn draw_box<DB: DrawingBackend>(
+    chart: &mut Chart<'_, DB>,
+    x: f64,
+    color: RGBColor,
+    b: &Boxed,
+    scale: Scale,
+) -> Result<(), String>
+where
+    DB::ErrorType: 'static,
+{
+    let q = b.q.map(|v| scale.y(v));
+    chart
+        .draw_series([
+            Rectangle::new([(x - 0.3, q[1]), (x + 0.3, q[3])], color.mix(0.3).filled()),
+            Rectangle::new([(x - 0.3, q[1]), (x + 0.3, q[3])], color.stroke_width(1)),
+        ])
+        .map_err(text)?;
+    chart
+        .draw_series([
+            PathElement::new(
+                vec![(x - 0.3, q[2]), (x + 0.3, q[2])],
+                color.stroke_width(3),
+            ),
+            PathElement::new(vec![(x, q[0]), (x, q[1])], color.stroke_width(1)),
+            PathElement::new(vec![(x, q[3]), (x, q[4])], color.stroke_width(1)),
+            PathElement::new(
+                vec![(x - 0.15, q[0]), (x + 0.15, q[0])],
+                color.stroke_width(1),
+            ),
+            PathElement::new(
+                vec![(x - 0.15, q[4]), (x + 0.15, q[4])],
+                color.stroke_width(1),
+            ),
+        ])
+        .map_err(text)?;
+    chart
+        .draw_series(std::iter::once(Text::new(
+            format!("n = {}", b.n),
+            (x + 0.05, q[4]),
+            ("sans-serif", 12).into_font(),
+        )))
+        .map_err(text)?;
+    Ok(())
+}
+
+/// A panel's chart with its mesh drawn: `ranges` (y in `scale`'s units), `x_ticks` labels on
+/// x (0: plotters' choice) formatted by `x_fmt`, `labels`.
+fn panel_chart<'a, DB: DrawingBackend>(
+    area: &'a DrawingArea<DB, plotters::coord::Shift>,
+    labels: &Labels,
+    ranges: (std::ops::Range<f64>, std::ops::Range<f64>),
+    x_ticks: usize,
+    x_fmt: &dyn Fn(&f64) -> String,
+    scale: Scale,
+) -> Result<Chart<'a, DB>, String>
+where
+    DB::ErrorType: 'static,
+{
+    let log = scale.log;
     let mut chart = ChartBuilder::on(area)
-        .caption(caption, ("sans-serif", 17))
+        .caption(labels.caption, ("sans-serif", 17))
         .margin(8)
         .x_label_area_size(40)
         .y_label_area_size(80)
         .build_cartesian_2d(ranges.0, ranges.1)
-        .map_err(|x| x.to_string())?;
+        .map_err(text)?;
     let y_desc = if log {
-        format!("{} (log scale)", labels.1)
+        format!("{} (log scale)", labels.y)
     } else {
-        labels.1.to_string()
+        labels.y.to_string()
     };
     let mut mesh = chart.configure_mesh();
     if x_ticks > 0 {
@@ -480,13 +539,13 @@ where
                 tick(*v)
             }
         })
-        .x_desc(labels.0)
+        .x_desc(labels.x)
         .y_desc(y_desc)
         .label_style(("sans-serif", 13))
         .axis_desc_style(("sans-serif", 14))
         .light_line_style(RGBColor(235, 235, 235))
         .draw()
-        .map_err(|x| x.to_string())?;
+        .map_err(text)?;
     Ok(chart)
 }
 

@@ -374,6 +374,105 @@ pub fn pending(sweep: &Sweep, opts: &Options) -> Result<Vec<usize>, SweepError> 
     Ok(begin(sweep, opts)?.todo)
 }
 
+/// The work of one step of a run of `plan`, for the progress: agents × neurons (P³).
+fn work(plan: &Plan) -> u64 {
+    let p = u64::from(plan.scenario.lattice.points_per_axis);
+    u64::from(plan.topology.agents()) * p * p * p
+}
+
+/// How often [`Progress::tick`] hears of the work done while the runs go on, ms.
+const PROGRESS_TICK_MS: u64 = 250;
+
+/// The runs one invocation of a sweep runs ([`run`]).
+struct Runs<'a> {
+    sweep: &'a Sweep,
+    opts: &'a Options,
+    /// Every run's plan and point, by index.
+    plans: &'a [Plan],
+    points: &'a [Point],
+    /// The runs to run, in order.
+    todo: &'a [usize],
+}
+
+impl Runs<'_> {
+    /// Runs every run of `todo`, `opts.jobs` at once, each on a thread taking the next until
+    /// none is left or a stop is asked; each finished run's outcome into `outcomes` (and
+    /// `sweep.csv` rewritten, unless this is a part of the sweep) as it comes. The first
+    /// error of a run that is not an interruption is returned once every thread is done.
+    fn run(
+        &self,
+        outcomes: &mut [Option<Outcome>],
+        progress: &mut dyn Progress,
+    ) -> Result<(), SweepError> {
+        let Runs {
+            sweep,
+            opts,
+            plans,
+            points,
+            todo,
+        } = *self;
+        let part = opts.select.is_part();
+        let next = AtomicUsize::new(0);
+        let done_work = AtomicU64::new(0);
+        let (tx, rx) = mpsc::channel::<(usize, Result<Outcome, SweepError>)>();
+        let pid = std::process::id();
+        std::thread::scope(|scope| -> Result<(), SweepError> {
+            for _ in 0..opts.jobs.max(1).min(todo.len().max(1)) {
+                let tx = tx.clone();
+                let (next, done_work) = (&next, &done_work);
+                scope.spawn(move || {
+                    loop {
+                        if opts.watch.requested().is_some() {
+                            break;
+                        }
+                        let t = next.fetch_add(1, Ordering::SeqCst);
+                        let Some(&i) = todo.get(t) else { break };
+                        let unit = work(&plans[i]);
+                        let mut tick = |_k: u64| {
+                            done_work.fetch_add(unit, Ordering::Relaxed);
+                        };
+                        let r = execute(
+                            &plans[i],
+                            &points[i],
+                            &opts.out,
+                            opts,
+                            sweep.weights.as_deref(),
+                            pid,
+                            &mut tick,
+                        );
+                        let stop = matches!(r, Err(SweepError::Interrupted { .. }));
+                        if tx.send((i, r)).is_err() || stop {
+                            break;
+                        }
+                    }
+                });
+            }
+            drop(tx);
+            let mut first_error = None;
+            loop {
+                match rx.recv_timeout(Duration::from_millis(PROGRESS_TICK_MS)) {
+                    Ok((i, Ok(o))) => {
+                        progress.finished(&o, &describe(sweep, &points[i]));
+                        outcomes[i] = Some(o);
+                        if !part {
+                            write_csv(sweep, &opts.out, outcomes)?;
+                        }
+                    }
+                    Ok((_, Err(SweepError::Interrupted { .. }))) => {}
+                    Ok((_, Err(e))) => {
+                        first_error.get_or_insert(e);
+                    }
+                    Err(mpsc::RecvTimeoutError::Timeout) => {
+                        progress.tick(done_work.load(Ordering::Relaxed));
+                    }
+                    Err(mpsc::RecvTimeoutError::Disconnected) => break,
+                }
+            }
+            first_error.map_or(Ok(()), Err)
+        })
+    }
+}
+
 /// Runs `sweep` (module docs of [`crate::sweep`]): plans every run (any that cannot be
 /// planned stops the sweep before anything is written, naming the run and why), then runs
 /// what is selected and not complete, `opts.jobs` at once. SIGINT and SIGTERM stop it after
@@ -396,10 +495,6 @@ pub fn run(
     opts.watch.arm();
     let selected = (0..points.len()).filter(|&i| opts.select.has(i)).count();
     let skipped = outcomes.iter().filter(|o| o.is_some()).count();
-    let work = |plan: &Plan| {
-        let p = u64::from(plan.scenario.lattice.points_per_axis);
-        u64::from(plan.topology.agents()) * p * p * p
-    };
     let total_work: u64 = todo
         .iter()
         .map(|&i| work(&plans[i]) * plans[i].scenario.steps())
@@ -408,65 +503,14 @@ pub fn run(
     if !part {
         write_csv(sweep, &opts.out, &outcomes)?;
     }
-    let next = AtomicUsize::new(0);
-    let done_work = AtomicU64::new(0);
-    let (tx, rx) = mpsc::channel::<(usize, Result<Outcome, SweepError>)>();
-    let pid = std::process::id();
-    std::thread::scope(|scope| -> Result<(), SweepError> {
-        for _ in 0..opts.jobs.max(1).min(todo.len().max(1)) {
-            let tx = tx.clone();
-            let (next, done_work, todo, plans, points) =
-                (&next, &done_work, &todo, &plans, &points);
-            scope.spawn(move || {
-                loop {
-                    if opts.watch.requested().is_some() {
-                        break;
-                    }
-                    let t = next.fetch_add(1, Ordering::SeqCst);
-                    let Some(&i) = todo.get(t) else { break };
-                    let unit = work(&plans[i]);
-                    let mut tick = |_k: u64| {
-                        done_work.fetch_add(unit, Ordering::Relaxed);
-                    };
-                    let r = execute(
-                        &plans[i],
-                        &points[i],
-                        &opts.out,
-                        opts,
-                        sweep.weights.as_deref(),
-                        pid,
-                        &mut tick,
-                    );
-                    let stop = matches!(r, Err(SweepError::Interrupted { .. }));
-                    if tx.send((i, r)).is_err() || stop {
-                        break;
-                    }
-                }
-            });
-        }
-        drop(tx);
-        let mut first_error = None;
-        loop {
-            match rx.recv_timeout(Duration::from_millis(250)) {
-                Ok((i, Ok(o))) => {
-                    progress.finished(&o, &describe(sweep, &points[i]));
-                    outcomes[i] = Some(o);
-                    if !part {
-                        write_csv(sweep, &opts.out, &outcomes)?;
-                    }
-                }
-                Ok((_, Err(SweepError::Interrupted { .. }))) => {}
-                Ok((_, Err(e))) => {
-                    first_error.get_or_insert(e);
-                }
-                Err(mpsc::RecvTimeoutError::Timeout) => {
-                    progress.tick(done_work.load(Ordering::Relaxed));
-                }
-                Err(mpsc::RecvTimeoutError::Disconnected) => break,
-            }
-        }
-        first_error.map_or(Ok(()), Err)
-    })?;
+    let runs = Runs {
+        sweep,
+        opts,
+        plans: &plans,
+        points: &points,
+        todo: &todo,
+    };
+    runs.run(&mut outcomes, progress)?;
     progress.done();
     let finished = outcomes.iter().filter(|o| o.is_some()).count();
     if let Some(signal) = opts.watch.requested() {

@@ -180,6 +180,83 @@ fn stamp(ns: u64) -> Timestamp {
     Timestamp::new((ns / 1_000_000_000) as u32, (ns % 1_000_000_000) as u32)
 }
 
+/// Agents 1..=n's `/auv_<i>/<topic>` channels of poses.
+fn pose_channels(ctx: &Arc<Context>, n: usize, topic: &str) -> Vec<Channel<PoseInFrame>> {
+    (1..=n)
+        .map(|i| ctx.channel_builder(format!("/auv_{i}/{topic}")).build())
+        .collect()
+}
+
+/// Agents 1..=n's `/auv_<i>/<topic>` channels of shoal's protobuf message `name`, whose
+/// `FileDescriptorSet` is `descriptor` ([`schema`]).
+fn raw_channels(
+    ctx: &Arc<Context>,
+    n: usize,
+    topic: &str,
+    name: &str,
+    descriptor: &[u8],
+) -> Vec<Arc<RawChannel>> {
+    (1..=n)
+        .map(|i| {
+            ctx.channel_builder(format!("/auv_{i}/{topic}"))
+                .message_encoding("protobuf")
+                .schema(Schema::new(name, "protobuf", descriptor.to_vec()))
+                .build_raw()
+                .expect("a new topic of a new context")
+        })
+        .collect()
+}
+
+/// `run.mcap` in the run directory `out`, written from `ctx` as the run goes: zstd chunks,
+/// the `run` metadata of `plan`, `resolved` (the text of resolved.toml) attached.
+fn open_mcap(
+    ctx: &Arc<Context>,
+    out: &Path,
+    plan: &Plan,
+    resolved: &str,
+) -> Result<(McapWriterHandle<BufWriter<File>>, PathBuf), OutputError> {
+    let file = out.join(MCAP_FILE);
+    let err = |source| OutputError::Mcap {
+        file: file.clone(),
+        source,
+    };
+    let w = File::create(&file)
+        .map_err(|e| err(FoxgloveError::IoError(e)))
+        .map(BufWriter::new)?;
+    let opts = McapWriteOptions::default()
+        .compression(Some(McapCompression::Zstd))
+        .chunk_size(Some(4 << 20));
+    let h = ctx.mcap_writer_with_options(opts).create(w).map_err(err)?;
+    h.write_metadata("run", run_metadata(plan)).map_err(err)?;
+    h.attach(&McapAttachment {
+        log_time: 0,
+        create_time: 0,
+        name: "resolved.toml".into(),
+        media_type: "application/toml".into(),
+        data: std::borrow::Cow::Borrowed(resolved.as_bytes()),
+    })
+    .map_err(err)?;
+    Ok((h, file))
+}
+
+/// The `run` metadata record of `plan`'s run (module docs).
+fn run_metadata(plan: &Plan) -> BTreeMap<String, String> {
+    let s = &plan.scenario;
+    [
+        ("scenario", s.name.clone()),
+        ("scenario_source", plan.scenario_source.clone()),
+        ("topology", plan.topology_source.clone()),
+        ("mode", plan.mode.as_str().to_string()),
+        ("seed", s.seed.to_string()),
+        ("agents", plan.topology.agents().to_string()),
+        ("dt_s", s.dt_s.to_string()),
+        ("shoal", env!("CARGO_PKG_VERSION").to_string()),
+    ]
+    .into_iter()
+    .map(|(k, v)| (k.to_string(), v))
+    .collect()
+}
+
 impl Viewer {
     /// The log of `plan`'s run: with `mcap` (a run directory), `run.mcap` there with the
     /// `run` metadata and `resolved` (the text of resolved.toml) as the attachment; the
@@ -205,42 +282,26 @@ impl Viewer {
         #[cfg(not(feature = "live"))]
         let ctx = live.map_or_else(Context::new, |l| l.ctx);
         let n = plan.topology.agents() as usize;
-        let pose_ch = |topic: String| ctx.channel_builder(topic).build::<PoseInFrame>();
-        let raw = |topic: String, name: &str, data: Vec<u8>| {
-            ctx.channel_builder(topic)
-                .message_encoding("protobuf")
-                .schema(Schema::new(name, "protobuf", data))
-                .build_raw()
-                .expect("a new topic of a new context")
-        };
-        let tdesc = schema::telemetry_descriptor();
-        let ldesc = schema::links_descriptor();
         let hulls = (1..=n as u32)
             .map(|i| Hull::of_mass(s.vehicle(i).expect("validated").mass_kg))
             .collect();
         let dt_ns = crate::output::sink::dt_ns(s.dt_s);
         let mut v = Self {
-            poses: (1..=n).map(|i| pose_ch(format!("/auv_{i}/pose"))).collect(),
-            references: (1..=n)
-                .map(|i| pose_ch(format!("/auv_{i}/reference")))
-                .collect(),
-            telemetry: (1..=n)
-                .map(|i| {
-                    raw(
-                        format!("/auv_{i}/telemetry"),
-                        schema::TELEMETRY,
-                        tdesc.clone(),
-                    )
-                })
-                .collect(),
-            links: if !links {
-                Vec::new()
-            } else {
-                (1..=n)
-                    .map(|i| raw(format!("/auv_{i}/links"), schema::LINKS, ldesc.clone()))
-                    .collect()
+            // The channels in the order they are made (their ids in run.mcap).
+            poses: pose_channels(&ctx, n, "pose"),
+            references: pose_channels(&ctx, n, "reference"),
+            telemetry: raw_channels(
+                &ctx,
+                n,
+                "telemetry",
+                schema::TELEMETRY,
+                &schema::telemetry_descriptor(),
+            ),
+            links: match links {
+                true => raw_channels(&ctx, n, "links", schema::LINKS, &schema::links_descriptor()),
+                false => Vec::new(),
             },
-            leader: pose_ch("/leader/pose".into()),
+            leader: ctx.channel_builder("/leader/pose").build(),
             tf: ctx.channel_builder("/tf").build(),
             scene_ch: ctx.channel_builder("/scene").build(),
             log: ctx.channel_builder("/log").build(),
@@ -268,45 +329,7 @@ impl Viewer {
             ctx,
         };
         if let Some(out) = mcap {
-            let file = out.join(MCAP_FILE);
-            let err = |source| OutputError::Mcap {
-                file: file.clone(),
-                source,
-            };
-            let w = File::create(&file)
-                .map_err(|e| err(FoxgloveError::IoError(e)))
-                .map(BufWriter::new)?;
-            let opts = McapWriteOptions::default()
-                .compression(Some(McapCompression::Zstd))
-                .chunk_size(Some(4 << 20));
-            let h = v
-                .ctx
-                .mcap_writer_with_options(opts)
-                .create(w)
-                .map_err(err)?;
-            let meta: BTreeMap<String, String> = [
-                ("scenario", s.name.clone()),
-                ("scenario_source", plan.scenario_source.clone()),
-                ("topology", plan.topology_source.clone()),
-                ("mode", plan.mode.as_str().to_string()),
-                ("seed", s.seed.to_string()),
-                ("agents", n.to_string()),
-                ("dt_s", s.dt_s.to_string()),
-                ("shoal", env!("CARGO_PKG_VERSION").to_string()),
-            ]
-            .into_iter()
-            .map(|(k, v)| (k.to_string(), v))
-            .collect();
-            h.write_metadata("run", meta).map_err(err)?;
-            h.attach(&McapAttachment {
-                log_time: 0,
-                create_time: 0,
-                name: "resolved.toml".into(),
-                media_type: "application/toml".into(),
-                data: std::borrow::Cow::Borrowed(resolved.as_bytes()),
-            })
-            .map_err(err)?;
-            v.mcap = Some((h, file));
+            v.mcap = Some(open_mcap(&v.ctx, out, plan, resolved)?);
         }
         v.message(
             0,

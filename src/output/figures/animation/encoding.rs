@@ -83,95 +83,14 @@ impl Differ {
             self.previous = bgrx.iter().map(|b| !b).collect();
         }
         let (cur, prev) = (bgrx, &self.previous);
-        // The rectangle [x0, x1) × [y0, y1) of changed pixels.
-        let (mut x0, mut y0, mut x1, mut y1) = (w, h, 0, 0);
-        for y in 0..h {
-            let (row, old) = (
-                &cur[4 * w * y..4 * w * (y + 1)],
-                &prev[4 * w * y..4 * w * (y + 1)],
-            );
-            if row == old {
-                continue;
-            }
-            let differs = pixels(row)
-                .iter()
-                .zip(pixels(old))
-                .map(|(a, b)| colour(a) != colour(b));
-            let Some(a) = differs.clone().position(|d| d) else {
-                continue; // only X bytes differ
-            };
-            let b = w - differs.rev().position(|d| d).unwrap_or(0);
-            (x0, x1, y0, y1) = (x0.min(a), x1.max(b), y0.min(y), y + 1);
-        }
-        if x1 <= x0 {
-            (x0, y0, x1, y1) = (0, 0, 1, 1); // nothing changed: one transparent pixel
-        }
-        let span = x1 - x0;
-        // One pass over the rectangle: each changed pixel's colour gets a slot in the order
-        // colours first appear, and is counted; the rectangle as slots (NONE: unchanged).
-        const NONE: u32 = u32::MAX;
-        let mut slot_of: ColourMap<u32> = ColourMap::default();
-        let (mut colours, mut counts): (Vec<u32>, Vec<u32>) = (Vec::new(), Vec::new());
-        let slots = &mut self.slots;
-        slots.clear();
-        slots.resize(span * (y1 - y0), NONE);
-        let mut last = (UNCHANGED, NONE);
-        for (out, y) in slots.chunks_exact_mut(span).zip(y0..y1) {
-            let r = 4 * (w * y + x0)..4 * (w * y + x1);
-            let (row, old) = (pixels(&cur[r.clone()]), pixels(&prev[r]));
-            for ((slot, c), o) in out.iter_mut().zip(row).zip(old) {
-                let c = colour(c);
-                if c == colour(o) {
-                    continue;
-                }
-                if c != last.0 {
-                    let next = colours.len() as u32;
-                    let s = *slot_of.entry(c).or_insert(next);
-                    if s == next {
-                        colours.push(c);
-                        counts.push(0);
-                    }
-                    last = (c, s);
-                }
-                counts[last.1 as usize] += 1;
-                *slot = last.1;
-            }
-        }
-        // The palette: every colour in order of appearance, or the 255 most frequent (ties to
-        // the smaller colour) and each other colour as the nearest of those.
-        let rgb = |c: u32| [(c >> 16) as u8, (c >> 8) as u8, c as u8];
-        let (kept, index): (Vec<u32>, Vec<u8>) = if colours.len() <= 255 {
-            (
-                colours.clone(),
-                (0..colours.len()).map(|k| k as u8).collect(),
-            )
-        } else {
-            let mut order: Vec<usize> = (0..colours.len()).collect();
-            order.sort_unstable_by(|&a, &b| {
-                counts[b].cmp(&counts[a]).then(colours[a].cmp(&colours[b]))
-            });
-            let kept: Vec<u32> = order[..255].iter().map(|&k| colours[k]).collect();
-            let distance = |a: u32, b: u32| -> i32 {
-                let (a, b) = (rgb(a), rgb(b));
-                (0..3)
-                    .map(|j| (i32::from(a[j]) - i32::from(b[j])).pow(2))
-                    .sum()
-            };
-            let mut index = vec![0u8; colours.len()];
-            for (rank, &k) in order.iter().enumerate() {
-                index[k] = match rank < 255 {
-                    true => rank as u8,
-                    false => (0..255)
-                        .min_by_key(|&m| distance(kept[m], colours[k]))
-                        .unwrap_or(0) as u8,
-                };
-            }
-            (kept, index)
-        };
+        let rect = changed(cur, prev, w, h);
+        let (colours, counts) = assign_slots(cur, prev, w, &rect, &mut self.slots);
+        let (kept, index) = palette(&colours, &counts);
         let transparent = kept.len() as u8;
         let mut palette: Vec<u8> = kept.iter().flat_map(|&c| rgb(c)).collect();
         palette.extend([255, 255, 255]);
-        let buffer: Vec<u8> = slots
+        let buffer: Vec<u8> = self
+            .slots
             .iter()
             .map(|&s| match s {
                 NONE => transparent,
@@ -179,6 +98,7 @@ impl Differ {
             })
             .collect();
         self.previous.copy_from_slice(bgrx);
+        let Rect { x0, y0, x1, y1 } = rect;
         gif::Frame {
             delay: self.delay_cs,
             dispose: gif::DisposalMethod::Keep,
@@ -192,6 +112,123 @@ impl Differ {
             ..gif::Frame::default()
         }
     }
+}
+
+/// A rectangle of pixels, [x0, x1) × [y0, y1).
+#[derive(Debug, Clone, Copy)]
+struct Rect {
+    x0: usize,
+    y0: usize,
+    x1: usize,
+    y1: usize,
+}
+
+/// The rectangle of pixels of `cur` whose colour differs from `prev`'s (frames of `w` × `h`
+/// BGRX pixels); one pixel at the corner when nothing changed (one transparent pixel).
+fn changed(cur: &[u8], prev: &[u8], w: usize, h: usize) -> Rect {
+    let (mut x0, mut y0, mut x1, mut y1) = (w, h, 0, 0);
+    for y in 0..h {
+        let (row, old) = (
+            &cur[4 * w * y..4 * w * (y + 1)],
+            &prev[4 * w * y..4 * w * (y + 1)],
+        );
+        if row == old {
+            continue;
+        }
+        let differs = pixels(row)
+            .iter()
+            .zip(pixels(old))
+            .map(|(a, b)| colour(a) != colour(b));
+        let Some(a) = differs.clone().position(|d| d) else {
+            continue; // only X bytes differ
+        };
+        let b = w - differs.rev().position(|d| d).unwrap_or(0);
+        (x0, x1, y0, y1) = (x0.min(a), x1.max(b), y0.min(y), y + 1);
+    }
+    if x1 <= x0 {
+        (x0, y0, x1, y1) = (0, 0, 1, 1);
+    }
+    Rect { x0, y0, x1, y1 }
+}
+
+/// A pixel of the rectangle that did not change: no slot.
+const NONE: u32 = u32::MAX;
+
+/// One pass over `rect` of frames `w` pixels wide: each changed pixel's colour gets a slot in
+/// the order colours first appear, and is counted; `slots` becomes the rectangle as slots
+/// ([`NONE`]: unchanged). Returns the colours (0x00RRGGBB) by slot and their counts.
+fn assign_slots(
+    cur: &[u8],
+    prev: &[u8],
+    w: usize,
+    rect: &Rect,
+    slots: &mut Vec<u32>,
+) -> (Vec<u32>, Vec<u32>) {
+    let Rect { x0, y0, x1, y1 } = *rect;
+    let span = x1 - x0;
+    let mut slot_of: ColourMap<u32> = ColourMap::default();
+    let (mut colours, mut counts): (Vec<u32>, Vec<u32>) = (Vec::new(), Vec::new());
+    slots.clear();
+    slots.resize(span * (y1 - y0), NONE);
+    let mut last = (UNCHANGED, NONE);
+    for (out, y) in slots.chunks_exact_mut(span).zip(y0..y1) {
+        let r = 4 * (w * y + x0)..4 * (w * y + x1);
+        let (row, old) = (pixels(&cur[r.clone()]), pixels(&prev[r]));
+        for ((slot, c), o) in out.iter_mut().zip(row).zip(old) {
+            let c = colour(c);
+            if c == colour(o) {
+                continue;
+            }
+            if c != last.0 {
+                let next = colours.len() as u32;
+                let s = *slot_of.entry(c).or_insert(next);
+                if s == next {
+                    colours.push(c);
+                    counts.push(0);
+                }
+                last = (c, s);
+            }
+            counts[last.1 as usize] += 1;
+            *slot = last.1;
+        }
+    }
+    (colours, counts)
+}
+
+/// A colour 0x00RRGGBB as RGB bytes.
+fn rgb(c: u32) -> [u8; 3] {
+    [(c >> 16) as u8, (c >> 8) as u8, c as u8]
+}
+
+/// The palette of `colours` (by slot, `counts` of each): every colour in order of
+/// appearance, or the 255 most frequent (ties to the smaller colour) and each other colour
+/// as the nearest of those. Returns the palette's colours and each slot's palette index.
+fn palette(colours: &[u32], counts: &[u32]) -> (Vec<u32>, Vec<u8>) {
+    if colours.len() <= 255 {
+        return (
+            colours.to_vec(),
+            (0..colours.len()).map(|k| k as u8).collect(),
+        );
+    }
+    let mut order: Vec<usize> = (0..colours.len()).collect();
+    order.sort_unstable_by(|&a, &b| counts[b].cmp(&counts[a]).then(colours[a].cmp(&colours[b])));
+    let kept: Vec<u32> = order[..255].iter().map(|&k| colours[k]).collect();
+    let distance = |a: u32, b: u32| -> i32 {
+        let (a, b) = (rgb(a), rgb(b));
+        (0..3)
+            .map(|j| (i32::from(a[j]) - i32::from(b[j])).pow(2))
+            .sum()
+    };
+    let mut index = vec![0u8; colours.len()];
+    for (rank, &k) in order.iter().enumerate() {
+        index[k] = match rank < 255 {
+            true => rank as u8,
+            false => (0..255)
+                .min_by_key(|&m| distance(kept[m], colours[k]))
+                .unwrap_or(0) as u8,
+        };
+    }
+    (kept, index)
 }
 
 #[cfg(test)]

@@ -161,33 +161,20 @@ fn backend(buffer: &mut [u8]) -> Result<Backend<'_>, String> {
     BitMapBackend::with_buffer_and_format(buffer, SIZE).map_err(|e| e.to_string())
 }
 
-/// What the frames are drawn from.
-struct Scene<'a> {
+/// The recorded poses the frames show: every agent's and the leader's, over the rows every
+/// one of them has.
+struct Poses<'a> {
     time: &'a [f64],
     agents: Vec<u32>,
     tracks: Vec<Track<'a>>,
     leader: Track<'a>,
     /// dᵢ in the plane, per agent.
     offsets: Vec<(f64, f64)>,
-    topology: &'a TopologyFile,
     /// Rows every agent has.
     rows: usize,
-    /// Fixed axis limits, one scale on both.
-    x: Range<f64>,
-    y: Range<f64>,
-    /// The plotting area on the picture, pixels: x from left to right, y from top to bottom.
-    plot: (Range<i32>, Range<i32>),
-    /// What every frame shares (the title, the axes, the grid), drawn once.
-    background: Vec<u8>,
-    /// A hull's length, m.
-    hull_m: f64,
-    /// Rows in a trail.
-    trail_rows: usize,
-    /// Decimals of the time stamp.
-    decimals: usize,
 }
 
-impl<'a> Scene<'a> {
+impl<'a> Poses<'a> {
     fn of(run: &'a Run) -> Result<Self, String> {
         let t = &run.telemetry;
         let agents = run.agents();
@@ -223,7 +210,18 @@ impl<'a> Scene<'a> {
                     .into(),
             );
         }
-        // Every path, the leader's and the references.
+        Ok(Self {
+            time,
+            agents,
+            tracks,
+            leader,
+            offsets,
+            rows,
+        })
+    }
+
+    /// The extent of every path, the leader's and the references': (x range, y range).
+    fn extent(&self) -> Result<(Range<f64>, Range<f64>), String> {
         let (mut x0, mut x1, mut y0, mut y1) = (
             f64::INFINITY,
             f64::NEG_INFINITY,
@@ -235,10 +233,10 @@ impl<'a> Scene<'a> {
                 (x0, x1, y0, y1) = (x0.min(x), x1.max(x), y0.min(y), y1.max(y));
             }
         };
-        for r in 0..rows {
-            let (lx, ly) = leader.at(r);
+        for r in 0..self.rows {
+            let (lx, ly) = self.leader.at(r);
             extend((lx, ly));
-            for (k, d) in tracks.iter().zip(&offsets) {
+            for (k, d) in self.tracks.iter().zip(&self.offsets) {
                 extend(k.at(r));
                 extend((lx + d.0, ly + d.1));
             }
@@ -246,78 +244,132 @@ impl<'a> Scene<'a> {
         if !x0.is_finite() {
             return Err("telemetry.csv has no finite position".into());
         }
-        let span = (x1 - x0).max(y1 - y0).max(1.0);
-        let half = span * (0.5 + MARGIN);
-        let (cx, cy) = ((x0 + x1) / 2.0, (y0 + y1) / 2.0);
-        // One scale on both axes: the longer side of the plotting area gets the wider range.
-        let mut scratch = vec![0u8; FRAME_BYTES];
-        let (w, h) = {
-            let root = backend(&mut scratch)?.into_drawing_area();
-            chart(&root, 0.0..1.0, 0.0..1.0)?
-                .plotting_area()
-                .dim_in_pixel()
-        };
-        let (w, h) = (f64::from(w.max(1)), f64::from(h.max(1)));
-        let (hx, hy) = if w >= h {
-            (half * w / h, half)
-        } else {
-            (half, half * h / w)
-        };
-        let (x, y) = ((cx - hx)..(cx + hx), (cy - hy)..(cy + hy));
-        // The background.
-        let plot = {
-            let e = |e: DrawingAreaErrorKind<_>| e.to_string();
-            let root = backend(&mut scratch)?.into_drawing_area();
-            root.fill(&WHITE).map_err(e)?;
-            let mut chart = chart(&root, x.clone(), y.clone())?;
-            let plot = chart.plotting_area().get_pixel_range();
-            chart
-                .configure_mesh()
-                .x_label_formatter(&|v| tick(*v))
-                .y_label_formatter(&|v| tick(*v))
-                .x_desc("x (m), north")
-                .y_desc("y (m), east")
-                .label_style(("sans-serif", 13))
-                .axis_desc_style(("sans-serif", 14))
-                .bold_line_style(RGBColor(215, 215, 215))
-                .light_line_style(RGBColor(244, 244, 244))
-                .max_light_lines(1)
-                .draw()
-                .map_err(e)?;
-            root.present().map_err(e)?;
-            plot
-        };
-        let frames = frame_rows(rows);
-        let spacing = match frames.len() {
-            0 | 1 => 1.0,
-            f => (time[rows - 1] - time[0]) / (f - 1) as f64,
-        };
+        Ok((x0..x1, y0..y1))
+    }
+
+    /// Rows in a trail of [`TRAIL_S`] s.
+    fn trail_rows(&self) -> usize {
+        let (time, rows) = (self.time, self.rows);
         let dt = match rows {
             1 => 1.0,
             _ => (time[rows - 1] - time[0]) / (rows - 1) as f64,
         };
+        match dt > 0.0 {
+            true => (TRAIL_S / dt).round().max(1.0) as usize,
+            false => 1,
+        }
+    }
+
+    /// Decimals of the time stamp, enough to tell two frames apart.
+    fn decimals(&self) -> usize {
+        let (time, rows) = (self.time, self.rows);
+        let spacing = match frame_rows(rows).len() {
+            0 | 1 => 1.0,
+            f => (time[rows - 1] - time[0]) / (f - 1) as f64,
+        };
+        match spacing {
+            s if s >= 0.1 => 1,
+            s if s >= 0.01 => 2,
+            _ => 3,
+        }
+    }
+}
+
+/// The axis limits of frames showing `extent` (x, y), `span` its longer side: a square
+/// [`MARGIN`] wider on each side, widened along the longer side of the plotting area so that
+/// both axes have one scale; `scratch` ([`FRAME_BYTES`]) is drawn on to measure that area.
+fn limits(
+    (x, y): &(Range<f64>, Range<f64>),
+    span: f64,
+    scratch: &mut [u8],
+) -> Result<(Range<f64>, Range<f64>), String> {
+    let half = span * (0.5 + MARGIN);
+    let (cx, cy) = ((x.start + x.end) / 2.0, (y.start + y.end) / 2.0);
+    let (w, h) = {
+        let root = backend(scratch)?.into_drawing_area();
+        chart(&root, 0.0..1.0, 0.0..1.0)?
+            .plotting_area()
+            .dim_in_pixel()
+    };
+    let (w, h) = (f64::from(w.max(1)), f64::from(h.max(1)));
+    let (hx, hy) = if w >= h {
+        (half * w / h, half)
+    } else {
+        (half, half * h / w)
+    };
+    Ok(((cx - hx)..(cx + hx), (cy - hy)..(cy + hy)))
+}
+
+/// Draws what every frame shares (the title, the axes, the grid) with limits `x`, `y` into
+/// `pixels` ([`FRAME_BYTES`]); returns the plotting area on the picture, pixels.
+fn background(
+    pixels: &mut [u8],
+    x: &Range<f64>,
+    y: &Range<f64>,
+) -> Result<(Range<i32>, Range<i32>), String> {
+    let e = |e: DrawingAreaErrorKind<_>| e.to_string();
+    let root = backend(pixels)?.into_drawing_area();
+    root.fill(&WHITE).map_err(e)?;
+    let mut chart = chart(&root, x.clone(), y.clone())?;
+    let plot = chart.plotting_area().get_pixel_range();
+    chart
+        .configure_mesh()
+        .x_label_formatter(&|v| tick(*v))
+        .y_label_formatter(&|v| tick(*v))
+        .x_desc("x (m), north")
+        .y_desc("y (m), east")
+        .label_style(("sans-serif", 13))
+        .axis_desc_style(("sans-serif", 14))
+        .bold_line_style(RGBColor(215, 215, 215))
+        .light_line_style(RGBColor(244, 244, 244))
+        .max_light_lines(1)
+        .draw()
+        .map_err(e)?;
+    root.present().map_err(e)?;
+    Ok(plot)
+}
+
+/// A frame's plotting area in the plane's coordinates (m).
+type Plane<'b> = DrawingArea<Backend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// What the frames are drawn from.
+struct Scene<'a> {
+    poses: Poses<'a>,
+    topology: &'a TopologyFile,
+    /// Fixed axis limits, one scale on both.
+    x: Range<f64>,
+    y: Range<f64>,
+    /// The plotting area on the picture, pixels: x from left to right, y from top to bottom.
+    plot: (Range<i32>, Range<i32>),
+    /// What every frame shares (the title, the axes, the grid), drawn once.
+    background: Vec<u8>,
+    /// A hull's length, m.
+    hull_m: f64,
+    /// Rows in a trail.
+    trail_rows: usize,
+    /// Decimals of the time stamp.
+    decimals: usize,
+}
+
+impl<'a> Scene<'a> {
+    fn of(run: &'a Run) -> Result<Self, String> {
+        let poses = Poses::of(run)?;
+        let extent = poses.extent()?;
+        let (ex, ey) = &extent;
+        let span = (ex.end - ex.start).max(ey.end - ey.start).max(1.0);
+        let mut pixels = vec![0u8; FRAME_BYTES];
+        let (x, y) = limits(&extent, span, &mut pixels)?;
+        let plot = background(&mut pixels, &x, &y)?;
         Ok(Self {
-            time,
-            agents,
-            tracks,
-            leader,
-            offsets,
             topology: &run.resolved.topology,
-            rows,
             x,
             y,
             plot,
-            background: scratch,
+            background: pixels,
             hull_m: span * HULL_FRACTION,
-            trail_rows: match dt > 0.0 {
-                true => (TRAIL_S / dt).round().max(1.0) as usize,
-                false => 1,
-            },
-            decimals: match spacing {
-                s if s >= 0.1 => 1,
-                s if s >= 0.01 => 2,
-                _ => 3,
-            },
+            trail_rows: poses.trail_rows(),
+            decimals: poses.decimals(),
+            poses,
         })
     }
 
@@ -343,7 +395,7 @@ impl<'a> Scene<'a> {
                     .map_err(|e| e.to_string())
             });
             let drawn = (|| {
-                for r in frame_rows(self.rows) {
+                for r in frame_rows(self.poses.rows) {
                     self.draw(r, &mut pixels)?;
                     if tx.send(differ.frame(&pixels)).is_err() {
                         break; // the writer failed: its error is the one to report
@@ -367,13 +419,27 @@ impl<'a> Scene<'a> {
         let root = backend(pixels)?.into_drawing_area();
         // As plotters' ChartBuilder maps them: the last pixel row and column inclusive, y up.
         let (px, py) = &self.plot;
-        let chart = root.apply_coord_spec(Cartesian2d::<RangedCoordf64, RangedCoordf64>::new(
+        let plane = root.apply_coord_spec(Cartesian2d::<RangedCoordf64, RangedCoordf64>::new(
             self.x.clone(),
             self.y.clone(),
             (px.start..px.end - 1, py.end - 1..py.start),
         ));
-        let (leader, tracks) = (&self.leader, &self.tracks);
-        // Trails under everything.
+        self.trails(&plane, r)?;
+        self.edges(&plane, r)?;
+        self.vehicles(&plane, r)?;
+        root.draw(&Text::new(
+            format!("t = {:.*} s", self.decimals, self.poses.time[r]),
+            (px.start + 8, py.start + 6),
+            ("sans-serif", 16),
+        ))
+        .map_err(e)?;
+        root.present().map_err(e)
+    }
+
+    /// Every vehicle's trail up to row `r`, under everything else.
+    fn trails(&self, plane: &Plane, r: usize) -> Result<(), String> {
+        let e = |e: DrawingAreaErrorKind<_>| e.to_string();
+        let p = &self.poses;
         let from = r.saturating_sub(self.trail_rows);
         let stride = (r - from).div_ceil(TRAIL_POINTS).max(1);
         let trail = |k: &Track| -> Vec<(f64, f64)> {
@@ -383,30 +449,35 @@ impl<'a> Scene<'a> {
                 .map(|q| k.at(q))
                 .collect()
         };
-        for (k, &i) in tracks.iter().zip(&self.agents) {
-            chart
+        for (k, &i) in p.tracks.iter().zip(&p.agents) {
+            plane
                 .draw(&PathElement::new(
                     trail(k),
                     agent_color(i).mix(0.45).stroke_width(2),
                 ))
                 .map_err(e)?;
         }
-        chart
+        plane
             .draw(&PathElement::new(
-                trail(leader),
+                trail(&p.leader),
                 BLACK.mix(0.35).stroke_width(2),
             ))
-            .map_err(e)?;
-        // The graph's edges at this time, as arrows j → i.
+            .map_err(e)
+    }
+
+    /// The graph's edges at row `r`'s time, as arrows j → i.
+    fn edges(&self, plane: &Plane, r: usize) -> Result<(), String> {
+        let e = |e: DrawingAreaErrorKind<_>| e.to_string();
+        let p = &self.poses;
         let at = |j: u32| -> Option<(f64, f64)> {
             match j {
-                0 => Some(leader.at(r)),
-                _ => Some(tracks[self.agents.iter().position(|&i| i == j)?].at(r)),
+                0 => Some(p.leader.at(r)),
+                _ => Some(p.tracks[p.agents.iter().position(|&i| i == j)?].at(r)),
             }
         };
         let len = self.hull_m;
         let grey = RGBColor(150, 150, 150);
-        for edge in edges_at(self.topology, self.time[r]) {
+        for edge in edges_at(self.topology, p.time[r]) {
             let (Some(a), Some(b)) = (at(edge.from), at(edge.to)) else {
                 continue;
             };
@@ -425,15 +496,21 @@ impl<'a> Scene<'a> {
                 (base.0 - uy * wing, base.1 + ux * wing),
                 (base.0 + uy * wing, base.1 - ux * wing),
             ];
-            chart
+            plane
                 .draw(&PathElement::new(vec![a, tip], grey.stroke_width(1)))
                 .map_err(e)?;
-            chart.draw(&Polygon::new(head, grey.filled())).map_err(e)?;
+            plane.draw(&Polygon::new(head, grey.filled())).map_err(e)?;
         }
-        // The references, then the hulls on top, the leader last.
-        let (lx, ly) = leader.at(r);
-        for (d, &i) in self.offsets.iter().zip(&self.agents) {
-            chart
+        Ok(())
+    }
+
+    /// The references at row `r`, then the hulls on top, the leader last.
+    fn vehicles(&self, plane: &Plane, r: usize) -> Result<(), String> {
+        let e = |e: DrawingAreaErrorKind<_>| e.to_string();
+        let p = &self.poses;
+        let (lx, ly) = p.leader.at(r);
+        for (d, &i) in p.offsets.iter().zip(&p.agents) {
+            plane
                 .draw(&Circle::new(
                     (lx + d.0, ly + d.1),
                     5,
@@ -441,29 +518,24 @@ impl<'a> Scene<'a> {
                 ))
                 .map_err(e)?;
         }
-        let hulls = tracks
+        let hulls = p
+            .tracks
             .iter()
-            .zip(&self.agents)
+            .zip(&p.agents)
             .map(|(k, &i)| (k, agent_color(i)))
-            .chain([(leader, BLACK)]);
+            .chain([(&p.leader, BLACK)]);
         for (k, color) in hulls {
-            let shape = hull(k.x[r], k.y[r], k.psi[r], len);
+            let shape = hull(k.x[r], k.y[r], k.psi[r], self.hull_m);
             let mut outline = shape.clone();
             outline.push(shape[0]);
-            chart
+            plane
                 .draw(&Polygon::new(shape, color.filled()))
                 .map_err(e)?;
-            chart
+            plane
                 .draw(&PathElement::new(outline, BLACK.stroke_width(1)))
                 .map_err(e)?;
         }
-        root.draw(&Text::new(
-            format!("t = {:.*} s", self.decimals, self.time[r]),
-            (px.start + 8, py.start + 6),
-            ("sans-serif", 16),
-        ))
-        .map_err(e)?;
-        root.present().map_err(e)
+        Ok(())
     }
 }
 
@@ -606,6 +678,91 @@ mod tests {
         assert_eq!(ring.file().edges.len(), 6);
     }
 
+    /// x north to the right, y east up: in the first frame (`picture`, RGB, `w` pixels
+    /// wide) each agent's colour is on the side of the plotting area's middle where its
+    /// position is.
+    fn agents_are_where_they_are(run: &Run, scene: &Scene, w: u16, picture: &[u8]) {
+        let (px, py) = &scene.plot;
+        let middle = (
+            f64::from(px.start + px.end) / 2.0,
+            f64::from(py.start + py.end) / 2.0,
+        );
+        let centre = (
+            (scene.x.start + scene.x.end) / 2.0,
+            (scene.y.start + scene.y.end) / 2.0,
+        );
+        let span = scene.x.end - scene.x.start;
+        for i in 1..=5 {
+            let c = agent_color(i);
+            let (mut sx, mut sy, mut n) = (0.0, 0.0, 0.0);
+            for (k, p) in picture.chunks(3).enumerate() {
+                if p == [c.0, c.1, c.2] {
+                    sx += (k % usize::from(w)) as f64;
+                    sy += (k / usize::from(w)) as f64;
+                    n += 1.0;
+                }
+            }
+            assert!(n > 20.0, "agent {i}: {n} pixels of its colour");
+            let (x, y) = (
+                run.telemetry.col(i, "x_m")[0],
+                run.telemetry.col(i, "y_m")[0],
+            );
+            if (x - centre.0).abs() > 0.05 * span {
+                assert_eq!(
+                    sx / n > middle.0,
+                    x > centre.0,
+                    "agent {i}: x = {x} m at {} px",
+                    sx / n
+                );
+            }
+            if (y - centre.1).abs() > 0.05 * span {
+                assert_eq!(
+                    sy / n < middle.1,
+                    y > centre.1,
+                    "agent {i}: y = {y} m at {} px",
+                    sy / n
+                );
+            }
+        }
+    }
+
+    /// Frame k as a viewer shows it (`picture`, RGB) is the frame as drawn (`bgrx`), but for
+    /// the few pixels whose colour did not make a frame's palette (≈ 0.4 %, most of them the
+    /// anti-aliased text of the first frame), drawn in the nearest that did; mostly white
+    /// paper with something drawn on it; and, after the `before` frame, moved.
+    fn shows_the_drawing(k: usize, picture: &[u8], bgrx: &[u8], before: Option<&[u8]>) {
+        let drawn: Vec<u8> = bgrx.chunks(4).flat_map(|p| [p[2], p[1], p[0]]).collect();
+        let n = picture.len() / 3;
+        let off = picture
+            .chunks(3)
+            .zip(drawn.chunks(3))
+            .filter(|(a, b)| a != b)
+            .count();
+        let error = picture
+            .iter()
+            .zip(&drawn)
+            .map(|(&a, &b)| f64::from(a.abs_diff(b)))
+            .sum::<f64>()
+            / picture.len() as f64;
+        assert!(
+            off <= n / 100 && error < 0.25,
+            "frame {k}: {off} of {n} pixels differ from the drawing, by {error} on average"
+        );
+        let white = picture.chunks(3).filter(|p| *p == [255; 3]).count();
+        assert!(
+            white > n / 2 && white < n,
+            "frame {k}: {white} of {n} white"
+        );
+        if let Some(before) = before {
+            let moved = picture
+                .chunks(3)
+                .zip(before.chunks(3))
+                .filter(|(a, b)| a != b)
+                .count();
+            assert!(moved > 200, "frame {k}: only {moved} pixels changed");
+        }
+    }
+
     #[test]
     fn the_gif_decodes_with_the_documented_frames_and_the_vehicles_move() {
         let dir = tempfile::tempdir().unwrap();
@@ -626,91 +783,16 @@ mod tests {
             assert_eq!(frames.len(), rows.min(FRAMES));
             assert_eq!(frames[0].1, [0, 0, w, h], "the first frame is whole");
             let scene = Scene::of(&run).unwrap();
-            // x north to the right, y east up: in the first frame each agent's colour is on
-            // the side of the plotting area's middle where its position is.
-            let (px, py) = &scene.plot;
-            let middle = (
-                f64::from(px.start + px.end) / 2.0,
-                f64::from(py.start + py.end) / 2.0,
-            );
-            let centre = (
-                (scene.x.start + scene.x.end) / 2.0,
-                (scene.y.start + scene.y.end) / 2.0,
-            );
-            let span = scene.x.end - scene.x.start;
-            for i in 1..=5 {
-                let c = agent_color(i);
-                let (mut sx, mut sy, mut n) = (0.0, 0.0, 0.0);
-                for (k, p) in frames[0].2.chunks(3).enumerate() {
-                    if p == [c.0, c.1, c.2] {
-                        sx += (k % usize::from(w)) as f64;
-                        sy += (k / usize::from(w)) as f64;
-                        n += 1.0;
-                    }
-                }
-                assert!(n > 20.0, "agent {i}: {n} pixels of its colour");
-                let (x, y) = (
-                    run.telemetry.col(i, "x_m")[0],
-                    run.telemetry.col(i, "y_m")[0],
-                );
-                if (x - centre.0).abs() > 0.05 * span {
-                    assert_eq!(
-                        sx / n > middle.0,
-                        x > centre.0,
-                        "agent {i}: x = {x} m at {} px",
-                        sx / n
-                    );
-                }
-                if (y - centre.1).abs() > 0.05 * span {
-                    assert_eq!(
-                        sy / n < middle.1,
-                        y > centre.1,
-                        "agent {i}: y = {y} m at {} px",
-                        sy / n
-                    );
-                }
-            }
+            agents_are_where_they_are(&run, &scene, w, &frames[0].2);
             let mut bgrx = vec![0u8; FRAME_BYTES];
             for (k, (&r, (delay, rect, picture))) in
                 frame_rows(rows).iter().zip(&frames).enumerate()
             {
                 assert_eq!(u32::from(*delay) * 10, FRAME_DELAY_MS, "frame {k}");
                 assert!(rect[2] > 0 && rect[0] + rect[2] <= w && rect[1] + rect[3] <= h);
-                // What a viewer shows is the frame as drawn, but for the few pixels whose
-                // colour did not make a frame's palette (≈ 0.4 %, most of them the
-                // anti-aliased text of the first frame), drawn in the nearest that did.
                 scene.draw(r, &mut bgrx).unwrap();
-                let drawn: Vec<u8> = bgrx.chunks(4).flat_map(|p| [p[2], p[1], p[0]]).collect();
-                let n = picture.len() / 3;
-                let off = picture
-                    .chunks(3)
-                    .zip(drawn.chunks(3))
-                    .filter(|(a, b)| a != b)
-                    .count();
-                let error = picture
-                    .iter()
-                    .zip(&drawn)
-                    .map(|(&a, &b)| f64::from(a.abs_diff(b)))
-                    .sum::<f64>()
-                    / picture.len() as f64;
-                assert!(
-                    off <= n / 100 && error < 0.25,
-                    "frame {k}: {off} of {n} pixels differ from the drawing, by {error} on average"
-                );
-                // Mostly white paper, something drawn on it.
-                let white = picture.chunks(3).filter(|p| *p == [255; 3]).count();
-                assert!(
-                    white > n / 2 && white < n,
-                    "frame {k}: {white} of {n} white"
-                );
-                if k > 0 {
-                    let moved = picture
-                        .chunks(3)
-                        .zip(frames[k - 1].2.chunks(3))
-                        .filter(|(a, b)| a != b)
-                        .count();
-                    assert!(moved > 200, "frame {k}: only {moved} pixels changed");
-                }
+                let before = (k > 0).then(|| frames[k - 1].2.as_slice());
+                shows_the_drawing(k, picture, &bgrx, before);
             }
             // The same files give the same bytes.
             let again = animate(&run, &dir.path().join("again")).unwrap();
