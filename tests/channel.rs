@@ -301,7 +301,7 @@ fn a_current_pushes_the_formation_and_saturation_caps_the_thrust() {
     let p = common::plan(s, "ring", Mode::Learn, None);
     let dir = tempfile::tempdir().unwrap();
     run_in_process(&p, dir.path()).unwrap();
-    let csv = shoal::output::figures::csv::Columns::parse(
+    let csv = shoal::output::figures::csv::CsvTable::parse(
         &std::fs::read_to_string(dir.path().join("telemetry.csv")).unwrap(),
         &dir.path().join("telemetry.csv"),
     )

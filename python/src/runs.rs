@@ -301,7 +301,7 @@ pub(crate) fn run(
 #[pyfunction]
 pub(crate) fn load(py: Python<'_>, dir: PathBuf) -> PyResult<Py<PyDict>> {
     let loaded = py.detach(|| {
-        let run = shoal::output::figures::run_dir::Run::load(&dir)?;
+        let run = shoal::output::figures::run_dir::RunDir::load(&dir)?;
         let memory = Memory::from_run(&run)?;
         let summary = std::fs::read_to_string(dir.join("summary.json")).ok();
         Ok::<_, shoal::output::figures::FigureError>((memory, summary))

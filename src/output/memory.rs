@@ -1,9 +1,9 @@
 //! The telemetry in memory, a [`Sink`] ([`Memory`]): for a caller that wants the numbers
 //! (a notebook, the Python package, another program) rather than files.
 //!
-//! [`Telemetry`] holds every telemetry row of the run as one array of shape (K, N, C),
+//! [`TelemetryArray`] holds every telemetry row of the run as one array of shape (K, N, C),
 //! row-major: K telemetry steps (every `output.telemetry_interval_s`, as telemetry.csv), N
-//! agents in id order, C columns ([`Telemetry::columns`]). The columns are telemetry.csv's
+//! agents in id order, C columns ([`TelemetryArray::columns`]). The columns are telemetry.csv's
 //! after `t_s` and `agent`, the same values to the bit, with the rest of the observer's
 //! estimate beside its first three (so that χ̂ is six adjacent columns) and ‖Âᵢ − A₀‖_F
 //! after it:
@@ -16,14 +16,14 @@
 //! ```
 //!
 //! A quantity of w adjacent columns starting at column c is the view `[:, :, c..c + w]`, so
-//! every group (η, ν, χ̂, τ, …) can be handed on without a copy ([`Telemetry::group`]). A
+//! every group (η, ν, χ̂, τ, …) can be handed on without a copy ([`TelemetryArray::group`]). A
 //! step at which some agent has no row (its last row after a restart at the very end) holds
 //! NaN there. [`Memory`] also keeps every agent's W̄ at the end, one array (N, 3, P³).
 
 use crate::model::weights::Knowledge;
 use crate::output::columns::telemetry_columns;
 use crate::output::figures::FigureError;
-use crate::output::figures::run_dir::Run;
+use crate::output::figures::run_dir::RunDir;
 use crate::output::sink::{End, OutputError, Row, Sink};
 
 /// The in-memory columns of the observer's estimate beyond telemetry.csv's three.
@@ -31,7 +31,7 @@ const EST_REST: [&str; 3] = ["est_u_m_s", "est_v_m_s", "est_r_rad_s"];
 /// The column of ‖Âᵢ − A₀‖_F.
 pub const A_HAT_ERROR: &str = "a_hat_error";
 
-/// The quantities [`Telemetry::group`] knows, each a run of adjacent columns.
+/// The quantities [`TelemetryArray::group`] knows, each a run of adjacent columns.
 pub const GROUPS: [&str; 15] = [
     "eta",
     "nu",
@@ -52,7 +52,7 @@ pub const GROUPS: [&str; 15] = [
 
 /// The telemetry of a run as an array (K, N, C) (module docs).
 #[derive(Debug, Clone, PartialEq, Default)]
-pub struct Telemetry {
+pub struct TelemetryArray {
     /// N.
     pub agents: usize,
     /// The column names, C of them.
@@ -68,7 +68,7 @@ pub struct Telemetry {
     pub absent: Vec<String>,
 }
 
-impl Telemetry {
+impl TelemetryArray {
     /// K.
     pub fn rows(&self) -> usize {
         self.steps.len()
@@ -115,7 +115,7 @@ impl Telemetry {
 #[derive(Debug, Clone, Default)]
 pub struct Memory {
     /// The telemetry.
-    pub telemetry: Telemetry,
+    pub telemetry: TelemetryArray,
     /// Every agent's W̄ at the end, (N, 3, P³) row-major: the learned one (learning), the one
     /// it ran on (recall, and agents that restarted); empty unless the run completed.
     pub wbar: Vec<f64>,
@@ -151,10 +151,10 @@ impl Memory {
             .position(|c| c == "est_psi_rad")
             .expect("a column");
         Self {
-            telemetry: Telemetry {
+            telemetry: TelemetryArray {
                 agents,
                 columns,
-                ..Telemetry::default()
+                ..TelemetryArray::default()
             },
             wbar: Vec::new(),
             neurons: 0,
@@ -207,9 +207,9 @@ impl Memory {
     /// The in-memory outputs of a run directory (`telemetry.csv` and, if present,
     /// `weights/`): the same array as the run's own [`Memory`], value for value (the CSV's
     /// numbers read back to the bit), except the columns telemetry.csv does not hold, which
-    /// are NaN and listed in [`Telemetry::absent`] (the rest of χ̂ and ‖Â − A₀‖). W̄ is the
+    /// are NaN and listed in [`TelemetryArray::absent`] (the rest of χ̂ and ‖Â − A₀‖). W̄ is the
     /// learned one a learning run saved; empty for a recall run (it ran on another run's).
-    pub fn from_run(run: &Run) -> Result<Self, FigureError> {
+    pub fn from_run(run: &RunDir) -> Result<Self, FigureError> {
         let names = run.telemetry.names();
         let has = |c: &str| names.iter().any(|n| n == c);
         let agents = run.resolved.scenario.vehicles.len();

@@ -22,9 +22,9 @@ use crate::output::metrics::{
     AgentSummary, Convergence, Evaluated, FunctionProbe, Recovery, RestartRecord, Summary,
     TrackingStats, observer_error, planar_error,
 };
-use crate::output::ros2::Session as Ros2Live;
+use crate::output::ros2;
 use crate::output::sink::{End, FinalAgent, OutputError, Row, Sink};
-use crate::output::viewer::{Columns as ViewerColumns, Live, Viewer};
+use crate::output::viewer::{LiveServer, OptionalColumns, Viewer};
 use crate::world::channel::Monitor;
 use crate::world::environment::Environment;
 use crate::{Mat6, Vec3, Vec6};
@@ -102,7 +102,7 @@ pub struct Recorder {
     /// The last step recorded.
     last_k: u64,
     /// The session of the live ROS 2 topics (`--ros2`), which a vehicle's driver shares.
-    ros2: Option<Ros2Live>,
+    ros2: Option<ros2::Session>,
 }
 
 impl Recorder {
@@ -113,11 +113,11 @@ impl Recorder {
     pub fn create(plan: &Plan, outputs: &Outputs) -> Result<Self, OutputError> {
         let s = &plan.scenario;
         let live = match outputs.live {
-            Some(addr) => Some(Live::start(addr, &s.name)?),
+            Some(addr) => Some(LiveServer::start(addr, &s.name)?),
             None => None,
         };
         let ros2 = match &outputs.ros2 {
-            Some(r) => Some(Ros2Live::open(r)?),
+            Some(r) => Some(ros2::Session::open(r)?),
             None => None,
         };
         let dt = s.dt_s;
@@ -149,7 +149,7 @@ impl Recorder {
         }
         let mcap = outputs.dir.as_deref().filter(|_| outputs.mcap);
         if mcap.is_some() || live.is_some() {
-            let columns = ViewerColumns {
+            let columns = OptionalColumns {
                 noise,
                 saturation,
                 links: !monitor.is_ideal(),
@@ -166,8 +166,8 @@ impl Recorder {
         if let Some(out) = &outputs.dir
             && (outputs.ros2_bag || s.output.ros2_bag)
         {
-            let bag = crate::output::ros2::bag::Bag::create(out, plan.topology.agents())?;
-            sinks.push(Box::new(crate::output::ros2::Topics::new(plan, bag, &[])));
+            let bag = ros2::bag::Bag::create(out, plan.topology.agents())?;
+            sinks.push(Box::new(ros2::Topics::new(plan, bag, &[])));
             rows = true;
         }
         let memory = outputs
@@ -211,7 +211,7 @@ impl Recorder {
     }
 
     /// The live ROS 2 topics' session (`--ros2`), if the run has them.
-    pub fn ros2(&self) -> Option<&Ros2Live> {
+    pub fn ros2(&self) -> Option<&ros2::Session> {
         self.ros2.as_ref()
     }
 

@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 
 use crate::model::controller::Mode;
 use crate::output::figures::FigureError;
-use crate::output::figures::run_dir::Run;
+use crate::output::figures::run_dir::RunDir;
 
 fn fmt_f(v: f64) -> String {
     if v.is_nan() {
@@ -90,7 +90,7 @@ fn describe_environment(s: &crate::config::scenario::Scenario) -> Option<String>
 
 /// The text of `report.md` for `run`, with its `figures` inlined: the status, the
 /// configuration, the metrics and restarts, the figures, and the model decisions that apply.
-pub fn report(run: &Run, figures: &[PathBuf]) -> String {
+pub fn report(run: &RunDir, figures: &[PathBuf]) -> String {
     let r = &run.resolved;
     let mut md = String::new();
     let _ = writeln!(
@@ -295,7 +295,7 @@ fn metrics(md: &mut String, x: &crate::output::metrics::Summary) {
 }
 
 /// The model decisions (docs/model-decisions.md) that apply to `run`.
-fn decisions(run: &Run) -> Vec<String> {
+fn decisions(run: &RunDir) -> Vec<String> {
     let r = &run.resolved;
     let s = &r.scenario;
     let c = &s.controller;
@@ -346,7 +346,7 @@ fn decisions(run: &Run) -> Vec<String> {
 }
 
 /// Writes `run.dir/report.md` (atomically); returns its path.
-pub fn write_report(run: &Run, figures: &[PathBuf]) -> Result<PathBuf, FigureError> {
+pub fn write_report(run: &RunDir, figures: &[PathBuf]) -> Result<PathBuf, FigureError> {
     let path = run.dir.join("report.md");
     crate::model::weights::write_atomic(&path, report(run, figures).as_bytes()).map_err(
         |source| FigureError::Read {
@@ -360,7 +360,7 @@ pub fn write_report(run: &Run, figures: &[PathBuf]) -> Result<PathBuf, FigureErr
 /// Draws the figures of the run in `dir` and writes its report; returns the files. The
 /// animation is drawn on a thread of its own beside the other figures.
 pub fn figures_and_report(dir: &Path, agent: u32) -> Result<Vec<PathBuf>, FigureError> {
-    let run = Run::load(dir)?;
+    let run = RunDir::load(dir)?;
     let out = dir.join("figures");
     let mut files = Vec::new();
     let gif = std::thread::scope(|s| {
@@ -393,7 +393,7 @@ pub fn compare(
     recall: &Path,
     out: Option<&Path>,
 ) -> Result<(String, Vec<PathBuf>), FigureError> {
-    let (l, r) = (Run::load(learn)?, Run::load(recall)?);
+    let (l, r) = (RunDir::load(learn)?, RunDir::load(recall)?);
     let (Some(ls), Some(rs)) = (&l.summary, &r.summary) else {
         return Err(FigureError::Usage(format!(
             "{}: compare needs two completed runs (with summary.json)",
@@ -452,11 +452,11 @@ mod tests {
     use crate::config::plan::Resolved;
     use crate::config::scenario::Scenario;
     use crate::model::observer::NeighbourHold;
-    use crate::output::figures::csv::Columns;
+    use crate::output::figures::csv::CsvTable;
     use crate::world::topology::Topology;
 
     fn report_of(scenario: Scenario) -> String {
-        let run = Run {
+        let run = RunDir {
             dir: PathBuf::from("run"),
             resolved: Resolved {
                 mode: Mode::Learn,
@@ -468,7 +468,7 @@ mod tests {
                 fleet: None,
             },
             summary: None,
-            telemetry: Columns::default(),
+            telemetry: CsvTable::default(),
             weights_sample: None,
             links: None,
         };

@@ -314,9 +314,9 @@ impl Run {
             .ros2
             .as_ref()
             .expect("vehicles driven from ROS 2");
-        let link = session.expect("opened with the outputs").link();
+        let participant = session.expect("opened with the outputs").participant();
         let mut source = external::ros2::Ros2Commands::new(
-            link,
+            participant,
             plan,
             ext.ids(),
             r.step_timeout,

@@ -9,7 +9,7 @@ use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 
 use super::spec::{Sweep, show};
-use super::table::{KPI_COLUMNS, Outcome, Status};
+use super::table::{KPI_COLUMNS, RunResult, Status};
 use crate::output::figures::FigureError;
 use crate::output::figures::chart::agent_color;
 use crate::output::figures::draw::Drawable;
@@ -53,7 +53,7 @@ enum Panel {
     Boxes(Vec<String>, Vec<Option<Boxed>>),
 }
 
-fn kpi_of(o: &Outcome, c: usize) -> Option<f64> {
+fn kpi_of(o: &RunResult, c: usize) -> Option<f64> {
     let v = o.kpi.as_ref()?.all()[c];
     v.is_finite().then_some(v)
 }
@@ -68,9 +68,9 @@ fn quantile(sorted: &[f64], q: f64) -> f64 {
 pub fn draw_all(
     sweep: &Sweep,
     dir: &Path,
-    outcomes: &[Outcome],
+    outcomes: &[RunResult],
 ) -> Result<Vec<PathBuf>, FigureError> {
-    let ok: Vec<&Outcome> = outcomes.iter().filter(|o| o.status == Status::Ok).collect();
+    let ok: Vec<&RunResult> = outcomes.iter().filter(|o| o.status == Status::Ok).collect();
     let mut files = Vec::new();
     for (a, axis) in sweep.axes.iter().enumerate() {
         if axis.values.len() < 2 {
@@ -135,7 +135,7 @@ pub fn draw_all(
 }
 
 /// The lines of KPI `c` against axis `a`.
-fn lines(sweep: &Sweep, a: usize, ok: &[&Outcome], c: usize) -> Vec<Line> {
+fn lines(sweep: &Sweep, a: usize, ok: &[&RunResult], c: usize) -> Vec<Line> {
     let xs: Vec<(String, f64)> = sweep.axes[a]
         .values
         .iter()
@@ -149,7 +149,7 @@ fn lines(sweep: &Sweep, a: usize, ok: &[&Outcome], c: usize) -> Vec<Line> {
         })
         .collect();
     // The other axes' combinations, in order of first appearance.
-    let others = |o: &Outcome| -> Vec<String> {
+    let others = |o: &RunResult| -> Vec<String> {
         o.params
             .iter()
             .enumerate()

@@ -68,4 +68,4 @@ pub use runner::{
 };
 pub use select::{RunList, Selection, ShardSpec};
 pub use spec::{Axis, Point, Sweep};
-pub use table::{Kpi, ListFormat, Outcome, Status, listing};
+pub use table::{Kpi, ListFormat, RunResult, Status, listing};

@@ -4,7 +4,7 @@
 use std::io::{IsTerminal, Write};
 use std::time::Instant;
 
-use super::table::{Outcome, Status};
+use super::table::{RunResult, Status};
 
 /// Told what a sweep does, as it does it.
 pub trait Progress {
@@ -14,7 +14,7 @@ pub trait Progress {
     /// `done` units of work done so far (a few times a second).
     fn tick(&mut self, done: u64);
     /// A run finished; `what` names its parameters.
-    fn finished(&mut self, outcome: &Outcome, what: &str);
+    fn finished(&mut self, outcome: &RunResult, what: &str);
     /// The last run finished (or the sweep was stopped).
     fn done(&mut self);
 }
@@ -25,7 +25,7 @@ pub struct Silent;
 impl Progress for Silent {
     fn started(&mut self, _: usize, _: usize, _: u64) {}
     fn tick(&mut self, _: u64) {}
-    fn finished(&mut self, _: &Outcome, _: &str) {}
+    fn finished(&mut self, _: &RunResult, _: &str) {}
     fn done(&mut self) {}
 }
 
@@ -126,7 +126,7 @@ impl Progress for Console {
         self.bar();
     }
 
-    fn finished(&mut self, o: &Outcome, what: &str) {
+    fn finished(&mut self, o: &RunResult, what: &str) {
         self.finished += 1;
         if o.status != Status::Ok {
             self.bad += 1;

@@ -8,7 +8,7 @@ use super::error::SweepError;
 use super::figures::draw_all;
 use super::progress::clock;
 use super::spec::{Sweep, show};
-use super::table::{KPI_COLUMNS, Outcome, Status};
+use super::table::{KPI_COLUMNS, RunResult, Status};
 use crate::model::weights::write_atomic;
 
 /// The KPIs in the report's table (indices into [`KPI_COLUMNS`]).
@@ -43,7 +43,7 @@ fn cell(vals: &[f64]) -> String {
 pub fn write(
     sweep: &Sweep,
     out: &Path,
-    outcomes: &[Outcome],
+    outcomes: &[RunResult],
     wall_s: f64,
     missing: &[usize],
 ) -> Result<Vec<PathBuf>, SweepError> {
@@ -93,7 +93,7 @@ pub fn write(
 }
 
 /// The title and the table of what was swept and how the runs ended.
-fn overview(r: &mut String, sweep: &Sweep, outcomes: &[Outcome], wall_s: f64) {
+fn overview(r: &mut String, sweep: &Sweep, outcomes: &[RunResult], wall_s: f64) {
     let count = |s: Status| outcomes.iter().filter(|o| o.status == s).count();
     let _ = writeln!(r, "# Sweep `{}`\n", sweep.name);
     let _ = writeln!(r, "| | |\n|---|---|");
@@ -166,7 +166,7 @@ fn axes(r: &mut String, sweep: &Sweep) {
 }
 
 /// The KPIs per point: the mean over its completed runs, and their range.
-fn kpis(r: &mut String, sweep: &Sweep, outcomes: &[Outcome]) {
+fn kpis(r: &mut String, sweep: &Sweep, outcomes: &[RunResult]) {
     let _ = writeln!(
         r,
         "## KPIs per point\n\nThe mean over the point's completed runs (its seeds), and their range where they differ.\n"
@@ -183,8 +183,8 @@ fn kpis(r: &mut String, sweep: &Sweep, outcomes: &[Outcome]) {
         }
     }
     for p in points {
-        let runs: Vec<&Outcome> = outcomes.iter().filter(|o| &o.params == p).collect();
-        let ok: Vec<&Outcome> = runs
+        let runs: Vec<&RunResult> = outcomes.iter().filter(|o| &o.params == p).collect();
+        let ok: Vec<&RunResult> = runs
             .iter()
             .copied()
             .filter(|o| o.status == Status::Ok)
@@ -203,8 +203,8 @@ fn kpis(r: &mut String, sweep: &Sweep, outcomes: &[Outcome]) {
 }
 
 /// The runs that diverged or failed, with why.
-fn incomplete(r: &mut String, outcomes: &[Outcome]) {
-    let bad: Vec<&Outcome> = outcomes.iter().filter(|o| o.status != Status::Ok).collect();
+fn incomplete(r: &mut String, outcomes: &[RunResult]) {
+    let bad: Vec<&RunResult> = outcomes.iter().filter(|o| o.status != Status::Ok).collect();
     if !bad.is_empty() {
         let _ = writeln!(
             r,

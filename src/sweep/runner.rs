@@ -11,7 +11,7 @@ use super::error::SweepError;
 use super::progress::Progress;
 use super::select::{Selection, ranges};
 use super::spec::{Point, Sweep};
-use super::table::{Kpi, Outcome, Status, csv, params};
+use super::table::{Kpi, RunResult, Status, csv, params};
 use crate::config::plan::Plan;
 use crate::model::weights::write_atomic;
 use crate::output::Outputs;
@@ -98,7 +98,7 @@ pub struct Options {
 #[derive(Debug, Clone)]
 pub struct Finished {
     /// The outcome of every run selected, by index.
-    pub outcomes: Vec<Outcome>,
+    pub outcomes: Vec<RunResult>,
     /// Which runs were selected (the files below are written only for all of them).
     pub selection: Selection,
     /// How many were found complete and not run again (`--resume`).
@@ -185,7 +185,7 @@ impl Finished {
 }
 
 /// `3 completed, 1 diverged, 0 failed`.
-fn tally(outcomes: &[Outcome]) -> String {
+fn tally(outcomes: &[RunResult]) -> String {
     let count = |s: Status| outcomes.iter().filter(|o| o.status == s).count();
     format!(
         "{} completed, {} diverged, {} failed",
@@ -210,8 +210,9 @@ fn out_err(file: &Path) -> impl FnOnce(std::io::Error) -> SweepError + '_ {
 }
 
 /// The outcome recorded in `dir`, if it is complete and is `point`'s.
-fn recorded(dir: &Path, point: &Point) -> Option<Outcome> {
-    let o: Outcome = serde_json::from_str(&std::fs::read_to_string(dir.join(RESULT)).ok()?).ok()?;
+fn recorded(dir: &Path, point: &Point) -> Option<RunResult> {
+    let o: RunResult =
+        serde_json::from_str(&std::fs::read_to_string(dir.join(RESULT)).ok()?).ok()?;
     let summary_ok = || {
         std::fs::read_to_string(dir.join("summary.json"))
             .ok()
@@ -337,7 +338,7 @@ fn begin(sweep: &Sweep, opts: &Options) -> Result<Begun, SweepError> {
         .map_err(SweepError::Conflict)?;
     let plans = plan_all(sweep)?;
     prepare_out(sweep, opts)?;
-    let outcomes: Vec<Option<Outcome>> = points
+    let outcomes: Vec<Option<RunResult>> = points
         .iter()
         .map(|p| {
             if (opts.resume || opts.select.is_part()) && opts.select.has(p.index) {
@@ -362,7 +363,7 @@ struct Begun {
     /// Every run's plan, by index.
     plans: Vec<Plan>,
     /// The outcome of every selected run complete already, by index.
-    outcomes: Vec<Option<Outcome>>,
+    outcomes: Vec<Option<RunResult>>,
     /// The selected runs to run.
     todo: Vec<usize>,
 }
@@ -401,7 +402,7 @@ impl Runs<'_> {
     /// error of a run that is not an interruption is returned once every thread is done.
     fn run(
         &self,
-        outcomes: &mut [Option<Outcome>],
+        outcomes: &mut [Option<RunResult>],
         progress: &mut dyn Progress,
     ) -> Result<(), SweepError> {
         let Runs {
@@ -414,7 +415,7 @@ impl Runs<'_> {
         let part = opts.select.is_part();
         let next = AtomicUsize::new(0);
         let done_work = AtomicU64::new(0);
-        let (tx, rx) = mpsc::channel::<(usize, Result<Outcome, SweepError>)>();
+        let (tx, rx) = mpsc::channel::<(usize, Result<RunResult, SweepError>)>();
         let pid = std::process::id();
         std::thread::scope(|scope| -> Result<(), SweepError> {
             for _ in 0..opts.jobs.max(1).min(todo.len().max(1)) {
@@ -521,7 +522,7 @@ pub fn run(
             dir: opts.out.clone(),
         });
     }
-    let outcomes: Vec<Outcome> = outcomes
+    let outcomes: Vec<RunResult> = outcomes
         .into_iter()
         .enumerate()
         .filter(|(i, _)| opts.select.has(*i))
@@ -551,7 +552,7 @@ pub fn run(
 /// work of an outside executor: `shoal.sweep(..., executor=...)`): `out` must be the
 /// sweep's or empty; a run whose result is complete is not run again and its outcome is
 /// returned. Only this point is planned.
-pub fn run_point(sweep: &Sweep, index: usize, opts: &Options) -> Result<Outcome, SweepError> {
+pub fn run_point(sweep: &Sweep, index: usize, opts: &Options) -> Result<RunResult, SweepError> {
     let points = sweep.points();
     let Some(point) = points.get(index) else {
         return Err(SweepError::Conflict(format!(
@@ -588,7 +589,7 @@ pub fn run_point(sweep: &Sweep, index: usize, opts: &Options) -> Result<Outcome,
 #[derive(Debug, Clone)]
 pub struct Collected {
     /// The outcome of every run whose result is complete, by index.
-    pub outcomes: Vec<Outcome>,
+    pub outcomes: Vec<RunResult>,
     /// The runs without one (sorted).
     pub missing: Vec<usize>,
     /// The runs in all.
@@ -658,13 +659,13 @@ pub fn collect(sweep: &Sweep, out: &Path) -> Result<Collected, SweepError> {
         Err(e) => return Err(out_err(&copy)(e)),
     }
     let points = sweep.points();
-    let found: Vec<Option<Outcome>> = points
+    let found: Vec<Option<RunResult>> = points
         .iter()
         .map(|p| recorded(&run_dir(out, p.index), p))
         .collect();
     let missing: Vec<usize> = (0..points.len()).filter(|&i| found[i].is_none()).collect();
     write_csv(sweep, out, &found)?;
-    let outcomes: Vec<Outcome> = found.into_iter().flatten().collect();
+    let outcomes: Vec<RunResult> = found.into_iter().flatten().collect();
     let files = super::report::write(
         sweep,
         out,
@@ -699,8 +700,8 @@ pub fn describe(sweep: &Sweep, p: &Point) -> String {
     }
 }
 
-fn write_csv(sweep: &Sweep, out: &Path, outcomes: &[Option<Outcome>]) -> Result<(), SweepError> {
-    let done: Vec<Outcome> = outcomes.iter().flatten().cloned().collect();
+fn write_csv(sweep: &Sweep, out: &Path, outcomes: &[Option<RunResult>]) -> Result<(), SweepError> {
+    let done: Vec<RunResult> = outcomes.iter().flatten().cloned().collect();
     let path = out.join("sweep.csv");
     write_atomic(&path, csv(sweep, &done).as_bytes()).map_err(out_err(&path))
 }
@@ -715,7 +716,7 @@ fn execute(
     weights: Option<&Path>,
     pid: u32,
     tick: &mut dyn FnMut(u64),
-) -> Result<Outcome, SweepError> {
+) -> Result<RunResult, SweepError> {
     let dir = run_dir(out, point.index);
     // The run is written into a directory of its own beside its final one, which it becomes
     // in one rename once result.json is in it: a run's directory is there complete or not at
@@ -787,7 +788,7 @@ fn execute(
             (Status::Failed, format!("panicked: {what}"), None, wall_s)
         }
     };
-    let o = Outcome {
+    let o = RunResult {
         index: point.index,
         params: params(point),
         seed: point.seed,
@@ -828,7 +829,7 @@ fn remove_partials(out: &Path, index: usize) -> Result<(), SweepError> {
 /// Makes the complete run in `partial` the run's directory `dir`: a half-written `dir` (no
 /// complete result: a process killed before this scheme, or by hand) is replaced; if another
 /// process completed the same run first, its result stands and is returned.
-fn publish(partial: &Path, dir: &Path, point: &Point) -> Result<Option<Outcome>, SweepError> {
+fn publish(partial: &Path, dir: &Path, point: &Point) -> Result<Option<RunResult>, SweepError> {
     if dir.exists() {
         if let Some(theirs) = recorded(dir, point) {
             let _ = std::fs::remove_dir_all(partial);

@@ -187,9 +187,9 @@ impl Kpi {
     }
 }
 
-/// A finished run (`runs/<index>/result.json`; a row of `sweep.csv`).
+/// The result of a finished run (`runs/<index>/result.json`; a row of `sweep.csv`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Outcome {
+pub struct RunResult {
     /// The run's index.
     pub index: usize,
     /// Each axis's value as shown (in axis order), for checking on `--resume`.
@@ -221,7 +221,7 @@ fn field(s: &str) -> String {
 }
 
 /// `sweep.csv` of `outcomes` (sorted by index).
-pub fn csv(sweep: &Sweep, outcomes: &[Outcome]) -> String {
+pub fn csv(sweep: &Sweep, outcomes: &[RunResult]) -> String {
     let mut header: Vec<String> = vec!["index".into()];
     header.extend(sweep.axes.iter().map(|a| field(&a.key)));
     header.extend(
@@ -333,7 +333,7 @@ mod tests {
 
     #[test]
     fn an_outcome_reads_back_as_written_never_converged_included() {
-        let o = Outcome {
+        let o = RunResult {
             index: 3,
             params: vec!["a,b".into()],
             seed: Some(1),
@@ -356,7 +356,7 @@ mod tests {
         };
         let json = serde_json::to_string(&o).unwrap();
         assert!(json.contains("\"convergence_s_max\":null"), "{json}");
-        assert_eq!(serde_json::from_str::<Outcome>(&json).unwrap(), o);
+        assert_eq!(serde_json::from_str::<RunResult>(&json).unwrap(), o);
         // A field with a comma is quoted in the CSV.
         assert_eq!(field("a,b"), "\"a,b\"");
         assert_eq!(field("say \"x\""), "\"say \"\"x\"\"\"");

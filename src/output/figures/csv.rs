@@ -1,7 +1,7 @@
 //! The CSV files a run directory holds (`telemetry.csv`, `weights_sample.csv`, `links.csv`),
 //! read back for the figures (Figs. 4–9, the `links` figure) and the in-memory telemetry
 //! ([`crate::output::memory::Memory::from_run`]): every shoal CSV starts with `t_s,agent`,
-//! the rest of its columns numbers, and [`Columns`] groups its columns by agent.
+//! the rest of its columns numbers, and [`CsvTable`] groups its columns by agent.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -10,12 +10,12 @@ use super::FigureError;
 
 /// A shoal CSV, its columns grouped by agent.
 #[derive(Debug, Clone, Default)]
-pub struct Columns {
+pub struct CsvTable {
     names: Vec<String>,
     by_agent: BTreeMap<u32, Vec<Vec<f64>>>,
 }
 
-impl Columns {
+impl CsvTable {
     /// Parses a shoal CSV (`t_s`, `agent`, numbers…).
     pub fn parse(text: &str, file: &Path) -> Result<Self, FigureError> {
         let bad = |why: String| FigureError::Parse {
@@ -89,26 +89,26 @@ mod tests {
     #[test]
     fn csv_errors_name_the_file_and_line() {
         let f = Path::new("run/telemetry.csv");
-        let c = Columns::parse("t_s,agent,x\n0,1,2\n0,2,3\n0.1,1,4\n", f).unwrap();
+        let c = CsvTable::parse("t_s,agent,x\n0,1,2\n0,2,3\n0.1,1,4\n", f).unwrap();
         assert_eq!(c.agents(), vec![1, 2]);
         assert_eq!(c.col(1, "x"), &[2.0, 4.0]);
         assert!(c.col(1, "nope").is_empty());
-        let e = Columns::parse("t_s,agent,x\n0,1,oops\n", f)
+        let e = CsvTable::parse("t_s,agent,x\n0,1,oops\n", f)
             .unwrap_err()
             .to_string();
         assert!(
             e.contains("run/telemetry.csv") && e.contains("line 2"),
             "{e}"
         );
-        let e = Columns::parse("a,b\n", f).unwrap_err().to_string();
+        let e = CsvTable::parse("a,b\n", f).unwrap_err().to_string();
         assert!(e.contains("t_s,agent"), "{e}");
         // A run stopped mid-row: the partial last line is ignored, a partial earlier one is not.
         assert_eq!(
-            Columns::parse("t_s,agent,x\n0,1,2\n0.1,1", f)
+            CsvTable::parse("t_s,agent,x\n0,1,2\n0.1,1", f)
                 .unwrap()
                 .col(1, "x"),
             &[2.0]
         );
-        assert!(Columns::parse("t_s,agent,x\n0,1\n0.1,1,2\n", f).is_err());
+        assert!(CsvTable::parse("t_s,agent,x\n0,1\n0.1,1,2\n", f).is_err());
     }
 }

@@ -5,12 +5,12 @@
 use plotters::style::RGBColor;
 
 use super::chart::{Figure, Series, agent_color, decimate, line, panel, time_figure};
-use super::csv::Columns;
+use super::csv::CsvTable;
 
 /// The `links` figure from `links.csv`: one panel per receiving agent, a line per
 /// in-neighbour j (the age of the estimate held from j; gaps while none had arrived), a dot
 /// where a message from j was lost.
-pub(super) fn figure(l: &Columns) -> Figure {
+pub(super) fn figure(l: &CsvTable) -> Figure {
     let mut panels = Vec::new();
     for i in l.agents() {
         let (t, from, age, lost) = (

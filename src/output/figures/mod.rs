@@ -1,7 +1,7 @@
 //! The paper's figures, drawn from a run directory (`OUT/`): every run writes them to
 //! `OUT/figures/`, and `supervisor plot RUN_DIR` draws them again from the files alone.
 //!
-//! A run directory is one with `resolved.toml` and `telemetry.csv` ([`run_dir::Run::load`]);
+//! A run directory is one with `resolved.toml` and `telemetry.csv` ([`run_dir::RunDir::load`]);
 //! `summary.json` (restarts), `weights_sample.csv` (Fig. 8) and `weights/` (W̄ for Fig. 9)
 //! are used when present. Each figure is written as PNG and SVG with the bundled DejaVu Sans
 //! font (`assets/fonts/`), so text renders on any machine:
@@ -50,7 +50,7 @@ use std::path::{Path, PathBuf};
 
 use crate::model::weights::WeightsError;
 use chart::Figure;
-use run_dir::Run;
+use run_dir::RunDir;
 
 /// Errors of loading a run or drawing its figures.
 #[derive(Debug, thiserror::Error)]
@@ -110,7 +110,7 @@ impl FigureError {
 }
 
 /// Figs. 4–9 and the tracking-error figure for `run`, Figs. 8 and 9 for agent `agent`.
-pub fn paper_figures(run: &Run, agent: u32) -> Result<Vec<Figure>, FigureError> {
+pub fn paper_figures(run: &RunDir, agent: u32) -> Result<Vec<Figure>, FigureError> {
     let agents = run.agents();
     if !agents.contains(&agent) {
         return Err(FigureError::Usage(format!(
@@ -136,7 +136,7 @@ pub fn paper_figures(run: &Run, agent: u32) -> Result<Vec<Figure>, FigureError> 
 }
 
 /// Fig. 10: the tracking errors of a learning and a recall run, overlaid per agent.
-pub fn compare_figure(learn: &Run, recall: &Run) -> Figure {
+pub fn compare_figure(learn: &RunDir, recall: &RunDir) -> Figure {
     tracking_error::figure(
         "compare_tracking_error",
         &format!(

@@ -8,8 +8,8 @@ use plotters::style::{BLACK, RGBColor};
 
 use super::FigureError;
 use super::chart::{Figure, Panel, Series, agent_color, decimate_path, line, panel, time_figure};
-use super::csv::Columns;
-use super::run_dir::Run;
+use super::csv::CsvTable;
+use super::run_dir::RunDir;
 use super::transient;
 use crate::Vec3;
 use crate::model::controller::Mode;
@@ -78,14 +78,14 @@ const AXES: [Axis; 3] = [
 /// A run as the paper's figures read it: its telemetry by agent, the first agent's time
 /// (which the leader's columns share), the agents' offsets.
 pub(super) struct View<'a> {
-    run: &'a Run,
-    t: &'a Columns,
+    run: &'a RunDir,
+    t: &'a CsvTable,
     agents: Vec<u32>,
     first: u32,
 }
 
 impl<'a> View<'a> {
-    pub(super) fn new(run: &'a Run) -> Self {
+    pub(super) fn new(run: &'a RunDir) -> Self {
         let agents = run.agents();
         Self {
             run,
@@ -373,7 +373,7 @@ impl<'a> View<'a> {
 }
 
 /// Fig. 9 for agent `agent`: the last 10 % of the run, at most 10 s.
-pub(super) fn approximation(run: &Run, agent: u32) -> Result<Figure, FigureError> {
+pub(super) fn approximation(run: &RunDir, agent: u32) -> Result<Figure, FigureError> {
     let t = &run.telemetry;
     let time = t.col(agent, "t_s");
     let end = time.last().copied().unwrap_or(0.0);

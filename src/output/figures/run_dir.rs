@@ -7,13 +7,13 @@
 use std::path::{Path, PathBuf};
 
 use super::FigureError;
-use super::csv::Columns;
+use super::csv::CsvTable;
 use crate::config::plan::Resolved;
 use crate::output::metrics::Summary;
 
 /// A run directory, loaded.
 #[derive(Debug, Clone)]
-pub struct Run {
+pub struct RunDir {
     /// The directory.
     pub dir: PathBuf,
     /// Its `resolved.toml`.
@@ -21,11 +21,11 @@ pub struct Run {
     /// Its `summary.json`, if the run completed.
     pub summary: Option<Summary>,
     /// `telemetry.csv`.
-    pub telemetry: Columns,
+    pub telemetry: CsvTable,
     /// `weights_sample.csv`, if present.
-    pub weights_sample: Option<Columns>,
+    pub weights_sample: Option<CsvTable>,
     /// `links.csv`, if present (a channel that is not ideal).
-    pub links: Option<Columns>,
+    pub links: Option<CsvTable>,
 }
 
 fn read(file: &Path) -> Result<String, FigureError> {
@@ -35,7 +35,7 @@ fn read(file: &Path) -> Result<String, FigureError> {
     })
 }
 
-impl Run {
+impl RunDir {
     /// Loads `dir`: `resolved.toml` and `telemetry.csv` are required.
     pub fn load(dir: &Path) -> Result<Self, FigureError> {
         let not_a_run = |why: &str| FigureError::NotARun {
@@ -56,7 +56,7 @@ impl Run {
                 why: e.to_string(),
             })?;
         let tfile = dir.join("telemetry.csv");
-        let telemetry = Columns::parse(&read(&tfile)?, &tfile)?;
+        let telemetry = CsvTable::parse(&read(&tfile)?, &tfile)?;
         if telemetry.agents().is_empty() {
             return Err(not_a_run("telemetry.csv holds no rows"));
         }
@@ -73,12 +73,12 @@ impl Run {
         };
         let wfile = dir.join("weights_sample.csv");
         let weights_sample = match wfile.is_file() {
-            true => Some(Columns::parse(&read(&wfile)?, &wfile)?),
+            true => Some(CsvTable::parse(&read(&wfile)?, &wfile)?),
             false => None,
         };
         let lfile = dir.join("links.csv");
         let links = match lfile.is_file() {
-            true => Some(Columns::parse(&read(&lfile)?, &lfile)?),
+            true => Some(CsvTable::parse(&read(&lfile)?, &lfile)?),
             false => None,
         };
         Ok(Self {

@@ -5,17 +5,17 @@
 use plotters::style::BLACK;
 
 use super::chart::{Figure, Panel, Series, agent_color, line};
-use super::run_dir::Run;
+use super::run_dir::RunDir;
 
 /// Tracking error on a log scale for one run (one panel, every agent) or several
 /// (`(run, dashed)`, a panel per agent), with every run's restarts as vertical lines.
-pub(super) fn figure(name: &str, title: &str, runs: &[(&Run, bool)]) -> Figure {
+pub(super) fn figure(name: &str, title: &str, runs: &[(&RunDir, bool)]) -> Figure {
     let agents = runs[0].0.agents();
-    let error = |run: &Run, i: u32| -> Vec<f64> {
+    let error = |run: &RunDir, i: u32| -> Vec<f64> {
         let e = run.telemetry.col(i, "tracking_error_m");
         e.iter().map(|v| v.max(1e-6)).collect()
     };
-    let restarts = |run: &Run| -> Vec<f64> {
+    let restarts = |run: &RunDir| -> Vec<f64> {
         run.summary
             .as_ref()
             .map_or(Vec::new(), |s| s.restarts.iter().map(|r| r.t_s).collect())

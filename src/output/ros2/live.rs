@@ -2,7 +2,7 @@
 //! them ([`crate::wire::ros2::rmw`]), so that `ros2 topic list`, `ros2 topic echo` and RViz2
 //! on a machine with `RMW_IMPLEMENTATION=rmw_zenoh_cpp` see the run (the `ros2` feature).
 //!
-//! [`Link::open`] opens a zenoh session as rmw_zenoh's sessions are configured (peer mode,
+//! [`Participant::open`] opens a zenoh session as rmw_zenoh's sessions are configured (peer mode,
 //! listening on `tcp/localhost:0`, connected to the router, no multicast scouting, gossip),
 //! and declares the node `/shoal`'s liveliness token. It fails (bad input, exit status 2) if
 //! the router cannot be reached within [`CONNECT_TIMEOUT_MS`]: with no router, no ROS 2 node
@@ -25,7 +25,7 @@ use crate::output::sink::OutputError;
 use crate::wire::ros2::rmw::{self, Attachment, Kind, Node};
 use crate::wire::ros2::types;
 
-/// How long [`Link::open`] tries to reach the router.
+/// How long [`Participant::open`] tries to reach the router.
 pub const CONNECT_TIMEOUT_MS: u64 = 3000;
 
 /// The ROS 2 node name shoal's session declares.
@@ -45,16 +45,16 @@ struct Inner {
     _token: LivelinessToken,
 }
 
-/// A zenoh session in rmw_zenoh's layout: one ROS 2 node with its publishers and
-/// subscriptions. Cloned, it is the same session.
+/// A participant in the ROS 2 graph: a zenoh session in rmw_zenoh's layout, one ROS 2 node with
+/// its publishers and subscriptions. Cloned, it is the same session.
 #[derive(Clone)]
-pub struct Link {
+pub struct Participant {
     inner: Arc<Inner>,
 }
 
-impl std::fmt::Debug for Link {
+impl std::fmt::Debug for Participant {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Link")
+        f.debug_struct("Participant")
             .field("node", &self.inner.node)
             .finish_non_exhaustive()
     }
@@ -84,7 +84,7 @@ fn config(router: &str) -> Result<zenoh::Config, OutputError> {
     Ok(c)
 }
 
-impl Link {
+impl Participant {
     /// Opens the session to `r.router` in domain `r.domain` and declares the node.
     pub fn open(r: &Ros2) -> Result<Self, OutputError> {
         let session =
@@ -137,7 +137,7 @@ impl Link {
         &self.inner.session
     }
 
-    /// The data key expression of `t` in this link's domain.
+    /// The data key expression of `t` in this participant's domain.
     pub fn key(&self, t: &Topic) -> String {
         rmw::topic_key(
             self.inner.node.domain,
@@ -218,29 +218,33 @@ impl Publisher {
 
 /// The live topics of a run: a publisher per topic shoal publishes (none for those a
 /// vehicle's driver owns).
-pub struct Live {
+pub struct Publishers {
     publishers: Vec<Option<Publisher>>,
-    _link: Link,
+    _participant: Participant,
 }
 
-impl Live {
-    /// The topics of a run of `n` agents on `link`, but `skipped` (by index).
-    pub fn new(link: &Link, n: u32, skipped: impl Fn(usize) -> bool) -> Result<Self, OutputError> {
+impl Publishers {
+    /// The topics of a run of `n` agents on `participant`, but `skipped` (by index).
+    pub fn new(
+        participant: &Participant,
+        n: u32,
+        skipped: impl Fn(usize) -> bool,
+    ) -> Result<Self, OutputError> {
         let mut publishers = Vec::new();
         for (i, t) in topics(n).iter().enumerate() {
             publishers.push(match skipped(i) {
                 true => None,
-                false => Some(link.publisher(t)?),
+                false => Some(participant.publisher(t)?),
             });
         }
         Ok(Self {
             publishers,
-            _link: link.clone(),
+            _participant: participant.clone(),
         })
     }
 }
 
-impl Publish for Live {
+impl Publish for Publishers {
     fn put(&mut self, topic: usize, _ns: u64, data: &[u8]) -> Result<(), OutputError> {
         match &mut self.publishers[topic] {
             Some(p) => p.put(data),

@@ -90,7 +90,7 @@ pub struct Ros2 {
 #[derive(Debug, Clone)]
 pub struct Session {
     #[cfg(feature = "ros2")]
-    link: live::Link,
+    participant: live::Participant,
 }
 
 impl Session {
@@ -98,7 +98,7 @@ impl Session {
     #[cfg(feature = "ros2")]
     pub fn open(r: &Ros2) -> Result<Self, OutputError> {
         Ok(Self {
-            link: live::Link::open(r)?,
+            participant: live::Participant::open(r)?,
         })
     }
 
@@ -116,7 +116,7 @@ impl Session {
         {
             let n = plan.topology.agents();
             let driven = driven_topics(n, external);
-            let out = live::Live::new(&self.link, n, |i| driven[i])?;
+            let out = live::Publishers::new(&self.participant, n, |i| driven[i])?;
             Ok(Box::new(Topics::new(plan, out, external)))
         }
         #[cfg(not(feature = "ros2"))]
@@ -126,10 +126,10 @@ impl Session {
         }
     }
 
-    /// The zenoh link (its node, publishers and subscriptions).
+    /// The participant in the ROS 2 graph (its node, publishers and subscriptions).
     #[cfg(feature = "ros2")]
-    pub fn link(&self) -> &live::Link {
-        &self.link
+    pub fn participant(&self) -> &live::Participant {
+        &self.participant
     }
 }
 

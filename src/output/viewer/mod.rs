@@ -98,14 +98,14 @@ impl RowLayout {
     }
 }
 
-/// The live server of a run, started before anything is written ([`Live::start`]).
-pub struct Live {
+/// The live server of a run, started before anything is written ([`LiveServer::start`]).
+pub struct LiveServer {
     ctx: Arc<Context>,
     #[cfg(feature = "live")]
     server: WebSocketServerHandle,
 }
 
-impl Live {
+impl LiveServer {
     /// Serves on `addr` (the server is named after the scenario `name`).
     #[cfg(feature = "live")]
     pub fn start(addr: SocketAddr, name: &str) -> Result<Self, OutputError> {
@@ -132,7 +132,7 @@ impl Live {
 
 /// What a run's rows and links hold beyond the fixed columns.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Columns {
+pub struct OptionalColumns {
     /// The telemetry has the noise columns.
     pub noise: bool,
     /// The telemetry has the saturation columns.
@@ -265,10 +265,10 @@ impl Viewer {
         plan: &Plan,
         mcap: Option<&Path>,
         resolved: &str,
-        columns: Columns,
-        live: Option<Live>,
+        columns: OptionalColumns,
+        live: Option<LiveServer>,
     ) -> Result<Self, OutputError> {
-        let Columns {
+        let OptionalColumns {
             noise,
             saturation,
             links,
@@ -470,11 +470,11 @@ impl Viewer {
             return;
         }
         let ns = k * self.dt_ns;
-        let msg = schema::Links {
+        let msg = schema::LinksMsg {
             t_s: Some(k as f64 * self.dt_ns as f64 * 1e-9),
             agent: Some(idx as u32 + 1),
             links: links
-                .map(|(j, age, st)| schema::Link {
+                .map(|(j, age, st)| schema::LinkMsg {
                     from: Some(j),
                     age_s: Some(age),
                     sent: Some(st.sent),

@@ -139,9 +139,9 @@ pub fn encode_telemetry(buf: &mut Vec<u8>, t_s: f64, agent: u32, fields: &[u32],
     }
 }
 
-/// One link into an agent, as [`links_descriptor`] has it.
+/// One link into an agent: a `shoal.Link` message, as [`links_descriptor`] has it.
 #[derive(Clone, PartialEq, Message)]
-pub struct Link {
+pub struct LinkMsg {
     /// The sender j.
     #[prost(uint32, optional, tag = "1")]
     pub from: Option<u32>,
@@ -159,9 +159,9 @@ pub struct Link {
     pub lost: Option<u64>,
 }
 
-/// Every link into one agent at one step ([`links_descriptor`]).
+/// Every link into one agent at one step: a `shoal.Links` message ([`links_descriptor`]).
 #[derive(Clone, PartialEq, Message)]
-pub struct Links {
+pub struct LinksMsg {
     /// t_k, s.
     #[prost(double, optional, tag = "1")]
     pub t_s: Option<f64>,
@@ -170,7 +170,7 @@ pub struct Links {
     pub agent: Option<u32>,
     /// Its links of the step's epoch.
     #[prost(message, repeated, tag = "3")]
-    pub links: Vec<Link>,
+    pub links: Vec<LinkMsg>,
 }
 
 #[cfg(test)]

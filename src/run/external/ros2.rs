@@ -26,7 +26,7 @@ use super::{Commands, State};
 use crate::Vec3;
 use crate::config::plan::Plan;
 use crate::output::OutputError;
-use crate::output::ros2::live::{Link, Publisher};
+use crate::output::ros2::live::{Participant, Publisher};
 use crate::output::ros2::{Topic, VehicleState, VehicleTopic, dt_ns, encode_vehicle};
 use crate::run::error::{BackendError, Interrupted, StepError};
 use crate::run::in_process::InProcess;
@@ -80,10 +80,10 @@ pub struct Ros2Commands {
 }
 
 impl Ros2Commands {
-    /// Vehicles `ids` of `plan` driven over `link`, each step waiting up to `timeout` (and
+    /// Vehicles `ids` of `plan` driven over `participant`, each step waiting up to `timeout` (and
     /// stopping if `watch` says so).
     pub fn new(
-        link: &Link,
+        participant: &Participant,
         plan: &Plan,
         ids: &[u32],
         timeout: Duration,
@@ -100,8 +100,9 @@ impl Ros2Commands {
             let t = command_topic(id);
             let tx = tx.clone();
             subscribers.push(
-                link.session()
-                    .declare_subscriber(link.key(&t))
+                participant
+                    .session()
+                    .declare_subscriber(participant.key(&t))
                     .callback(move |s| {
                         let _ = tx.send((slot, s.payload().to_bytes().into_owned()));
                     })
@@ -111,10 +112,10 @@ impl Ros2Commands {
                         detail: e.to_string(),
                     })?,
             );
-            tokens.push(link.declare(&t, Kind::Subscription)?.0);
+            tokens.push(participant.declare(&t, Kind::Subscription)?.0);
             let mut state = Vec::with_capacity(VehicleTopic::STATE.len());
             for vt in VehicleTopic::STATE {
-                state.push(link.publisher(&topics[index.vehicle(id, vt)])?);
+                state.push(participant.publisher(&topics[index.vehicle(id, vt)])?);
             }
             vehicles.push(Vehicle {
                 id,
@@ -125,7 +126,7 @@ impl Ros2Commands {
         }
         Ok(Self {
             vehicles,
-            clock: link.publisher(&topics[index.clock()])?,
+            clock: participant.publisher(&topics[index.clock()])?,
             rx,
             _subscribers: subscribers,
             _tokens: tokens,

@@ -22,13 +22,13 @@
 //! | `sweep_toml` | sweep files ([`Sweep::from_toml`]) | no |
 //! | `hosts_toml` | hosts.toml (`HostsFile::parse`) | yes |
 //! | `resolved_toml` | a run's resolved.toml, as agents and host daemons read it ([`Resolved::parse`]) | no |
-//! | `figures_csv` | the CSV files figures are drawn from ([`Columns::parse`]) | no |
+//! | `figures_csv` | the CSV files figures are drawn from ([`CsvTable::parse`]) | no |
 //! | `ros2_command` | a ROS 2 node's command ([`decode_wrench_stamped`]) and rmw_zenoh's attachment ([`Attachment::decode`]) | no |
 
 use shoal::config::plan::Resolved;
 use shoal::config::scenario::Scenario;
 use shoal::model::weights::Knowledge;
-use shoal::output::figures::csv::Columns;
+use shoal::output::figures::csv::CsvTable;
 use shoal::sweep::Sweep;
 use shoal::wire::net::{Encode, Reader, Writer};
 use shoal::wire::ros2::cdr;
@@ -266,7 +266,7 @@ pub fn figures_csv(data: &[u8]) -> Outcome {
     let Ok(t) = std::str::from_utf8(data) else {
         return Ok(());
     };
-    match Columns::parse(t, Path::new("fuzz.csv")) {
+    match CsvTable::parse(t, Path::new("fuzz.csv")) {
         Ok(_) => Ok(()),
         Err(e) => names(e, "fuzz.csv"),
     }

@@ -45,7 +45,7 @@ use plotters::prelude::*;
 
 use super::FigureError;
 use super::chart::agent_color;
-use super::run_dir::Run;
+use super::run_dir::RunDir;
 use super::ticks::tick;
 use super::write::install_font;
 use crate::world::topology::{Edge, TopologyFile};
@@ -132,7 +132,7 @@ fn hull(x: f64, y: f64, psi: f64, len: f64) -> Vec<(f64, f64)> {
 }
 
 /// Draws `run`'s animation as `dir/formation.gif`; returns its path.
-pub fn animate(run: &Run, dir: &Path) -> Result<PathBuf, FigureError> {
+pub fn animate(run: &RunDir, dir: &Path) -> Result<PathBuf, FigureError> {
     install_font();
     std::fs::create_dir_all(dir).map_err(|source| FigureError::Read {
         file: dir.to_path_buf(),
@@ -175,7 +175,7 @@ struct Poses<'a> {
 }
 
 impl<'a> Poses<'a> {
-    fn of(run: &'a Run) -> Result<Self, String> {
+    fn of(run: &'a RunDir) -> Result<Self, String> {
         let t = &run.telemetry;
         let agents = run.agents();
         let first = agents[0];
@@ -352,7 +352,7 @@ struct Scene<'a> {
 }
 
 impl<'a> Scene<'a> {
-    fn of(run: &'a Run) -> Result<Self, String> {
+    fn of(run: &'a RunDir) -> Result<Self, String> {
         let poses = Poses::of(run)?;
         let extent = poses.extent()?;
         let (ex, ey) = &extent;
@@ -564,12 +564,12 @@ mod tests {
     use crate::config::plan::Resolved;
     use crate::config::scenario::Scenario;
     use crate::model::controller::Mode;
-    use crate::output::figures::csv::Columns;
+    use crate::output::figures::csv::CsvTable;
     use crate::world::topology::Topology;
 
     /// A run of the paper's five vehicles with `rows` rows at 20 ms: the leader on its
     /// circle, every agent closing in on its reference from 10 m away.
-    fn synthetic(dir: &Path, rows: usize, topology: &Topology) -> Run {
+    fn synthetic(dir: &Path, rows: usize, topology: &Topology) -> RunDir {
         let scenario = Scenario::paper();
         let mut csv =
             String::from("t_s,agent,x_m,y_m,psi_rad,leader_x_m,leader_y_m,leader_psi_rad\n");
@@ -592,7 +592,7 @@ mod tests {
             }
         }
         let file = dir.join("telemetry.csv");
-        Run {
+        RunDir {
             dir: dir.to_path_buf(),
             resolved: Resolved {
                 mode: Mode::Learn,
@@ -604,7 +604,7 @@ mod tests {
                 fleet: None,
             },
             summary: None,
-            telemetry: Columns::parse(&csv, &file).unwrap(),
+            telemetry: CsvTable::parse(&csv, &file).unwrap(),
             weights_sample: None,
             links: None,
         }
@@ -681,7 +681,7 @@ mod tests {
     /// x north to the right, y east up: in the first frame (`picture`, RGB, `w` pixels
     /// wide) each agent's colour is on the side of the plotting area's middle where its
     /// position is.
-    fn agents_are_where_they_are(run: &Run, scene: &Scene, w: u16, picture: &[u8]) {
+    fn agents_are_where_they_are(run: &RunDir, scene: &Scene, w: u16, picture: &[u8]) {
         let (px, py) = &scene.plot;
         let middle = (
             f64::from(px.start + px.end) / 2.0,
@@ -807,7 +807,7 @@ mod tests {
     fn a_record_without_poses_is_an_error_naming_the_file() {
         let dir = tempfile::tempdir().unwrap();
         let mut run = synthetic(dir.path(), 3, &Topology::ring(5));
-        run.telemetry = Columns::parse("t_s,agent,x_m\n0,1,2\n", Path::new("t.csv")).unwrap();
+        run.telemetry = CsvTable::parse("t_s,agent,x_m\n0,1,2\n", Path::new("t.csv")).unwrap();
         let e = animate(&run, dir.path()).unwrap_err().to_string();
         assert!(
             e.contains("formation.gif") && e.contains("no complete pose rows"),
