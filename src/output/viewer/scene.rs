@@ -120,6 +120,9 @@ fn rgb(r: f64, g: f64, b: f64) -> Color {
     Color { r, g, b, a: 1.0 }
 }
 
+/// A scene entity's lifetime, s: 0, which Foxglove reads as until it is replaced or deleted.
+const ENTITY_LIFETIME_S: i32 = 0;
+
 /// The scene of one run: hull sizes and reference offsets, from which each step's update is
 /// built.
 #[derive(Debug, Clone)]
@@ -142,7 +145,7 @@ impl Scene {
             timestamp: Some(ts),
             frame_id: frame.into(),
             id: id.into(),
-            lifetime: Some(Duration::new(0, 0)),
+            lifetime: Some(Duration::new(ENTITY_LIFETIME_S, 0)),
             frame_locked: true,
             ..Default::default()
         }
