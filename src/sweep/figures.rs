@@ -12,7 +12,7 @@ use super::spec::{Sweep, show};
 use super::table::{KPI_COLUMNS, RunResult, Status};
 use crate::output::figures::FigureError;
 use crate::output::figures::chart::agent_color;
-use crate::output::figures::draw::Drawable;
+use crate::output::figures::draw::{Drawable, draw_legend};
 use crate::output::figures::ticks::tick;
 use crate::output::figures::write::render_files;
 
@@ -341,14 +341,7 @@ where
         labelled |= draw_line(&mut chart, l, agent_color(i as u32 + 1), scale)?;
     }
     if labelled {
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.85))
-            .border_style(RGBColor(160, 160, 160))
-            .label_font(("sans-serif", 12))
-            .position(SeriesLabelPosition::UpperRight)
-            .draw()
-            .map_err(text)?;
+        draw_legend(&mut chart, 12)?;
     }
     Ok(())
 }

@@ -135,6 +135,11 @@ pub(super) fn line(
     }
 }
 
+/// Agent i's line through (x, y) in its colour, labelled `agent i`.
+pub(super) fn agent_line(i: u32, x: &[f64], y: &[f64]) -> Series {
+    line(Some(format!("agent {i}")), agent_color(i), false, x, y)
+}
+
 /// A panel over time (x: t in s) without a log scale or marker lines.
 pub(super) fn panel(title: &str, y_label: &str, series: Vec<Series>) -> Panel {
     Panel {

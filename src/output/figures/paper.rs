@@ -7,7 +7,9 @@
 use plotters::style::{BLACK, RGBColor};
 
 use super::FigureError;
-use super::chart::{Figure, Panel, Series, agent_color, decimate_path, line, panel, time_figure};
+use super::chart::{
+    Figure, Panel, Series, agent_color, agent_line, decimate_path, line, panel, time_figure,
+};
 use super::csv::CsvTable;
 use super::run_dir::RunDir;
 use super::transient;
@@ -315,15 +317,7 @@ impl<'a> View<'a> {
                 let series = self
                     .agents
                     .iter()
-                    .map(|&i| {
-                        line(
-                            Some(format!("agent {i}")),
-                            agent_color(i),
-                            false,
-                            self.time(i),
-                            self.t.col(i, &format!("w_abs_sum_{k}")),
-                        )
-                    })
+                    .map(|&i| agent_line(i, self.time(i), self.t.col(i, &format!("w_abs_sum_{k}"))))
                     .collect();
                 panel(&format!("Σ|Ŵ{k}|"), "Σ|W| (1)", series)
             })

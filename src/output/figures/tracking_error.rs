@@ -4,7 +4,7 @@
 
 use plotters::style::BLACK;
 
-use super::chart::{Figure, Panel, Series, agent_color, line};
+use super::chart::{Figure, Panel, Series, agent_color, agent_line, line};
 use super::run_dir::RunDir;
 
 /// Tracking error on a log scale for one run (one panel, every agent) or several
@@ -31,15 +31,7 @@ pub(super) fn figure(name: &str, title: &str, runs: &[(&RunDir, bool)]) -> Figur
     if let [(run, _)] = runs {
         let series = agents
             .iter()
-            .map(|&i| {
-                line(
-                    Some(format!("agent {i}")),
-                    agent_color(i),
-                    false,
-                    run.telemetry.col(i, "t_s"),
-                    &error(run, i),
-                )
-            })
+            .map(|&i| agent_line(i, run.telemetry.col(i, "t_s"), &error(run, i)))
             .collect();
         return Figure {
             name: name.into(),
