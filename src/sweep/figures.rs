@@ -301,6 +301,7 @@ struct Scale {
 }
 
 impl Scale {
+    /// The scale of values from `lo` to `hi` (`log`: a log scale asked for).
     fn of(log: bool, lo: f64, hi: f64) -> Self {
         Self {
             log: log && lo > 0.0 && hi > 10.0 * lo,

@@ -8,6 +8,8 @@ use plotters::prelude::*;
 use super::chart::{Figure, Panel};
 use super::ticks::tick;
 
+/// The axis limits ((x0, x1), (y0, y1)) of `p`: its finite points (positive ones on a log
+/// scale) with a margin on y; fixed ranges when it has none.
 fn bounds(p: &Panel) -> ((f64, f64), (f64, f64)) {
     let (mut x0, mut x1, mut y0, mut y1) = (
         f64::INFINITY,

@@ -28,6 +28,7 @@ pub struct RunDir {
     pub links: Option<CsvTable>,
 }
 
+/// The text of `file`.
 fn read(file: &Path) -> Result<String, FigureError> {
     std::fs::read_to_string(file).map_err(|source| FigureError::Read {
         file: file.to_path_buf(),

@@ -175,6 +175,7 @@ struct Poses<'a> {
 }
 
 impl<'a> Poses<'a> {
+    /// The poses in `run`'s telemetry: an error if no row holds every one.
     fn of(run: &'a RunDir) -> Result<Self, String> {
         let t = &run.telemetry;
         let agents = run.agents();
@@ -352,6 +353,7 @@ struct Scene<'a> {
 }
 
 impl<'a> Scene<'a> {
+    /// The scene of `run`'s animation, its background drawn.
     fn of(run: &'a RunDir) -> Result<Self, String> {
         let poses = Poses::of(run)?;
         let extent = poses.extent()?;
