@@ -13,8 +13,8 @@ use super::table::{KPI_COLUMNS, RunResult, Status};
 use crate::output::figures::FigureError;
 use crate::output::figures::chart::agent_color;
 use crate::output::figures::draw::{Drawable, draw_legend};
+use crate::output::figures::image::render_files;
 use crate::output::figures::ticks::tick;
-use crate::output::figures::write::render_files;
 
 /// Lines per panel before the other axes are pooled.
 pub const MAX_LINES: usize = 8;

@@ -149,7 +149,7 @@ where
 }
 
 /// A figure that draws itself on any plotters backend: a [`Figure`] of the paper's, or a
-/// sweep's ([`crate::sweep::figures`]). [`render_files`] makes its PNG and SVG.
+/// sweep's ([`crate::sweep::figures`]). [`super::image::render_files`] makes its PNG and SVG.
 pub trait Drawable {
     /// Draws on `root` (the whole canvas).
     fn draw_on<DB: DrawingBackend>(&self, root: DrawingArea<DB, Shift>) -> Result<(), String>

@@ -30,7 +30,7 @@
 //! [`chart`] is what a figure is (panels of series), [`paper`] the paper's figures of a run
 //! (Figs. 4–9), [`tracking_error`] the tracking error and the comparison of two runs
 //! (Fig. 10), [`links`] the ages of the links' estimates; [`draw`] draws any figure on a
-//! plotters backend with [`ticks`]' axis labels, [`write`] writes it as PNG and SVG;
+//! plotters backend with [`ticks`]' axis labels, [`image`] writes it as PNG and SVG;
 //! [`animation`] is the GIF of the formation. The entry points are here: [`paper_figures`],
 //! [`compare_figure`], [`render`] (and [`animation::animate`]).
 
@@ -38,13 +38,13 @@ pub mod animation;
 pub mod chart;
 pub mod csv;
 pub mod draw;
+pub mod image;
 pub mod links;
 pub mod paper;
 pub mod run_dir;
 pub mod ticks;
 pub mod tracking_error;
 pub mod transient;
-pub mod write;
 
 use std::path::{Path, PathBuf};
 
@@ -152,5 +152,5 @@ pub fn compare_figure(learn: &RunDir, recall: &RunDir) -> Figure {
 pub fn render(fig: &Figure, dir: &Path) -> Result<[PathBuf; 2], FigureError> {
     let rows = fig.panels.len().div_ceil(fig.cols) as u32;
     let size = (fig.panel_px.0 * fig.cols as u32, fig.panel_px.1 * rows + 40);
-    write::render_files(fig, &fig.name, size, dir)
+    image::render_files(fig, &fig.name, size, dir)
 }

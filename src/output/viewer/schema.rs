@@ -3,13 +3,13 @@
 //! `FileDescriptorSet` MCAP and the Foxglove WebSocket protocol carry, and their encoding.
 //!
 //! The schemas are fixed, whatever the run: `shoal.Telemetry` has a field for every column
-//! telemetry.csv can have ([`crate::output::recorder::TELEMETRY_COLUMNS`], then
-//! [`crate::output::recorder::NOISE_COLUMNS`], then [`crate::output::recorder::SATURATION_COLUMNS`]), named as
-//! the column and numbered in that order from 1 (`t_s` = 1, `agent` = 2, … `age_s` = 34,
-//! `meas_x_m` = 35, … `tau_applied_r_nm` = 43). It is proto2, so presence is explicit: a
-//! message carries exactly the columns the run's telemetry.csv has (a run without measurement
-//! noise has no `meas_*`), with the same values. `agent` is a `uint32`, every other field a
-//! `double`. New columns only ever get new numbers.
+//! telemetry.csv can have ([`TELEMETRY_COLUMNS`], then [`NOISE_COLUMNS`], then
+//! [`SATURATION_COLUMNS`], of [`crate::output::columns`]), named as the column and numbered in
+//! that order from 1 (`t_s` = 1, `agent` = 2, … `age_s` = 34, `meas_x_m` = 35, …
+//! `tau_applied_r_nm` = 43). It is proto2, so presence is explicit: a message carries exactly
+//! the columns the run's telemetry.csv has (a run without measurement noise has no `meas_*`),
+//! with the same values. `agent` is a `uint32`, every other field a `double`. New columns only
+//! ever get new numbers.
 
 use prost::Message;
 use prost_types::field_descriptor_proto::{Label, Type};

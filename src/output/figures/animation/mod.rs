@@ -45,9 +45,9 @@ use plotters::prelude::*;
 
 use super::FigureError;
 use super::chart::agent_color;
+use super::image::install_font;
 use super::run_dir::RunDir;
 use super::ticks::tick;
-use super::write::install_font;
 use crate::world::topology::{Edge, TopologyFile};
 
 /// Frames of an animation whose run recorded at least that many rows.

@@ -1,4 +1,4 @@
-//! A drawing as files: PNG (drawn in memory, encoded by the `png` crate) and SVG, with the
+//! A drawing as image files: PNG (drawn in memory, encoded by the `png` crate) and SVG, with the
 //! bundled DejaVu Sans font (`assets/fonts/`), so text renders on any machine.
 
 use std::path::{Path, PathBuf};
