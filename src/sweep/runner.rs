@@ -11,7 +11,7 @@ use super::error::SweepError;
 use super::progress::Progress;
 use super::select::{Selection, ranges};
 use super::spec::{Point, Sweep};
-use super::table::{Kpi, Outcome, Status, csv, params};
+use super::table::{Kpi, RunResult, Status, csv, params};
 use crate::config::plan::Plan;
 use crate::model::weights::write_atomic;
 use crate::output::Outputs;
@@ -98,7 +98,7 @@ pub struct Options {
 #[derive(Debug, Clone)]
 pub struct Finished {
     /// The outcome of every run selected, by index.
-    pub outcomes: Vec<Outcome>,
+    pub outcomes: Vec<RunResult>,
     /// Which runs were selected (the files below are written only for all of them).
     pub selection: Selection,
     /// How many were found complete and not run again (`--resume`).
@@ -185,7 +185,7 @@ impl Finished {
 }
 
 /// `3 completed, 1 diverged, 0 failed`.
-fn tally(outcomes: &[Outcome]) -> String {
+fn tally(outcomes: &[RunResult]) -> String {
     let count = |s: Status| outcomes.iter().filter(|o| o.status == s).count();
     format!(
         "{} completed, {} diverged, {} failed",
@@ -210,8 +210,9 @@ fn out_err(file: &Path) -> impl FnOnce(std::io::Error) -> SweepError + '_ {
 }
 
 /// The outcome recorded in `dir`, if it is complete and is `point`'s.
-fn recorded(dir: &Path, point: &Point) -> Option<Outcome> {
-    let o: Outcome = serde_json::from_str(&std::fs::read_to_string(dir.join(RESULT)).ok()?).ok()?;
+fn recorded(dir: &Path, point: &Point) -> Option<RunResult> {
+    let o: RunResult =
+        serde_json::from_str(&std::fs::read_to_string(dir.join(RESULT)).ok()?).ok()?;
     let summary_ok = || {
         std::fs::read_to_string(dir.join("summary.json"))
             .ok()
@@ -337,7 +338,7 @@ fn begin(sweep: &Sweep, opts: &Options) -> Result<Begun, SweepError> {
         .map_err(SweepError::Conflict)?;
     let plans = plan_all(sweep)?;
     prepare_out(sweep, opts)?;
-    let outcomes: Vec<Option<Outcome>> = points
+    let outcomes: Vec<Option<RunResult>> = points
         .iter()
         .map(|p| {
             if (opts.resume || opts.select.is_part()) && opts.select.has(p.index) {
@@ -362,7 +363,7 @@ struct Begun {
     /// Every run's plan, by index.
     plans: Vec<Plan>,
     /// The outcome of every selected run complete already, by index.
-    outcomes: Vec<Option<Outcome>>,
+    outcomes: Vec<Option<RunResult>>,
     /// The selected runs to run.
     todo: Vec<usize>,
 }
@@ -372,6 +373,105 @@ struct Begun {
 /// selected runs that are not complete in `opts.out`.
 pub fn pending(sweep: &Sweep, opts: &Options) -> Result<Vec<usize>, SweepError> {
     Ok(begin(sweep, opts)?.todo)
+}
+
+/// The work of one step of a run of `plan`, for the progress: agents × neurons (P³).
+fn work(plan: &Plan) -> u64 {
+    let p = u64::from(plan.scenario.lattice.points_per_axis);
+    u64::from(plan.topology.agents()) * p * p * p
+}
+
+/// How often [`Progress::tick`] hears of the work done while the runs go on, ms.
+const PROGRESS_TICK_MS: u64 = 250;
+
+/// The runs one invocation of a sweep runs ([`run`]).
+struct Runs<'a> {
+    sweep: &'a Sweep,
+    opts: &'a Options,
+    /// Every run's plan and point, by index.
+    plans: &'a [Plan],
+    points: &'a [Point],
+    /// The runs to run, in order.
+    todo: &'a [usize],
+}
+
+impl Runs<'_> {
+    /// Runs every run of `todo`, `opts.jobs` at once, each on a thread taking the next until
+    /// none is left or a stop is asked; each finished run's outcome into `outcomes` (and
+    /// `sweep.csv` rewritten, unless this is a part of the sweep) as it comes. The first
+    /// error of a run that is not an interruption is returned once every thread is done.
+    fn run(
+        &self,
+        outcomes: &mut [Option<RunResult>],
+        progress: &mut dyn Progress,
+    ) -> Result<(), SweepError> {
+        let Runs {
+            sweep,
+            opts,
+            plans,
+            points,
+            todo,
+        } = *self;
+        let part = opts.select.is_part();
+        let next = AtomicUsize::new(0);
+        let done_work = AtomicU64::new(0);
+        let (tx, rx) = mpsc::channel::<(usize, Result<RunResult, SweepError>)>();
+        let pid = std::process::id();
+        std::thread::scope(|scope| -> Result<(), SweepError> {
+            for _ in 0..opts.jobs.max(1).min(todo.len().max(1)) {
+                let tx = tx.clone();
+                let (next, done_work) = (&next, &done_work);
+                scope.spawn(move || {
+                    loop {
+                        if opts.watch.requested().is_some() {
+                            break;
+                        }
+                        let t = next.fetch_add(1, Ordering::SeqCst);
+                        let Some(&i) = todo.get(t) else { break };
+                        let unit = work(&plans[i]);
+                        let mut tick = |_k: u64| {
+                            done_work.fetch_add(unit, Ordering::Relaxed);
+                        };
+                        let r = execute(
+                            &plans[i],
+                            &points[i],
+                            &opts.out,
+                            opts,
+                            sweep.weights.as_deref(),
+                            pid,
+                            &mut tick,
+                        );
+                        let stop = matches!(r, Err(SweepError::Interrupted { .. }));
+                        if tx.send((i, r)).is_err() || stop {
+                            break;
+                        }
+                    }
+                });
+            }
+            drop(tx);
+            let mut first_error = None;
+            loop {
+                match rx.recv_timeout(Duration::from_millis(PROGRESS_TICK_MS)) {
+                    Ok((i, Ok(o))) => {
+                        progress.finished(&o, &describe(sweep, &points[i]));
+                        outcomes[i] = Some(o);
+                        if !part {
+                            write_csv(sweep, &opts.out, outcomes)?;
+                        }
+                    }
+                    Ok((_, Err(SweepError::Interrupted { .. }))) => {}
+                    Ok((_, Err(e))) => {
+                        first_error.get_or_insert(e);
+                    }
+                    Err(mpsc::RecvTimeoutError::Timeout) => {
+                        progress.tick(done_work.load(Ordering::Relaxed));
+                    }
+                    Err(mpsc::RecvTimeoutError::Disconnected) => break,
+                }
+            }
+            first_error.map_or(Ok(()), Err)
+        })
+    }
 }
 
 /// Runs `sweep` (module docs of [`crate::sweep`]): plans every run (any that cannot be
@@ -396,10 +496,6 @@ pub fn run(
     opts.watch.arm();
     let selected = (0..points.len()).filter(|&i| opts.select.has(i)).count();
     let skipped = outcomes.iter().filter(|o| o.is_some()).count();
-    let work = |plan: &Plan| {
-        let p = u64::from(plan.scenario.lattice.points_per_axis);
-        u64::from(plan.topology.agents()) * p * p * p
-    };
     let total_work: u64 = todo
         .iter()
         .map(|&i| work(&plans[i]) * plans[i].scenario.steps())
@@ -408,65 +504,14 @@ pub fn run(
     if !part {
         write_csv(sweep, &opts.out, &outcomes)?;
     }
-    let next = AtomicUsize::new(0);
-    let done_work = AtomicU64::new(0);
-    let (tx, rx) = mpsc::channel::<(usize, Result<Outcome, SweepError>)>();
-    let pid = std::process::id();
-    std::thread::scope(|scope| -> Result<(), SweepError> {
-        for _ in 0..opts.jobs.max(1).min(todo.len().max(1)) {
-            let tx = tx.clone();
-            let (next, done_work, todo, plans, points) =
-                (&next, &done_work, &todo, &plans, &points);
-            scope.spawn(move || {
-                loop {
-                    if opts.watch.requested().is_some() {
-                        break;
-                    }
-                    let t = next.fetch_add(1, Ordering::SeqCst);
-                    let Some(&i) = todo.get(t) else { break };
-                    let unit = work(&plans[i]);
-                    let mut tick = |_k: u64| {
-                        done_work.fetch_add(unit, Ordering::Relaxed);
-                    };
-                    let r = execute(
-                        &plans[i],
-                        &points[i],
-                        &opts.out,
-                        opts,
-                        sweep.weights.as_deref(),
-                        pid,
-                        &mut tick,
-                    );
-                    let stop = matches!(r, Err(SweepError::Interrupted { .. }));
-                    if tx.send((i, r)).is_err() || stop {
-                        break;
-                    }
-                }
-            });
-        }
-        drop(tx);
-        let mut first_error = None;
-        loop {
-            match rx.recv_timeout(Duration::from_millis(250)) {
-                Ok((i, Ok(o))) => {
-                    progress.finished(&o, &describe(sweep, &points[i]));
-                    outcomes[i] = Some(o);
-                    if !part {
-                        write_csv(sweep, &opts.out, &outcomes)?;
-                    }
-                }
-                Ok((_, Err(SweepError::Interrupted { .. }))) => {}
-                Ok((_, Err(e))) => {
-                    first_error.get_or_insert(e);
-                }
-                Err(mpsc::RecvTimeoutError::Timeout) => {
-                    progress.tick(done_work.load(Ordering::Relaxed));
-                }
-                Err(mpsc::RecvTimeoutError::Disconnected) => break,
-            }
-        }
-        first_error.map_or(Ok(()), Err)
-    })?;
+    let runs = Runs {
+        sweep,
+        opts,
+        plans: &plans,
+        points: &points,
+        todo: &todo,
+    };
+    runs.run(&mut outcomes, progress)?;
     progress.done();
     let finished = outcomes.iter().filter(|o| o.is_some()).count();
     if let Some(signal) = opts.watch.requested() {
@@ -477,7 +522,7 @@ pub fn run(
             dir: opts.out.clone(),
         });
     }
-    let outcomes: Vec<Outcome> = outcomes
+    let outcomes: Vec<RunResult> = outcomes
         .into_iter()
         .enumerate()
         .filter(|(i, _)| opts.select.has(*i))
@@ -507,7 +552,7 @@ pub fn run(
 /// work of an outside executor: `shoal.sweep(..., executor=...)`): `out` must be the
 /// sweep's or empty; a run whose result is complete is not run again and its outcome is
 /// returned. Only this point is planned.
-pub fn run_point(sweep: &Sweep, index: usize, opts: &Options) -> Result<Outcome, SweepError> {
+pub fn run_point(sweep: &Sweep, index: usize, opts: &Options) -> Result<RunResult, SweepError> {
     let points = sweep.points();
     let Some(point) = points.get(index) else {
         return Err(SweepError::Conflict(format!(
@@ -544,7 +589,7 @@ pub fn run_point(sweep: &Sweep, index: usize, opts: &Options) -> Result<Outcome,
 #[derive(Debug, Clone)]
 pub struct Collected {
     /// The outcome of every run whose result is complete, by index.
-    pub outcomes: Vec<Outcome>,
+    pub outcomes: Vec<RunResult>,
     /// The runs without one (sorted).
     pub missing: Vec<usize>,
     /// The runs in all.
@@ -614,13 +659,13 @@ pub fn collect(sweep: &Sweep, out: &Path) -> Result<Collected, SweepError> {
         Err(e) => return Err(out_err(&copy)(e)),
     }
     let points = sweep.points();
-    let found: Vec<Option<Outcome>> = points
+    let found: Vec<Option<RunResult>> = points
         .iter()
         .map(|p| recorded(&run_dir(out, p.index), p))
         .collect();
     let missing: Vec<usize> = (0..points.len()).filter(|&i| found[i].is_none()).collect();
     write_csv(sweep, out, &found)?;
-    let outcomes: Vec<Outcome> = found.into_iter().flatten().collect();
+    let outcomes: Vec<RunResult> = found.into_iter().flatten().collect();
     let files = super::report::write(
         sweep,
         out,
@@ -655,8 +700,8 @@ pub fn describe(sweep: &Sweep, p: &Point) -> String {
     }
 }
 
-fn write_csv(sweep: &Sweep, out: &Path, outcomes: &[Option<Outcome>]) -> Result<(), SweepError> {
-    let done: Vec<Outcome> = outcomes.iter().flatten().cloned().collect();
+fn write_csv(sweep: &Sweep, out: &Path, outcomes: &[Option<RunResult>]) -> Result<(), SweepError> {
+    let done: Vec<RunResult> = outcomes.iter().flatten().cloned().collect();
     let path = out.join("sweep.csv");
     write_atomic(&path, csv(sweep, &done).as_bytes()).map_err(out_err(&path))
 }
@@ -671,7 +716,7 @@ fn execute(
     weights: Option<&Path>,
     pid: u32,
     tick: &mut dyn FnMut(u64),
-) -> Result<Outcome, SweepError> {
+) -> Result<RunResult, SweepError> {
     let dir = run_dir(out, point.index);
     // The run is written into a directory of its own beside its final one, which it becomes
     // in one rename once result.json is in it: a run's directory is there complete or not at
@@ -743,7 +788,7 @@ fn execute(
             (Status::Failed, format!("panicked: {what}"), None, wall_s)
         }
     };
-    let o = Outcome {
+    let o = RunResult {
         index: point.index,
         params: params(point),
         seed: point.seed,
@@ -784,7 +829,7 @@ fn remove_partials(out: &Path, index: usize) -> Result<(), SweepError> {
 /// Makes the complete run in `partial` the run's directory `dir`: a half-written `dir` (no
 /// complete result: a process killed before this scheme, or by hand) is replaced; if another
 /// process completed the same run first, its result stands and is returned.
-fn publish(partial: &Path, dir: &Path, point: &Point) -> Result<Option<Outcome>, SweepError> {
+fn publish(partial: &Path, dir: &Path, point: &Point) -> Result<Option<RunResult>, SweepError> {
     if dir.exists() {
         if let Some(theirs) = recorded(dir, point) {
             let _ = std::fs::remove_dir_all(partial);

@@ -90,7 +90,7 @@ pub struct Ros2 {
 #[derive(Debug, Clone)]
 pub struct Session {
     #[cfg(feature = "ros2")]
-    link: live::Link,
+    participant: live::Participant,
 }
 
 impl Session {
@@ -98,7 +98,7 @@ impl Session {
     #[cfg(feature = "ros2")]
     pub fn open(r: &Ros2) -> Result<Self, OutputError> {
         Ok(Self {
-            link: live::Link::open(r)?,
+            participant: live::Participant::open(r)?,
         })
     }
 
@@ -116,7 +116,7 @@ impl Session {
         {
             let n = plan.topology.agents();
             let driven = driven_topics(n, external);
-            let out = live::Live::new(&self.link, n, |i| driven[i])?;
+            let out = live::Publishers::new(&self.participant, n, |i| driven[i])?;
             Ok(Box::new(Topics::new(plan, out, external)))
         }
         #[cfg(not(feature = "ros2"))]
@@ -126,10 +126,10 @@ impl Session {
         }
     }
 
-    /// The zenoh link (its node, publishers and subscriptions).
+    /// The participant in the ROS 2 graph (its node, publishers and subscriptions).
     #[cfg(feature = "ros2")]
-    pub fn link(&self) -> &live::Link {
-        &self.link
+    pub fn participant(&self) -> &live::Participant {
+        &self.participant
     }
 }
 
@@ -448,7 +448,7 @@ impl<P: Publish> Topics<P> {
     fn markers(&self, k: u64) -> Vec<Marker> {
         let mut m = Vec::with_capacity(self.n as usize + 2);
         for (i, (p, h)) in self.poses.iter().zip(&self.hulls).enumerate() {
-            let c = crate::output::figures::agent_color(i as u32 + 1);
+            let c = crate::output::figures::chart::agent_color(i as u32 + 1);
             m.push(Marker {
                 ns: "hulls",
                 id: i as i32 + 1,

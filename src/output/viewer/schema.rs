@@ -3,13 +3,13 @@
 //! `FileDescriptorSet` MCAP and the Foxglove WebSocket protocol carry, and their encoding.
 //!
 //! The schemas are fixed, whatever the run: `shoal.Telemetry` has a field for every column
-//! telemetry.csv can have ([`crate::output::recorder::TELEMETRY_COLUMNS`], then
-//! [`crate::output::recorder::NOISE_COLUMNS`], then [`crate::output::recorder::SATURATION_COLUMNS`]), named as
-//! the column and numbered in that order from 1 (`t_s` = 1, `agent` = 2, … `age_s` = 34,
-//! `meas_x_m` = 35, … `tau_applied_r_nm` = 43). It is proto2, so presence is explicit: a
-//! message carries exactly the columns the run's telemetry.csv has (a run without measurement
-//! noise has no `meas_*`), with the same values. `agent` is a `uint32`, every other field a
-//! `double`. New columns only ever get new numbers.
+//! telemetry.csv can have ([`TELEMETRY_COLUMNS`], then [`NOISE_COLUMNS`], then
+//! [`SATURATION_COLUMNS`], of [`crate::output::columns`]), named as the column and numbered in
+//! that order from 1 (`t_s` = 1, `agent` = 2, … `age_s` = 34, `meas_x_m` = 35, …
+//! `tau_applied_r_nm` = 43). It is proto2, so presence is explicit: a message carries exactly
+//! the columns the run's telemetry.csv has (a run without measurement noise has no `meas_*`),
+//! with the same values. `agent` is a `uint32`, every other field a `double`. New columns only
+//! ever get new numbers.
 
 use prost::Message;
 use prost_types::field_descriptor_proto::{Label, Type};
@@ -139,9 +139,9 @@ pub fn encode_telemetry(buf: &mut Vec<u8>, t_s: f64, agent: u32, fields: &[u32],
     }
 }
 
-/// One link into an agent, as [`links_descriptor`] has it.
+/// One link into an agent: a `shoal.Link` message, as [`links_descriptor`] has it.
 #[derive(Clone, PartialEq, Message)]
-pub struct Link {
+pub struct LinkMsg {
     /// The sender j.
     #[prost(uint32, optional, tag = "1")]
     pub from: Option<u32>,
@@ -159,9 +159,9 @@ pub struct Link {
     pub lost: Option<u64>,
 }
 
-/// Every link into one agent at one step ([`links_descriptor`]).
+/// Every link into one agent at one step: a `shoal.Links` message ([`links_descriptor`]).
 #[derive(Clone, PartialEq, Message)]
-pub struct Links {
+pub struct LinksMsg {
     /// t_k, s.
     #[prost(double, optional, tag = "1")]
     pub t_s: Option<f64>,
@@ -170,7 +170,7 @@ pub struct Links {
     pub agent: Option<u32>,
     /// Its links of the step's epoch.
     #[prost(message, repeated, tag = "3")]
-    pub links: Vec<Link>,
+    pub links: Vec<LinkMsg>,
 }
 
 #[cfg(test)]
