@@ -666,7 +666,8 @@ fn failover(runs: u32) {
             prefix: Some(b.prefix.clone()),
             root: Some(b.dir.path().join("iox")),
         };
-        left.remove_isolated_leftovers(shoal::run::ipc::service::Existing::NOTHING).unwrap();
+        left.remove_isolated_leftovers(shoal::run::ipc::service::Existing::NOTHING)
+            .unwrap();
     }
     let med = |v: Vec<f64>| stats(v).0;
     println!(

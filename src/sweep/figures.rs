@@ -469,7 +469,13 @@ where
         mesh.x_labels(x_ticks);
     }
     mesh.x_label_formatter(x_fmt)
-        .y_label_formatter(&|v| if log { tick(libm::pow(10.0, *v)) } else { tick(*v) })
+        .y_label_formatter(&|v| {
+            if log {
+                tick(libm::pow(10.0, *v))
+            } else {
+                tick(*v)
+            }
+        })
         .x_desc(labels.0)
         .y_desc(y_desc)
         .label_style(("sans-serif", 13))

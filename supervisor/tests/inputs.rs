@@ -74,7 +74,10 @@ fn a_bad_set_or_seed_is_refused_naming_key_and_value() {
         ),
         (&["--set", "chanel.loss=0.3"], "unknown field `chanel`"),
         (&["--set", "channel.loss=2.0"], "channel.loss"),
-        (&["--set", "vehicles[9].mass_kg=20"], "`vehicles` has 5 entries, no [9]"),
+        (
+            &["--set", "vehicles[9].mass_kg=20"],
+            "`vehicles` has 5 entries, no [9]",
+        ),
         (&["--set", "channel.loss"], "is not KEY=VALUE"),
         (&["--seed", "-1"], "must be a whole number"),
     ] {
@@ -96,7 +99,11 @@ fn an_option_of_a_missing_feature_names_the_feature_whatever_else_is_missing() {
         (&["--encrypt"], "hosts", shoal::features::HOSTS),
         (&["--no-link-auth"], "hosts", shoal::features::HOSTS),
         (&["--kill-host", "a@1"], "hosts", shoal::features::HOSTS),
-        (&["--zenoh-config", "z.json5"], "hosts", shoal::features::HOSTS),
+        (
+            &["--zenoh-config", "z.json5"],
+            "hosts",
+            shoal::features::HOSTS,
+        ),
         (&["--foxglove"], "live", shoal::features::LIVE),
         (&["--ros2"], "ros2", shoal::features::ROS2),
     ];
@@ -142,7 +149,10 @@ fn a_run_leaves_an_iceoryx2_root_that_was_there_before_it() {
         ];
         let o = supervisor(&args(&run_args(&extra, "0.2", &out)));
         assert!(o.status.success(), "{tag}: {}", stderr(&o));
-        assert!(root.is_dir(), "{tag}: the run removed a root it did not make");
+        assert!(
+            root.is_dir(),
+            "{tag}: the run removed a root it did not make"
+        );
         let left: Vec<String> = std::fs::read_dir(&root)
             .unwrap()
             .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
@@ -185,7 +195,11 @@ fn the_iceoryx2_prefix_and_root_come_from_the_environment_when_not_given() {
     let long = dir.path().join("r".repeat(80));
     let o = with_env("shoal_inputs_long_", &long);
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
-    assert!(stderr(&o).contains(&long.display().to_string()), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains(&long.display().to_string()),
+        "{}",
+        stderr(&o)
+    );
     assert!(!out.exists());
     // A usable one isolates the run: made, used and removed again.
     let root = dir.path().join("iox-env");
