@@ -168,6 +168,10 @@ pub fn count(tally: &mut Tally, inbox: &Inbox) {
     }
 }
 
+/// How long [`still_alive`] is given to find a token whose end was seen: a token's end is
+/// acted on only if no such token answers within it.
+pub const STILL_ALIVE_TIMEOUT: Duration = Duration::from_millis(500);
+
 /// Whether a liveliness token `key_expr` is still declared (asked within `timeout`).
 pub fn still_alive(session: &zenoh::Session, key_expr: &str, timeout: Duration) -> bool {
     session
