@@ -1,4 +1,4 @@
-//! The coordinator of a run whose agents are processes of their own: the [`Backend`] that
+//! The coordinator of a run whose agents are processes of their own: the [`Stepper`] that
 //! the iceoryx2 backend ([`super::ipc`]) uses, and through which any backend that reaches its
 //! agents some other way runs the same protocol. It starts the agents, publishes node 0 and
 //! the frontier, takes the records as they come and hands the steps to the run loop in
@@ -26,7 +26,7 @@ use crate::model::rbf::LatticeSpec;
 use crate::model::weights::Knowledge;
 use crate::output::metrics::{RejectedMessages, RestartRecord};
 use crate::run::error::{BackendError, Interrupted, StepError};
-use crate::run::lockstep::{Backend, Final, StepOutput, restart_record};
+use crate::run::lockstep::{Final, StepOutput, Stepper, restart_record};
 use crate::run::signals::Watch;
 use crate::wire::{Control, EstimateMsg, Record, Rejoin, phase, record_kind};
 
@@ -908,7 +908,7 @@ impl<'p, A: Agents> Coordinator<'p, A> {
     }
 }
 
-impl<A: Agents> Backend for Coordinator<'_, A> {
+impl<A: Agents> Stepper for Coordinator<'_, A> {
     fn step(&mut self, k: u64) -> Result<StepOutput<'_>, StepError> {
         debug_assert_eq!(k, self.next, "steps are taken in order");
         self.pump_until(|s| {

@@ -156,7 +156,7 @@ impl Interrupted {
     }
 }
 
-/// Why a backend stopped stepping ([`crate::run::lockstep::Backend`]).
+/// Why a backend stopped stepping ([`crate::run::lockstep::Stepper`]).
 #[derive(Debug, thiserror::Error)]
 pub enum StepError {
     /// An agent diverged (its report of what and when).

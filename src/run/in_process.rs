@@ -11,7 +11,7 @@ use std::collections::BTreeMap;
 use std::sync::Arc;
 use std::time::Instant;
 
-use super::lockstep::{Backend, Final, StepOutput, restart_record};
+use super::lockstep::{Final, StepOutput, Stepper, restart_record};
 use crate::config::faults::{Reason, RejoinObserver, rejoin_value};
 use crate::config::plan::Plan;
 use crate::config::scenario::Scenario;
@@ -180,7 +180,7 @@ impl InProcess {
     }
 }
 
-impl Backend for InProcess {
+impl Stepper for InProcess {
     fn step(&mut self, k: u64) -> Result<StepOutput<'_>, StepError> {
         let plan = &*self.plan;
         let mut restarts = Vec::new();

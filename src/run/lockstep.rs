@@ -6,10 +6,11 @@
 //! ever reads a value other than the t_k estimates of its in-neighbours, the result does not
 //! depend on where or when the steps run: every backend gives the same bits.
 //!
-//! A backend ([`Backend`]) computes the steps; [`drive`] is the one loop that drives any of
-//! them and does everything else: planned-restart and crash records in order, the outputs
-//! ([`crate::output::recorder::Recorder`], fed with the true leader χ₀(t_k)), progress, the
-//! final states and the final W̄ policy. The backends ([`crate::run::Backend`] chooses one):
+//! A backend computes the steps (it is a [`Stepper`]); [`drive`] is the one loop that drives
+//! any of them and does everything else: planned-restart and crash records in order, the
+//! outputs ([`crate::output::recorder::Recorder`], fed with the true leader χ₀(t_k)),
+//! progress, the final states and the final W̄ policy. The backends ([`crate::run::Backend`]
+//! chooses one):
 //!
 //! * [`crate::run::in_process::InProcess`]: every node in this process, one step for all
 //!   agents at a time (the reference, `supervisor --in-process`);
@@ -60,15 +61,15 @@ pub struct Final {
     pub peak_rss_kib: Option<u64>,
 }
 
-/// A way of computing the lockstep's steps. [`drive`] calls [`Backend::step`] for k = 0, 1,
-/// … up to the last step, then [`Backend::finish`] once; a backend dropped before it
-/// finished stops whatever it started.
-pub trait Backend {
+/// A way of computing the lockstep's steps: what every backend is to the run loop. [`drive`]
+/// calls [`Stepper::step`] for k = 0, 1, … up to the last step, then [`Stepper::finish`]
+/// once; a backend dropped before it finished stops whatever it started.
+pub trait Stepper {
     /// Step k: every agent's report for t_k, and the restarts at boundary k.
     fn step(&mut self, k: u64) -> Result<StepOutput<'_>, StepError>;
     /// After the last step: every agent's final state, in id order.
     fn finish(&mut self) -> Result<Vec<Final>, StepError>;
-    /// After [`Backend::finish`]: the messages the backend refused, where it authenticates
+    /// After [`Stepper::finish`]: the messages the backend refused, where it authenticates
     /// them (multi-host runs with a key file).
     fn rejected_messages(&mut self) -> Option<RejectedMessages> {
         None
@@ -160,9 +161,9 @@ impl Loop {
 
     /// Takes step k = [`Loop::next_step`] of `backend` into the outputs (a stop request
     /// first stops it at this boundary), then calls `progress(k)`.
-    pub fn step<B: Backend>(
+    pub fn step<S: Stepper>(
         &mut self,
-        backend: &mut B,
+        backend: &mut S,
         progress: &mut dyn FnMut(u64),
     ) -> Result<(), DriveError> {
         let k = self.next;
@@ -188,10 +189,10 @@ impl Loop {
 
     /// After the last step: the backend's final states, the final W̄ policy, the summary;
     /// every output is finished.
-    pub fn finish<B: Backend>(
+    pub fn finish<S: Stepper>(
         &mut self,
         plan: &Plan,
-        backend: &mut B,
+        backend: &mut S,
     ) -> Result<Completed, DriveError> {
         debug_assert!(self.done(), "every step taken");
         let finals = backend.finish()?;
@@ -228,9 +229,9 @@ impl Loop {
 /// `progress(k)` after every completed step k; a stop request (SIGINT, SIGTERM or the
 /// caller's flag) stops it at the next step boundary. On an error the outputs are left in
 /// `lp` for the caller to close; on success they are finished.
-pub fn drive<B: Backend>(
+pub fn drive<S: Stepper>(
     plan: &Plan,
-    backend: &mut B,
+    backend: &mut S,
     lp: &mut Loop,
     progress: &mut dyn FnMut(u64),
 ) -> Result<Completed, DriveError> {

@@ -24,7 +24,7 @@
 //! # let _ = telemetry;
 //! ```
 //!
-//! The modules: [`lockstep`] (the loop and the [`lockstep::Backend`] trait), the backends
+//! The modules: [`lockstep`] (the loop and the [`lockstep::Stepper`] trait), the backends
 //! ([`in_process`], [`ipc`] with the [`coordinator`] it shares with [`hosts`]), [`external`]
 //! (vehicles driven from outside: the stepping [`stepping::Sim`] and `--ros2-external`),
 //! [`signals`] (SIGINT/SIGTERM as a stop request at the next step) and [`error`].

@@ -20,7 +20,7 @@ use crate::model::integration::Drive;
 use crate::output::metrics::planar_error;
 use crate::run::error::{RunError, StepError};
 use crate::run::in_process::InProcess;
-use crate::run::lockstep::{Backend, Final, StepOutput};
+use crate::run::lockstep::{Final, StepOutput, Stepper};
 
 /// Every agent at the current time t_k of an in-process run, arrays row-major by agent
 /// (index = id − 1).
@@ -188,7 +188,7 @@ impl<'a, C: Commands> Driven<'a, C> {
     }
 }
 
-impl<C: Commands> Backend for Driven<'_, C> {
+impl<C: Commands> Stepper for Driven<'_, C> {
     fn step(&mut self, k: u64) -> Result<StepOutput<'_>, StepError> {
         if !self.tau.is_empty() {
             self.source.commands(k, self.backend, &mut self.tau)?;
