@@ -106,6 +106,18 @@ const CHECK_EVERY: Duration = Duration::from_millis(25);
 const SLICE: Duration = Duration::from_millis(25);
 /// How long a starting agent process may take to be ready (at least).
 const START_TIMEOUT: Duration = Duration::from_secs(30);
+/// How long the first failure waits for other agents' exits before it names the cause.
+const FAILURE_GATHER: Duration = Duration::from_millis(200);
+/// The pause between two looks for exits while a failure gathers them.
+const FAILURE_POLL: Duration = Duration::from_millis(10);
+/// How long the agents have to exit by themselves after an abort, before they are killed.
+const ABORT_GRACE: Duration = Duration::from_secs(2);
+/// How long the agents have to exit by themselves after the run's EXIT, before they are
+/// killed.
+const EXIT_GRACE: Duration = Duration::from_secs(5);
+/// The step timeout of a run on processes of their own unless it says otherwise
+/// ([`CoordinatorOptions::step_timeout`]).
+pub const DEFAULT_STEP_TIMEOUT: Duration = Duration::from_secs(10);
 
 /// One node's estimates by step, from `base` on, contiguous: what it published (from its
 /// records) and what it started with; kept from the last step handed on, for replays and
@@ -758,9 +770,9 @@ impl<'p, A: Agents> Coordinator<'p, A> {
     /// moment and name a divergence, else a killed agent, else the first.
     fn first_failure(&mut self, first: Vec<Gone>) -> BackendError {
         let mut all = first;
-        let until = Instant::now() + Duration::from_millis(200);
+        let until = Instant::now() + FAILURE_GATHER;
         while Instant::now() < until && self.io.any_alive() {
-            std::thread::sleep(Duration::from_millis(10));
+            std::thread::sleep(FAILURE_POLL);
             all.extend(self.io.exited());
         }
         let rank = |e: AgentExit| match e {
@@ -904,7 +916,7 @@ impl<'p, A: Agents> Coordinator<'p, A> {
     fn abort(&mut self) {
         self.phase = phase::ABORT;
         let _ = self.publish_control();
-        self.io.stop_all(Duration::from_secs(2));
+        self.io.stop_all(ABORT_GRACE);
     }
 }
 
@@ -940,7 +952,7 @@ impl<A: Agents> Stepper for Coordinator<'_, A> {
             .collect();
         self.phase = phase::EXIT;
         self.publish_control()?;
-        self.io.stop_all(Duration::from_secs(5));
+        self.io.stop_all(EXIT_GRACE);
         self.done = true;
         let learn = self.plan.mode == Mode::Learn && !self.options.trivial_agents;
         let lattice = self.plan.scenario.lattice;

@@ -43,6 +43,8 @@ const MAX_PENDING: usize = 4096;
 const FIRST_RESEND: Duration = Duration::from_millis(20);
 /// The longest pause between two publications of a step's state.
 const MAX_RESEND: Duration = Duration::from_millis(500);
+/// The longest wait for a command: how soon a stop request is seen.
+const COMMAND_POLL: Duration = Duration::from_millis(50);
 
 /// The topic vehicle `id` takes its commands from.
 pub fn command_topic(id: u32) -> Topic {
@@ -276,7 +278,7 @@ impl Commands for Ros2Commands {
                 resend_at = now + resend;
             }
             let wait = deadline.min(resend_at) - now;
-            if let Ok((slot, data)) = self.rx.recv_timeout(wait.min(Duration::from_millis(50))) {
+            if let Ok((slot, data)) = self.rx.recv_timeout(wait.min(COMMAND_POLL)) {
                 self.take(slot, &data, ns);
             }
         }

@@ -67,12 +67,17 @@ use std::time::Duration;
 use serde::Deserialize;
 
 use crate::config::plan::Plan;
+use crate::run::coordinator::DEFAULT_STEP_TIMEOUT;
 use crate::run::error::RunError;
 use crate::world::topology::partition::Partition;
 
 /// The default lease of a zenoh link: a host (or the supervisor) that falls silent is
 /// noticed within it.
 pub const DEFAULT_LEASE: Duration = Duration::from_millis(1000);
+
+/// How long the supervisor looks for the daemons unless told otherwise
+/// ([`MultiHost::find_timeout`]).
+pub const DEFAULT_FIND_TIMEOUT: Duration = Duration::from_secs(10);
 
 /// One `[[hosts]]` table of hosts.toml.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -221,11 +226,11 @@ impl MultiHost {
             link_auth: true,
             zenoh_config: None,
             run_id,
-            step_timeout: Duration::from_secs(10),
+            step_timeout: DEFAULT_STEP_TIMEOUT,
             weights_dir: None,
             trivial_agents: false,
             window: None,
-            find_timeout: Duration::from_secs(10),
+            find_timeout: DEFAULT_FIND_TIMEOUT,
             kill_hosts: Vec::new(),
             losses: Vec::new(),
             quiet: false,

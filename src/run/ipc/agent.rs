@@ -60,6 +60,8 @@ const OPEN_RETRY: Duration = Duration::from_secs(5);
 /// How long a subscriber may keep failing (a connection to a publisher that died) before
 /// the agent gives up.
 const FLAKY_FOR: Duration = Duration::from_secs(2);
+/// The pause between two tries to open the ports.
+const OPEN_PAUSE: Duration = Duration::from_millis(20);
 
 /// What an agent has of one in-neighbour's estimates: a ring by step, keeping for each step
 /// the latest incarnation's.
@@ -191,7 +193,7 @@ pub fn run_agent_process(cmd: &AgentCommand) -> Result<(), AgentProcessError> {
             Err(e) if Instant::now() >= give_up => return Err(e.into()),
             Err(_) => {
                 nodes.cleanup_dead();
-                std::thread::sleep(Duration::from_millis(20));
+                std::thread::sleep(OPEN_PAUSE);
             }
         }
     };

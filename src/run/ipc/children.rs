@@ -15,6 +15,9 @@ use crate::run::coordinator::Gone;
 use crate::run::error::BackendError;
 use crate::wire::AgentCommand;
 
+/// The pause between two looks at a process that is given time to exit by itself.
+const EXIT_POLL: Duration = Duration::from_millis(5);
+
 /// Every agent's process (agent i at index i − 1; `None` while it has none).
 pub struct Children {
     bin: PathBuf,
@@ -132,7 +135,7 @@ impl Children {
                 if let Ok(Some(_)) = c.try_wait() {
                     break;
                 }
-                std::thread::sleep(Duration::from_millis(5));
+                std::thread::sleep(EXIT_POLL);
             }
             let _ = c.kill();
             let _ = c.wait();

@@ -85,6 +85,8 @@ pub mod supervisor;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
+use crate::run::coordinator::DEFAULT_STEP_TIMEOUT;
+
 pub use service::{IpcOptions, Svc};
 
 /// The window of a run whose steps have `substeps` RK4 substeps, unless
@@ -149,7 +151,7 @@ impl MultiProcess {
             agent_bin,
             agent_args: Vec::new(),
             ipc,
-            step_timeout: Duration::from_secs(10),
+            step_timeout: DEFAULT_STEP_TIMEOUT,
             weights_dir: None,
             trivial_agents: false,
             window: None,

@@ -26,6 +26,8 @@ pub struct Nodes {
 
 /// Tries of a node's creation beyond the first.
 const NODE_ATTEMPTS: u64 = 4;
+/// The pause before a node's n-th try beyond the first: n times this.
+const NODE_RETRY: std::time::Duration = std::time::Duration::from_millis(10);
 
 impl Nodes {
     /// Both nodes of a process named `name`; the supervisor's handle SIGINT and SIGTERM
@@ -61,7 +63,7 @@ impl Nodes {
                     Ok(n) => return Ok(n),
                     Err(_) if attempt < NODE_ATTEMPTS => {
                         attempt += 1;
-                        std::thread::sleep(std::time::Duration::from_millis(10 * attempt));
+                        std::thread::sleep(NODE_RETRY * attempt as u32);
                     }
                     Err(e) => return Err(iox(what)(e)),
                 }
