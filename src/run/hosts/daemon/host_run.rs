@@ -139,6 +139,8 @@ fn setup(
         root: o.iox_root.clone(),
     };
     let sizes = Sizes::new(plan.window);
+    // What the run must leave: looked at before it makes anything under the root.
+    let before = ipc.existing();
     let (children, nodes, ports) = create_services(o, &ipc, &topology, sizes)?;
     let local: Vec<u32> = (1..=topology.agents())
         .filter(|&i| plan.host_of[i as usize - 1] as usize == me)
@@ -159,7 +161,7 @@ fn setup(
         HostRun {
             plan,
             dir: dir.to_path_buf(),
-            before: ipc.existing(),
+            before,
             ipc,
             me,
             host_of,
