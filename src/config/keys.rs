@@ -198,9 +198,15 @@ mod tests {
     #[test]
     fn an_assignment_is_a_key_path_and_a_toml_value_or_a_word() {
         let a = |t: &str| assignment(t).unwrap();
-        assert_eq!(a("channel.loss=0.3"), ("channel.loss".into(), Value::Float(0.3)));
+        assert_eq!(
+            a("channel.loss=0.3"),
+            ("channel.loss".into(), Value::Float(0.3))
+        );
         assert_eq!(a(" seed = 7 "), ("seed".into(), Value::Integer(7)));
-        assert_eq!(a("channel.model=acoustic").1, Value::String("acoustic".into()));
+        assert_eq!(
+            a("channel.model=acoustic").1,
+            Value::String("acoustic".into())
+        );
         assert_eq!(a("name=\"a b\"").1, Value::String("a b".into()));
         assert_eq!(a("a=[1, 2]").1.as_array().map(Vec::len), Some(2));
         assert_eq!(a("x=a=b").1, Value::String("a=b".into()));

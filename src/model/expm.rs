@@ -176,7 +176,10 @@ mod tests {
                 };
                 let got = expm(&m);
                 let err = (got - want).amax() / want.amax();
-                assert!(err < 1e-13, "norm {size}, phase {phase}: relative error {err}");
+                assert!(
+                    err < 1e-13,
+                    "norm {size}, phase {phase}: relative error {err}"
+                );
             }
         }
     }

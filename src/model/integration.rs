@@ -20,9 +20,9 @@
 
 use crate::Vec3;
 use crate::model::controller::{self, Backstep, Gains, Mode};
+use crate::model::kernels::{self, Pass, PassFactors};
 use crate::model::observer::{self, Coupling, Estimate, ObserverGains};
 use crate::model::plant::Plant;
-use crate::model::kernels::{self, Pass, PassFactors};
 use crate::model::rbf::{Activation, Lattice};
 use crate::world::environment::{Environment, Noise};
 

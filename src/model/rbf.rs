@@ -280,7 +280,9 @@ impl Activation {
 
     /// S(Z)ᵀS(Z') = Πₐ (e_a · e'_a): 3P multiply-adds instead of P³.
     pub fn inner(&self, other: &Activation) -> f64 {
-        (0..3).map(|a| kernels::dot(&self.e[a], &other.e[a])).product()
+        (0..3)
+            .map(|a| kernels::dot(&self.e[a], &other.e[a]))
+            .product()
     }
 
     /// Writes the dense S(Z) (P³ values) into `out`.

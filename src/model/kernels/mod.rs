@@ -463,7 +463,9 @@ mod tests {
 
     fn check<const P: usize>() {
         let rows = P * P;
-        let uv: Vec<Vec<f64>> = (0..5).map(|r| data(rows, 0.13 + 0.01 * r as f64, 1.0)).collect();
+        let uv: Vec<Vec<f64>> = (0..5)
+            .map(|r| data(rows, 0.13 + 0.01 * r as f64, 1.0))
+            .collect();
         let er: Vec<Vec<f64>> = (0..5).map(|r| data(P, 0.7 + 0.1 * r as f64, 0.9)).collect();
         let f = PassFactors {
             uv: std::array::from_fn(|r| &uv[r][..]),
@@ -482,11 +484,31 @@ mod tests {
         for isa in isas() {
             let at = format!("P = {P}, {}", isa.name());
             let (fixed, rt) = (Fixed::<P>, Runtime::new(P));
-            assert_eq!(run_pass::<_, true, true>(fixed, isa, &w0, &acc0, &f), want, "{at}");
-            assert_eq!(run_pass::<_, true, true>(rt, isa, &w0, &acc0, &f), want, "{at}, run time");
-            assert_eq!(run_pass::<_, true, false>(fixed, isa, &w0, &acc0, &f), no_abs, "{at}");
-            assert_eq!(run_pass::<_, false, true>(fixed, isa, &w0, &acc0, &f), no_acc, "{at}");
-            assert_eq!(run_pass::<_, false, true>(rt, isa, &w0, &acc0, &f), no_acc, "{at}");
+            assert_eq!(
+                run_pass::<_, true, true>(fixed, isa, &w0, &acc0, &f),
+                want,
+                "{at}"
+            );
+            assert_eq!(
+                run_pass::<_, true, true>(rt, isa, &w0, &acc0, &f),
+                want,
+                "{at}, run time"
+            );
+            assert_eq!(
+                run_pass::<_, true, false>(fixed, isa, &w0, &acc0, &f),
+                no_abs,
+                "{at}"
+            );
+            assert_eq!(
+                run_pass::<_, false, true>(fixed, isa, &w0, &acc0, &f),
+                no_acc,
+                "{at}"
+            );
+            assert_eq!(
+                run_pass::<_, false, true>(rt, isa, &w0, &acc0, &f),
+                no_acc,
+                "{at}"
+            );
             // SAFETY: only instruction sets this CPU runs.
             unsafe {
                 let c = contract_kernel::<Fixed<P>>(isa)(fixed, &w0, &uv[0], &er[0]);

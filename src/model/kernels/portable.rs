@@ -71,7 +71,10 @@ target!(Baseline);
 #[cfg(target_arch = "x86_64")]
 pub(super) struct Fma;
 #[cfg(target_arch = "x86_64")]
-target!(#[target_feature(enable = "avx2,fma")] Fma);
+target!(
+    #[target_feature(enable = "avx2,fma")]
+    Fma
+);
 
 /// Up to four consecutive rows of one output's weight pass (a group starts at a row index
 /// divisible by 4).
@@ -199,7 +202,10 @@ fn rows_body<L: RowLen, const ACC: bool, const ABS: bool>(len: L, r: Rows<'_, L>
         for l in 0..p {
             let v = c[3].mul_add(
                 e3[l],
-                c[2].mul_add(e2[l], c[1].mul_add(e1[l], c[0].mul_add(e0[l], r.big_p * row[l]))),
+                c[2].mul_add(
+                    e2[l],
+                    c[1].mul_add(e1[l], c[0].mul_add(e0[l], r.big_p * row[l])),
+                ),
             );
             row[l] = v;
             if ABS {
