@@ -154,6 +154,30 @@ pub fn partition(t: &Topology, pinned: &[Option<Vec<u32>>]) -> Result<Partition,
     if pinned.is_empty() {
         return Err(PartitionError::NoHosts);
     }
+    let mut owner = pinned_owners(n, pinned)?;
+    let free: Vec<u32> = (1..=n).filter(|&i| owner[i as usize].is_none()).collect();
+    let free_hosts: Vec<usize> = (0..pinned.len()).filter(|&h| pinned[h].is_none()).collect();
+    if free_hosts.is_empty() && !free.is_empty() {
+        return Err(PartitionError::Unassigned { agents: free });
+    }
+    let w = undirected_weights(t);
+    // Depth-first order of the free agents, cut into the free hosts' shares.
+    let order = depth_first(&free, &w, &owner);
+    deal(&order, &free_hosts, &mut owner);
+    swap_while_the_cut_shrinks(&w, &free, pinned, &mut owner);
+    let mut out = vec![Vec::new(); pinned.len()];
+    for i in 1..=n {
+        out[placed(&owner, i)].push(i);
+    }
+    Ok(Partition { hosts: out })
+}
+
+/// The host of every agent the lists `pinned` name, by agent id (index 0 unused; `None`:
+/// free), checking that each names agents of the graph, none twice.
+fn pinned_owners(
+    n: u32,
+    pinned: &[Option<Vec<u32>>],
+) -> Result<Vec<Option<usize>>, PartitionError> {
     let mut owner: Vec<Option<usize>> = vec![None; n as usize + 1];
     for (h, list) in pinned.iter().enumerate() {
         for &i in list.iter().flatten() {
@@ -174,12 +198,13 @@ pub fn partition(t: &Topology, pinned: &[Option<Vec<u32>>]) -> Result<Partition,
             owner[i as usize] = Some(h);
         }
     }
-    let free: Vec<u32> = (1..=n).filter(|&i| owner[i as usize].is_none()).collect();
-    let free_hosts: Vec<usize> = (0..pinned.len()).filter(|&h| pinned[h].is_none()).collect();
-    if free_hosts.is_empty() && !free.is_empty() {
-        return Err(PartitionError::Unassigned { agents: free });
-    }
-    // Undirected weights between agents: w[i] = [(j, count)].
+    Ok(owner)
+}
+
+/// Undirected weights between agents over the union of the epochs' edges j → i (i, j ≥ 1):
+/// `w[i] = [(j, count)]`, ascending in j.
+fn undirected_weights(t: &Topology) -> Vec<Vec<(u32, u32)>> {
+    let n = t.agents();
     let mut w: Vec<Vec<(u32, u32)>> = vec![Vec::new(); n as usize + 1];
     let mut add = |a: u32, b: u32| match w[a as usize].iter_mut().find(|(k, _)| *k == b) {
         Some(e) => e.1 += 1,
@@ -196,11 +221,15 @@ pub fn partition(t: &Topology, pinned: &[Option<Vec<u32>>]) -> Result<Partition,
     for l in &mut w {
         l.sort_unstable();
     }
-    // Depth-first order of the free agents (preorder, neighbours ascending), cut into the
-    // free hosts' shares.
+    w
+}
+
+/// The free agents (`owner` `None`) in depth-first preorder over `w`, the lowest unvisited
+/// neighbour next, each component from its lowest agent.
+fn depth_first(free: &[u32], w: &[Vec<(u32, u32)>], owner: &[Option<usize>]) -> Vec<u32> {
     let mut order = Vec::with_capacity(free.len());
-    let mut seen = vec![false; n as usize + 1];
-    for &start in &free {
+    let mut seen = vec![false; owner.len()];
+    for &start in free {
         if seen[start as usize] {
             continue;
         }
@@ -218,9 +247,15 @@ pub fn partition(t: &Topology, pinned: &[Option<Vec<u32>>]) -> Result<Partition,
             }
         }
     }
+    order
+}
+
+/// Gives the free hosts consecutive runs of `order`, as even as can be, the first hosts one
+/// more where it does not divide.
+fn deal(order: &[u32], free_hosts: &[usize], owner: &mut [Option<usize>]) {
     let (share, extra) = match free_hosts.len() {
         0 => (0, 0),
-        k => (free.len() / k, free.len() % k),
+        k => (order.len() / k, order.len() % k),
     };
     let mut at = 0;
     for (r, &h) in free_hosts.iter().enumerate() {
@@ -230,23 +265,37 @@ pub fn partition(t: &Topology, pinned: &[Option<Vec<u32>>]) -> Result<Partition,
         }
         at += size;
     }
-    // Swaps that lower the cut, best first. conn[a][h]: a's weight to host h's agents.
+}
+
+/// The host of agent `a`, which has one by now.
+fn placed(owner: &[Option<usize>], a: u32) -> usize {
+    owner[a as usize].expect("every agent placed")
+}
+
+/// Swaps pairs of free agents on different free hosts while a swap lowers the cut, the best
+/// swap first (ties to the lowest ids), weighing at most [`SWAP_BUDGET`] candidates.
+fn swap_while_the_cut_shrinks(
+    w: &[Vec<(u32, u32)>],
+    free: &[u32],
+    pinned: &[Option<Vec<u32>>],
+    owner: &mut [Option<usize>],
+) {
+    // conn[a][h]: a's weight to host h's agents.
     let hosts = pinned.len();
-    let host = |owner: &[Option<usize>], a: u32| owner[a as usize].expect("every agent placed");
-    let mut conn = vec![vec![0i64; hosts]; n as usize + 1];
-    for a in 1..=n {
-        for &(b, c) in &w[a as usize] {
-            conn[a as usize][host(&owner, b)] += i64::from(c);
+    let mut conn = vec![vec![0i64; hosts]; w.len()];
+    for (a, l) in w.iter().enumerate().skip(1) {
+        for &(b, c) in l {
+            conn[a][placed(owner, b)] += i64::from(c);
         }
     }
     let movable = |h: usize| pinned[h].is_none();
     let mut evaluated = 0u64;
     'swaps: for _ in 0..4 * free.len() {
         let mut best: Option<(i64, u32, u32)> = None;
-        'search: for &a in &free {
-            let p = host(&owner, a);
+        'search: for &a in free {
+            let p = placed(owner, a);
             for q in (0..hosts).filter(|&q| q != p && movable(q) && conn[a as usize][q] > 0) {
-                for &b in free.iter().filter(|&&b| host(&owner, b) == q) {
+                for &b in free.iter().filter(|&&b| placed(owner, b) == q) {
                     let wab = w[a as usize]
                         .binary_search_by_key(&b, |e| e.0)
                         .map_or(0, |k| i64::from(w[a as usize][k].1));
@@ -267,7 +316,7 @@ pub fn partition(t: &Topology, pinned: &[Option<Vec<u32>>]) -> Result<Partition,
         let Some((_, a, b)) = best else {
             break 'swaps;
         };
-        let (p, q) = (host(&owner, a), host(&owner, b));
+        let (p, q) = (placed(owner, a), placed(owner, b));
         owner[a as usize] = Some(q);
         owner[b as usize] = Some(p);
         for (x, from, to) in [(a, p, q), (b, q, p)] {
@@ -280,11 +329,6 @@ pub fn partition(t: &Topology, pinned: &[Option<Vec<u32>>]) -> Result<Partition,
             break 'swaps;
         }
     }
-    let mut out = vec![Vec::new(); hosts];
-    for i in 1..=n {
-        out[host(&owner, i)].push(i);
-    }
-    Ok(Partition { hosts: out })
 }
 
 #[cfg(test)]
