@@ -385,7 +385,6 @@ pub fn run(
     progress: &mut dyn Progress,
 ) -> Result<Finished, SweepError> {
     let started = Instant::now();
-    let points = sweep.points();
     let Begun {
         plans,
         mut outcomes,
@@ -394,12 +393,8 @@ pub fn run(
     let part = opts.select.is_part();
     // From here on SIGINT/SIGTERM stop the runs at their next step.
     opts.watch.arm();
-    let selected = (0..points.len()).filter(|&i| opts.select.has(i)).count();
+    let selected = (0..outcomes.len()).filter(|&i| opts.select.has(i)).count();
     let skipped = outcomes.iter().filter(|o| o.is_some()).count();
-    let work = |plan: &Plan| {
-        let p = u64::from(plan.scenario.lattice.points_per_axis);
-        u64::from(plan.topology.agents()) * p * p * p
-    };
     let total_work: u64 = todo
         .iter()
         .map(|&i| work(&plans[i]) * plans[i].scenario.steps())
@@ -408,65 +403,7 @@ pub fn run(
     if !part {
         write_csv(sweep, &opts.out, &outcomes)?;
     }
-    let next = AtomicUsize::new(0);
-    let done_work = AtomicU64::new(0);
-    let (tx, rx) = mpsc::channel::<(usize, Result<Outcome, SweepError>)>();
-    let pid = std::process::id();
-    std::thread::scope(|scope| -> Result<(), SweepError> {
-        for _ in 0..opts.jobs.max(1).min(todo.len().max(1)) {
-            let tx = tx.clone();
-            let (next, done_work, todo, plans, points) =
-                (&next, &done_work, &todo, &plans, &points);
-            scope.spawn(move || {
-                loop {
-                    if opts.watch.requested().is_some() {
-                        break;
-                    }
-                    let t = next.fetch_add(1, Ordering::SeqCst);
-                    let Some(&i) = todo.get(t) else { break };
-                    let unit = work(&plans[i]);
-                    let mut tick = |_k: u64| {
-                        done_work.fetch_add(unit, Ordering::Relaxed);
-                    };
-                    let r = execute(
-                        &plans[i],
-                        &points[i],
-                        &opts.out,
-                        opts,
-                        sweep.weights.as_deref(),
-                        pid,
-                        &mut tick,
-                    );
-                    let stop = matches!(r, Err(SweepError::Interrupted { .. }));
-                    if tx.send((i, r)).is_err() || stop {
-                        break;
-                    }
-                }
-            });
-        }
-        drop(tx);
-        let mut first_error = None;
-        loop {
-            match rx.recv_timeout(Duration::from_millis(250)) {
-                Ok((i, Ok(o))) => {
-                    progress.finished(&o, &describe(sweep, &points[i]));
-                    outcomes[i] = Some(o);
-                    if !part {
-                        write_csv(sweep, &opts.out, &outcomes)?;
-                    }
-                }
-                Ok((_, Err(SweepError::Interrupted { .. }))) => {}
-                Ok((_, Err(e))) => {
-                    first_error.get_or_insert(e);
-                }
-                Err(mpsc::RecvTimeoutError::Timeout) => {
-                    progress.tick(done_work.load(Ordering::Relaxed));
-                }
-                Err(mpsc::RecvTimeoutError::Disconnected) => break,
-            }
-        }
-        first_error.map_or(Ok(()), Err)
-    })?;
+    run_todo(sweep, opts, &plans, &todo, &mut outcomes, progress)?;
     progress.done();
     let finished = outcomes.iter().filter(|o| o.is_some()).count();
     if let Some(signal) = opts.watch.requested() {
@@ -500,6 +437,89 @@ pub fn run(
         skipped,
         wall_s: started.elapsed().as_secs_f64(),
         files,
+    })
+}
+
+/// How often a sweep's progress is told the work done while no run finishes, ms.
+const PROGRESS_TICK_MS: u64 = 250;
+
+/// A run's work per step, for the progress: agents × lattice points.
+fn work(plan: &Plan) -> u64 {
+    let p = u64::from(plan.scenario.lattice.points_per_axis);
+    u64::from(plan.topology.agents()) * p * p * p
+}
+
+/// Runs the runs `todo` (indices of `plans`), `opts.jobs` at once, into `outcomes` as they
+/// finish (rewriting `sweep.csv` after each unless the sweep is a part). The first run that
+/// fails stops the sweep with its error once the runs under way are done; a signal stops
+/// the workers before their next run.
+fn run_todo(
+    sweep: &Sweep,
+    opts: &Options,
+    plans: &[Plan],
+    todo: &[usize],
+    outcomes: &mut [Option<Outcome>],
+    progress: &mut dyn Progress,
+) -> Result<(), SweepError> {
+    let points = sweep.points();
+    let part = opts.select.is_part();
+    let next = AtomicUsize::new(0);
+    let done_work = AtomicU64::new(0);
+    let (tx, rx) = mpsc::channel::<(usize, Result<Outcome, SweepError>)>();
+    let pid = std::process::id();
+    std::thread::scope(|scope| -> Result<(), SweepError> {
+        for _ in 0..opts.jobs.max(1).min(todo.len().max(1)) {
+            let tx = tx.clone();
+            let (next, done_work, points) = (&next, &done_work, &points);
+            scope.spawn(move || {
+                loop {
+                    if opts.watch.requested().is_some() {
+                        break;
+                    }
+                    let t = next.fetch_add(1, Ordering::SeqCst);
+                    let Some(&i) = todo.get(t) else { break };
+                    let unit = work(&plans[i]);
+                    let mut tick = |_k: u64| {
+                        done_work.fetch_add(unit, Ordering::Relaxed);
+                    };
+                    let r = execute(
+                        &plans[i],
+                        &points[i],
+                        &opts.out,
+                        opts,
+                        sweep.weights.as_deref(),
+                        pid,
+                        &mut tick,
+                    );
+                    let stop = matches!(r, Err(SweepError::Interrupted { .. }));
+                    if tx.send((i, r)).is_err() || stop {
+                        break;
+                    }
+                }
+            });
+        }
+        drop(tx);
+        let mut first_error = None;
+        loop {
+            match rx.recv_timeout(Duration::from_millis(PROGRESS_TICK_MS)) {
+                Ok((i, Ok(o))) => {
+                    progress.finished(&o, &describe(sweep, &points[i]));
+                    outcomes[i] = Some(o);
+                    if !part {
+                        write_csv(sweep, &opts.out, outcomes)?;
+                    }
+                }
+                Ok((_, Err(SweepError::Interrupted { .. }))) => {}
+                Ok((_, Err(e))) => {
+                    first_error.get_or_insert(e);
+                }
+                Err(mpsc::RecvTimeoutError::Timeout) => {
+                    progress.tick(done_work.load(Ordering::Relaxed));
+                }
+                Err(mpsc::RecvTimeoutError::Disconnected) => break,
+            }
+        }
+        first_error.map_or(Ok(()), Err)
     })
 }
 
