@@ -126,9 +126,12 @@ fn wrench(frame: &str) -> Vec<u8> {
     buf
 }
 
-/// Every target's seeds: (target, seed name, bytes).
-pub fn seeds() -> Vec<(&'static str, &'static str, Vec<u8>)> {
-    let s: Vec<(&'static str, &'static str, Vec<u8>)> = vec![
+/// A seed: (target, seed name, bytes).
+pub type Seed = (&'static str, &'static str, Vec<u8>);
+
+/// Every target's seeds.
+pub fn seeds() -> Vec<Seed> {
+    let s: Vec<Seed> = vec![
         ("ros2_command", "wrench", wrench("auv_2")),
         ("ros2_command", "wrench_no_frame", wrench("")),
         (
@@ -212,19 +215,35 @@ pub fn seeds() -> Vec<(&'static str, &'static str, Vec<u8>)> {
     s
 }
 
+/// The hosts feature's seeds: the host protocol's messages, sealed messages, a hosts file.
 #[cfg(feature = "hosts")]
-fn hosts_seeds() -> Vec<(&'static str, &'static str, Vec<u8>)> {
-    use shoal::exit::AgentExit;
-    use shoal::wire::host::{Down, Hello, PlanMsg, PlanReply, Up};
-    use shoal::wire::sealed::{self, Origin};
-    let control = Down::Control(Control {
+fn hosts_seeds() -> Vec<Seed> {
+    let mut s = wire_host_seeds();
+    s.extend(sealed_seeds());
+    s.push((
+        "hosts_toml",
+        "two",
+        b"lease_s = 3.0\n[[hosts]]\nname = \"a\"\nendpoint = \"tcp/10.0.0.2:7501\"\nagents = [1, 2]\n[[hosts]]\nname = \"b\"\nendpoint = \"tcp/10.0.0.3:7501\"\n".to_vec(),
+    ));
+    s
+}
+
+/// A control message to the hosts.
+#[cfg(feature = "hosts")]
+fn control_down() -> Vec<u8> {
+    shoal::wire::host::Down::Control(Control {
         seq: 3,
         frontier: 10,
         phase: 1,
         _pad: 0,
     })
-    .to_bytes();
-    let plan = PlanMsg {
+    .to_bytes()
+}
+
+/// A run's plan for host a of two.
+#[cfg(feature = "hosts")]
+fn plan_msg() -> shoal::wire::host::PlanMsg {
+    shoal::wire::host::PlanMsg {
         run_id: "ring-1".into(),
         host: "a".into(),
         resolved: resolved(),
@@ -239,7 +258,135 @@ fn hosts_seeds() -> Vec<(&'static str, &'static str, Vec<u8>)> {
         listen: "tcp/127.0.0.1:7501".into(),
         expires_unix_ms: 1_800_000_000_000,
         encrypt: true,
-    };
+    }
+}
+
+/// Every message of the host protocol, each kind once.
+#[cfg(feature = "hosts")]
+fn wire_host_seeds() -> Vec<Seed> {
+    [down_seeds(), up_seeds(), handshake_seeds()].concat()
+}
+
+/// The messages of the supervisor to the hosts during a run.
+#[cfg(feature = "hosts")]
+fn down_seeds() -> Vec<Seed> {
+    use shoal::wire::host::Down;
+    vec![
+        ("wire_host", "control", control_down()),
+        ("wire_host", "leader", Down::Leader(estimate(0)).to_bytes()),
+        (
+            "wire_host",
+            "spawn",
+            Down::Spawn {
+                id: 2,
+                incarnation: 1,
+                rejoin: Some(rejoin()),
+            }
+            .to_bytes(),
+        ),
+        (
+            "wire_host",
+            "estimates",
+            Down::Estimates {
+                from: 1,
+                to: 3,
+                list: vec![estimate(2), estimate(4)],
+            }
+            .to_bytes(),
+        ),
+        (
+            "wire_host",
+            "adopt",
+            Down::Adopt {
+                lost: 1,
+                host_of: vec![0, 0, 0],
+                weights: vec![(2, vec![1, 2, 3])],
+            }
+            .to_bytes(),
+        ),
+        (
+            "wire_host",
+            "stop",
+            Down::StopAll { grace_ms: 500 }.to_bytes(),
+        ),
+    ]
+}
+
+/// The messages of a host to the supervisor during a run.
+#[cfg(feature = "hosts")]
+fn up_seeds() -> Vec<Seed> {
+    use shoal::exit::AgentExit;
+    use shoal::wire::host::Up;
+    vec![
+        (
+            "wire_host",
+            "records",
+            Up::Records(vec![(1, record()), (2, record())]).to_bytes(),
+        ),
+        (
+            "wire_host",
+            "final",
+            Up::Final {
+                agent: 2,
+                state: vec![1.0, 2.0],
+                peak_rss_kib: Some(1024),
+                wbar: Some(knowledge().to_bytes()),
+            }
+            .to_bytes(),
+        ),
+        (
+            "wire_host",
+            "exited",
+            Up::Exited {
+                agent: 1,
+                exit: AgentExit::Killed(Some(9)),
+            }
+            .to_bytes(),
+        ),
+        (
+            "wire_host",
+            "failed",
+            Up::Failed("it broke".into()).to_bytes(),
+        ),
+        (
+            "wire_host",
+            "rejected",
+            Up::Rejected(vec![("shoal/run/x/up/a".into(), "forged".into(), 3)]).to_bytes(),
+        ),
+    ]
+}
+
+/// A run's plan offered to a daemon, its refusal, and a daemon's greeting.
+#[cfg(feature = "hosts")]
+fn handshake_seeds() -> Vec<Seed> {
+    use shoal::wire::host::{Hello, PlanReply};
+    vec![
+        ("wire_host", "plan", plan_msg().to_bytes()),
+        (
+            "wire_host",
+            "refused",
+            PlanReply::Refused("expired".into()).to_bytes(),
+        ),
+        (
+            "wire_host",
+            "hello",
+            Hello {
+                listen: "tcp/127.0.0.1:7501".into(),
+                version: "0.1.0".into(),
+                keyed: true,
+                challenge: [1; 16],
+                query: [2; 16],
+            }
+            .to_bytes(),
+        ),
+    ]
+}
+
+/// Sealed messages: opened plain and encrypted, an inbox of repeats and reorders, a
+/// round trip.
+#[cfg(feature = "hosts")]
+fn sealed_seeds() -> Vec<Seed> {
+    use shoal::wire::sealed::{self, Origin};
     let key = crate::hosts::key();
     let origin = |seq| Origin {
         sender: 1,
@@ -266,71 +413,19 @@ fn hosts_seeds() -> Vec<(&'static str, &'static str, Vec<u8>)> {
     round.extend(3u64.to_le_bytes());
     round.push(17);
     round.extend(b"a body");
+    let control = control_down();
     vec![
-        ("wire_host", "control", control.clone()),
-        ("wire_host", "leader", Down::Leader(estimate(0)).to_bytes()),
         (
-            "wire_host",
-            "spawn",
-            Down::Spawn { id: 2, incarnation: 1, rejoin: Some(rejoin()) }.to_bytes(),
+            "sealed",
+            "open",
+            [&[0u8][..], &seal(1, false, &control)].concat(),
         ),
         (
-            "wire_host",
-            "estimates",
-            Down::Estimates { from: 1, to: 3, list: vec![estimate(2), estimate(4)] }.to_bytes(),
+            "sealed",
+            "open-encrypted",
+            [&[0u8][..], &seal(2, true, &control)].concat(),
         ),
-        (
-            "wire_host",
-            "adopt",
-            Down::Adopt {
-                lost: 1,
-                host_of: vec![0, 0, 0],
-                weights: vec![(2, vec![1, 2, 3])],
-            }
-            .to_bytes(),
-        ),
-        ("wire_host", "stop", Down::StopAll { grace_ms: 500 }.to_bytes()),
-        ("wire_host", "records", Up::Records(vec![(1, record()), (2, record())]).to_bytes()),
-        (
-            "wire_host",
-            "final",
-            Up::Final {
-                agent: 2,
-                state: vec![1.0, 2.0],
-                peak_rss_kib: Some(1024),
-                wbar: Some(knowledge().to_bytes()),
-            }
-            .to_bytes(),
-        ),
-        ("wire_host", "exited", Up::Exited { agent: 1, exit: AgentExit::Killed(Some(9)) }.to_bytes()),
-        ("wire_host", "failed", Up::Failed("it broke".into()).to_bytes()),
-        (
-            "wire_host",
-            "rejected",
-            Up::Rejected(vec![("shoal/run/x/up/a".into(), "forged".into(), 3)]).to_bytes(),
-        ),
-        ("wire_host", "plan", plan.to_bytes()),
-        ("wire_host", "refused", PlanReply::Refused("expired".into()).to_bytes()),
-        (
-            "wire_host",
-            "hello",
-            Hello {
-                listen: "tcp/127.0.0.1:7501".into(),
-                version: "0.1.0".into(),
-                keyed: true,
-                challenge: [1; 16],
-                query: [2; 16],
-            }
-            .to_bytes(),
-        ),
-        ("sealed", "open", [&[0u8][..], &seal(1, false, &control)].concat()),
-        ("sealed", "open-encrypted", [&[0u8][..], &seal(2, true, &control)].concat()),
         ("sealed", "inbox", inbox),
         ("sealed", "round-trip", round),
-        (
-            "hosts_toml",
-            "two",
-            b"lease_s = 3.0\n[[hosts]]\nname = \"a\"\nendpoint = \"tcp/10.0.0.2:7501\"\nagents = [1, 2]\n[[hosts]]\nname = \"b\"\nendpoint = \"tcp/10.0.0.3:7501\"\n".to_vec(),
-        ),
     ]
 }
