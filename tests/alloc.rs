@@ -1,7 +1,5 @@
 //! The per-step path allocates nothing: a counting global allocator around lockstep steps.
 
-mod common;
-
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -9,6 +7,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use shoal::config::scenario::Scenario;
 use shoal::model::controller::Mode;
 use shoal::run::in_process::Lockstep;
+use shoal_test_support::{plan_on, zoh_1ms};
 
 struct Counting;
 
@@ -46,7 +45,7 @@ fn lockstep_steps_do_not_allocate() {
         (Mode::Learn, 4, Zoh),
         (Mode::Learn, 4, Model),
     ] {
-        let mut s = common::zoh_1ms(Scenario::paper());
+        let mut s = zoh_1ms(Scenario::paper());
         s.substeps = substeps;
         s.dt_s = 0.001 * f64::from(substeps);
         s.output.telemetry_interval_s = s.dt_s;
@@ -55,7 +54,7 @@ fn lockstep_steps_do_not_allocate() {
         // Make the W̄ window cover the steps measured, so its accumulation is included.
         s.duration_s = 1.0;
         s.learning.window_s = Some([0.0, 1.0]);
-        let plan = common::plan(s, "ring", mode, None);
+        let plan = plan_on(s, "ring", mode, None);
         let mut ls = Lockstep::new(&plan);
         ls.step(|_, _| {}).unwrap();
         let before = ALLOCATIONS.load(Ordering::Relaxed);

@@ -2,8 +2,6 @@
 //! and switching graphs, the seed, and the environment. The multi-process equality is in
 //! `agents/tests/multiprocess.rs`, bad input in `supervisor/tests/cli.rs`.
 
-mod common;
-
 use shoal::config::plan::Plan;
 use shoal::config::scenario::{PAPER_SOURCE, Scenario};
 use shoal::model::agent::Agent;
@@ -16,7 +14,7 @@ use shoal::run::in_process::Lockstep;
 use shoal::world::channel::{LinkParams, LinksInto};
 use shoal::world::topology::Topology;
 use shoal::{Vec3, Vec6};
-use shoal_test_support::run_in_process;
+use shoal_test_support::{plan_on, run_in_process, topology, zero_knowledge, zoh_1ms};
 
 fn short(seconds: f64) -> Scenario {
     let mut s = Scenario::paper();
@@ -25,7 +23,7 @@ fn short(seconds: f64) -> Scenario {
 }
 
 fn run(s: Scenario, topo: &str) -> shoal::output::metrics::Summary {
-    let p = common::plan(s, topo, Mode::Learn, None);
+    let p = plan_on(s, topo, Mode::Learn, None);
     let dir = tempfile::tempdir().unwrap();
     run_in_process(&p, dir.path()).unwrap()
 }
@@ -100,9 +98,9 @@ fn noise_alone_changes_the_bits_and_the_seed_matters_for_it() {
 /// observer must be, step by step, the RK4 of the observer equations on agent 1's estimate
 /// published d steps earlier (nothing before its first arrival).
 fn chain_observer_miss(d: u64, assume: u64) -> f64 {
-    let mut s = common::zoh_1ms(short(0.2));
+    let mut s = zoh_1ms(short(0.2));
     s.channel.delay_s = Some(d as f64 * s.dt_s);
-    let (t, src) = common::topology("chain");
+    let (t, src) = topology("chain");
     let p = Plan::new(s.clone(), PAPER_SOURCE, t, &src, Mode::Learn, None).unwrap();
     let mut ls = Lockstep::new(&p);
     let gains = ObserverGains {
@@ -171,10 +169,10 @@ fn the_model_hold_compensates_a_delay_exactly_at_consensus() {
         s.neighbour_hold = hold;
         s.channel.delay_s = Some(1.0);
         let mut leader = LeaderTrajectory::new(a0, Vec6::from(s.leader.chi0), s.dt_s);
-        let (t, src) = common::topology("chain");
+        let (t, src) = topology("chain");
         let p = Plan::new(s.clone(), PAPER_SOURCE, t, &src, Mode::Learn, None).unwrap();
         let links: &LinksInto = &p.links[0];
-        let k = common::zero_knowledge(&s);
+        let k = zero_knowledge(&s);
         let v = s.vehicle(1).unwrap();
         let start = Estimate {
             chi: *leader.state(),
@@ -298,7 +296,7 @@ fn a_current_pushes_the_formation_and_saturation_caps_the_thrust() {
     for v in &mut s.vehicles {
         v.tau_limit = Some([2e5, 2e5, 2e5]);
     }
-    let p = common::plan(s, "ring", Mode::Learn, None);
+    let p = plan_on(s, "ring", Mode::Learn, None);
     let dir = tempfile::tempdir().unwrap();
     run_in_process(&p, dir.path()).unwrap();
     let csv = shoal::output::figures::Columns::parse(

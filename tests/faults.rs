@@ -2,12 +2,10 @@
 //! agents downstream of it (W̄ of a 2 s learning run, so the recall run has settled only
 //! roughly by the kill at 20 s).
 
-mod common;
-
 use shoal::config::faults::{Faults, RejoinObserver};
 use shoal::config::scenario::Scenario;
 use shoal::model::controller::Mode;
-use shoal_test_support::run_in_process;
+use shoal_test_support::{plan_on, run_in_process};
 
 #[test]
 fn rejoining_from_the_neighbours_disturbs_the_formation_far_less_than_from_zero() {
@@ -15,14 +13,14 @@ fn rejoining_from_the_neighbours_disturbs_the_formation_far_less_than_from_zero(
     let mut s = Scenario::paper();
     s.duration_s = 2.0;
     run_in_process(
-        &common::plan(s.clone(), "ring", Mode::Learn, None),
+        &plan_on(s.clone(), "ring", Mode::Learn, None),
         &dir.path().join("learn"),
     )
     .unwrap();
     let w = dir.path().join("learn/weights");
     s.duration_s = 25.0;
     let run = |how: RejoinObserver| {
-        let p = common::plan(s.clone(), "ring", Mode::Recall, Some(&w))
+        let p = plan_on(s.clone(), "ring", Mode::Recall, Some(&w))
             .with_faults(Faults {
                 kills: vec!["3@20".parse().unwrap()],
                 rejoin_observer: how,

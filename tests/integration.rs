@@ -1,7 +1,5 @@
 //! The low-rank RK4 of `shoal::model::integration` against the plain dense RK4.
 
-mod common;
-
 use shoal::config::scenario::Scenario;
 use shoal::model::controller::Gains;
 use shoal::model::controller::Mode;
@@ -14,6 +12,7 @@ use shoal::model::plant::Plant;
 use shoal::model::rbf::Lattice;
 use shoal::world::environment::Environment;
 use shoal::{Vec3, Vec6};
+use shoal_test_support::zoh_1ms;
 
 fn dynamics(s: &Scenario, id: usize, mode: Mode) -> Dynamics {
     let v = &s.vehicles[id];
@@ -40,7 +39,7 @@ fn rel(a: &[f64], b: &[f64]) -> f64 {
 /// Both forms from the same state for 3 s of agent 3 (the cubic-uncertainty vehicle) with
 /// the leader as its only neighbour: the states agree to floating-point accuracy.
 fn compare(mode: Mode, substeps: usize) {
-    let mut s = common::zoh_1ms(Scenario::paper());
+    let mut s = zoh_1ms(Scenario::paper());
     s.dt_s = 0.001 * substeps as f64;
     let d = dynamics(&s, 2, mode);
     let a0 = a0_matrix(&s.leader.a0);

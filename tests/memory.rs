@@ -2,22 +2,21 @@
 //! row, to the last bit of its printed decimal, and W̄ as the `.wbar` files hold it; the
 //! observer's full χ̂ and ‖Â − A₀‖ beside them.
 
-mod common;
-
 use shoal::config::scenario::Scenario;
 use shoal::model::controller::Mode;
 use shoal::model::weights::Knowledge;
 use shoal::output::Outputs;
 use shoal::run::{Backend, Run};
+use shoal_test_support::{plan_on, root};
 
 #[test]
 fn the_columns_in_memory_are_telemetry_csv_and_wbar_the_files() {
     // The acoustic scenario: a lossy, delayed channel (ages), measurement noise and thrust
     // limits (the optional columns).
-    let mut s = Scenario::load(&common::root().join("scenarios/acoustic.toml")).unwrap();
+    let mut s = Scenario::load(&root().join("scenarios/acoustic.toml")).unwrap();
     s.duration_s = 20.0;
     let spec = s.lattice;
-    let p = common::plan(s, "ring", Mode::Learn, None);
+    let p = plan_on(s, "ring", Mode::Learn, None);
     let dir = tempfile::tempdir().unwrap();
     let mut outputs = Outputs::files(dir.path());
     outputs.memory = true;
@@ -82,7 +81,7 @@ fn the_columns_in_memory_are_telemetry_csv_and_wbar_the_files() {
 fn the_estimate_of_a0_converges_in_memory() {
     let mut s = Scenario::paper();
     s.duration_s = 10.0;
-    let p = common::plan(s, "ring", Mode::Learn, None);
+    let p = plan_on(s, "ring", Mode::Learn, None);
     let o = Run::new(p, Backend::InProcess, Outputs::memory())
         .unwrap()
         .execute(&mut |_| {})

@@ -1,7 +1,5 @@
 //! Layer 1 (eqs. DAO and adaptation law) against Theorem 1 and model-decisions §6.
 
-mod common;
-
 use shoal::config::scenario::Scenario;
 use shoal::model::controller::Mode;
 use shoal::model::leader::{LeaderTrajectory, a0_matrix, exact_state};
@@ -9,6 +7,7 @@ use shoal::model::observer::{Coupling, Estimate, ObserverGains, derivative};
 use shoal::run::in_process::Lockstep;
 use shoal::world::topology::Topology;
 use shoal::{Mat6, Vec6};
+use shoal_test_support::{plan_on, topology, zero_knowledge, zoh_1ms};
 
 /// The observer network as one continuous-time system (every node's current value feeds
 /// its out-neighbours at every RK4 stage, the leader exact), integrated to `t_end`.
@@ -63,7 +62,7 @@ fn continuous_network(topo: &Topology, s: &Scenario, t_end: f64, h: f64) -> (Vec
 
 #[test]
 fn chain_observer_converges_by_ten_seconds() {
-    let (topo, _) = common::topology("chain");
+    let (topo, _) = topology("chain");
     let s = Scenario::paper();
     let a0 = a0_matrix(&s.leader.a0);
     let (x, chi0) = continuous_network(&topo, &s, 10.0, 1e-3);
@@ -77,9 +76,9 @@ fn chain_observer_converges_by_ten_seconds() {
 
 /// Â's error in the simulator's own lockstep, all agents stacked.
 fn lockstep_a_errors(topo: &str, times_s: &[f64]) -> Vec<f64> {
-    let mut s = common::zoh_1ms(Scenario::paper());
+    let mut s = zoh_1ms(Scenario::paper());
     s.duration_s = *times_s.last().unwrap();
-    let plan = common::plan(s.clone(), topo, Mode::Learn, None);
+    let plan = plan_on(s.clone(), topo, Mode::Learn, None);
     let a0: Mat6 = a0_matrix(&s.leader.a0);
     let mut ls = Lockstep::new(&plan);
     let mut out = Vec::new();
@@ -113,7 +112,7 @@ fn chain_matrix_estimate_in_the_lockstep() {
 
 #[test]
 fn ring_converges_at_the_rate_of_h_slowest_eigenvalue() {
-    let (topo, _) = common::topology("ring");
+    let (topo, _) = topology("ring");
     let s = Scenario::paper();
     let predicted = s.observer.beta2 * topo.slowest_consensus_rate();
     assert!(
@@ -135,10 +134,10 @@ fn lockstep_state_lag_is_the_zero_order_hold_and_shrinks_with_h() {
     // Holding neighbours' χ̂ over a step delays them by about h/2 on average: the lockstep's
     // χ̂ settles at an O(h) distance from χ₀ (docs/model-decisions.md, "sampled-data lag").
     let err_at = |dt: f64| {
-        let mut s = common::zoh_1ms(Scenario::paper());
+        let mut s = zoh_1ms(Scenario::paper());
         s.dt_s = dt;
         s.duration_s = 12.0;
-        let plan = common::plan(s, "chain", Mode::Learn, None);
+        let plan = plan_on(s, "chain", Mode::Learn, None);
         let mut ls = Lockstep::new(&plan);
         let steps = (12.0 / dt).round() as usize;
         for _ in 0..steps {
@@ -173,7 +172,7 @@ fn the_model_hold_is_exact_at_consensus() {
     s.substeps = 20;
     let a0 = a0_matrix(&s.leader.a0);
     let leader = LeaderTrajectory::new(a0, Vec6::from(s.leader.chi0), s.dt_s);
-    let k = common::zero_knowledge(&s);
+    let k = zero_knowledge(&s);
     let mut miss = Vec::new();
     for hold in [NeighbourHold::Model, NeighbourHold::Zoh] {
         s.neighbour_hold = hold;

@@ -1,8 +1,6 @@
 //! The paper's experiments in-process: learning (Theorems 2–4), recall with W̄ (Theorem 5),
 //! the unguarded scenario (model-decisions §13, §15) and determinism (§17).
 
-mod common;
-
 use std::path::Path;
 
 use shoal::config::scenario::Scenario;
@@ -11,7 +9,7 @@ use shoal::model::controller::Mode;
 use shoal::model::weights::Knowledge;
 use shoal::output::metrics::Summary;
 use shoal::run::error::RunError;
-use shoal_test_support::run_in_process;
+use shoal_test_support::{plan_on, root, run_in_process, zoh_1ms};
 
 /// RMS of `tracking_error_m` per agent over t in [a, b], from telemetry.csv.
 fn telemetry_rms(out: &Path, a: f64, b: f64) -> Vec<f64> {
@@ -37,7 +35,7 @@ fn telemetry_rms(out: &Path, a: f64, b: f64) -> Vec<f64> {
 fn learn(duration_s: f64, out: &Path) -> Summary {
     let mut s = Scenario::paper();
     s.duration_s = duration_s;
-    run_in_process(&common::plan(s, "ring", Mode::Learn, None), out).unwrap()
+    run_in_process(&plan_on(s, "ring", Mode::Learn, None), out).unwrap()
 }
 
 #[test]
@@ -104,7 +102,7 @@ fn learning_then_recall_on_the_ring() {
     let mut s = Scenario::paper();
     s.duration_s = 120.0;
     let recall_dir = dir.path().join("recall");
-    let plan = common::plan(s, "ring", Mode::Recall, Some(&learn_dir.join("weights")));
+    let plan = plan_on(s, "ring", Mode::Recall, Some(&learn_dir.join("weights")));
     let recalled = run_in_process(&plan, &recall_dir).unwrap();
     assert_eq!(recalled.mode, "recall");
     assert!(
@@ -135,7 +133,7 @@ fn learning_then_recall_on_the_ring() {
     }
     let mut s = Scenario::paper();
     s.duration_s = 120.0;
-    let plan = common::plan(s, "ring", Mode::Recall, Some(&zero_dir));
+    let plan = plan_on(s, "ring", Mode::Recall, Some(&zero_dir));
     let ignorant = run_in_process(&plan, &dir.path().join("ignorant")).unwrap();
     let misses = ignorant
         .agents
@@ -152,11 +150,11 @@ fn learning_then_recall_on_the_ring() {
 
 #[test]
 fn unguarded_scenario_is_reported_as_divergence_not_nan() {
-    let path = common::root().join("scenarios/paper-unguarded.toml");
+    let path = root().join("scenarios/paper-unguarded.toml");
     let mut s = Scenario::load(&path).unwrap();
     s.duration_s = 5.0;
     let dir = tempfile::tempdir().unwrap();
-    let err = run_in_process(&common::plan(s, "ring", Mode::Learn, None), dir.path()).unwrap_err();
+    let err = run_in_process(&plan_on(s, "ring", Mode::Learn, None), dir.path()).unwrap_err();
     let RunError::Diverged {
         source:
             AgentError::Diverged {
@@ -200,22 +198,19 @@ fn unguarded_scenario_is_reported_as_divergence_not_nan() {
 fn same_scenario_same_bits() {
     let dir = tempfile::tempdir().unwrap();
     for (topo, substeps) in [("ring", 1), ("chain", 1), ("star", 4)] {
-        let mut s = common::zoh_1ms(Scenario::paper());
+        let mut s = zoh_1ms(Scenario::paper());
         s.duration_s = 2.0;
         s.substeps = substeps;
         s.dt_s = 0.001 * f64::from(substeps);
         s.output.telemetry_interval_s = s.dt_s;
         s.metrics.approx_sample_interval_s = s.dt_s;
         let a = run_in_process(
-            &common::plan(s.clone(), topo, Mode::Learn, None),
+            &plan_on(s.clone(), topo, Mode::Learn, None),
             &dir.path().join("a"),
         )
         .unwrap();
-        let b = run_in_process(
-            &common::plan(s, topo, Mode::Learn, None),
-            &dir.path().join("b"),
-        )
-        .unwrap();
+        let b =
+            run_in_process(&plan_on(s, topo, Mode::Learn, None), &dir.path().join("b")).unwrap();
         assert_eq!(a.final_state_sha256.len(), 64);
         assert_eq!(a.final_state_sha256, b.final_state_sha256, "{topo}");
         assert_eq!(a.agents, b.agents, "{topo}");
@@ -224,13 +219,13 @@ fn same_scenario_same_bits() {
     let mut s = Scenario::paper();
     s.duration_s = 2.0;
     let a = run_in_process(
-        &common::plan(s.clone(), "ring", Mode::Learn, None),
+        &plan_on(s.clone(), "ring", Mode::Learn, None),
         &dir.path().join("c"),
     )
     .unwrap();
     s.duration_s = 2.02;
     let b = run_in_process(
-        &common::plan(s, "ring", Mode::Learn, None),
+        &plan_on(s, "ring", Mode::Learn, None),
         &dir.path().join("d"),
     )
     .unwrap();
@@ -243,9 +238,9 @@ fn rerunning_into_a_directory_replaces_the_previous_run() {
     learn(1.0, dir.path());
     assert!(dir.path().join("weights/agent-3.wbar").is_file());
     // A diverging run into the same directory leaves no stale summary or weights behind.
-    let mut s = Scenario::load(&common::root().join("scenarios/paper-unguarded.toml")).unwrap();
+    let mut s = Scenario::load(&root().join("scenarios/paper-unguarded.toml")).unwrap();
     s.duration_s = 1.0;
-    run_in_process(&common::plan(s, "ring", Mode::Learn, None), dir.path()).unwrap_err();
+    run_in_process(&plan_on(s, "ring", Mode::Learn, None), dir.path()).unwrap_err();
     assert!(!dir.path().join("summary.json").exists());
     assert!(!dir.path().join("weights/agent-3.wbar").exists());
     assert!(dir.path().join("resolved.toml").is_file());

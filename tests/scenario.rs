@@ -1,11 +1,10 @@
 //! Scenario parsing and validation: every bad input gets an error naming file, key, value.
 
-mod common;
-
 use shoal::config::plan::Plan;
 use shoal::config::plan::PlanError;
 use shoal::config::scenario::{PAPER_TOML, Scenario, ScenarioError};
 use shoal::model::controller::Mode;
+use shoal_test_support::{root, topology};
 
 fn with(edit: impl Fn(&str) -> String) -> Result<Scenario, ScenarioError> {
     Scenario::from_toml(&edit(PAPER_TOML), "bad.toml")
@@ -24,15 +23,13 @@ fn problems(s: Scenario) -> Vec<String> {
 #[test]
 fn shipped_scenarios_are_valid() {
     for name in ["paper", "paper-zoh", "paper-radians", "paper-unguarded"] {
-        let path = common::root()
-            .join("scenarios")
-            .join(format!("{name}.toml"));
+        let path = root().join("scenarios").join(format!("{name}.toml"));
         let s = Scenario::load(&path).unwrap();
         assert_eq!(s.validate(&path.display().to_string()).unwrap(), vec![]);
         assert_eq!(s.name, name);
     }
     // The compiled-in default is scenarios/paper.toml.
-    let file = Scenario::load(&common::root().join("scenarios/paper.toml")).unwrap();
+    let file = Scenario::load(&root().join("scenarios/paper.toml")).unwrap();
     assert_eq!(Scenario::paper(), file);
     let p = Scenario::paper();
     assert_eq!(p.vehicles.len(), 5);
@@ -165,7 +162,7 @@ fn a_leader_violating_assumption_1_warns_but_runs() {
 
 #[test]
 fn scenario_must_cover_exactly_the_topologys_agents() {
-    let (t, tsrc) = common::topology("ring");
+    let (t, tsrc) = topology("ring");
     let mut s = Scenario::paper();
     s.vehicles.remove(3); // agent 4
     s.vehicles[0].id = 9;
@@ -191,7 +188,7 @@ fn scenario_must_cover_exactly_the_topologys_agents() {
 
 #[test]
 fn recall_needs_weights_and_learning_checks_them() {
-    let (t, tsrc) = common::topology("ring");
+    let (t, tsrc) = topology("ring");
     let e = Plan::new(Scenario::paper(), "p", t.clone(), &tsrc, Mode::Recall, None).unwrap_err();
     assert!(e.to_string().contains("--weights"), "{e}");
     let dir = tempfile::tempdir().unwrap();

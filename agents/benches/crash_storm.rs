@@ -10,18 +10,14 @@
 //!
 //! `cargo bench -p shoal-agent --bench crash_storm -- --kills 100`
 
-#[path = "../tests/common/mod.rs"]
-mod common;
-
 use std::time::{Duration, Instant};
 
 use clap::Parser;
-use common::{Iox, chaos};
 use shoal::config::faults::{Faults, Reason, RejoinObserver};
-use shoal::config::plan::Plan;
-use shoal::config::scenario::Scenario;
 use shoal::model::controller::Mode;
-use shoal_test_support::run_in_process;
+use shoal_test_support::{
+    Iox, chaos, learn_weights, paper_ring_plan, run_in_process, telemetry_steps,
+};
 
 #[derive(Debug, Parser)]
 struct Args {
@@ -45,12 +41,6 @@ struct Args {
 
 const AGENTS: u32 = 5;
 
-fn ring_plan(mode: Mode, duration_s: f64, weights: Option<&std::path::Path>) -> Plan {
-    let mut s = Scenario::paper();
-    s.duration_s = duration_s;
-    common::plan_in(s, "ring", mode, weights)
-}
-
 fn median(v: &mut [f64]) -> f64 {
     v.sort_by(f64::total_cmp);
     v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
@@ -66,13 +56,8 @@ fn main() {
         "--duration-s must be > 40 (kills start at 30 s)"
     );
     let dir = tempfile::tempdir().unwrap();
-    run_in_process(
-        &ring_plan(Mode::Learn, 1.0, None),
-        &dir.path().join("learn"),
-    )
-    .unwrap();
-    let w = dir.path().join("learn/weights");
-    let p = ring_plan(Mode::Recall, args.duration_s, Some(&w))
+    let w = learn_weights(dir.path(), 1.0);
+    let p = paper_ring_plan(Mode::Recall, args.duration_s, Some(&w))
         .with_faults(Faults {
             max_restarts: 100_000,
             rejoin_observer: RejoinObserver::Neighbours,
@@ -147,7 +132,7 @@ fn main() {
 
     let steps = p.scenario.steps();
     let want: Vec<u64> = (0..steps).collect();
-    let bad_rows: Vec<usize> = chaos::telemetry_steps(&out, dt, AGENTS as usize)
+    let bad_rows: Vec<usize> = telemetry_steps(&out, dt, AGENTS as usize)
         .iter()
         .enumerate()
         .filter(|(_, s)| **s != want)

@@ -34,6 +34,8 @@ use shoal::output::Outputs;
 use shoal::run::hosts::{HostsFile, MultiHost};
 use shoal::run::{Backend, Run};
 use shoal::world::topology::Topology;
+use shoal_test_support::cluster::recall_args;
+use shoal_test_support::{bin, cli, free_port, summary_json, supervisor_command};
 
 #[derive(Debug, Parser)]
 struct Args {
@@ -72,24 +74,6 @@ struct Args {
 }
 
 const WARMUP: u64 = 200;
-
-fn bin(name: &str) -> PathBuf {
-    let p = Path::new(env!("CARGO_BIN_EXE_agent")).with_file_name(name);
-    assert!(
-        p.is_file(),
-        "{} is missing: cargo build --release --workspace first",
-        p.display()
-    );
-    p
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
 
 /// A daemon of the bench, in network namespace `netns` if given.
 struct Daemon {
@@ -573,24 +557,7 @@ fn sealing(args: &Args) {
 /// SIGKILLed mid-run: detection and failover times.
 fn failover(runs: u32) {
     let dir = tempfile::tempdir().unwrap();
-    let learn = dir.path().join("learn");
-    let sup = bin("supervisor");
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap();
-    let o = Command::new(&sup)
-        .current_dir(root)
-        .args([
-            "--in-process",
-            "--topology",
-            "topologies/ring.toml",
-            "--duration-s",
-            "1",
-            "--quiet",
-            "--out",
-        ])
-        .arg(&learn)
-        .output()
-        .unwrap();
-    assert!(o.status.success());
+    let weights = cli::learn_weights(dir.path(), "1");
     println!(
         "\nhost failover: paper ring (recall), host b (agents 3-5) SIGKILLed at ~3 s wall, lease 1 s"
     );
@@ -612,22 +579,8 @@ fn failover(runs: u32) {
         )
         .unwrap();
         let out = dir.path().join(format!("fo{r}"));
-        let mut child = Command::new(&sup)
-            .current_dir(root)
-            .args([
-                "--topology",
-                "topologies/ring.toml",
-                "--duration-s",
-                "120",
-                "--mode",
-                "recall",
-                "--weights",
-            ])
-            .arg(learn.join("weights"))
-            .arg("--hosts")
-            .arg(&file)
-            .arg("--out")
-            .arg(&out)
+        let mut child = supervisor_command()
+            .args(recall_args("120", &weights, &file, &out).to_vec())
             .stdout(Stdio::null())
             .stderr(Stdio::piped())
             .spawn()
@@ -644,10 +597,7 @@ fn failover(runs: u32) {
             }
         }
         assert!(child.wait().unwrap().success());
-        let s: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap())
-                .unwrap();
-        let restart = s["restarts"]
+        let restart = summary_json(&out)["restarts"]
             .as_array()
             .unwrap()
             .iter()
@@ -666,7 +616,8 @@ fn failover(runs: u32) {
             prefix: Some(b.prefix.clone()),
             root: Some(b.dir.path().join("iox")),
         };
-        left.remove_isolated_leftovers(shoal::run::ipc::service::Existing::NOTHING).unwrap();
+        left.remove_isolated_leftovers(shoal::run::ipc::service::Existing::NOTHING)
+            .unwrap();
     }
     let med = |v: Vec<f64>| stats(v).0;
     println!(

@@ -38,7 +38,7 @@ use shoal::model::controller::Mode;
 use shoal::output::metrics::Summary;
 use shoal::run::ipc::{IpcOptions, MultiProcess};
 use shoal::world::topology::Topology;
-use shoal_test_support::{run_in_process_with, run_multi_process_with};
+use shoal_test_support::{bin, root, run_in_process_with, run_multi_process_with};
 
 #[derive(Debug, Parser)]
 struct Args {
@@ -266,8 +266,7 @@ fn scenario(name: &str, n: u32) -> Scenario {
     match name {
         "default" => {}
         "zoh" => {
-            let root = Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap();
-            let z = Scenario::load(&root.join("scenarios/paper-zoh.toml")).unwrap();
+            let z = Scenario::load(&root().join("scenarios/paper-zoh.toml")).unwrap();
             s.dt_s = z.dt_s;
             s.substeps = z.substeps;
             s.neighbour_hold = z.neighbour_hold;
@@ -279,13 +278,14 @@ fn scenario(name: &str, n: u32) -> Scenario {
     s
 }
 
-fn plan(s: Scenario, n: u32) -> Plan {
+/// A learning plan for `s` on the generated ring of `n` agents.
+fn ring_plan(s: Scenario, n: u32) -> Plan {
     Plan::new(s, "bench", Topology::ring(n), "ring", Mode::Learn, None).unwrap()
 }
 
 fn mp(tag: &str, root: &Path, trivial: bool) -> MultiProcess {
     let mut mp = MultiProcess::new(
-        PathBuf::from(env!("CARGO_BIN_EXE_agent")),
+        bin("agent"),
         IpcOptions {
             run_id: format!("bench-{tag}"),
             prefix: Some(format!("shoal_b{}_{tag}_", std::process::id())),
@@ -370,7 +370,7 @@ fn per_step_table(args: &Args) {
     for &n in &args.agents {
         let mut s = scenario(&args.scenario, n);
         s.duration_s = (WARMUP + args.steps) as f64 * s.dt_s;
-        let p = plan(s, n);
+        let p = ring_plan(s, n);
         for kind in &args.kinds {
             match kind.as_str() {
                 "trivial" => {

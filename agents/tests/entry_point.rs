@@ -3,12 +3,10 @@
 //! telemetry to the bit and the same W̄, with nothing written, and nothing left behind.
 //! (The multi-host backend through the same API: tests/features/tests/hosts.rs.)
 
-mod common;
-
-use common::{Iox, plan};
 use shoal::config::scenario::Scenario;
 use shoal::output::Outputs;
 use shoal::run::{Backend, Outcome, Run};
+use shoal_test_support::{Iox, learn_plan};
 
 fn run(p: &shoal::config::plan::Plan, backend: Backend) -> Outcome {
     Run::new(p.clone(), backend, Outputs::memory())
@@ -33,7 +31,7 @@ fn the_entry_point_gives_the_same_bits_on_every_backend_and_writes_nothing() {
     // A lossy, delayed channel and a planned-free run: everything the loop feeds the sinks.
     s.channel.delay_s = Some(0.04);
     s.channel.loss = Some(0.2);
-    let p = plan(s, "ring");
+    let p = learn_plan(s, "ring");
     let inproc = run(&p, Backend::InProcess);
     let iox = Iox::new("entry");
     let multi = run(&p, Backend::MultiProcess(iox.mp()));

@@ -2,13 +2,9 @@
 //! from outside, many restarts, the restart budget, and weights that go bad. Each test has
 //! its own iceoryx2 prefix and root, checked empty afterwards.
 
-mod common;
-
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::{Duration, Instant};
 
-use common::Iox;
-use common::chaos::{self, agent_pid};
 use shoal::config::faults::{Faults, Reason, RejoinObserver};
 use shoal::config::plan::Plan;
 use shoal::config::scenario::Scenario;
@@ -16,16 +12,11 @@ use shoal::model::controller::Mode;
 use shoal::output::metrics::Summary;
 use shoal::run::error::BackendError;
 use shoal::run::error::RunError;
-use shoal_test_support::{run_in_process, run_multi_process};
-
-/// W̄ of a 1 s learning run on the ring (in-process), in `dir/learn/weights`.
-fn learned(dir: &Path) -> PathBuf {
-    let mut s = Scenario::paper();
-    s.duration_s = 1.0;
-    let p = common::plan(s, "ring");
-    run_in_process(&p, &dir.join("learn")).unwrap();
-    dir.join("learn/weights")
-}
+use shoal_test_support::chaos::{self, agent_pid};
+use shoal_test_support::{
+    Iox, learn_weights, paper_ring_plan, plan_on, run_in_process, run_multi_process,
+    telemetry_steps,
+};
 
 /// A recall plan on the ring of `duration_s` with these kills.
 fn recall(
@@ -45,9 +36,7 @@ fn faulty(
     kills: &[String],
     rejoin_observer: RejoinObserver,
 ) -> Plan {
-    let mut s = Scenario::paper();
-    s.duration_s = duration_s;
-    common::plan_in(s, "ring", mode, Some(weights))
+    paper_ring_plan(mode, duration_s, Some(weights))
         .with_faults(Faults {
             kills: kills.iter().map(|k| k.parse().unwrap()).collect(),
             rejoin_observer,
@@ -101,7 +90,7 @@ fn kill_9(run_id: &str, id: u32, not: Option<u32>) -> u32 {
 #[test]
 fn planned_kills_give_the_same_bits_every_time_and_in_process() {
     let dir = tempfile::tempdir().unwrap();
-    let w = learned(dir.path());
+    let w = learn_weights(dir.path(), 1.0);
     let kills: Vec<String> = ["3@0.3", "5@0.55", "1@0.55"].map(String::from).to_vec();
     let p = recall(1.0, &w, &kills, RejoinObserver::Neighbours);
     let inproc = run_in_process(&p, &dir.path().join("in")).unwrap();
@@ -152,7 +141,7 @@ fn planned_kills_on_a_lossy_delayed_channel_give_the_same_bits_as_in_process() {
     // A restarted agent starts with empty inboxes and rejoins with what its fresh links
     // deliver at once (B13): both backends must agree on it, and on every link count.
     let dir = tempfile::tempdir().unwrap();
-    let w = learned(dir.path());
+    let w = learn_weights(dir.path(), 1.0);
     for (delay, tag) in [(0.0, "lossy"), (0.06, "delayed")] {
         let mut s = Scenario::paper();
         s.duration_s = 1.0;
@@ -160,7 +149,7 @@ fn planned_kills_on_a_lossy_delayed_channel_give_the_same_bits_as_in_process() {
         s.channel.loss = Some(0.3);
         s.channel.delay_s = Some(delay);
         s.environment.nu_noise_std = [0.01, 0.01, 0.001];
-        let p = common::plan_in(s, "ring", Mode::Recall, Some(&w))
+        let p = plan_on(s, "ring", Mode::Recall, Some(&w))
             .with_faults(Faults {
                 kills: ["2@0.3", "3@0.3", "5@0.62"]
                     .iter()
@@ -191,7 +180,7 @@ fn planned_kills_on_a_lossy_delayed_channel_give_the_same_bits_as_in_process() {
 #[test]
 fn twenty_kills_in_one_run_are_all_survived_and_no_step_is_lost() {
     let dir = tempfile::tempdir().unwrap();
-    let w = learned(dir.path());
+    let w = learn_weights(dir.path(), 1.0);
     let kills: Vec<String> = (0..20)
         .map(|i| format!("{}@{}", i % 5 + 1, 0.05 + 0.09 * i as f64))
         .collect();
@@ -216,7 +205,7 @@ fn twenty_kills_in_one_run_are_all_survived_and_no_step_is_lost() {
 #[test]
 fn an_agent_killed_from_outside_is_restarted_and_the_run_completes() {
     let dir = tempfile::tempdir().unwrap();
-    let w = learned(dir.path());
+    let w = learn_weights(dir.path(), 1.0);
     let p = recall(10.0, &w, &[], RejoinObserver::Neighbours);
     let iox = Iox::new("kill9");
     let mut mp = iox.mp();
@@ -242,7 +231,7 @@ fn an_agent_killed_from_outside_is_restarted_and_the_run_completes() {
 #[test]
 fn a_restarted_agent_that_dies_again_is_started_again() {
     let dir = tempfile::tempdir().unwrap();
-    let w = learned(dir.path());
+    let w = learn_weights(dir.path(), 1.0);
     let p = recall(10.0, &w, &[], RejoinObserver::Neighbours);
     let iox = Iox::new("again");
     let mut mp = iox.mp();
@@ -273,7 +262,7 @@ fn a_restarted_agent_that_dies_again_is_started_again() {
 #[test]
 fn crashes_beyond_the_budget_stop_the_run_cleanly() {
     let dir = tempfile::tempdir().unwrap();
-    let w = learned(dir.path());
+    let w = learn_weights(dir.path(), 1.0);
     let mut p = recall(60.0, &w, &[], RejoinObserver::Neighbours);
     p.faults.max_restarts = 1;
     let iox = Iox::new("budget");
@@ -313,7 +302,7 @@ fn crashes_beyond_the_budget_stop_the_run_cleanly() {
 #[test]
 fn a_learning_run_with_a_kill_saves_the_weights_of_the_others() {
     let dir = tempfile::tempdir().unwrap();
-    let w = learned(dir.path());
+    let w = learn_weights(dir.path(), 1.0);
     let p = faulty(
         Mode::Learn,
         1.0,
@@ -353,7 +342,7 @@ fn a_learning_run_with_a_kill_saves_the_weights_of_the_others() {
 #[test]
 fn a_weights_file_that_goes_bad_before_a_restart_stops_the_run_naming_the_agent() {
     let dir = tempfile::tempdir().unwrap();
-    let w = learned(dir.path());
+    let w = learn_weights(dir.path(), 1.0);
     // Learning: agent 3 reads its W̄ only when it restarts.
     let p = faulty(
         Mode::Learn,
@@ -386,7 +375,7 @@ fn thirty_kills_at_random_moments_are_all_survived_and_take_no_bystander_down() 
     // Recall at consensus (the ring's observers agree to ~1e-8 by 30 s) with the
     // neighbours' rejoin: a restart there is invisible in the tracking metrics.
     let dir = tempfile::tempdir().unwrap();
-    let w = learned(dir.path());
+    let w = learn_weights(dir.path(), 1.0);
     let mut p = recall(60.0, &w, &[], RejoinObserver::Neighbours);
     p.faults.max_restarts = 10_000;
     let reference = run_in_process(&p, &dir.path().join("ref")).unwrap();
@@ -412,7 +401,7 @@ fn thirty_kills_at_random_moments_are_all_survived_and_take_no_bystander_down() 
     }
     // Every step of every agent is in the telemetry once.
     let steps = p.scenario.steps();
-    for (idx, s) in chaos::telemetry_steps(&out, dt, 5).iter().enumerate() {
+    for (idx, s) in telemetry_steps(&out, dt, 5).iter().enumerate() {
         let want: Vec<u64> = (0..steps).collect();
         assert!(
             *s == want,

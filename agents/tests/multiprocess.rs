@@ -1,16 +1,15 @@
 //! The multi-process lockstep with real `agent` processes: the same bits as in-process,
 //! and nothing left behind. Each test has its own iceoryx2 prefix and root.
 
-mod common;
-
 use std::time::Duration;
 
-use common::{Iox, plan, root};
 use shoal::config::plan::Plan;
 use shoal::config::scenario::{PAPER_SOURCE, Scenario};
 use shoal::model::controller::Mode;
 use shoal::world::topology::Topology;
-use shoal_test_support::{run_in_process, run_multi_process};
+use shoal_test_support::{
+    Iox, learn_plan, learn_weights, paper_ring_plan, root, run_in_process, run_multi_process,
+};
 
 fn same_bits(topo: &str, substeps: u32, tag: &str) {
     // §16's lockstep, 1 ms substeps.
@@ -24,7 +23,7 @@ fn same_bits(topo: &str, substeps: u32, tag: &str) {
 
 fn same_bits_of(s: Scenario, topo: &str, tag: &str) {
     let substeps = s.substeps;
-    let p = plan(s, topo);
+    let p = learn_plan(s, topo);
     let dir = tempfile::tempdir().unwrap();
     let inproc = run_in_process(&p, &dir.path().join("in")).unwrap();
     let iox = Iox::new(tag);
@@ -66,7 +65,7 @@ fn in_iox<T>(tag: &str, f: impl FnOnce(&Iox) -> T) -> T {
 fn an_agent_that_diverges_stops_the_run_with_exit_code_3() {
     let mut s = Scenario::load(&root().join("scenarios/paper-unguarded.toml")).unwrap();
     s.duration_s = 1.0;
-    let p = plan(s, "ring");
+    let p = learn_plan(s, "ring");
     let dir = tempfile::tempdir().unwrap();
     let err = in_iox("diverge", |iox| {
         run_multi_process(&p, dir.path(), &iox.mp()).unwrap_err()
@@ -87,7 +86,7 @@ fn an_agent_that_diverges_stops_the_run_with_exit_code_3() {
 fn a_stalled_agent_is_named_after_the_step_timeout() {
     let mut s = Scenario::paper();
     s.duration_s = 60.0;
-    let p = plan(s, "chain");
+    let p = learn_plan(s, "chain");
     let dir = tempfile::tempdir().unwrap();
     let err = in_iox("stall", |iox| {
         let mut mp = iox.mp();
@@ -146,7 +145,7 @@ fn each_estimate_service_is_heard_exactly_by_the_out_neighbours() {
     let mut s = Scenario::paper();
     s.duration_s = 3.0;
     for topo in ["ring", "star"] {
-        let p = plan(s.clone(), topo);
+        let p = learn_plan(s.clone(), topo);
         let dir = tempfile::tempdir().unwrap();
         in_iox(&format!("subs-{topo}"), |iox| {
             let mp = iox.mp();
@@ -247,23 +246,10 @@ fn the_default_scenario_gives_the_same_bits_as_in_process() {
 
 #[test]
 fn recall_with_learned_weights_gives_the_same_bits_as_in_process() {
-    let mut s = Scenario::paper();
-    s.duration_s = 0.5;
     let dir = tempfile::tempdir().unwrap();
     // Learn once (in-process), then recall both ways from those weights.
-    run_in_process(&plan(s.clone(), "ring"), &dir.path().join("learn")).unwrap();
-    let weights = dir.path().join("learn/weights");
-    let path = root().join("topologies/ring.toml");
-    let t = Topology::load(&path).unwrap();
-    let p = Plan::new(
-        s,
-        PAPER_SOURCE,
-        t,
-        &path.display().to_string(),
-        Mode::Recall,
-        Some(&weights),
-    )
-    .unwrap();
+    let weights = learn_weights(dir.path(), 0.5);
+    let p = paper_ring_plan(Mode::Recall, 0.5, Some(&weights));
     let inproc = run_in_process(&p, &dir.path().join("in")).unwrap();
     let multi = in_iox("recall", |iox| {
         let mut mp = iox.mp();

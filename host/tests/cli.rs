@@ -1,18 +1,16 @@
 //! The daemon's command line on its own: bad options exit 2 naming the option and its value
 //! before anything listens, and a daemon stopped by SIGTERM exits 0 and leaves nothing behind.
-//! (Runs across daemons are supervisor/tests/hosts.rs.)
+//! (Runs across daemons are tests/features/tests/hosts.rs.)
 
-use shoal_test_support::free_port;
+use shoal_test_support::{SIGTERM, bin, free_port, key_file, signal};
 use std::io::Read;
-use std::os::unix::fs::PermissionsExt;
-use std::path::Path;
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
 const BAD_INPUT: i32 = 2;
 
 fn host() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_shoal-host"))
+    Command::new(bin("shoal-host"))
 }
 
 /// Runs the daemon with `args` on a port of its own, expecting it to refuse them at once.
@@ -31,13 +29,6 @@ fn refused(args: &[&str]) -> String {
     let err = String::from_utf8_lossy(&out.stderr).into_owned();
     assert_eq!(out.status.code(), Some(BAD_INPUT), "{args:?}: {err}");
     err
-}
-
-fn key_file(dir: &Path, bytes: &[u8], mode: u32) -> String {
-    let p = dir.join("key");
-    std::fs::write(&p, bytes).unwrap();
-    std::fs::set_permissions(&p, std::fs::Permissions::from_mode(mode)).unwrap();
-    p.display().to_string()
 }
 
 #[test]
@@ -77,18 +68,25 @@ fn bad_options_exit_2_naming_the_option_and_its_value() {
         err.contains(&format!("--agent-bin {}: no such file", missing.display())),
         "{err}"
     );
-    let exposed = key_file(dir.path(), &[7; 32], 0o644);
+    let exposed = key_file(dir.path(), "key", &[7; 32], 0o644)
+        .display()
+        .to_string();
     let err = refused(&["--key-file", &exposed]);
     assert!(
         err.contains(&format!("key file {exposed}: mode 644 lets others read it")),
         "{err}"
     );
-    let short = key_file(dir.path(), b"short\n", 0o600);
+    let short = key_file(dir.path(), "key", b"short\n", 0o600)
+        .display()
+        .to_string();
     let err = refused(&["--key-file", &short]);
     assert!(err.contains(&format!("key file {short}: 5 bytes")), "{err}");
-    let file = key_file(dir.path(), &[7; 32], 0o600);
+    let file = key_file(dir.path(), "key", &[7; 32], 0o600)
+        .display()
+        .to_string();
     // An agent binary that exists, so that the work directory is what is refused.
-    let agent = env!("CARGO_BIN_EXE_shoal-host");
+    let agent = bin("shoal-host");
+    let agent = agent.to_str().unwrap();
     let err = refused(&["--agent-bin", agent, "--work-dir", &format!("{file}/runs")]);
     assert!(
         err.contains(&format!("--work-dir {file}/runs: cannot make it")),
@@ -97,11 +95,6 @@ fn bad_options_exit_2_naming_the_option_and_its_value() {
     let gone = dir.path().join("gone").display().to_string();
     let err = refused(&["--key-file", &gone]);
     assert!(err.contains(&format!("key file {gone}: ")), "{err}");
-}
-
-unsafe extern "C" {
-    #[link_name = "kill"]
-    fn libc_kill(pid: i32, sig: i32) -> i32;
 }
 
 #[test]
@@ -115,7 +108,8 @@ fn a_daemon_listens_until_sigterm_then_exits_0_and_leaves_nothing() {
         .args(["--iox-prefix", &prefix])
         .arg("--iox-root")
         .arg(tmp.path().join("iox"))
-        .args(["--agent-bin", env!("CARGO_BIN_EXE_shoal-host")])
+        .arg("--agent-bin")
+        .arg(bin("shoal-host"))
         // Its own work directory goes under the temporary directory.
         .env("TMPDIR", tmp.path())
         .stdin(Stdio::null())
@@ -138,7 +132,7 @@ fn a_daemon_listens_until_sigterm_then_exits_0_and_leaves_nothing() {
         "its work directory {} is not made",
         work.display()
     );
-    assert_eq!(unsafe { libc_kill(child.id() as i32, 15) }, 0);
+    assert!(signal(child.id(), SIGTERM), "SIGTERM");
     let t0 = Instant::now();
     let status = loop {
         if let Some(s) = child.try_wait().unwrap() {

@@ -1,33 +1,85 @@
 //! The `supervisor` binary: exit codes, error messages and outputs.
 
-mod common;
-
-use common::{root, shm_files, stderr, supervisor};
-
 use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use shoal_test_support::cli::{self, Args, assert_agent_built};
+use shoal_test_support::{
+    SIGINT, SIGTERM, check_mcap, root, signal, stderr, summary_json, supervisor,
+    supervisor_command, wait_for_lines,
+};
+
+/// Test group of the iceoryx2 environments of this file's runs.
+const GROUP: &str = "cli";
+
+/// A multi-process run of `topology` for `duration_s` into `out`, isolated with its own
+/// iceoryx2 prefix and root (under `dir`) and run id `cli-<tag>`.
+fn mp_args(topology: &str, duration_s: &str, out: &Path, tag: &str, dir: &Path) -> Args {
+    Args::new(topology, out)
+        .duration_s(duration_s)
+        .iox(GROUP, tag, dir)
+}
+
+/// A run of `mp_args(…, tag, dir)` left nothing in /dev/shm and removed its iceoryx2 root.
+fn assert_left_nothing(tag: &str, dir: &Path) {
+    cli::assert_left_nothing(GROUP, tag);
+    assert!(!dir.join("iox").exists(), "the iceoryx2 root is left");
+}
+
+/// `args` (`what` in a failure) make the supervisor exit 2 naming each of `needles`, and
+/// write nothing into `out`.
+fn assert_refused(what: &str, args: &Args, needles: &[&str], out: &Path) {
+    let args = args.to_vec();
+    let o = supervisor(&args);
+    let e = stderr(&o);
+    assert_eq!(o.status.code(), Some(2), "{what}: {args:?}: {e}");
+    for n in needles {
+        assert!(e.contains(n), "{what}: {args:?}: {n:?} not in {e}");
+    }
+    assert!(!out.exists(), "{what}: {args:?} wrote {out:?}");
+}
+
+/// scenarios/paper.toml with the first of each `from` replaced by its `to`, written to
+/// `dir/NAME`.
+fn paper_with(dir: &Path, name: &str, edits: &[(&str, &str)]) -> PathBuf {
+    let mut text = std::fs::read_to_string(root().join("scenarios/paper.toml")).unwrap();
+    for (from, to) in edits {
+        assert!(
+            text.contains(from),
+            "{from:?} is not in scenarios/paper.toml"
+        );
+        text = text.replacen(from, to, 1);
+    }
+    let f = dir.join(name);
+    std::fs::write(&f, text).unwrap();
+    f
+}
+
+/// The number of running `agent` processes of run `run_id`.
+fn agents_running(run_id: &str) -> usize {
+    let o = Command::new("pgrep")
+        .args(["-f", &format!("agent --id .*--run-id {run_id}")])
+        .output()
+        .unwrap();
+    String::from_utf8_lossy(&o.stdout).lines().count()
+}
 
 #[test]
 fn a_short_learning_run_writes_every_output() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("run");
-    let o = supervisor(&[
-        "--in-process",
-        "--topology",
-        "topologies/ring.toml",
-        "--duration-s",
-        "0.5",
-        "--out",
-        out.to_str().unwrap(),
-        "--quiet",
-    ]);
+    let o = Args::ring(&out)
+        .duration_s("0.5")
+        .in_process()
+        .quiet()
+        .output();
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(
         o.stdout.is_empty() && o.stderr.is_empty(),
         "--quiet prints nothing"
     );
-    let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let summary = summary_json(&out);
     assert_eq!(summary["mode"], "learn");
     assert_eq!(summary["topology"], "topologies/ring.toml");
     assert_eq!(summary["agents"].as_array().unwrap().len(), 5);
@@ -38,281 +90,212 @@ fn a_short_learning_run_writes_every_output() {
     }
     // The same run in recall mode from those weights.
     let rec = dir.path().join("recall");
-    let o = supervisor(&[
-        "--in-process",
-        "--topology",
-        "topologies/ring.toml",
-        "--duration-s",
-        "0.5",
-        "--mode",
-        "recall",
-        "--weights",
-        out.join("weights").to_str().unwrap(),
-        "--out",
-        rec.to_str().unwrap(),
-    ]);
+    let weights = out.join("weights");
+    let o = Args::ring(&rec)
+        .duration_s("0.5")
+        .in_process()
+        .with(&["--mode", "recall", "--weights", weights.to_str().unwrap()])
+        .output();
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(String::from_utf8_lossy(&o.stdout).contains("tracking_rms_m"));
 }
 
 #[test]
-fn bad_input_exits_2_and_writes_nothing() {
+fn bad_topologies_exit_2_and_write_nothing() {
     let dir = tempfile::tempdir().unwrap();
-    let bad_topo = dir.path().join("split.toml");
+    let split = dir.path().join("split.toml");
     std::fs::write(
-        &bad_topo,
+        &split,
         "agents = 5\n[[edges]]\nfrom = 0\nto = 1\n[[edges]]\nfrom = 1\nto = 2\n",
     )
     .unwrap();
-    let bad_scenario = dir.path().join("bad.toml");
-    let text = std::fs::read_to_string(root().join("scenarios/paper.toml")).unwrap();
-    std::fs::write(
-        &bad_scenario,
-        text.replacen("mass_kg = 20.0", "mass_kg = -3.0", 1),
-    )
-    .unwrap();
-    let huge = dir.path().join("huge.toml");
-    std::fs::write(
-        &huge,
-        text.replacen("points_per_axis = 16", "points_per_axis = 64", 1),
-    )
-    .unwrap();
+    let huge = paper_with(
+        dir.path(),
+        "huge.toml",
+        &[("points_per_axis = 16", "points_per_axis = 64")],
+    );
     let out = dir.path().join("never");
-    let o_str = out.to_str().unwrap();
-    let cases: Vec<(Vec<&str>, Vec<String>)> = vec![
+    let cases: [(Args, &[&str]); 4] = [
         (
-            vec![
-                "--in-process",
-                "--topology",
-                "ring:5000",
-                "--scenario",
-                huge.to_str().unwrap(),
-                "--out",
-                o_str,
-            ],
-            vec![
-                "too large: 5000 agents".into(),
-                "58.6 GiB of RBF weights, over shoal's limit of 16 GiB".into(),
+            Args::new("ring:5000", &out).with(&["--scenario", huge.to_str().unwrap()]),
+            &[
+                "too large: 5000 agents",
+                "58.6 GiB of RBF weights, over shoal's limit of 16 GiB",
             ],
         ),
         (
-            vec!["--in-process", "--topology", "ring:1000000", "--out", o_str],
-            vec!["ring:1000000".into(), "1..=10000".into()],
+            Args::new("ring:1000000", &out),
+            &["ring:1000000", "1..=10000"],
         ),
         (
-            vec![
-                "--in-process",
-                "--topology",
-                bad_topo.to_str().unwrap(),
-                "--out",
-                o_str,
-            ],
-            vec![
-                "split.toml".into(),
-                "agent(s) 3, 4, 5 cannot be reached".into(),
-            ],
+            Args::new(split.to_str().unwrap(), &out),
+            &["split.toml", "agent(s) 3, 4, 5 cannot be reached"],
         ),
         (
-            vec![
-                "--in-process",
-                "--topology",
-                "topologies/ring.toml",
-                "--scenario",
-                bad_scenario.to_str().unwrap(),
-                "--out",
-                o_str,
-            ],
-            vec![
-                "bad.toml".into(),
-                "vehicles[2].mass_kg must be > 0 and finite (got -3)".into(),
-            ],
-        ),
-        (
-            vec![
-                "--in-process",
-                "--topology",
-                "topologies/ring.toml",
-                "--mode",
-                "recall",
-                "--weights",
-                dir.path().to_str().unwrap(),
-                "--out",
-                o_str,
-            ],
-            vec!["agent-1.wbar".into(), "no weights file for agent 1".into()],
-        ),
-        (
-            vec![
-                "--in-process",
-                "--topology",
-                "topologies/nope.toml",
-                "--out",
-                o_str,
-            ],
-            vec!["topologies/nope.toml".into(), "cannot read topology".into()],
-        ),
-        (
-            vec![
-                "--in-process",
-                "--topology",
-                "topologies/ring.toml",
-                "--duration-s=-1",
-                "--out",
-                o_str,
-            ],
-            vec![
-                "--duration-s".into(),
-                "must be > 0 and finite (got -1)".into(),
-            ],
-        ),
-        (
-            vec![
-                "--in-process",
-                "--topology",
-                "topologies/ring.toml",
-                "--agent",
-                "6",
-                "--out",
-                o_str,
-            ],
-            vec!["--agent 6 is not an agent of topologies/ring.toml".into()],
+            Args::new("topologies/nope.toml", &out),
+            &["topologies/nope.toml", "cannot read topology"],
         ),
     ];
     for (args, needles) in cases {
-        let o = supervisor(&args);
-        assert_eq!(o.status.code(), Some(2), "{args:?}: {}", stderr(&o));
-        for n in needles {
-            assert!(
-                stderr(&o).contains(&n),
-                "{args:?}: {n:?} not in {}",
-                stderr(&o)
-            );
-        }
-        assert!(!out.exists(), "{args:?} wrote {out:?}");
+        assert_refused("topology", &args.in_process(), needles, &out);
     }
 }
 
 #[test]
-fn bad_channel_environment_and_epoch_values_exit_2_naming_key_and_value() {
+fn bad_scenarios_weights_and_options_exit_2_and_write_nothing() {
     let dir = tempfile::tempdir().unwrap();
-    let paper = std::fs::read_to_string(root().join("scenarios/paper.toml")).unwrap();
-    // paper.toml has both tables: a key goes in as the table's first line, or replaces one.
-    let scenario = |name: &str, extra: &str| {
-        let f = dir.path().join(name);
-        let (table, keys) = extra.split_once('\n').unwrap();
-        let mut text = paper.replacen(&format!("{table}\n"), &format!("{extra}\n"), 1);
-        for line in keys.lines() {
-            let key = line.split(" = ").next().unwrap();
-            // Drop the original line of a key given again (it follows the inserted one).
-            let first = text.find(&format!("\n{line}\n")).unwrap() + line.len() + 2;
-            if let Some(at) = text[first..].find(&format!("\n{key} = ")) {
-                let start = first + at + 1;
-                let end = start + text[start..].find('\n').unwrap();
-                text.replace_range(start..=end, "");
-            }
-        }
-        std::fs::write(&f, text).unwrap();
-        f
-    };
-    let topology = |name: &str, text: &str| {
-        let f = dir.path().join(name);
-        std::fs::write(&f, text).unwrap();
-        f
-    };
-    let ring = root().join("topologies/ring.toml");
-    let cases: Vec<(PathBuf, PathBuf, Vec<&str>)> = vec![
+    let bad = paper_with(
+        dir.path(),
+        "bad.toml",
+        &[("mass_kg = 20.0", "mass_kg = -3.0")],
+    );
+    let out = dir.path().join("never");
+    let no_weights = dir.path().to_str().unwrap();
+    let cases: [(&[&str], &[&str]); 4] = [
         (
-            scenario("delay.toml", "[channel]\ndelay_s = -0.5"),
-            ring.clone(),
-            vec![
+            &["--scenario", bad.to_str().unwrap()],
+            &[
+                "bad.toml",
+                "vehicles[2].mass_kg must be > 0 and finite (got -3)",
+            ],
+        ),
+        (
+            &["--mode", "recall", "--weights", no_weights],
+            &["agent-1.wbar", "no weights file for agent 1"],
+        ),
+        (
+            &["--duration-s=-1"],
+            &["--duration-s", "must be > 0 and finite (got -1)"],
+        ),
+        (
+            &["--agent", "6"],
+            &["--agent 6 is not an agent of topologies/ring.toml"],
+        ),
+    ];
+    for (extra, needles) in cases {
+        let args = Args::ring(&out).in_process().with(extra);
+        assert_refused("option", &args, needles, &out);
+    }
+}
+
+/// paper.toml with `table_and_keys` (`[table]` then `key = value` lines): the keys go in as
+/// the table's first lines, each replacing the key's line of paper.toml if it has one;
+/// written to `dir/NAME`.
+fn paper_with_keys(dir: &Path, name: &str, table_and_keys: &str) -> PathBuf {
+    let paper = std::fs::read_to_string(root().join("scenarios/paper.toml")).unwrap();
+    let (table, keys) = table_and_keys.split_once('\n').unwrap();
+    let mut text = paper.replacen(&format!("{table}\n"), &format!("{table_and_keys}\n"), 1);
+    for line in keys.lines() {
+        let key = line.split(" = ").next().unwrap();
+        // Drop the original line of a key given again (it follows the inserted one).
+        let first = text.find(&format!("\n{line}\n")).unwrap() + line.len() + 2;
+        if let Some(at) = text[first..].find(&format!("\n{key} = ")) {
+            let start = first + at + 1;
+            let end = start + text[start..].find('\n').unwrap();
+            text.replace_range(start..=end, "");
+        }
+    }
+    let f = dir.join(name);
+    std::fs::write(&f, text).unwrap();
+    f
+}
+
+/// The in-process run of scenario `s` on topology `t` (agent 1's figures) is refused naming
+/// each of `needles`, and writes nothing.
+fn assert_scenario_refused(dir: &Path, s: &Path, t: &Path, needles: &[&str]) {
+    let out = dir.join("never");
+    let args = Args::new(t.to_str().unwrap(), &out).in_process().with(&[
+        "--scenario",
+        s.to_str().unwrap(),
+        "--agent",
+        "1",
+    ]);
+    assert_refused(&format!("{s:?} {t:?}"), &args, needles, &out);
+}
+
+#[test]
+fn bad_channel_and_environment_values_exit_2_naming_key_and_value() {
+    let dir = tempfile::tempdir().unwrap();
+    let ring = root().join("topologies/ring.toml");
+    let cases: [(&str, &str, &[&str]); 7] = [
+        (
+            "delay.toml",
+            "[channel]\ndelay_s = -0.5",
+            &[
                 "delay.toml",
                 "channel.delay_s must be >= 0 and finite (got -0.5)",
             ],
         ),
         (
-            scenario("loss.toml", "[channel]\nloss = 1.5"),
-            ring.clone(),
-            vec!["loss.toml", "channel.loss must be in [0, 1] (got 1.5)"],
+            "loss.toml",
+            "[channel]\nloss = 1.5",
+            &["loss.toml", "channel.loss must be in [0, 1] (got 1.5)"],
         ),
         (
-            scenario("current.toml", "[environment]\ncurrent_m_s = [nan, 0.0]"),
-            ring.clone(),
-            vec![
+            "current.toml",
+            "[environment]\ncurrent_m_s = [nan, 0.0]",
+            &[
                 "current.toml",
                 "environment.current_m_s[0] must be finite (got NaN)",
             ],
         ),
         (
-            scenario(
-                "noise.toml",
-                "[environment]\nnu_noise_std = [0.1, -0.1, 0.0]",
-            ),
-            ring.clone(),
-            vec!["environment.nu_noise_std[1] must be >= 0 and finite (got -0.1)"],
+            "noise.toml",
+            "[environment]\nnu_noise_std = [0.1, -0.1, 0.0]",
+            &["environment.nu_noise_std[1] must be >= 0 and finite (got -0.1)"],
         ),
         (
-            scenario(
-                "modem.toml",
-                "[channel]\nmodel = \"acoustic\"\nbitrate_bps = 1000\nperiod_s = 1.0",
-            ),
-            ring.clone(),
-            vec![
+            "modem.toml",
+            "[channel]\nmodel = \"acoustic\"\nbitrate_bps = 1000\nperiod_s = 1.0",
+            &[
                 "modem.toml",
                 "edges[0] (0 -> 1): period_s = 1 is below the transmission time of one message, 2.688 s",
             ],
         ),
         (
-            scenario("nobitrate.toml", "[channel]\nmodel = \"acoustic\""),
-            ring.clone(),
-            vec!["model = \"acoustic\" needs bitrate_bps"],
+            "nobitrate.toml",
+            "[channel]\nmodel = \"acoustic\"",
+            &["model = \"acoustic\" needs bitrate_bps"],
         ),
         (
-            scenario("period.toml", "[channel]\nperiod_s = 0.03"),
-            ring.clone(),
-            vec!["period_s must be a whole number of steps of dt_s = 0.02 (got 0.03)"],
+            "period.toml",
+            "[channel]\nperiod_s = 0.03",
+            &["period_s must be a whole number of steps of dt_s = 0.02 (got 0.03)"],
         ),
+    ];
+    for (name, keys, needles) in cases {
+        let s = paper_with_keys(dir.path(), name, keys);
+        assert_scenario_refused(dir.path(), &s, &ring, needles);
+    }
+}
+
+#[test]
+fn bad_epoch_and_edge_values_exit_2_naming_key_and_value() {
+    let dir = tempfile::tempdir().unwrap();
+    let paper = root().join("scenarios/paper.toml");
+    let cases: [(&str, &str, &[&str]); 2] = [
         (
-            root().join("scenarios/paper.toml"),
-            topology(
-                "epochs.toml",
-                "agents = 2\n[[epochs]]\nfrom_s = 0.0\nedges = [{ from = 0, to = 1 }, { from = 1, to = 2 }]\n\
-                 [[epochs]]\nfrom_s = 5.0\nedges = [{ from = 0, to = 1 }]\n",
-            ),
-            vec![
+            "epochs.toml",
+            "agents = 2\n[[epochs]]\nfrom_s = 0.0\nedges = [{ from = 0, to = 1 }, { from = 1, to = 2 }]\n\
+             [[epochs]]\nfrom_s = 5.0\nedges = [{ from = 0, to = 1 }]\n",
+            &[
                 "epochs.toml",
                 "epochs[1] (from_s = 5): no directed spanning tree rooted at the leader (Assumption 2): agent(s) 2 cannot be reached",
             ],
         ),
         (
-            root().join("scenarios/paper.toml"),
-            topology(
-                "edgeloss.toml",
-                "agents = 1\n[[edges]]\nfrom = 0\nto = 1\nloss = -0.1\n",
-            ),
-            vec![
+            "edgeloss.toml",
+            "agents = 1\n[[edges]]\nfrom = 0\nto = 1\nloss = -0.1\n",
+            &[
                 "edgeloss.toml",
                 "edges[0].loss must be in [0, 1] (got -0.1)",
             ],
         ),
     ];
-    for (s, t, needles) in cases {
-        let out = dir.path().join("never");
-        let o = supervisor(&[
-            "--in-process",
-            "--topology",
-            t.to_str().unwrap(),
-            "--scenario",
-            s.to_str().unwrap(),
-            "--agent",
-            "1",
-            "--out",
-            out.to_str().unwrap(),
-        ]);
-        assert_eq!(o.status.code(), Some(2), "{s:?} {t:?}: {}", stderr(&o));
-        for n in needles {
-            assert!(stderr(&o).contains(n), "{n:?} not in {}", stderr(&o));
-        }
-        assert!(!out.exists(), "{s:?} {t:?} wrote {out:?}");
+    for (name, text, needles) in cases {
+        let t = dir.path().join(name);
+        std::fs::write(&t, text).unwrap();
+        assert_scenario_refused(dir.path(), &paper, &t, needles);
     }
 }
 
@@ -320,17 +303,11 @@ fn bad_channel_environment_and_epoch_values_exit_2_naming_key_and_value() {
 fn divergence_exits_3_naming_agent_time_and_quantity() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("ung");
-    let o = supervisor(&[
-        "--in-process",
-        "--topology",
-        "topologies/ring.toml",
-        "--scenario",
-        "scenarios/paper-unguarded.toml",
-        "--duration-s",
-        "2",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
+    let o = Args::ring(&out)
+        .duration_s("2")
+        .in_process()
+        .with(&["--scenario", "scenarios/paper-unguarded.toml"])
+        .output();
     assert_eq!(o.status.code(), Some(3), "{}", stderr(&o));
     let e = stderr(&o);
     assert!(
@@ -343,64 +320,19 @@ fn divergence_exits_3_naming_agent_time_and_quantity() {
     assert!(!out.join("summary.json").exists());
 }
 
-/// Arguments of a multi-process run of `topology` for `duration_s` into `out`, isolated
-/// with its own iceoryx2 prefix and root (under `root`) and run id `cli-<tag>`.
-fn mp_args(topology: &str, duration_s: &str, out: &Path, tag: &str, root: &Path) -> Vec<String> {
-    let mut a: Vec<String> = ["--topology", topology, "--duration-s", duration_s, "--out"]
-        .iter()
-        .map(|s| s.to_string())
-        .collect();
-    a.push(out.display().to_string());
-    a.extend(iox_args(tag, root));
-    a
-}
-
-/// An isolated iceoryx2 prefix and root for one multi-process CLI run.
-fn iox_args(tag: &str, root: &Path) -> Vec<String> {
-    vec![
-        "--iox-prefix".into(),
-        format!("shoal_cli{}_{tag}_", std::process::id()),
-        "--iox-root".into(),
-        root.join("iox").display().to_string(),
-        "--run-id".into(),
-        format!("cli-{tag}"),
-    ]
-}
-
-/// A run of `mp_args(…, tag, dir)` left nothing in /dev/shm and removed its iceoryx2 root.
-fn assert_left_nothing(tag: &str, dir: &Path) {
-    assert_eq!(
-        shm_files(&format!("shoal_cli{}_{tag}_", std::process::id())),
-        Vec::<String>::new()
-    );
-    assert!(!dir.join("iox").exists(), "the iceoryx2 root is left");
-}
-
-/// The `agent` binary is found beside the supervisor (the workspace build puts it there).
-fn assert_agent_built() {
-    let agent = Path::new(env!("CARGO_BIN_EXE_supervisor")).with_file_name("agent");
-    assert!(
-        agent.is_file(),
-        "{} is missing: run the workspace's tests (cargo nextest run --workspace)",
-        agent.display()
-    );
-}
-
 #[test]
 fn multi_process_run_writes_the_outputs_and_leaves_nothing_behind() {
     assert_agent_built();
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("mp");
-    let args = mp_args("topologies/chain.toml", "0.3", &out, "run", dir.path());
-    let o = supervisor(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    let o = mp_args("topologies/chain.toml", "0.3", &out, "run", dir.path()).output();
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(
         stderr(&o).contains("multi-process, run id cli-run"),
         "{}",
         stderr(&o)
     );
-    let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let summary = summary_json(&out);
     assert_eq!(summary["agents"].as_array().unwrap().len(), 5);
     assert!(out.join("weights/agent-5.wbar").is_file());
     assert_left_nothing("run", dir.path());
@@ -410,21 +342,13 @@ fn multi_process_run_writes_the_outputs_and_leaves_nothing_behind() {
 fn a_missing_agent_binary_is_a_clear_error() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("never");
-    let o = supervisor(&[
-        "--topology",
-        "topologies/ring.toml",
-        "--agent-bin",
-        "/nonexistent/agent",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
-    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
-    assert!(
-        stderr(&o).contains("/nonexistent/agent") && stderr(&o).contains("cargo build --release"),
-        "{}",
-        stderr(&o)
+    let args = Args::ring(&out).with(&["--agent-bin", "/nonexistent/agent"]);
+    assert_refused(
+        "agent",
+        &args,
+        &["/nonexistent/agent", "cargo build --release"],
+        &out,
     );
-    assert!(!out.exists());
 }
 
 #[test]
@@ -438,75 +362,47 @@ fn an_iceoryx2_root_too_long_for_its_sockets_is_refused_naming_it() {
         format!("{}/", root.display()).len() + "shoal_len_".len(),
         73
     );
-    let o = supervisor(&[
-        "--topology",
-        "topologies/ring.toml",
-        "--iox-root",
-        root.to_str().unwrap(),
-        "--iox-prefix",
-        "shoal_len_",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
-    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
-    assert!(
-        stderr(&o).contains(&*root.display().to_string()) && stderr(&o).contains("72 bytes"),
-        "{}",
-        stderr(&o)
-    );
-    assert!(!out.exists() && !root.exists());
+    let root_str = root.to_str().unwrap();
+    let args = Args::ring(&out).with(&["--iox-root", root_str, "--iox-prefix", "shoal_len_"]);
+    assert_refused("root", &args, &[root_str, "72 bytes"], &out);
+    assert!(!root.exists());
 }
 
 #[test]
 fn sigint_and_sigterm_stop_every_agent_and_keep_the_outputs() {
     assert_agent_built();
-    for (sig, code) in [("INT", 130), ("TERM", 143)] {
+    for (sig, name, code) in [(SIGINT, "INT", 130), (SIGTERM, "TERM", 143)] {
         let dir = tempfile::tempdir().unwrap();
         let out = dir.path().join("sig");
-        let tag = format!("sig{sig}");
-        let args = mp_args("topologies/ring.toml", "300", &out, &tag, dir.path());
-        let child = Command::new(env!("CARGO_BIN_EXE_supervisor"))
-            .current_dir(root())
-            .args(&args)
-            .stderr(std::process::Stdio::piped())
-            .spawn()
-            .unwrap();
+        let tag = format!("sig{name}");
+        let child = mp_args("topologies/ring.toml", "300", &out, &tag, dir.path()).spawn();
         // Wait for the five agents ...
         let run_id = format!("cli-{tag}");
-        let agents = || -> usize {
-            let o = Command::new("pgrep")
-                .args(["-f", &format!("agent --id .*--run-id {run_id}")])
-                .output()
-                .unwrap();
-            String::from_utf8_lossy(&o.stdout).lines().count()
-        };
-        let t0 = std::time::Instant::now();
-        while agents() < 5 && t0.elapsed().as_secs() < 20 {
-            std::thread::sleep(std::time::Duration::from_millis(50));
+        let t0 = Instant::now();
+        while agents_running(&run_id) < 5 && t0.elapsed().as_secs() < 20 {
+            std::thread::sleep(Duration::from_millis(50));
         }
         // ... and for the first telemetry rows on disk (the recorder writes through a
         // 64 KiB buffer, so these are a few dozen steps in): a signal before step 0 would
         // rightly leave the header alone, and a loaded machine can take seconds to get there.
-        common::wait_for_lines(&out.join("telemetry.csv"), 2, 60);
-        Command::new("kill")
-            .args([&format!("-{sig}"), &child.id().to_string()])
-            .status()
-            .unwrap();
+        wait_for_lines(&out.join("telemetry.csv"), 2, 60);
+        assert!(signal(child.id(), sig), "SIG{name}");
         let o = child.wait_with_output().unwrap();
-        assert_eq!(o.status.code(), Some(code), "SIG{sig}: {}", stderr(&o));
+        assert_eq!(o.status.code(), Some(code), "SIG{name}: {}", stderr(&o));
         assert!(
-            stderr(&o).contains(&format!("stopped by SIG{sig}")),
+            stderr(&o).contains(&format!("stopped by SIG{name}")),
             "{}",
             stderr(&o)
         );
-        assert_eq!(agents(), 0, "SIG{sig}: agents still running");
-        let telemetry = std::fs::read_to_string(out.join("telemetry.csv")).unwrap();
-        assert!(telemetry.lines().count() > 1, "SIG{sig}: telemetry kept");
-        assert!(!out.join("summary.json").exists());
         assert_eq!(
-            shm_files(&format!("shoal_cli{}_{tag}_", std::process::id())),
-            Vec::<String>::new()
+            agents_running(&run_id),
+            0,
+            "SIG{name}: agents still running"
         );
+        let telemetry = std::fs::read_to_string(out.join("telemetry.csv")).unwrap();
+        assert!(telemetry.lines().count() > 1, "SIG{name}: telemetry kept");
+        assert!(!out.join("summary.json").exists());
+        cli::assert_left_nothing(GROUP, &tag);
     }
 }
 
@@ -516,16 +412,12 @@ fn live_telemetry_reaches_an_outside_python_client() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("live");
     let tag = "live";
-    let mut args = mp_args("topologies/ring.toml", "120", &out, tag, dir.path());
-    args.push("--quiet".into());
-    let iox = iox_args(tag, dir.path());
-    let sup = Command::new(env!("CARGO_BIN_EXE_supervisor"))
-        .current_dir(root())
-        .args(&args)
-        .spawn()
-        .unwrap();
+    let sup = mp_args("topologies/ring.toml", "120", &out, tag, dir.path())
+        .quiet()
+        .spawn();
     // The iceoryx2 Python package (installed by the README's test command) with this run's
     // prefix and root.
+    let iox = cli::iox_args(GROUP, tag, dir.path());
     let client = Command::new("python3")
         .current_dir(root())
         .args([
@@ -540,10 +432,7 @@ fn live_telemetry_reaches_an_outside_python_client() {
         ])
         .output()
         .expect("python3 runs");
-    Command::new("kill")
-        .args(["-INT", &sup.id().to_string()])
-        .status()
-        .unwrap();
+    assert!(signal(sup.id(), SIGINT), "SIGINT");
     let status = sup.wait_with_output().unwrap().status;
     let text = String::from_utf8_lossy(&client.stdout);
     assert!(
@@ -563,32 +452,14 @@ fn live_telemetry_reaches_an_outside_python_client() {
     assert_eq!(status.code(), Some(130));
 }
 
-/// Learns for 0.5 s in-process and returns the weights directory.
-fn learn_weights(dir: &Path) -> PathBuf {
-    let out = dir.join("learn");
-    let o = supervisor(&[
-        "--in-process",
-        "--topology",
-        "topologies/ring.toml",
-        "--duration-s",
-        "0.5",
-        "--out",
-        out.to_str().unwrap(),
-        "--quiet",
-    ]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    out.join("weights")
-}
-
 #[test]
 fn a_planned_kill_restarts_the_agent_and_reports_it() {
     assert_agent_built();
     let dir = tempfile::tempdir().unwrap();
-    let w = learn_weights(dir.path());
+    let w = cli::learn_weights(dir.path(), "0.5");
     let out = dir.path().join("kill");
-    let mut args = mp_args("topologies/ring.toml", "0.5", &out, "kill", dir.path());
-    args.extend(
-        [
+    let o = mp_args("topologies/ring.toml", "0.5", &out, "kill", dir.path())
+        .with(&[
             "--mode",
             "recall",
             "--weights",
@@ -597,18 +468,15 @@ fn a_planned_kill_restarts_the_agent_and_reports_it() {
             "3@0.2",
             "--rejoin-observer",
             "zero",
-        ]
-        .map(String::from),
-    );
-    let o = supervisor(&args.iter().map(String::as_str).collect::<Vec<_>>());
+        ])
+        .output();
     assert!(o.status.success(), "{}", stderr(&o));
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(
         stdout.contains("restart: agent 3 at t = 0.200 s (scheduled, 1 attempt(s)"),
         "{stdout}"
     );
-    let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let summary = summary_json(&out);
     let r = &summary["restarts"][0];
     assert_eq!(r["agent"], 3);
     assert_eq!(r["step"], 10);
@@ -625,7 +493,7 @@ fn a_planned_kill_restarts_the_agent_and_reports_it() {
     assert!(summary["agents"][0]["recovery_s"].is_null());
     assert_eq!(summary["recovery_threshold_m"], 0.05);
     // The restart is a message in the log.
-    common::check_mcap(
+    check_mcap(
         &out,
         &[
             "--log",
@@ -635,16 +503,13 @@ fn a_planned_kill_restarts_the_agent_and_reports_it() {
     // The run's faults are part of what it used.
     let resolved = std::fs::read_to_string(out.join("resolved.toml")).unwrap();
     assert!(resolved.contains("[faults]"), "{resolved}");
-    assert_eq!(
-        shm_files(&format!("shoal_cli{}_kill_", std::process::id())),
-        Vec::<String>::new()
-    );
+    cli::assert_left_nothing(GROUP, "kill");
 }
 
 #[test]
 fn kills_with_unusable_weights_are_refused_before_the_run_starts() {
     let dir = tempfile::tempdir().unwrap();
-    let w = learn_weights(dir.path());
+    let w = cli::learn_weights(dir.path(), "0.5");
     let f = w.join("agent-3.wbar");
     let good = std::fs::read(&f).unwrap();
     let mut corrupt = good.clone();
@@ -673,26 +538,20 @@ fn kills_with_unusable_weights_are_refused_before_the_run_starts() {
     for (what, bytes, needle) in cases {
         std::fs::write(&f, &bytes).unwrap();
         for mode in ["learn", "recall"] {
-            let mut args = mp_args("topologies/ring.toml", "0.5", &out, "badw", dir.path());
-            args.extend(
-                [
-                    "--mode",
-                    mode,
-                    "--weights",
-                    w.to_str().unwrap(),
-                    "--kill",
-                    "3@0.2",
-                ]
-                .map(String::from),
+            let args = mp_args("topologies/ring.toml", "0.5", &out, "badw", dir.path()).with(&[
+                "--mode",
+                mode,
+                "--weights",
+                w.to_str().unwrap(),
+                "--kill",
+                "3@0.2",
+            ]);
+            assert_refused(
+                &format!("{what}, {mode}"),
+                &args,
+                &["agent-3.wbar", needle],
+                &out,
             );
-            let o = supervisor(&args.iter().map(String::as_str).collect::<Vec<_>>());
-            assert_eq!(o.status.code(), Some(2), "{what}, {mode}: {}", stderr(&o));
-            assert!(
-                stderr(&o).contains("agent-3.wbar") && stderr(&o).contains(needle),
-                "{what}, {mode}: {}",
-                stderr(&o)
-            );
-            assert!(!out.exists(), "{what}, {mode}: wrote {out:?}");
         }
     }
     // A kill needs weights at all, and must fit the run.
@@ -702,25 +561,13 @@ fn kills_with_unusable_weights_are_refused_before_the_run_starts() {
         ("3@0.5", "not before the end of the run"),
         ("3", "expected AGENT@SECONDS"),
     ] {
-        let o = supervisor(&[
-            "--in-process",
-            "--topology",
-            "topologies/ring.toml",
-            "--duration-s",
-            "0.5",
-            "--kill",
-            kill,
-            "--out",
-            out.to_str().unwrap(),
-        ]);
-        assert_eq!(o.status.code(), Some(2), "{kill}: {}", stderr(&o));
-        assert!(stderr(&o).contains(needle), "{kill}: {}", stderr(&o));
-        assert!(!out.exists());
+        let args = Args::ring(&out)
+            .duration_s("0.5")
+            .in_process()
+            .with(&["--kill", kill]);
+        assert_refused(kill, &args, &[needle], &out);
     }
-    assert_eq!(
-        shm_files(&format!("shoal_cli{}_badw_", std::process::id())),
-        Vec::<String>::new()
-    );
+    cli::assert_left_nothing(GROUP, "badw");
 }
 
 #[test]
@@ -731,19 +578,15 @@ fn a_learning_run_stopped_by_sigint_leaves_no_weights_or_all_of_them() {
         let dir = tempfile::tempdir().unwrap();
         let out = dir.path().join("int");
         let tag = format!("int{delay_ms}");
-        let args = mp_args("topologies/ring.toml", "0.3", &out, &tag, dir.path());
-        let child = Command::new(env!("CARGO_BIN_EXE_supervisor"))
-            .current_dir(root())
-            .args(&args)
-            .stdout(std::process::Stdio::null())
-            .stderr(std::process::Stdio::piped())
+        let child = supervisor_command()
+            .args(mp_args("topologies/ring.toml", "0.3", &out, &tag, dir.path()).to_vec())
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
             .spawn()
             .unwrap();
-        std::thread::sleep(std::time::Duration::from_millis(delay_ms));
-        Command::new("kill")
-            .args(["-INT", &child.id().to_string()])
-            .status()
-            .unwrap();
+        std::thread::sleep(Duration::from_millis(delay_ms));
+        // The run may be over already: whatever the signal finds.
+        signal(child.id(), SIGINT);
         let o = child.wait_with_output().unwrap();
         let wdir = out.join("weights");
         assert!(
@@ -762,10 +605,7 @@ fn a_learning_run_stopped_by_sigint_leaves_no_weights_or_all_of_them() {
                     .unwrap_or_else(|e| panic!("{delay_ms} ms: {e}"));
             }
         }
-        assert_eq!(
-            shm_files(&format!("shoal_cli{}_{tag}_", std::process::id())),
-            Vec::<String>::new()
-        );
+        cli::assert_left_nothing(GROUP, &tag);
     }
 }
 
@@ -789,19 +629,11 @@ fn figure_files(out: &Path) -> Vec<(String, Vec<u8>)> {
 fn every_run_writes_the_figures_and_a_report_and_plot_redraws_them() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("run");
-    let o = supervisor(&[
-        "--in-process",
-        "--topology",
-        "topologies/ring.toml",
-        "--duration-s",
-        "2",
-        "--agent",
-        "3",
-        "--out",
-        out.to_str().unwrap(),
-        "--progress-interval-s",
-        "0",
-    ]);
+    let o = Args::ring(&out)
+        .duration_s("2")
+        .in_process()
+        .with(&["--agent", "3", "--progress-interval-s", "0"])
+        .output();
     assert!(o.status.success(), "{}", stderr(&o));
     // Not a terminal: plain progress lines, and one last line with the real-time factor.
     let err = stderr(&o);
@@ -887,17 +719,11 @@ fn plot_and_compare_refuse_what_is_not_a_run() {
     assert!(stderr(&o).contains("no such directory"), "{}", stderr(&o));
     // A run directory whose telemetry is damaged: named with the line.
     let out = dir.path().join("run");
-    let o = supervisor(&[
-        "--in-process",
-        "--topology",
-        "topologies/ring.toml",
-        "--duration-s",
-        "0.2",
-        "--out",
-        out.to_str().unwrap(),
-        "--quiet",
-    ]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    Args::ring(&out)
+        .duration_s("0.2")
+        .in_process()
+        .quiet()
+        .succeed();
     let o = supervisor(&["plot", out.to_str().unwrap(), "--agent", "7"]);
     assert_eq!(o.status.code(), Some(2));
     assert!(
@@ -926,24 +752,15 @@ fn plot_and_compare_refuse_what_is_not_a_run() {
 #[test]
 fn compare_overlays_a_learning_and_a_recall_run() {
     let dir = tempfile::tempdir().unwrap();
-    let w = learn_weights(dir.path());
+    let w = cli::learn_weights(dir.path(), "0.5");
     let learn = dir.path().join("learn");
     let recall = dir.path().join("recall");
-    let o = supervisor(&[
-        "--in-process",
-        "--topology",
-        "topologies/ring.toml",
-        "--duration-s",
-        "0.5",
-        "--mode",
-        "recall",
-        "--weights",
-        w.to_str().unwrap(),
-        "--out",
-        recall.to_str().unwrap(),
-        "--quiet",
-    ]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    Args::ring(&recall)
+        .duration_s("0.5")
+        .in_process()
+        .with(&["--mode", "recall", "--weights", w.to_str().unwrap()])
+        .quiet()
+        .succeed();
     let o = supervisor(&["compare", learn.to_str().unwrap(), recall.to_str().unwrap()]);
     assert!(o.status.success(), "{}", stderr(&o));
     let stdout = String::from_utf8_lossy(&o.stdout);
@@ -970,7 +787,6 @@ fn compare_overlays_a_learning_and_a_recall_run() {
 fn a_malformed_number_for_any_option_names_the_option_and_the_rule() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("never");
-    let o_str = out.to_str().unwrap();
     let cases: &[(&str, &str, &str)] = &[
         ("--duration-s", "-5", "must be > 0"),
         ("--duration-s", "abc", "must be a number > 0"),
@@ -990,30 +806,11 @@ fn a_malformed_number_for_any_option_names_the_option_and_the_rule() {
         // Both spellings: `--opt value` (a negative value is a value, not an option) and
         // `--opt=value`.
         for args in [
-            vec![
-                "--topology",
-                "topologies/ring.toml",
-                "--out",
-                o_str,
-                opt,
-                value,
-            ],
-            vec![
-                "--topology",
-                "topologies/ring.toml",
-                "--out",
-                o_str,
-                &format!("{opt}={value}"),
-            ],
+            Args::ring(&out).with(&[opt, value]),
+            Args::ring(&out).with(&[format!("{opt}={value}")]),
         ] {
-            let o = supervisor(&args);
-            let e = stderr(&o);
-            assert_eq!(o.status.code(), Some(2), "{args:?}: {e}");
-            assert!(
-                e.contains(opt.trim_start_matches('-')) && e.contains(rule) && e.contains(value),
-                "{args:?}: {e}"
-            );
-            assert!(!out.exists(), "{args:?} wrote {out:?}");
+            let needles = [opt.trim_start_matches('-'), rule, value];
+            assert_refused(opt, &args, &needles, &out);
         }
     }
 }
@@ -1024,55 +821,36 @@ fn a_killed_supervisor_takes_its_agents_with_it_and_the_next_run_starts_cleanly(
     let dir = tempfile::tempdir().unwrap();
     let tag = "sup9";
     let run_id = format!("cli-{tag}");
-    let agents = || -> usize {
-        let o = Command::new("pgrep")
-            .args(["-f", &format!("agent --id .*--run-id {run_id}")])
-            .output()
-            .unwrap();
-        String::from_utf8_lossy(&o.stdout).lines().count()
-    };
+    let agents = || agents_running(&run_id);
     let out = dir.path().join("first");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_supervisor"))
-        .current_dir(root())
-        .args(mp_args(
-            "topologies/ring.toml",
-            "300",
-            &out,
-            tag,
-            dir.path(),
-        ))
-        .stderr(std::process::Stdio::null())
+    let mut child = supervisor_command()
+        .args(mp_args("topologies/ring.toml", "300", &out, tag, dir.path()).to_vec())
+        .stderr(Stdio::null())
         .spawn()
         .unwrap();
-    let t0 = std::time::Instant::now();
+    let t0 = Instant::now();
     while !(agents() == 5
         && std::fs::metadata(out.join("telemetry.csv")).is_ok_and(|m| m.len() > 70_000))
     {
         assert!(t0.elapsed().as_secs() < 30, "the run never got going");
-        std::thread::sleep(std::time::Duration::from_millis(20));
+        std::thread::sleep(Duration::from_millis(20));
     }
     child.kill().unwrap();
-    let killed = std::time::Instant::now();
+    let killed = Instant::now();
     child.wait().unwrap();
-    while agents() > 0 && killed.elapsed() < std::time::Duration::from_secs(5) {
-        std::thread::sleep(std::time::Duration::from_millis(10));
+    while agents() > 0 && killed.elapsed() < Duration::from_secs(5) {
+        std::thread::sleep(Duration::from_millis(10));
     }
     let gone = killed.elapsed();
     assert_eq!(agents(), 0, "agents outlived their supervisor by 5 s");
     assert!(
-        gone <= std::time::Duration::from_secs(1),
+        gone <= Duration::from_secs(1),
         "the agents took {gone:?} to follow their supervisor"
     );
     // The next run with the same prefix, root and run id starts cleanly and, done, leaves
     // nothing behind.
     let again = dir.path().join("second");
-    let o = supervisor(
-        &mp_args("topologies/ring.toml", "0.3", &again, tag, dir.path())
-            .iter()
-            .map(String::as_str)
-            .collect::<Vec<_>>(),
-    );
-    assert!(o.status.success(), "{}", stderr(&o));
+    mp_args("topologies/ring.toml", "0.3", &again, tag, dir.path()).succeed();
     assert!(again.join("summary.json").is_file());
     assert_left_nothing(tag, dir.path());
 }
@@ -1080,25 +858,21 @@ fn a_killed_supervisor_takes_its_agents_with_it_and_the_next_run_starts_cleanly(
 #[test]
 fn a_run_over_an_imperfect_channel_draws_the_links_figure_and_reports_the_world() {
     let dir = tempfile::tempdir().unwrap();
-    let paper = std::fs::read_to_string(root().join("scenarios/paper.toml")).unwrap();
-    let s = dir.path().join("world.toml");
-    let text = paper
-        .replacen("[channel]\n", "[channel]\ndelay_s = 0.1\nloss = 0.3\n", 1)
-        .replacen("current_m_s = [0.0, 0.0]", "current_m_s = [0.2, 0.1]", 1);
-    std::fs::write(&s, text).unwrap();
+    let s = paper_with(
+        dir.path(),
+        "world.toml",
+        &[
+            ("[channel]\n", "[channel]\ndelay_s = 0.1\nloss = 0.3\n"),
+            ("current_m_s = [0.0, 0.0]", "current_m_s = [0.2, 0.1]"),
+        ],
+    );
     let out = dir.path().join("out");
-    let o = supervisor(&[
-        "--in-process",
-        "--quiet",
-        "--topology",
-        "topologies/switching.toml",
-        "--scenario",
-        s.to_str().unwrap(),
-        "--duration-s",
-        "2",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
+    let o = Args::new("topologies/switching.toml", &out)
+        .duration_s("2")
+        .in_process()
+        .quiet()
+        .with(&["--scenario", s.to_str().unwrap()])
+        .output();
     assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
     for f in ["links.csv", "figures/links.png", "figures/links.svg"] {
         assert!(out.join(f).is_file(), "no {f}");
@@ -1116,16 +890,11 @@ fn a_run_over_an_imperfect_channel_draws_the_links_figure_and_reports_the_world(
     }
     // The ideal channel writes neither.
     let ideal = dir.path().join("ideal");
-    let o = supervisor(&[
-        "--in-process",
-        "--quiet",
-        "--topology",
-        "topologies/ring.toml",
-        "--duration-s",
-        "0.5",
-        "--out",
-        ideal.to_str().unwrap(),
-    ]);
+    let o = Args::ring(&ideal)
+        .duration_s("0.5")
+        .in_process()
+        .quiet()
+        .output();
     assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
     assert!(!ideal.join("links.csv").exists() && !ideal.join("figures/links.png").exists());
     let report = std::fs::read_to_string(ideal.join("report.md")).unwrap();
@@ -1144,79 +913,51 @@ fn options_of_features_this_build_lacks_are_refused_naming_the_build_command() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("out");
     let hosts = dir.path().join("no-such-hosts.toml");
-    let o = supervisor(&[
-        "--topology",
-        "topologies/ring.toml",
-        "--hosts",
-        hosts.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "--quiet",
-    ]);
-    let err = stderr(&o);
-    assert_eq!(o.status.code(), Some(2), "{err}");
-    let refusal = "--hosts needs the 'hosts' feature, which this build does not have: cargo build --release --features hosts";
-    if cfg!(feature = "hosts") {
-        assert!(
-            !err.contains(refusal) && err.contains("no-such-hosts.toml"),
-            "{err}"
-        );
-    } else {
-        assert!(err.contains(refusal), "{err}");
-    }
-    assert!(!out.exists(), "the output directory was made");
-
-    let o = supervisor(&[
-        "--topology",
-        "topologies/ring.toml",
-        "--in-process",
-        "--duration-s",
-        "0.1",
-        "--foxglove",
-        "192.0.2.1:8765",
-        "--out",
-        out.to_str().unwrap(),
-        "--quiet",
-    ]);
-    let err = stderr(&o);
-    let refusal = "--foxglove needs the 'live' feature, which this build does not have: cargo build --release --features live";
-    if cfg!(feature = "live") {
+    // (option, its arguments, the feature, built with it, what a build with it says).
+    let cases: [(&str, Args, &str, bool, &str); 3] = [
+        (
+            "--hosts",
+            Args::ring(&out).with(&["--hosts", hosts.to_str().unwrap()]),
+            "hosts",
+            cfg!(feature = "hosts"),
+            "no-such-hosts.toml",
+        ),
         // 192.0.2.1 (TEST-NET-1) is no address of this machine: refused as a bad address.
-        assert!(
-            !err.contains(refusal) && err.contains("--foxglove 192.0.2.1:8765"),
-            "{err}"
+        (
+            "--foxglove",
+            Args::ring(&out)
+                .in_process()
+                .duration_s("0.1")
+                .with(&["--foxglove", "192.0.2.1:8765"]),
+            "live",
+            cfg!(feature = "live"),
+            "--foxglove 192.0.2.1:8765",
+        ),
+        // `--ros2` with no zenoh router at the endpoint (port 1 of loopback: nothing listens).
+        (
+            "--ros2",
+            Args::ring(&out).in_process().duration_s("0.1").with(&[
+                "--ros2",
+                "--ros2-router",
+                "tcp/127.0.0.1:1",
+            ]),
+            "ros2",
+            cfg!(feature = "ros2"),
+            "--ros2: no zenoh router reachable at tcp/127.0.0.1:1",
+        ),
+    ];
+    for (option, args, feature, built, taken) in cases {
+        let o = args.quiet().output();
+        let err = stderr(&o);
+        assert_eq!(o.status.code(), Some(2), "{option}: {err}");
+        let refusal = format!(
+            "{option} needs the '{feature}' feature, which this build does not have: cargo build --release --features {feature}"
         );
-    } else {
-        assert!(err.contains(refusal), "{err}");
+        if built {
+            assert!(!err.contains(&refusal) && err.contains(taken), "{err}");
+        } else {
+            assert!(err.contains(&refusal), "{err}");
+        }
+        assert!(!out.exists(), "{option}: the output directory was made");
     }
-    assert_eq!(o.status.code(), Some(2), "{err}");
-    assert!(!out.exists(), "the output directory was made");
-
-    // `--ros2` with no zenoh router at the endpoint (port 1 of loopback: nothing listens).
-    let o = supervisor(&[
-        "--topology",
-        "topologies/ring.toml",
-        "--in-process",
-        "--duration-s",
-        "0.1",
-        "--ros2",
-        "--ros2-router",
-        "tcp/127.0.0.1:1",
-        "--out",
-        out.to_str().unwrap(),
-        "--quiet",
-    ]);
-    let err = stderr(&o);
-    let refusal = "--ros2 needs the 'ros2' feature, which this build does not have: cargo build --release --features ros2";
-    if cfg!(feature = "ros2") {
-        assert!(
-            !err.contains(refusal)
-                && err.contains("--ros2: no zenoh router reachable at tcp/127.0.0.1:1"),
-            "{err}"
-        );
-    } else {
-        assert!(err.contains(refusal), "{err}");
-    }
-    assert_eq!(o.status.code(), Some(2), "{err}");
-    assert!(!out.exists(), "the output directory was made");
 }

@@ -1,21 +1,8 @@
 //! What a new user gives the `supervisor` besides a scenario file: `--seed`, `--set`, the
 //! options of features the build lacks, an iceoryx2 root of their own.
 
-mod common;
-
-use common::{shm_files, stderr, supervisor};
-use shoal_test_support::cli::{iox_prefix, run_args};
-
-/// summary.json of a run directory.
-fn summary(out: &std::path::Path) -> serde_json::Value {
-    let text = std::fs::read_to_string(out.join("summary.json"))
-        .unwrap_or_else(|e| panic!("{}/summary.json: {e}", out.display()));
-    serde_json::from_str(&text).unwrap()
-}
-
-fn args(a: &[String]) -> Vec<&str> {
-    a.iter().map(String::as_str).collect()
-}
+use shoal_test_support::cli::{self, iox_prefix, run_args};
+use shoal_test_support::{root, shm_files, stderr, summary_json, supervisor_command};
 
 #[test]
 fn seed_and_set_change_the_run_as_the_scenario_keys_do() {
@@ -24,13 +11,13 @@ fn seed_and_set_change_the_run_as_the_scenario_keys_do() {
     let run = |extra: &[&str], name: &str| {
         let out = dir.path().join(name);
         let all: Vec<&str> = acoustic.iter().chain(extra).copied().collect();
-        let o = supervisor(&args(&run_args(&all, "2", &out)));
+        let o = cli::run(&all, "2", &out);
         assert!(o.status.success(), "{name}: {}", stderr(&o));
-        summary(&out)
+        summary_json(&out)
     };
     let given = run(&["--seed", "3", "--set", "channel.loss=0.3"], "given");
     // The same keys written into the scenario file.
-    let text = std::fs::read_to_string(common::root().join("scenarios/acoustic.toml")).unwrap();
+    let text = std::fs::read_to_string(root().join("scenarios/acoustic.toml")).unwrap();
     let mut doc: toml::Table = toml::from_str(&text).unwrap();
     doc.insert("seed".into(), toml::Value::Integer(3));
     doc["channel"]
@@ -40,13 +27,13 @@ fn seed_and_set_change_the_run_as_the_scenario_keys_do() {
     let file = dir.path().join("acoustic-3.toml");
     std::fs::write(&file, toml::to_string(&doc).unwrap()).unwrap();
     let out = dir.path().join("file");
-    let o = supervisor(&args(&run_args(
+    let o = cli::run(
         &["--in-process", "--scenario", file.to_str().unwrap()],
         "2",
         &out,
-    )));
+    );
     assert!(o.status.success(), "{}", stderr(&o));
-    let written = summary(&out);
+    let written = summary_json(&out);
     assert_eq!(given["seed"], 3);
     assert_eq!(given["final_state_sha256"], written["final_state_sha256"]);
     // And they change the run.
@@ -74,13 +61,16 @@ fn a_bad_set_or_seed_is_refused_naming_key_and_value() {
         ),
         (&["--set", "chanel.loss=0.3"], "unknown field `chanel`"),
         (&["--set", "channel.loss=2.0"], "channel.loss"),
-        (&["--set", "vehicles[9].mass_kg=20"], "`vehicles` has 5 entries, no [9]"),
+        (
+            &["--set", "vehicles[9].mass_kg=20"],
+            "`vehicles` has 5 entries, no [9]",
+        ),
         (&["--set", "channel.loss"], "is not KEY=VALUE"),
         (&["--seed", "-1"], "must be a whole number"),
     ] {
         let mut all = vec!["--in-process"];
         all.extend(extra);
-        let o = supervisor(&args(&run_args(&all, "1", &out)));
+        let o = cli::run(&all, "1", &out);
         assert_eq!(o.status.code(), Some(2), "{extra:?}: {}", stderr(&o));
         assert!(stderr(&o).contains(want), "{extra:?}: {}", stderr(&o));
         assert!(!out.exists(), "{extra:?}: nothing written");
@@ -96,7 +86,11 @@ fn an_option_of_a_missing_feature_names_the_feature_whatever_else_is_missing() {
         (&["--encrypt"], "hosts", shoal::features::HOSTS),
         (&["--no-link-auth"], "hosts", shoal::features::HOSTS),
         (&["--kill-host", "a@1"], "hosts", shoal::features::HOSTS),
-        (&["--zenoh-config", "z.json5"], "hosts", shoal::features::HOSTS),
+        (
+            &["--zenoh-config", "z.json5"],
+            "hosts",
+            shoal::features::HOSTS,
+        ),
         (&["--foxglove"], "live", shoal::features::LIVE),
         (&["--ros2"], "ros2", shoal::features::ROS2),
     ];
@@ -105,7 +99,7 @@ fn an_option_of_a_missing_feature_names_the_feature_whatever_else_is_missing() {
         if *built {
             continue;
         }
-        let o = supervisor(&args(&run_args(extra, "1", &out)));
+        let o = cli::run(extra, "1", &out);
         let want = format!("{} needs the '{feature}' feature", extra[0]);
         assert_eq!(o.status.code(), Some(2), "{extra:?}: {}", stderr(&o));
         assert!(stderr(&o).contains(&want), "{extra:?}: {}", stderr(&o));
@@ -140,9 +134,12 @@ fn a_run_leaves_an_iceoryx2_root_that_was_there_before_it() {
             "--run-id",
             tag,
         ];
-        let o = supervisor(&args(&run_args(&extra, "0.2", &out)));
+        let o = cli::run(&extra, "0.2", &out);
         assert!(o.status.success(), "{tag}: {}", stderr(&o));
-        assert!(root.is_dir(), "{tag}: the run removed a root it did not make");
+        assert!(
+            root.is_dir(),
+            "{tag}: the run removed a root it did not make"
+        );
         let left: Vec<String> = std::fs::read_dir(&root)
             .unwrap()
             .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
@@ -162,7 +159,7 @@ fn a_run_leaves_an_iceoryx2_root_that_was_there_before_it() {
         "--run-id",
         "fresh",
     ];
-    let o = supervisor(&args(&run_args(&extra, "0.2", &out)));
+    let o = cli::run(&extra, "0.2", &out);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(!fresh.exists(), "the root the run made is gone");
 }
@@ -173,8 +170,7 @@ fn the_iceoryx2_prefix_and_root_come_from_the_environment_when_not_given() {
     let out = dir.path().join("run");
     let a = run_args(&["--run-id", "env"], "0.2", &out);
     let with_env = |prefix: &str, root: &std::path::Path| {
-        std::process::Command::new(env!("CARGO_BIN_EXE_supervisor"))
-            .current_dir(common::root())
+        supervisor_command()
             .args(&a)
             .env("SHOAL_IOX_PREFIX", prefix)
             .env("SHOAL_IOX_ROOT", root)
@@ -185,7 +181,11 @@ fn the_iceoryx2_prefix_and_root_come_from_the_environment_when_not_given() {
     let long = dir.path().join("r".repeat(80));
     let o = with_env("shoal_inputs_long_", &long);
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
-    assert!(stderr(&o).contains(&long.display().to_string()), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains(&long.display().to_string()),
+        "{}",
+        stderr(&o)
+    );
     assert!(!out.exists());
     // A usable one isolates the run: made, used and removed again.
     let root = dir.path().join("iox-env");

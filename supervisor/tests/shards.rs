@@ -2,9 +2,8 @@
 //! `--collect`, `--list`, the refusals, and docs/cluster.md's Slurm files run as written
 //! under a stand-in `sbatch`.
 
-mod common;
-
-use common::{root, rows_without_wall_time as rows, stderr, supervisor, sweep_file};
+use shoal_test_support::sweep::{rows_without_wall_time as rows, sweep_args, sweep_file};
+use shoal_test_support::{root, stderr, supervisor, supervisor_bin, supervisor_command};
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
@@ -15,14 +14,10 @@ use std::time::{Duration, Instant};
 const SIX: &str = "name = \"six\"\ntopology = \"ring:5\"\nseeds = 3\n\
     [set]\nduration_s = 20.0\nchannel.loss = 0.2\n[axes]\n\"controller.gamma\" = [5.0, 10.0]\n";
 
+/// `supervisor sweep FILE --out OUT EXTRA…`, none of the shard index variables set.
 fn sweep_cmd(file: &Path, out: &Path, extra: &[&str]) -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_supervisor"));
-    c.current_dir(root())
-        .arg("sweep")
-        .arg(file)
-        .arg("--out")
-        .arg(out)
-        .args(extra)
+    let mut c = supervisor_command();
+    c.args(sweep_args(file, out, extra))
         .env_remove("SHOAL_SHARD")
         .env_remove("SLURM_ARRAY_TASK_ID")
         .env_remove("JOB_COMPLETION_INDEX")
@@ -406,7 +401,7 @@ fn the_slurm_files_of_the_docs_run_as_written_under_a_stand_in_sbatch() {
     let bin = dir.path().join("bin");
     std::fs::create_dir_all(&bin).unwrap();
     std::fs::write(bin.join("sbatch"), SBATCH).unwrap();
-    std::os::unix::fs::symlink(env!("CARGO_BIN_EXE_supervisor"), bin.join("supervisor")).unwrap();
+    std::os::unix::fs::symlink(supervisor_bin(), bin.join("supervisor")).unwrap();
     Command::new("chmod")
         .arg("+x")
         .arg(bin.join("sbatch"))

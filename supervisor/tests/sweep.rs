@@ -1,25 +1,21 @@
 //! `supervisor sweep`: the table, resuming, failures as results, refusals, agent processes.
 
-mod common;
-
-use common::{check_mcap, root, rows_without_wall_time, shm_files, stderr, supervisor, sweep_file};
+use shoal_test_support::cli::Args;
+use shoal_test_support::sweep::{self, rows_without_wall_time, sweep_file};
+use shoal_test_support::{
+    SIGINT, check_mcap, cli, final_sha, line_count, shm_files, signal, stderr, summary_json,
+    supervisor, supervisor_command, wait_for_lines,
+};
 
 use std::path::Path;
-use std::process::{Command, Stdio};
+use std::process::Stdio;
 use std::time::Duration;
 
 #[test]
 fn the_smoke_sweep_writes_its_table_figures_and_report_and_a_second_time_the_same_rows() {
     let dir = tempfile::tempdir().unwrap();
     let (a, b) = (dir.path().join("a"), dir.path().join("b"));
-    let o = supervisor(&[
-        "sweep",
-        "sweeps/smoke.toml",
-        "--out",
-        a.to_str().unwrap(),
-        "-j",
-        "2",
-    ]);
+    let o = sweep::run(Path::new("sweeps/smoke.toml"), &a, &["-j", "2"]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(
         String::from_utf8_lossy(&o.stdout).contains("8 runs: 8 completed, 0 diverged, 0 failed")
@@ -80,15 +76,7 @@ fn the_smoke_sweep_writes_its_table_figures_and_report_and_a_second_time_the_sam
         assert!(report.contains(&format!("![{f}.png](figures/{f}.png)")));
     }
     // Once more, one at a time, elsewhere: the same rows.
-    let o = supervisor(&[
-        "sweep",
-        "sweeps/smoke.toml",
-        "--out",
-        b.to_str().unwrap(),
-        "-j",
-        "1",
-        "--quiet",
-    ]);
+    let o = sweep::run(Path::new("sweeps/smoke.toml"), &b, &["-j", "1", "--quiet"]);
     assert!(
         o.status.success() && o.stderr.is_empty() && o.stdout.is_empty(),
         "{}",
@@ -96,7 +84,7 @@ fn the_smoke_sweep_writes_its_table_figures_and_report_and_a_second_time_the_sam
     );
     assert_eq!(rows_without_wall_time(&b), rows);
     // The directory holds a sweep: refused without --resume; --resume has nothing to do.
-    let o = supervisor(&["sweep", "sweeps/smoke.toml", "--out", a.to_str().unwrap()]);
+    let o = sweep::run(Path::new("sweeps/smoke.toml"), &a, &[]);
     assert_eq!(o.status.code(), Some(2));
     assert!(
         stderr(&o).contains("holds a sweep already: --resume to finish it, --fresh to replace it"),
@@ -104,13 +92,7 @@ fn the_smoke_sweep_writes_its_table_figures_and_report_and_a_second_time_the_sam
         stderr(&o)
     );
     let before = std::fs::read(a.join("sweep.csv")).unwrap();
-    let o = supervisor(&[
-        "sweep",
-        "sweeps/smoke.toml",
-        "--out",
-        a.to_str().unwrap(),
-        "--resume",
-    ]);
+    let o = sweep::run(Path::new("sweeps/smoke.toml"), &a, &["--resume"]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(
         stderr(&o).contains("8 of 8 runs are complete already"),
@@ -132,42 +114,18 @@ fn resume_after_sigint_finishes_with_the_rows_of_an_uninterrupted_sweep() {
     let dir = tempfile::tempdir().unwrap();
     let file = sweep_file(dir.path(), "slow", SLOW);
     let (whole, cut) = (dir.path().join("whole"), dir.path().join("cut"));
-    let o = supervisor(&[
-        "sweep",
-        file.to_str().unwrap(),
-        "--out",
-        whole.to_str().unwrap(),
-        "-j",
-        "1",
-        "--quiet",
-    ]);
+    let o = sweep::run(&file, &whole, &["-j", "1", "--quiet"]);
     assert!(o.status.success(), "{}", stderr(&o));
-    let child = Command::new(env!("CARGO_BIN_EXE_supervisor"))
-        .current_dir(root())
-        .args([
-            "sweep",
-            file.to_str().unwrap(),
-            "--out",
-            cut.to_str().unwrap(),
-            "-j",
-            "1",
-        ])
+    let child = supervisor_command()
+        .args(sweep::sweep_args(&file, &cut, &["-j", "1"]))
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
     // Two of six runs finished, the third under way.
-    let rows = || {
-        std::fs::read_to_string(cut.join("sweep.csv"))
-            .map(|t| t.lines().count())
-            .unwrap_or(0)
-    };
-    common::wait_for_lines(&cut.join("sweep.csv"), 3, 60);
+    wait_for_lines(&cut.join("sweep.csv"), 3, 60);
     std::thread::sleep(Duration::from_millis(100));
-    Command::new("kill")
-        .args(["-INT", &child.id().to_string()])
-        .status()
-        .unwrap();
+    assert!(signal(child.id(), SIGINT), "SIGINT");
     let o = child.wait_with_output().unwrap();
     assert_eq!(o.status.code(), Some(130), "{}", stderr(&o));
     let e = stderr(&o);
@@ -177,7 +135,7 @@ fn resume_after_sigint_finishes_with_the_rows_of_an_uninterrupted_sweep() {
             && e.contains("--resume"),
         "{e}"
     );
-    let done = rows() - 1;
+    let done = line_count(&cut.join("sweep.csv")) - 1;
     assert!(
         (2..6).contains(&done),
         "{done} runs finished before the signal"
@@ -185,13 +143,7 @@ fn resume_after_sigint_finishes_with_the_rows_of_an_uninterrupted_sweep() {
     // What is there is complete: every row's run has its result and summary.
     let partial = rows_without_wall_time(&cut);
     assert_eq!(partial[..], rows_without_wall_time(&whole)[..partial.len()]);
-    let o = supervisor(&[
-        "sweep",
-        file.to_str().unwrap(),
-        "--out",
-        cut.to_str().unwrap(),
-        "--resume",
-    ]);
+    let o = sweep::run(&file, &cut, &["--resume"]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(
         stderr(&o).contains(&format!("{done} of 6 runs are complete already")),
@@ -205,13 +157,7 @@ fn resume_after_sigint_finishes_with_the_rows_of_an_uninterrupted_sweep() {
         "slow",
         &SLOW.replace("[4.0, 5.0]", "[4.0, 6.0]"),
     );
-    let o = supervisor(&[
-        "sweep",
-        other.to_str().unwrap(),
-        "--out",
-        cut.to_str().unwrap(),
-        "--resume",
-    ]);
+    let o = sweep::run(&other, &cut, &["--resume"]);
     assert_eq!(o.status.code(), Some(2));
     assert!(
         stderr(&o).contains("was started with another sweep file"),
@@ -229,14 +175,7 @@ fn a_diverging_point_is_a_result_and_the_sweep_finishes() {
         "[set]\nduration_s = 0.5\n[axes]\ndivergence_limit = [1e6, 10.0]\n\"lattice.points_per_axis\" = [4, 6]\n",
     );
     let out = dir.path().join("out");
-    let o = supervisor(&[
-        "sweep",
-        file.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "--keep",
-        "figures,weights,mcap",
-    ]);
+    let o = sweep::run(&file, &out, &["--keep", "figures,weights,mcap"]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(
         String::from_utf8_lossy(&o.stdout).contains("4 runs: 2 completed, 2 diverged, 0 failed")
@@ -284,17 +223,9 @@ fn a_diverging_point_is_a_result_and_the_sweep_finishes() {
         ),
     );
     let rec = dir.path().join("rec");
-    let o = supervisor(&[
-        "sweep",
-        file.to_str().unwrap(),
-        "--out",
-        rec.to_str().unwrap(),
-        "--quiet",
-    ]);
+    let o = sweep::run(&file, &rec, &["--quiet"]);
     assert!(o.status.success(), "{}", stderr(&o));
-    let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(rec.join("runs/0001/summary.json")).unwrap())
-            .unwrap();
+    let summary = summary_json(&rec.join("runs/0001"));
     assert_eq!(summary["mode"], "recall");
     // In recall the gain of the learning law changes nothing.
     let rows = rows_without_wall_time(&rec);
@@ -332,12 +263,7 @@ fn bad_sweeps_are_refused_before_anything_runs() {
         ("axes = 3\n", "invalid type"),
     ] {
         let file = sweep_file(dir.path(), "bad", text);
-        let o = supervisor(&[
-            "sweep",
-            file.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-        ]);
+        let o = sweep::run(&file, &out, &[]);
         assert_eq!(o.status.code(), Some(2), "{text}: {}", stderr(&o));
         assert!(
             stderr(&o).contains(want) && stderr(&o).contains("bad.toml"),
@@ -374,13 +300,7 @@ fn generated_swarms_run_in_a_sweep_and_are_written_out_like_files() {
          [axes]\nagents = [3, 7]\ntopology = [\"ring:N\", \"random:N:0.6:*\"]\n",
     );
     let out = dir.path().join("out");
-    let o = supervisor(&[
-        "sweep",
-        file.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "--quiet",
-    ]);
+    let o = sweep::run(&file, &out, &["--quiet"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let text = std::fs::read_to_string(out.join("sweep.csv")).unwrap();
     assert_eq!(text.lines().count(), 1 + 8);
@@ -394,9 +314,7 @@ fn generated_swarms_run_in_a_sweep_and_are_written_out_like_files() {
     assert_eq!(r["scenario"]["vehicles"].as_array().unwrap().len(), 7);
     assert_eq!(r["topology"]["agents"].as_integer(), Some(7));
     assert_eq!(r["fleet"]["formation"].as_str(), Some("wedge"));
-    let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("runs/0007/summary.json")).unwrap())
-            .unwrap();
+    let summary = summary_json(&out.join("runs/0007"));
     assert_eq!(summary["agents"].as_array().unwrap().len(), 7);
     // The other seed drew another graph.
     let other = std::fs::read_to_string(out.join("runs/0006/resolved.toml")).unwrap();
@@ -404,35 +322,18 @@ fn generated_swarms_run_in_a_sweep_and_are_written_out_like_files() {
     // And the generated ring of five is the shipped file, bit for bit.
     let (a, b) = (dir.path().join("file"), dir.path().join("gen"));
     for (topology, d) in [("topologies/ring.toml", &a), ("ring:5", &b)] {
-        let o = supervisor(&[
-            "--in-process",
-            "--quiet",
-            "--topology",
-            topology,
-            "--duration-s",
-            "1",
-            "--out",
-            d.to_str().unwrap(),
-        ]);
-        assert!(o.status.success(), "{}", stderr(&o));
+        Args::new(topology, d)
+            .duration_s("1")
+            .in_process()
+            .quiet()
+            .succeed();
     }
-    let sha = |d: &Path| {
-        let s: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(d.join("summary.json")).unwrap())
-                .unwrap();
-        s["final_state_sha256"].as_str().unwrap().to_string()
-    };
-    assert_eq!(sha(&a), sha(&b));
+    assert_eq!(final_sha(&a), final_sha(&b));
 }
 
 #[test]
 fn a_multi_process_sweep_gives_the_rows_of_the_in_process_one_and_leaves_nothing() {
-    let agent = Path::new(env!("CARGO_BIN_EXE_supervisor")).with_file_name("agent");
-    assert!(
-        agent.is_file(),
-        "{} is not built: cargo build builds it",
-        agent.display()
-    );
+    cli::assert_agent_built();
     let dir = tempfile::tempdir().unwrap();
     let file = sweep_file(
         dir.path(),
@@ -440,30 +341,24 @@ fn a_multi_process_sweep_gives_the_rows_of_the_in_process_one_and_leaves_nothing
         "seeds = 2\n[set]\nduration_s = 1.0\nchannel.loss = 0.3\n[axes]\n\"observer.beta1\" = [4.0, 5.0]\n",
     );
     let (inp, mp) = (dir.path().join("in"), dir.path().join("mp"));
-    let o = supervisor(&[
-        "sweep",
-        file.to_str().unwrap(),
-        "--out",
-        inp.to_str().unwrap(),
-        "--quiet",
-    ]);
+    let o = sweep::run(&file, &inp, &["--quiet"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let prefix = format!("shoal_sweep{}_", std::process::id());
     let iox_root = dir.path().join("iox");
-    let o = supervisor(&[
-        "sweep",
-        file.to_str().unwrap(),
-        "--out",
-        mp.to_str().unwrap(),
-        "--multi-process",
-        "-j",
-        "2",
-        "--iox-prefix",
-        &prefix,
-        "--iox-root",
-        iox_root.to_str().unwrap(),
-        "--quiet",
-    ]);
+    let o = sweep::run(
+        &file,
+        &mp,
+        &[
+            "--multi-process",
+            "-j",
+            "2",
+            "--iox-prefix",
+            &prefix,
+            "--iox-root",
+            iox_root.to_str().unwrap(),
+            "--quiet",
+        ],
+    );
     assert!(o.status.success(), "{}", stderr(&o));
     assert_eq!(rows_without_wall_time(&mp), rows_without_wall_time(&inp));
     assert_eq!(shm_files(&prefix), Vec::<String>::new());

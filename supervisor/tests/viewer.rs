@@ -2,38 +2,17 @@
 //! importer (tests/check_rerun.py) against the run's own files. (The live view's tests are
 //! the `live` feature's, in tests/features/tests/live.rs.)
 
-mod common;
+use shoal_test_support::cli::{self, Args, sigint};
+use shoal_test_support::{check_mcap, check_rerun, stderr, wait_for_lines};
 
-use std::path::Path;
-
-use common::{check_mcap, check_rerun, stderr, supervisor, wait_for_lines};
-use shoal_test_support::cli::{self, run_args, sigint};
-
-/// An isolated iceoryx2 prefix, root and run id for a multi-process run.
-fn iox_args(tag: &str, dir: &Path) -> Vec<String> {
-    cli::iox_args("viewer", tag, dir)
-}
-
-/// `supervisor` with [`run_args`], waited for.
-fn run(extra: &[&str], duration_s: &str, out: &Path) -> std::process::Output {
-    cli::run(
-        Path::new(env!("CARGO_BIN_EXE_supervisor")),
-        extra,
-        duration_s,
-        out,
-    )
-}
-
-/// Nothing of the run with iceoryx2 tag `tag` is left in /dev/shm.
-fn assert_left_nothing(tag: &str) {
-    cli::assert_left_nothing("viewer", tag);
-}
+/// Test group of the iceoryx2 environments of this file's runs.
+const GROUP: &str = "viewer";
 
 #[test]
 fn the_log_of_either_runner_reads_back_as_the_runs_files_and_is_the_same_file() {
     let dir = tempfile::tempdir().unwrap();
     let inp = dir.path().join("in");
-    let o = run(&["--in-process"], "2", &inp);
+    let o = cli::run(&["--in-process"], "2", &inp);
     assert!(o.status.success(), "{}", stderr(&o));
     let said = check_mcap(&inp, &[]);
     assert!(said.contains("5 agents, 21 poses each"), "{said}");
@@ -42,17 +21,18 @@ fn the_log_of_either_runner_reads_back_as_the_runs_files_and_is_the_same_file() 
     assert!(said.contains("5 agents, 21 poses each"), "{said}");
 
     let mp = dir.path().join("mp");
-    let mut args = run_args(&[], "2", &mp);
-    args.extend(iox_args("same", dir.path()));
-    let o = supervisor(&args.iter().map(String::as_str).collect::<Vec<_>>());
-    assert!(o.status.success(), "{}", stderr(&o));
+    Args::ring(&mp)
+        .duration_s("2")
+        .quiet()
+        .iox(GROUP, "same", dir.path())
+        .succeed();
     check_mcap(&mp, &[]);
     // The same reports make the same messages: byte for byte the same file.
     assert!(
         std::fs::read(inp.join("run.mcap")).unwrap() == std::fs::read(mp.join("run.mcap")).unwrap(),
         "run.mcap differs between the in-process and the multi-process run"
     );
-    assert_left_nothing("same");
+    cli::assert_left_nothing(GROUP, "same");
 }
 
 /// The acoustic scenario: links logged as `shoal.Links`, and `age_s` can be infinite.
@@ -60,7 +40,7 @@ fn the_log_of_either_runner_reads_back_as_the_runs_files_and_is_the_same_file() 
 fn a_lossy_channel_logs_its_links_and_the_file_stays_small() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("ac");
-    let o = run(
+    let o = cli::run(
         &["--in-process", "--scenario", "scenarios/acoustic.toml"],
         "20",
         &out,
@@ -78,20 +58,11 @@ fn a_lossy_channel_logs_its_links_and_the_file_stays_small() {
     // The default scenario's file against its telemetry.csv (the 300 s run's figure is in
     // BENCHMARKS.md; the ratio hardly depends on the length).
     let out = dir.path().join("paper");
-    let o = run(&["--in-process"], "10", &out);
+    let o = cli::run(&["--in-process"], "10", &out);
     assert!(o.status.success(), "{}", stderr(&o));
     let size = |f: &str| std::fs::metadata(out.join(f)).unwrap().len() as f64;
     let ratio = size("run.mcap") / size("telemetry.csv");
     assert!(ratio <= 0.25, "run.mcap is {ratio:.3} of telemetry.csv");
-}
-
-/// A 300 s run in the background (multi-process with `iox` = (tag, dir)).
-fn spawn_300_s(extra: &[&str], out: &Path, iox: Option<(&str, &Path)>) -> std::process::Child {
-    let mut args = run_args(extra, "300", out);
-    if let Some((tag, dir)) = iox {
-        args.extend(iox_args(tag, dir));
-    }
-    cli::spawn(Path::new(env!("CARGO_BIN_EXE_supervisor")), &args)
 }
 
 #[test]
@@ -99,7 +70,8 @@ fn a_run_stopped_by_sigint_leaves_a_finished_log_up_to_its_last_row() {
     for (tag, extra) in [("in", vec!["--in-process"]), ("mp", vec![])] {
         let dir = tempfile::tempdir().unwrap();
         let out = dir.path().join("int");
-        let child = spawn_300_s(&extra, &out, (tag == "mp").then_some(("int", dir.path())));
+        let iox = (tag == "mp").then_some(("int", dir.path()));
+        let child = cli::spawn_300_s(GROUP, &extra, &out, iox);
         // Once rows are on disk (64 KiB of telemetry.csv: some 20 logged steps).
         wait_for_lines(&out.join("telemetry.csv"), 2, 60);
         sigint(child, tag);
@@ -110,5 +82,5 @@ fn a_run_stopped_by_sigint_leaves_a_finished_log_up_to_its_last_row() {
             "{tag}: {said}"
         );
     }
-    assert_left_nothing("int");
+    cli::assert_left_nothing(GROUP, "int");
 }

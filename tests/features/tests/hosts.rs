@@ -7,10 +7,12 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-use shoal_test_support::{SIGCONT, SIGSTOP, free_port, root, shm_files, stderr};
-
-mod cluster;
-use cluster::*;
+use shoal_test_support::cli::{self, Args};
+use shoal_test_support::cluster::*;
+use shoal_test_support::{
+    SIGCONT, SIGSTOP, final_sha, free_port, key_file, root, shm_files, stderr, summary_json,
+    supervisor_bin,
+};
 
 #[test]
 fn a_ring_across_two_hosts_gives_the_in_process_bits_and_leaves_nothing() {
@@ -29,7 +31,7 @@ fn a_ring_across_two_hosts_gives_the_in_process_bits_and_leaves_nothing() {
     assert!(err.contains("host a: agents 1-2"), "{err}");
     assert!(err.contains("host b: agents 3-5"), "{err}");
     assert!(err.contains("edges between agents cross hosts"), "{err}");
-    assert_eq!(sha(&out), sha(&reference));
+    assert_eq!(final_sha(&out), final_sha(&reference));
     assert_eq!(
         rows(&out.join("telemetry.csv")),
         rows(&reference.join("telemetry.csv"))
@@ -61,7 +63,7 @@ fn a_ring_across_two_hosts_gives_the_in_process_bits_and_leaves_nothing() {
     assert!(o.status.success(), "{}", stderr(&o));
     let reference = tmp.path().join("recall-in-process");
     recall_in_process("2", &weights, &[], &reference);
-    assert_eq!(sha(&recall), sha(&reference));
+    assert_eq!(final_sha(&recall), final_sha(&reference));
     let logs = assert_clean(&mut hosts);
     for l in &logs {
         assert_eq!(l.matches("accepted").count(), 2, "{l}");
@@ -82,7 +84,7 @@ fn the_entry_point_on_two_hosts_gives_the_in_process_bits_in_memory() {
     let file = hosts_file(tmp.path(), &[(&hosts[0], None), (&hosts[1], None)]);
     let mut s = Scenario::paper();
     s.duration_s = 1.0;
-    let plan = shoal_test_support::plan(s, "ring", shoal::model::controller::Mode::Learn, None);
+    let plan = shoal_test_support::learn_plan(s, "ring");
     let run = |backend| {
         Run::new(plan.clone(), backend, Outputs::memory())
             .unwrap()
@@ -119,11 +121,13 @@ fn a_daemon_with_a_key_refuses_links_and_plans_without_it_and_nothing_starts() {
         tmp.path(),
         "host.key",
         b"0123456789abcdef0123456789abcdef\n",
+        0o600,
     );
     let other = key_file(
         tmp.path(),
         "other.key",
         b"fedcba9876543210fedcba9876543210\n",
+        0o600,
     );
     let (hk, ok) = (host_key.to_str().unwrap(), other.to_str().unwrap());
     // zenoh's link authentication (the default with a key): a supervisor with another key,
@@ -163,7 +167,7 @@ fn a_daemon_with_a_key_refuses_links_and_plans_without_it_and_nothing_starts() {
     assert!(o.status.success(), "{}", stderr(&o));
     let table = String::from_utf8_lossy(&o.stdout);
     assert!(table.contains("\nrejected messages: 0\n"), "{table}");
-    assert_eq!(summary(&out)["rejected_messages"]["total"], 0);
+    assert_eq!(summary_json(&out)["rejected_messages"]["total"], 0);
     let logs = assert_clean(&mut gated);
     assert_eq!(logs[0].matches("accepted").count(), 1, "{}", logs[0]);
     // Without the link gate on both sides the daemon reads the plan, and refuses it.
@@ -280,7 +284,7 @@ fn a_ring_over_quic_with_mutual_tls_gives_the_in_process_bits_and_a_stranger_is_
         let logs: Vec<String> = hosts.iter_mut().map(Host::stop).collect();
         panic!("{}\nhost a:\n{}\nhost b:\n{}", stderr(&o), logs[0], logs[1]);
     }
-    assert_eq!(sha(&out), sha(&reference));
+    assert_eq!(final_sha(&out), final_sha(&reference));
     // A supervisor that trusts the hosts' authority but whose own certificate another
     // authority signed is refused by the daemons (mutual TLS): it finds no daemon, and no
     // daemon starts anything.
@@ -367,16 +371,13 @@ fn bad_hosts_files_are_refused_naming_the_key() {
         ),
     )
     .unwrap();
-    let o = supervisor(&[
-        "--topology",
+    let o = on_hosts(
         "topologies/ring.toml",
-        "--duration-s",
         "1",
-        "--out",
-        tmp.path().join("run2").to_str().unwrap(),
-        "--hosts",
-        p.to_str().unwrap(),
-    ]);
+        &p,
+        &tmp.path().join("run2"),
+        &[],
+    );
     let err = stderr(&o);
     assert!(!o.status.success(), "{err}");
     assert!(
@@ -389,7 +390,7 @@ fn bad_hosts_files_are_refused_naming_the_key() {
 #[test]
 fn a_host_killed_mid_run_fails_over_and_the_run_completes_with_every_row() {
     let tmp = tempfile::tempdir().unwrap();
-    let w = learned(tmp.path());
+    let w = cli::learn_weights(tmp.path(), "1");
     let mut hosts = [Host::start("fo9", "a", None), Host::start("fo9", "b", None)];
     let file = hosts_file(tmp.path(), &[(&hosts[0], Some(&[1, 2])), (&hosts[1], None)]);
     let out = tmp.path().join("hosts");
@@ -407,7 +408,7 @@ fn a_host_killed_mid_run_fails_over_and_the_run_completes_with_every_row() {
     assert!(ok, "{err}");
     assert!(err.contains("its agents move: 3->a, 4->a, 5->a"), "{err}");
     assert!(log_b.contains("accepted"), "{log_b}");
-    let s = summary(&out);
+    let s = summary_json(&out);
     let restarts = s["restarts"].as_array().unwrap();
     let mut agents: Vec<u64> = restarts
         .iter()
@@ -424,7 +425,7 @@ fn a_host_killed_mid_run_fails_over_and_the_run_completes_with_every_row() {
     // The tracking metrics are the fault-free run's to 1e-9 m.
     let free = tmp.path().join("fault-free");
     recall_in_process("60", &w, &[], &free);
-    let free = summary(&free);
+    let free = summary_json(&free);
     for (a, b) in s["agents"]
         .as_array()
         .unwrap()
@@ -448,7 +449,7 @@ fn a_host_killed_mid_run_fails_over_and_the_run_completes_with_every_row() {
 #[test]
 fn a_silent_host_is_detected_within_the_lease_and_the_run_completes() {
     let tmp = tempfile::tempdir().unwrap();
-    let w = learned(tmp.path());
+    let w = cli::learn_weights(tmp.path(), "1");
     // A host's silence is noticed within its own lease (its --lease-s, which its zenoh
     // links announce); hosts.toml's is the supervisor's.
     let lease = Duration::from_millis(500);
@@ -493,7 +494,7 @@ fn a_silent_host_is_detected_within_the_lease_and_the_run_completes() {
 #[test]
 fn a_planned_host_loss_gives_the_same_bits_every_time_on_three_hosts() {
     let tmp = tempfile::tempdir().unwrap();
-    let w = learned(tmp.path());
+    let w = cli::learn_weights(tmp.path(), "1");
     let mut hosts = [
         Host::start("kh", "a", None),
         Host::start("kh", "b", None),
@@ -532,8 +533,8 @@ fn a_planned_host_loss_gives_the_same_bits_every_time_on_three_hosts() {
         out
     };
     let (first, second) = (run("first"), run("second"));
-    assert_eq!(sha(&first), sha(&second));
-    let s = summary(&first);
+    assert_eq!(final_sha(&first), final_sha(&second));
+    let s = summary_json(&first);
     assert!(
         s["restarts"]
             .as_array()
@@ -552,7 +553,7 @@ fn a_planned_host_loss_gives_the_same_bits_every_time_on_three_hosts() {
     );
     let reference = tmp.path().join("in-process");
     recall_in_process("3", &w, &kills, &reference);
-    assert_eq!(sha(&first), sha(&reference), "kills {kills:?}");
+    assert_eq!(final_sha(&first), final_sha(&reference), "kills {kills:?}");
     // Bad input is named, and nothing is started.
     for (k, want) in [
         ("d@1", "no host \"d\""),
@@ -616,7 +617,7 @@ fn a_star_and_a_twenty_agent_ring_on_three_hosts_give_the_in_process_bits() {
                 "{topology}: {err}"
             );
         }
-        assert_eq!(sha(&out), sha(&reference), "{topology}");
+        assert_eq!(final_sha(&out), final_sha(&reference), "{topology}");
     }
     assert_clean(&mut hosts);
 }
@@ -647,16 +648,12 @@ fn the_supervisors_death_stops_every_hosts_agents_and_the_hosts_serve_the_next_r
     ];
     let file = hosts_file(tmp.path(), &[(&hosts[0], None), (&hosts[1], None)]);
     let out = tmp.path().join("killed");
-    let mut run = Running::start(&[
-        "--topology",
-        "topologies/ring.toml",
-        "--duration-s",
-        "60",
-        "--hosts",
-        file.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-    ]);
+    let mut run = Running::start(
+        &Args::ring(&out)
+            .duration_s("60")
+            .with(&["--hosts", file.to_str().unwrap()])
+            .to_vec(),
+    );
     wait_until_past(&out, 5, 2.0, DT_S);
     let agents = |h: &Host| {
         let mut p = processes_with(&format!("--iox-prefix\u{0}{}", h.prefix));
@@ -808,28 +805,24 @@ fn hosts_in_two_network_namespaces_over_a_delayed_veth_give_the_in_process_bits(
         .args(["netns", "exec", &ns.names[0]])
         .arg(supervisor_bin())
         .current_dir(root())
-        .args([
-            "--topology",
-            "topologies/ring.toml",
-            "--duration-s",
-            "2",
-            "--quiet",
-            "--out",
-        ])
-        .arg(&out)
-        .arg("--hosts")
-        .arg(&file)
+        .args(
+            Args::ring(&out)
+                .duration_s("2")
+                .with(&["--hosts", file.to_str().unwrap()])
+                .quiet()
+                .to_vec(),
+        )
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", stderr(&o));
-    assert_eq!(sha(&out), sha(&reference));
+    assert_eq!(final_sha(&out), final_sha(&reference));
     assert_clean(&mut hosts);
 }
 
 #[test]
 fn agents_killed_on_a_remote_host_are_restarted_there_with_the_in_process_bits() {
     let tmp = tempfile::tempdir().unwrap();
-    let w = learned(tmp.path());
+    let w = cli::learn_weights(tmp.path(), "1");
     let mut hosts = [
         Host::start("kill", "a", None),
         Host::start("kill", "b", None),
@@ -849,7 +842,7 @@ fn agents_killed_on_a_remote_host_are_restarted_there_with_the_in_process_bits()
     }
     let o = on_hosts("topologies/ring.toml", "3", &file, &out, &extra);
     assert!(o.status.success(), "{}", stderr(&o));
-    let s = summary(&out);
+    let s = summary_json(&out);
     let restarts = s["restarts"].as_array().unwrap();
     assert_eq!(restarts.len(), 3, "{restarts:?}");
     assert!(
@@ -858,7 +851,7 @@ fn agents_killed_on_a_remote_host_are_restarted_there_with_the_in_process_bits()
     );
     let reference = tmp.path().join("in-process");
     recall_in_process("3", &w, &kills, &reference);
-    assert_eq!(sha(&out), sha(&reference));
+    assert_eq!(final_sha(&out), final_sha(&reference));
     // No failover: each host ran its own agents' restarts.
     let logs = assert_clean(&mut hosts);
     for l in &logs {

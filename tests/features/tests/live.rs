@@ -2,40 +2,20 @@
 //! address refused before anything is written.
 
 use std::net::{SocketAddr, TcpListener, TcpStream};
-use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use shoal_test_support::cli::{self, run_args, sigint};
-use shoal_test_support::{bin, check_mcap, command_output, free_port, stderr};
+use shoal_test_support::cli::{self, sigint};
+use shoal_test_support::{check_mcap, free_port, stderr, supervisor};
 
-/// The supervisor, built with the `live` feature (`--workspace --all-features`).
-fn supervisor_bin() -> PathBuf {
-    bin("supervisor")
-}
+/// Test group of the iceoryx2 environments of this file's runs.
+const GROUP: &str = "live";
 
-/// Runs `supervisor ARGS` in the repository root.
-fn supervisor(args: &[&str]) -> std::process::Output {
-    command_output(&supervisor_bin(), args)
-}
-
-/// `supervisor` with [`run_args`], waited for.
-fn run(extra: &[&str], duration_s: &str, out: &Path) -> std::process::Output {
-    cli::run(&supervisor_bin(), extra, duration_s, out)
-}
-
-/// Nothing of the run with iceoryx2 tag `tag` is left in /dev/shm.
-fn assert_left_nothing(tag: &str) {
-    cli::assert_left_nothing("live", tag);
-}
-
-/// A 300 s run in the background (multi-process with `iox` = (tag, dir)).
-fn spawn_300_s(extra: &[&str], out: &Path, iox: Option<(&str, &Path)>) -> std::process::Child {
-    let mut args = run_args(extra, "300", out);
-    if let Some((tag, dir)) = iox {
-        args.extend(cli::iox_args("live", tag, dir));
-    }
-    cli::spawn(&supervisor_bin(), &args)
-}
+/// How long the client waits for a message of the server, s.
+const READ_TIMEOUT_S: u64 = 30;
+/// How long the client tries to connect while the server starts, s.
+const CONNECT_TIMEOUT_S: u64 = 60;
+/// How often the client tries again, ms.
+const CONNECT_POLL_MS: u64 = 50;
 
 /// Connects a Foxglove WebSocket client (subprotocol foxglove.sdk.v1) to `addr`, retrying
 /// while the server starts.
@@ -48,13 +28,14 @@ fn connect(addr: SocketAddr) -> tungstenite::WebSocket<TcpStream> {
             .insert("Sec-WebSocket-Protocol", "foxglove.sdk.v1".parse().unwrap());
         match TcpStream::connect(addr) {
             Ok(s) => {
-                s.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
+                s.set_read_timeout(Some(Duration::from_secs(READ_TIMEOUT_S)))
+                    .unwrap();
                 let (ws, _) = tungstenite::client(req, s).expect("the WebSocket handshake");
                 return ws;
             }
-            Err(e) if t0.elapsed() < Duration::from_secs(60) => {
+            Err(e) if t0.elapsed() < Duration::from_secs(CONNECT_TIMEOUT_S) => {
                 let _ = e;
-                std::thread::sleep(Duration::from_millis(50));
+                std::thread::sleep(Duration::from_millis(CONNECT_POLL_MS));
             }
             Err(e) => panic!("nothing listens on {addr}: {e}"),
         }
@@ -70,7 +51,8 @@ fn a_websocket_client_sees_the_channels_and_the_poses_live() {
         let a = addr.to_string();
         let mut extra = extra.clone();
         extra.extend(["--foxglove", &a]);
-        let child = spawn_300_s(&extra, &out, (tag == "mp").then_some(("live", dir.path())));
+        let iox = (tag == "mp").then_some(("live", dir.path()));
+        let child = cli::spawn_300_s(GROUP, &extra, &out, iox);
         let mut ws = connect(addr);
         // serverInfo, then the advertisement of every channel.
         let mut pose_channel = None;
@@ -114,7 +96,7 @@ fn a_websocket_client_sees_the_channels_and_the_poses_live() {
         sigint(child, tag);
         check_mcap(&out, &["--status", "interrupted"]);
     }
-    assert_left_nothing("live");
+    cli::assert_left_nothing(GROUP, "live");
 }
 
 #[test]
@@ -123,7 +105,7 @@ fn a_busy_live_address_is_refused_before_anything_is_written() {
     let out = dir.path().join("busy");
     let held = TcpListener::bind("127.0.0.1:0").unwrap();
     let addr = held.local_addr().unwrap().to_string();
-    let o = run(&["--in-process", "--foxglove", &addr], "1", &out);
+    let o = cli::run(&["--in-process", "--foxglove", &addr], "1", &out);
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
     assert!(
         stderr(&o).contains(&format!("--foxglove {addr}")),

@@ -12,11 +12,14 @@ use std::time::{Duration, Instant};
 
 use shoal::wire::host::{Down, Up};
 use shoal::wire::sealed;
-use shoal_test_support::stderr;
+use shoal_test_support::cluster::*;
+use shoal_test_support::{cli, final_sha, key_file, stderr, summary_json, supervisor};
 use zenoh::Wait;
 
-mod cluster;
-use cluster::*;
+/// The key file of a sealed run, in `dir`.
+fn run_key(dir: &Path) -> std::path::PathBuf {
+    key_file(dir, "run.key", b"0123456789abcdef0123456789abcdef", 0o600)
+}
 
 /// What a rogue session captured: (key expression, payload), the first `CAP` of them.
 type Captured = Arc<Mutex<Vec<(String, Vec<u8>)>>>;
@@ -150,25 +153,25 @@ fn decodable(captured: &[(String, Vec<u8>)]) -> usize {
 }
 
 /// The 40 s recall run on the ring on the hosts of `file`, named `run_id`, with `extra`.
-fn sealed_recall<'a>(
-    weights: &'a Path,
-    file: &'a Path,
-    out: &'a Path,
-    run_id: &'a str,
-    extra: &[&'a str],
-) -> Vec<&'a str> {
-    let mut a = recall_args("40", weights, file, out);
-    a.extend(["--run-id", run_id]);
-    a.extend_from_slice(extra);
-    a
+fn sealed_recall(
+    weights: &Path,
+    file: &Path,
+    out: &Path,
+    run_id: &str,
+    extra: &[&str],
+) -> Vec<String> {
+    recall_args("40", weights, file, out)
+        .with(&["--run-id", run_id])
+        .with(extra)
+        .to_vec()
 }
 
 /// The rogue against a two-host recall run with `--no-link-auth` (the messages' own
 /// sealing alone holds the run); `encrypt`: with `--encrypt`.
 fn rogue_against_sealed_messages(test: &str, encrypt: bool) {
     let tmp = tempfile::tempdir().unwrap();
-    let key = key_file(tmp.path(), "run.key", b"0123456789abcdef0123456789abcdef");
-    let weights = learned(tmp.path());
+    let key = run_key(tmp.path());
+    let weights = cli::learn_weights(tmp.path(), "1");
     let reference = tmp.path().join("reference");
     recall_in_process("40", &weights, &[], &reference);
     let mut hosts = [
@@ -192,8 +195,12 @@ fn rogue_against_sealed_messages(test: &str, encrypt: bool) {
     let sent = rogue.attack(&run_id);
     let (ok, err) = run.finish();
     assert!(ok, "the run survives the rogue:\n{err}");
-    assert_eq!(sha(&out), sha(&reference), "the rogue changed nothing");
-    let s = summary(&out);
+    assert_eq!(
+        final_sha(&out),
+        final_sha(&reference),
+        "the rogue changed nothing"
+    );
+    let s = summary_json(&out);
     let r = &s["rejected_messages"];
     let total = r["total"].as_u64().unwrap();
     assert!(total > 0, "{r}");
@@ -243,7 +250,7 @@ fn a_rogue_session_reads_nothing_of_an_encrypted_run() {
 #[test]
 fn with_link_authentication_a_rogue_session_cannot_reach_a_daemon() {
     let tmp = tempfile::tempdir().unwrap();
-    let key = key_file(tmp.path(), "run.key", b"0123456789abcdef0123456789abcdef");
+    let key = run_key(tmp.path());
     let mut hosts = [
         Host::start_keyed("gate", "a", &key, &[]),
         Host::start_keyed("gate", "b", &key, &[]),
@@ -267,7 +274,7 @@ fn with_link_authentication_a_rogue_session_cannot_reach_a_daemon() {
             rogue.captured().first()
         );
     }
-    assert_eq!(summary(&out)["rejected_messages"]["total"], 0);
+    assert_eq!(summary_json(&out)["rejected_messages"]["total"], 0);
     drop(rogue);
     assert_clean(&mut hosts);
 }
@@ -326,7 +333,7 @@ fn a_daemon_refuses_an_absurd_plan_and_its_replay_naming_why() {
     use shoal::config::scenario::Scenario;
     use shoal::wire::host::PlanMsg;
     let tmp = tempfile::tempdir().unwrap();
-    let key_path = key_file(tmp.path(), "run.key", b"0123456789abcdef0123456789abcdef");
+    let key_path = run_key(tmp.path());
     let key = sealed::Key::load(&key_path).unwrap();
     let mut hosts = [Host::start_keyed("absurd", "a", &key_path, &[])];
     let cfg = shoal::run::hosts::zenoh_config(
@@ -339,12 +346,7 @@ fn a_daemon_refuses_an_absurd_plan_and_its_replay_naming_why() {
     .unwrap();
     let session = zenoh::open(cfg).wait().unwrap();
     let (zid, hello) = greeting(&session, &key);
-    let plan = shoal_test_support::plan(
-        Scenario::paper(),
-        "ring",
-        shoal::model::controller::Mode::Learn,
-        None,
-    );
+    let plan = shoal_test_support::learn_plan(Scenario::paper(), "ring");
     // The supervisor would refuse to plan this; a plan is bytes from outside the daemon.
     let mut resolved = Resolved::of(&plan);
     resolved.scenario.lattice.points_per_axis = 64;
@@ -401,8 +403,8 @@ fn peak_kib(pid: u32) -> u64 {
 #[test]
 fn a_flood_of_garbage_neither_changes_the_run_nor_grows_memory() {
     let tmp = tempfile::tempdir().unwrap();
-    let key = key_file(tmp.path(), "run.key", b"0123456789abcdef0123456789abcdef");
-    let weights = learned(tmp.path());
+    let key = run_key(tmp.path());
+    let weights = cli::learn_weights(tmp.path(), "1");
     let mut hosts = [
         Host::start_keyed("flood", "a", &key, &["--no-link-auth"]),
         Host::start_keyed("flood", "b", &key, &["--no-link-auth"]),
@@ -439,11 +441,15 @@ fn a_flood_of_garbage_neither_changes_the_run_nor_grows_memory() {
     stop.store(true, std::sync::atomic::Ordering::SeqCst);
     let (sent, took) = flooder.join().unwrap();
     assert!(o.status.success(), "{}", stderr(&o));
-    assert_eq!(sha(&out), sha(&quiet), "the flood changed nothing");
-    let refused = summary(&out)["rejected_messages"]["total"]
+    assert_eq!(
+        final_sha(&out),
+        final_sha(&quiet),
+        "the flood changed nothing"
+    );
+    let refused = summary_json(&out)["rejected_messages"]["total"]
         .as_u64()
         .unwrap();
-    let wall = |d: &Path| summary(d)["wall_s"].as_f64().unwrap();
+    let wall = |d: &Path| summary_json(d)["wall_s"].as_f64().unwrap();
     eprintln!(
         "flood: {sent} messages in {:.2} s ({:.0}/s), {refused} refused and counted; run wall {:.2} s flooded, {:.2} s quiet",
         took.as_secs_f64(),

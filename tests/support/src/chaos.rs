@@ -1,7 +1,6 @@
 //! Killing a run's agent processes from outside, as a crash would: finding them in `/proc`
 //! and SIGKILLing random ones at random moments from a seeded schedule. Used by the fault
 //! tests and the crash-storm bench.
-#![allow(dead_code)]
 
 use std::path::Path;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -11,7 +10,13 @@ use shoal::config::plan::Plan;
 use shoal::output::metrics::Summary;
 use shoal::run::error::RunError;
 use shoal::run::ipc::MultiProcess;
-use shoal_test_support::run_multi_process_with;
+
+use crate::run_multi_process_with;
+
+/// How long a storm waits for its run to reach the first moment to kill, s.
+pub const STORM_START_TIMEOUT_S: u64 = 120;
+/// How often a storm waiting for its run looks again, ms.
+const STORM_POLL_MS: u64 = 2;
 
 /// Draw `i` of the seeded stream `seed` (SplitMix64 of seed + i: counter-based, so the
 /// schedule is the same on every run).
@@ -54,8 +59,7 @@ pub fn agent_pid(run_id: &str, id: u32) -> Option<u32> {
 
 /// SIGKILLs `pid`; whether the signal was delivered (the process existed).
 pub fn kill_9(pid: u32) -> bool {
-    // SAFETY: kill(2) with a pid and a signal number.
-    unsafe { libc::kill(pid as libc::pid_t, libc::SIGKILL) == 0 }
+    crate::signal(pid, crate::SIGKILL)
 }
 
 /// Where a storm is.
@@ -71,8 +75,11 @@ pub enum Phase {
 /// One kill of a storm.
 #[derive(Debug, Clone, Copy)]
 pub struct Kill {
+    /// The agent killed.
     pub agent: u32,
+    /// Its process.
     pub pid: u32,
+    /// When.
     pub at: Instant,
 }
 
@@ -95,10 +102,10 @@ pub fn storm(
         match phase() {
             Phase::Wait => {
                 assert!(
-                    t0.elapsed() < Duration::from_secs(120),
+                    t0.elapsed() < Duration::from_secs(STORM_START_TIMEOUT_S),
                     "the run never got to the storm"
                 );
-                std::thread::sleep(Duration::from_millis(2));
+                std::thread::sleep(Duration::from_millis(STORM_POLL_MS));
                 continue;
             }
             Phase::Done => break,
@@ -123,20 +130,6 @@ pub fn storm(
         }
     }
     kills
-}
-
-/// The steps of each agent's rows in `OUT/telemetry.csv` (index i − 1; rows every step), in
-/// file order: `0..steps` for every agent when no row was lost or duplicated.
-pub fn telemetry_steps(out: &Path, dt_s: f64, agents: usize) -> Vec<Vec<u64>> {
-    let text = std::fs::read_to_string(out.join("telemetry.csv")).unwrap();
-    let mut steps = vec![Vec::new(); agents];
-    for line in text.lines().skip(1) {
-        let mut f = line.split(',');
-        let t: f64 = f.next().unwrap().parse().unwrap();
-        let agent: usize = f.next().unwrap().parse().unwrap();
-        steps[agent - 1].push((t / dt_s).round() as u64);
-    }
-    steps
 }
 
 /// Runs `p` multi-process into `out` while a storm (seed, target kills, delays as in

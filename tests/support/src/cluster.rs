@@ -1,25 +1,28 @@
-//! What the multi-host tests share: host daemons of a test's own (`Host`), hosts files, the
-//! runs to compare with, a supervisor read as it runs (`Running`).
-#![allow(dead_code)]
+//! What the multi-host tests share (tests/features, with the `hosts` feature): host
+//! daemons of a test's own ([`Host`]), hosts files, the runs to compare with, a supervisor
+//! read as it runs ([`Running`]). The binaries are the workspace's, built with the feature
+//! (`--workspace --all-features`).
 
 use std::io::Read;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use shoal_test_support::{
-    SIGTERM, bin, command_output, free_port, free_udp_port, root, shm_files, signal, stderr,
-};
+use crate::cli::Args;
+use crate::{SIGTERM, bin, free_port, free_udp_port, shm_files, signal, supervisor_command};
 
-/// The supervisor, built with the `hosts` feature (`--workspace --all-features`).
-pub fn supervisor_bin() -> PathBuf {
-    bin("supervisor")
-}
-
-/// Runs `supervisor ARGS` in the repository root.
-pub fn supervisor(args: &[&str]) -> std::process::Output {
-    command_output(&supervisor_bin(), args)
-}
+/// The step of the paper's scenario, s (the runs' telemetry: a row per agent per step).
+pub const DT_S: f64 = 0.02;
+/// How long a started daemon may take to listen on its endpoint, s.
+pub const LISTEN_TIMEOUT_S: u64 = 20;
+/// How long a daemon may take to exit after SIGTERM, s.
+pub const STOP_TIMEOUT_S: u64 = 10;
+/// How long a run may take to pass a moment of simulated time ([`wait_until_past`]), s.
+pub const PROGRESS_TIMEOUT_S: u64 = 120;
+/// How long the rest of a finished supervisor's stderr may take to arrive, s.
+pub const DRAIN_TIMEOUT_S: u64 = 5;
+/// How often a wait for a daemon looks again, ms.
+const POLL_MS: u64 = 20;
 
 /// The daemon binary (a workspace build with the `hosts` feature makes it).
 pub fn host_bin() -> PathBuf {
@@ -28,19 +31,26 @@ pub fn host_bin() -> PathBuf {
 
 /// A host daemon of a test, stopped (SIGTERM) and checked when dropped.
 pub struct Host {
+    /// Its name in the hosts file.
     pub name: String,
+    /// The zenoh endpoint it listens on (`tcp/127.0.0.1:PORT`, `quic/…`).
     pub endpoint: String,
+    /// Its iceoryx2 prefix (of this test and host).
     pub prefix: String,
+    /// Its key file.
     pub key: Option<PathBuf>,
     /// The network namespace it runs in (`None`: this one).
     pub netns: Option<String>,
     /// More arguments of the daemon.
     pub extra: Vec<String>,
+    /// The daemon's process while it runs.
     pub child: Option<Child>,
+    /// Its iceoryx2 root and work directory.
     pub dir: tempfile::TempDir,
 }
 
 impl Host {
+    /// A daemon of test `test` on a free loopback port, with key file `key`.
     pub fn start(test: &str, name: &str, key: Option<&Path>) -> Self {
         let endpoint = format!("tcp/127.0.0.1:{}", free_port());
         Self::launch(test, name, endpoint, key, None, &[])
@@ -77,6 +87,7 @@ impl Host {
         Self::launch(test, name, format!("tcp/{ip}:7501"), None, Some(netns), &[])
     }
 
+    /// A daemon of test `test` named `name` on `endpoint`, started.
     pub fn launch(
         test: &str,
         name: &str,
@@ -151,15 +162,16 @@ impl Host {
         };
         while !listening() {
             assert!(
-                t0.elapsed() < Duration::from_secs(20),
+                t0.elapsed() < Duration::from_secs(LISTEN_TIMEOUT_S),
                 "host {} does not listen on {}",
                 self.name,
                 self.endpoint
             );
-            std::thread::sleep(Duration::from_millis(20));
+            std::thread::sleep(Duration::from_millis(POLL_MS));
         }
     }
 
+    /// The daemon's pid.
     pub fn pid(&self) -> u32 {
         self.child.as_ref().expect("it runs").id()
     }
@@ -188,11 +200,11 @@ impl Host {
         let t0 = Instant::now();
         while c.try_wait().unwrap().is_none() {
             assert!(
-                t0.elapsed() < Duration::from_secs(10),
+                t0.elapsed() < Duration::from_secs(STOP_TIMEOUT_S),
                 "host {} did not stop on SIGTERM",
                 self.name
             );
-            std::thread::sleep(Duration::from_millis(20));
+            std::thread::sleep(Duration::from_millis(POLL_MS));
         }
         let mut err = String::new();
         c.stderr.take().unwrap().read_to_string(&mut err).unwrap();
@@ -207,15 +219,6 @@ impl Drop for Host {
             let _ = c.wait();
         }
     }
-}
-
-/// A key file `name` in `dir` holding `bytes`, only its owner may read.
-pub fn key_file(dir: &Path, name: &str, bytes: &[u8]) -> PathBuf {
-    use std::os::unix::fs::PermissionsExt;
-    let p = dir.join(name);
-    std::fs::write(&p, bytes).unwrap();
-    std::fs::set_permissions(&p, std::fs::Permissions::from_mode(0o600)).unwrap();
-    p
 }
 
 /// hosts.toml for `hosts`, with each host's agents as given (`None`: partitioned).
@@ -235,14 +238,12 @@ pub fn hosts_file(dir: &Path, hosts: &[(&Host, Option<&[u32]>)]) -> PathBuf {
     p
 }
 
-pub fn sha(dir: &Path) -> String {
-    let s: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
-    s["final_state_sha256"].as_str().unwrap().to_string()
-}
-
+/// The lines of `file`, which must be there.
 pub fn rows(file: &Path) -> usize {
-    std::fs::read_to_string(file).unwrap().lines().count()
+    std::fs::read_to_string(file)
+        .unwrap_or_else(|e| panic!("{}: {e}", file.display()))
+        .lines()
+        .count()
 }
 
 /// The in-process run of `topology` for `duration` s into `out`.
@@ -250,20 +251,15 @@ pub fn in_process(topology: &str, duration: &str, out: &Path) {
     in_process_with(topology, duration, out, &[]);
 }
 
+/// The in-process run of `topology` for `duration` s into `out`, with `extra` arguments; it
+/// must succeed.
 pub fn in_process_with(topology: &str, duration: &str, out: &Path, extra: &[&str]) {
-    let mut args = vec![
-        "--in-process",
-        "--topology",
-        topology,
-        "--duration-s",
-        duration,
-        "--quiet",
-        "--out",
-        out.to_str().unwrap(),
-    ];
-    args.extend_from_slice(extra);
-    let o = supervisor(&args);
-    assert!(o.status.success(), "{}", stderr(&o));
+    Args::new(topology, out)
+        .duration_s(duration)
+        .in_process()
+        .with(extra)
+        .quiet()
+        .succeed();
 }
 
 /// The run of `topology` on `hosts` into `out`.
@@ -274,20 +270,15 @@ pub fn on_hosts(
     out: &Path,
     extra: &[&str],
 ) -> std::process::Output {
-    let mut args = vec![
-        "--topology",
-        topology,
-        "--duration-s",
-        duration,
-        "--out",
-        out.to_str().unwrap(),
-        "--hosts",
-        hosts.to_str().unwrap(),
-    ];
-    args.extend_from_slice(extra);
-    supervisor(&args)
+    Args::new(topology, out)
+        .duration_s(duration)
+        .with(&["--hosts", hosts.to_str().unwrap()])
+        .with(extra)
+        .output()
 }
 
+/// Stops every daemon of `hosts` and checks that none left anything in /dev/shm; returns
+/// what each printed.
 pub fn assert_clean(hosts: &mut [Host]) -> Vec<String> {
     let logs: Vec<String> = hosts.iter_mut().map(Host::stop).collect();
     for h in hosts.iter() {
@@ -307,27 +298,9 @@ pub fn with_lease(file: &Path, lease_s: f64) {
     std::fs::write(file, format!("lease_s = {lease_s}\n{text}")).unwrap();
 }
 
-/// W̄ of a 1 s learning run on the ring (in-process), what restarted agents reload.
-pub fn learned(dir: &Path) -> PathBuf {
-    let out = dir.join("learn");
-    in_process("topologies/ring.toml", "1", &out);
-    out.join("weights")
-}
-
-pub fn summary(dir: &Path) -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap()
-}
-
-/// Every step of every agent is in telemetry.csv once (h = [`DT_S`]).
+/// Every step of every agent is in telemetry.csv once, in any order (h = [`DT_S`]).
 pub fn assert_every_step_once(out: &Path, steps: u64, agents: usize) {
-    let mut seen = vec![Vec::new(); agents];
-    let text = std::fs::read_to_string(out.join("telemetry.csv")).unwrap();
-    for line in text.lines().skip(1) {
-        let mut f = line.split(',');
-        let t: f64 = f.next().unwrap().parse().unwrap();
-        let a: usize = f.next().unwrap().parse().unwrap();
-        seen[a - 1].push((t / DT_S).round() as u64);
-    }
+    let mut seen = crate::telemetry_steps(out, DT_S, agents);
     let want: Vec<u64> = (0..steps).collect();
     for (idx, st) in seen.iter_mut().enumerate() {
         st.sort_unstable();
@@ -341,39 +314,31 @@ pub fn assert_every_step_once(out: &Path, steps: u64, agents: usize) {
 
 /// The arguments of the recall run on the ring of `duration` s on the hosts of `file`, with
 /// W̄ `weights`, into `out`.
-pub fn recall_args<'a>(
-    duration: &'a str,
-    weights: &'a Path,
-    file: &'a Path,
-    out: &'a Path,
-) -> Vec<&'a str> {
-    vec![
-        "--topology",
-        "topologies/ring.toml",
-        "--duration-s",
-        duration,
+pub fn recall_args(duration: &str, weights: &Path, file: &Path, out: &Path) -> Args {
+    Args::ring(out).duration_s(duration).with(&[
         "--mode",
         "recall",
         "--weights",
         weights.to_str().unwrap(),
         "--hosts",
         file.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-    ]
+    ])
 }
 
 /// A supervisor running in the background, its stderr read line by line as it comes.
 pub struct Running {
+    /// The supervisor.
     pub child: Child,
+    /// Its stderr's lines as they come, with when they came.
     pub lines: std::sync::mpsc::Receiver<(Instant, String)>,
+    /// The lines read so far.
     pub seen: Vec<String>,
 }
 
 impl Running {
-    pub fn start(args: &[&str]) -> Self {
-        let mut child = Command::new(supervisor_bin())
-            .current_dir(root())
+    /// `supervisor ARGS` in the background.
+    pub fn start<S: AsRef<std::ffi::OsStr>>(args: &[S]) -> Self {
+        let mut child = supervisor_command()
             .args(args)
             .stdin(Stdio::null())
             .stdout(Stdio::null())
@@ -399,7 +364,7 @@ impl Running {
 
     /// The recall run on the ring of `duration` s on the hosts of `file`, with W̄ `weights`.
     pub fn recall_on_hosts(duration: &str, weights: &Path, file: &Path, out: &Path) -> Self {
-        Self::start(&recall_args(duration, weights, file, out))
+        Self::start(&recall_args(duration, weights, file, out).to_vec())
     }
 
     /// When the first line containing `what` came (within `timeout`).
@@ -426,7 +391,10 @@ impl Running {
     /// Waits for the end; whether it succeeded, and all it printed.
     pub fn finish(mut self) -> (bool, String) {
         let ok = self.child.wait().unwrap().success();
-        while let Ok((_, l)) = self.lines.recv_timeout(Duration::from_secs(5)) {
+        while let Ok((_, l)) = self
+            .lines
+            .recv_timeout(Duration::from_secs(DRAIN_TIMEOUT_S))
+        {
             self.seen.push(l);
         }
         (ok, self.seen.join("\n"))
@@ -436,7 +404,7 @@ impl Running {
 /// Waits until the run writing into `out` has passed `t_s` simulated seconds.
 pub fn wait_until_past(out: &Path, agents: usize, t_s: f64, dt_s: f64) {
     let lines = 1 + agents * (t_s / dt_s) as usize;
-    shoal_test_support::wait_for_lines(&out.join("telemetry.csv"), lines, 120);
+    crate::wait_for_lines(&out.join("telemetry.csv"), lines, PROGRESS_TIMEOUT_S);
     assert!(
         rows(&out.join("telemetry.csv")) >= lines,
         "the run did not pass {t_s} s"
@@ -445,25 +413,14 @@ pub fn wait_until_past(out: &Path, agents: usize, t_s: f64, dt_s: f64) {
 
 /// The in-process recall run on the ring with `kills`, into `out`.
 pub fn recall_in_process(duration: &str, weights: &Path, kills: &[String], out: &Path) {
-    let mut args = vec![
-        "--in-process",
-        "--topology",
-        "topologies/ring.toml",
-        "--duration-s",
-        duration,
-        "--quiet",
-        "--mode",
-        "recall",
-        "--weights",
-        weights.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-    ];
-    for k in kills {
-        args.extend(["--kill", k.as_str()]);
-    }
-    let o = supervisor(&args);
-    assert!(o.status.success(), "{}", stderr(&o));
+    let kills: Vec<&str> = kills.iter().flat_map(|k| ["--kill", k.as_str()]).collect();
+    Args::ring(out)
+        .duration_s(duration)
+        .in_process()
+        .quiet()
+        .with(&["--mode", "recall", "--weights", weights.to_str().unwrap()])
+        .with(&kills)
+        .succeed();
 }
 
 /// The restarts of summary.json as `--kill AGENT@T` arguments.
@@ -478,5 +435,3 @@ pub fn restarts_as_kills(s: &serde_json::Value, dt_s: f64) -> Vec<String> {
         })
         .collect()
 }
-
-pub const DT_S: f64 = 0.02;

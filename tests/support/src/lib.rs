@@ -2,8 +2,11 @@
 //! repository and the built binaries are, the shipped topologies and plans on them, runs
 //! through the library's entry point, learned W̄ to restart agents with, an isolated
 //! iceoryx2 environment, free loopback ports, signals to processes, and the Python checks of
-//! `run.mcap`.
+//! `run.mcap`. The `supervisor`'s command lines are [`cli`], sweep files and tables
+//! [`sweep`], agents killed from outside [`chaos`], host daemons of a multi-host test
+//! [`cluster`].
 
+use std::ffi::OsStr;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::time::Duration;
@@ -18,6 +21,16 @@ use shoal::run::error::RunError;
 use shoal::run::ipc::{IpcOptions, MultiProcess};
 use shoal::run::{Backend, Run};
 use shoal::world::topology::Topology;
+
+pub mod chaos;
+pub mod cli;
+pub mod cluster;
+pub mod sweep;
+
+/// The step timeout of the tests' multi-process runs ([`Iox::mp`]), s.
+pub const STEP_TIMEOUT_S: u64 = 20;
+/// How often the helpers that wait for a file or a process look again, ms.
+pub const POLL_MS: u64 = 10;
 
 /// The repository root (where the shipped scenarios and topologies are, and where the
 /// binaries' tests run their commands).
@@ -56,12 +69,29 @@ pub fn bin(name: &str) -> PathBuf {
 }
 
 /// Runs `bin ARGS` in the repository root.
-pub fn command_output(bin: &Path, args: &[&str]) -> Output {
+pub fn command_output<S: AsRef<OsStr>>(bin: &Path, args: &[S]) -> Output {
     Command::new(bin)
         .current_dir(root())
         .args(args)
         .output()
         .unwrap_or_else(|e| panic!("{} runs: {e}", bin.display()))
+}
+
+/// The built `supervisor` (whatever features the build gave it).
+pub fn supervisor_bin() -> PathBuf {
+    bin("supervisor")
+}
+
+/// The `supervisor` as a command to be given its arguments, in the repository root.
+pub fn supervisor_command() -> Command {
+    let mut c = Command::new(supervisor_bin());
+    c.current_dir(root());
+    c
+}
+
+/// Runs `supervisor ARGS` in the repository root.
+pub fn supervisor<S: AsRef<OsStr>>(args: &[S]) -> Output {
+    command_output(&supervisor_bin(), args)
 }
 
 /// What a command printed on stderr.
@@ -78,18 +108,49 @@ pub fn shm_files(prefix: &str) -> Vec<String> {
         .collect()
 }
 
+/// How many lines `file` has (none if it cannot be read).
+pub fn line_count(file: &Path) -> usize {
+    std::fs::read_to_string(file)
+        .map(|t| t.lines().count())
+        .unwrap_or(0)
+}
+
 /// Waits until `file` has at least `lines` lines (a run's CSV as it is written), for at most
 /// `timeout_s`.
 pub fn wait_for_lines(file: &Path, lines: usize, timeout_s: u64) {
     let t0 = std::time::Instant::now();
-    let count = || {
-        std::fs::read_to_string(file)
-            .map(|t| t.lines().count())
-            .unwrap_or(0)
-    };
-    while count() < lines && t0.elapsed().as_secs() < timeout_s {
-        std::thread::sleep(Duration::from_millis(10));
+    while line_count(file) < lines && t0.elapsed().as_secs() < timeout_s {
+        std::thread::sleep(Duration::from_millis(POLL_MS));
     }
+}
+
+/// `summary.json` of the run directory `dir`.
+pub fn summary_json(dir: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(dir.join("summary.json"))
+        .unwrap_or_else(|e| panic!("{}/summary.json: {e}", dir.display()));
+    serde_json::from_str(&text).expect("summary.json is JSON")
+}
+
+/// The final state's SHA-256 in the run directory `dir`'s summary.json.
+pub fn final_sha(dir: &Path) -> String {
+    summary_json(dir)["final_state_sha256"]
+        .as_str()
+        .expect("final_state_sha256")
+        .to_string()
+}
+
+/// The steps of each agent's rows in `OUT/telemetry.csv` (index i − 1; rows every step of
+/// `dt_s`), in file order: `0..steps` for every agent when no row was lost or duplicated.
+pub fn telemetry_steps(out: &Path, dt_s: f64, agents: usize) -> Vec<Vec<u64>> {
+    let text = std::fs::read_to_string(out.join("telemetry.csv")).expect("telemetry.csv");
+    let mut steps = vec![Vec::new(); agents];
+    for line in text.lines().skip(1) {
+        let mut f = line.split(',');
+        let t: f64 = f.next().unwrap().parse().unwrap();
+        let agent: usize = f.next().unwrap().parse().unwrap();
+        steps[agent - 1].push((t / dt_s).round() as u64);
+    }
+    steps
 }
 
 /// Runs supervisor/tests/check_mcap.py on a run directory with `args` (`--status S`,
@@ -122,15 +183,24 @@ fn python_check(script: &str, run: &Path, args: &[&str], packages: &str) -> Stri
     out
 }
 
-/// A learning plan for `s` on a shipped topology.
+/// A learning plan for `s` on the shipped topology `topo`.
 pub fn learn_plan(s: Scenario, topo: &str) -> Plan {
-    plan(s, topo, Mode::Learn, None)
+    plan_on(s, topo, Mode::Learn, None)
 }
 
-/// A plan for `scenario` on a shipped topology.
-pub fn plan(scenario: Scenario, topo: &str, mode: Mode, weights: Option<&Path>) -> Plan {
+/// A plan for `scenario` on the shipped topology `topo` (`"ring"`), in `mode` with W̄ from
+/// `weights`.
+pub fn plan_on(scenario: Scenario, topo: &str, mode: Mode, weights: Option<&Path>) -> Plan {
     let (t, tsrc) = topology(topo);
     Plan::new(scenario, PAPER_SOURCE, t, &tsrc, mode, weights).expect("valid plan")
+}
+
+/// The paper's scenario for `duration_s` on the shipped ring, in `mode` with W̄ from
+/// `weights`.
+pub fn paper_ring_plan(mode: Mode, duration_s: f64, weights: Option<&Path>) -> Plan {
+    let mut s = Scenario::paper();
+    s.duration_s = duration_s;
+    plan_on(s, "ring", mode, weights)
 }
 
 /// The outputs the tests' runs write into `out`: every file, but not the figures.
@@ -200,11 +270,11 @@ impl Iox {
         Self { opts, _root: root }
     }
 
-    /// Multi-process options in this environment, the built `agent` binary, a 20 s step
-    /// timeout.
+    /// Multi-process options in this environment, the built `agent` binary, a step timeout of
+    /// [`STEP_TIMEOUT_S`].
     pub fn mp(&self) -> MultiProcess {
         let mut mp = MultiProcess::new(bin("agent"), self.opts.clone());
-        mp.step_timeout = Duration::from_secs(20);
+        mp.step_timeout = Duration::from_secs(STEP_TIMEOUT_S);
         mp
     }
 
@@ -216,18 +286,26 @@ impl Iox {
             .into_iter()
             .filter(|n| !n.ends_with("global_mgmt"))
             .collect();
-        let root = self.opts.root.clone().expect("a root");
-        for sub in ["services", "nodes"] {
-            if let Ok(rd) = std::fs::read_dir(root.join(sub)) {
-                left.extend(rd.filter_map(|e| {
-                    e.ok()
-                        .map(|e| format!("{sub}/{}", e.file_name().to_string_lossy()))
-                }));
-            }
-        }
+        left.extend(iox_root_leftovers(&self.opts.root.clone().expect("a root")));
         left.sort();
         left
     }
+}
+
+/// What is left in the `services/` and `nodes/` folders of the iceoryx2 root `root`
+/// (`services/NAME`, …), sorted.
+pub fn iox_root_leftovers(root: &Path) -> Vec<String> {
+    let mut left = Vec::new();
+    for sub in ["services", "nodes"] {
+        if let Ok(rd) = std::fs::read_dir(root.join(sub)) {
+            left.extend(rd.filter_map(|e| {
+                e.ok()
+                    .map(|e| format!("{sub}/{}", e.file_name().to_string_lossy()))
+            }));
+        }
+    }
+    left.sort();
+    left
 }
 
 impl Drop for Iox {
@@ -243,13 +321,11 @@ impl Drop for Iox {
 /// written to `dir/learn/`: returns `dir/learn/weights`, what restarted agents and recall
 /// runs reload.
 pub fn learn_weights(dir: &Path, duration_s: f64) -> PathBuf {
-    let mut s = Scenario::paper();
-    s.duration_s = duration_s;
     let out = dir.join("learn");
     let mut outputs = Outputs::summary_only(&out);
     outputs.weights = true;
     Run::new(
-        plan(s, "ring", Mode::Learn, None),
+        paper_ring_plan(Mode::Learn, duration_s, None),
         Backend::InProcess,
         outputs,
     )
@@ -283,6 +359,16 @@ pub fn zero_knowledge(s: &Scenario) -> Knowledge {
     }
 }
 
+/// A key file `name` in `dir` holding `bytes`, with permissions `mode` (`0o600`: only its
+/// owner may read it, as shoal asks of a key file).
+pub fn key_file(dir: &Path, name: &str, bytes: &[u8], mode: u32) -> PathBuf {
+    use std::os::unix::fs::PermissionsExt;
+    let p = dir.join(name);
+    std::fs::write(&p, bytes).unwrap();
+    std::fs::set_permissions(&p, std::fs::Permissions::from_mode(mode)).unwrap();
+    p
+}
+
 /// A TCP port on 127.0.0.1 that nobody listened on a moment ago.
 pub fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0")
@@ -306,74 +392,3 @@ pub fn signal(pid: u32, sig: i32) -> bool {
 }
 
 pub use libc::{SIGCONT, SIGINT, SIGKILL, SIGSTOP, SIGTERM};
-
-/// The command lines of the `supervisor` tests: a run of the paper's scenario on the ring.
-pub mod cli {
-    use std::path::Path;
-    use std::process::{Child, Command, Stdio};
-
-    /// `--topology topologies/ring.toml --duration-s T EXTRA… --out OUT --quiet`.
-    pub fn run_args(extra: &[&str], duration_s: &str, out: &Path) -> Vec<String> {
-        let mut a: Vec<String> = [
-            "--topology",
-            "topologies/ring.toml",
-            "--duration-s",
-            duration_s,
-        ]
-        .iter()
-        .chain(extra)
-        .map(|s| s.to_string())
-        .collect();
-        a.extend(["--out".into(), out.display().to_string(), "--quiet".into()]);
-        a
-    }
-
-    /// `bin` with [`run_args`], waited for.
-    pub fn run(bin: &Path, extra: &[&str], duration_s: &str, out: &Path) -> std::process::Output {
-        let args = run_args(extra, duration_s, out);
-        super::command_output(bin, &args.iter().map(String::as_str).collect::<Vec<_>>())
-    }
-
-    /// Nothing of test group `group`'s run `tag` is left in /dev/shm.
-    pub fn assert_left_nothing(group: &str, tag: &str) {
-        assert_eq!(
-            super::shm_files(&iox_prefix(group, tag)),
-            Vec::<String>::new(),
-            "{group}/{tag}: left in /dev/shm"
-        );
-    }
-
-    /// The iceoryx2 prefix of test group `group`'s run `tag` in this process.
-    pub fn iox_prefix(group: &str, tag: &str) -> String {
-        format!("shoal_{group}{}_{tag}_", std::process::id())
-    }
-
-    /// An isolated iceoryx2 prefix, root (under `dir`) and run id for a multi-process run.
-    pub fn iox_args(group: &str, tag: &str, dir: &Path) -> Vec<String> {
-        vec![
-            "--iox-prefix".into(),
-            iox_prefix(group, tag),
-            "--iox-root".into(),
-            dir.join("iox").display().to_string(),
-            "--run-id".into(),
-            format!("{group}-{tag}"),
-        ]
-    }
-
-    /// `bin ARGS` in the repository root, in the background, its stderr piped.
-    pub fn spawn(bin: &Path, args: &[String]) -> Child {
-        Command::new(bin)
-            .current_dir(super::root())
-            .args(args)
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap_or_else(|e| panic!("{} starts: {e}", bin.display()))
-    }
-
-    /// SIGINT to `child`, which must stop with 130 (`what` names it in the failure).
-    pub fn sigint(child: Child, what: &str) {
-        assert!(super::signal(child.id(), super::SIGINT), "{what}: SIGINT");
-        let o = child.wait_with_output().expect("the child ends");
-        assert_eq!(o.status.code(), Some(130), "{what}: {}", super::stderr(&o));
-    }
-}
