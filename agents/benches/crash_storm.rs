@@ -10,11 +10,14 @@
 //!
 //! `cargo bench -p shoal-agent --bench crash_storm -- --kills 100`
 
+use std::path::Path;
 use std::time::{Duration, Instant};
 
 use clap::Parser;
 use shoal::config::faults::{Faults, Reason, RejoinObserver};
+use shoal::config::plan::Plan;
 use shoal::model::controller::Mode;
+use shoal::output::metrics::Summary;
 use shoal_test_support::{
     Iox, chaos, learn_weights, paper_ring_plan, run_in_process, telemetry_steps,
 };
@@ -46,6 +49,9 @@ fn median(v: &mut [f64]) -> f64 {
     v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
 }
 
+/// The step timeout of the storm's run, s: a replacement's first step includes its start.
+const STEP_TIMEOUT_S: u64 = 60;
+
 fn main() {
     let args = Args::parse();
     let [lo, hi] = args.delay_ms[..] else {
@@ -69,9 +75,8 @@ fn main() {
     let iox = Iox::new("storm");
     let mut mp = iox.mp();
     mp.weights_dir = Some(w.clone());
-    mp.step_timeout = Duration::from_secs(60);
+    mp.step_timeout = Duration::from_secs(STEP_TIMEOUT_S);
     let out = dir.path().join("multi");
-    let dt = p.scenario.dt_s;
     let started = Instant::now();
     let (summary, kills) = chaos::run_with_storm(
         &p,
@@ -90,23 +95,45 @@ fn main() {
         args.seed,
         kills.len()
     );
+    let bystanders = print_agents(&kills, &summary);
+    let not_crashed = summary
+        .restarts
+        .iter()
+        .filter(|r| r.reason != Reason::Crashed)
+        .count();
+    print_restart_times(&summary);
+    let bad_rows = print_telemetry(&out, &p);
+    print_against_reference(&summary, &reference);
+    println!(
+        "bystanders (exits without a kill): {bystanders}; restarts not for a crash: {not_crashed}"
+    );
+    let left = iox.leftovers();
+    println!("left in /dev/shm and the iceoryx2 root: {left:?}");
+    if bystanders > 0 || not_crashed > 0 || !bad_rows.is_empty() || !left.is_empty() {
+        std::process::exit(1);
+    }
+}
+
+/// Prints each agent's kills, restarts and attempts; returns the bystanders (attempts
+/// beyond the kills: exits without one).
+fn print_agents(kills: &[chaos::Kill], summary: &Summary) -> u32 {
     println!(
         "{:>5} {:>6} {:>9} {:>9} {:>10}",
         "agent", "kills", "restarts", "attempts", "bystander"
     );
     let mut bystanders = 0;
     for id in 1..=AGENTS {
-        let (killed, attempts) = chaos::kills_and_attempts(&kills, &summary, id);
+        let (killed, attempts) = chaos::kills_and_attempts(kills, summary, id);
         let restarts = summary.restarts.iter().filter(|r| r.agent == id).count();
         let extra = attempts.saturating_sub(killed);
         bystanders += extra;
         println!("{id:>5} {killed:>6} {restarts:>9} {attempts:>9} {extra:>10}");
     }
-    let not_crashed = summary
-        .restarts
-        .iter()
-        .filter(|r| r.reason != Reason::Crashed)
-        .count();
+    bystanders
+}
+
+/// Prints the restarts' times from kill to rejoined.
+fn print_restart_times(summary: &Summary) {
     let mut ms: Vec<f64> = summary
         .restarts
         .iter()
@@ -129,10 +156,14 @@ fn main() {
         median(&mut first),
         summary.restarts.len() - first.len()
     );
+}
 
+/// Prints whether every step of every agent is in `out`'s telemetry once; returns the
+/// agents whose rows were lost or duplicated.
+fn print_telemetry(out: &Path, p: &Plan) -> Vec<usize> {
     let steps = p.scenario.steps();
     let want: Vec<u64> = (0..steps).collect();
-    let bad_rows: Vec<usize> = telemetry_steps(&out, dt, AGENTS as usize)
+    let bad_rows: Vec<usize> = telemetry_steps(out, p.scenario.dt_s, AGENTS as usize)
         .iter()
         .enumerate()
         .filter(|(_, s)| **s != want)
@@ -146,6 +177,12 @@ fn main() {
             format!("rows lost or duplicated for agents {bad_rows:?}")
         }
     );
+    bad_rows
+}
+
+/// Prints the tracking metrics' largest difference from the fault-free run, and whether the
+/// final state kept its bits.
+fn print_against_reference(summary: &Summary, reference: &Summary) {
     let (mut d_rms, mut d_max) = (0.0f64, 0.0f64);
     for (a, b) in summary.agents.iter().zip(&reference.agents) {
         d_rms = d_rms.max((a.tracking_rms_m - b.tracking_rms_m).abs());
@@ -162,12 +199,4 @@ fn main() {
             "differs from"
         }
     );
-    println!(
-        "bystanders (exits without a kill): {bystanders}; restarts not for a crash: {not_crashed}"
-    );
-    let left = iox.leftovers();
-    println!("left in /dev/shm and the iceoryx2 root: {left:?}");
-    if bystanders > 0 || not_crashed > 0 || !bad_rows.is_empty() || !left.is_empty() {
-        std::process::exit(1);
-    }
 }
