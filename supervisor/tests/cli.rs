@@ -6,8 +6,8 @@ use std::time::{Duration, Instant};
 
 use shoal_test_support::cli::{self, Args, assert_agent_built};
 use shoal_test_support::{
-    SIGINT, SIGTERM, check_mcap, root, signal, stderr, summary_json, supervisor,
-    supervisor_command, wait_for_lines,
+    SIGINT, SIGTERM, check_mcap, iox_root_leftovers, root, signal, stderr, summary_json,
+    supervisor, supervisor_command, wait_for_lines,
 };
 
 /// Test group of the iceoryx2 environments of this file's runs.
@@ -848,11 +848,16 @@ fn a_killed_supervisor_takes_its_agents_with_it_and_the_next_run_starts_cleanly(
         "the agents took {gone:?} to follow their supervisor"
     );
     // The next run with the same prefix, root and run id starts cleanly and, done, leaves
-    // nothing behind.
+    // nothing behind: nothing in /dev/shm, nothing of the killed run's in the iceoryx2 root
+    // (the root itself was there before the run, which keeps it).
     let again = dir.path().join("second");
     mp_args("topologies/ring.toml", "0.3", &again, tag, dir.path()).succeed();
     assert!(again.join("summary.json").is_file());
-    assert_left_nothing(tag, dir.path());
+    cli::assert_left_nothing(GROUP, tag);
+    assert_eq!(
+        iox_root_leftovers(&dir.path().join("iox")),
+        Vec::<String>::new()
+    );
 }
 
 #[test]
