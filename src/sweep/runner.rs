@@ -17,6 +17,7 @@ use crate::model::weights::write_atomic;
 use crate::output::Outputs;
 use crate::output::metrics::Summary;
 use crate::run::error::RunError;
+use crate::run::ipc::service::Existing;
 use crate::run::ipc::{IpcOptions, MultiProcess};
 use crate::run::signals::Watch;
 use crate::run::{Backend, Run};
@@ -403,7 +404,15 @@ pub fn run(
     if !part {
         write_csv(sweep, &opts.out, &outcomes)?;
     }
-    run_todo(sweep, opts, &plans, &todo, &mut outcomes, progress)?;
+    let shared = shared_ipc(opts);
+    let ran = run_todo(sweep, opts, &plans, &todo, &mut outcomes, progress);
+    if let Some((ipc, before)) = shared {
+        // Each run cleaned up after its own agents (and said what it could not); a run
+        // keeps the folders that were there when it started, which a run beside it may have
+        // made: the sweep removes those it made.
+        let _ = ipc.remove_isolated_leftovers(before);
+    }
+    ran?;
     progress.done();
     let finished = outcomes.iter().filter(|o| o.is_some()).count();
     if let Some(signal) = opts.watch.requested() {
@@ -438,6 +447,19 @@ pub fn run(
         wall_s: started.elapsed().as_secs_f64(),
         files,
     })
+}
+
+/// The iceoryx2 prefix and root the runs of a multi-process sweep share, and which of the
+/// root's folders were there before the sweep.
+fn shared_ipc(opts: &Options) -> Option<(IpcOptions, Existing)> {
+    let a = opts.multi_process.as_ref()?;
+    let ipc = IpcOptions {
+        run_id: "sweep".into(),
+        prefix: a.prefix.clone(),
+        root: a.root.clone(),
+    };
+    let before = ipc.existing();
+    Some((ipc, before))
 }
 
 /// How often a sweep's progress is told the work done while no run finishes, ms.
