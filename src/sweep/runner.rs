@@ -17,6 +17,7 @@ use crate::model::weights::write_atomic;
 use crate::output::Outputs;
 use crate::output::metrics::Summary;
 use crate::run::error::RunError;
+use crate::run::ipc::service::Existing;
 use crate::run::ipc::{IpcOptions, MultiProcess};
 use crate::run::signals::Watch;
 use crate::run::{Backend, Run};
@@ -485,7 +486,6 @@ pub fn run(
     progress: &mut dyn Progress,
 ) -> Result<Finished, SweepError> {
     let started = Instant::now();
-    let points = sweep.points();
     let Begun {
         plans,
         mut outcomes,
@@ -494,7 +494,7 @@ pub fn run(
     let part = opts.select.is_part();
     // From here on SIGINT/SIGTERM stop the runs at their next step.
     opts.watch.arm();
-    let selected = (0..points.len()).filter(|&i| opts.select.has(i)).count();
+    let selected = (0..outcomes.len()).filter(|&i| opts.select.has(i)).count();
     let skipped = outcomes.iter().filter(|o| o.is_some()).count();
     let total_work: u64 = todo
         .iter()
@@ -504,6 +504,8 @@ pub fn run(
     if !part {
         write_csv(sweep, &opts.out, &outcomes)?;
     }
+    let shared = shared_ipc(opts);
+    let points = sweep.points();
     let runs = Runs {
         sweep,
         opts,
@@ -511,7 +513,14 @@ pub fn run(
         points: &points,
         todo: &todo,
     };
-    runs.run(&mut outcomes, progress)?;
+    let ran = runs.run(&mut outcomes, progress);
+    if let Some((ipc, before)) = shared {
+        // Each run cleaned up after its own agents (and said what it could not); a run
+        // keeps the folders that were there when it started, which a run beside it may have
+        // made: the sweep removes those it made.
+        let _ = ipc.remove_isolated_leftovers(before);
+    }
+    ran?;
     progress.done();
     let finished = outcomes.iter().filter(|o| o.is_some()).count();
     if let Some(signal) = opts.watch.requested() {
@@ -546,6 +555,19 @@ pub fn run(
         wall_s: started.elapsed().as_secs_f64(),
         files,
     })
+}
+
+/// The iceoryx2 prefix and root the runs of a multi-process sweep share, and which of the
+/// root's folders were there before the sweep.
+fn shared_ipc(opts: &Options) -> Option<(IpcOptions, Existing)> {
+    let a = opts.multi_process.as_ref()?;
+    let ipc = IpcOptions {
+        run_id: "sweep".into(),
+        prefix: a.prefix.clone(),
+        root: a.root.clone(),
+    };
+    let before = ipc.existing();
+    Some((ipc, before))
 }
 
 /// Runs point `index` of `sweep` into `opts.out` as a part of the sweep does (the unit of

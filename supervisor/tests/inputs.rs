@@ -1,21 +1,8 @@
 //! What a new user gives the `supervisor` besides a scenario file: `--seed`, `--set`, the
 //! options of features the build lacks, an iceoryx2 root of their own.
 
-mod common;
-
-use common::{shm_files, stderr, supervisor};
-use shoal_test_support::cli::{iox_prefix, run_args};
-
-/// summary.json of a run directory.
-fn summary(out: &std::path::Path) -> serde_json::Value {
-    let text = std::fs::read_to_string(out.join("summary.json"))
-        .unwrap_or_else(|e| panic!("{}/summary.json: {e}", out.display()));
-    serde_json::from_str(&text).unwrap()
-}
-
-fn args(a: &[String]) -> Vec<&str> {
-    a.iter().map(String::as_str).collect()
-}
+use shoal_test_support::cli::{self, iox_prefix, run_args};
+use shoal_test_support::{root, shm_files, stderr, summary_json, supervisor_command};
 
 #[test]
 fn seed_and_set_change_the_run_as_the_scenario_keys_do() {
@@ -24,13 +11,13 @@ fn seed_and_set_change_the_run_as_the_scenario_keys_do() {
     let run = |extra: &[&str], name: &str| {
         let out = dir.path().join(name);
         let all: Vec<&str> = acoustic.iter().chain(extra).copied().collect();
-        let o = supervisor(&args(&run_args(&all, "2", &out)));
+        let o = cli::run(&all, "2", &out);
         assert!(o.status.success(), "{name}: {}", stderr(&o));
-        summary(&out)
+        summary_json(&out)
     };
     let given = run(&["--seed", "3", "--set", "channel.loss=0.3"], "given");
     // The same keys written into the scenario file.
-    let text = std::fs::read_to_string(common::root().join("scenarios/acoustic.toml")).unwrap();
+    let text = std::fs::read_to_string(root().join("scenarios/acoustic.toml")).unwrap();
     let mut doc: toml::Table = toml::from_str(&text).unwrap();
     doc.insert("seed".into(), toml::Value::Integer(3));
     doc["channel"]
@@ -40,13 +27,13 @@ fn seed_and_set_change_the_run_as_the_scenario_keys_do() {
     let file = dir.path().join("acoustic-3.toml");
     std::fs::write(&file, toml::to_string(&doc).unwrap()).unwrap();
     let out = dir.path().join("file");
-    let o = supervisor(&args(&run_args(
+    let o = cli::run(
         &["--in-process", "--scenario", file.to_str().unwrap()],
         "2",
         &out,
-    )));
+    );
     assert!(o.status.success(), "{}", stderr(&o));
-    let written = summary(&out);
+    let written = summary_json(&out);
     assert_eq!(given["seed"], 3);
     assert_eq!(given["final_state_sha256"], written["final_state_sha256"]);
     // And they change the run.
@@ -83,7 +70,7 @@ fn a_bad_set_or_seed_is_refused_naming_key_and_value() {
     ] {
         let mut all = vec!["--in-process"];
         all.extend(extra);
-        let o = supervisor(&args(&run_args(&all, "1", &out)));
+        let o = cli::run(&all, "1", &out);
         assert_eq!(o.status.code(), Some(2), "{extra:?}: {}", stderr(&o));
         assert!(stderr(&o).contains(want), "{extra:?}: {}", stderr(&o));
         assert!(!out.exists(), "{extra:?}: nothing written");
@@ -112,7 +99,7 @@ fn an_option_of_a_missing_feature_names_the_feature_whatever_else_is_missing() {
         if *built {
             continue;
         }
-        let o = supervisor(&args(&run_args(extra, "1", &out)));
+        let o = cli::run(extra, "1", &out);
         let want = format!("{} needs the '{feature}' feature", extra[0]);
         assert_eq!(o.status.code(), Some(2), "{extra:?}: {}", stderr(&o));
         assert!(stderr(&o).contains(&want), "{extra:?}: {}", stderr(&o));
@@ -147,7 +134,7 @@ fn a_run_leaves_an_iceoryx2_root_that_was_there_before_it() {
             "--run-id",
             tag,
         ];
-        let o = supervisor(&args(&run_args(&extra, "0.2", &out)));
+        let o = cli::run(&extra, "0.2", &out);
         assert!(o.status.success(), "{tag}: {}", stderr(&o));
         assert!(
             root.is_dir(),
@@ -172,7 +159,7 @@ fn a_run_leaves_an_iceoryx2_root_that_was_there_before_it() {
         "--run-id",
         "fresh",
     ];
-    let o = supervisor(&args(&run_args(&extra, "0.2", &out)));
+    let o = cli::run(&extra, "0.2", &out);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(!fresh.exists(), "the root the run made is gone");
 }
@@ -183,8 +170,7 @@ fn the_iceoryx2_prefix_and_root_come_from_the_environment_when_not_given() {
     let out = dir.path().join("run");
     let a = run_args(&["--run-id", "env"], "0.2", &out);
     let with_env = |prefix: &str, root: &std::path::Path| {
-        std::process::Command::new(env!("CARGO_BIN_EXE_supervisor"))
-            .current_dir(common::root())
+        supervisor_command()
             .args(&a)
             .env("SHOAL_IOX_PREFIX", prefix)
             .env("SHOAL_IOX_ROOT", root)

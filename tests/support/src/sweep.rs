@@ -1,18 +1,8 @@
-//! Helpers shared by the `supervisor` tests: the workspace's test-support crate, and the
-//! supervisor binary of this package.
-#![allow(dead_code, unused_imports)]
+//! Sweeps of the `supervisor` tests: sweep files written for a test, and `sweep.csv` as
+//! what must not depend on the machine.
 
 use std::path::{Path, PathBuf};
 use std::process::Output;
-
-pub use shoal_test_support::{
-    check_mcap, check_rerun, free_port, free_udp_port, root, shm_files, stderr, wait_for_lines,
-};
-
-/// Runs `supervisor ARGS` in the repository root.
-pub fn supervisor(args: &[&str]) -> Output {
-    shoal_test_support::command_output(Path::new(env!("CARGO_BIN_EXE_supervisor")), args)
-}
 
 /// `sweep.csv` without the wall_s column: what must not depend on the machine's speed.
 pub fn rows_without_wall_time(dir: &Path) -> Vec<String> {
@@ -33,11 +23,28 @@ pub fn rows_without_wall_time(dir: &Path) -> Vec<String> {
         .collect()
 }
 
-/// A sweep file in `dir` (its paths relative to the repository's `sweeps/`).
+/// A sweep file `dir/NAME.toml` holding `text`, in which `@root` stands for the repository
+/// root (relative paths in a sweep file start at the file).
 pub fn sweep_file(dir: &Path, name: &str, text: &str) -> PathBuf {
     let p = dir.join(format!("{name}.toml"));
-    // Relative paths in a sweep file start at the file: point them at the repository.
-    let text = text.replace("@root", &root().display().to_string());
+    let text = text.replace("@root", &super::root().display().to_string());
     std::fs::write(&p, text).unwrap();
     p
+}
+
+/// `sweep FILE --out OUT EXTRA…`.
+pub fn sweep_args(file: &Path, out: &Path, extra: &[&str]) -> Vec<String> {
+    let mut a = vec![
+        "sweep".to_string(),
+        file.display().to_string(),
+        "--out".into(),
+        out.display().to_string(),
+    ];
+    a.extend(extra.iter().map(|s| s.to_string()));
+    a
+}
+
+/// `supervisor sweep FILE --out OUT EXTRA…` in the repository root, waited for.
+pub fn run(file: &Path, out: &Path, extra: &[&str]) -> Output {
+    super::supervisor(&sweep_args(file, out, extra))
 }
