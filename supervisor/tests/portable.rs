@@ -4,47 +4,18 @@
 //! multi-process with every agent under the emulator too; natively with glibc told to pick
 //! its libm's variants without AVX2 and FMA; and with every cap of `SHOAL_ISA`.
 
-use std::os::unix::fs::PermissionsExt;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 use shoal_test_support::cli::{iox_args, run_args};
-use shoal_test_support::{root, shm_files, stderr};
+use shoal_test_support::portable::{EMULATED, emulated_script, qemu_here};
+use shoal_test_support::{bin, root, shm_files, stderr};
 
-/// Debian's `qemu-user` emulator of x86-64.
-const QEMU: &str = "qemu-x86_64";
-/// A CPU model without AVX (SSE4.2 and POPCNT: x86-64-v2).
-const CPU_WITHOUT_AVX: &str = "Nehalem";
 /// Simulated seconds of each run: ten steps, a few seconds under the emulator.
 const DURATION_S: &str = "0.2";
 
 fn supervisor() -> PathBuf {
-    PathBuf::from(env!("CARGO_BIN_EXE_supervisor"))
-}
-
-fn agent() -> PathBuf {
-    supervisor().with_file_name("agent")
-}
-
-/// Whether the emulator is here. Without it the test says so loudly (and fails with
-/// `SHOAL_REQUIRE_QEMU=1`, as in CI, which installs it).
-fn qemu_here() -> bool {
-    let here = Command::new(QEMU)
-        .arg("--version")
-        .output()
-        .is_ok_and(|o| o.status.success());
-    if !here {
-        let why = format!(
-            "NOT RUN: {QEMU} (Debian's qemu-user) is not installed, so the build is not run on a CPU without AVX here; .ci/run installs it and runs this test"
-        );
-        assert_ne!(
-            std::env::var("SHOAL_REQUIRE_QEMU").as_deref(),
-            Ok("1"),
-            "{why}"
-        );
-        eprintln!("{why}");
-    }
-    here
+    shoal_test_support::supervisor_bin()
 }
 
 /// Runs `program ARGS` in the repository root with `env`.
@@ -66,24 +37,9 @@ fn sha(o: &Output, out: &Path, what: &str) -> String {
     summary["final_state_sha256"].as_str().unwrap().to_string()
 }
 
-/// An `agent` that runs under the emulator: the supervisor starts this script instead.
-fn emulated_agent(dir: &Path) -> PathBuf {
-    let script = dir.join("agent-on-nehalem");
-    std::fs::write(
-        &script,
-        format!(
-            "#!/bin/sh\nexec {QEMU} -cpu {CPU_WITHOUT_AVX} {} \"$@\"\n",
-            agent().display()
-        ),
-    )
-    .unwrap();
-    std::fs::set_permissions(&script, std::fs::Permissions::from_mode(0o755)).unwrap();
-    script
-}
-
 #[test]
 fn a_cpu_without_avx_gives_the_native_bits_in_process_and_multi_process() {
-    if !qemu_here() {
+    if !qemu_here("the build") {
         return;
     }
     let dir = tempfile::tempdir().unwrap();
@@ -96,7 +52,7 @@ fn a_cpu_without_avx_gives_the_native_bits_in_process_and_multi_process() {
         &[],
     );
     let want = sha(&native, &native_out, "native");
-    let emulated = [QEMU, "-cpu", CPU_WITHOUT_AVX, sup];
+    let emulated = [EMULATED[0], EMULATED[1], EMULATED[2], sup];
     let out = dir.path().join("emulated");
     let mut args = run_args(&["--in-process"], DURATION_S, &out);
     args.retain(|a| a != "--quiet"); // the run's line names the kernels it chose
@@ -109,7 +65,7 @@ fn a_cpu_without_avx_gives_the_native_bits_in_process_and_multi_process() {
     );
     // Every process on the emulated CPU: the supervisor and its agents.
     let out = dir.path().join("emulated-mp");
-    let script = emulated_agent(dir.path());
+    let script = emulated_script(dir.path(), &bin("agent"));
     let mut extra = iox_args("portable", "mp", dir.path());
     extra.extend(["--agent-bin".into(), script.display().to_string()]);
     extra.extend(["--step-timeout-s".into(), "120".into()]);

@@ -41,6 +41,8 @@ pub struct Host {
     pub key: Option<PathBuf>,
     /// The network namespace it runs in (`None`: this one).
     pub netns: Option<String>,
+    /// A command the daemon runs under (an emulator: `qemu-x86_64 -cpu Nehalem`); empty: none.
+    pub under: Vec<String>,
     /// More arguments of the daemon.
     pub extra: Vec<String>,
     /// The daemon's process while it runs.
@@ -87,6 +89,16 @@ impl Host {
         Self::launch(test, name, format!("tcp/{ip}:7501"), None, Some(netns), &[])
     }
 
+    /// A daemon on a free loopback port that runs under the command `under` (an emulator),
+    /// with more arguments.
+    pub fn start_under(test: &str, name: &str, under: &[&str], extra: &[&str]) -> Self {
+        let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+        let mut h = Self::new(test, name, endpoint, None, None, extra);
+        h.under = under.iter().map(|s| s.to_string()).collect();
+        h.restart();
+        h
+    }
+
     /// A daemon of test `test` named `name` on `endpoint`, started.
     pub fn launch(
         test: &str,
@@ -96,24 +108,42 @@ impl Host {
         netns: Option<&str>,
         extra: &[&str],
     ) -> Self {
-        let mut h = Self {
+        let mut h = Self::new(test, name, endpoint, key, netns, extra);
+        h.restart();
+        h
+    }
+
+    /// A daemon not started yet.
+    fn new(
+        test: &str,
+        name: &str,
+        endpoint: String,
+        key: Option<&Path>,
+        netns: Option<&str>,
+        extra: &[&str],
+    ) -> Self {
+        Self {
             name: name.into(),
             endpoint,
             prefix: format!("shoal_h{}_{test}_{name}_", std::process::id()),
             key: key.map(Path::to_path_buf),
             netns: netns.map(String::from),
+            under: Vec::new(),
             extra: extra.iter().map(|s| s.to_string()).collect(),
             child: None,
             dir: tempfile::tempdir().unwrap(),
-        };
-        h.restart();
-        h
+        }
     }
 
     /// Starts the daemon (again: with the same endpoint, prefix and root).
     pub fn restart(&mut self) {
         assert!(self.child.is_none(), "host {} runs", self.name);
         let mut c = match &self.netns {
+            None if !self.under.is_empty() => {
+                let mut c = Command::new(&self.under[0]);
+                c.args(&self.under[1..]).arg(host_bin());
+                c
+            }
             None => Command::new(host_bin()),
             Some(ns) => {
                 // `ip netns exec` execs the daemon: the child is the daemon.

@@ -25,6 +25,7 @@ use shoal::world::topology::Topology;
 pub mod chaos;
 pub mod cli;
 pub mod cluster;
+pub mod portable;
 pub mod sweep;
 
 /// The step timeout of the tests' multi-process runs ([`Iox::mp`]), s.
