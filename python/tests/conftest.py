@@ -13,6 +13,14 @@ import pytest
 ROOT = Path(__file__).resolve().parents[2]
 
 
+def pytest_configure(config):
+    config.addinivalue_line(
+        "markers",
+        "features: a docs page with an example that needs a Cargo feature (.ci/run runs these "
+        "again against the build of every feature: pytest -m features)",
+    )
+
+
 def _binary(name: str) -> Path:
     path = ROOT / "target" / "release" / name
     if not path.is_file():

@@ -296,6 +296,12 @@ def pages() -> List[Path]:
     return [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 
 
+def needs_a_feature(page: Path) -> bool:
+    """Whether a block of `page` is tagged `features=…` (the pages the test of every feature
+    runs again: `pytest -m features`)."""
+    return any("features" in b.tags for b in blocks(page))
+
+
 def shm_left(prefix: str) -> List[str]:
     return sorted(n for n in os.listdir("/dev/shm") if prefix in n)
 

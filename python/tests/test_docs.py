@@ -18,7 +18,11 @@ def features(supervisor):
     return h.build_features(supervisor)
 
 
-@pytest.mark.parametrize("page", h.pages(), ids=lambda p: p.relative_to(h.ROOT).as_posix())
+@pytest.mark.parametrize(
+    "page",
+    [pytest.param(p, marks=[pytest.mark.features] if h.needs_a_feature(p) else []) for p in h.pages()],
+    ids=lambda p: p.relative_to(h.ROOT).as_posix(),
+)
 def test_every_example_of_the_page_runs(page, tmp_path, supervisor, features):
     p = h.run_page(page, tmp_path / "page", supervisor, features, REQUIRE_FEATURES)
     for message in p.not_run:

@@ -31,14 +31,17 @@ def test_the_package_ships_its_stubs_and_py_typed():
 
 
 def test_the_wheel_builds_and_installs_in_a_fresh_venv(tmp_path):
+    """The wheel as pip builds it (the README's way: it shares that build's artifacts), tagged
+    abi3 and manylinux, installed into a venv of its own, gives the installed package's bits."""
     dist = tmp_path / "dist"
     subprocess.run(
-        [sys.executable, "-m", "maturin", "build", "--release", "--out", str(dist)],
-        cwd=ROOT / "python",
+        [sys.executable, "-m", "pip", "wheel", "-q", "--no-deps",
+         "-w", str(dist), str(ROOT / "python")],
         check=True,
     )
     wheels = list(dist.glob("shoal-*.whl"))
-    assert len(wheels) == 1 and "abi3" in wheels[0].name, wheels
+    assert len(wheels) == 1, wheels
+    assert "-cp39-abi3-manylinux_" in wheels[0].name and wheels[0].name.endswith("_x86_64.whl"), wheels
     env = tmp_path / "venv"
     venv.create(env, with_pip=True)
     py = env / "bin" / "python"

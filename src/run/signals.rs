@@ -6,7 +6,7 @@
 //! handler catches them and [`stop_requested`] reports the first one, every time it is asked
 //! and to every caller (it is latched, not consumed), so several runs in one process (a sweep's
 //! jobs) all stop: the multi-process backend while it waits for its agents, and the run loop
-//! ([`crate::run::lockstep::run`]) at the next step boundary, with
+//! ([`crate::run::lockstep::drive`]) at the next step boundary, with
 //! [`crate::run::error::RunError::Interrupted`].
 
 use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};

@@ -79,6 +79,16 @@ pub const DEFAULT_LEASE: Duration = Duration::from_millis(1000);
 /// ([`MultiHost::find_timeout`]).
 pub const DEFAULT_FIND_TIMEOUT: Duration = Duration::from_secs(10);
 
+/// How long a plan may wait to be run: a daemon refuses it after that.
+pub const PLAN_LIFETIME: Duration = Duration::from_secs(120);
+
+/// Now, ms since the Unix epoch (a plan's expiry; never in the simulation).
+pub fn unix_ms() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_millis() as u64)
+}
+
 /// One `[[hosts]]` table of hosts.toml.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]

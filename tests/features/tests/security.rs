@@ -367,7 +367,7 @@ fn a_daemon_refuses_an_absurd_plan_and_its_replay_naming_why() {
         challenge: hello.challenge,
         daemon: zid.clone(),
         listen: hello.listen.clone(),
-        expires_unix_ms: shoal::run::hosts::remote::unix_ms() + 60_000,
+        expires_unix_ms: shoal::run::hosts::unix_ms() + 60_000,
         encrypt: false,
     };
     let bytes = shoal::run::hosts::guard::seal_plan(Some(&key), &zid, &msg);

@@ -11,8 +11,9 @@ use zenoh::query::Queryable;
 
 use super::DaemonOptions;
 use crate::run::hosts::guard::Guard;
-use crate::run::hosts::remote::{PLAN_LIFETIME, unix_ms};
-use crate::run::hosts::{HostsError, hello_key, plan_key, valid_name, zerr};
+use crate::run::hosts::{
+    HostsError, PLAN_LIFETIME, hello_key, plan_key, unix_ms, valid_name, zerr,
+};
 use crate::wire::host::{Hello, PlanMsg};
 use crate::wire::sealed::{self, Key, Origin, random};
 
@@ -226,7 +227,7 @@ mod tests {
     }
 
     fn now() -> u64 {
-        crate::run::hosts::remote::unix_ms()
+        crate::run::hosts::unix_ms()
     }
 
     #[test]

@@ -12,8 +12,6 @@ mod discovery;
 mod host_loss;
 mod plans;
 
-pub use plans::{PLAN_LIFETIME, unix_ms};
-
 use std::collections::VecDeque;
 use std::sync::{Arc, mpsc};
 use std::time::{Duration, Instant};

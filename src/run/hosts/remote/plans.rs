@@ -11,7 +11,7 @@ use zenoh::Wait;
 use super::RemoteAgents;
 use crate::config::plan::Plan;
 use crate::run::hosts::guard::{Guard, count, seal_plan};
-use crate::run::hosts::{HostsError, MultiHost, plan_key};
+use crate::run::hosts::{HostsError, MultiHost, PLAN_LIFETIME, plan_key, unix_ms};
 use crate::wire::host::{Hello, PlanMsg, PlanReply};
 use crate::wire::sealed::{Inbox, Key};
 use crate::world::topology::partition::Partition;
@@ -98,16 +98,6 @@ impl RemoteAgents {
         }
         Ok(())
     }
-}
-
-/// How long a plan may wait to be run: a daemon refuses it after that.
-pub const PLAN_LIFETIME: Duration = Duration::from_secs(120);
-
-/// Now, ms since the Unix epoch (a plan's expiry; never in the simulation).
-pub fn unix_ms() -> u64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_millis() as u64)
 }
 
 /// Asks `key` with `payload`; the first reply's bytes (through `inbox`, if any: the first
