@@ -9,7 +9,7 @@ use std::process::{Command, Output};
 
 use shoal_test_support::cli::{iox_args, run_args};
 use shoal_test_support::portable::{EMULATED, emulated_script, qemu_here};
-use shoal_test_support::{bin, root, shm_files, stderr};
+use shoal_test_support::{bin, final_sha, root, shm_files, stderr};
 
 /// Simulated seconds of each run: ten steps, a few seconds under the emulator.
 const DURATION_S: &str = "0.2";
@@ -32,9 +32,7 @@ fn run(program: &[&str], args: &[String], env: &[(&str, &str)]) -> Output {
 /// The run's `final_state_sha256`, after checking it completed.
 fn sha(o: &Output, out: &Path, what: &str) -> String {
     assert!(o.status.success(), "{what}: {}", stderr(o));
-    let text = std::fs::read_to_string(out.join("summary.json")).unwrap();
-    let summary: serde_json::Value = serde_json::from_str(&text).unwrap();
-    summary["final_state_sha256"].as_str().unwrap().to_string()
+    final_sha(out)
 }
 
 #[test]
