@@ -1,10 +1,16 @@
 """Shared fixtures: the repository's root, the CLI binaries (built if missing: the README's
 test command builds them before it runs these tests), CLI runs into temporary directories,
-and a check that a test left nothing in /dev/shm."""
+and a check that a test left nothing in /dev/shm.
 
+The README's test command runs these tests on a worker per core (pytest-xdist, `-n auto`): a
+test that checks /dev/shm as a whole (`no_shm_left`) runs alone, holding a lock every other
+test holds shared, so what it finds there is its own."""
+
+import fcntl
 import os
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -78,9 +84,26 @@ def shm_entries():
     return set(os.listdir("/dev/shm"))
 
 
+#: The lock of the /dev/shm checks, one file for every worker of a session (and for every
+#: session of the machine: two sessions' tests then never see each other's entries either).
+SHM_LOCK = Path(tempfile.gettempdir()) / f"shoal-pytest-shm-{os.getuid()}.lock"
+
+
+@pytest.fixture(autouse=True)
+def _shm_lock(request):
+    """Shared for every test, exclusive for a test that checks /dev/shm as a whole."""
+    mode = fcntl.LOCK_EX if "no_shm_left" in request.fixturenames else fcntl.LOCK_SH
+    with open(SHM_LOCK, "a") as f:
+        fcntl.flock(f, mode)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
 @pytest.fixture
-def no_shm_left():
-    """Fails the test if it leaves an entry in /dev/shm."""
+def no_shm_left(_shm_lock):
+    """Fails the test if it leaves an entry in /dev/shm (it runs alone: `_shm_lock`)."""
     before = shm_entries()
     yield
     left = shm_entries() - before

@@ -92,7 +92,7 @@ def test_two_hosts_give_the_in_process_bits(tmp_path):
     finally:
         for h in hosts:
             h.stop()
-    left = {e for e in shm_entries() - before if "shoal_py" in e}
+    left = {e for e in shm_entries() - before if f"shoal_py{os.getpid()}_" in e}
     assert not left, f"left in /dev/shm: {sorted(left)}"
 
 
@@ -120,7 +120,7 @@ def test_a_keyed_encrypted_run_gives_the_in_process_bits_and_counts_no_forgery(t
     finally:
         for h in hosts:
             h.stop()
-    left = {e for e in shm_entries() - before if "shoal_py" in e}
+    left = {e for e in shm_entries() - before if f"shoal_py{os.getpid()}_" in e}
     assert not left, f"left in /dev/shm: {sorted(left)}"
 
 

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import ROOT, read_telemetry, shm_entries
+from conftest import ROOT, read_telemetry
 
 import zenoh
 from rosbags.rosbag2 import Reader
@@ -238,11 +238,8 @@ def router(port: int):
 
 
 @pytest.fixture(autouse=True)
-def nothing_left_in_dev_shm():
-    before = shm_entries()
-    yield
-    left = shm_entries() - before
-    assert not left, f"left in /dev/shm: {sorted(left)}"
+def nothing_left_in_dev_shm(no_shm_left):
+    """Every test of this file checks /dev/shm as a whole (conftest's `no_shm_left`)."""
 
 
 @pytest.fixture(scope="module")

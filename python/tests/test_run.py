@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import shoal
-from conftest import ROOT, read_telemetry, shm_entries
+from conftest import ROOT, read_telemetry
 
 
 def summary_of(run_dir: Path) -> dict:
@@ -181,8 +181,7 @@ except KeyboardInterrupt:
 
 
 @pytest.mark.parametrize("backend", ["in-process", "multi-process"])
-def test_ctrl_c_interrupts_a_300_s_run_within_half_a_second_leaving_nothing(backend, tmp_path):
-    before = shm_entries()
+def test_ctrl_c_interrupts_a_300_s_run_within_half_a_second_leaving_nothing(backend, tmp_path, no_shm_left):
     prefix = f"shoal_pyint_{backend[:2]}_{__import__('os').getpid()}_"
     child = subprocess.Popen(
         [sys.executable, "-c", CHILD, str(ROOT / "topologies/ring.toml"), backend, prefix],
@@ -199,8 +198,6 @@ def test_ctrl_c_interrupts_a_300_s_run_within_half_a_second_leaving_nothing(back
     assert child.returncode == 42, out
     assert "interrupted" in out
     assert took < 0.5, f"took {took:.3f} s to stop"
-    left = shm_entries() - before
-    assert not left, f"left in /dev/shm: {sorted(left)}"
     agents = [p for p in Path("/proc").iterdir() if p.name.isdigit() and prefix in _cmdline(p)]
     assert not agents, f"agent processes left: {agents}"
 

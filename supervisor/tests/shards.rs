@@ -9,10 +9,19 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-/// Six runs of 20 s (two points, three seeds) on the five-agent ring: long enough to be
-/// killed in the middle of one.
-const SIX: &str = "name = \"six\"\ntopology = \"ring:5\"\nseeds = 3\n\
-    [set]\nduration_s = 20.0\nchannel.loss = 0.2\n[axes]\n\"controller.gamma\" = [5.0, 10.0]\n";
+/// Six runs of `duration_s` (two points, three seeds) on the five-agent ring.
+fn six(duration_s: f64) -> String {
+    format!(
+        "name = \"six\"\ntopology = \"ring:5\"\nseeds = 3\n[set]\nduration_s = {duration_s:?}\n\
+         channel.loss = 0.2\n[axes]\n\"controller.gamma\" = [5.0, 10.0]\n"
+    )
+}
+
+/// Runs long enough (20 s of simulated time, about a second each) to be killed in the middle
+/// of one.
+const LONG_S: f64 = 20.0;
+/// Runs as short as the sharding tests need: which runs a part makes, not what is in them.
+const SHORT_S: f64 = 2.0;
 
 /// `supervisor sweep FILE --out OUT EXTRA…`, none of the shard index variables set.
 fn sweep_cmd(file: &Path, out: &Path, extra: &[&str]) -> Command {
@@ -57,7 +66,7 @@ fn reference(dir: &Path, file: &Path) -> PathBuf {
 #[test]
 fn three_shards_at_once_then_collect_give_the_unsharded_rows() {
     let dir = tempfile::tempdir().unwrap();
-    let file = sweep_file(dir.path(), "six", SIX);
+    let file = sweep_file(dir.path(), "six", &six(SHORT_S));
     let whole = reference(dir.path(), &file);
     let parts = dir.path().join("parts");
     let children: Vec<Child> = (0..3)
@@ -104,7 +113,7 @@ fn three_shards_at_once_then_collect_give_the_unsharded_rows() {
 #[test]
 fn a_shard_killed_mid_run_and_started_again_redoes_that_run_and_nothing_twice() {
     let dir = tempfile::tempdir().unwrap();
-    let file = sweep_file(dir.path(), "six", SIX);
+    let file = sweep_file(dir.path(), "six", &six(LONG_S));
     let whole = reference(dir.path(), &file);
     let parts = dir.path().join("parts");
     let other = sweep_cmd(&file, &parts, &["--shard", "0/2", "-j", "1"])
@@ -170,7 +179,7 @@ fn a_shard_killed_mid_run_and_started_again_redoes_that_run_and_nothing_twice() 
 #[test]
 fn env_shards_take_their_index_from_each_documented_variable() {
     let dir = tempfile::tempdir().unwrap();
-    let file = sweep_file(dir.path(), "six", SIX);
+    let file = sweep_file(dir.path(), "six", &six(SHORT_S));
     let whole = reference(dir.path(), &file);
     let parts = dir.path().join("parts");
     for (i, var) in ["SHOAL_SHARD", "SLURM_ARRAY_TASK_ID", "JOB_COMPLETION_INDEX"]
@@ -207,7 +216,7 @@ fn env_shards_take_their_index_from_each_documented_variable() {
 #[test]
 fn bad_shard_specs_and_run_lists_exit_2_naming_the_option_and_value_and_write_nothing() {
     let dir = tempfile::tempdir().unwrap();
-    let file = sweep_file(dir.path(), "six", SIX);
+    let file = sweep_file(dir.path(), "six", &six(SHORT_S));
     let out = dir.path().join("out");
     // The arguments, the environment, what the error says.
     type Case<'a> = (&'a [&'a str], &'a [(&'a str, &'a str)], &'a str);
@@ -270,16 +279,8 @@ fn bad_shard_specs_and_run_lists_exit_2_naming_the_option_and_value_and_write_no
 #[test]
 fn parts_of_two_different_sweeps_in_one_directory_are_refused() {
     let dir = tempfile::tempdir().unwrap();
-    let a = sweep_file(
-        dir.path(),
-        "a",
-        &SIX.replace("duration_s = 20.0", "duration_s = 0.5"),
-    );
-    let b = sweep_file(
-        dir.path(),
-        "b",
-        &SIX.replace("duration_s = 20.0", "duration_s = 0.6"),
-    );
+    let a = sweep_file(dir.path(), "a", &six(0.5));
+    let b = sweep_file(dir.path(), "b", &six(0.6));
     let out = dir.path().join("out");
     let o = run_sweep(&a, &out, &["--shard", "0/2", "--quiet"]);
     assert!(o.status.success(), "{}", stderr(&o));
@@ -298,7 +299,7 @@ fn parts_of_two_different_sweeps_in_one_directory_are_refused() {
 #[test]
 fn list_prints_the_planned_runs_and_runs_nothing() {
     let dir = tempfile::tempdir().unwrap();
-    let file = sweep_file(dir.path(), "six", SIX);
+    let file = sweep_file(dir.path(), "six", &six(SHORT_S));
     let o = supervisor(&["sweep", file.to_str().unwrap(), "--list"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let text = String::from_utf8_lossy(&o.stdout);
@@ -328,7 +329,7 @@ fn list_prints_the_planned_runs_and_runs_nothing() {
     let bad = sweep_file(
         dir.path(),
         "bad",
-        &SIX.replace("[5.0, 10.0]", "[5.0, -1.0]"),
+        &six(SHORT_S).replace("[5.0, 10.0]", "[5.0, -1.0]"),
     );
     let o = supervisor(&["sweep", bad.to_str().unwrap(), "--list"]);
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
@@ -411,7 +412,7 @@ fn the_slurm_files_of_the_docs_run_as_written_under_a_stand_in_sbatch() {
         .unwrap();
     // The docs' sweep is the 400-run study; this one has six runs, so 394 of the 400 array
     // tasks find an empty shard.
-    let file = sweep_file(dir.path(), "six", SIX);
+    let file = sweep_file(dir.path(), "six", &six(SHORT_S));
     let out = dir.path().join("study");
     let path = format!("{}:{}", bin.display(), std::env::var("PATH").unwrap());
     let o = Command::new("bash")
