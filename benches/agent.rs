@@ -63,7 +63,7 @@ fn bench(c: &mut Criterion) {
             let mut recall = Agent::rejoin(
                 &s.agent(1).unwrap(),
                 &links,
-                &knowledge,
+                Some(&knowledge),
                 agent.current_step(),
                 (agent.eta(), agent.nu()),
                 agent.estimate(),

@@ -181,7 +181,7 @@ fn the_model_hold_compensates_a_delay_exactly_at_consensus() {
         let mut agent = Agent::rejoin(
             &s.agent(1).unwrap(),
             links,
-            &k,
+            Some(&k),
             0,
             (v.eta0.into(), v.nu0.into()),
             start,

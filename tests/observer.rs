@@ -183,7 +183,7 @@ fn the_model_hold_is_exact_at_consensus() {
         let v = s.vehicle(1).unwrap();
         let vehicle = (v.eta0.into(), v.nu0.into());
         let links = shoal::world::channel::LinksInto::ideal(1, &[(0, 1.0)], s.dt_s);
-        let mut agent = Agent::rejoin(&s.agent(1).unwrap(), &links, &k, 0, vehicle, start);
+        let mut agent = Agent::rejoin(&s.agent(1).unwrap(), &links, Some(&k), 0, vehicle, start);
         agent
             .step([&shoal::model::agent::Message::of_leader(start)])
             .unwrap();

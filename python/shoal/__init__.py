@@ -207,6 +207,7 @@ def run(
     duration_s: Optional[float] = None,
     seed: Optional[int] = None,
     set: Optional[Mapping[str, Any]] = None,
+    controller: Optional[str] = None,
     mode: str = "learn",
     weights: Optional[PathLike] = None,
     kill: Iterable[Union[str, Tuple[int, float]]] = (),
@@ -234,7 +235,9 @@ def run(
         seed: overrides the scenario's seed.
         set: key paths of the scenario and their values, as a sweep's ``[set]``:
             ``{"channel.loss": 0.3, "vehicles[2].mass_kg": 21.0}``.
-        mode: ``"learn"`` or ``"recall"`` (recall needs ``weights``).
+        controller: layer 2's law, overriding the scenario's ``controller.kind``
+            (``--controller``): ``"ddl"`` (the paper's), ``"pid"`` or ``"smc"``.
+        mode: ``"learn"`` or ``"recall"`` (recall needs ``weights``; ``ddl`` only).
         weights: the ``weights/`` directory of a learning run (recall; restarts).
         kill: planned restarts, ``"3@150"`` or ``(3, 150.0)`` (``--kill``; need ``weights``).
         backend: ``"in-process"`` (the reference), ``"multi-process"`` (one agent process per
@@ -267,6 +270,7 @@ def run(
             duration_s=duration_s,
             seed=seed,
             set=dict(set) if set is not None else None,
+            controller=controller,
             mode=mode,
             weights=_path(weights),
             kill=_kills(kill),
@@ -489,7 +493,7 @@ class Sim:
     """An in-process run stepped by its caller.
 
     ``Sim(topology, ...)`` takes the inputs of :func:`run` (scenario, duration_s, seed, set,
-    mode, weights). Stepped to its end it gives :func:`run`'s result bit for bit
+    controller, mode, weights). Stepped to its end it gives :func:`run`'s result bit for bit
     (:meth:`finish`).
 
     ``external`` lists vehicles the caller drives: each :meth:`step` takes their τ (N, N, N·m
@@ -515,6 +519,7 @@ class Sim:
         duration_s: Optional[float] = None,
         seed: Optional[int] = None,
         set: Optional[Mapping[str, Any]] = None,
+        controller: Optional[str] = None,
         mode: str = "learn",
         weights: Optional[PathLike] = None,
         external: Sequence[int] = (),
@@ -526,6 +531,7 @@ class Sim:
             duration_s=duration_s,
             seed=seed,
             set=dict(set) if set is not None else None,
+            controller=controller,
             mode=mode,
             weights=_path(weights),
             external=[int(i) for i in external],

@@ -10,7 +10,7 @@ use pyo3::types::{PyBool, PyDict, PyFloat, PyInt, PyList, PyString, PyTuple};
 
 use shoal::config::faults::Kill;
 use shoal::config::request::Request;
-use shoal::model::controller::Mode;
+use shoal::model::controller::{Kind, Mode};
 use shoal::output::memory::Memory;
 use shoal::run::Outcome;
 
@@ -69,6 +69,7 @@ pub(crate) fn request(
     duration_s: Option<f64>,
     seed: Option<u64>,
     set: Option<&Bound<'_, PyDict>>,
+    controller: Option<&str>,
     mode: &str,
     weights: Option<PathBuf>,
     kill: Vec<(u32, f64)>,
@@ -77,6 +78,9 @@ pub(crate) fn request(
     r.scenario = scenario;
     r.duration_s = duration_s;
     r.seed = seed;
+    r.controller = controller
+        .map(|k| Kind::parse(k).map_err(|e| InputError::new_err(format!("controller: {e}"))))
+        .transpose()?;
     r.weights = weights;
     r.mode = match mode {
         "learn" => Mode::Learn,

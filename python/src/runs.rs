@@ -218,7 +218,7 @@ pub(crate) fn multi_host(
 
 /// One run (docs: `shoal.run`).
 #[pyfunction]
-#[pyo3(signature = (topology, *, scenario=None, duration_s=None, seed=None, set=None, mode="learn", weights=None, kill=Vec::new(), backend="in-process", out=None, figures=false, agent=1, mcap=true, agent_bin=None, iox_prefix=None, iox_root=None, step_timeout_s=10.0, hosts=None, key_file=None, encrypt=false, link_auth=true))]
+#[pyo3(signature = (topology, *, scenario=None, duration_s=None, seed=None, set=None, controller=None, mode="learn", weights=None, kill=Vec::new(), backend="in-process", out=None, figures=false, agent=1, mcap=true, agent_bin=None, iox_prefix=None, iox_root=None, step_timeout_s=10.0, hosts=None, key_file=None, encrypt=false, link_auth=true))]
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn run(
     py: Python<'_>,
@@ -227,6 +227,7 @@ pub(crate) fn run(
     duration_s: Option<f64>,
     seed: Option<u64>,
     set: Option<&Bound<'_, PyDict>>,
+    controller: Option<&str>,
     mode: &str,
     weights: Option<PathBuf>,
     kill: Vec<(u32, f64)>,
@@ -250,6 +251,7 @@ pub(crate) fn run(
         duration_s,
         seed,
         set,
+        controller,
         mode,
         weights.clone(),
         kill,

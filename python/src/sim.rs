@@ -38,7 +38,7 @@ impl NativeSim {
 #[pymethods]
 impl NativeSim {
     #[new]
-    #[pyo3(signature = (topology, *, scenario=None, duration_s=None, seed=None, set=None, mode="learn", weights=None, external=Vec::new(), residual=false))]
+    #[pyo3(signature = (topology, *, scenario=None, duration_s=None, seed=None, set=None, controller=None, mode="learn", weights=None, external=Vec::new(), residual=false))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
@@ -47,6 +47,7 @@ impl NativeSim {
         duration_s: Option<f64>,
         seed: Option<u64>,
         set: Option<&Bound<'_, PyDict>>,
+        controller: Option<&str>,
         mode: &str,
         weights: Option<PathBuf>,
         external: Vec<u32>,
@@ -58,6 +59,7 @@ impl NativeSim {
             duration_s,
             seed,
             set,
+            controller,
             mode,
             weights,
             Vec::new(),

@@ -227,3 +227,26 @@ def test_a_run_releases_the_gil():
     t.join()
     assert out["r"].summary["final_state_sha256"]
     assert spins > 100_000, spins
+
+
+def test_a_baseline_controller_gives_the_cli_bits_in_every_backend(cli, tmp_path):
+    d = cli("--topology", "topologies/ring.toml", "--duration-s", "2", "--in-process", "--controller", "smc")
+    ring = ROOT / "topologies/ring.toml"
+    a = shoal.run(topology=ring, duration_s=2, controller="smc")
+    b = shoal.run(
+        topology=ring,
+        duration_s=2,
+        controller="smc",
+        backend="multi-process",
+        iox_prefix=f"shoal_pyctl_{__import__('os').getpid()}_",
+    )
+    sim = shoal.Sim(ring, duration_s=2, controller="smc")
+    while sim.steps_left:
+        sim.step()
+    c = sim.finish()
+    want = summary_of(d)["final_state_sha256"]
+    assert a.summary["final_state_sha256"] == b.summary["final_state_sha256"] == want
+    assert c.summary["final_state_sha256"] == want
+    assert shoal.run(topology=ring, duration_s=2).summary["final_state_sha256"] != want
+    with pytest.raises(shoal.InputError, match=r'controller: unknown controller kind "lqr"'):
+        shoal.run(topology=ring, duration_s=1, controller="lqr")

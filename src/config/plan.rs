@@ -193,7 +193,13 @@ impl Plan {
                 problems,
             });
         }
-        if mode == Mode::Learn {
+        let kind = scenario.controller.kind;
+        if mode == Mode::Recall && !kind.learns() {
+            return Err(PlanError::Usage(format!(
+                "--mode recall: controller.kind = \"{kind}\" learns nothing to recall (only \"ddl\" does); run it without --mode recall"
+            )));
+        }
+        if mode == Mode::Learn && kind.learns() {
             let (first, last) = window_steps(scenario.learning_window_s(), scenario.dt_s);
             if first > last.min(scenario.steps()) {
                 return Err(PlanError::Usage(format!(
@@ -238,7 +244,7 @@ impl Plan {
         let s = &self.scenario;
         faults.validate(self.topology.agents(), s.steps(), s.dt_s)?;
         if let Some(k) = faults.kills.first()
-            && self.knowledge.is_empty()
+            && !self.can_restart(k.agent)
         {
             return Err(PlanError::Usage(format!(
                 "--kill {k} needs --weights DIR: a restarted agent reloads its W-bar from there"
@@ -251,6 +257,12 @@ impl Plan {
     /// The W̄ agent `id` restarts with, if the run has any.
     pub fn restart_knowledge(&self, id: u32) -> Option<&Knowledge> {
         self.knowledge.get(id as usize - 1)
+    }
+
+    /// Whether agent `id` can be restarted: under the DDL law with W̄ to reload
+    /// ([`Plan::restart_knowledge`]); under another law always (it starts that law again).
+    pub fn can_restart(&self, id: u32) -> bool {
+        !self.scenario.controller.kind.learns() || self.restart_knowledge(id).is_some()
     }
 
     /// The run's name, after its topology: a file's stem (`ring`), or a generated graph with

@@ -1,6 +1,7 @@
 //! A run as a user asks for it: [`Request`] holds what `supervisor`'s options and
 //! `shoal.run(...)`'s arguments say (a scenario file or the built-in paper scenario, a
-//! topology file or a generated graph, the duration, the seed, key-path overrides, the mode,
+//! topology file or a generated graph, the duration, the seed, key-path overrides, the
+//! controller's kind, the mode,
 //! W̄, planned kills) and turns it into a validated [`Plan`] ([`Request::plan`]). Every front
 //! builds its plan here, so the same inputs give the same plan, and the same bits, from the
 //! CLI, the Python package and any other program.
@@ -13,7 +14,7 @@ use crate::config::faults::Faults;
 use crate::config::keys::{KeyError, scenario_of, set_path, show};
 use crate::config::plan::{Plan, PlanError};
 use crate::config::scenario::{PAPER_SOURCE, Scenario};
-use crate::model::controller::Mode;
+use crate::model::controller::{Kind, Mode};
 use crate::world::topology::Topology;
 
 /// What a run is asked to be (module docs). [`Request::new`] gives the defaults: the
@@ -31,6 +32,8 @@ pub struct Request {
     /// Key paths of the scenario and their values, applied in order before the
     /// duration and the seed (`channel.loss`, `vehicles[2].mass_kg`: [`crate::config::keys`]).
     pub set: Vec<(String, Value)>,
+    /// Overrides the scenario's `controller.kind` (after `set`).
+    pub controller: Option<Kind>,
     /// Learning or recall.
     pub mode: Mode,
     /// W̄ (`weights/` of a learning run): what recall runs on, what a killed agent reloads.
@@ -48,6 +51,7 @@ impl Request {
             duration_s: None,
             seed: None,
             set: Vec::new(),
+            controller: None,
             mode: Mode::Learn,
             weights: None,
             faults: Faults::default(),
@@ -76,6 +80,9 @@ impl Request {
         }
         if let Some(s) = self.seed {
             scenario.seed = s;
+        }
+        if let Some(k) = self.controller {
+            scenario.controller.kind = k;
         }
         Ok((scenario, source))
     }

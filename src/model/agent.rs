@@ -15,9 +15,11 @@
 
 use sha2::Digest;
 
-use crate::model::controller::{ControllerConfig, Gains, Mode};
+use std::sync::Arc;
+
+use crate::model::controller::{ControllerConfig, Gains, Law, Mode};
 use crate::model::expm::expm;
-use crate::model::integration::{self, Drive, Dynamics, Moment, Scratch, Small};
+use crate::model::integration::{self, Drive, Dynamics, LawScratch, Moment, Scratch, Small};
 use crate::model::observer::{Coupling, Estimate, NeighbourHold, ObserverGains};
 use crate::model::plant::{Plant, VehicleConfig};
 use crate::model::rbf::{self, Lattice, LatticeSpec, Weights};
@@ -171,6 +173,31 @@ pub struct Agent {
     links: Links<Estimate>,
     /// τ given from outside for its next steps, `None`: the paper's controller alone.
     command: Option<Drive>,
+    /// The law of layer 2 when it is not the DDL's (`[controller] kind`), its state and its
+    /// buffers.
+    law: Option<LawRun>,
+}
+
+/// A [`Law`] as an agent runs it: the law, its state (integrated with the vehicle) and the
+/// buffers of its RK4.
+#[derive(Debug, Clone)]
+struct LawRun {
+    law: Arc<dyn Law>,
+    state: Vec<f64>,
+    scratch: LawScratch,
+}
+
+impl LawRun {
+    fn new(law: Arc<dyn Law>) -> Self {
+        let n = law.states();
+        let mut state = vec![0.0; n];
+        law.initial_state(&mut state);
+        Self {
+            law,
+            state,
+            scratch: LawScratch::new(n),
+        }
+    }
 }
 
 impl Agent {
@@ -191,7 +218,10 @@ impl Agent {
         let id = v.id;
         let lattice = Lattice::new(setup.lattice);
         let len = 3 * lattice.neurons();
+        let law = setup.controller.law().map(LawRun::new);
         let (w, window) = match mode {
+            // A law other than the DDL's has no network: Ŵ stays 0 and nothing is learned.
+            _ if law.is_some() => (rbf::zero_weights(len), None),
             Mode::Learn => (
                 rbf::zero_weights(len),
                 Some(WindowMean::for_window(
@@ -243,6 +273,7 @@ impl Agent {
             },
             links: Links::new(links, setup.seed),
             command: None,
+            law,
         };
         let n = agent.dynamics.lattice.neurons();
         agent.w_abs_sum =
@@ -255,20 +286,21 @@ impl Agent {
 
     /// The agent of `setup` restarted at step boundary `step` (docs: [`crate::config::faults`]): its vehicle at
     /// η, ν, its observer at `estimate`, and the constant-W̄ law of eq. (42) with `knowledge`,
-    /// whatever the run's mode. Everything else an agent remembers is gone, its links'
-    /// inboxes too.
+    /// whatever the run's mode; under a law other than the DDL's ([`Law`]), that law from its
+    /// initial state (it has no knowledge to reload). Everything else an agent remembers is
+    /// gone, its links' inboxes too.
     ///
     /// # Panics
-    /// As [`Agent::new`].
+    /// As [`Agent::new`]: without `knowledge` under the DDL law.
     pub fn rejoin(
         setup: &Setup<'_>,
         links: &LinksInto,
-        knowledge: &Knowledge,
+        knowledge: Option<&Knowledge>,
         step: u64,
         (eta, nu): (Vec3, Vec3),
         estimate: Estimate,
     ) -> Self {
-        let mut agent = Self::new(setup, links, Mode::Recall, Some(knowledge));
+        let mut agent = Self::new(setup, links, Mode::Recall, knowledge);
         agent.step = step;
         agent.x = Small {
             eta,
@@ -434,7 +466,30 @@ impl Agent {
             self.w[(i / WEIGHT_SAMPLE) * n + self.sampled[i % WEIGHT_SAMPLE]]
         });
         let mut first = None;
-        for sub in 0..self.substeps {
+        if let Some(run) = self.law.as_mut() {
+            for sub in 0..self.substeps {
+                let stage = integration::law_substep(
+                    &self.dynamics,
+                    run.law.as_ref(),
+                    &mut self.x,
+                    &mut run.state,
+                    coupling(sub),
+                    h,
+                    Moment {
+                        t: t_k + f64::from(sub) * h,
+                        noise,
+                        tau: self.command,
+                    },
+                    &mut run.scratch,
+                );
+                if sub == 0 {
+                    first = Some(stage);
+                }
+            }
+        }
+        // The DDL law's substeps (none under another law: it ran above).
+        let ddl_substeps = if self.law.is_some() { 0 } else { self.substeps };
+        for sub in 0..ddl_substeps {
             // The step's last weight pass also forms Σ|Ŵ| (reported and checked) and adds Ŵ
             // into the learning window.
             let extras = if sub + 1 == self.substeps {

@@ -19,7 +19,7 @@
 //! Nothing here allocates: all buffers live in [`Scratch`].
 
 use crate::Vec3;
-use crate::model::controller::{self, Backstep, Gains, Mode};
+use crate::model::controller::{self, Backstep, Gains, Law, Mode, Observation};
 use crate::model::kernels::{self, Pass, PassFactors};
 use crate::model::observer::{self, Coupling, Estimate, ObserverGains};
 use crate::model::plant::Plant;
@@ -132,20 +132,55 @@ pub fn stage_rhs(
     noise: Option<&Noise>,
     external: Option<&Drive>,
 ) -> Stage {
+    let (est_dot, obs) = observe(d, x, coupling, t, noise);
+    let b = controller::backstep(&d.gains, &obs.eta, &obs.nu, &obs.eta_ref, &obs.eta_ref_dot);
+    let tau = match external {
+        None => controller::torque(&d.gains, obs.eta.z, &b, &nn),
+        Some(Drive::Replace(t)) => *t,
+        Some(Drive::Add(r)) => controller::torque(&d.gains, obs.eta.z, &b, &nn) + r,
+    };
+    finish_stage(d, x, est_dot, obs.eta_ref, b, tau, nn, t)
+}
+
+/// The observer's derivative and what layer 2 sees at this stage: the sensed η, ν and the
+/// layer-1 reference η̂_d = η̂ + dᵢ* with its derivative.
+fn observe(
+    d: &Dynamics,
+    x: &Small,
+    coupling: &Coupling,
+    t: f64,
+    noise: Option<&Noise>,
+) -> (Estimate, Observation) {
     let est_dot = observer::derivative(&d.observer, &x.est, coupling);
     let eta_hat = x.est.chi.fixed_rows::<3>(0).into_owned();
     let eta_ref = eta_hat + d.offset;
     let eta_ref_dot = est_dot.chi.fixed_rows::<3>(0).into_owned();
-    let (eta_m, nu_m) = match noise {
+    let (eta, nu) = match noise {
         None => (x.eta, x.nu),
         Some(n) => (x.eta + n.eta, x.nu + n.nu),
     };
-    let b = controller::backstep(&d.gains, &eta_m, &nu_m, &eta_ref, &eta_ref_dot);
-    let tau = match external {
-        None => controller::torque(&d.gains, eta_m.z, &b, &nn),
-        Some(Drive::Replace(t)) => *t,
-        Some(Drive::Add(r)) => controller::torque(&d.gains, eta_m.z, &b, &nn) + r,
+    let obs = Observation {
+        t_s: t,
+        eta,
+        nu,
+        eta_ref,
+        eta_ref_dot,
     };
+    (est_dot, obs)
+}
+
+/// The stage of a commanded `tau`: the plant's derivative under the thrusters' limits.
+#[allow(clippy::too_many_arguments)]
+fn finish_stage(
+    d: &Dynamics,
+    x: &Small,
+    est_dot: Estimate,
+    eta_ref: Vec3,
+    backstep: Backstep,
+    tau: Vec3,
+    nn: Vec3,
+    t: f64,
+) -> Stage {
     let (eta_dot, nu_dot) = d.plant.derivative_in(
         &x.eta,
         &x.nu,
@@ -160,10 +195,128 @@ pub fn stage_rhs(
             est: est_dot,
         },
         eta_ref,
-        backstep: b,
+        backstep,
         tau,
         nn,
     }
+}
+
+/// The right-hand side of a [`Law`]'s stage: τ from the law (or from outside, [`Drive`]),
+/// the derivative of its state into `state_dot` (zero while a `Replace` drive stands in for
+/// it: the law neither acts nor integrates), and what the telemetry reports: z₁ = η − η̂_d,
+/// α = ν_d (the body-frame reference velocity, [`controller::BodyErrors`]), z₂ = ν − ν_d, and
+/// no network output.
+#[allow(clippy::too_many_arguments)]
+pub fn law_stage_rhs(
+    d: &Dynamics,
+    law: &dyn Law,
+    x: &Small,
+    state: &[f64],
+    state_dot: &mut [f64],
+    coupling: &Coupling,
+    t: f64,
+    noise: Option<&Noise>,
+    external: Option<&Drive>,
+) -> Stage {
+    let (est_dot, obs) = observe(d, x, coupling, t, noise);
+    let tau = match external {
+        Some(Drive::Replace(t)) => {
+            state_dot.fill(0.0);
+            *t
+        }
+        Some(Drive::Add(r)) => law.torque(&obs, state, state_dot) + r,
+        None => law.torque(&obs, state, state_dot),
+    };
+    let errors = controller::BodyErrors::of(&obs);
+    let backstep = Backstep {
+        z1: obs.eta - obs.eta_ref,
+        alpha: errors.nu_ref,
+        z2: errors.e_dot,
+    };
+    finish_stage(d, x, est_dot, obs.eta_ref, backstep, tau, Vec3::zeros(), t)
+}
+
+/// The buffers of a [`Law`]'s state over one RK4 substep (allocated once per agent).
+#[derive(Debug, Clone)]
+pub struct LawScratch {
+    x0: Vec<f64>,
+    xs: Vec<f64>,
+    k: Vec<f64>,
+    sum: Vec<f64>,
+}
+
+impl LawScratch {
+    /// Buffers for a state of `n` numbers.
+    pub fn new(n: usize) -> Self {
+        Self {
+            x0: vec![0.0; n],
+            xs: vec![0.0; n],
+            k: vec![0.0; n],
+            sum: vec![0.0; n],
+        }
+    }
+}
+
+/// One RK4 substep of length `h` from `at` of a vehicle under a [`Law`]: (η, ν, χ̂, Â) and the
+/// law's `state` integrated together, the same stages as [`substep`] (couplings, times,
+/// noise held). Returns the first stage.
+#[allow(clippy::too_many_arguments)]
+pub fn law_substep(
+    d: &Dynamics,
+    law: &dyn Law,
+    x: &mut Small,
+    state: &mut [f64],
+    coupling: SubstepCoupling<'_>,
+    h: f64,
+    at: Moment,
+    scratch: &mut LawScratch,
+) -> Stage {
+    let noise = at.noise.as_ref();
+    let external = at.tau.as_ref();
+    let x0 = *x;
+    scratch.x0.copy_from_slice(state);
+    scratch.xs.copy_from_slice(state);
+    scratch.sum.fill(0.0);
+    let mut xs = x0;
+    let mut sum = Small {
+        eta: Vec3::zeros(),
+        nu: Vec3::zeros(),
+        est: Estimate::zero(),
+    };
+    let mut first = None;
+    for s in 0..4 {
+        let t = at.t + STAGE_TIME[s] * h;
+        let c = coupling[STAGE_COUPLING[s]];
+        let stage = law_stage_rhs(
+            d,
+            law,
+            &xs,
+            &scratch.xs,
+            &mut scratch.k,
+            c,
+            t,
+            noise,
+            external,
+        );
+        sum = sum.add_scaled(&stage.deriv, B[s]);
+        for (acc, k) in scratch.sum.iter_mut().zip(&scratch.k) {
+            *acc += B[s] * k;
+        }
+        if s < 3 {
+            xs = x0.add_scaled(&stage.deriv, A[s] * h);
+            for ((xi, x0i), k) in scratch.xs.iter_mut().zip(&scratch.x0).zip(&scratch.k) {
+                *xi = x0i + A[s] * h * k;
+            }
+        }
+        if s == 0 {
+            first = Some(stage);
+        }
+    }
+    *x = x0.add_scaled(&sum, h / 6.0);
+    for ((xi, x0i), k) in state.iter_mut().zip(&scratch.x0).zip(&scratch.sum) {
+        *xi = x0i + h / 6.0 * k;
+    }
+    first.expect("four stages ran")
 }
 
 /// Preallocated buffers for [`substep`], and the next substep's first-stage network output,

@@ -193,7 +193,9 @@ impl Files {
                 )
             })
             .transpose()?;
-        let weights_sample = keep
+        // A law other than the DDL's has no network: no weights to sample or keep.
+        let learns = s.controller.kind.learns();
+        let weights_sample = (keep && learns)
             .then(|| {
                 let lattice = crate::model::rbf::Lattice::new(s.lattice);
                 CsvOut::create(
@@ -210,7 +212,7 @@ impl Files {
             telemetry,
             weights_sample,
             links,
-            keep_weights: layout.weights,
+            keep_weights: layout.weights && learns,
         })
     }
 

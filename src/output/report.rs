@@ -143,6 +143,46 @@ pub fn report(run: &RunDir, figures: &[PathBuf]) -> String {
 fn window(w: [f64; 2]) -> String {
     format!("[{}, {}] s", fmt_f(w[0]), fmt_f(w[1]))
 }
+/// The configuration rows of layer 2: the law and its gains.
+fn controller_rows(c: &crate::model::controller::ControllerConfig) -> Vec<(&'static str, String)> {
+    use crate::model::controller::Kind;
+    let mut rows = vec![("controller", c.kind.as_str().to_string())];
+    match c.kind {
+        Kind::Ddl => rows.extend([
+            ("K₁, K₂", format!("{:?}, {:?}", c.k1, c.k2)),
+            ("Γ, σ", format!("{}, {}", c.gamma, c.sigma)),
+            (
+                "virtual-control guard",
+                format!("{} (units of ν)", c.virtual_control_limit),
+            ),
+        ]),
+        Kind::Pid => {
+            let g = c.pid.unwrap_or_default();
+            rows.extend([
+                (
+                    "K_p, K_i, K_d",
+                    format!("{:?}, {:?}, {:?}", g.kp, g.ki, g.kd),
+                ),
+                (
+                    "integral and error guards",
+                    format!("{:?}, {:?}", g.integral_limit, g.error_limit),
+                ),
+            ]);
+        }
+        Kind::Smc => {
+            let g = c.smc.unwrap_or_default();
+            rows.extend([
+                ("Λ, K_d", format!("{:?}, {:?}", g.lambda, g.kd)),
+                (
+                    "switching gain, boundary layer",
+                    format!("{:?}, {:?}", g.k_switch, g.boundary_layer),
+                ),
+                ("error guard", format!("{:?}", g.error_limit)),
+            ]);
+        }
+    }
+    rows
+}
 
 /// The configuration table: the fixed rows, then the edges with link keys of their own.
 fn configuration(md: &mut String, r: &crate::config::plan::Resolved) {
@@ -161,12 +201,9 @@ fn configuration(md: &mut String, r: &crate::config::plan::Resolved) {
             "observer β₁, β₂",
             format!("{}, {} 1/s", s.observer.beta1, s.observer.beta2),
         ),
-        ("K₁, K₂", format!("{:?}, {:?}", c.k1, c.k2)),
-        ("Γ, σ", format!("{}, {}", c.gamma, c.sigma)),
-        (
-            "virtual-control guard",
-            format!("{} (units of ν)", c.virtual_control_limit),
-        ),
+    ];
+    rows.extend(controller_rows(c));
+    rows.extend([
         (
             "RBF lattice",
             format!(
@@ -182,7 +219,7 @@ fn configuration(md: &mut String, r: &crate::config::plan::Resolved) {
         ("metrics window", window(s.metrics_window_s())),
         ("seed", s.seed.to_string()),
         ("channel (every edge)", describe_link(&s.channel)),
-    ];
+    ]);
     let t = &r.topology;
     let all_edges: Vec<&crate::world::topology::Edge> = t
         .edges

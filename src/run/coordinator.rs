@@ -746,7 +746,7 @@ impl<'p, A: Agents> Coordinator<'p, A> {
             }
             let why = if self.options.trivial_agents {
                 Some("; trivial agents are not restarted")
-            } else if self.plan.restart_knowledge(g.agent).is_none() {
+            } else if !self.plan.can_restart(g.agent) {
                 Some(
                     "; it cannot be restarted without --weights DIR (a restarted agent reloads its W-bar)",
                 )
@@ -954,7 +954,10 @@ impl<A: Agents> Stepper for Coordinator<'_, A> {
         self.publish_control()?;
         self.io.stop_all(EXIT_GRACE);
         self.done = true;
-        let learn = self.plan.mode == Mode::Learn && !self.options.trivial_agents;
+        // (A law other than the DDL's learns nothing: no W̄ to collect.)
+        let learn = self.plan.mode == Mode::Learn
+            && self.plan.scenario.controller.kind.learns()
+            && !self.options.trivial_agents;
         let lattice = self.plan.scenario.lattice;
         let mut finals = Vec::with_capacity(self.slots.len());
         for (a, peak_rss_kib) in self.slots.iter_mut().zip(memory) {

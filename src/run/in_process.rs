@@ -67,7 +67,7 @@ impl Lockstep {
         scenario: &Scenario,
         ids: &[u32],
         how: RejoinObserver,
-        knowledge: impl Fn(u32) -> &'k Knowledge,
+        knowledge: impl Fn(u32) -> Option<&'k Knowledge>,
     ) {
         let k = self.leader.step();
         let mut current: Vec<Message> = Vec::with_capacity(self.agents.len() + 1);
@@ -160,7 +160,7 @@ impl InProcess {
                 "agent {id} is not an agent of this run (agents are 1..={n})"
             )));
         }
-        if self.plan.restart_knowledge(id).is_none() {
+        if !self.plan.can_restart(id) {
             return Err(RunError::usage(format!(
                 "a restart of agent {id} needs W-bar to reload: give the weights/ directory of a learning run (as --kill needs --weights)"
             )));
@@ -192,8 +192,8 @@ impl Stepper for InProcess {
                 .collect();
             self.lockstep
                 .restart(&plan.scenario, ids, plan.faults.rejoin_observer, |id| {
+                    // Checked by Plan::with_faults and InProcess::kill (`Plan::can_restart`).
                     plan.restart_knowledge(id)
-                        .expect("checked by Plan::with_faults and InProcess::kill")
                 });
             for (&id, tau) in ids.iter().zip(commands) {
                 self.lockstep.agents[id as usize - 1].command(tau);

@@ -247,8 +247,13 @@ fn final_weights(plan: &Plan, finals: Vec<Final>) -> (Vec<FinalAgent>, Vec<Knowl
     let mut learned = Vec::new();
     let mut outputs = Vec::with_capacity(finals.len());
     for (idx, f) in finals.into_iter().enumerate() {
-        let wbar = if plan.mode == Mode::Recall || f.restarted {
-            plan.knowledge[idx].weights.clone()
+        // (Recall and a restart under the DDL law have W̄, checked by the plan; a restart
+        // under another law has none and learned nothing.)
+        let reloaded = (plan.mode == Mode::Recall || f.restarted)
+            .then(|| plan.knowledge.get(idx))
+            .flatten();
+        let wbar = if let Some(k) = reloaded {
+            k.weights.clone()
         } else {
             match f.learned {
                 Some(k) => {

@@ -213,6 +213,10 @@ pub struct RunArgs {
     /// --duration-s and --seed.
     #[arg(long = "set", value_name = "KEY=VALUE", value_parser = assignment)]
     pub set: Vec<(String, toml::Value)>,
+    /// Layer 2's law, overriding the scenario's controller.kind: ddl (the paper's), pid or
+    /// smc (the baselines; their gains in [controller.pid], [controller.smc]).
+    #[arg(long, value_name = "KIND", value_parser = controller_kind)]
+    pub controller: Option<shoal::model::controller::Kind>,
     /// Learning (DDL) or recall (constant W̄, eq. 42).
     #[arg(long, value_enum, default_value = "learn")]
     pub mode: ModeArg,
@@ -314,6 +318,11 @@ impl Ros2Domain {
             },
         }
     }
+}
+
+/// A controller kind: ddl, pid or smc.
+fn controller_kind(s: &str) -> Result<shoal::model::controller::Kind, String> {
+    shoal::model::controller::Kind::parse(s)
 }
 
 /// A seed: a whole number 0..=2^64 − 1.

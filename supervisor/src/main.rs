@@ -177,6 +177,7 @@ fn plan(cli: &RunArgs) -> Result<Plan, RunError> {
     request.duration_s = cli.duration_s;
     request.seed = cli.seed;
     request.set = cli.set.clone();
+    request.controller = cli.controller;
     request.mode = match cli.mode {
         ModeArg::Learn => Mode::Learn,
         ModeArg::Recall => Mode::Recall,

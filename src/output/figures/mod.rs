@@ -109,7 +109,8 @@ impl FigureError {
     }
 }
 
-/// Figs. 4–9 and the tracking-error figure for `run`, Figs. 8 and 9 for agent `agent`.
+/// Figs. 4–9 and the tracking-error figure for `run`, Figs. 8 and 9 for agent `agent` (Figs.
+/// 7–9 only under the DDL law).
 pub fn paper_figures(run: &RunDir, agent: u32) -> Result<Vec<Figure>, FigureError> {
     let agents = run.agents();
     if !agents.contains(&agent) {
@@ -119,10 +120,14 @@ pub fn paper_figures(run: &RunDir, agent: u32) -> Result<Vec<Figure>, FigureErro
         )));
     }
     let v = paper::View::new(run);
-    let mut figs = vec![v.estimator(), v.tracking(), v.formation(), v.weights_norm()];
-    figs.extend(v.weights(agent));
-    // Fig. 9: function approximation over the last part of the run.
-    figs.push(paper::approximation(run, agent)?);
+    let mut figs = vec![v.estimator(), v.tracking(), v.formation()];
+    // Figs. 7–9 are the network's: a law other than the DDL's has none.
+    if run.resolved.scenario.controller.kind.learns() {
+        figs.push(v.weights_norm());
+        figs.extend(v.weights(agent));
+        // Fig. 9: function approximation over the last part of the run.
+        figs.push(paper::approximation(run, agent)?);
+    }
     // Tracking error, log scale, restarts marked.
     figs.push(tracking_error::figure(
         "tracking_error",

@@ -153,6 +153,8 @@ pub fn run_agent_process(cmd: &AgentCommand) -> Result<(), AgentProcessError> {
     let spec = s.lattice;
     let knowledge = match (resolved.mode, &cmd.rejoin) {
         (Mode::Learn, None) => None,
+        // A law other than the DDL's restarts from its initial state: nothing to reload.
+        (_, Some(_)) if !s.controller.kind.learns() => None,
         _ => {
             let dir = cmd
                 .weights
@@ -170,7 +172,7 @@ pub fn run_agent_process(cmd: &AgentCommand) -> Result<(), AgentProcessError> {
         Some(r) => Agent::rejoin(
             &setup,
             &links,
-            knowledge.as_ref().expect("loaded above"),
+            knowledge.as_ref(),
             r.step,
             (r.eta.into(), r.nu.into()),
             r.estimate,
@@ -444,11 +446,12 @@ impl Process<'_> {
         Ok(())
     }
 
-    /// At the end: saves W̄ (a learning agent that was never restarted) and publishes the
-    /// final state.
+    /// At the end: saves W̄ (a learning agent of the DDL law that was never restarted) and
+    /// publishes the final state.
     fn finish(&mut self) -> Result<(), AgentProcessError> {
         let cmd = self.cmd;
-        if self.resolved.mode == Mode::Learn && !cmd.trivial && cmd.rejoin.is_none() {
+        let learns = self.resolved.scenario.controller.kind.learns();
+        if self.resolved.mode == Mode::Learn && learns && !cmd.trivial && cmd.rejoin.is_none() {
             let kn = self
                 .agent
                 .knowledge()

@@ -1,4 +1,4 @@
-//! Layer 2: the decentralized deterministic learning (DDL) controller (eqs. virtual
+//! `kind = "ddl"`: the decentralized deterministic learning (DDL) controller (eqs. virtual
 //! control, DDL feedback, robust law) and the constant-weight law of eq. (42), in the form
 //! fixed by model-decisions §9 and §14:
 //!
@@ -14,31 +14,9 @@
 //! The controller uses nothing of the plant: only η, ν, its own observer and its weights
 //! (R(ψ) is the earth frame's, [`crate::world::frames`]).
 
-use serde::{Deserialize, Serialize};
-
 use crate::Vec3;
-use crate::check::Problems;
+use crate::model::controller::ControllerConfig;
 use crate::world::frames::rotation;
-
-/// Which law layer 2 runs.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Mode {
-    /// The DDL law: Ŵ adapts online (eqs. ddlfeedback, robustlaw).
-    Learn,
-    /// The constant-W̄ law of eq. (42): no adaptation.
-    Recall,
-}
-
-impl Mode {
-    /// `"learn"` or `"recall"`.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Mode::Learn => "learn",
-            Mode::Recall => "recall",
-        }
-    }
-}
 
 /// K₁, K₂ (diagonals), Γ, σ and the virtual-control guard.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -108,71 +86,7 @@ pub fn weight_rate(g: &Gains, s: &[f64], z2: &Vec3, w: &[f64], out: &mut [f64]) 
     }
 }
 
-/// Layer-2 gains (eqs. virtual control, DDL feedback, robust law; model-decisions §9, §14).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ControllerConfig {
-    /// Diagonal of K₁ (1/s). Default 800·[1.2, 1, 1].
-    #[serde(default = "default_k1")]
-    pub k1: [f64; 3],
-    /// Diagonal of K₂ (N·s/m, N·s/m, N·m·s/rad). Default 1200·[1.2, 1, 1].
-    #[serde(default = "default_k2")]
-    pub k2: [f64; 3],
-    /// Γ, adaptation gain (scalar, the same for the three outputs). Default 10.
-    #[serde(default = "default_gamma")]
-    pub gamma: f64,
-    /// σ, σ-modification leakage (≥ 0). Default 1e-4.
-    #[serde(default = "default_sigma")]
-    pub sigma: f64,
-    /// Each component of the virtual control α is clamped to ±this, in the units of ν
-    /// (m/s, m/s, rad/s): shoal's one guard (model-decisions §14). `inf` removes it (the
-    /// paper as printed, which diverges: §13). Default 150.
-    #[serde(default = "default_virtual_control_limit")]
-    pub virtual_control_limit: f64,
-}
-
-fn default_k1() -> [f64; 3] {
-    [960.0, 800.0, 800.0]
-}
-fn default_k2() -> [f64; 3] {
-    [1440.0, 1200.0, 1200.0]
-}
-fn default_gamma() -> f64 {
-    10.0
-}
-fn default_sigma() -> f64 {
-    1e-4
-}
-fn default_virtual_control_limit() -> f64 {
-    150.0
-}
-
-impl Default for ControllerConfig {
-    fn default() -> Self {
-        Self {
-            k1: default_k1(),
-            k2: default_k2(),
-            gamma: default_gamma(),
-            sigma: default_sigma(),
-            virtual_control_limit: default_virtual_control_limit(),
-        }
-    }
-}
-
-impl ControllerConfig {
-    /// Checks the gains under `key` (`controller`) into `p`.
-    pub fn check(&self, key: &str, p: &mut Problems) {
-        for i in 0..3 {
-            p.positive(&format!("{key}.k1[{i}]"), self.k1[i]);
-            p.positive(&format!("{key}.k2[{i}]"), self.k2[i]);
-        }
-        p.positive(&format!("{key}.gamma"), self.gamma);
-        p.non_negative(&format!("{key}.sigma"), self.sigma);
-        if !(self.virtual_control_limit > 0.0) {
-            p.push(format!(
-                "{key}.virtual_control_limit must be > 0 (or inf for no guard) (got {})",
-                self.virtual_control_limit
-            ));
-        }
-    }
-}
+/// The DDL law has its own integrator ([`crate::model::integration::substep`]: Ŵ, 3·P³
+/// numbers, in low-rank RK4 form), so it is not a [`crate::model::controller::Law`]; the
+/// other kinds are.
+pub const NAME: &str = "ddl";
