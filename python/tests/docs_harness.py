@@ -285,6 +285,18 @@ class Page:
         pass
 
     def run_rust(self, b: Block) -> None:
+        if "no-run" in b.tags:
+            # A fragment of a file of the repository, which the tests build: each of its
+            # paragraphs must be in that file as written.
+            src = b.tags.get("file")
+            if src is None:
+                raise DocsError(f"{b.where}: a `rust no-run` block names the file it shows (file=PATH)")
+            text = (ROOT / src).read_text()
+            for para in b.text.split("\n\n"):
+                if para.strip() and para.strip("\n") not in text:
+                    first = para.strip().splitlines()[0]
+                    raise DocsError(f"{b.where}: not in {src} as written: {first!r}")
+            return
         # Run by `cargo test --doc`: the page must be one of src/lib.rs's doctest pages.
         rel = b.page.relative_to(ROOT).as_posix() if b.page.is_relative_to(ROOT) else str(b.page)
         if f'"../{rel}"' not in (ROOT / "src" / "lib.rs").read_text():

@@ -78,6 +78,11 @@ def write(tmp_path: Path, text: str) -> Path:
         ("```sh fast\nls\n```\n", "unknown tag"),
         ("```sh\nls\n", "never closed"),
         ("```rust\nfn main() {}\n```\n", "does not include as doctests"),
+        ("```rust no-run: a fragment\nfn main() {}\n```\n", "names the file it shows"),
+        (
+            "```rust file=examples/custom_law/src/lib.rs no-run: a fragment\nfn not_there() {}\n```\n",
+            "not in examples/custom_law/src/lib.rs as written",
+        ),
     ],
 )
 def test_a_broken_example_fails_naming_its_line(tmp_path, supervisor, features, text, message):

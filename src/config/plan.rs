@@ -5,6 +5,7 @@
 //! from it, so every process of a run sees the same scenario).
 
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 
@@ -12,8 +13,8 @@ use crate::check::{Warning, bullet_list, window_steps};
 use crate::config::faults::{FaultError, Faults};
 use crate::config::fleet::FleetConfig;
 use crate::config::scenario::{Scenario, ScenarioError};
-use crate::model::agent::Agent;
-use crate::model::controller::Mode;
+use crate::model::agent::{Agent, Setup};
+use crate::model::controller::{Law, Mode};
 use crate::model::weights::{Knowledge, WeightsError};
 use crate::world::channel::LinksInto;
 use crate::world::topology::{Generated, Topology, TopologyError, TopologyFile};
@@ -93,6 +94,9 @@ pub struct Plan {
     /// The `[fleet]` table the scenario's vehicles were generated from, if any (the
     /// scenario itself then lists them and has no fleet left, [`crate::config::fleet`]).
     pub fleet: Option<FleetConfig>,
+    /// A law of the caller's own that every agent runs instead of `controller.kind`'s
+    /// ([`Plan::with_law`]; in-process only).
+    pub law: Option<Arc<dyn Law>>,
 }
 
 /// The most memory the agents' RBF weights may take together, bytes: a run over it is refused
@@ -235,7 +239,48 @@ impl Plan {
             faults: Faults::default(),
             links,
             fleet,
+            law: None,
         })
+    }
+
+    /// The plan with every agent running `law` (a [`Law`] of the caller's own, e.g. the one of
+    /// `examples/custom_law`) instead of the one `controller.kind` names: in-process only
+    /// (the agent processes run the built-in kinds), and, as every law but the DDL's, with no
+    /// recall.
+    pub fn with_law(mut self, law: Arc<dyn Law>) -> Result<Self, PlanError> {
+        if self.mode == Mode::Recall {
+            return Err(PlanError::Usage(format!(
+                "--mode recall: the law {:?} learns nothing to recall (only \"ddl\" does)",
+                law.name()
+            )));
+        }
+        self.law = Some(law);
+        Ok(self)
+    }
+
+    /// Whether the run's law learns (the DDL law's; no law of the caller's own does): what
+    /// decides W̄, its window and the network's outputs.
+    pub fn learns(&self) -> bool {
+        self.law.is_none() && self.scenario.controller.kind.learns()
+    }
+
+    /// The name of the law the agents run (`"ddl"`, `"pid"`, or a law of the caller's own).
+    pub fn law_name(&self) -> String {
+        match &self.law {
+            Some(l) => l.name().to_string(),
+            None => self.scenario.controller.kind.as_str().to_string(),
+        }
+    }
+
+    /// The setup of agent `id` as this plan runs it (its vehicle, the scenario's tables and
+    /// the plan's law).
+    pub fn setup(&self, id: u32) -> Setup<'_> {
+        let mut setup = self
+            .scenario
+            .agent(id)
+            .expect("validated: every agent has a vehicle");
+        setup.law = self.law.as_ref();
+        setup
     }
 
     /// The plan with fault options, checked against it: every kill must fit the run and
@@ -262,7 +307,7 @@ impl Plan {
     /// Whether agent `id` can be restarted: under the DDL law with W̄ to reload
     /// ([`Plan::restart_knowledge`]); under another law always (it starts that law again).
     pub fn can_restart(&self, id: u32) -> bool {
-        !self.scenario.controller.kind.learns() || self.restart_knowledge(id).is_some()
+        !self.learns() || self.restart_knowledge(id).is_some()
     }
 
     /// The run's name, after its topology: a file's stem (`ring`), or a generated graph with
@@ -281,10 +326,7 @@ impl Plan {
         (1..=self.topology.agents())
             .map(|i| {
                 Agent::new(
-                    &self
-                        .scenario
-                        .agent(i)
-                        .expect("validated: every agent has a vehicle"),
+                    &self.setup(i),
                     &self.links[i as usize - 1],
                     self.mode,
                     self.knowledge.get(i as usize - 1),
@@ -316,6 +358,10 @@ pub struct Resolved {
     pub scenario_source: String,
     /// The topology file as given.
     pub topology_source: String,
+    /// The name of a law of the caller's own that ran instead of `controller.kind`'s
+    /// ([`Plan::with_law`]); absent otherwise.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub law: Option<String>,
     /// The scenario, overrides applied.
     pub scenario: Scenario,
     /// The topology as written.
@@ -336,11 +382,17 @@ impl Resolved {
             mode: plan.mode,
             scenario_source: plan.scenario_source.clone(),
             topology_source: plan.topology_source.clone(),
+            law: plan.law.as_ref().map(|l| l.name().to_string()),
             scenario: plan.scenario.clone(),
             topology: plan.topology.file().clone(),
             faults: plan.faults.clone(),
             fleet: plan.fleet.clone(),
         }
+    }
+
+    /// Whether the run's law learned ([`Plan::learns`]).
+    pub fn learns(&self) -> bool {
+        self.law.is_none() && self.scenario.controller.kind.learns()
     }
 
     /// The links into agent `i` of this run (checked when it was planned).

@@ -352,6 +352,7 @@ impl Scenario {
             divergence_limit: self.divergence_limit,
             learning_window_s: self.learning_window_s(),
             seed: self.seed,
+            law: None,
         })
     }
 

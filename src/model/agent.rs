@@ -148,6 +148,9 @@ pub struct Setup<'a> {
     pub learning_window_s: [f64; 2],
     /// The scenario seed.
     pub seed: u64,
+    /// A law of the caller's own ([`crate::config::plan::Plan::with_law`]) instead of the
+    /// one `controller.kind` names; `None`: that one.
+    pub law: Option<&'a Arc<dyn Law>>,
 }
 
 /// One agent.
@@ -218,7 +221,11 @@ impl Agent {
         let id = v.id;
         let lattice = Lattice::new(setup.lattice);
         let len = 3 * lattice.neurons();
-        let law = setup.controller.law().map(LawRun::new);
+        let law = setup
+            .law
+            .cloned()
+            .or_else(|| setup.controller.law())
+            .map(LawRun::new);
         let (w, window) = match mode {
             // A law other than the DDL's has no network: Ŵ stays 0 and nothing is learned.
             _ if law.is_some() => (rbf::zero_weights(len), None),

@@ -194,7 +194,7 @@ impl Files {
             })
             .transpose()?;
         // A law other than the DDL's has no network: no weights to sample or keep.
-        let learns = s.controller.kind.learns();
+        let learns = plan.learns();
         let weights_sample = (keep && learns)
             .then(|| {
                 let lattice = crate::model::rbf::Lattice::new(s.lattice);

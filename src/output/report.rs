@@ -202,7 +202,10 @@ fn configuration(md: &mut String, r: &crate::config::plan::Resolved) {
             format!("{}, {} 1/s", s.observer.beta1, s.observer.beta2),
         ),
     ];
-    rows.extend(controller_rows(c));
+    match &r.law {
+        Some(name) => rows.push(("controller", format!("{name} (the program's own law)"))),
+        None => rows.extend(controller_rows(c)),
+    }
     rows.extend([
         (
             "RBF lattice",
@@ -503,6 +506,7 @@ mod tests {
                 topology: Topology::ring(5).file().clone(),
                 faults: Faults::default(),
                 fleet: None,
+                law: None,
             },
             summary: None,
             telemetry: CsvTable::default(),

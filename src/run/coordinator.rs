@@ -955,9 +955,8 @@ impl<A: Agents> Stepper for Coordinator<'_, A> {
         self.io.stop_all(EXIT_GRACE);
         self.done = true;
         // (A law other than the DDL's learns nothing: no W̄ to collect.)
-        let learn = self.plan.mode == Mode::Learn
-            && self.plan.scenario.controller.kind.learns()
-            && !self.options.trivial_agents;
+        let learn =
+            self.plan.mode == Mode::Learn && self.plan.learns() && !self.options.trivial_agents;
         let lattice = self.plan.scenario.lattice;
         let mut finals = Vec::with_capacity(self.slots.len());
         for (a, peak_rss_kib) in self.slots.iter_mut().zip(memory) {

@@ -14,7 +14,6 @@ use std::time::Instant;
 use super::lockstep::{Final, StepOutput, Stepper, restart_record};
 use crate::config::faults::{Reason, RejoinObserver, rejoin_value};
 use crate::config::plan::Plan;
-use crate::config::scenario::Scenario;
 use crate::model::agent::Message;
 use crate::model::agent::{Agent, AgentError, StepReport};
 use crate::model::controller::Mode;
@@ -64,7 +63,7 @@ impl Lockstep {
     /// restarting at k too from before they went down).
     pub fn restart<'k>(
         &mut self,
-        scenario: &Scenario,
+        plan: &Plan,
         ids: &[u32],
         how: RejoinObserver,
         knowledge: impl Fn(u32) -> Option<&'k Knowledge>,
@@ -79,16 +78,14 @@ impl Lockstep {
             let vehicle = (old.eta(), old.nu());
             let est = rejoin_value(
                 &self.links[idx],
-                scenario.seed,
+                plan.scenario.seed,
                 how,
                 k,
                 vehicle.0,
                 self.links[idx].nodes.iter().map(|&j| &current[j as usize]),
             );
             let links = &self.links[idx];
-            let setup = scenario
-                .agent(id)
-                .expect("validated: every agent has a vehicle");
+            let setup = plan.setup(id);
             self.agents[idx] = Agent::rejoin(&setup, links, knowledge(id), k, vehicle, est);
         }
     }
@@ -191,7 +188,7 @@ impl Stepper for InProcess {
                 .map(|&id| self.lockstep.agents[id as usize - 1].commanded())
                 .collect();
             self.lockstep
-                .restart(&plan.scenario, ids, plan.faults.rejoin_observer, |id| {
+                .restart(plan, ids, plan.faults.rejoin_observer, |id| {
                     // Checked by Plan::with_faults and InProcess::kill (`Plan::can_restart`).
                     plan.restart_knowledge(id)
                 });

@@ -131,6 +131,16 @@ impl Run {
         if let Backend::MultiProcess(mp) = &backend {
             mp.ipc.check().map_err(RunError::usage)?;
         }
+        if let Some(law) = plan
+            .law
+            .as_ref()
+            .filter(|_| !matches!(backend, Backend::InProcess))
+        {
+            return Err(RunError::usage(format!(
+                "the law {:?} is the caller's own (Plan::with_law): it runs in-process only (the agent processes run the built-in kinds: [controller] kind)",
+                law.name()
+            )));
+        }
         if outputs.live.is_some() && !crate::features::LIVE {
             return Err(
                 OutputError::Unsupported(crate::features::missing("--foxglove", "live")).into(),

@@ -122,7 +122,7 @@ pub fn paper_figures(run: &RunDir, agent: u32) -> Result<Vec<Figure>, FigureErro
     let v = paper::View::new(run);
     let mut figs = vec![v.estimator(), v.tracking(), v.formation()];
     // Figs. 7–9 are the network's: a law other than the DDL's has none.
-    if run.resolved.scenario.controller.kind.learns() {
+    if run.resolved.learns() {
         figs.push(v.weights_norm());
         figs.extend(v.weights(agent));
         // Fig. 9: function approximation over the last part of the run.
