@@ -241,6 +241,109 @@ pub struct AgentSummary {
     /// The largest |τ| the controller commanded over the run, per component (N, N, N·m).
     #[serde(default)]
     pub tau_peak: [f64; 3],
+    /// IAE, the integral of the planar tracking error over the run, m·s ([`Kpis`]).
+    #[serde(default)]
+    pub iae_m_s: f64,
+    /// ITAE, the integral of t times that error, m·s².
+    #[serde(default)]
+    pub itae_m_s2: f64,
+    /// The control effort, the integral of ‖τ‖² over the run (N²·s, the yaw moment's
+    /// (N·m)² counted alike).
+    #[serde(default)]
+    pub effort_n2_s: f64,
+    /// The RMS of the planar tracking error from `convergence_s` to the end, m (`null`: it
+    /// never settled, as `convergence_s`).
+    #[serde(default)]
+    pub settled_rms_m: Option<f64>,
+    /// The RMS over the run of max |χ̂ᵢ − χ₀| (the observer's error along the way).
+    #[serde(default)]
+    pub observer_error_rms: f64,
+}
+
+/// The integrals a comparison of controllers needs, for one agent over the whole run (issue
+/// 34): the rectangle rule on the step boundaries t_k = k·h, k = 0..K−1, each step's value
+/// held over it (telemetry.csv's rows at its default interval, so a reader recomputes them
+/// from there), and the RMS of the tracking error over those boundaries since it last was at
+/// or above the convergence threshold (from what [`Convergence`] times on; `None` when the
+/// final boundary, t_K, is above it, as `convergence_s` is then `null`).
+#[derive(Debug, Clone, Copy)]
+pub struct Kpis {
+    h: f64,
+    threshold_m: f64,
+    iae: f64,
+    itae: f64,
+    effort: f64,
+    observer_sq: f64,
+    steps: u64,
+    settled_sq: f64,
+    settled_n: u64,
+    settled: bool,
+}
+
+impl Kpis {
+    /// For steps of `h` s and the convergence threshold `threshold_m`.
+    pub fn new(h: f64, threshold_m: f64) -> Self {
+        Self {
+            h,
+            threshold_m,
+            iae: 0.0,
+            itae: 0.0,
+            effort: 0.0,
+            observer_sq: 0.0,
+            steps: 0,
+            settled_sq: 0.0,
+            settled_n: 0,
+            settled: true,
+        }
+    }
+
+    /// Step k's values at t_k: the planar error, the commanded τ, the observer's error.
+    pub fn add(&mut self, k: u64, error_m: f64, tau: &Vec3, observer_error: f64) {
+        let t = k as f64 * self.h;
+        self.iae += error_m * self.h;
+        self.itae += t * error_m * self.h;
+        self.effort += tau.norm_squared() * self.h;
+        self.observer_sq += observer_error * observer_error;
+        self.steps += 1;
+        self.settle(error_m);
+    }
+
+    /// The final boundary's error: no step follows it, so it only decides whether the run
+    /// ended settled.
+    pub fn end(&mut self, error_m: f64) {
+        if !(error_m < self.threshold_m) {
+            self.settled = false;
+        }
+    }
+
+    fn settle(&mut self, error_m: f64) {
+        // NaN counts as above, as in Convergence.
+        if error_m < self.threshold_m {
+            self.settled_sq += error_m * error_m;
+            self.settled_n += 1;
+            self.settled = true;
+        } else {
+            self.settled_sq = 0.0;
+            self.settled_n = 0;
+            self.settled = false;
+        }
+    }
+
+    /// IAE (m·s), ITAE (m·s²), effort (N²·s).
+    pub fn integrals(&self) -> (f64, f64, f64) {
+        (self.iae, self.itae, self.effort)
+    }
+
+    /// The settled RMS, m (`None`: not settled at the end).
+    pub fn settled_rms_m(&self) -> Option<f64> {
+        (self.settled && self.settled_n > 0)
+            .then(|| (self.settled_sq / self.settled_n as f64).sqrt())
+    }
+
+    /// The observer error's RMS over the steps (NaN with no step).
+    pub fn observer_rms(&self) -> f64 {
+        (self.observer_sq / self.steps as f64).sqrt()
+    }
 }
 
 /// When an agent's tracking error last was at or above a threshold: its convergence time
@@ -593,6 +696,26 @@ mod tests {
             rejoin_observer: RejoinObserver::Zero,
             effects: Vec::new(),
         }
+    }
+
+    #[test]
+    fn the_kpis_are_the_rectangle_rule_and_the_settled_rms_starts_after_the_last_excursion() {
+        let mut k = Kpis::new(0.5, 1.0);
+        let tau = Vec3::new(1.0, 2.0, 2.0);
+        for (step, e) in [2.0, 0.5, 3.0, 0.6, 0.8].into_iter().enumerate() {
+            k.add(step as u64, e, &tau, 0.1);
+        }
+        k.end(0.0);
+        let (iae, itae, effort) = k.integrals();
+        assert_eq!(iae, (2.0 + 0.5 + 3.0 + 0.6 + 0.8) * 0.5);
+        assert_eq!(itae, (0.5 * 0.5 + 1.0 * 3.0 + 1.5 * 0.6 + 2.0 * 0.8) * 0.5);
+        assert_eq!(effort, 5.0 * 9.0 * 0.5);
+        // After the 3.0 at step 2: 0.6 and 0.8 (the final boundary only says it settled).
+        let want = ((0.36 + 0.64) / 2.0f64).sqrt();
+        assert_eq!(k.settled_rms_m(), Some(want));
+        assert!((k.observer_rms() - 0.1).abs() < 1e-15);
+        k.end(5.0);
+        assert_eq!(k.settled_rms_m(), None, "not settled at the end");
     }
 
     #[test]

@@ -19,7 +19,7 @@ use crate::output::columns::{NOISE_COLUMNS, SATURATION_COLUMNS, TELEMETRY_COLUMN
 use crate::output::files::{Files, Layout};
 use crate::output::memory::Memory;
 use crate::output::metrics::{
-    AgentSummary, Convergence, Evaluated, FunctionProbe, Recovery, RestartRecord, Summary,
+    AgentSummary, Convergence, Evaluated, FunctionProbe, Kpis, Recovery, RestartRecord, Summary,
     TrackingStats, observer_error, planar_error,
 };
 use crate::output::ros2;
@@ -79,6 +79,7 @@ pub struct Recorder {
     tracking: Vec<TrackingStats>,
     convergence: Vec<Convergence>,
     tau_peak: Vec<[f64; 3]>,
+    kpis: Vec<Kpis>,
     probes: Vec<FunctionProbe>,
     offsets: Vec<Vec3>,
     lattice: crate::model::rbf::Lattice,
@@ -187,6 +188,7 @@ impl Recorder {
             tracking: vec![TrackingStats::new(msteps); vehicles.len()],
             convergence: vec![Convergence::new(s.metrics.convergence_threshold_m); vehicles.len()],
             tau_peak: vec![[0.0; 3]; vehicles.len()],
+            kpis: vec![Kpis::new(s.dt_s, s.metrics.convergence_threshold_m); vehicles.len()],
             probes: vehicles
                 .iter()
                 .map(|v| FunctionProbe::new(Plant::new(v), dt, msteps, approx_every))
@@ -261,6 +263,8 @@ impl Recorder {
         self.tracking[idx].add(report.step, &report.eta, &leader_eta, &self.offsets[idx]);
         let e = planar_error(&report.eta, &leader_eta, &self.offsets[idx]);
         self.convergence[idx].add(report.step, e);
+        let chi0_err = observer_error(&report.chi_hat, chi0);
+        self.kpis[idx].add(report.step, e, &report.tau, chi0_err);
         if self.recovery.any() {
             self.recovery.add(idx, report.step, e);
         }
@@ -475,9 +479,12 @@ impl Recorder {
             self.tracking[idx].add(k_end, &eta, &leader_eta, &self.offsets[idx]);
             let e = planar_error(&eta, &leader_eta, &self.offsets[idx]);
             self.convergence[idx].add(k_end, e);
+            self.kpis[idx].end(e);
             if self.recovery.any() {
                 self.recovery.add(idx, k_end, e);
             }
+            let kpis = &self.kpis[idx];
+            let (iae, itae, effort) = kpis.integrals();
             let (rms, max, heading) = self.tracking[idx].result();
             let (mean, stalest_max, unheard) = self.monitor.stalest_summary(idx);
             summaries.push(AgentSummary {
@@ -495,6 +502,11 @@ impl Recorder {
                 unheard_steps: unheard,
                 convergence_s: self.convergence[idx].time_s(dt_s),
                 tau_peak: self.tau_peak[idx],
+                iae_m_s: iae,
+                itae_m_s2: itae,
+                effort_n2_s: effort,
+                settled_rms_m: kpis.settled_rms_m(),
+                observer_error_rms: kpis.observer_rms(),
             });
         }
         summaries

@@ -57,6 +57,18 @@ pub struct Kpi {
     pub approx_rel_rms_max: f64,
     /// Max over agents of the peak commanded |τ|: surge, N; sway, N; yaw, N·m.
     pub tau_peak: [f64; 3],
+    /// Mean over agents of the IAE, m·s.
+    #[serde(default)]
+    pub iae_m_s_mean: f64,
+    /// Mean over agents of the ITAE, m·s².
+    #[serde(default)]
+    pub itae_m_s2_mean: f64,
+    /// Mean over agents of the control effort ∫‖τ‖² dt, N²·s.
+    #[serde(default)]
+    pub effort_n2_s_mean: f64,
+    /// Max over agents of the settled RMS, m (inf if one never settled; `null` in JSON).
+    #[serde(default, with = "inf_as_null")]
+    pub settled_rms_m_max: f64,
     /// The run's final_state_sha256.
     pub final_state_sha256: String,
 }
@@ -103,12 +115,22 @@ impl Kpi {
                 observer_error_final_max: 0.0,
                 approx_rel_rms_max: 0.0,
                 tau_peak: [0.0; 3],
+                iae_m_s_mean: 0.0,
+                itae_m_s2_mean: 0.0,
+                effort_n2_s_mean: 0.0,
+                settled_rms_m_max: 0.0,
                 final_state_sha256: s.final_state_sha256.clone(),
             },
             0.0,
             0.0,
             0.0,
         );
+        let mean = |f: fn(&crate::output::metrics::AgentSummary) -> f64| {
+            s.agents.iter().map(f).sum::<f64>() / n
+        };
+        k.iae_m_s_mean = mean(|a| a.iae_m_s);
+        k.itae_m_s2_mean = mean(|a| a.itae_m_s2);
+        k.effort_n2_s_mean = mean(|a| a.effort_n2_s);
         for a in &s.agents {
             rms_sum += a.tracking_rms_m;
             k.tracking_rms_m_max = max(k.tracking_rms_m_max, a.tracking_rms_m);
@@ -124,6 +146,10 @@ impl Kpi {
             for (p, t) in k.tau_peak.iter_mut().zip(a.tau_peak) {
                 *p = max(*p, t);
             }
+            k.settled_rms_m_max = max(
+                k.settled_rms_m_max,
+                a.settled_rms_m.unwrap_or(f64::INFINITY),
+            );
         }
         k.tracking_rms_m_mean = rms_sum / n;
         k.convergence_s_mean = conv_sum / n;
@@ -133,7 +159,7 @@ impl Kpi {
 }
 
 /// The numeric KPI columns of `sweep.csv`, with what they are.
-pub const KPI_COLUMNS: [(&str, &str); 11] = [
+pub const KPI_COLUMNS: [(&str, &str); 15] = [
     (
         "tracking_rms_m_mean",
         "mean over agents of the tracking RMS over the metrics window, m",
@@ -166,11 +192,27 @@ pub const KPI_COLUMNS: [(&str, &str); 11] = [
     ("tau_peak_u_n", "largest commanded |tau_u| of any agent, N"),
     ("tau_peak_v_n", "largest commanded |tau_v|, N"),
     ("tau_peak_r_nm", "largest commanded |tau_r|, N m"),
+    (
+        "iae_m_s_mean",
+        "mean over agents of the IAE, the integral of the tracking error over the run, m s",
+    ),
+    (
+        "itae_m_s2_mean",
+        "mean over agents of the ITAE, the integral of t times the tracking error, m s^2",
+    ),
+    (
+        "effort_n2_s_mean",
+        "mean over agents of the control effort, the integral of |tau|^2 over the run, N^2 s",
+    ),
+    (
+        "settled_rms_m_max",
+        "worst agent's tracking RMS from its convergence time to the end, m; inf if one never settled",
+    ),
 ];
 
 impl Kpi {
-    /// All eleven KPI values, in [`KPI_COLUMNS`] order.
-    pub fn all(&self) -> [f64; 11] {
+    /// All fifteen KPI values, in [`KPI_COLUMNS`] order.
+    pub fn all(&self) -> [f64; 15] {
         [
             self.tracking_rms_m_mean,
             self.tracking_rms_m_max,
@@ -183,6 +225,10 @@ impl Kpi {
             self.tau_peak[0],
             self.tau_peak[1],
             self.tau_peak[2],
+            self.iae_m_s_mean,
+            self.itae_m_s2_mean,
+            self.effort_n2_s_mean,
+            self.settled_rms_m_max,
         ]
     }
 }
@@ -351,11 +397,16 @@ mod tests {
                 observer_error_final_max: 0.2,
                 approx_rel_rms_max: 0.3,
                 tau_peak: [1.0, 2.0, 3.0],
+                iae_m_s_mean: 4.0,
+                itae_m_s2_mean: 5.0,
+                effort_n2_s_mean: 6.0,
+                settled_rms_m_max: f64::INFINITY,
                 final_state_sha256: "ab".into(),
             }),
         };
         let json = serde_json::to_string(&o).unwrap();
         assert!(json.contains("\"convergence_s_max\":null"), "{json}");
+        assert!(json.contains("\"settled_rms_m_max\":null"), "{json}");
         assert_eq!(serde_json::from_str::<RunResult>(&json).unwrap(), o);
         // A field with a comma is quoted in the CSV.
         assert_eq!(field("a,b"), "\"a,b\"");
