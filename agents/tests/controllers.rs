@@ -5,8 +5,11 @@
 
 use shoal::config::faults::Faults;
 use shoal::config::scenario::Scenario;
+use shoal::model::controller::adaptive::{AdaptiveGains, PARAMETERS};
 use shoal::model::controller::pid::PidGains;
 use shoal::model::controller::{Kind, Mode};
+use shoal::output::metrics::AgentSummary;
+use shoal::run::in_process::Lockstep;
 use shoal_test_support::{Iox, learn_plan, plan_on, run_in_process, run_multi_process};
 
 /// The paper's scenario for `duration_s` under `kind`.
@@ -18,17 +21,35 @@ fn paper(kind: Kind, duration_s: f64) -> Scenario {
 }
 
 /// The documented bound on each baseline's tracking RMS over the metrics window (the last
-/// 20 %) of a 60 s paper run with its default gains (docs/controllers.md); the DDL law's is
-/// under 0.01 m.
-const TRACKING_BOUND_M: [(Kind, f64); 2] = [(Kind::Pid, 1.5), (Kind::Smc, 1.5)];
+/// 20 %) of a paper run of the given length with its default gains (docs/controllers.md); the
+/// DDL law's is under 0.01 m. `adaptive` and `mpc` run 20 s (the `mpc` law's QP every 1 ms
+/// makes its runs the longest): measured 0.06–0.11 m and 0.014–0.02 m.
+const TRACKING_BOUND_M: [(Kind, f64, f64); 4] = [
+    (Kind::Pid, 60.0, 1.5),
+    (Kind::Smc, 60.0, 1.5),
+    (Kind::Adaptive, 20.0, 0.2),
+    (Kind::Mpc, 20.0, 0.05),
+];
+
+/// The summaries without the solve times, which are wall clock and differ from run to run.
+fn without_solve_times(agents: &[AgentSummary]) -> Vec<AgentSummary> {
+    agents
+        .iter()
+        .map(|a| AgentSummary {
+            solve_time_median_s: None,
+            solve_time_max_s: None,
+            ..a.clone()
+        })
+        .collect()
+}
 
 #[test]
 fn each_baseline_tracks_the_paper_reference_after_settling() {
     let dir = tempfile::tempdir().unwrap();
-    for (kind, bound) in TRACKING_BOUND_M {
+    for (kind, duration_s, bound) in TRACKING_BOUND_M {
         let out = dir.path().join(kind.as_str());
-        let s = run_in_process(&learn_plan(paper(kind, 60.0), "ring"), &out).unwrap();
-        assert_eq!(s.metrics_window_s, [48.0, 60.0]);
+        let s = run_in_process(&learn_plan(paper(kind, duration_s), "ring"), &out).unwrap();
+        assert_eq!(s.metrics_window_s, [0.8 * duration_s, duration_s]);
         for a in &s.agents {
             assert!(
                 a.tracking_rms_m < bound,
@@ -36,12 +57,86 @@ fn each_baseline_tracks_the_paper_reference_after_settling() {
                 a.id,
                 a.tracking_rms_m
             );
+            // Only the law that solves a QP has a solve time, measured each step.
+            match kind {
+                Kind::Mpc => {
+                    let (m, x) = (a.solve_time_median_s.unwrap(), a.solve_time_max_s.unwrap());
+                    assert!(m > 0.0 && m <= x, "agent {}: {m} {x}", a.id);
+                }
+                _ => assert_eq!(a.solve_time_median_s, None, "{kind}"),
+            }
         }
         // It tracks: it does not just start near the reference (30–60 m off at t = 0).
         assert!(s.agents.iter().all(|a| a.tracking_max_m < 10.0), "{kind}");
         // No network, nothing learned: no weights written.
         assert!(!out.join("weights").join("agent-1.wbar").exists(), "{kind}");
     }
+}
+
+#[test]
+fn the_mpc_law_keeps_within_the_acoustic_scenarios_thrust_limits_at_every_step() {
+    let mut s: Scenario =
+        Scenario::load(&shoal_test_support::root().join("scenarios/acoustic.toml")).unwrap();
+    s.duration_s = 5.0;
+    s.controller.kind = Kind::Mpc;
+    s.output.telemetry_interval_s = s.dt_s;
+    let limits: Vec<[f64; 3]> = s.vehicles.iter().map(|v| v.tau_limit.unwrap()).collect();
+    let dir = tempfile::tempdir().unwrap();
+    run_in_process(&learn_plan(s, "ring"), dir.path()).unwrap();
+    let csv = std::fs::read_to_string(dir.path().join("telemetry.csv")).unwrap();
+    let mut lines = csv.lines();
+    let head: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |n: &str| head.iter().position(|h| *h == n).unwrap();
+    let (agent, tau) = (
+        col("agent"),
+        [col("tau_u_n"), col("tau_v_n"), col("tau_r_nm")],
+    );
+    let (mut rows, mut at_limit) = (0, 0);
+    for line in lines {
+        let f: Vec<&str> = line.split(',').collect();
+        let id: usize = f[agent].parse().unwrap();
+        for (k, c) in tau.iter().enumerate() {
+            let t: f64 = f[*c].parse().unwrap();
+            let l = limits[id - 1][k];
+            assert!(t.abs() <= l, "agent {id}, {}: {t} past {l}", head[*c]);
+            if t.abs() >= 0.999 * l {
+                at_limit += 1;
+            }
+        }
+        rows += 1;
+    }
+    assert_eq!(rows, 5 * 50, "a row per agent and step");
+    // The limits bind (the vehicles start metres from their places): the test could fail.
+    assert!(at_limit > 10, "{at_limit} components at a limit");
+}
+
+#[test]
+fn the_adaptive_laws_estimates_stay_in_their_projection_box() {
+    // A box the estimates reach: the paper's vehicles have masses of 20–37 and damping up
+    // to 36, so with bounds of 2 some coordinates run into it.
+    let mut s = paper(Kind::Adaptive, 2.0);
+    let g = AdaptiveGains {
+        mass_bound: 2.0,
+        damping_bound: 2.0,
+        ..AdaptiveGains::default()
+    };
+    s.controller.adaptive = Some(g);
+    let bounds = g.bounds();
+    let plan = learn_plan(s, "ring");
+    let mut run = Lockstep::new(&plan);
+    let mut touched = [false; PARAMETERS];
+    for _ in 0..100 {
+        run.step(|_, _| {}).unwrap();
+        for a in run.agents() {
+            let theta = a.law_state().unwrap();
+            assert_eq!(theta.len(), PARAMETERS);
+            for (j, (t, (lo, hi))) in theta.iter().zip(&bounds).enumerate() {
+                assert!(lo <= t && t <= hi, "agent {}: θ̂[{j}] = {t}", a.id());
+                touched[j] |= *t == *lo || *t == *hi;
+            }
+        }
+    }
+    assert!(touched.iter().any(|t| *t), "no estimate reached the box");
 }
 
 #[test]
@@ -74,7 +169,7 @@ fn a_pid_with_zero_gains_drifts_away() {
 
 #[test]
 fn each_baseline_gives_the_same_bits_in_process_and_multi_process_with_a_restart() {
-    for kind in [Kind::Pid, Kind::Smc] {
+    for kind in [Kind::Pid, Kind::Smc, Kind::Adaptive, Kind::Mpc] {
         let faults = Faults {
             kills: vec!["3@0.5".parse().unwrap()],
             ..Faults::default()
@@ -91,7 +186,11 @@ fn each_baseline_gives_the_same_bits_in_process_and_multi_process_with_a_restart
             multi.final_state_sha256, inproc.final_state_sha256,
             "{kind}"
         );
-        assert_eq!(multi.agents, inproc.agents, "{kind}: metrics");
+        assert_eq!(
+            without_solve_times(&multi.agents),
+            without_solve_times(&inproc.agents),
+            "{kind}: metrics"
+        );
         assert_eq!(inproc.agents[2].restarts, 1, "{kind}: agent 3 restarted");
         let a = std::fs::read(dir.path().join("in/telemetry.csv")).unwrap();
         let b = std::fs::read(dir.path().join("multi/telemetry.csv")).unwrap();

@@ -229,24 +229,32 @@ def test_a_run_releases_the_gil():
     assert spins > 100_000, spins
 
 
-def test_a_baseline_controller_gives_the_cli_bits_in_every_backend(cli, tmp_path):
-    d = cli("--topology", "topologies/ring.toml", "--duration-s", "2", "--in-process", "--controller", "smc")
+@pytest.mark.parametrize("kind", ["pid", "smc", "adaptive", "mpc"])
+def test_a_baseline_controller_gives_the_cli_bits_in_every_backend(cli, tmp_path, kind):
+    d = cli("--topology", "topologies/ring.toml", "--duration-s", "1", "--in-process", "--controller", kind)
     ring = ROOT / "topologies/ring.toml"
-    a = shoal.run(topology=ring, duration_s=2, controller="smc")
+    a = shoal.run(topology=ring, duration_s=1, controller=kind)
     b = shoal.run(
         topology=ring,
-        duration_s=2,
-        controller="smc",
+        duration_s=1,
+        controller=kind,
         backend="multi-process",
-        iox_prefix=f"shoal_pyctl_{__import__('os').getpid()}_",
+        iox_prefix=f"shoal_pyctl_{kind}_{__import__('os').getpid()}_",
     )
-    sim = shoal.Sim(ring, duration_s=2, controller="smc")
+    sim = shoal.Sim(ring, duration_s=1, controller=kind)
     while sim.steps_left:
         sim.step()
     c = sim.finish()
     want = summary_of(d)["final_state_sha256"]
     assert a.summary["final_state_sha256"] == b.summary["final_state_sha256"] == want
     assert c.summary["final_state_sha256"] == want
-    assert shoal.run(topology=ring, duration_s=2).summary["final_state_sha256"] != want
+    assert shoal.run(topology=ring, duration_s=1).summary["final_state_sha256"] != want
+    # Only the law that solves a QP reports a solve time.
+    solves = [x.get("solve_time_median_s") for x in a.summary["agents"]]
+    assert all((s is not None and s > 0) == (kind == "mpc") for s in solves), solves
+
+
+def test_an_unknown_controller_kind_is_refused_naming_it():
+    ring = ROOT / "topologies/ring.toml"
     with pytest.raises(shoal.InputError, match=r'controller: unknown controller kind "lqr"'):
         shoal.run(topology=ring, duration_s=1, controller="lqr")

@@ -95,6 +95,10 @@ pub struct StepReport {
     /// A sample of individual weights at t_k: Ŵₖ (or W̄ₖ) at the [`WEIGHT_SAMPLE`] neurons
     /// [`Agent::sampled_neurons`], index 8(k − 1) + m.
     pub w_sample: [f64; WEIGHT_SAMPLE_LEN],
+    /// The mean wall time of the law's samples over the step from t_k ([`Law::sample`]: the
+    /// `mpc` law's QP solves), s; 0 for a law that does not sample (or did not this step). A measurement, not part of the
+    /// simulation: it differs from run to run and enters nothing but the solve-time KPIs.
+    pub law_s: f64,
 }
 
 /// Neurons per output in [`StepReport::w_sample`].
@@ -118,6 +122,7 @@ impl StepReport {
             nn: Vec3::zeros(),
             w_abs_sum: Vec3::zeros(),
             w_sample: [0.0; WEIGHT_SAMPLE_LEN],
+            law_s: 0.0,
         }
     }
 }
@@ -224,7 +229,11 @@ impl Agent {
         let law = setup
             .law
             .cloned()
-            .or_else(|| setup.controller.law())
+            .or_else(|| {
+                setup
+                    .controller
+                    .law(v, setup.dt_s / f64::from(setup.substeps))
+            })
             .map(LawRun::new);
         let (w, window) = match mode {
             // A law other than the DDL's has no network: Ŵ stays 0 and nothing is learned.
@@ -473,8 +482,27 @@ impl Agent {
             self.w[(i / WEIGHT_SAMPLE) * n + self.sampled[i % WEIGHT_SAMPLE]]
         });
         let mut first = None;
+        let mut law_s = 0.0;
         if let Some(run) = self.law.as_mut() {
+            let replaced = matches!(self.command, Some(Drive::Replace(_)));
+            let every = run.law.sample_every().filter(|_| !replaced);
+            let mut samples = 0u32;
             for sub in 0..self.substeps {
+                let global = k * u64::from(self.substeps) + u64::from(sub);
+                if every.is_some_and(|p| global.is_multiple_of(u64::from(p))) {
+                    let started = std::time::Instant::now();
+                    integration::law_sample(
+                        &self.dynamics,
+                        run.law.as_ref(),
+                        &self.x,
+                        &mut run.state,
+                        coupling(sub)[0],
+                        t_k + f64::from(sub) * h,
+                        noise.as_ref(),
+                    );
+                    law_s += started.elapsed().as_secs_f64();
+                    samples += 1;
+                }
                 let stage = integration::law_substep(
                     &self.dynamics,
                     run.law.as_ref(),
@@ -492,6 +520,9 @@ impl Agent {
                 if sub == 0 {
                     first = Some(stage);
                 }
+            }
+            if samples > 0 {
+                law_s /= f64::from(samples);
             }
         }
         // The DDL law's substeps (none under another law: it ran above).
@@ -547,6 +578,7 @@ impl Agent {
             nn: stage.nn,
             w_abs_sum: abs_before,
             w_sample,
+            law_s,
         })
     }
 
@@ -610,6 +642,13 @@ impl Agent {
             samples: win.count(),
             weights: win.mean()?,
         })
+    }
+
+    /// The internal state of its law when that is not the DDL's ([`Law::states`] numbers:
+    /// the `pid` and `smc` laws' integral, the `adaptive` law's θ̂, the τ the `mpc` law
+    /// holds); `None` under the DDL law.
+    pub fn law_state(&self) -> Option<&[f64]> {
+        self.law.as_ref().map(|run| run.state.as_slice())
     }
 
     /// The final-state vector: η, ν, χ̂, Â (row-major) and Ŵ (output-major), in that order.

@@ -1,6 +1,7 @@
-//! The matrix exponential e^M of a 6×6 matrix: the leader's propagator e^{A₀h}
-//! ([`crate::model::leader`]) and the model hold's e^{Âⱼτ} (decision B11,
-//! [`crate::model::agent`]).
+//! The matrix exponential e^M of a square matrix: the leader's propagator e^{A₀h}
+//! ([`crate::model::leader`]), the model hold's e^{Âⱼτ} (decision B11,
+//! [`crate::model::agent`]) (both 6×6) and the `mpc` law's zero-order-hold discretisation
+//! ([`crate::model::controller::mpc`], 10×10).
 //!
 //! Scaling and squaring with a diagonal Padé approximant of degree 3, 5, 7, 9 or 13, chosen
 //! by the 1-norm as in Higham, "The scaling and squaring method for the matrix exponential
@@ -10,7 +11,7 @@
 //! and C library (decision B25), which nalgebra's own `exp` (it takes `log2` and `powf` of the
 //! platform's libm to choose its scaling) does not promise.
 
-use crate::Mat6;
+use nalgebra::{Const, DimMin, SMatrix};
 
 /// θ_m of Higham's Table 2.3: the largest 1-norm for which the degree-m approximant is
 /// accurate to double precision without scaling.
@@ -66,19 +67,22 @@ const B13: [f64; 14] = [
 ];
 
 /// ‖M‖₁, the largest column sum of |mᵢⱼ|.
-fn one_norm(m: &Mat6) -> f64 {
+fn one_norm<const N: usize>(m: &SMatrix<f64, N, N>) -> f64 {
     m.column_iter()
         .map(|c| c.iter().map(|x| x.abs()).sum::<f64>())
         .fold(0.0, f64::max)
 }
 
 /// e^M. A matrix with a non-finite entry gives NaNs (which the divergence checks report).
-pub fn expm(m: &Mat6) -> Mat6 {
+pub fn expm<const N: usize>(m: &SMatrix<f64, N, N>) -> SMatrix<f64, N, N>
+where
+    Const<N>: DimMin<Const<N>, Output = Const<N>>,
+{
     let norm = one_norm(m);
     if !norm.is_finite() || m.iter().any(|x| !x.is_finite()) {
-        return Mat6::from_element(f64::NAN);
+        return SMatrix::from_element(f64::NAN);
     }
-    let ident = Mat6::identity();
+    let ident = SMatrix::<f64, N, N>::identity();
     let m2 = m * m;
     for (degree, theta) in THETA {
         if norm <= theta {
@@ -90,7 +94,7 @@ pub fn expm(m: &Mat6) -> Mat6 {
             };
             // U = M Σ_odd b_j M^{j−1}, V = Σ_even b_j M^j, with the even powers of M.
             let mut power = ident;
-            let (mut u, mut v) = (Mat6::zeros(), Mat6::zeros());
+            let (mut u, mut v) = (SMatrix::zeros(), SMatrix::zeros());
             for (j, pair) in b.chunks_exact(2).enumerate() {
                 if j > 0 {
                     power *= m2;
@@ -132,16 +136,20 @@ pub fn expm(m: &Mat6) -> Mat6 {
 }
 
 /// (V − U)⁻¹ (V + U).
-fn pade(u: Mat6, v: Mat6) -> Mat6 {
+fn pade<const N: usize>(u: SMatrix<f64, N, N>, v: SMatrix<f64, N, N>) -> SMatrix<f64, N, N>
+where
+    Const<N>: DimMin<Const<N>, Output = Const<N>>,
+{
     (v - u)
         .lu()
         .solve(&(v + u))
-        .unwrap_or_else(|| Mat6::from_element(f64::NAN))
+        .unwrap_or_else(|| SMatrix::from_element(f64::NAN))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::Mat6;
 
     /// A matrix of 1-norm about `size`, its entries a smooth function of the index.
     fn sample(size: f64, phase: f64) -> Mat6 {

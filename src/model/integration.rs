@@ -155,6 +155,7 @@ fn observe(
     let eta_hat = x.est.chi.fixed_rows::<3>(0).into_owned();
     let eta_ref = eta_hat + d.offset;
     let eta_ref_dot = est_dot.chi.fixed_rows::<3>(0).into_owned();
+    let eta_ref_ddot = est_dot.chi.fixed_rows::<3>(3).into_owned();
     let (eta, nu) = match noise {
         None => (x.eta, x.nu),
         Some(n) => (x.eta + n.eta, x.nu + n.nu),
@@ -165,6 +166,9 @@ fn observe(
         nu,
         eta_ref,
         eta_ref_dot,
+        eta_ref_ddot,
+        chi_hat: x.est.chi,
+        a_hat: x.est.a,
     };
     (est_dot, obs)
 }
@@ -234,6 +238,21 @@ pub fn law_stage_rhs(
         z2: errors.e_dot,
     };
     finish_stage(d, x, est_dot, obs.eta_ref, backstep, tau, Vec3::zeros(), t)
+}
+
+/// A sampling [`Law`]'s once-per-step act ([`Law::sample`]) at the start of a step: at time
+/// `t` from the state `x`, with the step's first coupling and its sensor `noise`.
+pub fn law_sample(
+    d: &Dynamics,
+    law: &dyn Law,
+    x: &Small,
+    state: &mut [f64],
+    coupling: &Coupling,
+    t: f64,
+    noise: Option<&Noise>,
+) {
+    let (_, obs) = observe(d, x, coupling, t, noise);
+    law.sample(&obs, state);
 }
 
 /// The buffers of a [`Law`]'s state over one RK4 substep (allocated once per agent).
@@ -316,6 +335,7 @@ pub fn law_substep(
     for ((xi, x0i), k) in state.iter_mut().zip(&scratch.x0).zip(&scratch.sum) {
         *xi = x0i + h / 6.0 * k;
     }
+    law.project(state);
     first.expect("four stages ran")
 }
 

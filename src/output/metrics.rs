@@ -258,6 +258,14 @@ pub struct AgentSummary {
     /// The RMS over the run of max |χ̂ᵢ − χ₀| (the observer's error along the way).
     #[serde(default)]
     pub observer_error_rms: f64,
+    /// The `mpc` law's QP solve time, s: the median over the steps of each step's mean
+    /// solve (`null` under a law that solves nothing). Wall clock, not simulation: it differs
+    /// from run to run and machine to machine, and nothing else depends on it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub solve_time_median_s: Option<f64>,
+    /// The longest of those step means, s (`null` as `solve_time_median_s`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub solve_time_max_s: Option<f64>,
 }
 
 /// The integrals a comparison of controllers needs, for one agent over the whole run (issue
@@ -266,9 +274,11 @@ pub struct AgentSummary {
 /// from there), and the RMS of the tracking error over those boundaries since it last was at
 /// or above the convergence threshold (from what [`Convergence`] times on; `None` when the
 /// final boundary, t_K, is above it, as `convergence_s` is then `null`).
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 pub struct Kpis {
     h: f64,
+    /// Each step's mean solve time of a sampling law (`StepReport::law_s`), s.
+    solve_s: Vec<f64>,
     threshold_m: f64,
     iae: f64,
     itae: f64,
@@ -285,6 +295,7 @@ impl Kpis {
     pub fn new(h: f64, threshold_m: f64) -> Self {
         Self {
             h,
+            solve_s: Vec::new(),
             threshold_m,
             iae: 0.0,
             itae: 0.0,
@@ -306,6 +317,24 @@ impl Kpis {
         self.observer_sq += observer_error * observer_error;
         self.steps += 1;
         self.settle(error_m);
+    }
+
+    /// A step's mean solve time of a sampling law, s (the `mpc` law's QP).
+    pub fn solve(&mut self, seconds: f64) {
+        self.solve_s.push(seconds);
+    }
+
+    /// The median and the largest of the steps' solve times, s (`None`: nothing solved).
+    pub fn solve_times(&self) -> Option<(f64, f64)> {
+        let mut s = self.solve_s.clone();
+        s.sort_by(f64::total_cmp);
+        let n = s.len();
+        let median = match n {
+            0 => return None,
+            _ if n % 2 == 1 => s[n / 2],
+            _ => 0.5 * (s[n / 2 - 1] + s[n / 2]),
+        };
+        Some((median, s[n - 1]))
     }
 
     /// The final boundary's error: no step follows it, so it only decides whether the run

@@ -265,6 +265,9 @@ impl Recorder {
         self.convergence[idx].add(report.step, e);
         let chi0_err = observer_error(&report.chi_hat, chi0);
         self.kpis[idx].add(report.step, e, &report.tau, chi0_err);
+        if report.law_s > 0.0 {
+            self.kpis[idx].solve(report.law_s);
+        }
         if self.recovery.any() {
             self.recovery.add(idx, report.step, e);
         }
@@ -507,6 +510,8 @@ impl Recorder {
                 effort_n2_s: effort,
                 settled_rms_m: kpis.settled_rms_m(),
                 observer_error_rms: kpis.observer_rms(),
+                solve_time_median_s: kpis.solve_times().map(|t| t.0),
+                solve_time_max_s: kpis.solve_times().map(|t| t.1),
             });
         }
         summaries

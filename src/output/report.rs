@@ -180,6 +180,43 @@ fn controller_rows(c: &crate::model::controller::ControllerConfig) -> Vec<(&'sta
                 ("error guard", format!("{:?}", g.error_limit)),
             ]);
         }
+        Kind::Adaptive => {
+            let g = c.adaptive.unwrap_or_default();
+            rows.extend([
+                ("K₁, K₂", format!("{:?}, {:?}", g.k1, g.k2)),
+                (
+                    "Γ (mass, damping)",
+                    format!("{}, {}", g.gamma_mass, g.gamma_damping),
+                ),
+                (
+                    "projection box (mass, damping)",
+                    format!("±{}, ±{}", g.mass_bound, g.damping_bound),
+                ),
+                ("error guard", format!("{:?}", g.error_limit)),
+            ]);
+        }
+        Kind::Mpc => {
+            let g = c.mpc.unwrap_or_default();
+            rows.extend([
+                ("horizon", format!("{} steps", g.horizon)),
+                (
+                    "Q (position, velocity), R",
+                    format!("{:?}, {:?}, {:?}", g.q_position, g.q_velocity, g.r),
+                ),
+                (
+                    "nominal model",
+                    format!(
+                        "mass × {}, damping × {}, no Δ",
+                        g.mass_scale, g.damping_scale
+                    ),
+                ),
+                (
+                    "τ limit without the vehicle's",
+                    g.tau_limit
+                        .map_or_else(|| "none".to_string(), |l| format!("{l:?}")),
+                ),
+            ]);
+        }
     }
     rows
 }

@@ -69,6 +69,13 @@ pub struct Kpi {
     /// Max over agents of the settled RMS, m (inf if one never settled; `null` in JSON).
     #[serde(default, with = "inf_as_null")]
     pub settled_rms_m_max: f64,
+    /// Max over agents of the median QP solve time of the `mpc` law, s (0 under a law that
+    /// solves nothing). Wall clock: it differs from rerun to rerun.
+    #[serde(default)]
+    pub solve_time_median_s_max: f64,
+    /// Max over agents of the longest step-mean solve time, s (0 as above).
+    #[serde(default)]
+    pub solve_time_max_s: f64,
     /// The run's final_state_sha256.
     pub final_state_sha256: String,
 }
@@ -119,6 +126,8 @@ impl Kpi {
                 itae_m_s2_mean: 0.0,
                 effort_n2_s_mean: 0.0,
                 settled_rms_m_max: 0.0,
+                solve_time_median_s_max: 0.0,
+                solve_time_max_s: 0.0,
                 final_state_sha256: s.final_state_sha256.clone(),
             },
             0.0,
@@ -150,6 +159,11 @@ impl Kpi {
                 k.settled_rms_m_max,
                 a.settled_rms_m.unwrap_or(f64::INFINITY),
             );
+            k.solve_time_median_s_max = max(
+                k.solve_time_median_s_max,
+                a.solve_time_median_s.unwrap_or(0.0),
+            );
+            k.solve_time_max_s = max(k.solve_time_max_s, a.solve_time_max_s.unwrap_or(0.0));
         }
         k.tracking_rms_m_mean = rms_sum / n;
         k.convergence_s_mean = conv_sum / n;
@@ -159,7 +173,7 @@ impl Kpi {
 }
 
 /// The numeric KPI columns of `sweep.csv`, with what they are.
-pub const KPI_COLUMNS: [(&str, &str); 15] = [
+pub const KPI_COLUMNS: [(&str, &str); 17] = [
     (
         "tracking_rms_m_mean",
         "mean over agents of the tracking RMS over the metrics window, m",
@@ -208,11 +222,19 @@ pub const KPI_COLUMNS: [(&str, &str); 15] = [
         "settled_rms_m_max",
         "worst agent's tracking RMS from its convergence time to the end, m; inf if one never settled",
     ),
+    (
+        "solve_time_median_s_max",
+        "worst agent's median QP solve time of the mpc law, s (wall clock; 0 for the other laws)",
+    ),
+    (
+        "solve_time_max_s",
+        "longest step-mean QP solve time of any agent, s (wall clock; 0 for the other laws)",
+    ),
 ];
 
 impl Kpi {
-    /// All fifteen KPI values, in [`KPI_COLUMNS`] order.
-    pub fn all(&self) -> [f64; 15] {
+    /// All seventeen KPI values, in [`KPI_COLUMNS`] order.
+    pub fn all(&self) -> [f64; 17] {
         [
             self.tracking_rms_m_mean,
             self.tracking_rms_m_max,
@@ -229,6 +251,8 @@ impl Kpi {
             self.itae_m_s2_mean,
             self.effort_n2_s_mean,
             self.settled_rms_m_max,
+            self.solve_time_median_s_max,
+            self.solve_time_max_s,
         ]
     }
 }
@@ -401,6 +425,8 @@ mod tests {
                 itae_m_s2_mean: 5.0,
                 effort_n2_s_mean: 6.0,
                 settled_rms_m_max: f64::INFINITY,
+                solve_time_median_s_max: 7e-4,
+                solve_time_max_s: 2e-3,
                 final_state_sha256: "ab".into(),
             }),
         };

@@ -168,6 +168,8 @@ pub struct Record {
     pub w_abs_sum: [f64; 3],
     /// [`crate::model::agent::StepReport::w_sample`].
     pub w_sample: [f64; WEIGHT_SAMPLE_LEN],
+    /// [`crate::model::agent::StepReport::law_s`].
+    pub law_s: f64,
     /// η(t_{k+1}): the vehicle after the step, kept by the supervisor for a restart.
     pub eta_end: [f64; 3],
     /// ν(t_{k+1}).
@@ -197,6 +199,7 @@ impl Record {
             nn: z3,
             w_abs_sum: z3,
             w_sample: [0.0; WEIGHT_SAMPLE_LEN],
+            law_s: 0.0,
             eta_end: z3,
             nu_end: z3,
             est_chi: [0.0; 6],
@@ -228,6 +231,7 @@ impl Record {
             nn: r.nn.into(),
             w_abs_sum: r.w_abs_sum.into(),
             w_sample: r.w_sample,
+            law_s: r.law_s,
             eta_end: eta_end.into(),
             nu_end: nu_end.into(),
             est_chi: est_end.chi.into(),
@@ -253,6 +257,7 @@ impl Record {
             nn: Vec3::from(self.nn),
             w_abs_sum: Vec3::from(self.w_abs_sum),
             w_sample: self.w_sample,
+            law_s: self.law_s,
         }
     }
 

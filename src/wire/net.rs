@@ -20,7 +20,7 @@ use crate::model::agent::WEIGHT_SAMPLE_LEN;
 use crate::wire::{Control, EstimateMsg, Record};
 
 /// The format's version: a change of any encoding gives a new one.
-pub const VERSION: u16 = 1;
+pub const VERSION: u16 = 2;
 
 /// The first two bytes of every message.
 pub const MAGIC: [u8; 2] = *b"SH";
@@ -377,6 +377,7 @@ impl Encode for Record {
             &self.nn,
             &self.w_abs_sum,
             &self.w_sample,
+            &[self.law_s],
             &self.eta_end,
             &self.nu_end,
             &self.est_chi,
@@ -401,6 +402,7 @@ impl Encode for Record {
             nn: r.f64s("record.nn")?,
             w_abs_sum: r.f64s("record.w_abs_sum")?,
             w_sample: r.f64s::<WEIGHT_SAMPLE_LEN>("record.w_sample")?,
+            law_s: r.f64("record.law_s")?,
             eta_end: r.f64s("record.eta_end")?,
             nu_end: r.f64s("record.nu_end")?,
             est_chi: r.f64s("record.est_chi")?,
@@ -519,7 +521,7 @@ mod tests {
         assert_eq!(
             w.into_bytes(),
             [
-                b'S', b'H', 1, 0, 9, // magic, version 1, kind 9
+                b'S', b'H', 2, 0, 9, // magic, version 2, kind 9
                 2, 1, 0, 0, 0, 0, 0, 0, // seq
                 3, 0, 0, 0, 0, 0, 0, 0, // frontier
                 1, 0, 0, 0, // phase
@@ -532,7 +534,7 @@ mod tests {
         assert_eq!(w.into_bytes().len(), 5 + 16 + 44 * 8);
         let mut w = Writer::message(2);
         w.put(&record());
-        let floats = 1 + 3 * 7 + 6 + WEIGHT_SAMPLE_LEN + 3 + 3 + 6 + 36;
+        let floats = 1 + 3 * 7 + 6 + WEIGHT_SAMPLE_LEN + 1 + 3 + 3 + 6 + 36;
         assert_eq!(w.into_bytes().len(), 5 + 16 + floats * 8);
     }
 
@@ -546,10 +548,10 @@ mod tests {
             DecodeError::Magic(b"XY".to_vec())
         );
         let mut other = good.clone();
-        other[2] = 2;
+        other[2] = 1;
         let e = Reader::message(&other, "estimate").unwrap_err();
-        assert_eq!(e, DecodeError::Version { got: 2 });
-        assert!(e.to_string().contains("version 2"), "{e}");
+        assert_eq!(e, DecodeError::Version { got: 1 });
+        assert!(e.to_string().contains("version 1"), "{e}");
         // Cut inside Â: the error names the field.
         let (_, mut r) = Reader::message(&good[..5 + 16 + 10 * 8], "estimate").unwrap();
         let e = r.get::<EstimateMsg>().unwrap_err();

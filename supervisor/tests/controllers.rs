@@ -59,7 +59,7 @@ fn bad_controller_inputs_exit_2_naming_key_and_value_and_write_nothing() {
     for (extra, want) in [
         (
             &["--controller", "lqr"][..],
-            "unknown controller kind \"lqr\" (one of ddl, pid, smc)",
+            "unknown controller kind \"lqr\" (one of ddl, pid, smc, adaptive, mpc)",
         ),
         (&["--set", "controller.kind=lqr"], "unknown variant `lqr`"),
         (
@@ -76,6 +76,30 @@ fn bad_controller_inputs_exit_2_naming_key_and_value_and_write_nothing() {
             "unknown field `lambda`",
         ),
         (&["--set", "controller.smc.ki=1.0"], "unknown field `ki`"),
+        (
+            &["--set", "controller.mpc.horizon=0"],
+            "controller.mpc.horizon must be >= 1 (got 0)",
+        ),
+        (
+            &["--set", "controller.mpc.r=[1e-6, 0.0, 1e-6]"],
+            "controller.mpc.r[1] must be > 0 and finite (got 0)",
+        ),
+        (
+            &["--set", "controller.adaptive.gamma_mass=-1.0"],
+            "controller.adaptive.gamma_mass must be >= 0 and finite (got -1)",
+        ),
+        (
+            &["--set", "controller.adaptive.horizon=10"],
+            "unknown field `horizon`",
+        ),
+        (
+            &["--set", "controller.mpc.k_switch=1.0"],
+            "unknown field `k_switch`",
+        ),
+        (
+            &["--controller", "mpc", "--mode", "recall", "--weights", "."],
+            "controller.kind = \"mpc\" learns nothing to recall",
+        ),
         (
             &["--controller", "pid", "--mode", "recall", "--weights", "."],
             "controller.kind = \"pid\" learns nothing to recall",

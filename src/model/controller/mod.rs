@@ -1,6 +1,6 @@
 //! Layer 2, the control law of one vehicle: the paper's DDL controller ([`ddl`], the default)
-//! or one of the baselines a comparison needs ([`pid`], [`smc`]), chosen by `[controller]
-//! kind`.
+//! or one of the baselines a comparison needs ([`pid`], [`smc`], [`adaptive`], [`mpc`]),
+//! chosen by `[controller] kind`.
 //!
 //! Every law sees only what layer 2 may see under the paper's "complete uncertainty"
 //! (§2, Assumption 1): the vehicle's own η and ν (as its sensors give them) and its layer-1
@@ -16,10 +16,13 @@ use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 
-use crate::Vec3;
 use crate::check::Problems;
+use crate::model::plant::VehicleConfig;
+use crate::{Mat6, Vec3, Vec6};
 
+pub mod adaptive;
 pub mod ddl;
+pub mod mpc;
 pub mod pid;
 pub mod smc;
 
@@ -56,18 +59,24 @@ pub enum Kind {
     Pid,
     /// Integral sliding-mode control with a boundary layer ([`smc`]).
     Smc,
+    /// Adaptive backstepping with Fossen's regressor, projection-bounded ([`adaptive`]).
+    Adaptive,
+    /// Linear MPC on a nominal model, a QP per communication step ([`mpc`]).
+    Mpc,
 }
 
 impl Kind {
     /// Every kind, in the order reports list them.
-    pub const ALL: [Kind; 3] = [Kind::Ddl, Kind::Pid, Kind::Smc];
+    pub const ALL: [Kind; 5] = [Kind::Ddl, Kind::Pid, Kind::Smc, Kind::Adaptive, Kind::Mpc];
 
-    /// `"ddl"`, `"pid"`, `"smc"`.
+    /// `"ddl"`, `"pid"`, `"smc"`, `"adaptive"`, `"mpc"`.
     pub fn as_str(self) -> &'static str {
         match self {
             Kind::Ddl => ddl::NAME,
             Kind::Pid => "pid",
             Kind::Smc => "smc",
+            Kind::Adaptive => "adaptive",
+            Kind::Mpc => "mpc",
         }
     }
 
@@ -97,8 +106,9 @@ impl fmt::Display for Kind {
     }
 }
 
-/// What a law sees at one instant (RK4 stage): nothing but what layer 2 may see.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// What a law sees at one instant (RK4 stage): nothing but what layer 2 may see. The
+/// default is all zero (the leader at rest at the origin, a vehicle there at rest).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Observation {
     /// Simulated time of the stage, s.
     pub t_s: f64,
@@ -110,6 +120,15 @@ pub struct Observation {
     pub eta_ref: Vec3,
     /// Its derivative η̂̇_d, from the observer (earth frame).
     pub eta_ref_dot: Vec3,
+    /// The leader's acceleration as layer 1 estimates it: the rate of the observer's
+    /// velocity estimate, χ̂̇'s lower half (earth frame). Once layer 1 has converged it is
+    /// η̈_d; the `adaptive` law's α̇ uses it for η̂̈_d.
+    pub eta_ref_ddot: Vec3,
+    /// The layer-1 estimate χ̂ᵢ of the leader's state (η̂, η̂̇; without the offset dᵢ*).
+    pub chi_hat: Vec6,
+    /// The layer-1 estimate Âᵢ of the leader's matrix A₀ (the `mpc` law predicts the
+    /// reference over its horizon with e^{Âᵢt}χ̂ᵢ).
+    pub a_hat: Mat6,
 }
 
 /// A control law of layer 2 other than the DDL's: τ from an [`Observation`] and an internal
@@ -134,6 +153,22 @@ pub trait Law: fmt::Debug + Send + Sync {
     /// τ (N, N, N·m; body frame) at one RK4 stage, and d/dt of the internal state into
     /// `state_dot` (`states()` numbers).
     fn torque(&self, obs: &Observation, state: &[f64], state_dot: &mut [f64]) -> Vec3;
+
+    /// How often the law samples ([`Law::sample`]), in RK4 substeps counted from t = 0;
+    /// `None` (the default): never.
+    fn sample_every(&self) -> Option<u32> {
+        None
+    }
+
+    /// At the start of every `sample_every()`-th substep, before it, with the observation
+    /// then: a law that samples (a zero-order hold, `mpc`) computes what it holds until its
+    /// next sample and writes it into its state (which [`Law::torque`] then reads, its rate
+    /// 0). The agent times the calls: the `mpc` law's solve time. Default: nothing.
+    fn sample(&self, _obs: &Observation, _state: &mut [f64]) {}
+
+    /// After every substep: a law whose state must stay in a set (the `adaptive` law's
+    /// projection) puts it back. Default: nothing.
+    fn project(&self, _state: &mut [f64]) {}
 }
 
 /// `[controller]`: which law layer 2 runs, the DDL law's gains (eqs. virtual control, DDL
@@ -171,6 +206,14 @@ pub struct ControllerConfig {
     /// `kind = "smc"`'s gains ([`smc::SmcGains`]). Default: its documented defaults.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub smc: Option<smc::SmcGains>,
+    /// `kind = "adaptive"`'s gains ([`adaptive::AdaptiveGains`]). Default: its documented
+    /// defaults.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub adaptive: Option<adaptive::AdaptiveGains>,
+    /// `kind = "mpc"`'s horizon, weights and model mismatch ([`mpc::MpcGains`]). Default: its
+    /// documented defaults.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mpc: Option<mpc::MpcGains>,
 }
 
 fn default_k1() -> [f64; 3] {
@@ -200,6 +243,8 @@ impl Default for ControllerConfig {
             virtual_control_limit: default_virtual_control_limit(),
             pid: None,
             smc: None,
+            adaptive: None,
+            mpc: None,
         }
     }
 }
@@ -225,14 +270,25 @@ impl ControllerConfig {
         if let Some(g) = &self.smc {
             g.check(&format!("{key}.smc"), p);
         }
+        if let Some(g) = &self.adaptive {
+            g.check(&format!("{key}.adaptive"), p);
+        }
+        if let Some(g) = &self.mpc {
+            g.check(&format!("{key}.mpc"), p);
+        }
     }
 
-    /// The chosen law, or `None` for `ddl` (whose integrator is its own).
-    pub fn law(&self) -> Option<Arc<dyn Law>> {
+    /// The chosen law for `vehicle` (the `mpc` law's nominal model and thruster limits) with
+    /// RK4 substeps of `substep_s`, or `None` for `ddl` (whose integrator is its own).
+    pub fn law(&self, vehicle: &VehicleConfig, substep_s: f64) -> Option<Arc<dyn Law>> {
         match self.kind {
             Kind::Ddl => None,
             Kind::Pid => Some(Arc::new(pid::Pid::new(self.pid.unwrap_or_default()))),
             Kind::Smc => Some(Arc::new(smc::Smc::new(self.smc.unwrap_or_default()))),
+            Kind::Adaptive => Some(Arc::new(adaptive::Adaptive::new(
+                self.adaptive.unwrap_or_default(),
+            ))),
+            Kind::Mpc => Some(mpc::law(self.mpc.unwrap_or_default(), vehicle, substep_s)),
         }
     }
 }

@@ -131,8 +131,7 @@ mod tests {
             t_s: 0.0,
             eta: Vec3::from(eta),
             nu: Vec3::from(nu),
-            eta_ref: Vec3::zeros(),
-            eta_ref_dot: Vec3::zeros(),
+            ..Observation::default()
         }
     }
 

@@ -149,8 +149,7 @@ mod tests {
             t_s: 0.0,
             eta: Vec3::new(x, 0.0, 0.0),
             nu: Vec3::new(u, 0.0, 0.0),
-            eta_ref: Vec3::zeros(),
-            eta_ref_dot: Vec3::zeros(),
+            ..Observation::default()
         };
         let mut d = [0.0; 3];
         // s = u + 2x: far out the switch is at its bound…
