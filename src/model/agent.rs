@@ -96,8 +96,9 @@ pub struct StepReport {
     /// [`Agent::sampled_neurons`], index 8(k − 1) + m.
     pub w_sample: [f64; WEIGHT_SAMPLE_LEN],
     /// The mean wall time of the law's samples over the step from t_k ([`Law::sample`]: the
-    /// `mpc` law's QP solves), s; 0 for a law that does not sample (or did not this step). A measurement, not part of the
-    /// simulation: it differs from run to run and enters nothing but the solve-time KPIs.
+    /// `mpc` law's QP solves), s; 0 for a law that does not sample (or did not this step). A
+    /// measurement, not part of the simulation: it differs from run to run and enters nothing
+    /// but the solve-time KPIs.
     pub law_s: f64,
 }
 

@@ -1,5 +1,6 @@
-//! `kind = "mpc"`: linear model-predictive control on a nominal model, one QP per
-//! communication step, its τ held over the step (a zero-order hold: [`super::Law::sample`]).
+//! `kind = "mpc"`: linear model-predictive control on a nominal model, one QP every
+//! `period_substeps` RK4 substeps (default every substep), its τ held until the next (a
+//! zero-order hold: [`super::Law::sample`]; decision B27 says why not per communication step).
 //!
 //! **The nominal model** is the scenario's vehicle as a designer would have it: Fossen's
 //! 3-DOF model of [`crate::model::plant`] with every mass coefficient (m, I_z and the added
@@ -7,7 +8,7 @@
 //! −30 %: the mismatch the law must live with), and no Δᵢ, no current. It is the only law
 //! that is given a model; what it is given is stated, and never the plant itself.
 //!
-//! **Each step t_k**, from the sensed x₀ = (η, ν) and the τ₀ it held over the last step:
+//! **Each sample**, from the sensed x₀ = (η, ν) and the τ₀ it held since the last one:
 //!
 //! ```text
 //! ẋ ≈ f(x₀, τ₀) + A(x − x₀) + B(τ − τ₀)        A, B: central differences of the nominal f
@@ -16,15 +17,15 @@
 //! min Σ_{j=1..N} (x_j − r_j)ᵀ Q (x_j − r_j) + Σ_{j=0..N−1} (u_j − u_{j−1})ᵀ R (u_j − u_{j−1}),  u_{−1} = τ₀
 //! s.t. |u_j| ≤ τ_max (each component)           the vehicle's thrusters, where it has limits
 //! ```
-//! Q = diag(q_position, q_velocity), R = diag(r), N = `horizon` steps of h = dt_s. The QP in
-//! u (3N unknowns, condensed) is solved by Clarabel's interior point
-//! ([Goulart & Chen 2024](https://arxiv.org/abs/2405.12762)), and u₀ is held over the step. A
-//! solve that Clarabel does not finish (status other than solved or almost solved) keeps the
-//! step's τ₀, clamped to the limits; `summary.json` counts them ([`crate::output::metrics`]).
-//! Without thruster limits (the paper's vehicles) the QP has no constraints and Clarabel
-//! solves it all the same. τ_max is the vehicle's `tau_limit`, or `[controller.mpc]
-//! tau_limit` for a vehicle without one; so under saturation the law never asks for more than
-//! the thrusters give (the test of docs/controllers.md).
+//! Q = diag(q_position, q_velocity), R = diag(r), N = `horizon` steps of h = `period_substeps`
+//! substeps. The QP in u (3N unknowns, condensed) is solved by Clarabel's interior point
+//! ([Goulart & Chen 2024](https://arxiv.org/abs/2405.12762)) in unknowns scaled by the limits,
+//! and u₀ is held until the next sample. A solve that Clarabel does not finish (status other
+//! than solved or almost solved) keeps the held τ₀, clamped to the limits. Without thruster
+//! limits (the paper's vehicles) the QP has no constraints and its minimiser is one Cholesky
+//! solve (Clarabel with no constraints returned wrong answers, B27). τ_max is the vehicle's
+//! `tau_limit`, or `[controller.mpc] tau_limit` for a vehicle without one; so under saturation
+//! the law never asks for more than the thrusters give (tested on the acoustic scenario).
 //!
 //! The reference over the horizon is what layer 1 knows of the leader: its estimate Âᵢ of
 //! A₀ propagates its estimate χ̂ᵢ, the same model hold the observer uses (decision B11),
