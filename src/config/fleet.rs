@@ -183,28 +183,8 @@ pub fn expand(
 fn perturb(v: &mut VehicleConfig, u: f64, seed: u64) {
     let mut d = draws(seed, Purpose::Fleet, u64::from(v.id), 0);
     let mut factor = || 1.0 + u * (2.0 * d.uniform() - 1.0);
-    for c in [
-        &mut v.mass_kg,
-        &mut v.iz_kg_m2,
-        &mut v.x_udot,
-        &mut v.y_vdot,
-        &mut v.y_rdot,
-        &mut v.n_rdot,
-        &mut v.x_u,
-        &mut v.y_v,
-        &mut v.y_r,
-        &mut v.n_v,
-        &mut v.n_r,
-        &mut v.x_uu,
-        &mut v.y_vv,
-        &mut v.y_rv,
-        &mut v.y_vr,
-        &mut v.y_rr,
-        &mut v.n_rv,
-        &mut v.n_vv,
-        &mut v.n_vr,
-        &mut v.n_rr,
-    ] {
+    let (masses, damping) = v.coefficients_mut();
+    for c in masses.into_iter().chain(damping) {
         *c *= factor();
     }
     let base = v.delta_scale.unwrap_or([1.0; 3]);

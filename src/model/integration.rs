@@ -240,8 +240,8 @@ pub fn law_stage_rhs(
     finish_stage(d, x, est_dot, obs.eta_ref, backstep, tau, Vec3::zeros(), t)
 }
 
-/// A sampling [`Law`]'s once-per-step act ([`Law::sample`]) at the start of a step: at time
-/// `t` from the state `x`, with the step's first coupling and its sensor `noise`.
+/// A sampling [`Law`]'s act ([`Law::sample`]) before a substep: at time `t` from the state
+/// `x`, with the substep's first coupling and the step's sensor `noise`.
 pub fn law_sample(
     d: &Dynamics,
     law: &dyn Law,

@@ -346,6 +346,39 @@ fn default_delta() -> DeltaKind {
     DeltaKind::None
 }
 impl VehicleConfig {
+    /// Its mass coefficients (m, I_z and the added masses X_u̇, Y_v̇, Y_ṙ, N_ṙ) and its damping
+    /// coefficients (X_u … N_|r|r), to scale in place: what a fleet's `uncertainty` perturbs
+    /// ([`crate::config::fleet`], which draws a factor for each in this order) and the `mpc`
+    /// law's nominal model mismatches.
+    pub fn coefficients_mut(&mut self) -> ([&mut f64; 6], [&mut f64; 14]) {
+        (
+            [
+                &mut self.mass_kg,
+                &mut self.iz_kg_m2,
+                &mut self.x_udot,
+                &mut self.y_vdot,
+                &mut self.y_rdot,
+                &mut self.n_rdot,
+            ],
+            [
+                &mut self.x_u,
+                &mut self.y_v,
+                &mut self.y_r,
+                &mut self.n_v,
+                &mut self.n_r,
+                &mut self.x_uu,
+                &mut self.y_vv,
+                &mut self.y_rv,
+                &mut self.y_vr,
+                &mut self.y_rr,
+                &mut self.n_rv,
+                &mut self.n_vv,
+                &mut self.n_vr,
+                &mut self.n_rr,
+            ],
+        )
+    }
+
     /// Checks the vehicle under `key` (`vehicles[i]`) into `p`: ids, finite coefficients,
     /// positive mass and inertia, a positive definite M, positive thrust limits.
     pub fn check(&self, key: &str, p: &mut Problems) {

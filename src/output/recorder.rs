@@ -488,6 +488,7 @@ impl Recorder {
             }
             let kpis = &self.kpis[idx];
             let (iae, itae, effort) = kpis.integrals();
+            let solve = kpis.solve_times();
             let (rms, max, heading) = self.tracking[idx].result();
             let (mean, stalest_max, unheard) = self.monitor.stalest_summary(idx);
             summaries.push(AgentSummary {
@@ -510,8 +511,8 @@ impl Recorder {
                 effort_n2_s: effort,
                 settled_rms_m: kpis.settled_rms_m(),
                 observer_error_rms: kpis.observer_rms(),
-                solve_time_median_s: kpis.solve_times().map(|t| t.0),
-                solve_time_max_s: kpis.solve_times().map(|t| t.1),
+                solve_time_median_s: solve.map(|t| t.0),
+                solve_time_max_s: solve.map(|t| t.1),
             });
         }
         summaries

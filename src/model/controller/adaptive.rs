@@ -172,23 +172,23 @@ impl Adaptive {
         }
     }
 
-    /// z₁, z₂ and α̇ of `obs` (module docs).
+    /// Rᵀ(ψ)z₁, z₂ and α̇ of `obs` (module docs).
     pub fn errors(&self, obs: &Observation) -> (Vec3, Vec3, Vec3) {
         let (k1, e) = (&self.g.k1, &self.g.error_limit);
-        let psi = obs.eta.z;
-        let rt = rotation(psi).transpose();
+        let r = rotation(obs.eta.z);
+        let rt = r.transpose();
         let z1 = obs.eta - obs.eta_ref;
-        let z1_dot = rotation(psi) * obs.nu - obs.eta_ref_dot;
+        let z1_dot = r * obs.nu - obs.eta_ref_dot;
         let sat = Vec3::from_fn(|k, _| z1[k].clamp(-e[k], e[k]));
         let sat_dot = Vec3::from_fn(|k, _| if z1[k].abs() < e[k] { z1_dot[k] } else { 0.0 });
         let w = obs.eta_ref_dot - sat.component_mul(&Vec3::from(*k1));
         let w_dot = obs.eta_ref_ddot - sat_dot.component_mul(&Vec3::from(*k1));
         let alpha = rt * w;
-        // d/dψ Rᵀ(ψ) = [[−s, c, 0], [−c, −s, 0], [0, 0, 0]].
-        let (s, c) = (libm::sin(psi), libm::cos(psi));
+        // d/dψ Rᵀ(ψ) = [[−s, c, 0], [−c, −s, 0], [0, 0, 0]], s and c from R(ψ).
+        let (s, c) = (r[(1, 0)], r[(0, 0)]);
         let drt_w = Vec3::new(-s * w.x + c * w.y, -c * w.x - s * w.y, 0.0);
         let alpha_dot = drt_w * obs.nu.z + rt * w_dot;
-        (z1, obs.nu - alpha, alpha_dot)
+        (rt * z1, obs.nu - alpha, alpha_dot)
     }
 
     /// The box Θ this law keeps θ̂ in.
@@ -207,7 +207,7 @@ impl Law for Adaptive {
     }
 
     fn torque(&self, obs: &Observation, theta: &[f64], theta_dot: &mut [f64]) -> Vec3 {
-        let (z1, z2, alpha_dot) = self.errors(obs);
+        let (z1_body, z2, alpha_dot) = self.errors(obs);
         let y = regressor(&obs.nu, &alpha_dot);
         let mut yt = Vec3::zeros();
         for (k, row) in y.iter().enumerate() {
@@ -227,8 +227,7 @@ impl Law for Adaptive {
                 raw
             };
         }
-        let rt = rotation(obs.eta.z).transpose();
-        -(rt * z1) - z2.component_mul(&Vec3::from(self.g.k2)) + yt
+        -z1_body - z2.component_mul(&Vec3::from(self.g.k2)) + yt
     }
 
     fn project(&self, theta: &mut [f64]) {

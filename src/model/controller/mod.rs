@@ -61,7 +61,7 @@ pub enum Kind {
     Smc,
     /// Adaptive backstepping with Fossen's regressor, projection-bounded ([`adaptive`]).
     Adaptive,
-    /// Linear MPC on a nominal model, a QP per communication step ([`mpc`]).
+    /// Linear MPC on a nominal model, a QP every `period_substeps` substeps ([`mpc`]).
     Mpc,
 }
 
@@ -288,7 +288,11 @@ impl ControllerConfig {
             Kind::Adaptive => Some(Arc::new(adaptive::Adaptive::new(
                 self.adaptive.unwrap_or_default(),
             ))),
-            Kind::Mpc => Some(mpc::law(self.mpc.unwrap_or_default(), vehicle, substep_s)),
+            Kind::Mpc => Some(Arc::new(mpc::Mpc::new(
+                self.mpc.unwrap_or_default(),
+                vehicle,
+                substep_s,
+            ))),
         }
     }
 }

@@ -33,11 +33,9 @@
 //! QP are arithmetic and square roots only (e^M by [`crate::model::expm`], Clarabel without
 //! logarithms on these cones), so the law has the same bits in every backend and on every CPU.
 
-use std::sync::Arc;
-
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
-    DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
+    DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
 };
 use nalgebra::{DMatrix, DVector, SMatrix};
 use serde::{Deserialize, Serialize};
@@ -166,34 +164,12 @@ impl MpcGains {
     /// `damping_scale`, no Δ.
     pub fn nominal(&self, v: &VehicleConfig) -> VehicleConfig {
         let mut n = v.clone();
-        let (m, d) = (self.mass_scale, self.damping_scale);
-        for c in [
-            &mut n.mass_kg,
-            &mut n.iz_kg_m2,
-            &mut n.x_udot,
-            &mut n.y_vdot,
-            &mut n.y_rdot,
-            &mut n.n_rdot,
-        ] {
-            *c *= m;
+        let (masses, damping) = n.coefficients_mut();
+        for c in masses {
+            *c *= self.mass_scale;
         }
-        for c in [
-            &mut n.x_u,
-            &mut n.x_uu,
-            &mut n.y_v,
-            &mut n.y_vv,
-            &mut n.y_rv,
-            &mut n.y_r,
-            &mut n.y_vr,
-            &mut n.y_rr,
-            &mut n.n_v,
-            &mut n.n_vv,
-            &mut n.n_rv,
-            &mut n.n_r,
-            &mut n.n_vr,
-            &mut n.n_rr,
-        ] {
-            *c *= d;
+        for c in damping {
+            *c *= self.damping_scale;
         }
         n.delta = DeltaKind::None;
         n.delta_scale = None;
@@ -205,6 +181,8 @@ impl MpcGains {
 #[derive(Debug, Clone)]
 pub struct Mpc {
     g: MpcGains,
+    /// Clarabel's settings (quiet, the iteration limit), built once.
+    settings: DefaultSettings<f64>,
     model: Plant,
     /// h, the prediction step and sample period (s).
     h: f64,
@@ -219,16 +197,16 @@ impl Mpc {
     /// of `substep_s` and gains `g` (checked by [`MpcGains::check`]).
     pub fn new(g: MpcGains, v: &VehicleConfig, substep_s: f64) -> Self {
         Self {
+            settings: DefaultSettingsBuilder::default()
+                .verbose(false)
+                .max_iter(g.max_iterations)
+                .build()
+                .expect("valid Clarabel settings"),
             model: Plant::new(&g.nominal(v)),
             h: substep_s * f64::from(g.period_substeps),
             tau_limit: v.tau_limit.or(g.tau_limit).map(Vec3::from),
             g,
         }
-    }
-
-    /// The limits the law keeps τ within (`None`: unconstrained).
-    pub fn tau_limit(&self) -> Option<Vec3> {
-        self.tau_limit
     }
 
     fn f(&self, x: &State, tau: &Vec3) -> State {
@@ -310,7 +288,10 @@ impl Mpc {
             g = &ad_dyn * &g;
             g.view_mut((0, 3 * j), (6, 3)).copy_from(&bd);
             free = ad * free + cd;
-            let qg = DMatrix::from_diagonal(&DVector::from_column_slice(q.as_slice())) * &g;
+            let mut qg = g.clone();
+            for (mut row, w) in qg.row_iter_mut().zip(q.iter()) {
+                row *= *w;
+            }
             hess += g.transpose() * &qg;
             lin += qg.transpose() * DVector::from_column_slice((free - r).as_slice());
         }
@@ -368,12 +349,7 @@ impl Mpc {
         let a = CscMatrix::new(2 * m, m, colptr, rowval, nzval);
         let b = vec![1.0; 2 * m];
         let cones = [SupportedConeT::NonnegativeConeT(2 * m)];
-        let settings = DefaultSettingsBuilder::default()
-            .verbose(false)
-            .max_iter(self.g.max_iterations)
-            .build()
-            .expect("valid Clarabel settings");
-        let mut solver = DefaultSolver::new(&p, &q, &a, &b, &cones, settings).ok()?;
+        let mut solver = DefaultSolver::new(&p, &q, &a, &b, &cones, self.settings.clone()).ok()?;
         solver.solve();
         let x = &solver.solution.x;
         matches!(
@@ -413,11 +389,6 @@ impl Law for Mpc {
         let (t, _) = self.solve(obs, &Vec3::new(tau[0], tau[1], tau[2]));
         tau.copy_from_slice(t.as_slice());
     }
-}
-
-/// The law of `g` for vehicle `v` with RK4 substeps of `substep_s`, as the agent holds it.
-pub fn law(g: MpcGains, v: &VehicleConfig, substep_s: f64) -> Arc<dyn Law> {
-    Arc::new(Mpc::new(g, v, substep_s))
 }
 
 #[cfg(test)]
