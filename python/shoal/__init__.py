@@ -236,7 +236,7 @@ def run(
         set: key paths of the scenario and their values, as a sweep's ``[set]``:
             ``{"channel.loss": 0.3, "vehicles[2].mass_kg": 21.0}``.
         controller: layer 2's law, overriding the scenario's ``controller.kind``
-            (``--controller``): ``"ddl"`` (the paper's), ``"pid"`` or ``"smc"``.
+            (``--controller``): ``"ddl"`` (the paper's), ``"pid"``, ``"smc"``, ``"adaptive"`` or ``"mpc"``.
         mode: ``"learn"`` or ``"recall"`` (recall needs ``weights``; ``ddl`` only).
         weights: the ``weights/`` directory of a learning run (recall; restarts).
         kill: planned restarts, ``"3@150"`` or ``(3, 150.0)`` (``--kill``; need ``weights``).

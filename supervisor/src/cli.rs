@@ -213,8 +213,8 @@ pub struct RunArgs {
     /// --duration-s and --seed.
     #[arg(long = "set", value_name = "KEY=VALUE", value_parser = assignment)]
     pub set: Vec<(String, toml::Value)>,
-    /// Layer 2's law, overriding the scenario's controller.kind: ddl (the paper's), pid or
-    /// smc (the baselines; their gains in [controller.pid], [controller.smc]).
+    /// Layer 2's law, overriding the scenario's controller.kind: ddl (the paper's), pid, smc,
+    /// adaptive or mpc (the baselines; their gains in [controller.KIND], docs/controllers.md).
     #[arg(long, value_name = "KIND", value_parser = controller_kind)]
     pub controller: Option<shoal::model::controller::Kind>,
     /// Learning (DDL) or recall (constant W̄, eq. 42).
@@ -320,7 +320,7 @@ impl Ros2Domain {
     }
 }
 
-/// A controller kind: ddl, pid or smc.
+/// A controller kind: ddl, pid, smc, adaptive or mpc.
 fn controller_kind(s: &str) -> Result<shoal::model::controller::Kind, String> {
     shoal::model::controller::Kind::parse(s)
 }
