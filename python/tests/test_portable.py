@@ -33,8 +33,15 @@ def qemu_here() -> bool:
     return here
 
 
-def sha_of(cmd, root) -> str:
-    p = subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=600)
+# Under qemu-user, numpy's bundled OpenBLAS reads the emulated CPUID as "Haswell" and runs its
+# AVX2 kernels on the AVX-less CPU (SIGILL in `import numpy`, every numpy from 1.26 to 2.4 here);
+# on a real Nehalem it picks its Nehalem kernels. Naming the core makes it do so under the
+# emulator too; shoal's own kernels do not go through OpenBLAS and still choose at run time.
+EMULATED_ENV = {**os.environ, "OPENBLAS_CORETYPE": CPU_WITHOUT_AVX}
+
+
+def sha_of(cmd, root, env=None) -> str:
+    p = subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=600, env=env)
     assert p.returncode == 0, f"{cmd}: {p.stderr}"
     return p.stdout.strip().splitlines()[-1]
 
@@ -45,7 +52,7 @@ def test_the_module_on_a_cpu_without_avx_gives_the_native_bits(root):
     assert native == shoal.run(topology=root / "topologies/ring.toml", duration_s=0.2).summary["final_state_sha256"]
     if not qemu_here():
         return
-    assert sha_of([QEMU, "-cpu", CPU_WITHOUT_AVX, sys.executable, "-c", RUN], root) == native
+    assert sha_of([QEMU, "-cpu", CPU_WITHOUT_AVX, sys.executable, "-c", RUN], root, EMULATED_ENV) == native
 
 
 def test_the_installed_wheel_is_tagged_manylinux():
