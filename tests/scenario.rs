@@ -76,6 +76,11 @@ fn non_positive_masses_and_gains_and_nan_are_named() {
     s.lattice.width = f64::NAN;
     s.vehicles[4].eta0[1] = f64::INFINITY;
     s.dt_s = 0.0007;
+    s.start = Some(shoal::config::start::StartSpread {
+        position_spread_m: -1.0,
+        yaw_rate_spread_rad_s: f64::NAN,
+        ..Default::default()
+    });
     let p = problems(s);
     let has = |needle: &str| {
         assert!(
@@ -91,6 +96,8 @@ fn non_positive_masses_and_gains_and_nan_are_named() {
     has("lattice.width must be > 0 and finite (got NaN)");
     has("vehicles[4].eta0[1] must be finite (got inf)");
     has("duration_s must be a whole number of steps");
+    has("start.position_spread_m must be >= 0 and finite (got -1)");
+    has("start.yaw_rate_spread_rad_s must be >= 0 and finite (got NaN)");
 }
 
 #[test]

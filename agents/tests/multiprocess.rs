@@ -212,6 +212,54 @@ fn a_generated_20_agent_ring_runs() {
 }
 
 #[test]
+fn a_spread_start_is_drawn_once_by_the_plan_and_gives_the_same_bits_in_both_backends() {
+    use shoal::config::start::StartSpread;
+    let spread = |seed: u64| {
+        let mut s = Scenario::paper();
+        s.duration_s = 0.3;
+        s.seed = seed;
+        s.start = Some(StartSpread {
+            position_spread_m: 2.0,
+            heading_spread_rad: 0.1,
+            surge_spread_m_s: 0.5,
+            sway_spread_m_s: 0.5,
+            yaw_rate_spread_rad_s: 0.05,
+            seed: None,
+        });
+        Plan::new(s, "spread", Topology::ring(5), "ring", Mode::Learn, None).unwrap()
+    };
+    let p = spread(4);
+    let given = Scenario::paper().vehicles;
+    for (v, g) in p.scenario.vehicles.iter().zip(&given) {
+        assert_ne!(v.eta0, g.eta0, "agent {} starts where listed", v.id);
+        assert_ne!(
+            v.nu0, g.nu0,
+            "agent {} starts with the listed velocity",
+            v.id
+        );
+    }
+    assert!(p.scenario.start.is_none() && p.start.is_some());
+    assert_ne!(spread(5).scenario.vehicles, p.scenario.vehicles);
+    let dir = tempfile::tempdir().unwrap();
+    let inproc = run_in_process(&p, &dir.path().join("in")).unwrap();
+    let multi = in_iox("spread", |iox| {
+        run_multi_process(&p, &dir.path().join("multi"), &iox.mp()).unwrap()
+    });
+    assert_eq!(multi.final_state_sha256, inproc.final_state_sha256);
+    let mut plain = Scenario::paper();
+    plain.duration_s = 0.3;
+    plain.seed = 4;
+    let plain = Plan::new(plain, "plain", Topology::ring(5), "ring", Mode::Learn, None).unwrap();
+    let plain = run_in_process(&plain, &dir.path().join("plain")).unwrap();
+    assert_ne!(plain.final_state_sha256, inproc.final_state_sha256);
+    // resolved.toml records the drawn starts and the table they came from.
+    let resolved = std::fs::read_to_string(dir.path().join("in/resolved.toml")).unwrap();
+    assert!(resolved.contains("[start]"), "{resolved}");
+    let (r, _) = shoal::config::plan::Resolved::parse(&resolved, "resolved.toml").unwrap();
+    assert_eq!(r.scenario.vehicles, p.scenario.vehicles);
+}
+
+#[test]
 fn ring_gives_the_same_bits_as_in_process() {
     same_bits("ring", 1, "ring");
 }

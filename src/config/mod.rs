@@ -1,6 +1,6 @@
 //! What a run is asked to be, above the model and the world it configures: the scenario file
 //! ([`scenario`]: the model's and world's tables with time, learning, metrics and output,
-//! every problem named by key and value), generated fleets ([`fleet`]), fault options
+//! every problem named by key and value), generated fleets ([`fleet`]), spread starts ([`start`]), fault options
 //! ([`faults`]), and the [`plan::Plan`]: scenario, topology, faults and W̄ validated against
 //! each other before anything is written ([`plan::PlanError`] otherwise), with
 //! `resolved.toml`, what every process of a run reads.
@@ -11,3 +11,4 @@ pub mod keys;
 pub mod plan;
 pub mod request;
 pub mod scenario;
+pub mod start;

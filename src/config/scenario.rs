@@ -26,6 +26,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::check::{Problems, Warning, bullet_list, whole_steps};
 use crate::config::fleet::FleetConfig;
+use crate::config::start::StartSpread;
 use crate::model::agent::Setup;
 use crate::model::controller::ControllerConfig;
 use crate::model::leader::LeaderConfig;
@@ -137,6 +138,10 @@ pub struct Scenario {
     /// spread start ([`crate::config::fleet`]). Default: none (the vehicles are as listed).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub fleet: Option<FleetConfig>,
+    /// Draw every vehicle's initial pose and velocity around the given ones, keyed by the
+    /// seed ([`crate::config::start`]). Default: none (the vehicles start as given).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub start: Option<StartSpread>,
     /// The vehicles, one per agent of the topology (ids 1..=N, any order); with `[fleet]`,
     /// the templates it cycles (default there: Table 1's five).
     #[serde(default)]
@@ -373,6 +378,9 @@ impl Scenario {
         self.channel.check("channel", &mut p);
         self.environment.check("environment", &mut p);
         self.check_vehicles(&mut p);
+        if let Some(s) = &self.start {
+            s.check(&mut p);
+        }
         if p.is_empty() {
             Ok(warnings)
         } else {

@@ -543,6 +543,7 @@ mod tests {
                 topology: Topology::ring(5).file().clone(),
                 faults: Faults::default(),
                 fleet: None,
+                start: None,
                 law: None,
             },
             summary: None,

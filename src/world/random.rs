@@ -27,6 +27,8 @@ pub enum Purpose {
     /// A generated vehicle's perturbed coefficients (step 0) and initial spread (step 1)
     /// (id: the agent; [`crate::config::fleet`]).
     Fleet = 4,
+    /// A vehicle's spread start (id: the agent, step 0; [`crate::config::start`]).
+    Start = 5,
 }
 
 /// The id of the link `from → to` in a draw's key.

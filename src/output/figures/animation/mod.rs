@@ -604,6 +604,7 @@ mod tests {
                 topology: topology.file().clone(),
                 faults: Faults::default(),
                 fleet: None,
+                start: None,
                 law: None,
             },
             summary: None,
