@@ -375,6 +375,40 @@ impl Kpis {
     }
 }
 
+/// The fleet's tracking error over the run, sampled for a figure of errors over time (the
+/// benchmark's median and band over seeds, [`crate::sweep::benchmark`]): the mean over the
+/// agents of the planar error at every `every`-th step boundary and at the last, t_K, with
+/// `every` = ⌈K / [`ErrorSeries::POINTS`]⌉.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct ErrorSeries {
+    /// The boundaries' times, s.
+    pub t_s: Vec<f64>,
+    /// The mean over the agents of the planar tracking error there, m.
+    pub mean_m: Vec<f64>,
+}
+
+impl ErrorSeries {
+    /// About how many points a run's series has (at most one more).
+    pub const POINTS: u64 = 200;
+
+    /// Every how many steps a run of `steps` steps samples.
+    pub fn every(steps: u64) -> u64 {
+        steps.div_ceil(Self::POINTS).max(1)
+    }
+
+    /// Adds the boundary at `t_s` with the agents' errors `errors_m`.
+    pub fn push(&mut self, t_s: f64, errors_m: impl ExactSizeIterator<Item = f64>) {
+        let n = errors_m.len().max(1) as f64;
+        self.t_s.push(t_s);
+        self.mean_m.push(errors_m.sum::<f64>() / n);
+    }
+
+    /// Whether it holds no point.
+    pub fn is_empty(&self) -> bool {
+        self.t_s.is_empty()
+    }
+}
+
 /// When an agent's tracking error last was at or above a threshold: its convergence time
 /// ([`AgentSummary::convergence_s`]).
 #[derive(Debug, Clone, Copy)]
@@ -611,6 +645,9 @@ pub struct Summary {
     /// from a sender that may not send there) and dropped; absent otherwise.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub rejected_messages: Option<RejectedMessages>,
+    /// The fleet's mean tracking error over the run, sampled ([`ErrorSeries`]).
+    #[serde(default, skip_serializing_if = "ErrorSeries::is_empty")]
+    pub tracking_error_series: ErrorSeries,
 }
 
 /// The messages a multi-host run refused ([`crate::wire::sealed`]): how many, and where.

@@ -19,8 +19,8 @@ use crate::output::columns::{NOISE_COLUMNS, SATURATION_COLUMNS, TELEMETRY_COLUMN
 use crate::output::files::{Files, Layout};
 use crate::output::memory::Memory;
 use crate::output::metrics::{
-    AgentSummary, Convergence, Evaluated, FunctionProbe, Kpis, Recovery, RestartRecord, Summary,
-    TrackingStats, observer_error, planar_error,
+    AgentSummary, Convergence, ErrorSeries, Evaluated, FunctionProbe, Kpis, Recovery,
+    RestartRecord, Summary, TrackingStats, observer_error, planar_error,
 };
 use crate::output::ros2;
 use crate::output::sink::{End, FinalAgent, OutputError, Row, Sink};
@@ -102,6 +102,10 @@ pub struct Recorder {
     positions: Vec<[f64; 2]>,
     /// The last step recorded.
     last_k: u64,
+    /// The fleet's mean error, every `series_every` steps.
+    series: ErrorSeries,
+    series_every: u64,
+    dt_s: f64,
     /// The session of the live ROS 2 topics (`--ros2`), which a vehicle's driver shares.
     ros2: Option<ros2::Session>,
 }
@@ -208,6 +212,9 @@ impl Recorder {
             positions: vec![[0.0; 2]; vehicles.len() + 1],
             envs,
             last_k: 0,
+            series: ErrorSeries::default(),
+            series_every: ErrorSeries::every(s.steps()),
+            dt_s: dt,
             ros2,
         })
     }
@@ -246,6 +253,15 @@ impl Recorder {
         }
         for (idx, report) in reports.iter().enumerate() {
             self.record(idx, idx as u32 + 1, *report, chi0)?;
+        }
+        if k.is_multiple_of(self.series_every) {
+            let leader_eta = chi0.fixed_rows::<3>(0).into_owned();
+            let offsets = &self.offsets;
+            let errors = reports
+                .iter()
+                .zip(offsets)
+                .map(|(r, d)| planar_error(&r.eta, &leader_eta, d));
+            self.series.push(k as f64 * self.dt_s, errors);
         }
         Ok(())
     }
@@ -450,6 +466,7 @@ impl Recorder {
             seed: s.seed,
             links: self.monitor.summary(),
             rejected_messages: self.rejected_messages.take(),
+            tracking_error_series: std::mem::take(&mut self.series),
         };
         for (a, r) in summary.agents.iter_mut().zip(per_agent) {
             a.restarts = r.restarts;
@@ -476,11 +493,13 @@ impl Recorder {
     ) -> Vec<AgentSummary> {
         let leader_eta = chi0_end.fixed_rows::<3>(0).into_owned();
         let mut summaries = Vec::with_capacity(finals.len());
+        let mut errors = Vec::with_capacity(finals.len());
         for (idx, f) in finals.iter().enumerate() {
             let eta = Vec3::from_column_slice(&f.state[0..3]);
             let chi_hat = Vec6::from_column_slice(&f.state[6..12]);
             self.tracking[idx].add(k_end, &eta, &leader_eta, &self.offsets[idx]);
             let e = planar_error(&eta, &leader_eta, &self.offsets[idx]);
+            errors.push(e);
             self.convergence[idx].add(k_end, e);
             self.kpis[idx].end(e);
             if self.recovery.any() {
@@ -515,6 +534,7 @@ impl Recorder {
                 solve_time_max_s: solve.map(|t| t.1),
             });
         }
+        self.series.push(k_end as f64 * dt_s, errors.into_iter());
         summaries
     }
 }

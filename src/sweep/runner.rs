@@ -438,7 +438,7 @@ impl Runs<'_> {
                             &points[i],
                             &opts.out,
                             opts,
-                            sweep.weights.as_deref(),
+                            sweep.weights_of(&points[i]).as_deref(),
                             pid,
                             &mut tick,
                         );
@@ -601,7 +601,7 @@ pub fn run_point(sweep: &Sweep, index: usize, opts: &Options) -> Result<RunResul
         point,
         &opts.out,
         &opts,
-        sweep.weights.as_deref(),
+        sweep.weights_of(point).as_deref(),
         std::process::id(),
         &mut |_| {},
     )

@@ -46,6 +46,15 @@ pub enum Target {
     Topology,
     /// `agents`: N of a generated topology written with `N` (and so of a `[fleet]`).
     Agents,
+    /// `scenario`: the base scenario (`"paper"` or a file relative to the sweep file), which
+    /// the other keys then change.
+    Base,
+    /// `mode`: `"learn"` or `"recall"`.
+    Mode,
+    /// `weights`: the W̄ directory (relative to the sweep file) for recall and restarts.
+    Weights,
+    /// `label`: a name for the point in the outputs; it sets nothing.
+    Label,
     /// `topology.<path>`: a key of the topology file.
     TopologyKey(String),
     /// Any other path: a key of the scenario.
@@ -57,6 +66,10 @@ impl Target {
         match path {
             "topology" => Target::Topology,
             "agents" => Target::Agents,
+            "scenario" => Target::Base,
+            "mode" => Target::Mode,
+            "weights" => Target::Weights,
+            "label" => Target::Label,
             _ => match path.strip_prefix("topology.") {
                 Some(rest) => Target::TopologyKey(rest.to_string()),
                 None => Target::Scenario(path.to_string()),
@@ -106,6 +119,8 @@ pub struct Sweep {
     /// Where the base scenario came from.
     pub scenario_source: String,
     base: Value,
+    /// The sweep file's directory, where relative paths start.
+    dir: PathBuf,
     topology: String,
     /// Learning or recall.
     pub mode: Mode,
@@ -244,6 +259,25 @@ fn seeds_of(
     seeds
 }
 
+/// The base scenario `name` (`None` or `"paper"`: the built-in one; else a file relative to
+/// `dir`) as a TOML value, and where it came from.
+fn base_scenario(name: Option<&str>, dir: &Path) -> Result<(Value, String), String> {
+    let (scenario, source) = match name {
+        None | Some("paper") => (Scenario::paper(), PAPER_SOURCE.to_string()),
+        Some(p) => {
+            let path = dir.join(p);
+            (
+                Scenario::load(&path).map_err(|e| e.to_string())?,
+                path.display().to_string(),
+            )
+        }
+    };
+    Ok((
+        Value::try_from(&scenario).expect("a scenario serialises"),
+        source,
+    ))
+}
+
 /// The pieces of one run, before it is planned.
 #[derive(Debug, Clone)]
 pub struct Prepared {
@@ -253,6 +287,12 @@ pub struct Prepared {
     pub topology: Topology,
     /// How the topology is named (a path or a generated spec with N and SEED filled in).
     pub topology_source: String,
+    /// Where the base scenario came from.
+    pub scenario_source: String,
+    /// Learning or recall.
+    pub mode: Mode,
+    /// W̄ for recall and restarts.
+    pub weights: Option<PathBuf>,
 }
 
 impl Sweep {
@@ -287,22 +327,26 @@ impl Sweep {
                 dir.join(p)
             }
         };
-        let (scenario, scenario_source) = match f.scenario.as_deref() {
-            None | Some("paper") => (Scenario::paper(), PAPER_SOURCE.to_string()),
-            Some(p) => {
-                let path = rel(p);
-                (
-                    Scenario::load(&path).map_err(|e| invalid(vec![format!("scenario: {e}")]))?,
-                    path.display().to_string(),
-                )
-            }
-        };
-        let base = Value::try_from(&scenario).expect("a scenario serialises");
+        let (base, scenario_source) = base_scenario(f.scenario.as_deref(), &dir)
+            .map_err(|e| invalid(vec![format!("scenario: {e}")]))?;
         let mut problems = Vec::new();
         let mut set = Vec::new();
         leaves(&f.set, "", &mut set);
         let checked = axes_of(&f, &set, &mut problems);
         let seeds = seeds_of(&f, &set, &checked, &mut problems);
+        for (key, given) in [
+            ("scenario", f.scenario.is_some()),
+            ("topology", f.topology.is_some()),
+            ("mode", f.mode.is_some()),
+            ("weights", f.weights.is_some()),
+        ] {
+            let also = set.iter().any(|(k, _)| k == key) || checked.iter().any(|a| a.key == key);
+            if given && also {
+                problems.push(format!(
+                    "`{key}` is given at the top of the file and in [set] or an axis: give it once"
+                ));
+            }
+        }
         let sweep = Sweep {
             file: file.to_path_buf(),
             text: text.to_string(),
@@ -312,6 +356,7 @@ impl Sweep {
             }),
             scenario_source,
             base,
+            dir: dir.clone(),
             topology: f.topology.clone().unwrap_or_else(|| "ring:5".into()),
             mode: f.mode.unwrap_or(Mode::Learn),
             weights: f.weights.as_deref().map(rel),
@@ -438,16 +483,32 @@ impl Sweep {
         self.prepare_with(&values, point.seed)
     }
 
+    /// The W̄ directory of `point` (its `weights` axis, else `[set]`'s, else the file's).
+    pub fn weights_of(&self, point: &Point) -> Option<PathBuf> {
+        let given = self
+            .axes
+            .iter()
+            .zip(&point.values)
+            .map(|(a, v)| (a.key.as_str(), v))
+            .chain(self.set.iter().map(|(k, v)| (k.as_str(), v)));
+        for (k, v) in given {
+            if k == "weights" {
+                return v.as_str().map(|w| self.dir.join(w));
+            }
+        }
+        self.weights.clone()
+    }
+
     /// The plan of `point` (everything validated, nothing written).
     pub fn plan(&self, point: &Point) -> Result<Plan, PointError> {
         let p = self.prepare(point)?;
         Ok(Plan::new(
             p.scenario,
-            &self.scenario_source,
+            &p.scenario_source,
             p.topology,
             &p.topology_source,
-            self.mode,
-            self.weights.as_deref(),
+            p.mode,
+            p.weights.as_deref(),
         )?)
     }
 
@@ -456,18 +517,53 @@ impl Sweep {
         values: &[Option<&Value>],
         seed: Option<u64>,
     ) -> Result<Prepared, PointError> {
-        let mut scenario = self.base.clone();
+        let given = || {
+            self.set.iter().map(|(k, v)| (k.as_str(), v)).chain(
+                self.axes
+                    .iter()
+                    .zip(values)
+                    .filter_map(|(a, v)| v.map(|v| (a.key.as_str(), v))),
+            )
+        };
+        let text = |key: &str, v: &Value, what: &str| {
+            v.as_str()
+                .map(str::to_string)
+                .ok_or_else(|| PointError::Key(format!("{key} must be {what} (got {})", show(v))))
+        };
+        // The base scenario first: every other key changes it.
+        let (mut scenario, scenario_source) = match given().find(|(k, _)| *k == "scenario") {
+            None => (self.base.clone(), self.scenario_source.clone()),
+            Some((k, v)) => {
+                let name = text(k, v, "\"paper\" or a scenario file")?;
+                base_scenario(Some(&name), &self.dir)
+                    .map_err(|e| PointError::Key(format!("scenario = {}: {e}", show(v))))?
+            }
+        };
         let mut topology = self.topology.clone();
         let mut agents: Option<u32> = None;
         let mut topology_keys = Vec::new();
-        let given = self.set.iter().map(|(k, v)| (k.as_str(), v)).chain(
-            self.axes
-                .iter()
-                .zip(values)
-                .filter_map(|(a, v)| v.map(|v| (a.key.as_str(), v))),
-        );
-        for (key, v) in given {
+        let (mut mode, mut weights) = (self.mode, self.weights.clone());
+        for (key, v) in given() {
             match Target::of(key) {
+                Target::Base => {}
+                Target::Label => {
+                    text(key, v, "a name")?;
+                }
+                Target::Mode => {
+                    mode = match v.as_str() {
+                        Some("learn") => Mode::Learn,
+                        Some("recall") => Mode::Recall,
+                        _ => {
+                            return Err(PointError::Key(format!(
+                                "mode must be \"learn\" or \"recall\" (got {})",
+                                show(v)
+                            )));
+                        }
+                    }
+                }
+                Target::Weights => {
+                    weights = Some(self.dir.join(text(key, v, "a W-bar directory")?));
+                }
                 Target::Topology => {
                     topology = v
                         .as_str()
@@ -506,6 +602,9 @@ impl Sweep {
             scenario,
             topology,
             topology_source,
+            scenario_source,
+            mode,
+            weights,
         })
     }
 
@@ -681,6 +780,50 @@ mod tests {
             sweep("seeds = 3\n").unwrap().points().len() * 8
         );
         assert_eq!(sweep("").unwrap().points().len(), 1);
+    }
+
+    #[test]
+    fn the_scenario_mode_weights_and_a_label_vary_per_point() {
+        let s = sweep(
+            "[[zip]]\nlabel = [\"paper\", \"acoustic\"]\nscenario = [\"paper\", \"../scenarios/acoustic.toml\"]\n\
+             [[zip]]\n\"controller.kind\" = [\"ddl\", \"pid\"]\nmode = [\"learn\", \"learn\"]\n\
+             weights = [\"w\", \"v\"]\n",
+        )
+        .unwrap();
+        let p = s.points();
+        assert_eq!(p.len(), 4);
+        let acoustic = s.prepare(&p[3]).unwrap();
+        assert!(
+            acoustic
+                .scenario_source
+                .ends_with("scenarios/acoustic.toml")
+        );
+        assert_eq!(acoustic.scenario.dt_s, 0.1, "the acoustic scenario's step");
+        assert_eq!(acoustic.scenario.controller.kind.as_str(), "pid");
+        assert!(acoustic.weights.unwrap().ends_with("sweeps/v"));
+        assert_eq!(s.weights_of(&p[2]).unwrap(), s.dir.join("w"));
+        let paper = s.prepare(&p[0]).unwrap();
+        assert_eq!(paper.scenario_source, PAPER_SOURCE);
+        assert_eq!(paper.mode, Mode::Learn);
+        // A bad value is named; a key given twice refused.
+        let p = problems("[axes]\nmode = [\"learn\", \"forget\"]\n");
+        assert!(
+            p.iter()
+                .any(|m| m.contains("mode must be \"learn\" or \"recall\" (got forget)")),
+            "{p:?}"
+        );
+        let p = problems("[axes]\nscenario = [\"paper\", \"../scenarios/none.toml\"]\n");
+        assert!(
+            p.iter()
+                .any(|m| m.starts_with("axes `scenario` = ../scenarios/none.toml:")),
+            "{p:?}"
+        );
+        let p = problems("scenario = \"paper\"\n[axes]\nscenario = [\"paper\"]\n");
+        assert!(
+            p.iter()
+                .any(|m| m.contains("`scenario` is given at the top")),
+            "{p:?}"
+        );
     }
 
     #[test]

@@ -6,7 +6,7 @@ use std::fmt::Write as _;
 use serde::{Deserialize, Serialize};
 
 use super::spec::{Point, Sweep, show};
-use crate::output::metrics::Summary;
+use crate::output::metrics::{ErrorSeries, Summary};
 
 /// How a run ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -78,6 +78,10 @@ pub struct Kpi {
     pub solve_time_max_s: f64,
     /// The run's final_state_sha256.
     pub final_state_sha256: String,
+    /// The fleet's mean tracking error over the run, sampled (summary.json's
+    /// `tracking_error_series`; in result.json, not in sweep.csv).
+    #[serde(default, skip_serializing_if = "ErrorSeries::is_empty")]
+    pub error_series: ErrorSeries,
 }
 
 /// "Never" (inf) as JSON's `null`, which is how serde_json writes it.
@@ -129,6 +133,7 @@ impl Kpi {
                 solve_time_median_s_max: 0.0,
                 solve_time_max_s: 0.0,
                 final_state_sha256: s.final_state_sha256.clone(),
+                error_series: s.tracking_error_series.clone(),
             },
             0.0,
             0.0,
@@ -428,6 +433,10 @@ mod tests {
                 solve_time_median_s_max: 7e-4,
                 solve_time_max_s: 2e-3,
                 final_state_sha256: "ab".into(),
+                error_series: ErrorSeries {
+                    t_s: vec![0.0, 1.0],
+                    mean_m: vec![2.0, 0.5],
+                },
             }),
         };
         let json = serde_json::to_string(&o).unwrap();

@@ -23,7 +23,9 @@
 //! and u₀ is held until the next sample. A solve that Clarabel does not finish (status other
 //! than solved or almost solved) keeps the held τ₀, clamped to the limits. Without thruster
 //! limits (the paper's vehicles) the QP has no constraints and its minimiser is one Cholesky
-//! solve (Clarabel with no constraints returned wrong answers, B27). τ_max is the vehicle's
+//! solve (Clarabel with no constraints returned wrong answers, B27); with them that minimiser
+//! is tried first, and is the answer whenever it keeps within the limits (the QP is convex), so
+//! Clarabel solves only the horizons that ask for more than the thrusters give. τ_max is the vehicle's
 //! `tau_limit`, or `[controller.mpc] tau_limit` for a vehicle without one; so under saturation
 //! the law never asks for more than the thrusters give (tested on the acoustic scenario).
 //!
@@ -265,8 +267,8 @@ impl Mpc {
             .collect()
     }
 
-    /// The step's τ: u₀ of the QP from `obs` about the held `tau0`, and whether Clarabel
-    /// solved it.
+    /// The step's τ: u₀ of the QP from `obs` about the held `tau0`, and whether the QP was
+    /// solved.
     pub fn solve(&self, obs: &Observation, tau0: &Vec3) -> (Vec3, bool) {
         let n = self.g.horizon as usize;
         let x0 = State::from_fn(|i, _| if i < 3 { obs.eta[i] } else { obs.nu[i - 3] });
@@ -309,10 +311,14 @@ impl Mpc {
             lin[i] -= self.g.r[i] * tau0[i];
         }
         let held = self.clamp(*tau0);
-        let u = match self.tau_limit {
-            // No constraints: the minimiser solves H u = −f.
-            None => hess.cholesky().map(|c| c.solve(&(-&lin))),
-            Some(l) => self.constrained(&hess, &lin, &l),
+        // The unconstrained minimiser solves H u = −f. H is positive definite, so the QP is
+        // convex: when that minimiser keeps within the limits it is the constrained one too,
+        // and only a horizon that asks for more than the thrusters give goes to Clarabel.
+        let free_u = hess.clone().cholesky().map(|c| c.solve(&(-&lin)));
+        let u = match (self.tau_limit, free_u) {
+            (None, u) => u,
+            (Some(l), Some(u)) if within(&u, &l) => Some(u),
+            (Some(l), _) => self.constrained(&hess, &lin, &l),
         };
         match u {
             Some(u) if u.iter().take(3).all(|v| v.is_finite()) => {
@@ -365,6 +371,11 @@ impl Mpc {
             Some(l) => Vec3::from_fn(|k, _| tau[k].clamp(-l[k], l[k])),
         }
     }
+}
+
+/// Whether every u_j of `u` is within the limits `l` (NaN is not).
+fn within(u: &DVector<f64>, l: &Vec3) -> bool {
+    u.iter().enumerate().all(|(i, v)| v.abs() <= l[i % 3])
 }
 
 impl Law for Mpc {
