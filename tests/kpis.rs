@@ -39,6 +39,18 @@ fn the_kpis_are_the_integrals_of_the_telemetry() {
         let out = dir.path().join(kind.as_str());
         let summary = run_in_process(&learn_plan(s, "ring"), &out).unwrap();
         let rows = rows(&out);
+        // The error series: every 5th boundary (1000 steps, 200 points) and t_K, each the
+        // mean over the agents of their rows' error at that time.
+        let series = &summary.tracking_error_series;
+        assert_eq!(series.t_s.len(), 201);
+        assert!(close(series.t_s[200], 20.0) || series.t_s[200] == 20.0);
+        for (i, (t, m)) in series.t_s.iter().zip(&series.mean_m).enumerate().take(200) {
+            assert!(close(*t, i as f64 * 5.0 * h) || *t == i as f64 * 5.0 * h);
+            let at: Vec<f64> = rows.iter().filter(|r| r.0 == *t).map(|r| r.2).collect();
+            assert_eq!(at.len(), summary.agents.len(), "rows at t = {t}");
+            let mean = at.iter().sum::<f64>() / at.len() as f64;
+            assert!(close(*m, mean), "{kind}: series at {t}: {m} vs {mean}");
+        }
         for a in &summary.agents {
             let mine: Vec<_> = rows.iter().filter(|r| r.1 == a.id as usize).collect();
             assert_eq!(mine.len(), 1000, "a row per step");

@@ -111,7 +111,7 @@ mod tests {
         spread().apply(&mut c, 8);
         assert_ne!(a, c);
         for (g, v) in given.iter().zip(&a) {
-            let moved = ((v.eta0[0] - g.eta0[0]).powi(2) + (v.eta0[1] - g.eta0[1]).powi(2)).sqrt();
+            let moved = libm::hypot(v.eta0[0] - g.eta0[0], v.eta0[1] - g.eta0[1]);
             assert!(moved > 0.0 && moved <= 3.0, "{moved}");
             assert!((v.eta0[2] - g.eta0[2]).abs() <= 0.2);
             for (k, s) in [0.5, 0.4, 0.1].into_iter().enumerate() {
@@ -143,9 +143,10 @@ mod tests {
             .filter(|&s| {
                 let mut v = given.clone();
                 spread().apply(&mut v, s);
-                let d = ((v[0].eta0[0] - given[0].eta0[0]).powi(2)
-                    + (v[0].eta0[1] - given[0].eta0[1]).powi(2))
-                .sqrt();
+                let d = libm::hypot(
+                    v[0].eta0[0] - given[0].eta0[0],
+                    v[0].eta0[1] - given[0].eta0[1],
+                );
                 d <= 3.0 * std::f64::consts::FRAC_1_SQRT_2
             })
             .count();

@@ -58,7 +58,7 @@ fn kpi_of(o: &RunResult, c: usize) -> Option<f64> {
     v.is_finite().then_some(v)
 }
 
-fn quantile(sorted: &[f64], q: f64) -> f64 {
+pub(super) fn quantile(sorted: &[f64], q: f64) -> f64 {
     let pos = q * (sorted.len() - 1) as f64;
     let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
     sorted[lo] + (sorted[hi] - sorted[lo]) * (pos - lo as f64)
@@ -287,29 +287,29 @@ fn caption(panel: &Panel, kpi: &str, out: usize, of: usize) -> String {
 }
 
 /// A panel's caption and axis labels.
-struct Labels<'a> {
-    caption: &'a str,
-    x: &'a str,
-    y: &'a str,
+pub(super) struct Labels<'a> {
+    pub(super) caption: &'a str,
+    pub(super) x: &'a str,
+    pub(super) y: &'a str,
 }
 
 /// The y axis of a panel: log10 units on a log scale, asked for (`log`) and used only where
 /// the values from `lo` to `hi` span more than a decade.
 #[derive(Debug, Clone, Copy)]
-struct Scale {
+pub(super) struct Scale {
     log: bool,
 }
 
 impl Scale {
     /// The scale of values from `lo` to `hi` (`log`: a log scale asked for).
-    fn of(log: bool, lo: f64, hi: f64) -> Self {
+    pub(super) fn of(log: bool, lo: f64, hi: f64) -> Self {
         Self {
             log: log && lo > 0.0 && hi > 10.0 * lo,
         }
     }
 
     /// A value in the chart's y units.
-    fn y(self, v: f64) -> f64 {
+    pub(super) fn y(self, v: f64) -> f64 {
         if self.log { libm::log10(v) } else { v }
     }
 }
@@ -497,7 +497,7 @@ where
 
 /// A panel's chart with its mesh drawn: `ranges` (y in `scale`'s units), `x_ticks` labels on
 /// x (0: plotters' choice) formatted by `x_fmt`, `labels`.
-fn panel_chart<'a, DB: DrawingBackend>(
+pub(super) fn panel_chart<'a, DB: DrawingBackend>(
     area: &'a DrawingArea<DB, plotters::coord::Shift>,
     labels: &Labels,
     ranges: (std::ops::Range<f64>, std::ops::Range<f64>),
@@ -544,7 +544,7 @@ where
 }
 
 /// [lo, hi] of the finite values with a margin (a unit range if there are none).
-fn range(v: &[f64], pad: f64) -> (f64, f64) {
+pub(super) fn range(v: &[f64], pad: f64) -> (f64, f64) {
     let (lo, hi) = v
         .iter()
         .filter(|x| x.is_finite())

@@ -51,6 +51,7 @@
 //! `inf` where an agent never converged, empty where a run did not complete),
 //! `DIR/figures/` ([`figures`]) and `DIR/report.md` ([`report`]).
 
+pub mod benchmark;
 pub mod error;
 pub mod figures;
 pub mod progress;

@@ -89,6 +89,11 @@ pub fn write(
         source,
     })?;
     files.push(path);
+    if let Some(spec) = &sweep.benchmark {
+        files.extend(super::benchmark::write(
+            sweep, spec, out, outcomes, missing,
+        )?);
+    }
     Ok(files)
 }
 

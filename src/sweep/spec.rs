@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 use serde::Deserialize;
 use toml::Value;
 
+use super::benchmark::BenchmarkSpec;
 use super::error::SweepError;
 pub use crate::config::keys::show;
 use crate::config::keys::{KeyError, scenario_of, set_path};
@@ -30,6 +31,7 @@ struct SweepFile {
     axes: toml::Table,
     #[serde(default)]
     zip: Vec<toml::Table>,
+    benchmark: Option<BenchmarkSpec>,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -131,6 +133,8 @@ pub struct Sweep {
     pub axes: Vec<Axis>,
     /// The seeds every point is run with (empty: once, with the scenario's seed).
     pub seeds: Vec<u64>,
+    /// The benchmark document it writes besides report.md ([`super::benchmark`]).
+    pub benchmark: Option<BenchmarkSpec>,
 }
 
 /// Why a point of a sweep cannot run: a key or value it cannot set, its topology, or its
@@ -363,7 +367,12 @@ impl Sweep {
             set,
             axes: checked,
             seeds,
+            benchmark: f.benchmark.clone(),
         };
+        if let Some(b) = &sweep.benchmark {
+            let keys: Vec<String> = sweep.axes.iter().map(|a| a.key.clone()).collect();
+            b.check(&keys, &dir, &mut problems);
+        }
         if !problems.is_empty() {
             return Err(invalid(problems));
         }

@@ -364,3 +364,89 @@ fn a_multi_process_sweep_gives_the_rows_of_the_in_process_one_and_leaves_nothing
     assert_eq!(shm_files(&prefix), Vec::<String>::new());
     assert!(!iox_root.exists(), "the iceoryx2 root is left");
 }
+
+#[test]
+fn a_benchmark_sweep_writes_its_tables_with_confidence_intervals_and_a_figure_per_table() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(
+        dir.path().join("intro.md"),
+        "# My yardstick\n\nHow it was made.\n",
+    )
+    .unwrap();
+    let file = sweep_file(
+        dir.path(),
+        "bench",
+        "name = \"bench\"\nseeds = [1, 2, 3]\ntopology = \"@root/topologies/ring.toml\"\n\
+         [set]\nduration_s = 2.0\nstart.position_spread_m = 2.0\n\
+         [[zip]]\nlabel = [\"paper\", \"disturbed\"]\n\
+         scenario = [\"paper\", \"@root/scenarios/disturbed.toml\"]\n\
+         [[zip]]\n\"controller.kind\" = [\"ddl\", \"pid\"]\n\
+         [benchmark]\ntables = \"label\"\nrows = [\"controller.kind\"]\nintro = \"intro.md\"\n\
+         file = \"docs/bench.md\"\ntuned = true\n",
+    );
+    let out = dir.path().join("out");
+    let o = sweep::run(&file, &out, &["-j", "2"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let doc = std::fs::read_to_string(dir.path().join("docs/bench.md")).unwrap();
+    // The same document, its figures beside each copy.
+    assert_eq!(
+        doc,
+        std::fs::read_to_string(out.join("benchmark.md"))
+            .unwrap()
+            .replace("](./benchmark/", "](./bench/")
+    );
+    assert!(
+        doc.starts_with("# My yardstick\n\nHow it was made.\n"),
+        "{doc}"
+    );
+    for table in ["## paper", "## disturbed"] {
+        assert!(doc.contains(table), "{doc}");
+    }
+    // Each row: 3 of 3 seeds, and the IAE cell is the mean ± Student's half-width of the
+    // three runs' own IAE (sweep.csv's column, computed again here).
+    let rows = rows_without_wall_time(&out);
+    let header: Vec<&str> = rows[0].split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let (iae, kind, label) = (col("iae_m_s_mean"), col("controller.kind"), col("label"));
+    for (l, k) in [("paper", "ddl"), ("paper", "pid"), ("disturbed", "pid")] {
+        let v: Vec<f64> = rows[1..]
+            .iter()
+            .map(|r| r.split(',').collect::<Vec<_>>())
+            .filter(|f| f[label] == l && f[kind] == k)
+            .map(|f| f[iae].parse().unwrap())
+            .collect();
+        assert_eq!(v.len(), 3);
+        let (mean, hw) = shoal::sweep::benchmark::mean_ci(&v);
+        let s = (v.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / 2.0).sqrt();
+        assert!((hw - 4.303 * s / 3f64.sqrt()).abs() <= 1e-9 * hw.max(1.0));
+        let section = &doc[doc.find(&format!("## {l}")).unwrap()..];
+        let row = section
+            .lines()
+            .find(|line| line.starts_with(&format!("| `{k}` | 3/3 |")))
+            .unwrap_or_else(|| panic!("no row {k} in {section}"));
+        assert!(row.contains(" ± "), "{row}");
+    }
+    assert_eq!(doc.matches("**Tuned**: `").count(), 2, "{doc}");
+    for png in [
+        "docs/bench/paper.png",
+        "docs/bench/disturbed.png",
+        "out/benchmark/paper.png",
+    ] {
+        assert!(dir.path().join(png).is_file(), "{png}");
+    }
+    assert!(doc.contains("](./bench/paper.png)"), "{doc}");
+    // A benchmark that names no axis of the sweep is refused before anything runs.
+    let bad = sweep_file(
+        dir.path(),
+        "bad",
+        "seeds = 1\n[axes]\n\"controller.kind\" = [\"ddl\"]\n[benchmark]\ntables = \"label\"\nrows = [\"controller.kind\"]\n",
+    );
+    let o = sweep::run(&bad, &dir.path().join("bad-out"), &[]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("benchmark.tables = \"label\" is not an axis of the sweep"),
+        "{}",
+        stderr(&o)
+    );
+    assert!(!dir.path().join("bad-out").exists());
+}

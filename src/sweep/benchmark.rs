@@ -1,0 +1,598 @@
+//! The benchmark report (issue 34, `sweeps/benchmark.toml`, `docs/benchmark.md`): a sweep
+//! file's `[benchmark]` table makes the sweep write, beside `report.md`, one document with a
+//! table per value of one axis (`tables`, e.g. the scenario's `label`) and in it a row per
+//! combination of others (`rows`, e.g. `controller.kind` and `mode`):
+//!
+//! ```toml
+//! [benchmark]
+//! tables = "label"                      # optional, an axis: one table (and figure) per value
+//! rows = ["controller.kind", "mode"]    # axes: a row per combination, in order of appearance
+//! intro = "benchmark-intro.md"          # optional: Markdown put first (relative to the file)
+//! file = "../docs/benchmark.md"         # optional: also written here, once every run is done
+//! tuned = true                          # optional: name each table's tuned row (below)
+//! ```
+//!
+//! Without `tables` there is one table, named after the sweep. With `tuned` each table names
+//! its **tuned** row: the lowest mean IAE among the rows whose every run completed (the
+//! fair-tuning rule of `docs/benchmark.md`, whose tuning sweeps give every vehicle the same
+//! thrusters).
+//!
+//! Each cell is the mean over the row's completed runs (its seeds) ± the half-width of the
+//! 95 % confidence interval of that mean, t₀.₉₇₅,ₙ₋₁·s/√n (Student's t, s the sample
+//! standard deviation; [`t975`]); values that are not finite (a run that never settled) are
+//! counted beside it and left out. Each table's figure is the fleet's mean tracking error
+//! over time ([`crate::output::metrics::ErrorSeries`]), per row the median over the seeds and
+//! the band from their 10th to 90th percentile. The document goes to `DIR/benchmark.md`
+//! (figures in `DIR/benchmark/`) and, with `file`, to that file (figures in the folder of its
+//! stem beside it), written atomically.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use plotters::prelude::*;
+use serde::Deserialize;
+
+use super::error::SweepError;
+use super::figures::{Labels, Scale, panel_chart, range, stem};
+use super::spec::Sweep;
+use super::table::{RunResult, Status};
+use crate::model::weights::write_atomic;
+use crate::output::figures::FigureError;
+use crate::output::figures::chart::agent_color;
+use crate::output::figures::draw::{Drawable, draw_legend};
+use crate::output::figures::image::render_files;
+
+/// A sweep file's `[benchmark]` table (module docs).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BenchmarkSpec {
+    /// The axis whose values make the tables (none: one table).
+    #[serde(default)]
+    pub tables: Option<String>,
+    /// The axes whose values make a table's rows.
+    pub rows: Vec<String>,
+    /// Markdown put first, relative to the sweep file.
+    #[serde(default)]
+    pub intro: Option<String>,
+    /// Where the document is also written, relative to the sweep file.
+    #[serde(default)]
+    pub file: Option<String>,
+    /// Whether each table names its tuned row.
+    #[serde(default)]
+    pub tuned: bool,
+}
+
+impl BenchmarkSpec {
+    /// Its problems against the sweep's axes (`axes`: their keys), each naming the key.
+    pub fn check(&self, axes: &[String], dir: &Path, problems: &mut Vec<String>) {
+        if let Some(t) = &self.tables
+            && !axes.contains(t)
+        {
+            problems.push(format!(
+                "benchmark.tables = {t:?} is not an axis of the sweep (axes: {})",
+                axes.join(", ")
+            ));
+        }
+        if self.rows.is_empty() {
+            problems.push("benchmark.rows lists no axis".into());
+        }
+        for r in &self.rows {
+            if !axes.contains(r) || Some(r) == self.tables.as_ref() {
+                problems.push(format!(
+                    "benchmark.rows: {r:?} is not an axis of the sweep other than benchmark.tables"
+                ));
+            }
+        }
+        if let Some(i) = &self.intro
+            && !dir.join(i).is_file()
+        {
+            problems.push(format!(
+                "benchmark.intro = {i:?}: no such file ({})",
+                dir.join(i).display()
+            ));
+        }
+    }
+}
+
+/// Student's t quantile t₀.₉₇₅ with `df` degrees of freedom: the table for 1..=30, then the
+/// Cornish–Fisher expansion about z₀.₉₇₅ = 1.959964 (within 1e-4 there).
+pub fn t975(df: usize) -> f64 {
+    const TABLE: [f64; 30] = [
+        12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160,
+        2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056,
+        2.052, 2.048, 2.045, 2.042,
+    ];
+    match df {
+        0 => f64::NAN,
+        1..=30 => TABLE[df - 1],
+        _ => {
+            let (z, n) = (1.959_964f64, df as f64);
+            let (z3, z5) = (z * z * z, z * z * z * z * z);
+            z + (z3 + z) / (4.0 * n) + (5.0 * z5 + 16.0 * z3 + 3.0 * z) / (96.0 * n * n)
+        }
+    }
+}
+
+/// Mean and 95 % half-width of `v` (half-width NaN with fewer than two values).
+pub fn mean_ci(v: &[f64]) -> (f64, f64) {
+    let n = v.len();
+    let mean = v.iter().sum::<f64>() / n as f64;
+    if n < 2 {
+        return (mean, f64::NAN);
+    }
+    let var = v.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / (n - 1) as f64;
+    (mean, t975(n - 1) * (var / n as f64).sqrt())
+}
+
+/// Three significant digits, in scientific notation outside [0.01, 10⁴).
+fn sig(v: f64) -> String {
+    let a = v.abs();
+    if v == 0.0 {
+        "0".into()
+    } else if !(1e-2..1e4).contains(&a) {
+        format!("{v:.2e}")
+    } else {
+        let decimals = (2 - libm::floor(libm::log10(a)) as i32).max(0) as usize;
+        format!("{v:.decimals$}")
+    }
+}
+
+/// A cell: `mean ± hw` over the finite values, and how many were not finite.
+fn cell(vals: &[f64]) -> String {
+    let finite: Vec<f64> = vals.iter().copied().filter(|v| v.is_finite()).collect();
+    let never = vals.len() - finite.len();
+    let mut s = match finite.len() {
+        0 if never > 0 => return "∞".into(),
+        0 => return "–".into(),
+        1 => sig(finite[0]),
+        _ => {
+            let (m, hw) = mean_ci(&finite);
+            format!("{} ± {}", sig(m), sig(hw))
+        }
+    };
+    if never > 0 {
+        let _ = write!(s, " ({never} ∞)");
+    }
+    s
+}
+
+/// A KPI column of the tables: its header and how it is read from a run.
+struct Column {
+    header: &'static str,
+    value: fn(&super::table::Kpi) -> f64,
+    /// Shown as "–" when it is 0 in every run (a KPI only some laws have).
+    only_some: bool,
+}
+
+const COLUMNS: [Column; 11] = [
+    Column {
+        header: "IAE (m·s)",
+        value: |k| k.iae_m_s_mean,
+        only_some: false,
+    },
+    Column {
+        header: "ITAE (m·s²)",
+        value: |k| k.itae_m_s2_mean,
+        only_some: false,
+    },
+    Column {
+        header: "∫‖τ‖² dt (N²·s)",
+        value: |k| k.effort_n2_s_mean,
+        only_some: false,
+    },
+    Column {
+        header: "peak τ_u (N)",
+        value: |k| k.tau_peak[0],
+        only_some: false,
+    },
+    Column {
+        header: "peak τ_v (N)",
+        value: |k| k.tau_peak[1],
+        only_some: false,
+    },
+    Column {
+        header: "peak τ_r (N·m)",
+        value: |k| k.tau_peak[2],
+        only_some: false,
+    },
+    Column {
+        header: "settling (s)",
+        value: |k| k.convergence_s_mean,
+        only_some: false,
+    },
+    Column {
+        header: "settled RMS (m)",
+        value: |k| k.settled_rms_m_max,
+        only_some: false,
+    },
+    Column {
+        header: "RMS, last 20 % (m)",
+        value: |k| k.tracking_rms_m_mean,
+        only_some: false,
+    },
+    Column {
+        header: "observer error",
+        value: |k| k.observer_error_final_mean,
+        only_some: false,
+    },
+    Column {
+        header: "QP solve, median (ms)",
+        value: |k| k.solve_time_median_s_max * 1e3,
+        only_some: true,
+    },
+];
+
+/// One table: its name, and its rows (name, runs).
+struct Table<'a> {
+    name: String,
+    rows: Vec<(String, Vec<&'a RunResult>)>,
+}
+
+/// The tables of `outcomes` by `spec` (in order of first appearance).
+fn tables<'a>(sweep: &Sweep, spec: &BenchmarkSpec, outcomes: &'a [RunResult]) -> Vec<Table<'a>> {
+    let pos = |key: &str| {
+        sweep
+            .axes
+            .iter()
+            .position(|a| a.key == key)
+            .expect("checked")
+    };
+    let t = spec.tables.as_deref().map(pos);
+    let rows: Vec<usize> = spec.rows.iter().map(|r| pos(r)).collect();
+    let mut out: Vec<Table> = Vec::new();
+    for o in outcomes {
+        let name = t.map_or_else(|| sweep.name.clone(), |t| o.params[t].clone());
+        let row = rows
+            .iter()
+            .map(|&r| o.params[r].clone())
+            .collect::<Vec<_>>()
+            .join(", ");
+        let table = match out.iter_mut().position(|x| x.name == name) {
+            Some(i) => &mut out[i],
+            None => {
+                out.push(Table {
+                    name,
+                    rows: Vec::new(),
+                });
+                out.last_mut().expect("pushed")
+            }
+        };
+        match table.rows.iter_mut().find(|(r, _)| *r == row) {
+            Some((_, runs)) => runs.push(o),
+            None => table.rows.push((row, vec![o])),
+        }
+    }
+    out
+}
+
+/// Writes the benchmark document of `outcomes` into `out` (and to the spec's `file` when no
+/// run is `missing`); returns the files written.
+pub fn write(
+    sweep: &Sweep,
+    spec: &BenchmarkSpec,
+    out: &Path,
+    outcomes: &[RunResult],
+    missing: &[usize],
+) -> Result<Vec<PathBuf>, SweepError> {
+    let dir = sweep.file.parent().unwrap_or(Path::new(""));
+    let intro = match &spec.intro {
+        Some(i) => {
+            let path = dir.join(i);
+            std::fs::read_to_string(&path).map_err(|source| SweepError::Read {
+                file: path.display().to_string(),
+                source,
+            })?
+        }
+        None => String::new(),
+    };
+    let mut files = Vec::new();
+    let mut targets = vec![out.join("benchmark.md")];
+    if let Some(f) = &spec.file
+        && missing.is_empty()
+    {
+        targets.push(dir.join(f));
+    }
+    let tables = tables(sweep, spec, outcomes);
+    for md in targets {
+        let stem_dir = md.with_extension("");
+        let folder = stem_dir
+            .file_name()
+            .map_or("benchmark".into(), |s| s.to_string_lossy().into_owned());
+        let mut doc = intro.clone();
+        if !doc.is_empty() && !doc.ends_with("\n\n") {
+            doc.push('\n');
+        }
+        document(&mut doc, sweep, spec, &tables, missing, &folder);
+        for t in &tables {
+            let figure = ErrorFigure::of(t);
+            let drawn = render_files(&figure, &stem(&t.name), (1100, 620), &stem_dir)
+                .map_err(|e| figure_error(e, &stem_dir))?;
+            files.extend(drawn);
+        }
+        write_atomic(&md, doc.as_bytes()).map_err(|source| SweepError::Output {
+            file: md.clone(),
+            source,
+        })?;
+        files.push(md);
+    }
+    Ok(files)
+}
+
+fn figure_error(e: FigureError, dir: &Path) -> SweepError {
+    SweepError::Output {
+        file: dir.to_path_buf(),
+        source: std::io::Error::other(e.to_string()),
+    }
+}
+
+/// The document after the intro: per table the KPIs and the figure.
+fn document(
+    doc: &mut String,
+    sweep: &Sweep,
+    spec: &BenchmarkSpec,
+    tables: &[Table],
+    missing: &[usize],
+    folder: &str,
+) {
+    let _ = writeln!(
+        doc,
+        "<!-- Written by `supervisor sweep {}`: edit the sweep file or its intro, not this. -->\n",
+        sweep.file.display()
+    );
+    if !missing.is_empty() {
+        let _ = writeln!(
+            doc,
+            "**Incomplete**: {} runs have no result yet ({}).\n",
+            missing.len(),
+            super::select::ranges(missing)
+        );
+    }
+    let _ = writeln!(
+        doc,
+        "Each cell: the mean over the row's completed runs (one per seed) ± the half-width of its 95 % \
+         confidence interval (Student's t); \"(k ∞)\": k runs never settled, left out of that cell. \
+         Rows are `{}`.\n",
+        spec.rows.join("`, `")
+    );
+    for t in tables {
+        let _ = writeln!(doc, "## {}\n", t.name);
+        let mut header = vec!["row".to_string(), "completed".to_string()];
+        header.extend(COLUMNS.iter().map(|c| c.header.to_string()));
+        let _ = writeln!(doc, "| {} |", header.join(" | "));
+        let _ = writeln!(doc, "|{}", "---|".repeat(header.len()));
+        for (row, runs) in &t.rows {
+            let ok: Vec<&super::table::Kpi> = runs
+                .iter()
+                .filter(|o| o.status == Status::Ok)
+                .filter_map(|o| o.kpi.as_ref())
+                .collect();
+            let mut cells = vec![format!("`{row}`"), format!("{}/{}", ok.len(), runs.len())];
+            for c in &COLUMNS {
+                let vals: Vec<f64> = ok.iter().map(|k| (c.value)(k)).collect();
+                if c.only_some && vals.iter().all(|v| *v == 0.0) {
+                    cells.push("–".into());
+                } else {
+                    cells.push(cell(&vals));
+                }
+            }
+            let _ = writeln!(doc, "| {} |", cells.join(" | "));
+        }
+        if spec.tuned {
+            let _ = writeln!(doc, "\n{}", tuned(t));
+        }
+        let bad: Vec<String> = t
+            .rows
+            .iter()
+            .flat_map(|(row, runs)| {
+                runs.iter()
+                    .filter(|o| o.status != Status::Ok)
+                    .map(move |o| {
+                        format!(
+                            "`{row}` seed {}: {}",
+                            o.seed.map_or("–".into(), |s| s.to_string()),
+                            o.status.as_str()
+                        )
+                    })
+            })
+            .collect();
+        if !bad.is_empty() {
+            let _ = writeln!(doc, "\nNot completed: {}.", bad.join("; "));
+        }
+        let _ = writeln!(
+            doc,
+            "\n![The fleet's mean tracking error over time, {}](./{folder}/{}.png)\n",
+            t.name,
+            stem(&t.name)
+        );
+    }
+}
+
+/// The sentence naming the tuned row of `t` (module docs).
+fn tuned(t: &Table) -> String {
+    let completed = |runs: &[&RunResult]| {
+        runs.iter()
+            .all(|o| o.status == Status::Ok && o.kpi.is_some())
+    };
+    let best = t
+        .rows
+        .iter()
+        .filter(|(_, runs)| completed(runs))
+        .map(|(row, runs)| {
+            let iae: Vec<f64> = runs
+                .iter()
+                .filter_map(|o| o.kpi.as_ref().map(|k| k.iae_m_s_mean))
+                .collect();
+            (row, iae.iter().sum::<f64>() / iae.len() as f64)
+        })
+        .min_by(|a, b| a.1.total_cmp(&b.1));
+    match best {
+        Some((row, iae)) => format!(
+            "**Tuned**: `{row}`, the lowest mean IAE ({}) of the rows whose every run completed.",
+            sig(iae)
+        ),
+        None => "**Tuned**: none: no row had every run complete.".to_string(),
+    }
+}
+
+/// One table's figure: per row the median over its runs of the fleet's mean error at each
+/// time, and the 10–90 % band.
+struct ErrorFigure {
+    title: String,
+    /// Per row: its name and its quantiles over time.
+    lines: Vec<(String, Vec<Quantiles>)>,
+}
+
+/// (t, 10th percentile, median, 90th percentile) of the runs' errors at t.
+type Quantiles = (f64, f64, f64, f64);
+
+impl ErrorFigure {
+    fn of(t: &Table) -> Self {
+        let lines = t
+            .rows
+            .iter()
+            .map(|(row, runs)| {
+                let series: Vec<&crate::output::metrics::ErrorSeries> = runs
+                    .iter()
+                    .filter(|o| o.status == Status::Ok)
+                    .filter_map(|o| o.kpi.as_ref())
+                    .map(|k| &k.error_series)
+                    .filter(|s| !s.is_empty())
+                    .collect();
+                let Some(first) = series.first() else {
+                    return (row.clone(), Vec::new());
+                };
+                // Runs of one table share their grid (one scenario); others are left out.
+                let same: Vec<_> = series.iter().filter(|s| s.t_s == first.t_s).collect();
+                let points = first
+                    .t_s
+                    .iter()
+                    .enumerate()
+                    .map(|(i, &t)| {
+                        let mut v: Vec<f64> = same
+                            .iter()
+                            .map(|s| s.mean_m[i])
+                            .filter(|x| x.is_finite())
+                            .collect();
+                        v.sort_by(f64::total_cmp);
+                        if v.is_empty() {
+                            return (t, f64::NAN, f64::NAN, f64::NAN);
+                        }
+                        let q = |p: f64| super::figures::quantile(&v, p);
+                        (t, q(0.1), q(0.5), q(0.9))
+                    })
+                    .collect();
+                (format!("{row} ({} runs)", same.len()), points)
+            })
+            .collect();
+        Self {
+            title: format!(
+                "{}: the fleet's mean tracking error, median over seeds and 10-90 % band",
+                t.name
+            ),
+            lines,
+        }
+    }
+}
+
+impl Drawable for ErrorFigure {
+    fn draw_on<DB: DrawingBackend>(
+        &self,
+        root: DrawingArea<DB, plotters::coord::Shift>,
+    ) -> Result<(), String>
+    where
+        DB::ErrorType: 'static,
+    {
+        let text = |e: &dyn std::fmt::Display| e.to_string();
+        root.fill(&WHITE).map_err(|e| text(&e))?;
+        // Errors below 1e-6 m are drawn at 1e-6 (a log scale has no 0).
+        const FLOOR_M: f64 = 1e-6;
+        let all: Vec<f64> = self
+            .lines
+            .iter()
+            .flat_map(|(_, p)| p.iter().flat_map(|q| [q.1, q.3]))
+            .filter(|v| v.is_finite())
+            .map(|v| v.max(FLOOR_M))
+            .collect();
+        let (lo, hi) = all
+            .iter()
+            .fold((f64::INFINITY, 0.0f64), |(a, b), &v| (a.min(v), b.max(v)));
+        let scale = Scale::of(true, lo, hi);
+        let ty = |v: f64| scale.y(v.max(FLOOR_M));
+        let ts: Vec<f64> = self
+            .lines
+            .iter()
+            .flat_map(|(_, p)| p.iter().map(|q| q.0))
+            .collect();
+        let (x0, x1) = range(&ts, 0.01);
+        let ys: Vec<f64> = all.iter().map(|&v| scale.y(v)).collect();
+        let (y0, y1) = range(&ys, 0.05);
+        let labels = Labels {
+            caption: &self.title,
+            x: "t (s)",
+            y: "mean planar error (m)",
+        };
+        let x_fmt = |v: &f64| crate::output::figures::ticks::tick(*v);
+        let mut chart = panel_chart(&root, &labels, (x0..x1, y0..y1), 0, &x_fmt, scale)?;
+        for (i, (name, points)) in self.lines.iter().enumerate() {
+            let color = agent_color(i as u32 + 1);
+            let finite: Vec<&Quantiles> = points.iter().filter(|p| p.2.is_finite()).collect();
+            if finite.is_empty() {
+                continue;
+            }
+            let mut band: Vec<(f64, f64)> = finite.iter().map(|p| (p.0, ty(p.3))).collect();
+            band.extend(finite.iter().rev().map(|p| (p.0, ty(p.1))));
+            chart
+                .draw_series(std::iter::once(Polygon::new(
+                    band,
+                    color.mix(0.15).filled(),
+                )))
+                .map_err(|e| text(&e))?;
+            chart
+                .draw_series(LineSeries::new(
+                    finite.iter().map(|p| (p.0, ty(p.2))),
+                    color.stroke_width(2),
+                ))
+                .map_err(|e| text(&e))?
+                .label(name.as_str())
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+                });
+        }
+        draw_legend(&mut chart, 13)?;
+        root.present().map_err(|e| text(&e))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_confidence_interval_is_students() {
+        // n = 10 values 1..=10: mean 5.5, s = 3.0277, t(9) = 2.262: hw = 2.166.
+        let v: Vec<f64> = (1..=10).map(f64::from).collect();
+        let (m, hw) = mean_ci(&v);
+        assert_eq!(m, 5.5);
+        assert!(
+            (hw - 2.262 * 3.027_650_354 / 10f64.sqrt()).abs() < 1e-9,
+            "{hw}"
+        );
+        assert!(mean_ci(&[2.0]).1.is_nan());
+        // The expansion continues the table.
+        assert!((t975(31) - 2.040).abs() < 2e-3, "{}", t975(31));
+        assert!((t975(120) - 1.980).abs() < 1e-3, "{}", t975(120));
+        assert!(t975(10_000) > 1.96 && t975(10_000) < 1.961);
+    }
+
+    #[test]
+    fn a_cell_counts_what_never_settled_and_shows_three_digits() {
+        assert_eq!(cell(&[1.0, 1.0]), "1.00 ± 0");
+        assert_eq!(cell(&[f64::INFINITY, f64::INFINITY]), "∞");
+        assert_eq!(cell(&[]), "–");
+        assert_eq!(cell(&[0.123, f64::INFINITY]), "0.123 (1 ∞)");
+        assert_eq!(sig(123456.0), "1.23e5");
+        assert_eq!(sig(32469.0), "3.25e4");
+        assert_eq!(sig(12.3456), "12.3");
+        assert_eq!(sig(0.001234), "1.23e-3");
+    }
+}
