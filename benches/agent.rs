@@ -14,6 +14,13 @@
 //! contractions depend on each other; `3-reads+1-rw` three read passes and one read-write
 //! pass, what this simulator's learning step moves (512-bit vectors, one FMA per weight).
 //! agent-step / floor says how much of a step is anything but streaming Ŵ.
+//!
+//! `agent-step/kind/<kind>`: the same 1 ms step of agent 1 on the paper's 16³ lattice under each
+//! law of `[controller] kind` (issue 34), learning where the law learns: what a baseline costs
+//! per agent-step beside the DDL law (the `mpc` law solves its QP every substep, here without
+//! thrust limits, so one Cholesky solve of its 60 unknowns; `mpc-limited` with the acoustic
+//! scenario's limits scaled to the paper's vehicles, 3.6e5 N, 2.5e5 N, 5.3e5 N·m, where the
+//! unconstrained minimiser breaks them and Clarabel solves).
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use shoal::Vec6;
@@ -94,6 +101,7 @@ fn bench(c: &mut Criterion) {
             }
         }
     }
+    kinds(c);
     let s = Scenario::paper();
     let gains = ObserverGains {
         beta1: s.observer.beta1,
@@ -112,6 +120,46 @@ fn bench(c: &mut Criterion) {
     c.bench_function("observer/derivative", |b| {
         b.iter(|| black_box(derivative(&gains, black_box(&own), black_box(&coupling))))
     });
+}
+
+/// One agent-step under each kind of law (module docs).
+fn kinds(c: &mut Criterion) {
+    use shoal::model::controller::Kind;
+    let mut g = c.benchmark_group("agent-step/kind");
+    for (name, kind, limited) in [
+        ("ddl", Kind::Ddl, false),
+        ("pid", Kind::Pid, false),
+        ("smc", Kind::Smc, false),
+        ("adaptive", Kind::Adaptive, false),
+        ("mpc", Kind::Mpc, false),
+        ("mpc-limited", Kind::Mpc, true),
+    ] {
+        let mut s = Scenario::paper();
+        s.dt_s = 0.001;
+        s.substeps = 1;
+        s.controller.kind = kind;
+        if limited {
+            s.vehicles[0].tau_limit = Some([3.6e5, 2.5e5, 5.3e5]);
+        }
+        let a0 = a0_matrix(&s.leader.a0);
+        let mut leader = LeaderTrajectory::new(a0, Vec6::from(s.leader.chi0), s.dt_s);
+        let links = LinksInto::ideal(1, &[(0, 1.0)], s.dt_s);
+        let mut agent = Agent::new(&s.agent(1).unwrap(), &links, Mode::Learn, None);
+        let estimate = |l: &LeaderTrajectory| {
+            Message::of_leader(Estimate {
+                chi: *l.state(),
+                a: a0,
+            })
+        };
+        // Warmed up for 0.2 s: the start's transient, where the limits bind.
+        for _ in 0..200 {
+            agent.step([&estimate(&leader)]).unwrap();
+            leader.advance();
+        }
+        let e = estimate(&leader);
+        g.bench_function(name, |b| b.iter(|| agent.step([&e]).unwrap()));
+    }
+    g.finish();
 }
 
 /// The streaming passes of one agent-step with nothing else (see the module docs), over

@@ -21,7 +21,9 @@
 //! generated graph, [`crate::world::topology::Generated`]; in a sweep N may be written `N`, taken from
 //! `agents`, and a random graph's SEED `*`, the run's seed), `agents` (N of such a topology,
 //! and so of the scenario's `[fleet]`), or `topology.<path>` (a key of the topology file, e.g.
-//! `topology.edges[0].loss`). Integers are taken for float keys. Every value of every axis is
+//! `topology.edges[0].loss`); and per point `scenario` (the base scenario, `"paper"` or a file),
+//! `mode`, `weights` (a W̄ directory) and `label` (a name that sets nothing), relative paths
+//! starting at the sweep file. Integers are taken for float keys. Every value of every axis is
 //! checked against the base before anything runs, and then every run is planned
 //! ([`crate::config::plan::Plan::new`]): an unknown key, a value of the wrong type, a value out of range
 //! or a combination that does not fit is refused, naming the axis or the run, and nothing is
@@ -49,7 +51,9 @@
 //! **Outputs**: `DIR/sweep.csv` ([`table`]: `index`, one column per axis, `seed`, `status`,
 //! `reason`, `wall_s`, `agents`, the KPIs aggregated over agents, `final_state_sha256`;
 //! `inf` where an agent never converged, empty where a run did not complete),
-//! `DIR/figures/` ([`figures`]) and `DIR/report.md` ([`report`]).
+//! `DIR/figures/` ([`figures`]) and `DIR/report.md` ([`report`]); with a `[benchmark]` table,
+//! `DIR/benchmark.md`, tables of the KPIs with confidence intervals and figures of the error
+//! over time ([`benchmark`], `docs/benchmark.md`).
 
 pub mod benchmark;
 pub mod error;

@@ -303,17 +303,35 @@ fn prepare_out(sweep: &Sweep, opts: &Options) -> Result<(), SweepError> {
 }
 
 /// Plans every run of `sweep` (what a sweep checks before anything runs): any that cannot
-/// be planned is refused, naming the run and why, all of them in one error.
+/// be planned is refused, naming the run and why, all of them in one error; runs refused for
+/// the same reason are named once, together (`runs 0-239 (240 runs; the first: …)`).
 pub fn plan_all(sweep: &Sweep) -> Result<Vec<Plan>, SweepError> {
-    let mut problems = Vec::new();
+    // (why, the runs, the first run's parameters), in order of first appearance.
+    let mut refused: Vec<(String, Vec<usize>, String)> = Vec::new();
     let mut plans = Vec::new();
     for p in &sweep.points() {
-        match plan_point(sweep, p) {
+        match sweep.plan(p) {
             Ok(plan) => plans.push(plan),
-            Err(e) => problems.push(e),
+            Err(e) => {
+                let why = e.to_string();
+                match refused.iter_mut().find(|(w, _, _)| *w == why) {
+                    Some((_, runs, _)) => runs.push(p.index),
+                    None => refused.push((why, vec![p.index], describe(sweep, p))),
+                }
+            }
         }
     }
-    if !problems.is_empty() {
+    if !refused.is_empty() {
+        let problems = refused
+            .into_iter()
+            .map(|(why, runs, first)| match runs.len() {
+                1 => format!("run {} ({first}): {why}", runs[0]),
+                n => format!(
+                    "runs {} ({n} runs; the first: {first}): {why}",
+                    super::select::ranges(&runs)
+                ),
+            })
+            .collect();
         return Err(SweepError::Invalid {
             file: sweep.file.display().to_string(),
             problems,

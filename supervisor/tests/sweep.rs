@@ -259,6 +259,11 @@ fn bad_sweeps_are_refused_before_anything_runs() {
             "agent(s) 6 of the topology have no entry in vehicles",
         ),
         ("seeds = 0\n", "seeds must be >= 1 (got 0)"),
+        // Runs refused for one reason are named together, once.
+        (
+            "seeds = 3\nmode = \"recall\"\nweights = \"nowhere\"\n[axes]\n\"controller.gamma\" = [5.0, 10.0]\n",
+            "runs 0-5 (6 runs; the first: controller.gamma = 5.0, seed = 0): ",
+        ),
         ("[axes]\nduration = [1.0]\n", "unknown field `duration`"),
         ("axes = 3\n", "invalid type"),
     ] {
