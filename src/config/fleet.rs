@@ -24,6 +24,7 @@
 //! * **Start**: agent i starts on its slot, η(0) = η₀(0) + dᵢ*, moved by a point uniform in a
 //!   disc of radius `position_spread_m` and turned by a heading uniform in
 //!   ±`heading_spread_rad`; ν(0) = 0.
+//! * **Thrusters**: `tau_limit` for every vehicle whose template has none.
 //!
 //! Every draw is keyed (fleet `seed`, default the scenario's `seed`; [`Purpose::Fleet`]; agent
 //! id; step 0 for the coefficients, 1 for the start) ([`crate::world::random`]), so agent i's vehicle
@@ -76,6 +77,10 @@ pub struct FleetConfig {
     /// The seed of the fleet's draws. Default: the scenario's `seed`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub seed: Option<u64>,
+    /// Every generated vehicle's thrust limits (N, N, N·m), where its template has none.
+    /// Default: the templates' (Table 1's have none).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tau_limit: Option<[f64; 3]>,
 }
 
 fn default_spacing() -> f64 {
@@ -92,6 +97,7 @@ impl Default for FleetConfig {
             position_spread_m: 0.0,
             heading_spread_rad: 0.0,
             seed: None,
+            tau_limit: None,
         }
     }
 }
@@ -113,6 +119,15 @@ impl FleetConfig {
         }
         p.non_negative("fleet.position_spread_m", self.position_spread_m);
         p.non_negative("fleet.heading_spread_rad", self.heading_spread_rad);
+        if let Some(l) = self.tau_limit {
+            for (i, x) in l.iter().enumerate() {
+                if !(*x > 0.0) {
+                    p.push(format!(
+                        "fleet.tau_limit[{i}] must be > 0 (or inf for no limit) (got {x})"
+                    ));
+                }
+            }
+        }
     }
 }
 
@@ -174,6 +189,7 @@ pub fn expand(
                 chi0[2] + turn,
             ];
             v.nu0 = [0.0; 3];
+            v.tau_limit = v.tau_limit.or(f.tau_limit);
             v
         })
         .collect()
@@ -251,6 +267,39 @@ mod tests {
         assert_eq!(at(Formation::Grid, 0, 5), [1.0, -2.0]);
         assert_eq!(at(Formation::Grid, 4, 5), [-1.0, 0.0]);
         assert_eq!(at(Formation::Circle, 0, 1), [0.0, 0.0]);
+    }
+
+    #[test]
+    fn the_fleets_thrusters_go_to_every_vehicle_whose_template_has_none() {
+        let f = FleetConfig {
+            tau_limit: Some([3.0, 2.0, 1.0]),
+            ..Default::default()
+        };
+        let mut s = fleet(f.clone());
+        assert!(
+            expand(&s, 7)
+                .iter()
+                .all(|v| v.tau_limit == Some([3.0, 2.0, 1.0]))
+        );
+        s.vehicles = Scenario::paper().vehicles;
+        s.vehicles[1].tau_limit = Some([9.0, 9.0, 9.0]);
+        let v = expand(&s, 7);
+        assert_eq!(v[1].tau_limit, Some([9.0, 9.0, 9.0]));
+        assert_eq!(
+            v[6].tau_limit,
+            Some([9.0, 9.0, 9.0]),
+            "agent 7 is template 2 again"
+        );
+        assert_eq!(v[0].tau_limit, Some([3.0, 2.0, 1.0]));
+        let mut p = Problems::default();
+        FleetConfig {
+            tau_limit: Some([1.0, 0.0, f64::NAN]),
+            ..Default::default()
+        }
+        .check(&mut p);
+        let text = format!("{p:?}");
+        assert!(text.contains("fleet.tau_limit[1] must be > 0"), "{text}");
+        assert!(text.contains("fleet.tau_limit[2] must be > 0"), "{text}");
     }
 
     #[test]

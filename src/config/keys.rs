@@ -2,7 +2,8 @@
 //! the names that `supervisor sweep`'s axes and `[set]`, `--set` and the Python package's
 //! `set={...}` use to change one value of a scenario or a topology file. [`set_path`] puts a
 //! value at a path (tables on the way are created; an integer becomes a float where the
-//! key holds one), [`scenario_of`] reads the result back as a scenario, so that an unknown
+//! key holds one; `[*]` is every element of a list, none of an empty one:
+//! `vehicles[*].tau_limit`), [`scenario_of`] reads the result back as a scenario, so that an unknown
 //! key or a value of the wrong type is refused by the scenario's own `deny_unknown_fields`
 //! and validation, named.
 
@@ -21,6 +22,8 @@ pub struct KeyError(pub String);
 enum Seg {
     Key(String),
     Index(usize),
+    /// `[*]`: every element.
+    All,
 }
 
 fn segments(path: &str) -> Result<Vec<Seg>, KeyError> {
@@ -41,10 +44,14 @@ fn segments(path: &str) -> Result<Vec<Seg>, KeyError> {
                 .find(']')
                 .filter(|_| rest.starts_with('['))
                 .ok_or_else(|| KeyError(format!("`{path}`: an index is written [n]")))?;
-            let i = rest[1..close].parse::<usize>().map_err(|_| {
-                KeyError(format!("`{path}`: {:?} is not an index", &rest[1..close]))
-            })?;
-            out.push(Seg::Index(i));
+            if &rest[1..close] == "*" {
+                out.push(Seg::All);
+            } else {
+                let i = rest[1..close].parse::<usize>().map_err(|_| {
+                    KeyError(format!("`{path}`: {:?} is not an index", &rest[1..close]))
+                })?;
+                out.push(Seg::Index(i));
+            }
             rest = &rest[close + 1..];
         }
     }
@@ -69,9 +76,12 @@ fn coerce(new: Value, old: Option<&Value>) -> Value {
 /// Sets the key at `path` of `root` to `v` (tables on the way are created; arrays must
 /// have the element).
 pub fn set_path(root: &mut Value, path: &str, v: Value) -> Result<(), KeyError> {
-    let segs = segments(path)?;
-    let mut cur = root;
-    let mut walked = String::new();
+    set_segs(root, &segments(path)?, String::new(), v)
+}
+
+/// [`set_path`] of the segments `segs` below `cur`, reached by `walked`.
+fn set_segs(cur: &mut Value, segs: &[Seg], walked: String, v: Value) -> Result<(), KeyError> {
+    let (mut cur, mut walked) = (cur, walked);
     for (n, seg) in segs.iter().enumerate() {
         let last = n + 1 == segs.len();
         match seg {
@@ -110,6 +120,20 @@ pub fn set_path(root: &mut Value, path: &str, v: Value) -> Result<(), KeyError> 
                     return Ok(());
                 }
                 cur = slot;
+            }
+            Seg::All => {
+                let Value::Array(a) = cur else {
+                    return Err(KeyError(format!("`{walked}` is not a list, it has no [*]")));
+                };
+                for (i, slot) in a.iter_mut().enumerate() {
+                    let here = format!("{walked}[{i}]");
+                    if last {
+                        *slot = coerce(v.clone(), Some(slot));
+                    } else {
+                        set_segs(slot, &segs[n + 1..], here, v.clone())?;
+                    }
+                }
+                return Ok(());
             }
         }
     }
@@ -193,6 +217,29 @@ mod tests {
                 .contains("is not an index")
         );
         assert!(set_path(&mut v, "a..b", Value::Integer(1)).is_err());
+    }
+
+    #[test]
+    fn a_star_sets_every_element_and_none_of_an_empty_list() {
+        let mut v = Value::try_from(Scenario::paper()).unwrap();
+        let limit = toml::from_str::<toml::Table>("a = [3, 2, 1]").unwrap()["a"].clone();
+        set_path(&mut v, "vehicles[*].tau_limit", limit.clone()).unwrap();
+        let s = Scenario::deserialize(v).unwrap();
+        assert!(
+            s.vehicles
+                .iter()
+                .all(|x| x.tau_limit == Some([3.0, 2.0, 1.0]))
+        );
+        let mut empty = Value::try_from(Scenario::paper()).unwrap();
+        empty.as_table_mut().unwrap()["vehicles"] = Value::Array(Vec::new());
+        set_path(&mut empty, "vehicles[*].tau_limit", limit.clone()).unwrap();
+        assert_eq!(empty["vehicles"], Value::Array(Vec::new()));
+        assert!(
+            set_path(&mut empty, "seed[*]", limit)
+                .unwrap_err()
+                .to_string()
+                .contains("`seed` is not a list, it has no [*]")
+        );
     }
 
     #[test]

@@ -817,7 +817,14 @@ fn execute(
                 dir: out.to_path_buf(),
             });
         }
-        Ok(Err(e @ RunError::Diverged { .. })) => (Status::Diverged, e.to_string(), None, wall_s),
+        // The run's directory is renamed complete below: its reason names where it will be.
+        Ok(Err(e @ RunError::Diverged { .. })) => (
+            Status::Diverged,
+            e.to_string()
+                .replace(&partial.display().to_string(), &dir.display().to_string()),
+            None,
+            wall_s,
+        ),
         Ok(Err(e)) => (Status::Failed, e.to_string(), None, wall_s),
         Err(panic) => {
             let what = panic
