@@ -23,11 +23,12 @@
 //! and u₀ is held until the next sample. A solve that Clarabel does not finish (status other
 //! than solved or almost solved) keeps the held τ₀, clamped to the limits. Without thruster
 //! limits (the paper's vehicles) the QP has no constraints and its minimiser is one Cholesky
-//! solve (Clarabel with no constraints returned wrong answers, B27); with them that minimiser
-//! is tried first, and is the answer whenever it keeps within the limits (the QP is convex), so
-//! Clarabel solves only the horizons that ask for more than the thrusters give. τ_max is the vehicle's
-//! `tau_limit`, or `[controller.mpc] tau_limit` for a vehicle without one; so under saturation
-//! the law never asks for more than the thrusters give (tested on the acoustic scenario).
+//! solve (Clarabel with no constraints returned wrong answers, B27); with them that
+//! minimiser is tried first, and is the answer whenever it keeps within the limits (the QP is
+//! convex), so Clarabel solves only the horizons that ask for more than the thrusters give.
+//! τ_max is the vehicle's `tau_limit`, or `[controller.mpc] tau_limit` for a vehicle without
+//! one; so under saturation the law never asks for more than the thrusters give (tested on the
+//! acoustic scenario).
 //!
 //! The reference over the horizon is what layer 1 knows of the leader: its estimate Âᵢ of
 //! A₀ propagates its estimate χ̂ᵢ, the same model hold the observer uses (decision B11),
@@ -314,11 +315,12 @@ impl Mpc {
         // The unconstrained minimiser solves H u = −f. H is positive definite, so the QP is
         // convex: when that minimiser keeps within the limits it is the constrained one too,
         // and only a horizon that asks for more than the thrusters give goes to Clarabel.
-        let free_u = hess.clone().cholesky().map(|c| c.solve(&(-&lin)));
-        let u = match (self.tau_limit, free_u) {
-            (None, u) => u,
-            (Some(l), Some(u)) if within(&u, &l) => Some(u),
-            (Some(l), _) => self.constrained(&hess, &lin, &l),
+        let u = match self.tau_limit {
+            None => hess.cholesky().map(|c| c.solve(&(-&lin))),
+            Some(l) => match hess.clone().cholesky().map(|c| c.solve(&(-&lin))) {
+                Some(u) if within(&u, &l) => Some(u),
+                _ => self.constrained(&hess, &lin, &l),
+            },
         };
         match u {
             Some(u) if u.iter().take(3).all(|v| v.is_finite()) => {
