@@ -45,21 +45,8 @@ fn bench(c: &mut Criterion) {
             s.substeps = 1;
             s.lattice.points_per_axis = p;
             s.neighbour_hold = hold;
-            let a0 = a0_matrix(&s.leader.a0);
-            let mut leader = LeaderTrajectory::new(a0, Vec6::from(s.leader.chi0), s.dt_s);
             // Agent 1 hears the leader; warm it up for 2 s so the weights are not all zero.
-            let links = LinksInto::ideal(1, &[(0, 1.0)], s.dt_s);
-            let mut agent = Agent::new(&s.agent(1).unwrap(), &links, Mode::Learn, None);
-            let estimate = |l: &LeaderTrajectory| {
-                Message::of_leader(Estimate {
-                    chi: *l.state(),
-                    a: a0,
-                })
-            };
-            for _ in 0..2000 {
-                agent.step([&estimate(&leader)]).unwrap();
-                leader.advance();
-            }
+            let (mut agent, links, e) = warmed_up(&s, 2000);
             let knowledge = Knowledge {
                 agent: 1,
                 lattice: *agent.lattice().spec(),
@@ -75,7 +62,6 @@ fn bench(c: &mut Criterion) {
                 (agent.eta(), agent.nu()),
                 agent.estimate(),
             );
-            let e = estimate(&leader);
             let n = (p as u64).pow(3);
             if hold == NeighbourHold::Zoh {
                 println!(
@@ -122,6 +108,27 @@ fn bench(c: &mut Criterion) {
     });
 }
 
+/// Agent 1 of `s` (learning, hearing the leader only) after `steps` steps, its links and the
+/// leader's message at the step it is at.
+fn warmed_up(s: &Scenario, steps: usize) -> (Agent, LinksInto, Message) {
+    let a0 = a0_matrix(&s.leader.a0);
+    let mut leader = LeaderTrajectory::new(a0, Vec6::from(s.leader.chi0), s.dt_s);
+    let links = LinksInto::ideal(1, &[(0, 1.0)], s.dt_s);
+    let mut agent = Agent::new(&s.agent(1).unwrap(), &links, Mode::Learn, None);
+    let estimate = |l: &LeaderTrajectory| {
+        Message::of_leader(Estimate {
+            chi: *l.state(),
+            a: a0,
+        })
+    };
+    for _ in 0..steps {
+        agent.step([&estimate(&leader)]).unwrap();
+        leader.advance();
+    }
+    let e = estimate(&leader);
+    (agent, links, e)
+}
+
 /// One agent-step under each kind of law (module docs).
 fn kinds(c: &mut Criterion) {
     use shoal::model::controller::Kind;
@@ -141,22 +148,8 @@ fn kinds(c: &mut Criterion) {
         if limited {
             s.vehicles[0].tau_limit = Some([3.6e5, 2.5e5, 5.3e5]);
         }
-        let a0 = a0_matrix(&s.leader.a0);
-        let mut leader = LeaderTrajectory::new(a0, Vec6::from(s.leader.chi0), s.dt_s);
-        let links = LinksInto::ideal(1, &[(0, 1.0)], s.dt_s);
-        let mut agent = Agent::new(&s.agent(1).unwrap(), &links, Mode::Learn, None);
-        let estimate = |l: &LeaderTrajectory| {
-            Message::of_leader(Estimate {
-                chi: *l.state(),
-                a: a0,
-            })
-        };
         // Warmed up for 0.2 s: the start's transient, where the limits bind.
-        for _ in 0..200 {
-            agent.step([&estimate(&leader)]).unwrap();
-            leader.advance();
-        }
-        let e = estimate(&leader);
+        let (mut agent, _, e) = warmed_up(&s, 200);
         g.bench_function(name, |b| b.iter(|| agent.step([&e]).unwrap()));
     }
     g.finish();

@@ -30,69 +30,16 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use plotters::prelude::*;
-use serde::Deserialize;
 
 use super::error::SweepError;
 use super::figures::{Labels, Scale, panel_chart, range, stem};
-use super::spec::Sweep;
+use super::spec::{BenchmarkSpec, Sweep};
 use super::table::{RunResult, Status};
 use crate::model::weights::write_atomic;
 use crate::output::figures::FigureError;
 use crate::output::figures::chart::agent_color;
 use crate::output::figures::draw::{Drawable, draw_legend};
 use crate::output::figures::image::render_files;
-
-/// A sweep file's `[benchmark]` table (module docs).
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct BenchmarkSpec {
-    /// The axis whose values make the tables (none: one table).
-    #[serde(default)]
-    pub tables: Option<String>,
-    /// The axes whose values make a table's rows.
-    pub rows: Vec<String>,
-    /// Markdown put first, relative to the sweep file.
-    #[serde(default)]
-    pub intro: Option<String>,
-    /// Where the document is also written, relative to the sweep file.
-    #[serde(default)]
-    pub file: Option<String>,
-    /// Whether each table names its tuned row.
-    #[serde(default)]
-    pub tuned: bool,
-}
-
-impl BenchmarkSpec {
-    /// Its problems against the sweep's axes (`axes`: their keys), each naming the key.
-    pub fn check(&self, axes: &[String], dir: &Path, problems: &mut Vec<String>) {
-        if let Some(t) = &self.tables
-            && !axes.contains(t)
-        {
-            problems.push(format!(
-                "benchmark.tables = {t:?} is not an axis of the sweep (axes: {})",
-                axes.join(", ")
-            ));
-        }
-        if self.rows.is_empty() {
-            problems.push("benchmark.rows lists no axis".into());
-        }
-        for r in &self.rows {
-            if !axes.contains(r) || Some(r) == self.tables.as_ref() {
-                problems.push(format!(
-                    "benchmark.rows: {r:?} is not an axis of the sweep other than benchmark.tables"
-                ));
-            }
-        }
-        if let Some(i) = &self.intro
-            && !dir.join(i).is_file()
-        {
-            problems.push(format!(
-                "benchmark.intro = {i:?}: no such file ({})",
-                dir.join(i).display()
-            ));
-        }
-    }
-}
 
 /// Student's t quantile t₀.₉₇₅ with `df` degrees of freedom: the table for 1..=30, then the
 /// Cornish–Fisher expansion about z₀.₉₇₅ = 1.959964 (within 1e-4 there).

@@ -6,7 +6,6 @@ use std::path::{Path, PathBuf};
 use serde::Deserialize;
 use toml::Value;
 
-use super::benchmark::BenchmarkSpec;
 use super::error::SweepError;
 pub use crate::config::keys::show;
 use crate::config::keys::{KeyError, scenario_of, set_path};
@@ -76,6 +75,59 @@ impl Target {
                 Some(rest) => Target::TopologyKey(rest.to_string()),
                 None => Target::Scenario(path.to_string()),
             },
+        }
+    }
+}
+
+/// A sweep file's `[benchmark]` table: the document [`super::benchmark`] writes (its module
+/// docs).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BenchmarkSpec {
+    /// The axis whose values make the tables (none: one table).
+    #[serde(default)]
+    pub tables: Option<String>,
+    /// The axes whose values make a table's rows.
+    pub rows: Vec<String>,
+    /// Markdown put first, relative to the sweep file.
+    #[serde(default)]
+    pub intro: Option<String>,
+    /// Where the document is also written, relative to the sweep file.
+    #[serde(default)]
+    pub file: Option<String>,
+    /// Whether each table names its tuned row.
+    #[serde(default)]
+    pub tuned: bool,
+}
+
+impl BenchmarkSpec {
+    /// Its problems against the sweep's axes (`axes`: their keys), each naming the key.
+    pub fn check(&self, axes: &[String], dir: &Path, problems: &mut Vec<String>) {
+        if let Some(t) = &self.tables
+            && !axes.contains(t)
+        {
+            problems.push(format!(
+                "benchmark.tables = {t:?} is not an axis of the sweep (axes: {})",
+                axes.join(", ")
+            ));
+        }
+        if self.rows.is_empty() {
+            problems.push("benchmark.rows lists no axis".into());
+        }
+        for r in &self.rows {
+            if !axes.contains(r) || Some(r) == self.tables.as_ref() {
+                problems.push(format!(
+                    "benchmark.rows: {r:?} is not an axis of the sweep other than benchmark.tables"
+                ));
+            }
+        }
+        if let Some(i) = &self.intro
+            && !dir.join(i).is_file()
+        {
+            problems.push(format!(
+                "benchmark.intro = {i:?}: no such file ({})",
+                dir.join(i).display()
+            ));
         }
     }
 }
