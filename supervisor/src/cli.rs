@@ -62,7 +62,7 @@ pub enum Cmd {
     },
     /// Run a scenario over axes of keys and seeds (SWEEP.toml, see the README), in parallel;
     /// writes DIR/sweep.csv (a row per run: parameters, status, KPIs), DIR/figures/ and
-    /// DIR/report.md.
+    /// DIR/report.md (and DIR/benchmark.md with a [benchmark] table).
     Sweep(SweepArgs),
 }
 
