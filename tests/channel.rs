@@ -32,8 +32,8 @@ fn run(s: Scenario, topo: &str) -> shoal::output::metrics::Summary {
 fn noisy_lossy(seed: u64) -> Scenario {
     let mut s = short(1.0);
     s.seed = seed;
-    s.channel.loss = Some(0.3);
-    s.channel.delay_s = Some(0.05);
+    s.channel.link.loss = Some(0.3);
+    s.channel.link.delay_s = Some(0.05);
     s.environment.eta_noise_std = [0.01, 0.01, 0.001];
     s.environment.nu_noise_std = [0.01, 0.01, 0.001];
     s
@@ -44,7 +44,7 @@ fn the_defaults_written_out_and_any_seed_keep_the_ideal_runs_bits() {
     let base = run(short(1.0), "ring");
     let mut s = short(1.0);
     s.seed = 987_654_321;
-    s.channel = LinkParams {
+    s.channel.link = LinkParams {
         model: Some(shoal::world::channel::LinkModel::Fixed),
         delay_s: Some(0.0),
         period_s: Some(s.dt_s),
@@ -99,7 +99,7 @@ fn noise_alone_changes_the_bits_and_the_seed_matters_for_it() {
 /// published d steps earlier (nothing before its first arrival).
 fn chain_observer_miss(d: u64, assume: u64) -> f64 {
     let mut s = zoh_1ms(short(0.2));
-    s.channel.delay_s = Some(d as f64 * s.dt_s);
+    s.channel.link.delay_s = Some(d as f64 * s.dt_s);
     let (t, src) = topology("chain");
     let p = Plan::new(s.clone(), PAPER_SOURCE, t, &src, Mode::Learn, None).unwrap();
     let mut ls = Lockstep::new(&p);
@@ -167,7 +167,7 @@ fn the_model_hold_compensates_a_delay_exactly_at_consensus() {
     let mut miss = Vec::new();
     for hold in [NeighbourHold::Model, NeighbourHold::Zoh] {
         s.neighbour_hold = hold;
-        s.channel.delay_s = Some(1.0);
+        s.channel.link.delay_s = Some(1.0);
         let mut leader = LeaderTrajectory::new(a0, Vec6::from(s.leader.chi0), s.dt_s);
         let (t, src) = topology("chain");
         let p = Plan::new(s.clone(), PAPER_SOURCE, t, &src, Mode::Learn, None).unwrap();
@@ -253,7 +253,7 @@ fn losing_every_message_of_the_leader_leaves_a_defined_reported_run() {
 #[test]
 fn a_sending_period_spaces_the_messages_and_ages_them() {
     let mut s = short(1.0);
-    s.channel.period_s = Some(0.1); // every 5th step
+    s.channel.link.period_s = Some(0.1); // every 5th step
     let sum = run(s, "chain");
     for l in &sum.links {
         assert_eq!((l.sent, l.delivered, l.lost), (10, 10, 0), "{l:?}");

@@ -29,8 +29,8 @@ fn the_entry_point_gives_the_same_bits_on_every_backend_and_writes_nothing() {
     let mut s = Scenario::paper();
     s.duration_s = 1.0;
     // A lossy, delayed channel and a planned-free run: everything the loop feeds the sinks.
-    s.channel.delay_s = Some(0.04);
-    s.channel.loss = Some(0.2);
+    s.channel.link.delay_s = Some(0.04);
+    s.channel.link.loss = Some(0.2);
     let p = learn_plan(s, "ring");
     let inproc = run(&p, Backend::InProcess);
     let iox = Iox::new("entry");

@@ -146,8 +146,8 @@ fn planned_kills_on_a_lossy_delayed_channel_give_the_same_bits_as_in_process() {
         let mut s = Scenario::paper();
         s.duration_s = 1.0;
         s.seed = 5;
-        s.channel.loss = Some(0.3);
-        s.channel.delay_s = Some(delay);
+        s.channel.link.loss = Some(0.3);
+        s.channel.link.delay_s = Some(delay);
         s.environment.nu_noise_std = [0.01, 0.01, 0.001];
         let p = plan_on(s, "ring", Mode::Recall, Some(&w))
             .with_faults(Faults {

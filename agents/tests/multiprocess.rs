@@ -314,9 +314,9 @@ fn loss_delay_noise_current_and_a_switching_graph_give_the_same_bits_in_every_ru
     let mut s = Scenario::paper();
     s.duration_s = 1.0;
     s.seed = 42;
-    s.channel.delay_s = Some(0.05);
-    s.channel.loss = Some(0.25);
-    s.channel.period_s = Some(0.04);
+    s.channel.link.delay_s = Some(0.05);
+    s.channel.link.loss = Some(0.25);
+    s.channel.link.period_s = Some(0.04);
     s.environment.current_m_s = [0.2, -0.1];
     s.environment.eta_noise_std = [0.01, 0.01, 0.001];
     s.environment.nu_noise_std = [0.005, 0.005, 0.0005];
@@ -347,4 +347,71 @@ fn loss_delay_noise_current_and_a_switching_graph_give_the_same_bits_in_every_ru
         let b = std::fs::read(dir.path().join("multi").join(f)).unwrap();
         assert!(a == b, "{f} differs");
     }
+}
+
+/// The paper's ring on one shared medium (issue 35): a 200 kbit/s modem every 0.1 s, q16
+/// messages, and `mac`.
+fn shared_paper(mac: shoal::world::modem::Mac, duration_s: f64) -> Scenario {
+    use shoal::world::modem::{Encoding, Medium};
+    let mut s = Scenario::paper();
+    s.duration_s = duration_s;
+    s.channel.link.bitrate_bps = Some(200_000.0);
+    s.channel.link.period_s = Some(0.1);
+    let m = &mut s.channel.modem;
+    m.medium = Some(Medium::Shared);
+    m.mac = Some(mac);
+    m.encoding = Some(Encoding::Q16);
+    m.guard_s = Some(0.005);
+    s
+}
+
+#[test]
+fn the_shared_medium_gives_the_same_bits_in_process_and_multi_process() {
+    use shoal::world::modem::Mac;
+    // ALOHA with the event trigger: the fates depend on every vehicle's position and on who
+    // sent, which the agent processes learn only from the supervisor.
+    let mut s = shared_paper(Mac::Aloha, 1.0);
+    s.channel.modem.event_threshold = Some(1e-3);
+    s.channel.modem.max_silence_s = Some(0.4);
+    let p = learn_plan(s, "ring");
+    let dir = tempfile::tempdir().unwrap();
+    let inproc = run_in_process(&p, &dir.path().join("in")).unwrap();
+    let multi = in_iox("medium", |iox| {
+        run_multi_process(&p, &dir.path().join("multi"), &iox.mp()).unwrap()
+    });
+    assert_eq!(multi.final_state_sha256, inproc.final_state_sha256);
+    assert_eq!(multi.medium, inproc.medium);
+    assert_eq!(multi.links, inproc.links);
+    let t = inproc.medium.as_ref().unwrap().totals();
+    assert!(t.sent > 0 && t.received > 0, "{t:?}");
+    for f in ["telemetry.csv", "links.csv"] {
+        let a = std::fs::read(dir.path().join("in").join(f)).unwrap();
+        let b = std::fs::read(dir.path().join("multi").join(f)).unwrap();
+        assert!(a == b, "{f} differs");
+    }
+}
+
+#[test]
+fn a_restart_on_the_shared_medium_gives_the_same_bits_in_process_and_multi_process() {
+    use shoal::config::faults::Faults;
+    use shoal::world::modem::Mac;
+    let dir = tempfile::tempdir().unwrap();
+    let weights = learn_weights(dir.path(), 0.5);
+    let s = shared_paper(Mac::Tdma, 1.0);
+    let p = shoal_test_support::plan_on(s, "ring", Mode::Recall, Some(&weights))
+        .with_faults(Faults {
+            kills: vec!["3@0.3".parse().unwrap()],
+            ..Faults::default()
+        })
+        .unwrap();
+    let inproc = run_in_process(&p, &dir.path().join("in")).unwrap();
+    let multi = in_iox("medium-restart", |iox| {
+        let mut mp = iox.mp();
+        mp.weights_dir = Some(weights.clone());
+        run_multi_process(&p, &dir.path().join("multi"), &mp).unwrap()
+    });
+    assert_eq!(inproc.restarts.len(), 1);
+    assert_eq!(multi.final_state_sha256, inproc.final_state_sha256);
+    assert_eq!(multi.medium, inproc.medium);
+    assert_eq!(multi.links, inproc.links);
 }

@@ -135,7 +135,9 @@ pub fn rejoin_value<'a>(
     let heard = fresh.heard_at_once(
         k,
         [eta.x, eta.y],
-        messages.into_iter().map(|m| (m.position, &m.estimate)),
+        messages
+            .into_iter()
+            .map(|m| (m.position, m.sent, &m.estimate)),
     );
     rejoin_estimate(how, heard)
 }

@@ -18,6 +18,7 @@ use crate::model::agent::{Agent, Setup};
 use crate::model::controller::{Law, Mode};
 use crate::model::weights::{Knowledge, WeightsError};
 use crate::world::channel::LinksInto;
+use crate::world::medium::Modems;
 use crate::world::topology::{Generated, Topology, TopologyError, TopologyFile};
 
 /// Why a run cannot be planned: bad input, and nothing has been written (exit status 2).
@@ -92,6 +93,9 @@ pub struct Plan {
     /// The links into every agent, index i − 1 (the scenario's `[channel]` with each edge's
     /// own keys, at its step).
     pub links: Vec<LinksInto>,
+    /// Every node's modem and, on the shared medium, the ocean's figures (from `[channel]`
+    /// and the links).
+    pub modems: Modems,
     /// The `[fleet]` table the scenario's vehicles were generated from, if any (the
     /// scenario itself then lists them and has no fleet left, [`crate::config::fleet`]).
     pub fleet: Option<FleetConfig>,
@@ -190,6 +194,7 @@ impl Plan {
             }
         }
         let mut links = Vec::with_capacity(n as usize);
+        let mut modems = None;
         if problems.is_empty() {
             for i in 1..=n {
                 match topology.links_into(i, &scenario.channel, scenario.dt_s) {
@@ -198,6 +203,12 @@ impl Plan {
                 }
             }
             problems.dedup();
+        }
+        if problems.is_empty() {
+            match Modems::resolve(&scenario.channel, &links, scenario.seed, scenario.dt_s) {
+                Ok(m) => modems = Some(m),
+                Err(mut p) => problems.append(&mut p),
+            }
         }
         if !problems.is_empty() {
             return Err(PlanError::Mismatch {
@@ -247,6 +258,7 @@ impl Plan {
             warnings,
             faults: Faults::default(),
             links,
+            modems: modems.expect("resolved when there are no problems"),
             fleet,
             start,
             law: None,
@@ -290,6 +302,7 @@ impl Plan {
             .agent(id)
             .expect("validated: every agent has a vehicle");
         setup.law = self.law.as_ref();
+        setup.sender = self.modems.senders[id as usize];
         setup
     }
 
@@ -418,6 +431,22 @@ impl Resolved {
                 topology: self.topology_source.clone(),
                 problems,
             })
+    }
+
+    /// Every node's modem of this run (checked when it was planned): what an agent process
+    /// sends with ([`Modems::senders`]).
+    pub fn modems(&self, topology: &Topology) -> Result<Modems, PlanError> {
+        let links = (1..=topology.agents())
+            .map(|i| self.links_into(topology, i))
+            .collect::<Result<Vec<_>, _>>()?;
+        let s = &self.scenario;
+        Modems::resolve(&s.channel, &links, s.seed, s.dt_s).map_err(|problems| {
+            PlanError::Mismatch {
+                scenario: self.scenario_source.clone(),
+                topology: self.topology_source.clone(),
+                problems,
+            }
+        })
     }
 
     /// Reads `resolved.toml` ([`Resolved::parse`]).

@@ -33,7 +33,7 @@ use crate::model::leader::LeaderConfig;
 use crate::model::observer::{NeighbourHold, ObserverGains};
 use crate::model::plant::VehicleConfig;
 use crate::model::rbf::LatticeSpec;
-use crate::world::channel::LinkParams;
+use crate::world::channel::ChannelTable;
 use crate::world::environment::EnvironmentConfig;
 
 /// The paper's scenario, compiled in (`scenarios/paper.toml`).
@@ -125,10 +125,11 @@ pub struct Scenario {
     #[serde(default)]
     pub seed: u64,
     /// The default link of every edge: delay, sending period, loss ([`crate::world::channel`];
-    /// each key may be overridden on an edge of the topology file). Default: ideal (every
-    /// estimate arrives at once, every step).
+    /// each key may be overridden on an edge of the topology file), and the vehicles' modems
+    /// and the medium they share ([`crate::world::modem`], [`crate::world::medium`]).
+    /// Default: ideal (every estimate arrives at once, every step).
     #[serde(default)]
-    pub channel: LinkParams,
+    pub channel: ChannelTable,
     /// Ocean current and measurement noise ([`crate::world::environment`]). Default: still water,
     /// exact measurements.
     #[serde(default)]
@@ -358,6 +359,8 @@ impl Scenario {
             learning_window_s: self.learning_window_s(),
             seed: self.seed,
             law: None,
+            sender: crate::world::modem::Sender::plain(),
+            shared_medium: self.channel.modem.medium() == crate::world::modem::Medium::Shared,
         })
     }
 
@@ -375,7 +378,7 @@ impl Scenario {
         self.lattice.check("lattice", &mut p);
         self.check_windows(&mut p);
         self.check_intervals(&mut p);
-        self.channel.check("channel", &mut p);
+        self.channel.check("channel", self.dt_s, &mut p);
         self.environment.check("environment", &mut p);
         self.check_vehicles(&mut p);
         if let Some(s) = &self.start {

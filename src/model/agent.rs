@@ -26,25 +26,49 @@ use crate::model::rbf::{self, Lattice, LatticeSpec, Weights};
 use crate::model::weights::{Knowledge, WindowMean};
 use crate::world::channel::{Links, LinksInto};
 use crate::world::environment::{Environment, EnvironmentConfig};
+use crate::world::modem::Sender;
 use crate::{Mat6, Vec3};
 
 /// What node j sends at t_k: its estimate, and its true position (x, y), m, which only the
 /// channel's physics reads (range), never an observer.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Message {
-    /// (χ̂ⱼ(t_k), Âⱼ(t_k)), or (χ₀, A₀) for node 0.
+    /// (χ̂ⱼ(t_k), Âⱼ(t_k)), or (χ₀, A₀) for node 0, as the receivers decode it
+    /// ([`crate::world::modem::Encoding`]).
     pub estimate: Estimate,
     /// The sender's (x, y) at t_k, m (node 0: the virtual leader's).
     pub position: [f64; 2],
+    /// Whether its modem sent it at all (its chances and its event trigger,
+    /// [`crate::world::modem::Sender`]); a message not sent reaches no one.
+    pub sent: bool,
 }
 
 impl Message {
-    /// Node 0's message: the leader's exact (χ₀, A₀), sent from the leader's position.
+    /// Node 0's message as today's plain modem sends it: the leader's exact (χ₀, A₀), sent
+    /// from the leader's position.
     pub fn of_leader(estimate: Estimate) -> Self {
         Self {
             position: [estimate.chi[0], estimate.chi[1]],
             estimate,
+            sent: true,
         }
+    }
+
+    /// What a node whose modem is `sender` sends at step k of its `estimate` from
+    /// `position`.
+    pub fn sent_by(sender: &mut Sender, k: u64, estimate: Estimate, position: [f64; 2]) -> Self {
+        let mut estimate = estimate;
+        let sent = sender.send(k, estimate.chi.as_mut_slice(), estimate.a.as_mut_slice());
+        Self {
+            estimate,
+            position,
+            sent,
+        }
+    }
+
+    /// Node 0's message at step k through its modem `sender`.
+    pub fn of_leader_by(sender: &mut Sender, k: u64, estimate: Estimate) -> Self {
+        Self::sent_by(sender, k, estimate, [estimate.chi[0], estimate.chi[1]])
     }
 }
 
@@ -100,6 +124,8 @@ pub struct StepReport {
     /// measurement, not part of the simulation: it differs from run to run and enters nothing
     /// but the solve-time KPIs.
     pub law_s: f64,
+    /// Whether its t_k message went out ([`Message::sent`]): the shared medium's input.
+    pub sent: bool,
 }
 
 /// Neurons per output in [`StepReport::w_sample`].
@@ -124,6 +150,7 @@ impl StepReport {
             w_abs_sum: Vec3::zeros(),
             w_sample: [0.0; WEIGHT_SAMPLE_LEN],
             law_s: 0.0,
+            sent: true,
         }
     }
 }
@@ -157,6 +184,12 @@ pub struct Setup<'a> {
     /// A law of the caller's own ([`crate::config::plan::Plan::with_law`]) instead of the
     /// one `controller.kind` names; `None`: that one.
     pub law: Option<&'a Arc<dyn Law>>,
+    /// Its modem's sending side ([`crate::world::medium::Modems`]); today's plain one unless
+    /// the plan gives another.
+    pub sender: Sender,
+    /// Whether the run has the shared medium (which tells its links each message's fate,
+    /// [`Agent::medium`]) rather than per-link channels.
+    pub shared_medium: bool,
 }
 
 /// One agent.
@@ -185,6 +218,10 @@ pub struct Agent {
     /// The law of layer 2 when it is not the DDL's (`[controller] kind`), its state and its
     /// buffers.
     law: Option<LawRun>,
+    /// Its modem's sending side.
+    sender: Sender,
+    /// What it sends at the current step.
+    outgoing: Message,
 }
 
 /// A [`Law`] as an agent runs it: the law, its state (integrated with the vehicle) and the
@@ -288,10 +325,13 @@ impl Agent {
                     vec![Coupling::zoh(std::iter::empty()); 2 * setup.substeps as usize + 1]
                 }
             },
-            links: Links::new(links, setup.seed),
+            links: Links::on(links, setup.seed, setup.shared_medium),
             command: None,
             law,
+            sender: setup.sender,
+            outgoing: Message::of_leader(Estimate::zero()),
         };
+        agent.outgoing = agent.next_message();
         let n = agent.dynamics.lattice.neurons();
         agent.w_abs_sum =
             Vec3::from_fn(|k, _| agent.w[k * n..(k + 1) * n].iter().map(|x| x.abs()).sum());
@@ -324,6 +364,9 @@ impl Agent {
             nu,
             est: estimate,
         };
+        // A modem that restarts has forgotten what it sent.
+        agent.sender.restart();
+        agent.outgoing = agent.next_message();
         agent
     }
 
@@ -362,12 +405,16 @@ impl Agent {
         self.x.est
     }
 
-    /// What it sends at the current step: its estimate and its true position at t_k.
+    /// What it sends at the current step: its estimate (as the receivers decode it) and its
+    /// true position at t_k, and whether its modem sends it.
     pub fn message(&self) -> Message {
-        Message {
-            estimate: self.x.est,
-            position: [self.x.eta.x, self.x.eta.y],
-        }
+        self.outgoing
+    }
+
+    /// Its modem's message of the current state (once per step: the trigger remembers).
+    fn next_message(&mut self) -> Message {
+        let position = [self.x.eta.x, self.x.eta.y];
+        Message::sent_by(&mut self.sender, self.step, self.x.est, position)
     }
 
     /// η(t_k).
@@ -394,6 +441,12 @@ impl Agent {
     /// What it hears of its in-neighbours (counts and held estimates).
     pub fn links(&self) -> &Links<Estimate> {
         &self.links
+    }
+
+    /// The shared medium's fate of the message node `from` sent at `step` (`Some(m)`: it is
+    /// used from step m; `None`: lost): told by the runtime before the step it arrives at.
+    pub fn medium(&mut self, from: u32, step: u64, arrival: Option<u64>) {
+        self.links.decide(from, step, arrival);
     }
 
     /// Drives the vehicle from outside from its next step on, the τ held over each step
@@ -423,7 +476,9 @@ impl Agent {
         self.links.receive(
             k,
             position,
-            messages.into_iter().map(|m| (m.position, m.estimate)),
+            messages
+                .into_iter()
+                .map(|m| (m.position, m.sent, m.estimate)),
         );
         match self.hold {
             NeighbourHold::Zoh => {
@@ -565,6 +620,8 @@ impl Agent {
         }
         self.step = k + 1;
         self.check_divergence()?;
+        let sent = self.outgoing.sent;
+        self.outgoing = self.next_message();
         let stage = first.expect("at least one substep");
         Ok(StepReport {
             step: k,
@@ -580,6 +637,7 @@ impl Agent {
             w_abs_sum: abs_before,
             w_sample,
             law_s,
+            sent,
         })
     }
 

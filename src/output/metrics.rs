@@ -648,6 +648,13 @@ pub struct Summary {
     /// The fleet's mean tracking error over the run, sampled ([`ErrorSeries`]).
     #[serde(default, skip_serializing_if = "ErrorSeries::is_empty")]
     pub tracking_error_series: ErrorSeries,
+    /// Bits of one estimate message: header and payload of its encoding
+    /// ([`crate::world::modem::ModemParams::message_bits`]).
+    #[serde(default)]
+    pub message_bits: u32,
+    /// The shared medium's counts (`[channel] medium = "shared"`); absent otherwise.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub medium: Option<crate::world::medium::MediumSummary>,
 }
 
 /// The messages a multi-host run refused ([`crate::wire::sealed`]): how many, and where.
@@ -729,6 +736,9 @@ impl Summary {
         }
         if let Some(r) = &self.rejected_messages {
             let _ = writeln!(s, "{}", r.line());
+        }
+        if let Some(m) = &self.medium {
+            let _ = writeln!(s, "{}", m.line());
         }
         let _ = write!(s, "final_state_sha256 {}", self.final_state_sha256);
         s

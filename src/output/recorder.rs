@@ -89,6 +89,7 @@ pub struct Recorder {
     recovery: Recovery,
     agent_peak_rss_kib: Vec<u64>,
     rejected_messages: Option<crate::output::metrics::RejectedMessages>,
+    medium_summary: Option<crate::world::medium::MediumSummary>,
     started: Instant,
     /// The links as the agents see them.
     monitor: Monitor,
@@ -100,6 +101,8 @@ pub struct Recorder {
     noise: bool,
     saturation: bool,
     positions: Vec<[f64; 2]>,
+    /// Whether each node's message of the step went out (index = node).
+    sent: Vec<bool>,
     /// The last step recorded.
     last_k: u64,
     /// The fleet's mean error, every `series_every` steps.
@@ -137,9 +140,12 @@ impl Recorder {
             .collect();
         let noise = envs.iter().any(|e| e.noise.is_some());
         let saturation = envs.iter().any(|e| e.tau_limit.is_some());
-        let monitor = Monitor::new(&plan.links, s.seed, dt);
+        let monitor = Monitor::new(&plan.links, s.seed, dt, plan.modems.shared.is_some());
         let mut sinks: Vec<Box<dyn Sink>> = Vec::new();
         let mut rows = false;
+        // The links are written unless every message arrives at once, every step: an ideal
+        // channel with today's plain modems.
+        let links = !monitor.is_ideal() || !plan.modems.is_plain();
         let resolved = toml::to_string(&Resolved::of(plan)).expect("the resolved run serialises");
         if let Some(out) = &outputs.dir {
             let layout = Layout {
@@ -147,7 +153,7 @@ impl Recorder {
                 weights: outputs.weights,
                 noise,
                 saturation,
-                links: !monitor.is_ideal(),
+                links,
             };
             sinks.push(Box::new(Files::create(plan, out, &resolved, layout)?));
             rows |= outputs.telemetry;
@@ -157,7 +163,7 @@ impl Recorder {
             let columns = OptionalColumns {
                 noise,
                 saturation,
-                links: !monitor.is_ideal(),
+                links,
             };
             sinks.push(Box::new(Viewer::create(
                 plan, mcap, &resolved, columns, live,
@@ -204,12 +210,14 @@ impl Recorder {
             recovery: Recovery::new(s.metrics.recovery_threshold_m, dt),
             agent_peak_rss_kib: Vec::new(),
             rejected_messages: None,
+            medium_summary: None,
             started: Instant::now(),
             monitor,
             extra_pending: vec![[0.0; MAX_EXTRA]; vehicles.len()],
             noise,
             saturation,
             positions: vec![[0.0; 2]; vehicles.len() + 1],
+            sent: vec![true; vehicles.len() + 1],
             envs,
             last_k: 0,
             series: ErrorSeries::default(),
@@ -238,15 +246,43 @@ impl Recorder {
         Ok(())
     }
 
-    /// Step k: every agent's report for t_k (index = id − 1) and the leader's χ₀(t_k). The
-    /// links first (they need every vehicle's position at t_k), then each report.
-    pub fn step(&mut self, k: u64, reports: &[StepReport], chi0: &Vec6) -> Result<(), OutputError> {
+    /// Step k on the shared medium (after [`Recorder::step`] of k): the transmissions that
+    /// started in it, and the fates decided after it, as the agents are told them.
+    pub fn medium(
+        &mut self,
+        k: u64,
+        transmissions: &[crate::world::medium::Transmission],
+        decisions: &[crate::world::medium::Decision],
+    ) -> Result<(), OutputError> {
+        self.monitor.decide(decisions);
+        if transmissions.is_empty() && decisions.is_empty() {
+            return Ok(());
+        }
+        self.each_sink(|s| s.medium(k, transmissions, decisions))
+    }
+
+    /// Step k: every agent's report for t_k (index = id − 1), the leader's χ₀(t_k) and
+    /// whether node 0's message of t_k went out. The links first (they need every vehicle's
+    /// position at t_k), then each report.
+    pub fn step(
+        &mut self,
+        k: u64,
+        reports: &[StepReport],
+        chi0: &Vec6,
+        leader_sent: bool,
+    ) -> Result<(), OutputError> {
         self.last_k = k;
         self.positions[0] = [chi0[0], chi0[1]];
-        for (p, r) in self.positions[1..].iter_mut().zip(reports) {
+        self.sent[0] = leader_sent;
+        for ((p, sent), r) in self.positions[1..]
+            .iter_mut()
+            .zip(&mut self.sent[1..])
+            .zip(reports)
+        {
             *p = [r.eta.x, r.eta.y];
+            *sent = r.sent;
         }
-        self.monitor.observe(k, &self.positions);
+        self.monitor.observe(k, &self.positions, &self.sent);
         let (positions, monitor) = (&self.positions, &self.monitor);
         for s in &mut self.sinks {
             s.links(k, positions, monitor)?;
@@ -388,6 +424,11 @@ impl Recorder {
         self.rejected_messages = Some(r);
     }
 
+    /// The shared medium's counts over the run, for the summary.
+    pub fn medium_summary(&mut self, m: crate::world::medium::MediumSummary) {
+        self.medium_summary = Some(m);
+    }
+
     /// Closes a step whose every report was recorded.
     pub fn end_step(&mut self) {
         self.previous_leader = self.this_leader;
@@ -467,6 +508,8 @@ impl Recorder {
             links: self.monitor.summary(),
             rejected_messages: self.rejected_messages.take(),
             tracking_error_series: std::mem::take(&mut self.series),
+            message_bits: s.channel.modem.message_bits(),
+            medium: self.medium_summary.take(),
         };
         for (a, r) in summary.agents.iter_mut().zip(per_agent) {
             a.restarts = r.restarts;

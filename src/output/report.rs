@@ -258,7 +258,7 @@ fn configuration(md: &mut String, r: &crate::config::plan::Resolved) {
         ("W̄ window", window(s.learning_window_s())),
         ("metrics window", window(s.metrics_window_s())),
         ("seed", s.seed.to_string()),
-        ("channel (every edge)", describe_link(&s.channel)),
+        ("channel (every edge)", describe_link(&s.channel.link)),
     ]);
     let t = &r.topology;
     let all_edges: Vec<&crate::world::topology::Edge> = t

@@ -169,6 +169,16 @@ pub trait Sink: Send {
     ) -> Result<(), OutputError> {
         Ok(())
     }
+    /// Step k on the shared medium: the transmissions that started in it and the fates
+    /// decided after it ([`crate::world::medium`]).
+    fn medium(
+        &mut self,
+        _k: u64,
+        _transmissions: &[crate::world::medium::Transmission],
+        _decisions: &[crate::world::medium::Decision],
+    ) -> Result<(), OutputError> {
+        Ok(())
+    }
     /// Agent `id`'s report of step k.
     fn report(&mut self, _id: u32, _report: &StepReport) -> Result<(), OutputError> {
         Ok(())

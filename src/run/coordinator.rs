@@ -28,7 +28,9 @@ use crate::output::metrics::{RejectedMessages, RestartRecord};
 use crate::run::error::{BackendError, Interrupted, StepError};
 use crate::run::lockstep::{Final, StepOutput, Stepper, restart_record};
 use crate::run::signals::Watch;
+use crate::wire::FateMsg;
 use crate::wire::{Control, EstimateMsg, Record, Rejoin, phase, record_kind};
+use crate::world::modem::Sender;
 
 /// An agent process that has gone.
 #[derive(Debug, Clone, Copy)]
@@ -78,6 +80,8 @@ pub trait Agents {
     fn leader(&mut self, m: EstimateMsg) -> Result<(), BackendError>;
     /// Sends an estimate to agent `to`'s replay (without waking it).
     fn replay(&mut self, to: u32, m: EstimateMsg) -> Result<(), BackendError>;
+    /// Sends agent `to` a message of the shared medium (without waking it).
+    fn medium(&mut self, to: u32, f: FateMsg) -> Result<(), BackendError>;
     /// Wakes agent `id`.
     fn wake(&mut self, id: u32) -> Result<(), BackendError>;
     /// Agent `id`'s next record, if one has arrived.
@@ -167,6 +171,8 @@ impl History {
 /// run loop's, so the same bits).
 struct Leader {
     trajectory: LeaderTrajectory,
+    /// Node 0's modem.
+    sender: Sender,
     history: History,
     /// Steps below this are published on `node/0/estimate`.
     published: u64,
@@ -176,8 +182,8 @@ impl Leader {
     fn get(&mut self, s: u64) -> Message {
         while self.history.end() <= s {
             let k = self.trajectory.step();
-            self.history
-                .push(k, 0, Message::of_leader(self.trajectory.estimate()));
+            let m = Message::of_leader_by(&mut self.sender, k, self.trajectory.estimate());
+            self.history.push(k, 0, m);
             self.trajectory.advance();
         }
         *self
@@ -284,6 +290,10 @@ pub struct Coordinator<'p, A: Agents> {
     checked_at: Instant,
     /// Every agent has exited at the end of a completed run.
     done: bool,
+    /// On the shared medium: the last round sent to agent index i − 1, its fates and its
+    /// end, replayed to a restarted process (the only round it may miss: the next needs its
+    /// own record).
+    last_round: Vec<Vec<FateMsg>>,
 }
 
 impl<'p, A: Agents> Coordinator<'p, A> {
@@ -330,6 +340,7 @@ impl<'p, A: Agents> Coordinator<'p, A> {
             kills,
             leader: Leader {
                 trajectory: LeaderTrajectory::of(&s.leader, s.dt_s),
+                sender: plan.modems.senders[0],
                 history: History::default(),
                 published: 0,
             },
@@ -347,6 +358,7 @@ impl<'p, A: Agents> Coordinator<'p, A> {
             progress_at: Instant::now(),
             checked_at: Instant::now(),
             done: false,
+            last_round: vec![Vec::new(); n as usize],
         };
         for id in 1..=n {
             sup.io.spawn(&AgentStart {
@@ -387,13 +399,12 @@ impl<'p, A: Agents> Coordinator<'p, A> {
         // Every subscriber exists now: the t_0 estimates (but of agents that park at 0,
         // whose t_0 estimate is their restart's), the leader ahead, the frontier.
         for idx in 0..n as usize {
-            let m = Message {
-                estimate: Estimate::zero(),
-                position: {
-                    let v = &sup.slots[idx].vehicle.0;
-                    [v[0], v[1]]
-                },
+            let position = {
+                let v = &sup.slots[idx].vehicle.0;
+                [v[0], v[1]]
             };
+            let mut sender = sup.plan.modems.senders[idx + 1];
+            let m = Message::sent_by(&mut sender, 0, Estimate::zero(), position);
             sup.slots[idx].history.push(0, 0, m);
             if sup.kills[idx].first() != Some(&0) {
                 sup.publish_start_estimate(idx, 0, 0, &m)?;
@@ -622,10 +633,9 @@ impl<'p, A: Agents> Coordinator<'p, A> {
                 };
                 let a = &mut self.slots[idx];
                 let inc = a.incarnation + 1;
-                let m = Message {
-                    estimate: e,
-                    position: [a.vehicle.0[0], a.vehicle.0[1]],
-                };
+                // A fresh modem (it has forgotten what it sent), as the new process's.
+                let mut sender = self.plan.modems.senders[idx + 1];
+                let m = Message::sent_by(&mut sender, b, e, [a.vehicle.0[0], a.vehicle.0[1]]);
                 a.history.truncate_from(b);
                 a.history.push(b, inc, m);
                 if let Life::Down(d) = &mut a.life {
@@ -683,10 +693,14 @@ impl<'p, A: Agents> Coordinator<'p, A> {
     }
 
     /// A restarted agent's process is ready: send it its in-neighbours' estimates from its
-    /// boundary on (those published before it subscribed), and the control state.
+    /// boundary on (those published before it subscribed), the shared medium's last round,
+    /// and the control state.
     fn replay_to(&mut self, idx: usize) -> Result<(), BackendError> {
         // It needs nothing before the step after its last record.
         let (id, b) = (idx as u32 + 1, self.slots[idx].next_record);
+        for f in self.last_round[idx].clone() {
+            self.io.medium(id, f)?;
+        }
         for (j, _) in self.hears[idx].clone() {
             if j == 0 {
                 for s in b..self.leader.published {
@@ -940,6 +954,32 @@ impl<A: Agents> Stepper for Coordinator<'_, A> {
             restarts: self.restarts.remove(&k).unwrap_or_default(),
             reports: &self.reports,
         })
+    }
+
+    fn medium(&mut self, decisions: &[crate::world::medium::Decision]) -> Result<(), StepError> {
+        // Round k: the step just handed on. Every agent gets its fates and the round's end
+        // (it waits for that before step k + 1), and is woken.
+        let k = self.next - 1;
+        for r in &mut self.last_round {
+            r.clear();
+        }
+        for d in decisions {
+            self.last_round[d.to as usize - 1].push(FateMsg::of(k, d));
+        }
+        for idx in 0..self.last_round.len() {
+            let id = idx as u32 + 1;
+            self.last_round[idx].push(FateMsg::end(k));
+            if matches!(self.slots[idx].life, Life::Down(_)) {
+                // Its new process gets the round when it is ready (replay_to).
+                continue;
+            }
+            for i in 0..self.last_round[idx].len() {
+                let f = self.last_round[idx][i];
+                self.io.medium(id, f)?;
+            }
+            self.io.wake(id)?;
+        }
+        Ok(())
     }
 
     fn finish(&mut self) -> Result<Vec<Final>, StepError> {

@@ -22,11 +22,15 @@ use crate::model::observer::Estimate;
 use crate::model::weights::Knowledge;
 use crate::run::error::{RunError, StepError};
 use crate::world::channel::LinksInto;
+use crate::world::medium::Decision;
+use crate::world::modem::Sender;
 
 /// Every node of a run in one process, advanced one lockstep step at a time.
 #[derive(Debug, Clone)]
 pub struct Lockstep {
     leader: LeaderTrajectory,
+    /// Node 0's modem.
+    leader_sender: Sender,
     agents: Vec<Agent>,
     /// The links into agent index i − 1 (with the nodes it hears, ascending).
     links: Vec<LinksInto>,
@@ -40,6 +44,7 @@ impl Lockstep {
         let agents = plan.agents();
         Self {
             leader: LeaderTrajectory::of(&plan.scenario.leader, plan.scenario.dt_s),
+            leader_sender: plan.modems.senders[0],
             published: vec![Message::of_leader(Estimate::zero()); agents.len() + 1],
             agents,
             links: plan.links.clone(),
@@ -70,7 +75,14 @@ impl Lockstep {
     ) {
         let k = self.leader.step();
         let mut current: Vec<Message> = Vec::with_capacity(self.agents.len() + 1);
-        current.push(Message::of_leader(self.leader.estimate()));
+        // Node 0's message of t_k as its modem sends it at step k (on a copy: the step itself
+        // sends it).
+        let mut sender = self.leader_sender;
+        current.push(Message::of_leader_by(
+            &mut sender,
+            k,
+            self.leader.estimate(),
+        ));
         current.extend(self.agents.iter().map(Agent::message));
         for &id in ids {
             let idx = id as usize - 1;
@@ -94,7 +106,9 @@ impl Lockstep {
     /// in-neighbours' published values; `on_report(index, report)` sees each agent's report
     /// for t_k. On divergence the step stops at that agent.
     pub fn step(&mut self, mut on_report: impl FnMut(usize, StepReport)) -> Result<(), AgentError> {
-        self.published[0] = Message::of_leader(self.leader.estimate());
+        let k = self.leader.step();
+        self.published[0] =
+            Message::of_leader_by(&mut self.leader_sender, k, self.leader.estimate());
         for (slot, a) in self.published[1..].iter_mut().zip(&self.agents) {
             *slot = a.message();
         }
@@ -210,6 +224,13 @@ impl Stepper for InProcess {
             restarts,
             reports: &self.reports,
         })
+    }
+
+    fn medium(&mut self, decisions: &[Decision]) -> Result<(), StepError> {
+        for d in decisions {
+            self.lockstep.agents[d.to as usize - 1].medium(d.from, d.step, d.fate.arrival());
+        }
+        Ok(())
     }
 
     fn finish(&mut self) -> Result<Vec<Final>, StepError> {

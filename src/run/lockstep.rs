@@ -27,6 +27,7 @@
 use super::signals::Watch;
 use crate::config::faults::Reason;
 use crate::config::plan::Plan;
+use crate::model::agent::Message;
 use crate::model::agent::StepReport;
 use crate::model::controller::Mode;
 use crate::model::leader::LeaderTrajectory;
@@ -36,6 +37,8 @@ use crate::output::memory::Memory;
 use crate::output::metrics::{RejectedMessages, RestartRecord, Summary};
 use crate::output::recorder::Recorder;
 use crate::run::error::{Interrupted, StepError};
+use crate::world::medium::{Decision, Modems, Ocean};
+use crate::world::modem::Sender;
 
 /// What a backend delivers for step k.
 #[derive(Debug)]
@@ -67,6 +70,10 @@ pub struct Final {
 pub trait Stepper {
     /// Step k: every agent's report for t_k, and the restarts at boundary k.
     fn step(&mut self, k: u64) -> Result<StepOutput<'_>, StepError>;
+    /// After step k, on the shared medium: the fates of the messages that arrive by step
+    /// k + 1 ([`crate::world::medium::Ocean::decide`]), for each receiving agent before its
+    /// step k + 1 (by receiver, then as decided).
+    fn medium(&mut self, decisions: &[Decision]) -> Result<(), StepError>;
     /// After the last step: every agent's final state, in id order.
     fn finish(&mut self) -> Result<Vec<Final>, StepError>;
     /// After [`Stepper::finish`]: the messages the backend refused, where it authenticates
@@ -126,22 +133,51 @@ pub struct Completed {
 pub struct Loop {
     recorder: Option<Recorder>,
     leader: LeaderTrajectory,
+    /// Node 0's modem: whether the leader's message of a step went out.
+    leader_sender: Sender,
+    /// The shared medium (`[channel] medium = "shared"`): the ocean, deciding every
+    /// message's fate from the true positions and who transmitted (decision B29).
+    medium: Option<Medium>,
     next: u64,
     steps: u64,
+    dt: f64,
     watch: Watch,
+}
+
+/// The shared medium as the loop runs it.
+struct Medium {
+    ocean: Ocean,
+    modems: Modems,
+    positions: Vec<[f64; 2]>,
+    sent: Vec<bool>,
 }
 
 impl Loop {
     /// The loop of `plan` at step 0, recording into `recorder`, stopped by `watch`.
     pub fn new(plan: &Plan, recorder: Recorder, watch: Watch) -> Self {
         let s = &plan.scenario;
+        let n = plan.links.len();
+        let medium = plan.modems.shared.map(|cfg| Medium {
+            ocean: Ocean::new(cfg, plan.links.clone(), s.seed, s.dt_s),
+            modems: plan.modems.clone(),
+            positions: vec![[0.0; 2]; n + 1],
+            sent: vec![false; n + 1],
+        });
         Self {
             recorder: Some(recorder),
             leader: LeaderTrajectory::of(&s.leader, s.dt_s),
+            leader_sender: plan.modems.senders[0],
+            medium,
             next: 0,
             steps: s.steps(),
+            dt: s.dt_s,
             watch,
         }
+    }
+
+    /// The shared medium's ocean, if the run has one.
+    pub fn ocean(&self) -> Option<&Ocean> {
+        self.medium.as_ref().map(|m| &m.ocean)
     }
 
     /// The next step k to take (`steps()` when every step is taken).
@@ -179,7 +215,22 @@ impl Loop {
             rec.restarted(k, restarts);
         }
         let chi0 = *self.leader.state();
-        rec.step(k, step.reports, &chi0)?;
+        let leader_sent =
+            Message::of_leader_by(&mut self.leader_sender, k, self.leader.estimate()).sent;
+        rec.step(k, step.reports, &chi0, leader_sent)?;
+        if let Some(m) = self.medium.as_mut() {
+            m.positions[0] = [chi0[0], chi0[1]];
+            m.sent[0] = leader_sent;
+            for (idx, r) in step.reports.iter().enumerate() {
+                m.positions[idx + 1] = [r.eta.x, r.eta.y];
+                m.sent[idx + 1] = r.sent;
+            }
+            let txs = m.modems.transmissions(k, &m.sent);
+            m.ocean.transmit(k, &txs, &m.positions);
+            let decisions = m.ocean.decide((k + 1) as f64 * self.dt);
+            rec.medium(k, &txs, &decisions)?;
+            backend.medium(&decisions)?;
+        }
         rec.end_step();
         self.leader.advance();
         self.next = k + 1;
@@ -202,6 +253,14 @@ impl Loop {
         }
         if let Some(r) = backend.rejected_messages() {
             rec.rejected_messages(r);
+        }
+        if let Some(m) = &self.medium {
+            let c = &plan.scenario.channel.modem;
+            rec.medium_summary(m.ocean.summary(
+                plan.scenario.duration_s,
+                c.mac.unwrap_or_default(),
+                c.encoding(),
+            ));
         }
         let (outputs, learned) = final_weights(plan, finals);
         let rec = self.recorder.take().expect("a recorder to finish");

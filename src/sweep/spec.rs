@@ -831,7 +831,10 @@ mod tests {
         assert_eq!(r.scenario.controller.gamma, 20.0);
         assert_eq!(r.scenario.lattice.points_per_axis, 12);
         assert_eq!(
-            (r.scenario.channel.delay_s, r.scenario.channel.loss),
+            (
+                r.scenario.channel.link.delay_s,
+                r.scenario.channel.link.loss
+            ),
             (Some(0.5), Some(0.1))
         );
         assert_eq!(r.scenario.seed, 9);

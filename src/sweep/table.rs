@@ -76,6 +76,29 @@ pub struct Kpi {
     /// Max over agents of the longest step-mean solve time, s (0 as above).
     #[serde(default)]
     pub solve_time_max_s: f64,
+    /// Messages sent: transmissions on the shared medium (each reaches every vehicle), sends
+    /// on a link summed over the links on the per-link medium.
+    #[serde(default)]
+    pub messages_sent: f64,
+    /// Their bits.
+    #[serde(default)]
+    pub bits_sent: f64,
+    /// Messages received from in-neighbours (summed over the receivers).
+    #[serde(default)]
+    pub messages_received: f64,
+    /// Messages lost (to the SNR, collisions and the half-duplex modem on the shared
+    /// medium; to the links' loss on the per-link one).
+    #[serde(default)]
+    pub messages_lost: f64,
+    /// Of them, lost to collisions (shared medium; 0 otherwise).
+    #[serde(default)]
+    pub lost_collision: f64,
+    /// Of them, lost because the receiver was transmitting (shared medium; 0 otherwise).
+    #[serde(default)]
+    pub lost_half_duplex: f64,
+    /// The shared medium's utilisation (Σ airtime / duration; 0 on the per-link medium).
+    #[serde(default)]
+    pub medium_utilisation: f64,
     /// The run's final_state_sha256.
     pub final_state_sha256: String,
     /// The fleet's mean tracking error over the run, sampled (summary.json's
@@ -132,6 +155,13 @@ impl Kpi {
                 settled_rms_m_max: 0.0,
                 solve_time_median_s_max: 0.0,
                 solve_time_max_s: 0.0,
+                messages_sent: 0.0,
+                bits_sent: 0.0,
+                messages_received: 0.0,
+                messages_lost: 0.0,
+                lost_collision: 0.0,
+                lost_half_duplex: 0.0,
+                medium_utilisation: 0.0,
                 final_state_sha256: s.final_state_sha256.clone(),
                 error_series: s.tracking_error_series.clone(),
             },
@@ -173,12 +203,31 @@ impl Kpi {
         k.tracking_rms_m_mean = rms_sum / n;
         k.convergence_s_mean = conv_sum / n;
         k.observer_error_final_mean = obs_sum / n;
+        match &s.medium {
+            Some(m) => {
+                let t = m.totals();
+                k.messages_sent = t.sent as f64;
+                k.bits_sent = t.bits_sent as f64;
+                k.messages_received = t.received as f64;
+                k.messages_lost = (t.lost_snr + t.lost_collision + t.lost_half_duplex) as f64;
+                k.lost_collision = t.lost_collision as f64;
+                k.lost_half_duplex = t.lost_half_duplex as f64;
+                k.medium_utilisation = m.utilisation;
+            }
+            None => {
+                let sent: u64 = s.links.iter().map(|l| l.sent).sum();
+                k.messages_sent = sent as f64;
+                k.bits_sent = sent as f64 * f64::from(s.message_bits);
+                k.messages_received = s.links.iter().map(|l| l.delivered).sum::<u64>() as f64;
+                k.messages_lost = s.links.iter().map(|l| l.lost).sum::<u64>() as f64;
+            }
+        }
         k
     }
 }
 
 /// The numeric KPI columns of `sweep.csv`, with what they are.
-pub const KPI_COLUMNS: [(&str, &str); 17] = [
+pub const KPI_COLUMNS: [(&str, &str); 24] = [
     (
         "tracking_rms_m_mean",
         "mean over agents of the tracking RMS over the metrics window, m",
@@ -235,11 +284,36 @@ pub const KPI_COLUMNS: [(&str, &str); 17] = [
         "solve_time_max_s",
         "longest step-mean QP solve time of any agent, s (wall clock; 0 for the other laws)",
     ),
+    (
+        "messages_sent",
+        "messages sent: transmissions on the shared medium, sends summed over the links on the per-link one",
+    ),
+    ("bits_sent", "their bits (header and payload)"),
+    (
+        "messages_received",
+        "messages received from in-neighbours, summed over the receivers",
+    ),
+    (
+        "messages_lost",
+        "messages lost (shared medium: to SNR, collisions, the half-duplex modem; per-link: to the links' loss)",
+    ),
+    (
+        "lost_collision",
+        "of them, lost to collisions (shared medium; 0 otherwise)",
+    ),
+    (
+        "lost_half_duplex",
+        "of them, lost because the receiver was transmitting (shared medium; 0 otherwise)",
+    ),
+    (
+        "medium_utilisation",
+        "the shared medium's utilisation, sum of airtimes over the duration (0 on the per-link medium)",
+    ),
 ];
 
 impl Kpi {
-    /// All seventeen KPI values, in [`KPI_COLUMNS`] order.
-    pub fn all(&self) -> [f64; 17] {
+    /// All twenty-four KPI values, in [`KPI_COLUMNS`] order.
+    pub fn all(&self) -> [f64; 24] {
         [
             self.tracking_rms_m_mean,
             self.tracking_rms_m_max,
@@ -258,6 +332,13 @@ impl Kpi {
             self.settled_rms_m_max,
             self.solve_time_median_s_max,
             self.solve_time_max_s,
+            self.messages_sent,
+            self.bits_sent,
+            self.messages_received,
+            self.messages_lost,
+            self.lost_collision,
+            self.lost_half_duplex,
+            self.medium_utilisation,
         ]
     }
 }
@@ -432,6 +513,13 @@ mod tests {
                 settled_rms_m_max: f64::INFINITY,
                 solve_time_median_s_max: 7e-4,
                 solve_time_max_s: 2e-3,
+                messages_sent: 10.0,
+                bits_sent: 26880.0,
+                messages_received: 9.0,
+                messages_lost: 1.0,
+                lost_collision: 0.0,
+                lost_half_duplex: 0.0,
+                medium_utilisation: 0.0,
                 final_state_sha256: "ab".into(),
                 error_series: ErrorSeries {
                     t_s: vec![0.0, 1.0],

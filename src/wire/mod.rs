@@ -52,6 +52,10 @@ pub struct EstimateMsg {
     /// Which process of node j computed it: 0 for the first, one more for every restart.
     /// Of two estimates for the same step, a receiver keeps the later incarnation's.
     pub incarnation: u32,
+    /// 1 if its modem sent it ([`Message::sent`]), else 0.
+    pub sent: u32,
+    /// Zero.
+    pub _pad: u32,
     /// χ̂ = (x, y, ψ, u, v, r).
     pub chi: [f64; 6],
     /// Â, column-major.
@@ -69,6 +73,8 @@ impl EstimateMsg {
             step,
             node,
             incarnation,
+            sent: u32::from(m.sent),
+            _pad: 0,
             chi: m.estimate.chi.into(),
             a,
             position: m.position,
@@ -88,6 +94,7 @@ impl EstimateMsg {
         Message {
             estimate: self.estimate(),
             position: self.position,
+            sent: self.sent != 0,
         }
     }
 }
@@ -178,6 +185,10 @@ pub struct Record {
     pub est_chi: [f64; 6],
     /// Â(t_{k+1}), column-major.
     pub est_a: [f64; 36],
+    /// 1 if the t_k message went out ([`crate::model::agent::StepReport::sent`]), else 0.
+    pub sent: u32,
+    /// 1 if the t_{k+1} message goes out, else 0.
+    pub sent_end: u32,
 }
 
 impl Record {
@@ -204,17 +215,20 @@ impl Record {
             nu_end: z3,
             est_chi: [0.0; 6],
             est_a: [0.0; 36],
+            sent: 0,
+            sent_end: 0,
         }
     }
 
-    /// The report `r` of a step, with the vehicle `(eta_end, nu_end)` and the estimate
-    /// `est_end` after it.
+    /// The report `r` of a step, with the vehicle `(eta_end, nu_end)` and the message
+    /// `end` it sends after it (at t_{k+1}: its estimate as the receivers decode it).
     pub fn step(
         incarnation: u32,
         r: &StepReport,
         (eta_end, nu_end): (Vec3, Vec3),
-        est_end: &Estimate,
+        end: &Message,
     ) -> Self {
+        let est_end = &end.estimate;
         let mut est_a = [0.0; 36];
         est_a.copy_from_slice(est_end.a.as_slice());
         Self {
@@ -236,6 +250,8 @@ impl Record {
             nu_end: nu_end.into(),
             est_chi: est_end.chi.into(),
             est_a,
+            sent: u32::from(r.sent),
+            sent_end: u32::from(end.sent),
         }
     }
 
@@ -258,6 +274,7 @@ impl Record {
             w_abs_sum: Vec3::from(self.w_abs_sum),
             w_sample: self.w_sample,
             law_s: self.law_s,
+            sent: self.sent != 0,
         }
     }
 
@@ -274,6 +291,7 @@ impl Record {
         Message {
             estimate: self.estimate_end(),
             position: [self.eta_end[0], self.eta_end[1]],
+            sent: self.sent_end != 0,
         }
     }
 }
@@ -324,6 +342,67 @@ impl Telemetry {
     }
 }
 
+/// One message of the shared medium to one agent (decision B29):
+/// `shoal/<run-id>/agent/<i>/medium`, type name `shoal::Fate`. After the loop has taken step
+/// k, the supervisor sends agent i the fate of every message it decided for i then (kind
+/// [`fate_kind::FATE`]), then the end of round k ([`fate_kind::END`]): the agent may take
+/// step k + 1 once it has the end of round k.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("shoal::Fate")]
+pub struct FateMsg {
+    /// k: the step after which it was decided.
+    pub round: u64,
+    /// The message's send step.
+    pub step: u64,
+    /// The step it is used from, or [`FateMsg::LOST`].
+    pub arrival: u64,
+    /// The sender.
+    pub from: u32,
+    /// One of [`fate_kind`].
+    pub kind: u32,
+}
+
+/// [`FateMsg::kind`].
+pub mod fate_kind {
+    /// The end of a round: every fate of it has been sent.
+    pub const END: u32 = 0;
+    /// A message's fate.
+    pub const FATE: u32 = 1;
+}
+
+impl FateMsg {
+    /// [`FateMsg::arrival`] of a lost message.
+    pub const LOST: u64 = u64::MAX;
+
+    /// The fate `d` of round k.
+    pub fn of(k: u64, d: &crate::world::medium::Decision) -> Self {
+        Self {
+            round: k,
+            step: d.step,
+            arrival: d.fate.arrival().unwrap_or(Self::LOST),
+            from: d.from,
+            kind: fate_kind::FATE,
+        }
+    }
+
+    /// The end of round k.
+    pub fn end(k: u64) -> Self {
+        Self {
+            round: k,
+            step: 0,
+            arrival: 0,
+            from: 0,
+            kind: fate_kind::END,
+        }
+    }
+
+    /// The step it arrives at (`None`: lost).
+    pub fn arrival(&self) -> Option<u64> {
+        (self.arrival != Self::LOST).then_some(self.arrival)
+    }
+}
+
 /// The service names of run `run_id`, the same for the side that creates a service and
 /// the side that opens it.
 #[derive(Debug, Clone, Copy)]
@@ -361,6 +440,11 @@ impl ServiceNames<'_> {
     /// `shoal/<run-id>/agent/<i>/record`.
     pub fn record(&self, agent: u32) -> String {
         format!("shoal/{}/agent/{agent}/record", self.run_id)
+    }
+
+    /// `shoal/<run-id>/agent/<i>/medium`.
+    pub fn medium(&self, agent: u32) -> String {
+        format!("shoal/{}/agent/{agent}/medium", self.run_id)
     }
 
     /// `shoal/<run-id>/agent/<i>/telemetry`.
@@ -697,17 +781,23 @@ mod tests {
             chi: Vec6::repeat(0.5),
             a: Mat6::from_fn(|r, c| (10 * r + c) as f64),
         };
-        let rec = Record::step(2, &r, (Vec3::new(4.0, 5.0, 6.0), Vec3::zeros()), &est);
+        let end = Message {
+            estimate: est,
+            position: [4.0, 5.0],
+            sent: false,
+        };
+        let rec = Record::step(2, &r, (Vec3::new(4.0, 5.0, 6.0), Vec3::zeros()), &end);
         assert_eq!(rec.report(), r);
         assert_eq!(rec.estimate_end(), est);
         assert_eq!(
             (rec.kind, rec.incarnation, rec.step),
             (record_kind::STEP, 2, 9)
         );
-        assert_eq!(rec.message_end().position, [4.0, 5.0]);
+        assert_eq!(rec.message_end(), end);
         let sent = Message {
             estimate: est,
             position: [7.5, -1.25],
+            sent: true,
         };
         let m = EstimateMsg::new(4, 2, 1, &sent);
         assert_eq!(m.estimate(), est);

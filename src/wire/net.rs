@@ -12,15 +12,15 @@
 //!
 //! | type | body |
 //! |---|---|
-//! | [`EstimateMsg`] | step u64, node u32, incarnation u32, χ̂ 6 × f64, Â 36 × f64 (column-major), position 2 × f64 |
+//! | [`EstimateMsg`] | step u64, node u32, incarnation u32, sent u32, χ̂ 6 × f64, Â 36 × f64 (column-major), position 2 × f64 |
 //! | [`Control`] | seq u64, frontier u64, phase u32 |
-//! | [`Record`] | kind u32, incarnation u32, step u64, t_s f64, then η, ν, χ̂, η̂_d, α, τ, ŴᵀS, Σ\|Ŵ\|, the weight sample, η_end, ν_end, χ̂_end, Â_end as f64 in the field order of [`Record`] |
+//! | [`Record`] | kind u32, incarnation u32, step u64, t_s f64, then η, ν, χ̂, η̂_d, α, τ, ŴᵀS, Σ\|Ŵ\|, the weight sample, η_end, ν_end, χ̂_end, Â_end as f64 in the field order of [`Record`], sent u32, sent_end u32 |
 
 use crate::model::agent::WEIGHT_SAMPLE_LEN;
 use crate::wire::{Control, EstimateMsg, Record};
 
 /// The format's version: a change of any encoding gives a new one.
-pub const VERSION: u16 = 2;
+pub const VERSION: u16 = 3;
 
 /// The first two bytes of every message.
 pub const MAGIC: [u8; 2] = *b"SH";
@@ -327,6 +327,7 @@ impl Encode for EstimateMsg {
         w.u64(self.step);
         w.u32(self.node);
         w.u32(self.incarnation);
+        w.u32(self.sent);
         w.f64s(&self.chi);
         w.f64s(&self.a);
         w.f64s(&self.position);
@@ -337,6 +338,8 @@ impl Encode for EstimateMsg {
             step: r.u64("estimate.step")?,
             node: r.u32("estimate.node")?,
             incarnation: r.u32("estimate.incarnation")?,
+            sent: r.u32("estimate.sent")?,
+            _pad: 0,
             chi: r.f64s("estimate.chi")?,
             a: r.f64s("estimate.a")?,
             position: r.f64s("estimate.position")?,
@@ -385,6 +388,8 @@ impl Encode for Record {
         ] {
             w.f64s(v);
         }
+        w.u32(self.sent);
+        w.u32(self.sent_end);
     }
 
     fn decode(r: &mut Reader<'_>) -> Result<Self, DecodeError> {
@@ -407,6 +412,8 @@ impl Encode for Record {
             nu_end: r.f64s("record.nu_end")?,
             est_chi: r.f64s("record.est_chi")?,
             est_a: r.f64s("record.est_a")?,
+            sent: r.u32("record.sent")?,
+            sent_end: r.u32("record.sent_end")?,
         })
     }
 }
@@ -439,6 +446,8 @@ mod tests {
             step: 0x0102_0304_0506_0708,
             node: 7,
             incarnation: 3,
+            sent: 1,
+            _pad: 0,
             chi: f[..6].try_into().unwrap(),
             a: f[6..42].try_into().unwrap(),
             position: f[42..].try_into().unwrap(),
@@ -521,21 +530,21 @@ mod tests {
         assert_eq!(
             w.into_bytes(),
             [
-                b'S', b'H', 2, 0, 9, // magic, version 2, kind 9
+                b'S', b'H', 3, 0, 9, // magic, version 3, kind 9
                 2, 1, 0, 0, 0, 0, 0, 0, // seq
                 3, 0, 0, 0, 0, 0, 0, 0, // frontier
                 1, 0, 0, 0, // phase
                 0, 0, 0, 0, 0, 0, 0, 0xc0, // −2.0
             ]
         );
-        // An estimate is 8 + 4 + 4 + 44 × 8 bytes after the header, a record its fields.
+        // An estimate is 8 + 4 + 4 + 4 + 44 × 8 bytes after the header, a record its fields.
         let mut w = Writer::message(1);
         w.put(&estimate());
-        assert_eq!(w.into_bytes().len(), 5 + 16 + 44 * 8);
+        assert_eq!(w.into_bytes().len(), 5 + 20 + 44 * 8);
         let mut w = Writer::message(2);
         w.put(&record());
         let floats = 1 + 3 * 7 + 6 + WEIGHT_SAMPLE_LEN + 1 + 3 + 3 + 6 + 36;
-        assert_eq!(w.into_bytes().len(), 5 + 16 + floats * 8);
+        assert_eq!(w.into_bytes().len(), 5 + 16 + floats * 8 + 8);
     }
 
     #[test]

@@ -29,9 +29,11 @@ use std::collections::VecDeque;
 use serde::{Deserialize, Serialize};
 
 use crate::check::{Problems, whole_steps};
+use crate::world::modem::{Medium, ModemParams};
 use crate::world::random::{self, Purpose};
 
-/// Bits of one estimate message on the acoustic model: χ̂ (6) and Â (36) as 64-bit floats.
+/// Bits of one estimate message with the default encoding and no header: χ̂ (6) and Â (36)
+/// as 64-bit floats ([`crate::world::modem::Encoding`] gives the others).
 pub const PAYLOAD_BITS: u32 = 42 * 64;
 
 /// Which delay model a link uses.
@@ -127,6 +129,81 @@ impl LinkParams {
     }
 }
 
+/// The scenario's `[channel]` table: every edge's default link ([`LinkParams`], which an
+/// edge may override) and the modem's keys ([`ModemParams`], the scenario's only: a vehicle
+/// has one modem).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct ChannelTable {
+    /// The default link of every edge.
+    #[serde(flatten)]
+    pub link: LinkParams,
+    /// The modem and the medium.
+    #[serde(flatten)]
+    pub modem: ModemParams,
+    /// Any other key: refused by [`ChannelTable::check`], naming it (serde cannot reject
+    /// unknown keys next to a flattened table by itself).
+    #[serde(flatten, skip_serializing)]
+    pub unknown: std::collections::BTreeMap<String, toml::Value>,
+}
+
+/// The keys of [`LinkParams`], for errors.
+pub const LINK_KEYS: &str = "model, delay_s, sound_speed_m_s, bitrate_bps, period_s, loss, loss_range_m, loss_range_width_m";
+
+/// The keys of [`ModemParams`], for errors.
+pub const MODEM_KEYS: [&str; 14] = [
+    "medium",
+    "mac",
+    "encoding",
+    "header_bits",
+    "event_threshold",
+    "max_silence_s",
+    "carrier_khz",
+    "bandwidth_khz",
+    "source_level_db",
+    "noise_level_db",
+    "spreading",
+    "modulation",
+    "capture_db",
+    "guard_s",
+];
+
+impl ChannelTable {
+    /// Checks the table under `key` (`channel`) at step `dt`.
+    pub fn check(&self, key: &str, dt: f64, p: &mut Problems) {
+        for k in self.unknown.keys() {
+            p.push(format!(
+                "{key}: unknown key `{k}` ([channel] takes the link keys {LINK_KEYS} and the modem's {})",
+                MODEM_KEYS.join(", ")
+            ));
+        }
+        self.link.check(key, p);
+        self.modem.check(key, dt, p);
+        if self.modem.medium() == Medium::Shared {
+            let name = |k: &str| format!("{key}.{k}");
+            if self.link.model == Some(LinkModel::Fixed) {
+                p.push(format!(
+                    "{} = \"fixed\" does not go with {} = \"shared\": the shared medium is acoustic (leave model out or set \"acoustic\")",
+                    name("model"),
+                    name("medium")
+                ));
+            }
+            for (k, given) in [
+                ("loss", self.link.loss.is_some()),
+                ("loss_range_m", self.link.loss_range_m.is_some()),
+                ("loss_range_width_m", self.link.loss_range_width_m.is_some()),
+            ] {
+                if given {
+                    p.push(format!(
+                        "{} does not go with {} = \"shared\": there a message is lost to its SNR, collisions and the half-duplex modem (the physics' keys), not to a fixed probability",
+                        name(k),
+                        name("medium")
+                    ));
+                }
+            }
+        }
+    }
+}
+
 /// How long a message takes.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Delay {
@@ -162,12 +239,14 @@ pub struct Link {
 }
 
 impl Link {
-    /// The link `from → to` with `params` (already merged with the scenario's defaults) at
-    /// step `dt`; `key` names where its keys came from in errors (e.g. `edge 2 -> 3`).
+    /// The link `from → to` with `params` (already merged with the scenario's defaults) for
+    /// messages of `bits` (header and payload, [`ModemParams::message_bits`]) at step `dt`;
+    /// `key` names where its keys came from in errors (e.g. `edge 2 -> 3`).
     pub fn resolve(
         from: u32,
         to: u32,
         params: &LinkParams,
+        bits: u32,
         dt: f64,
         key: &str,
     ) -> Result<Link, String> {
@@ -183,7 +262,7 @@ impl Link {
                 Delay::Acoustic {
                     extra_s,
                     sound_speed_m_s: params.sound_speed_m_s.unwrap_or(1500.0),
-                    transmission_s: f64::from(PAYLOAD_BITS) / bitrate,
+                    transmission_s: f64::from(bits) / bitrate,
                 }
             }
         };
@@ -197,7 +276,7 @@ impl Link {
             && period_s < transmission_s * (1.0 - 1e-12)
         {
             return Err(format!(
-                "{key}: period_s = {period_s} is below the transmission time of one message, {transmission_s} s ({PAYLOAD_BITS} bits at bitrate_bps = {}): a modem cannot send faster than that",
+                "{key}: period_s = {period_s} is below the transmission time of one message, {transmission_s} s ({bits} bits at bitrate_bps = {}): a modem cannot send faster than that",
                 params.bitrate_bps.unwrap_or(f64::NAN)
             ));
         }
@@ -296,6 +375,9 @@ pub struct LinkStats {
 #[derive(Debug, Clone)]
 pub struct Inbox<T> {
     pending: VecDeque<(u64, u64, T)>,
+    /// On the shared medium: messages sent whose fate the medium has not told yet, with
+    /// their send step.
+    undecided: VecDeque<(u64, T)>,
     held: Option<(u64, T)>,
     /// Its counts.
     pub stats: LinkStats,
@@ -305,6 +387,7 @@ impl<T> Default for Inbox<T> {
     fn default() -> Self {
         Self {
             pending: VecDeque::new(),
+            undecided: VecDeque::new(),
             held: None,
             stats: LinkStats::default(),
         }
@@ -319,9 +402,24 @@ impl<T> Inbox<T> {
 
     /// Forgets everything but the counts (a restart): what was in flight is lost.
     pub fn clear(&mut self) {
-        self.stats.lost += self.pending.len() as u64;
+        self.stats.lost += (self.pending.len() + self.undecided.len()) as u64;
         self.pending.clear();
+        self.undecided.clear();
         self.held = None;
+    }
+
+    /// The shared medium's fate of the message sent at `step`: it arrives at the given step,
+    /// or is lost (`None`). A fate for a message it does not have (one it lost in a
+    /// restart) is ignored.
+    fn decide(&mut self, step: u64, arrival: Option<u64>) {
+        let Some(i) = self.undecided.iter().position(|(s, _)| *s == step) else {
+            return;
+        };
+        let (_, msg) = self.undecided.remove(i).expect("in range");
+        match arrival {
+            Some(at) => self.pending.push_back((at, step, msg)),
+            None => self.stats.lost += 1,
+        }
     }
 
     fn offer(&mut self, link: &Link, seed: u64, k: u64, range_m: f64, msg: T) {
@@ -366,6 +464,8 @@ pub struct Held<'a, T> {
 #[derive(Debug, Clone)]
 pub struct Links<T> {
     seed: u64,
+    /// On the shared medium: the medium decides each message's fate ([`Links::decide`]).
+    shared: bool,
     /// The nodes it may hear (the union over epochs), ascending.
     nodes: Vec<u32>,
     /// First step of each epoch, ascending from 0.
@@ -402,7 +502,7 @@ impl LinksInto {
                 nodes
                     .iter()
                     .map(|&(j, w)| {
-                        let l = Link::resolve(j, to, &LinkParams::default(), dt, "")
+                        let l = Link::resolve(j, to, &LinkParams::default(), PAYLOAD_BITS, dt, "")
                             .expect("the default link resolves");
                         Some((w, l))
                     })
@@ -413,20 +513,28 @@ impl LinksInto {
 }
 
 impl<T> Links<T> {
-    /// Empty inboxes for the links `into`, drawing with `seed`.
+    /// Empty inboxes for the links `into`, drawing with `seed`, each link deciding its own
+    /// messages' fates (the per-link medium).
     pub fn new(into: &LinksInto, seed: u64) -> Self {
+        Self::on(into, seed, false)
+    }
+
+    /// Empty inboxes for the links `into` on the shared medium (`shared`: the medium tells
+    /// each message's fate, [`Links::decide`]) or the per-link one.
+    pub fn on(into: &LinksInto, seed: u64, shared: bool) -> Self {
         let ideal = into.epoch_starts.len() == 1
             && into.edges[0]
                 .iter()
                 .all(|e| e.as_ref().is_some_and(|(_, l)| l.is_ideal()));
         Self {
             seed,
+            shared,
             nodes: into.nodes.clone(),
             epoch_starts: into.epoch_starts.clone(),
             edges: into.edges.clone(),
             inboxes: into.nodes.iter().map(|_| Inbox::default()).collect(),
             epoch: 0,
-            ideal,
+            ideal: ideal && !shared,
             k: 0,
         }
     }
@@ -462,21 +570,38 @@ impl<T> Links<T> {
         self.epoch
     }
 
+    /// The shared medium's fate of the message node `from` sent at `step` (`Some(m)`: used
+    /// from step m; `None`: lost). Call before [`Links::receive`] of the step it arrives at.
+    pub fn decide(&mut self, from: u32, step: u64, arrival: Option<u64>) {
+        if let Some(i) = self.nodes.iter().position(|&j| j == from) {
+            self.inboxes[i].decide(step, arrival);
+        }
+    }
+
     /// Step k: `messages` are the t_k messages of [`Links::nodes`], in that order, with the
-    /// senders' positions; `position` is this agent's at t_k. Sends what is sent, takes what
-    /// has arrived, and counts the ages of what is held on the edges of the epoch.
+    /// senders' positions and whether their modems sent them; `position` is this agent's at
+    /// t_k. Sends what is sent, takes what has arrived, and counts the ages of what is held
+    /// on the edges of the epoch.
     pub fn receive(
         &mut self,
         k: u64,
         position: [f64; 2],
-        messages: impl IntoIterator<Item = ([f64; 2], T)>,
+        messages: impl IntoIterator<Item = ([f64; 2], bool, T)>,
     ) {
         let e = self.epoch_of(k);
         self.k = k;
-        for ((inbox, edge), (from, msg)) in
+        for ((inbox, edge), (from, sent, msg)) in
             self.inboxes.iter_mut().zip(&self.edges[e]).zip(messages)
         {
             let Some((_, link)) = edge else { continue };
+            if !sent {
+                continue;
+            }
+            if self.shared {
+                inbox.stats.sent += 1;
+                inbox.undecided.push_back((k, msg));
+                continue;
+            }
             if !link.sends_at(k) {
                 continue;
             }
@@ -542,13 +667,17 @@ impl<T> Links<T> {
         &mut self,
         k: u64,
         position: [f64; 2],
-        messages: impl IntoIterator<Item = ([f64; 2], &'m T)>,
+        messages: impl IntoIterator<Item = ([f64; 2], bool, &'m T)>,
     ) -> Vec<&'m T> {
         let e = self.epoch_of(k);
         let mut heard = Vec::new();
-        for (edge, (from, msg)) in self.edges[e].iter().zip(messages) {
+        if self.shared {
+            // Every message on the shared medium takes its airtime: none is heard at once.
+            return heard;
+        }
+        for (edge, (from, sent, msg)) in self.edges[e].iter().zip(messages) {
             let Some((_, link)) = edge else { continue };
-            if !link.sends_at(k) {
+            if !sent || !link.sends_at(k) {
                 continue;
             }
             let range = libm::hypot(from[0] - position[0], from[1] - position[1]);
@@ -603,9 +732,10 @@ impl Monitor {
         self.links.len()
     }
 
-    /// The links into every agent (index i − 1) of a run with `seed` and step `dt`.
-    pub fn new(into: &[LinksInto], seed: u64, dt: f64) -> Self {
-        let links: Vec<Links<()>> = into.iter().map(|l| Links::new(l, seed)).collect();
+    /// The links into every agent (index i − 1) of a run with `seed` and step `dt`, on the
+    /// shared medium (`shared`) or the per-link one.
+    pub fn new(into: &[LinksInto], seed: u64, dt: f64, shared: bool) -> Self {
+        let links: Vec<Links<()>> = into.iter().map(|l| Links::on(l, seed, shared)).collect();
         let n = links.len();
         Self {
             ideal: links.iter().all(Links::is_ideal),
@@ -634,11 +764,19 @@ impl Monitor {
         self.links[idx].restart();
     }
 
-    /// Step k, with every node's true (x, y) at t_k (index = node, 0 the leader).
-    pub fn observe(&mut self, k: u64, positions: &[[f64; 2]]) {
+    /// The shared medium's fates, as the agents are told them.
+    pub fn decide(&mut self, decisions: &[crate::world::medium::Decision]) {
+        for d in decisions {
+            self.links[d.to as usize - 1].decide(d.from, d.step, d.fate.arrival());
+        }
+    }
+
+    /// Step k, with every node's true (x, y) at t_k and whether its t_k message went out
+    /// (index = node, 0 the leader).
+    pub fn observe(&mut self, k: u64, positions: &[[f64; 2]], sent: &[bool]) {
         self.k = k;
         for (idx, links) in self.links.iter_mut().enumerate() {
-            let msgs = self.nodes[idx].iter().map(|&j| (positions[j], ()));
+            let msgs = self.nodes[idx].iter().map(|&j| (positions[j], sent[j], ()));
             links.receive(k, positions[idx + 1], msgs);
             let s = links.stalest();
             self.stalest[idx] = s;
@@ -711,7 +849,7 @@ mod tests {
     use super::*;
 
     fn link(p: LinkParams) -> Link {
-        Link::resolve(1, 2, &p, 0.1, "edge 1 -> 2").unwrap()
+        Link::resolve(1, 2, &p, PAYLOAD_BITS, 0.1, "edge 1 -> 2").unwrap()
     }
 
     fn single(l: Link) -> LinksInto {
@@ -730,7 +868,7 @@ mod tests {
         let mut links = Links::new(&single(l), 1);
         assert!(links.is_ideal());
         for k in 0..5 {
-            links.receive(k, [0.0; 2], [([0.0; 2], k)]);
+            links.receive(k, [0.0; 2], [([0.0; 2], true, k)]);
             let h: Vec<_> = links.held().collect();
             assert_eq!(h[0].message, Some((0, &k)));
         }
@@ -753,7 +891,7 @@ mod tests {
         let mut links = Links::new(&single(l), 0);
         let mut seen = Vec::new();
         for k in 0..6u64 {
-            links.receive(k, [0.0; 2], [([0.0; 2], k)]);
+            links.receive(k, [0.0; 2], [([0.0; 2], true, k)]);
             seen.push(links.held().next().unwrap().message.map(|(a, m)| (a, *m)));
         }
         assert_eq!(
@@ -795,6 +933,7 @@ mod tests {
                 period_s: Some(1.0),
                 ..Default::default()
             },
+            PAYLOAD_BITS,
             0.1,
             "edge 3 -> 4",
         )
@@ -807,6 +946,7 @@ mod tests {
                 model: Some(LinkModel::Acoustic),
                 ..Default::default()
             },
+            PAYLOAD_BITS,
             0.1,
             "edge 3 -> 4",
         )
@@ -819,6 +959,7 @@ mod tests {
                 period_s: Some(0.15),
                 ..Default::default()
             },
+            PAYLOAD_BITS,
             0.1,
             "edge 3 -> 4",
         )
@@ -874,10 +1015,10 @@ mod tests {
             ..Default::default()
         });
         let mut links = Links::new(&single(l), 0);
-        links.receive(0, [0.0; 2], [([400.0, 0.0], 0u64)]);
-        links.receive(1, [0.0; 2], [([1.0, 0.0], 1u64)]);
-        links.receive(2, [0.0; 2], [([1.0, 0.0], 2u64)]);
-        links.receive(3, [0.0; 2], [([1.0, 0.0], 3u64)]);
+        links.receive(0, [0.0; 2], [([400.0, 0.0], true, 0u64)]);
+        links.receive(1, [0.0; 2], [([1.0, 0.0], true, 1u64)]);
+        links.receive(2, [0.0; 2], [([1.0, 0.0], true, 2u64)]);
+        links.receive(3, [0.0; 2], [([1.0, 0.0], true, 3u64)]);
         // Any delay above zero is used from the next boundary: 1 and 2 arrived at 2 and 3,
         // 0 at 3, after them, and is dropped.
         assert_eq!(links.held().next().unwrap().message, Some((1, &2)));
@@ -892,12 +1033,12 @@ mod tests {
         });
         let mut links = Links::new(&single(l), 0);
         for k in 0..5u64 {
-            links.receive(k, [0.0; 2], [([0.0; 2], k)]);
+            links.receive(k, [0.0; 2], [([0.0; 2], true, k)]);
         }
         links.restart();
         assert_eq!(links.stalest(), None);
         assert_eq!(links.inboxes()[0].stats.lost, 3);
-        let heard = links.heard_at_once(5, [0.0; 2], [([0.0; 2], &5u64)]);
+        let heard = links.heard_at_once(5, [0.0; 2], [([0.0; 2], true, &5u64)]);
         assert!(heard.is_empty());
     }
 
@@ -912,7 +1053,11 @@ mod tests {
         let mut links = Links::new(&into, 0);
         assert!(!links.is_ideal());
         for k in 0..5u64 {
-            links.receive(k, [0.0; 2], [([0.0; 2], 10 + k), ([0.0; 2], 20 + k)]);
+            links.receive(
+                k,
+                [0.0; 2],
+                [([0.0; 2], true, 10 + k), ([0.0; 2], true, 20 + k)],
+            );
             let h: Vec<_> = links.held().map(|h| (h.node, h.weight)).collect();
             if k < 3 {
                 assert_eq!(h, vec![(0, 1.0)]);

@@ -29,6 +29,12 @@ pub enum Purpose {
     Fleet = 4,
     /// A vehicle's spread start (id: the agent, step 0; [`crate::config::start`]).
     Start = 5,
+    /// A node's ALOHA offset in its p-th period (id: the node, step p;
+    /// [`crate::world::modem::Schedule`]).
+    Mac = 6,
+    /// Whether a reception on the shared medium survives its SNR (id: [`edge_id`], step:
+    /// the send step; [`crate::world::medium`]).
+    Medium = 7,
 }
 
 /// The id of the link `from → to` in a draw's key.

@@ -270,6 +270,88 @@ fn bad_channel_and_environment_values_exit_2_naming_key_and_value() {
 }
 
 #[test]
+fn bad_medium_and_modem_values_exit_2_naming_key_and_value() {
+    let dir = tempfile::tempdir().unwrap();
+    let ring = root().join("topologies/ring.toml");
+    let shared = "[channel]\nmedium = \"shared\"\nbitrate_bps = 5000\nperiod_s = 2.0\n";
+    let cases: Vec<(&str, String, Vec<&str>)> = vec![
+        (
+            "capture.toml",
+            "[channel]\ncapture_db = 6.0".into(),
+            vec![
+                "capture.toml",
+                "channel.capture_db is a key of the shared medium: it needs channel.medium = \"shared\"",
+            ],
+        ),
+        (
+            "frame.toml",
+            shared.to_string(),
+            vec![
+                "frame.toml",
+                "channel.mac = \"tdma\": the frame of 6 slots",
+                "is 4.4256 s, longer than period_s = 2",
+            ],
+        ),
+        (
+            "mac.toml",
+            format!("{shared}mac = \"csma\""),
+            vec!["mac.toml", "csma", "tdma", "aloha"],
+        ),
+        (
+            "encoding.toml",
+            "[channel]\nencoding = \"q8\"".into(),
+            vec!["encoding.toml", "q8", "f64", "q16"],
+        ),
+        (
+            "bitrate.toml",
+            format!("{shared}bitrate_bps = -5.0").replace("bitrate_bps = 5000\n", ""),
+            vec!["bitrate.toml", "channel.bitrate_bps must be > 0"],
+        ),
+        (
+            "silence.toml",
+            "[channel]\nmax_silence_s = 4.0".into(),
+            vec![
+                "silence.toml",
+                "channel.max_silence_s = 4 needs channel.event_threshold",
+            ],
+        ),
+        (
+            "sharedloss.toml",
+            format!("{shared}loss = 0.1"),
+            vec![
+                "sharedloss.toml",
+                "channel.loss does not go with channel.medium = \"shared\"",
+            ],
+        ),
+        (
+            "spreading.toml",
+            format!("{shared}encoding = \"q16\"\nguard_s = 0.1\nspreading = 3.0"),
+            vec!["channel.spreading must be in [1, 2] (got 3)"],
+        ),
+    ];
+    for (name, keys, needles) in &cases {
+        let s = paper_with_keys(dir.path(), name, keys);
+        assert_scenario_refused(dir.path(), &s, &ring, needles);
+    }
+    // A modem key on an edge: a vehicle has one modem.
+    let t = dir.path().join("edgemodem.toml");
+    std::fs::write(
+        &t,
+        "agents = 1\n[[edges]]\nfrom = 0\nto = 1\nencoding = \"q16\"\n",
+    )
+    .unwrap();
+    assert_scenario_refused(
+        dir.path(),
+        &root().join("scenarios/paper.toml"),
+        &t,
+        &[
+            "edgemodem.toml",
+            "`encoding` is a key of the scenario's [channel] only",
+        ],
+    );
+}
+
+#[test]
 fn bad_epoch_and_edge_values_exit_2_naming_key_and_value() {
     let dir = tempfile::tempdir().unwrap();
     let paper = root().join("scenarios/paper.toml");

@@ -32,7 +32,7 @@ fn the_smoke_sweep_writes_its_table_figures_and_report_and_a_second_time_the_sam
     assert!(rows[0].starts_with(
         "index,controller.gamma,channel.loss,seed,status,reason,agents,tracking_rms_m_mean,"
     ));
-    assert!(rows[0].ends_with(",tau_peak_r_nm,iae_m_s_mean,itae_m_s2_mean,effort_n2_s_mean,settled_rms_m_max,solve_time_median_s_max,solve_time_max_s,final_state_sha256"));
+    assert!(rows[0].ends_with(",tau_peak_r_nm,iae_m_s_mean,itae_m_s2_mean,effort_n2_s_mean,settled_rms_m_max,solve_time_median_s_max,solve_time_max_s,messages_sent,bits_sent,messages_received,messages_lost,lost_collision,lost_half_duplex,medium_utilisation,final_state_sha256"));
     // Crossed: gamma slowest, then loss, then the seed.
     let fields: Vec<Vec<&str>> = rows[1..].iter().map(|r| r.split(',').collect()).collect();
     let params: Vec<(&str, &str, &str)> = fields.iter().map(|f| (f[1], f[2], f[3])).collect();

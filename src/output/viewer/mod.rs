@@ -22,6 +22,7 @@
 //! | `/auv_<i>/reference` | `foxglove.PoseInFrame` | the reference it tracks, η̂ᵢ + dᵢ (`ref_*`) |
 //! | `/auv_<i>/telemetry` | `shoal.Telemetry` | every column of its telemetry.csv row ([`schema`]) |
 //! | `/auv_<i>/links` | `shoal.Links` | its links of the epoch, as links.csv (only on a channel that is not ideal) |
+//! | `/medium` | `shoal.Medium` | the shared medium (`[channel] medium = "shared"` only): every step's transmissions and the fates decided after it ([`schema::medium_descriptor`]), every step that has any |
 //! | `/leader/pose` | `foxglove.PoseInFrame` | the leader's η₀ |
 //! | `/tf` | `foxglove.FrameTransforms` | `enu` → `world`, `world` → `auv_<i>` for every agent, `world` → `leader` |
 //! | `/scene` | `foxglove.SceneUpdate` | vehicles, leader, references, graph ([`scene`]); each recorded step |
@@ -156,6 +157,8 @@ pub struct Viewer {
     references: Vec<Channel<PoseInFrame>>,
     telemetry: Vec<Arc<RawChannel>>,
     links: Vec<Arc<RawChannel>>,
+    /// `/medium` (the shared medium only).
+    medium: Option<Arc<RawChannel>>,
     leader: Channel<PoseInFrame>,
     tf: Channel<FrameTransforms>,
     scene_ch: Channel<SceneUpdate>,
@@ -301,6 +304,17 @@ impl Viewer {
                 true => raw_channels(&ctx, n, "links", schema::LINKS, &schema::links_descriptor()),
                 false => Vec::new(),
             },
+            medium: plan.modems.shared.is_some().then(|| {
+                ctx.channel_builder("/medium")
+                    .message_encoding("protobuf")
+                    .schema(Schema::new(
+                        schema::MEDIUM,
+                        "protobuf",
+                        schema::medium_descriptor(),
+                    ))
+                    .build_raw()
+                    .expect("a new topic of a new context")
+            }),
             leader: ctx.channel_builder("/leader/pose").build(),
             tf: ctx.channel_builder("/tf").build(),
             scene_ch: ctx.channel_builder("/scene").build(),
@@ -593,6 +607,44 @@ impl Sink for Viewer {
 
     fn row(&mut self, row: &Row<'_>) -> Result<(), OutputError> {
         Viewer::row(self, row.step, row.t_s, row.id, row.values);
+        Ok(())
+    }
+
+    fn medium(
+        &mut self,
+        k: u64,
+        transmissions: &[crate::world::medium::Transmission],
+        decisions: &[crate::world::medium::Decision],
+    ) -> Result<(), OutputError> {
+        let Some(ch) = self.medium.as_ref().filter(|_| !self.closed) else {
+            return Ok(());
+        };
+        let dt = self.dt_ns as f64 * 1e-9;
+        let msg = schema::MediumMsg {
+            t_s: Some(k as f64 * dt),
+            transmissions: transmissions
+                .iter()
+                .map(|t| schema::TransmissionMsg {
+                    node: Some(t.node),
+                    start_s: Some(t.start_s),
+                    airtime_s: Some(t.airtime_s),
+                    bits: Some(t.bits),
+                })
+                .collect(),
+            receptions: decisions
+                .iter()
+                .map(|d| schema::ReceptionMsg {
+                    from: Some(d.from),
+                    to: Some(d.to),
+                    sent_s: Some(d.step as f64 * dt),
+                    fate: Some(d.fate.as_str().to_string()),
+                    used_s: d.fate.arrival().map(|m| m as f64 * dt),
+                })
+                .collect(),
+        };
+        self.buf.clear();
+        prost::Message::encode(&msg, &mut self.buf).expect("a Vec grows");
+        ch.log_with_meta(&self.buf, PartialMetadata::with_log_time(k * self.dt_ns));
         Ok(())
     }
 

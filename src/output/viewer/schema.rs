@@ -21,6 +21,8 @@ use crate::output::columns::{NOISE_COLUMNS, SATURATION_COLUMNS, TELEMETRY_COLUMN
 pub const TELEMETRY: &str = "shoal.Telemetry";
 /// The schema name of one agent's links at one step.
 pub const LINKS: &str = "shoal.Links";
+/// The schema name of the shared medium's events of one step.
+pub const MEDIUM: &str = "shoal.Medium";
 
 /// Every column a telemetry row can have, in field-number order (field = index + 1).
 pub fn telemetry_fields() -> impl Iterator<Item = (&'static str, &'static str)> {
@@ -112,6 +114,48 @@ pub fn links_descriptor() -> Vec<u8> {
     )
 }
 
+/// `shoal.Medium`'s `FileDescriptorSet`: `t_s` (1, double), `transmissions` (2, repeated
+/// `shoal.Transmission`: `node` 1 uint32, `start_s` 2, `airtime_s` 3 double, `bits` 4
+/// uint32: those that started in the step), `receptions` (3, repeated `shoal.Reception`:
+/// `from` 1, `to` 2 uint32, `sent_s` 3 double (the send step's time), `fate` 4 string
+/// (`received`, `snr`, `collision`, `half_duplex`), `used_s` 5 double (received: from when
+/// it is used): the fates decided after the step).
+pub fn medium_descriptor() -> Vec<u8> {
+    let tx = DescriptorProto {
+        name: Some("Transmission".into()),
+        field: vec![
+            field("node", 1, Type::Uint32, Label::Optional),
+            field("start_s", 2, Type::Double, Label::Optional),
+            field("airtime_s", 3, Type::Double, Label::Optional),
+            field("bits", 4, Type::Uint32, Label::Optional),
+        ],
+        ..Default::default()
+    };
+    let rx = DescriptorProto {
+        name: Some("Reception".into()),
+        field: vec![
+            field("from", 1, Type::Uint32, Label::Optional),
+            field("to", 2, Type::Uint32, Label::Optional),
+            field("sent_s", 3, Type::Double, Label::Optional),
+            field("fate", 4, Type::String, Label::Optional),
+            field("used_s", 5, Type::Double, Label::Optional),
+        ],
+        ..Default::default()
+    };
+    let mut txs = field("transmissions", 2, Type::Message, Label::Repeated);
+    txs.type_name = Some(".shoal.Transmission".into());
+    let mut rxs = field("receptions", 3, Type::Message, Label::Repeated);
+    rxs.type_name = Some(".shoal.Reception".into());
+    file_set(
+        DescriptorProto {
+            name: Some("Medium".into()),
+            field: vec![field("t_s", 1, Type::Double, Label::Optional), txs, rxs],
+            ..Default::default()
+        },
+        vec![tx, rx],
+    )
+}
+
 /// The field numbers of the columns one run's rows carry after `agent`: 3..=34, then the
 /// noise columns' and the saturation columns' when the run has them.
 pub fn row_fields(noise: bool, saturation: bool) -> Vec<u32> {
@@ -171,6 +215,57 @@ pub struct LinksMsg {
     /// Its links of the step's epoch.
     #[prost(message, repeated, tag = "3")]
     pub links: Vec<LinkMsg>,
+}
+
+/// One transmission on the shared medium: a `shoal.Transmission` ([`medium_descriptor`]).
+#[derive(Clone, PartialEq, Message)]
+pub struct TransmissionMsg {
+    /// The node.
+    #[prost(uint32, optional, tag = "1")]
+    pub node: Option<u32>,
+    /// Its start, s.
+    #[prost(double, optional, tag = "2")]
+    pub start_s: Option<f64>,
+    /// Its airtime, s.
+    #[prost(double, optional, tag = "3")]
+    pub airtime_s: Option<f64>,
+    /// Its bits.
+    #[prost(uint32, optional, tag = "4")]
+    pub bits: Option<u32>,
+}
+
+/// One message's fate at one receiver: a `shoal.Reception` ([`medium_descriptor`]).
+#[derive(Clone, PartialEq, Message)]
+pub struct ReceptionMsg {
+    /// The sender.
+    #[prost(uint32, optional, tag = "1")]
+    pub from: Option<u32>,
+    /// The receiver.
+    #[prost(uint32, optional, tag = "2")]
+    pub to: Option<u32>,
+    /// Its send step's time, s.
+    #[prost(double, optional, tag = "3")]
+    pub sent_s: Option<f64>,
+    /// `received`, `snr`, `collision` or `half_duplex`.
+    #[prost(string, optional, tag = "4")]
+    pub fate: Option<String>,
+    /// When received: from when it is used, s.
+    #[prost(double, optional, tag = "5")]
+    pub used_s: Option<f64>,
+}
+
+/// The shared medium at one step: a `shoal.Medium` message ([`medium_descriptor`]).
+#[derive(Clone, PartialEq, Message)]
+pub struct MediumMsg {
+    /// t_k, s.
+    #[prost(double, optional, tag = "1")]
+    pub t_s: Option<f64>,
+    /// The transmissions that started in the step.
+    #[prost(message, repeated, tag = "2")]
+    pub transmissions: Vec<TransmissionMsg>,
+    /// The fates decided after it.
+    #[prost(message, repeated, tag = "3")]
+    pub receptions: Vec<ReceptionMsg>,
 }
 
 #[cfg(test)]

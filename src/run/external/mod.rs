@@ -200,6 +200,10 @@ impl<C: Commands> Stepper for Driven<'_, C> {
         self.backend.step(k)
     }
 
+    fn medium(&mut self, decisions: &[crate::world::medium::Decision]) -> Result<(), StepError> {
+        self.backend.medium(decisions)
+    }
+
     fn finish(&mut self) -> Result<Vec<Final>, StepError> {
         self.backend.finish()
     }

@@ -19,7 +19,9 @@ use crate::model::controller::Mode;
 use crate::model::observer::Estimate;
 use crate::model::weights::{Knowledge, STAGING_DIR};
 use crate::run::error::BackendError;
-use crate::wire::{AgentCommand, Control, EstimateMsg, Record, Telemetry, phase, record_kind};
+use crate::wire::{
+    AgentCommand, Control, EstimateMsg, FateMsg, Record, Telemetry, fate_kind, phase, record_kind,
+};
 
 /// Why an agent process stopped early.
 #[derive(Debug, thiserror::Error)]
@@ -164,9 +166,10 @@ pub fn run_agent_process(cmd: &AgentCommand) -> Result<(), AgentProcessError> {
         }
     };
     let links = resolved.links_into(&topology, id)?;
-    let setup = s
+    let mut setup = s
         .agent(id)
         .ok_or_else(|| PlanError::Usage(format!("the scenario has no vehicle {id}")))?;
+    setup.sender = resolved.modems(&topology)?.senders[id as usize];
     let agent = match &cmd.rejoin {
         None => Agent::new(&setup, &links, resolved.mode, knowledge.as_ref()),
         Some(r) => Agent::rejoin(
@@ -190,7 +193,15 @@ pub fn run_agent_process(cmd: &AgentCommand) -> Result<(), AgentProcessError> {
     let sizes = Sizes::new(cmd.window);
     let give_up = Instant::now() + OPEN_RETRY;
     let p = loop {
-        match AgentPorts::open(&nodes, &opts, id, (&hears, &outs), state_len, sizes) {
+        match AgentPorts::open(
+            &nodes,
+            &opts,
+            id,
+            (&hears, &outs),
+            state_len,
+            sizes,
+            setup.shared_medium,
+        ) {
             Ok(p) => break p,
             Err(e) if Instant::now() >= give_up => return Err(e.into()),
             Err(_) => {
@@ -230,6 +241,7 @@ pub fn run_agent_process(cmd: &AgentCommand) -> Result<(), AgentProcessError> {
         position,
         hears,
         control: None,
+        medium_round: None,
         k: start,
         steps: s.steps(),
         stop_at,
@@ -275,6 +287,8 @@ struct Process<'a> {
     position: Vec<Option<usize>>,
     hears: Vec<(u32, f64)>,
     control: Option<Control>,
+    /// On the shared medium: the last round of fates it has all of.
+    medium_round: Option<u64>,
     /// Its boundary: the next step.
     k: u64,
     steps: u64,
@@ -332,7 +346,21 @@ impl Process<'_> {
             let cache = &mut self.caches[pos];
             take(sub, &mut self.flaky[pos], |m| cache.put(m))?;
         }
+        if let Some(sub) = &self.p.medium {
+            while let Some(f) = sub.receive().map_err(iox("receive a fate"))? {
+                let f: FateMsg = *f;
+                match f.kind {
+                    fate_kind::FATE => self.agent.medium(f.from, f.step, f.arrival()),
+                    _ => self.medium_round = Some(f.round),
+                }
+            }
+        }
         Ok(())
+    }
+
+    /// Whether it has the shared medium's fates for step k (round k − 1), or needs none.
+    fn fates_in(&self) -> bool {
+        self.p.medium.is_none() || self.k == 0 || self.medium_round >= Some(self.k - 1)
     }
 
     /// Whether every in-neighbour's estimate for step k is there (then in `held`).
@@ -392,6 +420,9 @@ impl Process<'_> {
                 return Ok(Turn::Idle);
             }
         }
+        if !self.fates_in() {
+            return Ok(Turn::Idle);
+        }
         self.step(frontier)?;
         Ok(Turn::Stepped)
     }
@@ -401,21 +432,28 @@ impl Process<'_> {
     fn step(&mut self, frontier: u64) -> Result<(), AgentProcessError> {
         let (k, inc) = (self.k, self.cmd.incarnation);
         let s = &self.resolved.scenario;
-        let (report, est) = if self.cmd.trivial {
-            (StepReport::zero(k, k as f64 * s.dt_s), Estimate::zero())
+        let (report, end) = if self.cmd.trivial {
+            // A trivial agent does not move: its position is the one it started from.
+            let vehicle = self.agent.eta();
+            let end = Message {
+                estimate: Estimate::zero(),
+                position: [vehicle.x, vehicle.y],
+                sent: true,
+            };
+            (StepReport::zero(k, k as f64 * s.dt_s), end)
         } else {
             let r = self
                 .agent
                 .step(&self.held)
                 .map_err(AgentProcessError::Diverged)?;
-            (r, self.agent.estimate())
+            (r, self.agent.message())
         };
         // The record first: whatever estimate an out-neighbour has, the supervisor has its
         // record (a restart replays from the records).
         let vehicle = (self.agent.eta(), self.agent.nu());
         send(
             &self.p.record,
-            Record::step(inc, &report, vehicle, &est),
+            Record::step(inc, &report, vehicle, &end),
             "record",
         )?;
         let t = Telemetry::of(self.cmd.id, self.agent.mode(), &report);
@@ -424,23 +462,20 @@ impl Process<'_> {
         self.since_control += 1;
         let k = self.k;
         if self.stop_at != Some(k) && k < self.steps {
-            let m = EstimateMsg::new(
-                k,
-                self.cmd.id,
-                inc,
-                &Message {
-                    estimate: est,
-                    position: [vehicle.0.x, vehicle.0.y],
-                },
-            );
+            let m = EstimateMsg::new(k, self.cmd.id, inc, &end);
             send(&self.p.estimate, m, "estimate")?;
             for w in &self.p.out {
                 w.notify().map_err(iox("wake an out-neighbour"))?;
             }
         }
         // The supervisor takes records in batches: it needs waking only to move the frontier
-        // on (half a window before it) and at the end.
-        if k == self.steps || k + self.half_window == frontier || k + 1 >= frontier {
+        // on (half a window before it) and at the end; on the shared medium at every step
+        // (its next round of fates waits for this record).
+        if k == self.steps
+            || k + self.half_window == frontier
+            || k + 1 >= frontier
+            || self.p.medium.is_some()
+        {
             self.notify_supervisor()?;
         }
         Ok(())

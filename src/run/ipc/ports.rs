@@ -13,7 +13,7 @@ use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
 
 use super::service::{IpcOptions, Svc, WakeService, iox, iox_at};
 use crate::run::error::BackendError;
-use crate::wire::{Control, EstimateMsg, Record, Telemetry};
+use crate::wire::{Control, EstimateMsg, FateMsg, Record, Telemetry};
 use crate::world::topology::Topology;
 
 /// A process's two iceoryx2 nodes: one for the run's services, one for the wake events.
@@ -129,6 +129,15 @@ impl Sizes {
     pub fn replay(&self, in_degree: usize) -> usize {
         2 * (in_degree + 1) * (self.window + 2) + 8
     }
+
+    /// Agent i's medium subscriber, for `in_degree` in-neighbours: the supervisor sends a
+    /// round only after the agent's record of its step, and the agent takes a round before
+    /// its next step, so at most two rounds are unread (and a restart's replay of one); a
+    /// round has the end and at most two fates per in-neighbour (a sender transmits at most
+    /// once per step; two receptions of it may end in one step when its range changes).
+    pub fn medium(in_degree: usize) -> usize {
+        4 * (2 * in_degree + 1) + 8
+    }
 }
 
 fn create_pubsub<T: std::fmt::Debug + ZeroCopySend + 'static>(
@@ -202,16 +211,20 @@ pub struct SupervisorPorts {
     pub records: Vec<Subscriber<Svc, Record, ()>>,
     /// Agent i's final state at index i − 1.
     pub finals: Vec<Subscriber<Svc, [f64], ()>>,
+    /// On the shared medium: agent i's fates at index i − 1 (empty otherwise).
+    pub medium: Vec<Publisher<Svc, FateMsg, ()>>,
     _services: Keep,
 }
 
 impl SupervisorPorts {
-    /// Creates every service of a run of `topology` with these buffer sizes.
+    /// Creates every service of a run of `topology` with these buffer sizes, and with
+    /// `shared` (the shared medium) every agent's medium service.
     pub fn create(
         nodes: &Nodes,
         opts: &IpcOptions,
         topology: &Topology,
         sizes: Sizes,
+        shared: bool,
     ) -> Result<Self, BackendError> {
         let (node, wake_node) = (&nodes.main, &nodes.wake);
         let names = opts.names();
@@ -253,8 +266,20 @@ impl SupervisorPorts {
         keep.push(Box::new(done_svc));
         let (mut replay, mut wake, mut records, mut finals) =
             (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let mut medium = Vec::new();
         for i in 1..=n {
             let hears = topology.in_neighbours(i);
+            if shared {
+                let m = create_pubsub::<FateMsg>(
+                    node,
+                    &names.medium(i),
+                    2,
+                    Sizes::medium(hears.len()),
+                    nodes,
+                )?;
+                medium.push(publisher(&m, "medium")?);
+                keep.push(Box::new(m));
+            }
             let r = create_pubsub::<EstimateMsg>(
                 node,
                 &names.replay(i),
@@ -309,6 +334,7 @@ impl SupervisorPorts {
             done,
             records,
             finals,
+            medium,
             _services: keep,
         })
     }
@@ -336,12 +362,15 @@ pub struct AgentPorts {
     pub telemetry: Publisher<Svc, Telemetry, ()>,
     /// This agent's final state.
     pub final_state: Publisher<Svc, [f64], ()>,
+    /// On the shared medium: what the supervisor tells of its messages' fates.
+    pub medium: Option<Subscriber<Svc, FateMsg, ()>>,
     _services: Keep,
 }
 
 impl AgentPorts {
     /// Agent `id`'s ports: it hears `hears` (ascending node ids), is heard by the agents
-    /// `outs`, and its final-state vector has `state_len` values.
+    /// `outs`, its final-state vector has `state_len` values, and with `shared` it hears
+    /// the shared medium's fates.
     pub fn open(
         nodes: &Nodes,
         opts: &IpcOptions,
@@ -349,6 +378,7 @@ impl AgentPorts {
         (hears, outs): (&[(u32, f64)], &[u32]),
         state_len: usize,
         sizes: Sizes,
+        shared: bool,
     ) -> Result<Self, BackendError> {
         let (node, wake_node) = (&nodes.main, &nodes.wake);
         let names = opts.names();
@@ -362,6 +392,14 @@ impl AgentPorts {
         let rsvc = open_pubsub::<EstimateMsg>(node, &names.replay(id))?;
         let replay = subscriber(&rsvc, sizes.replay(hears.len()), "replay")?;
         keep.push(Box::new(rsvc));
+        let medium = if shared {
+            let msvc = open_pubsub::<FateMsg>(node, &names.medium(id))?;
+            let sub = subscriber(&msvc, Sizes::medium(hears.len()), "medium")?;
+            keep.push(Box::new(msvc));
+            Some(sub)
+        } else {
+            None
+        };
         let own = open_pubsub::<EstimateMsg>(node, &names.estimate(id))?;
         let estimate = publisher(&own, "estimate")?;
         keep.push(Box::new(own));
@@ -431,6 +469,7 @@ impl AgentPorts {
             record,
             telemetry,
             final_state,
+            medium,
             _services: keep,
         })
     }

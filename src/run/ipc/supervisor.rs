@@ -16,7 +16,7 @@ use crate::model::weights::{Knowledge, STAGING_DIR, write_atomic};
 use crate::run::coordinator::{AgentStart, Agents, Coordinator, CoordinatorOptions, Gone};
 use crate::run::error::{BackendError, StepError};
 use crate::run::signals::Watch;
-use crate::wire::{AgentCommand, Control, EstimateMsg, Record};
+use crate::wire::{AgentCommand, Control, EstimateMsg, FateMsg, Record};
 
 /// The multi-process backend (docs: [`super`]).
 pub type Supervisor<'p> = Coordinator<'p, LocalAgents>;
@@ -81,7 +81,13 @@ impl LocalAgents {
         // (A killed supervisor's services would block creating this run's.)
         children.sweep_dead_nodes();
         let nodes = Nodes::create(&mp.ipc, "shoal-supervisor", true)?;
-        let ports = SupervisorPorts::create(&nodes, &mp.ipc, &plan.topology, Sizes::new(window))?;
+        let ports = SupervisorPorts::create(
+            &nodes,
+            &mp.ipc,
+            &plan.topology,
+            Sizes::new(window),
+            plan.modems.shared.is_some(),
+        )?;
         let o = &mp.ipc;
         let command = AgentCommand {
             id: 0,
@@ -155,6 +161,10 @@ impl Agents for LocalAgents {
 
     fn replay(&mut self, to: u32, m: EstimateMsg) -> Result<(), BackendError> {
         send(&self.ports.replay[to as usize - 1], m, "replayed estimate")
+    }
+
+    fn medium(&mut self, to: u32, f: FateMsg) -> Result<(), BackendError> {
+        send(&self.ports.medium[to as usize - 1], f, "medium fate")
     }
 
     fn wake(&mut self, id: u32) -> Result<(), BackendError> {

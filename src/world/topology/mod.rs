@@ -55,7 +55,8 @@ use serde::{Deserialize, Serialize};
 pub use generate::Generated;
 
 use crate::check::{Problems, bullet_list, whole_steps};
-use crate::world::channel::{Link, LinkParams, LinksInto};
+use crate::world::channel::{ChannelTable, Link, LinkModel, LinkParams, LinksInto, MODEM_KEYS};
+use crate::world::modem::Medium;
 
 /// The most agents a topology may have (a file's or a generator's).
 pub const MAX_AGENTS: u32 = 10_000;
@@ -206,9 +207,16 @@ fn check_edges(edges: &[Edge], n: u32, key: &str, p: &mut Problems) -> Vec<Vec<I
             ));
         }
         for k in e.unknown.keys() {
-            p.push(format!(
-                "{key}: unknown key `{k}` (an edge takes from, to, weight and the keys of [channel]: model, delay_s, sound_speed_m_s, bitrate_bps, period_s, loss, loss_range_m, loss_range_width_m)"
-            ));
+            if MODEM_KEYS.contains(&k.as_str()) {
+                p.push(format!(
+                    "{key}: `{k}` is a key of the scenario's [channel] only: a vehicle has one modem, whichever edge it speaks on"
+                ));
+            } else {
+                p.push(format!(
+                    "{key}: unknown key `{k}` (an edge takes from, to, weight and the link keys of [channel]: {})",
+                    crate::world::channel::LINK_KEYS
+                ));
+            }
         }
         e.link.check(&key, p);
         if p.0.len() == before {
@@ -456,15 +464,22 @@ impl Topology {
             .map_or(0.0, |x| x.weight)
     }
 
-    /// The links into agent `i` over every epoch, each with the scenario's `defaults`
+    /// The links into agent `i` over every epoch, each with the scenario's `channel` defaults
     /// overridden by the edge's own keys, at step `dt` (the channel of [`crate::world::channel`]).
     /// Errors name the epoch or edge and the key.
     pub fn links_into(
         &self,
         i: u32,
-        defaults: &LinkParams,
+        channel: &ChannelTable,
         dt: f64,
     ) -> Result<LinksInto, Vec<String>> {
+        // The shared medium is acoustic: its links take the acoustic delay model.
+        let mut link = channel.link;
+        if channel.modem.medium() == Medium::Shared && link.model.is_none() {
+            link.model = Some(LinkModel::Acoustic);
+        }
+        let defaults = &link;
+        let bits = channel.modem.message_bits();
         let mut problems = Vec::new();
         let nodes: Vec<u32> = self.in_neighbours(i).iter().map(|(j, _)| *j).collect();
         let mut epoch_starts = Vec::with_capacity(self.epochs.len());
@@ -489,7 +504,7 @@ impl Topology {
                 .iter()
                 .map(|&j| {
                     let x = ep.in_edges[i as usize].iter().find(|x| x.from == j)?;
-                    match Link::resolve(j, i, &x.link.over(defaults), dt, &x.key) {
+                    match Link::resolve(j, i, &x.link.over(defaults), bits, dt, &x.key) {
                         Ok(l) => Some((x.weight, l)),
                         Err(e) => {
                             problems.push(e);
@@ -717,7 +732,11 @@ mod tests {
             period_s: Some(0.2),
             ..Default::default()
         };
-        let into = t.links_into(1, &defaults, 0.1).unwrap();
+        let channel = ChannelTable {
+            link: defaults,
+            ..Default::default()
+        };
+        let into = t.links_into(1, &channel, 0.1).unwrap();
         let (w, l) = into.edges[0][0].unwrap();
         assert_eq!(w, 1.0);
         assert_eq!((l.loss, l.period_steps), (0.25, 2));

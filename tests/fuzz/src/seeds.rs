@@ -27,6 +27,8 @@ fn estimate(node: u32) -> EstimateMsg {
         step: 42,
         node,
         incarnation: 1,
+        sent: 1,
+        _pad: 0,
         chi: [1.0, -2.0, 0.5, 3.0, -0.0, f64::from_bits(1)],
         a,
         position: [10.0, -20.0],

@@ -238,7 +238,8 @@ fn create_services(
     );
     children.sweep_dead_nodes();
     let nodes = Nodes::create(ipc, "shoal-host", false).map_err(ipc_err)?;
-    let ports = SupervisorPorts::create(&nodes, ipc, topology, sizes).map_err(ipc_err)?;
+    // (The shared medium runs on one machine only for now: `Run::new` refuses it here.)
+    let ports = SupervisorPorts::create(&nodes, ipc, topology, sizes, false).map_err(ipc_err)?;
     Ok((children, nodes, ports))
 }
 

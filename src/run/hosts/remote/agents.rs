@@ -18,7 +18,7 @@ use crate::run::error::BackendError;
 use crate::run::hosts::HostsError;
 use crate::run::hosts::guard::{Tally, count};
 use crate::wire::host::Down;
-use crate::wire::{Control, EstimateMsg, Record};
+use crate::wire::{Control, EstimateMsg, FateMsg, Record};
 
 /// How much longer than the grace a host has to report that it stopped its agents.
 const STOP_MARGIN: Duration = Duration::from_secs(3);
@@ -105,6 +105,14 @@ impl Agents for RemoteAgents {
 
     fn replay(&mut self, to: u32, m: EstimateMsg) -> Result<(), BackendError> {
         self.send(self.host_of[to as usize - 1], &Down::Replay { to, m })
+    }
+
+    fn medium(&mut self, _to: u32, _f: FateMsg) -> Result<(), BackendError> {
+        // `Run::new` refuses the shared medium across hosts: its fates do not travel to the
+        // daemons yet.
+        Err(BackendError::Driver(
+            "channel.medium = \"shared\" does not run across hosts yet".into(),
+        ))
     }
 
     fn wake(&mut self, id: u32) -> Result<(), BackendError> {
