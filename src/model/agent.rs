@@ -26,8 +26,8 @@ use crate::model::rbf::{self, Lattice, LatticeSpec, Weights};
 use crate::model::weights::{Knowledge, WindowMean};
 use crate::world::channel::{Links, LinksInto};
 use crate::world::environment::{Environment, EnvironmentConfig};
-use crate::world::modem::Sender;
-use crate::{Mat6, Vec3};
+use crate::world::modem::{Predict, Sender, held_as_sent};
+use crate::{Mat6, Vec3, Vec6};
 
 /// What node j sends at t_k: its estimate, and its true position (x, y), m, which only the
 /// channel's physics reads (range), never an observer.
@@ -55,10 +55,31 @@ impl Message {
     }
 
     /// What a node whose modem is `sender` sends at step k of its `estimate` from
-    /// `position`.
-    pub fn sent_by(sender: &mut Sender, k: u64, estimate: Estimate, position: [f64; 2]) -> Self {
+    /// `position`, its receivers holding what they have with `hold` (its event trigger
+    /// compares with that) over steps of `dt_s`.
+    pub fn sent_by(
+        sender: &mut Sender,
+        k: u64,
+        estimate: Estimate,
+        position: [f64; 2],
+        (hold, dt_s): (NeighbourHold, f64),
+    ) -> Self {
         let mut estimate = estimate;
-        let sent = sender.send(k, estimate.chi.as_mut_slice(), estimate.a.as_mut_slice());
+        let model = |chi: &[f64], a: &[f64], steps: u64| -> [f64; 6] {
+            let a = Mat6::from_column_slice(a);
+            let held = expm(&(a * (steps as f64 * dt_s))) * Vec6::from_column_slice(chi);
+            held.into()
+        };
+        let predict: &Predict<'_> = match hold {
+            NeighbourHold::Zoh => &held_as_sent,
+            NeighbourHold::Model => &model,
+        };
+        let sent = sender.send(
+            k,
+            estimate.chi.as_mut_slice(),
+            estimate.a.as_mut_slice(),
+            predict,
+        );
         Self {
             estimate,
             position,
@@ -66,9 +87,20 @@ impl Message {
         }
     }
 
-    /// Node 0's message at step k through its modem `sender`.
-    pub fn of_leader_by(sender: &mut Sender, k: u64, estimate: Estimate) -> Self {
-        Self::sent_by(sender, k, estimate, [estimate.chi[0], estimate.chi[1]])
+    /// Node 0's message at step k through its modem `sender` (receivers holding with `hold`).
+    pub fn of_leader_by(
+        sender: &mut Sender,
+        k: u64,
+        estimate: Estimate,
+        hold: (NeighbourHold, f64),
+    ) -> Self {
+        Self::sent_by(
+            sender,
+            k,
+            estimate,
+            [estimate.chi[0], estimate.chi[1]],
+            hold,
+        )
     }
 }
 
@@ -414,7 +446,8 @@ impl Agent {
     /// Its modem's message of the current state (once per step: the trigger remembers).
     fn next_message(&mut self) -> Message {
         let position = [self.x.eta.x, self.x.eta.y];
-        Message::sent_by(&mut self.sender, self.step, self.x.est, position)
+        let hold = (self.hold, self.dt);
+        Message::sent_by(&mut self.sender, self.step, self.x.est, position, hold)
     }
 
     /// η(t_k).

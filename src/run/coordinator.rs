@@ -22,6 +22,7 @@ use crate::model::agent::StepReport;
 use crate::model::controller::Mode;
 use crate::model::leader::LeaderTrajectory;
 use crate::model::observer::Estimate;
+use crate::model::observer::NeighbourHold;
 use crate::model::rbf::LatticeSpec;
 use crate::model::weights::Knowledge;
 use crate::output::metrics::{RejectedMessages, RestartRecord};
@@ -173,6 +174,8 @@ struct Leader {
     trajectory: LeaderTrajectory,
     /// Node 0's modem.
     sender: Sender,
+    /// How its receivers hold its messages (its trigger compares with that), and h.
+    hold: (NeighbourHold, f64),
     history: History,
     /// Steps below this are published on `node/0/estimate`.
     published: u64,
@@ -182,7 +185,8 @@ impl Leader {
     fn get(&mut self, s: u64) -> Message {
         while self.history.end() <= s {
             let k = self.trajectory.step();
-            let m = Message::of_leader_by(&mut self.sender, k, self.trajectory.estimate());
+            let est = self.trajectory.estimate();
+            let m = Message::of_leader_by(&mut self.sender, k, est, self.hold);
             self.history.push(k, 0, m);
             self.trajectory.advance();
         }
@@ -341,6 +345,7 @@ impl<'p, A: Agents> Coordinator<'p, A> {
             leader: Leader {
                 trajectory: LeaderTrajectory::of(&s.leader, s.dt_s),
                 sender: plan.modems.senders[0],
+                hold: (s.neighbour_hold, s.dt_s),
                 history: History::default(),
                 published: 0,
             },
@@ -404,7 +409,8 @@ impl<'p, A: Agents> Coordinator<'p, A> {
                 [v[0], v[1]]
             };
             let mut sender = sup.plan.modems.senders[idx + 1];
-            let m = Message::sent_by(&mut sender, 0, Estimate::zero(), position);
+            let hold = (sup.plan.scenario.neighbour_hold, sup.plan.scenario.dt_s);
+            let m = Message::sent_by(&mut sender, 0, Estimate::zero(), position, hold);
             sup.slots[idx].history.push(0, 0, m);
             if sup.kills[idx].first() != Some(&0) {
                 sup.publish_start_estimate(idx, 0, 0, &m)?;
@@ -635,7 +641,8 @@ impl<'p, A: Agents> Coordinator<'p, A> {
                 let inc = a.incarnation + 1;
                 // A fresh modem (it has forgotten what it sent), as the new process's.
                 let mut sender = self.plan.modems.senders[idx + 1];
-                let m = Message::sent_by(&mut sender, b, e, [a.vehicle.0[0], a.vehicle.0[1]]);
+                let hold = (self.plan.scenario.neighbour_hold, self.plan.scenario.dt_s);
+                let m = Message::sent_by(&mut sender, b, e, [a.vehicle.0[0], a.vehicle.0[1]], hold);
                 a.history.truncate_from(b);
                 a.history.push(b, inc, m);
                 if let Life::Down(d) = &mut a.life {

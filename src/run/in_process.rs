@@ -19,6 +19,7 @@ use crate::model::agent::{Agent, AgentError, StepReport};
 use crate::model::controller::Mode;
 use crate::model::leader::LeaderTrajectory;
 use crate::model::observer::Estimate;
+use crate::model::observer::NeighbourHold;
 use crate::model::weights::Knowledge;
 use crate::run::error::{RunError, StepError};
 use crate::world::channel::LinksInto;
@@ -31,6 +32,8 @@ pub struct Lockstep {
     leader: LeaderTrajectory,
     /// Node 0's modem.
     leader_sender: Sender,
+    /// How the receivers hold messages, and h (node 0's trigger compares with that).
+    hold: (NeighbourHold, f64),
     agents: Vec<Agent>,
     /// The links into agent index i − 1 (with the nodes it hears, ascending).
     links: Vec<LinksInto>,
@@ -45,6 +48,7 @@ impl Lockstep {
         Self {
             leader: LeaderTrajectory::of(&plan.scenario.leader, plan.scenario.dt_s),
             leader_sender: plan.modems.senders[0],
+            hold: (plan.scenario.neighbour_hold, plan.scenario.dt_s),
             published: vec![Message::of_leader(Estimate::zero()); agents.len() + 1],
             agents,
             links: plan.links.clone(),
@@ -82,6 +86,7 @@ impl Lockstep {
             &mut sender,
             k,
             self.leader.estimate(),
+            self.hold,
         ));
         current.extend(self.agents.iter().map(Agent::message));
         for &id in ids {
@@ -107,8 +112,12 @@ impl Lockstep {
     /// for t_k. On divergence the step stops at that agent.
     pub fn step(&mut self, mut on_report: impl FnMut(usize, StepReport)) -> Result<(), AgentError> {
         let k = self.leader.step();
-        self.published[0] =
-            Message::of_leader_by(&mut self.leader_sender, k, self.leader.estimate());
+        self.published[0] = Message::of_leader_by(
+            &mut self.leader_sender,
+            k,
+            self.leader.estimate(),
+            self.hold,
+        );
         for (slot, a) in self.published[1..].iter_mut().zip(&self.agents) {
             *slot = a.message();
         }

@@ -31,6 +31,7 @@ use crate::model::agent::Message;
 use crate::model::agent::StepReport;
 use crate::model::controller::Mode;
 use crate::model::leader::LeaderTrajectory;
+use crate::model::observer::NeighbourHold;
 use crate::model::weights::Knowledge;
 use crate::output::FinalAgent;
 use crate::output::memory::Memory;
@@ -135,6 +136,8 @@ pub struct Loop {
     leader: LeaderTrajectory,
     /// Node 0's modem: whether the leader's message of a step went out.
     leader_sender: Sender,
+    /// How the receivers hold messages, and h (the trigger compares with that).
+    hold: (NeighbourHold, f64),
     /// The shared medium (`[channel] medium = "shared"`): the ocean, deciding every
     /// message's fate from the true positions and who transmitted (decision B29).
     medium: Option<Medium>,
@@ -167,6 +170,7 @@ impl Loop {
             recorder: Some(recorder),
             leader: LeaderTrajectory::of(&s.leader, s.dt_s),
             leader_sender: plan.modems.senders[0],
+            hold: (s.neighbour_hold, s.dt_s),
             medium,
             next: 0,
             steps: s.steps(),
@@ -215,8 +219,13 @@ impl Loop {
             rec.restarted(k, restarts);
         }
         let chi0 = *self.leader.state();
-        let leader_sent =
-            Message::of_leader_by(&mut self.leader_sender, k, self.leader.estimate()).sent;
+        let leader_sent = Message::of_leader_by(
+            &mut self.leader_sender,
+            k,
+            self.leader.estimate(),
+            self.hold,
+        )
+        .sent;
         rec.step(k, step.reports, &chi0, leader_sent)?;
         if let Some(m) = self.medium.as_mut() {
             m.positions[0] = [chi0[0], chi0[1]];

@@ -15,10 +15,13 @@
 //! estimate. A value that is not finite is sent as it is (the run stops on it anyway).
 //!
 //! **Event-triggered sending** (`event_threshold`, `max_silence_s`): at each chance to send,
-//! the vehicle sends only if some of the 42 values has moved by more than the threshold since
-//! the estimate it last sent, or if it has been silent for `max_silence_s` or longer; the
+//! the vehicle sends only if what its receivers hold of it is off by more than the threshold
+//! in some of the 42 values, or if it has been silent for `max_silence_s` or longer; the
 //! first chance after the start (or a restart: a modem that restarts has forgotten what it
-//! sent) always sends. Receivers keep holding what they have (the `model` hold propagates it).
+//! sent) always sends. What the receivers hold is the last message sent, as they hold it: with
+//! `neighbour_hold = "zoh"` its values, with `"model"` its χ̂ propagated by its Â to now
+//! (e^{Â(t − t_s)} χ̂(t_s), the caller's `predict`) and its Â; so under the model hold a
+//! vehicle whose estimate follows its own model stays silent.
 //!
 //! **Schedules** on the shared medium (on the per-link medium a link's chances are its
 //! `period_s`, as before), each vehicle with its period P (a whole number of steps) and its
@@ -130,6 +133,15 @@ fn quantize(group: &mut [f64]) {
     }
 }
 
+/// What a receiver holds of a message's χ̂ (`chi`, `a`) some steps after it was sent
+/// ([`Trigger::decide`]).
+pub type Predict<'a> = dyn Fn(&[f64], &[f64], u64) -> [f64; 6] + 'a;
+
+/// The zero-order hold's [`Predict`]: the values as they arrived.
+pub fn held_as_sent(chi: &[f64], _a: &[f64], _steps: u64) -> [f64; 6] {
+    std::array::from_fn(|i| chi[i])
+}
+
 /// The event trigger of one sender (module docs).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Trigger {
@@ -151,16 +163,16 @@ impl Trigger {
     }
 
     /// At a chance to send at step k with these values: whether to send (and if so,
-    /// remembers them).
-    pub fn decide(&mut self, k: u64, chi: &[f64], a: &[f64]) -> bool {
+    /// remembers them). `predict(chi, a, steps)` is the χ̂ a receiver holds `steps` steps
+    /// after a message of (`chi`, `a`) (module docs).
+    pub fn decide(&mut self, k: u64, chi: &[f64], a: &[f64], predict: &Predict<'_>) -> bool {
         let send = match (&self.last, self.threshold) {
             (None, _) | (_, None) => true,
             (Some((at, last)), Some(threshold)) => {
-                let moved = chi
-                    .iter()
-                    .chain(a)
-                    .zip(last)
-                    .any(|(v, l)| !((v - l).abs() <= threshold));
+                let held = predict(&last[..6], &last[6..], k - at);
+                let far = |v: &f64, l: &f64| !((v - l).abs() <= threshold);
+                let moved = chi.iter().zip(&held).any(|(v, l)| far(v, l))
+                    || a.iter().zip(&last[6..]).any(|(v, l)| far(v, l));
                 moved || self.max_silence_steps.is_some_and(|m| k - at >= m)
             }
         };
@@ -324,9 +336,10 @@ impl Sender {
     }
 
     /// Step k with the estimate's values `chi`, `a`: whether it sends, the values decoded
-    /// in place when it does (the receivers' view; unchanged when it does not).
-    pub fn send(&mut self, k: u64, chi: &mut [f64], a: &mut [f64]) -> bool {
-        let sent = self.chances.at(k) && self.trigger.decide(k, chi, a);
+    /// in place when it does (the receivers' view; unchanged when it does not); `predict` is
+    /// what its receivers hold of a message ([`Trigger::decide`]).
+    pub fn send(&mut self, k: u64, chi: &mut [f64], a: &mut [f64], predict: &Predict<'_>) -> bool {
+        let sent = self.chances.at(k) && self.trigger.decide(k, chi, a, predict);
         if sent {
             self.encoding.apply(chi, a);
         }
@@ -369,8 +382,9 @@ pub struct ModemParams {
     /// Default 0 (the per-link model's 2688 bits).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub header_bits: Option<u32>,
-    /// Send only when some value of the estimate has moved by more than this since the
-    /// last message sent, ≥ 0. Default: send at every chance.
+    /// Send only when what the receivers hold of it (the last message sent, propagated by
+    /// the model hold) is off by more than this in some value, ≥ 0. Default: send at every
+    /// chance.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub event_threshold: Option<f64>,
     /// With `event_threshold`: send anyway after this long a silence, s (a whole number of
@@ -579,30 +593,70 @@ mod tests {
         assert!((chi[3] - 1.0).abs() <= 100.0 / 65534.0);
     }
 
+    impl Trigger {
+        fn decide_zoh(&mut self, k: u64, chi: &[f64], a: &[f64]) -> bool {
+            self.decide(k, chi, a, &held_as_sent)
+        }
+    }
+
+    #[test]
+    fn the_trigger_under_the_model_hold_compares_with_what_the_receivers_predict() {
+        // A receiver predicts x(t) = x_s + 0.1 (t − t_s) per step: a vehicle moving so is
+        // never off, one that stops is off after 0.5 / 0.1 = 5 steps (threshold 0.45).
+        let predict = |chi: &[f64], _a: &[f64], steps: u64| -> [f64; 6] {
+            std::array::from_fn(|i| {
+                if i == 0 {
+                    chi[0] + 0.1 * steps as f64
+                } else {
+                    chi[i]
+                }
+            })
+        };
+        let a = [0.0; 36];
+        let mut t = Trigger::new(Some(0.45), None);
+        assert!(t.decide(0, &[0.0; 6], &a, &predict));
+        for k in 1..20 {
+            let x = 0.1 * k as f64;
+            assert!(
+                !t.decide(k, &[x, 0.0, 0.0, 0.0, 0.0, 0.0], &a, &predict),
+                "{k}"
+            );
+        }
+        // It stops at 1.9: the prediction runs on.
+        let stopped = [1.9, 0.0, 0.0, 0.0, 0.0, 0.0];
+        let sends: Vec<u64> = (20..30)
+            .filter(|&k| t.decide(k, &stopped, &a, &predict))
+            .collect();
+        assert_eq!(sends, vec![24, 29]);
+    }
+
     #[test]
     fn the_trigger_sends_on_a_move_or_after_the_silence() {
         let mut t = Trigger::new(Some(0.1), Some(10));
         let a = [0.0; 36];
-        assert!(t.decide(0, &[0.0; 6], &a), "the first chance sends");
-        assert!(!t.decide(1, &[0.05, 0.0, 0.0, 0.0, 0.0, 0.0], &a));
+        assert!(t.decide_zoh(0, &[0.0; 6], &a), "the first chance sends");
+        assert!(!t.decide_zoh(1, &[0.05, 0.0, 0.0, 0.0, 0.0, 0.0], &a));
         assert!(
-            t.decide(2, &[0.15, 0.0, 0.0, 0.0, 0.0, 0.0], &a),
+            t.decide_zoh(2, &[0.15, 0.0, 0.0, 0.0, 0.0, 0.0], &a),
             "moved 0.15"
         );
         for k in 3..12 {
-            assert!(!t.decide(k, &[0.15, 0.0, 0.0, 0.0, 0.0, 0.0], &a), "{k}");
+            assert!(
+                !t.decide_zoh(k, &[0.15, 0.0, 0.0, 0.0, 0.0, 0.0], &a),
+                "{k}"
+            );
         }
         assert!(
-            t.decide(12, &[0.15, 0.0, 0.0, 0.0, 0.0, 0.0], &a),
+            t.decide_zoh(12, &[0.15, 0.0, 0.0, 0.0, 0.0, 0.0], &a),
             "10 steps of silence"
         );
         t.restart();
         assert!(
-            t.decide(13, &[0.15, 0.0, 0.0, 0.0, 0.0, 0.0], &a),
+            t.decide_zoh(13, &[0.15, 0.0, 0.0, 0.0, 0.0, 0.0], &a),
             "a restarted modem sends"
         );
         let mut every = Trigger::new(None, None);
-        assert!((0..5).all(|k| every.decide(k, &[0.0; 6], &a)));
+        assert!((0..5).all(|k| every.decide_zoh(k, &[0.0; 6], &a)));
     }
 
     #[test]
