@@ -296,7 +296,8 @@ pub struct Coordinator<'p, A: Agents> {
     done: bool,
     /// On the shared medium: the last round sent to agent index i − 1, its fates and its
     /// end, replayed to a restarted process (the only round it may miss: the next needs its
-    /// own record).
+    /// own record; an earlier one has nothing for it, whose every message is from its
+    /// boundary on).
     last_round: Vec<Vec<FateMsg>>,
 }
 
@@ -963,19 +964,30 @@ impl<A: Agents> Stepper for Coordinator<'_, A> {
         })
     }
 
-    fn medium(&mut self, decisions: &[crate::world::medium::Decision]) -> Result<(), StepError> {
+    fn medium(
+        &mut self,
+        decisions: &[crate::world::medium::Decision],
+        horizons: &[u64],
+    ) -> Result<(), StepError> {
         // Round k: the step just handed on. Every agent gets its fates and the round's end
-        // (it waits for that before step k + 1), and is woken.
+        // with the last step it may take before the next (it waits for that), and is woken;
+        // an agent with no fate whose horizon did not move is sent nothing.
         let k = self.next - 1;
-        for r in &mut self.last_round {
-            r.clear();
-        }
+        let mut fates: Vec<Vec<FateMsg>> = vec![Vec::new(); self.last_round.len()];
         for d in decisions {
-            self.last_round[d.to as usize - 1].push(FateMsg::of(k, d));
+            fates[d.to as usize - 1].push(FateMsg::of(k, d));
         }
-        for idx in 0..self.last_round.len() {
+        for (idx, mut round) in fates.into_iter().enumerate() {
             let id = idx as u32 + 1;
-            self.last_round[idx].push(FateMsg::end(k));
+            let horizon = horizons[idx];
+            let moved = self.last_round[idx]
+                .last()
+                .is_none_or(|end| horizon > end.arrival);
+            if round.is_empty() && !moved {
+                continue;
+            }
+            round.push(FateMsg::end(k, horizon));
+            self.last_round[idx] = round;
             if matches!(self.slots[idx].life, Life::Down(_)) {
                 // Its new process gets the round when it is ready (replay_to).
                 continue;

@@ -235,7 +235,7 @@ impl Stepper for InProcess {
         })
     }
 
-    fn medium(&mut self, decisions: &[Decision]) -> Result<(), StepError> {
+    fn medium(&mut self, decisions: &[Decision], _horizons: &[u64]) -> Result<(), StepError> {
         for d in decisions {
             self.lockstep.agents[d.to as usize - 1].medium(d.from, d.step, d.fate.arrival());
         }

@@ -73,8 +73,9 @@ pub trait Stepper {
     fn step(&mut self, k: u64) -> Result<StepOutput<'_>, StepError>;
     /// After step k, on the shared medium: the fates of the messages that arrive by step
     /// k + 1 ([`crate::world::medium::Ocean::decide`]), for each receiving agent before its
-    /// step k + 1 (by receiver, then as decided).
-    fn medium(&mut self, decisions: &[Decision]) -> Result<(), StepError>;
+    /// step k + 1 (by receiver, then as decided), and for each agent (index i − 1) the last
+    /// step it may take before the next round ([`crate::world::medium::Ocean::horizon`]).
+    fn medium(&mut self, decisions: &[Decision], horizons: &[u64]) -> Result<(), StepError>;
     /// After the last step: every agent's final state, in id order.
     fn finish(&mut self) -> Result<Vec<Final>, StepError>;
     /// After [`Stepper::finish`]: the messages the backend refused, where it authenticates
@@ -153,6 +154,7 @@ struct Medium {
     modems: Modems,
     positions: Vec<[f64; 2]>,
     sent: Vec<bool>,
+    horizons: Vec<u64>,
 }
 
 impl Loop {
@@ -165,6 +167,7 @@ impl Loop {
             modems: plan.modems.clone(),
             positions: vec![[0.0; 2]; n + 1],
             sent: vec![false; n + 1],
+            horizons: Vec::with_capacity(n),
         });
         Self {
             recorder: Some(recorder),
@@ -238,7 +241,12 @@ impl Loop {
             m.ocean.transmit(k, &txs, &m.positions);
             let decisions = m.ocean.decide((k + 1) as f64 * self.dt);
             rec.medium(k, &txs, &decisions)?;
-            backend.medium(&decisions)?;
+            m.horizons.clear();
+            for to in 1..=m.positions.len() as u32 - 1 {
+                let h = m.ocean.horizon(to, k, |j| m.modems.next_chance(j, k));
+                m.horizons.push(h);
+            }
+            backend.medium(&decisions, &m.horizons)?;
         }
         rec.end_step();
         self.leader.advance();

@@ -345,8 +345,9 @@ impl Telemetry {
 /// One message of the shared medium to one agent (decision B29):
 /// `shoal/<run-id>/agent/<i>/medium`, type name `shoal::Fate`. After the loop has taken step
 /// k, the supervisor sends agent i the fate of every message it decided for i then (kind
-/// [`fate_kind::FATE`]), then the end of round k ([`fate_kind::END`]): the agent may take
-/// step k + 1 once it has the end of round k.
+/// [`fate_kind::FATE`]), then the end of round k ([`fate_kind::END`]) with the last step the
+/// agent may take before it needs another round (in `arrival`: at least k + 1, and more when
+/// nothing it hears can arrive sooner, [`crate::world::medium::Ocean::horizon`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
 #[repr(C)]
 #[type_name("shoal::Fate")]
@@ -355,7 +356,8 @@ pub struct FateMsg {
     pub round: u64,
     /// The message's send step.
     pub step: u64,
-    /// The step it is used from, or [`FateMsg::LOST`].
+    /// The step it is used from, or [`FateMsg::LOST`]; of an end, the last step the agent
+    /// may take.
     pub arrival: u64,
     /// The sender.
     pub from: u32,
@@ -386,12 +388,12 @@ impl FateMsg {
         }
     }
 
-    /// The end of round k.
-    pub fn end(k: u64) -> Self {
+    /// The end of round k: the agent may take the steps up to `horizon`.
+    pub fn end(k: u64, horizon: u64) -> Self {
         Self {
             round: k,
             step: 0,
-            arrival: 0,
+            arrival: horizon,
             from: 0,
             kind: fate_kind::END,
         }

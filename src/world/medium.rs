@@ -329,6 +329,30 @@ impl Ocean {
         }
     }
 
+    /// After [`Ocean::decide`] of step k: the last step agent `to` may take before it needs
+    /// another round (a lookahead, B29). Every fate it needs up to there is decided: each
+    /// reception on its edges not decided yet is used from a later step, and so is anything
+    /// its in-neighbours may still send, whose first chance after k (`next_start_s(j)`, with
+    /// airtime `airtime_s(j)`) cannot be used before its start plus its airtime and delay.
+    pub fn horizon(&self, to: u32, k: u64, next: impl Fn(u32) -> Option<(f64, f64)>) -> u64 {
+        let idx = to as usize - 1;
+        let mut first = u64::MAX;
+        for r in &self.receptions[idx] {
+            if r.pending {
+                first = first.min(r.arrival);
+            }
+        }
+        for &j in &self.into[idx].nodes {
+            if let Some((start_s, airtime_s)) = next(j) {
+                let s = (start_s / self.dt + 1e-9).floor().max(0.0) as u64;
+                let d = start_s - s as f64 * self.dt + airtime_s + self.cfg.delay_s;
+                first = first.min(s + (d / self.dt - 1e-9).ceil().max(0.0) as u64);
+            }
+        }
+        // At least the next step (round k decides everything used by k + 1).
+        first.saturating_sub(1).max(k + 1)
+    }
+
     /// The fates of every asked-for reception that has ended by `until_s` (call with
     /// t_{k+1} after [`Ocean::transmit`] of step k), by receiver, then in the order the
     /// transmissions were handed in.
@@ -423,6 +447,16 @@ impl Modems {
     /// Whether every node sends as today's per-link channel does (every step, f64 values).
     pub fn is_plain(&self) -> bool {
         self.shared.is_none() && self.senders.iter().all(|s| *s == Sender::plain())
+    }
+
+    /// Node `node`'s first chance after step k on the shared medium: (its start, its
+    /// airtime), s (`None`: it never sends).
+    pub fn next_chance(&self, node: u32, k: u64) -> Option<(f64, f64)> {
+        let (_, _, airtime_s) = self.airtime.get(node as usize).copied().flatten()?;
+        match self.senders[node as usize].chances() {
+            Chances::Scheduled(s) => Some((s.next_after(k), airtime_s)),
+            _ => None,
+        }
     }
 
     /// The transmissions of send step k (ascending node), for [`Ocean::transmit`], given
@@ -764,6 +798,66 @@ mod tests {
         // Every one of the 100 frames: 11 transmissions, each to the other 10 agents (the
         // beacon to all 10, a vehicle to 9).
         assert_eq!(received, 100 * (10 + 10 * 9));
+    }
+
+    #[test]
+    fn no_fate_decided_later_is_used_within_a_horizon_given_earlier() {
+        // Five agents and the beacon on ALOHA, moving; after every round each agent is told
+        // how far it may go: every fate decided in a later round must arrive after that.
+        let dt = 0.1;
+        let n = 5;
+        let period = 1.0;
+        let airtime = 0.15;
+        let into = complete(n, dt);
+        let modems = Modems {
+            senders: (0..=n)
+                .map(|j| {
+                    crate::world::modem::Sender::new(
+                        crate::world::modem::Encoding::F64,
+                        crate::world::modem::Trigger::new(None, None),
+                        Chances::Scheduled(Schedule::aloha(j, period, airtime, 5, dt)),
+                    )
+                })
+                .collect(),
+            airtime: vec![Some((750, 5000.0, airtime)); n as usize + 1],
+            shared: Some(cfg()),
+        };
+        let mut o = Ocean::new(cfg(), into, 5, dt);
+        let mut given: Vec<u64> = vec![0; n as usize];
+        let (mut used, mut ahead) = (0, 0);
+        for k in 0..3000_u64 {
+            let t = k as f64 * dt;
+            let pos: Vec<[f64; 2]> = (0..=n)
+                .map(|j| {
+                    [
+                        300.0 * libm::cos(f64::from(j) + t * 0.05),
+                        200.0 * libm::sin(t * 0.1),
+                    ]
+                })
+                .collect();
+            let txs = modems.transmissions(k, &vec![true; n as usize + 1]);
+            o.transmit(k, &txs, &pos);
+            for d in o.decide((k + 1) as f64 * dt) {
+                if let Fate::Arrives(m) = d.fate {
+                    assert!(
+                        m > given[d.to as usize - 1],
+                        "{d:?} within {given:?} at {k}"
+                    );
+                    used += 1;
+                }
+            }
+            for to in 1..=n {
+                let h = o.horizon(to, k, |j| modems.next_chance(j, k));
+                assert!(h > k, "at least the next step");
+                ahead += h - k;
+                given[to as usize - 1] = given[to as usize - 1].max(h);
+            }
+        }
+        assert!(used > 1000, "{used}");
+        // The lookahead is worth having even here, where each agent hears five nodes that
+        // speak every ten steps: more than the one step a round always gives, on average.
+        let mean = ahead as f64 / (3000.0 * f64::from(n));
+        assert!(mean > 1.5, "{mean}");
     }
 
     #[test]

@@ -280,6 +280,20 @@ impl Schedule {
             .map(|q| (q, self.start_s(q)))
             .find(|&(_, s)| self.step_of(s) == k)
     }
+
+    /// The start of its first transmission whose send step is after k, s.
+    pub fn next_after(&self, k: u64) -> f64 {
+        let t = (k + 1) as f64 * self.dt;
+        let mut p = (t / self.period_s + 1e-9).floor() as u64;
+        p = p.saturating_sub(1);
+        loop {
+            let s = self.start_s(p);
+            if self.step_of(s) > k {
+                return s;
+            }
+            p += 1;
+        }
+    }
 }
 
 /// When a node has a chance to send.

@@ -200,8 +200,12 @@ impl<C: Commands> Stepper for Driven<'_, C> {
         self.backend.step(k)
     }
 
-    fn medium(&mut self, decisions: &[crate::world::medium::Decision]) -> Result<(), StepError> {
-        self.backend.medium(decisions)
+    fn medium(
+        &mut self,
+        decisions: &[crate::world::medium::Decision],
+        horizons: &[u64],
+    ) -> Result<(), StepError> {
+        self.backend.medium(decisions, horizons)
     }
 
     fn finish(&mut self) -> Result<Vec<Final>, StepError> {

@@ -241,7 +241,7 @@ pub fn run_agent_process(cmd: &AgentCommand) -> Result<(), AgentProcessError> {
         position,
         hears,
         control: None,
-        medium_round: None,
+        clear_through: 0,
         k: start,
         steps: s.steps(),
         stop_at,
@@ -287,8 +287,8 @@ struct Process<'a> {
     position: Vec<Option<usize>>,
     hears: Vec<(u32, f64)>,
     control: Option<Control>,
-    /// On the shared medium: the last round of fates it has all of.
-    medium_round: Option<u64>,
+    /// On the shared medium: the last step it may take with the fates it has.
+    clear_through: u64,
     /// Its boundary: the next step.
     k: u64,
     steps: u64,
@@ -351,16 +351,17 @@ impl Process<'_> {
                 let f: FateMsg = *f;
                 match f.kind {
                     fate_kind::FATE => self.agent.medium(f.from, f.step, f.arrival()),
-                    _ => self.medium_round = Some(f.round),
+                    _ => self.clear_through = self.clear_through.max(f.arrival),
                 }
             }
         }
         Ok(())
     }
 
-    /// Whether it has the shared medium's fates for step k (round k − 1), or needs none.
+    /// Whether it has the shared medium's fates for step k (a round's end allows it), or
+    /// needs none.
     fn fates_in(&self) -> bool {
-        self.p.medium.is_none() || self.k == 0 || self.medium_round >= Some(self.k - 1)
+        self.p.medium.is_none() || self.k == 0 || self.k <= self.clear_through
     }
 
     /// Whether every in-neighbour's estimate for step k is there (then in `held`).
@@ -469,12 +470,14 @@ impl Process<'_> {
             }
         }
         // The supervisor takes records in batches: it needs waking only to move the frontier
-        // on (half a window before it) and at the end; on the shared medium at every step
-        // (its next round of fates waits for this record).
+        // on (half a window before it) and at the end; on the shared medium also when this
+        // agent has no fates for its next step (the round it waits for needs the records of
+        // every agent, which the supervisor then takes all of; notifying at every step cost
+        // as much wall and more CPU, BENCHMARKS.md).
         if k == self.steps
             || k + self.half_window == frontier
             || k + 1 >= frontier
-            || self.p.medium.is_some()
+            || (self.p.medium.is_some() && k + 1 > self.clear_through)
         {
             self.notify_supervisor()?;
         }
