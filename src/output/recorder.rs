@@ -254,11 +254,19 @@ impl Recorder {
         transmissions: &[crate::world::medium::Transmission],
         decisions: &[crate::world::medium::Decision],
     ) -> Result<(), OutputError> {
-        self.monitor.decide(decisions);
+        for d in decisions {
+            self.monitor.decide(d.to, d.from, d.step, d.fate.arrival());
+        }
         if transmissions.is_empty() && decisions.is_empty() {
             return Ok(());
         }
         self.each_sink(|s| s.medium(k, transmissions, decisions))
+    }
+
+    /// Every node's true (x, y) at t_k of the last [`Recorder::step`] and whether its t_k
+    /// message went out (index = node, 0 the leader): the shared medium's input.
+    pub fn nodes(&self) -> (&[[f64; 2]], &[bool]) {
+        (&self.positions, &self.sent)
     }
 
     /// Step k: every agent's report for t_k (index = id − 1), the leader's χ₀(t_k) and

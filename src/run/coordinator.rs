@@ -955,19 +955,22 @@ impl<A: Agents> Stepper for Coordinator<'_, A> {
             self.reports
                 .push(a.queue.pop_front().expect("every record of step k is in"));
         }
+        // (Before the prune: the leader's message of k is kept until k is handed on.)
+        let leader_sent = self.leader.get(k).sent;
         self.next = k + 1;
         self.prune();
         self.advance_frontier()?;
         Ok(StepOutput {
             restarts: self.restarts.remove(&k).unwrap_or_default(),
             reports: &self.reports,
+            leader_sent,
         })
     }
 
     fn medium(
         &mut self,
         decisions: &[crate::world::medium::Decision],
-        horizons: &[u64],
+        horizon: &dyn Fn(u32) -> u64,
     ) -> Result<(), StepError> {
         // Round k: the step just handed on. Every agent gets its fates and the round's end
         // with the last step it may take before the next (it waits for that), and is woken;
@@ -979,7 +982,7 @@ impl<A: Agents> Stepper for Coordinator<'_, A> {
         }
         for (idx, mut round) in fates.into_iter().enumerate() {
             let id = idx as u32 + 1;
-            let horizon = horizons[idx];
+            let horizon = horizon(id);
             let moved = self.last_round[idx]
                 .last()
                 .is_none_or(|end| horizon > end.arrival);

@@ -232,10 +232,15 @@ impl Stepper for InProcess {
         Ok(StepOutput {
             restarts,
             reports: &self.reports,
+            leader_sent: self.lockstep.published[0].sent,
         })
     }
 
-    fn medium(&mut self, decisions: &[Decision], _horizons: &[u64]) -> Result<(), StepError> {
+    fn medium(
+        &mut self,
+        decisions: &[Decision],
+        _horizon: &dyn Fn(u32) -> u64,
+    ) -> Result<(), StepError> {
         for d in decisions {
             self.lockstep.agents[d.to as usize - 1].medium(d.from, d.step, d.fate.arrival());
         }

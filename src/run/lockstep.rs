@@ -27,11 +27,9 @@
 use super::signals::Watch;
 use crate::config::faults::Reason;
 use crate::config::plan::Plan;
-use crate::model::agent::Message;
 use crate::model::agent::StepReport;
 use crate::model::controller::Mode;
 use crate::model::leader::LeaderTrajectory;
-use crate::model::observer::NeighbourHold;
 use crate::model::weights::Knowledge;
 use crate::output::FinalAgent;
 use crate::output::memory::Memory;
@@ -39,7 +37,6 @@ use crate::output::metrics::{RejectedMessages, RestartRecord, Summary};
 use crate::output::recorder::Recorder;
 use crate::run::error::{Interrupted, StepError};
 use crate::world::medium::{Decision, Modems, Ocean};
-use crate::world::modem::Sender;
 
 /// What a backend delivers for step k.
 #[derive(Debug)]
@@ -48,6 +45,8 @@ pub struct StepOutput<'a> {
     pub restarts: Vec<RestartRecord>,
     /// Every agent's report for step k, index = agent id − 1.
     pub reports: &'a [StepReport],
+    /// Whether node 0's message of t_k went out ([`crate::model::agent::Message::sent`]).
+    pub leader_sent: bool,
 }
 
 /// An agent at the end of a run.
@@ -73,9 +72,14 @@ pub trait Stepper {
     fn step(&mut self, k: u64) -> Result<StepOutput<'_>, StepError>;
     /// After step k, on the shared medium: the fates of the messages that arrive by step
     /// k + 1 ([`crate::world::medium::Ocean::decide`]), for each receiving agent before its
-    /// step k + 1 (by receiver, then as decided), and for each agent (index i − 1) the last
-    /// step it may take before the next round ([`crate::world::medium::Ocean::horizon`]).
-    fn medium(&mut self, decisions: &[Decision], horizons: &[u64]) -> Result<(), StepError>;
+    /// step k + 1 (by receiver, then as decided), and `horizon(i)`, the last step agent i may
+    /// take before the next round ([`crate::world::medium::Ocean::horizon`], computed only
+    /// when asked: a backend whose agents cannot run ahead needs none).
+    fn medium(
+        &mut self,
+        decisions: &[Decision],
+        horizon: &dyn Fn(u32) -> u64,
+    ) -> Result<(), StepError>;
     /// After the last step: every agent's final state, in id order.
     fn finish(&mut self) -> Result<Vec<Final>, StepError>;
     /// After [`Stepper::finish`]: the messages the backend refused, where it authenticates
@@ -135,10 +139,6 @@ pub struct Completed {
 pub struct Loop {
     recorder: Option<Recorder>,
     leader: LeaderTrajectory,
-    /// Node 0's modem: whether the leader's message of a step went out.
-    leader_sender: Sender,
-    /// How the receivers hold messages, and h (the trigger compares with that).
-    hold: (NeighbourHold, f64),
     /// The shared medium (`[channel] medium = "shared"`): the ocean, deciding every
     /// message's fate from the true positions and who transmitted (decision B29).
     medium: Option<Medium>,
@@ -152,39 +152,25 @@ pub struct Loop {
 struct Medium {
     ocean: Ocean,
     modems: Modems,
-    positions: Vec<[f64; 2]>,
-    sent: Vec<bool>,
-    horizons: Vec<u64>,
 }
 
 impl Loop {
     /// The loop of `plan` at step 0, recording into `recorder`, stopped by `watch`.
     pub fn new(plan: &Plan, recorder: Recorder, watch: Watch) -> Self {
         let s = &plan.scenario;
-        let n = plan.links.len();
         let medium = plan.modems.shared.map(|cfg| Medium {
             ocean: Ocean::new(cfg, plan.links.clone(), s.seed, s.dt_s),
             modems: plan.modems.clone(),
-            positions: vec![[0.0; 2]; n + 1],
-            sent: vec![false; n + 1],
-            horizons: Vec::with_capacity(n),
         });
         Self {
             recorder: Some(recorder),
             leader: LeaderTrajectory::of(&s.leader, s.dt_s),
-            leader_sender: plan.modems.senders[0],
-            hold: (s.neighbour_hold, s.dt_s),
             medium,
             next: 0,
             steps: s.steps(),
             dt: s.dt_s,
             watch,
         }
-    }
-
-    /// The shared medium's ocean, if the run has one.
-    pub fn ocean(&self) -> Option<&Ocean> {
-        self.medium.as_ref().map(|m| &m.ocean)
     }
 
     /// The next step k to take (`steps()` when every step is taken).
@@ -222,31 +208,17 @@ impl Loop {
             rec.restarted(k, restarts);
         }
         let chi0 = *self.leader.state();
-        let leader_sent = Message::of_leader_by(
-            &mut self.leader_sender,
-            k,
-            self.leader.estimate(),
-            self.hold,
-        )
-        .sent;
-        rec.step(k, step.reports, &chi0, leader_sent)?;
+        rec.step(k, step.reports, &chi0, step.leader_sent)?;
         if let Some(m) = self.medium.as_mut() {
-            m.positions[0] = [chi0[0], chi0[1]];
-            m.sent[0] = leader_sent;
-            for (idx, r) in step.reports.iter().enumerate() {
-                m.positions[idx + 1] = [r.eta.x, r.eta.y];
-                m.sent[idx + 1] = r.sent;
-            }
-            let txs = m.modems.transmissions(k, &m.sent);
-            m.ocean.transmit(k, &txs, &m.positions);
+            let (positions, sent) = rec.nodes();
+            let txs = m.modems.transmissions(k, sent);
+            m.ocean.transmit(k, &txs, positions);
             let decisions = m.ocean.decide((k + 1) as f64 * self.dt);
             rec.medium(k, &txs, &decisions)?;
-            m.horizons.clear();
-            for to in 1..=m.positions.len() as u32 - 1 {
-                let h = m.ocean.horizon(to, k, |j| m.modems.next_chance(j, k));
-                m.horizons.push(h);
-            }
-            backend.medium(&decisions, &m.horizons)?;
+            let (ocean, modems) = (&m.ocean, &m.modems);
+            backend.medium(&decisions, &|to| {
+                ocean.horizon(to, k, |j| modems.next_chance(j, k))
+            })?;
         }
         rec.end_step();
         self.leader.advance();

@@ -764,11 +764,10 @@ impl Monitor {
         self.links[idx].restart();
     }
 
-    /// The shared medium's fates, as the agents are told them.
-    pub fn decide(&mut self, decisions: &[crate::world::medium::Decision]) {
-        for d in decisions {
-            self.links[d.to as usize - 1].decide(d.from, d.step, d.fate.arrival());
-        }
+    /// The shared medium's fate of the message node `from` sent at `step` to agent `to`
+    /// (`Some(m)`: used from step m; `None`: lost), as the agent is told it.
+    pub fn decide(&mut self, to: u32, from: u32, step: u64, arrival: Option<u64>) {
+        self.links[to as usize - 1].decide(from, step, arrival);
     }
 
     /// Step k, with every node's true (x, y) at t_k and whether its t_k message went out

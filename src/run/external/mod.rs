@@ -203,9 +203,9 @@ impl<C: Commands> Stepper for Driven<'_, C> {
     fn medium(
         &mut self,
         decisions: &[crate::world::medium::Decision],
-        horizons: &[u64],
+        horizon: &dyn Fn(u32) -> u64,
     ) -> Result<(), StepError> {
-        self.backend.medium(decisions, horizons)
+        self.backend.medium(decisions, horizon)
     }
 
     fn finish(&mut self) -> Result<Vec<Final>, StepError> {
