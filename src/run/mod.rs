@@ -141,12 +141,6 @@ impl Run {
                 law.name()
             )));
         }
-        #[cfg(feature = "hosts")]
-        if plan.modems.shared.is_some() && matches!(backend, Backend::MultiHost(_)) {
-            return Err(RunError::usage(
-                "channel.medium = \"shared\" runs in-process and multi-process, not across hosts yet (its fates do not travel to the host daemons)",
-            ));
-        }
         if outputs.live.is_some() && !crate::features::LIVE {
             return Err(
                 OutputError::Unsupported(crate::features::missing("--foxglove", "live")).into(),

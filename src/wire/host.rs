@@ -16,6 +16,7 @@
 //! | 19 | [`Down::Estimates`] | from host u32, to u32, list of [`EstimateMsg`] (from another host) |
 //! | 20 | [`Down::End`] | — |
 //! | 21 | [`Down::Adopt`] | lost host u32, host of every agent (list of u32), W̄ files (list of agent u32 + bytes) |
+//! | 22 | [`Down::Medium`] | to u32, list of [`FateMsg`] (then a wakeup) |
 //! | 30 | [`Up::Records`] | list of (agent u32, [`Record`]) |
 //! | 31 | [`Up::Final`] | agent u32, state f64 list, peak RSS KiB u64 (0: unknown), W̄ file bytes (empty: none) |
 //! | 32 | [`Up::Exited`] | agent u32, how u8 (0 status, 1 bad input, 2 diverged, 3 killed), code i32 as u32 (−1: none) |
@@ -34,7 +35,7 @@
 //! and a refusal of a plan that did not open travel as they are in a run without one.
 
 use super::net::{DecodeError, Reader, Writer};
-use super::{Control, EstimateMsg, Record, Rejoin};
+use super::{Control, EstimateMsg, FateMsg, Record, Rejoin};
 use crate::exit::AgentExit;
 use crate::model::observer::Estimate;
 use crate::{Mat6, Vec6};
@@ -98,6 +99,14 @@ pub enum Down {
         host_of: Vec<u32>,
         /// The W̄ files of the agents new to this host, by agent.
         weights: Vec<(u32, Vec<u8>)>,
+    },
+    /// The shared medium's fates for agent `to` (into its medium service, in order), then a
+    /// wakeup.
+    Medium {
+        /// The agent.
+        to: u32,
+        /// The fates, a round's end last.
+        fates: Vec<FateMsg>,
     },
 }
 
@@ -310,6 +319,14 @@ impl Down {
                     w.bytes(bytes);
                 }
             }
+            Down::Medium { to, fates } => {
+                w = Writer::message(22);
+                w.u32(*to);
+                w.len(fates.len());
+                for f in fates {
+                    w.put(f);
+                }
+            }
         }
         w.into_bytes()
     }
@@ -363,6 +380,12 @@ impl Down {
                     host_of,
                     weights,
                 }
+            }
+            22 => {
+                let to = r.u32("medium.to")?;
+                let n = r.len("medium.fates", 32)?;
+                let fates = (0..n).map(|_| r.get()).collect::<Result<_, _>>()?;
+                Down::Medium { to, fates }
             }
             kind => return Err(DecodeError::Kind { kind }),
         };
@@ -731,6 +754,19 @@ mod tests {
                 lost: 2,
                 host_of: vec![0, 1, 1, 0],
                 weights: vec![(3, vec![1, 2, 3]), (4, Vec::new())],
+            },
+            Down::Medium {
+                to: 3,
+                fates: vec![
+                    FateMsg {
+                        round: 40,
+                        step: 38,
+                        arrival: FateMsg::LOST,
+                        from: 2,
+                        kind: crate::wire::fate_kind::FATE,
+                    },
+                    FateMsg::end(40, 55),
+                ],
             },
         ];
         for d in &downs {

@@ -14,13 +14,14 @@
 //! |---|---|
 //! | [`EstimateMsg`] | step u64, node u32, incarnation u32, sent u32, χ̂ 6 × f64, Â 36 × f64 (column-major), position 2 × f64 |
 //! | [`Control`] | seq u64, frontier u64, phase u32 |
+//! | [`FateMsg`] | round u64, step u64, arrival u64, from u32, kind u32 |
 //! | [`Record`] | kind u32, incarnation u32, step u64, t_s f64, then η, ν, χ̂, η̂_d, α, τ, ŴᵀS, Σ\|Ŵ\|, the weight sample, η_end, ν_end, χ̂_end, Â_end as f64 in the field order of [`Record`], sent u32, sent_end u32 |
 
 use crate::model::agent::WEIGHT_SAMPLE_LEN;
-use crate::wire::{Control, EstimateMsg, Record};
+use crate::wire::{Control, EstimateMsg, FateMsg, Record};
 
 /// The format's version: a change of any encoding gives a new one.
-pub const VERSION: u16 = 3;
+pub const VERSION: u16 = 4;
 
 /// The first two bytes of every message.
 pub const MAGIC: [u8; 2] = *b"SH";
@@ -347,6 +348,26 @@ impl Encode for EstimateMsg {
     }
 }
 
+impl Encode for FateMsg {
+    fn encode(&self, w: &mut Writer) {
+        w.u64(self.round);
+        w.u64(self.step);
+        w.u64(self.arrival);
+        w.u32(self.from);
+        w.u32(self.kind);
+    }
+
+    fn decode(r: &mut Reader<'_>) -> Result<Self, DecodeError> {
+        Ok(Self {
+            round: r.u64("fate.round")?,
+            step: r.u64("fate.step")?,
+            arrival: r.u64("fate.arrival")?,
+            from: r.u32("fate.from")?,
+            kind: r.u32("fate.kind")?,
+        })
+    }
+}
+
 impl Encode for Control {
     fn encode(&self, w: &mut Writer) {
         w.u64(self.seq);
@@ -530,7 +551,7 @@ mod tests {
         assert_eq!(
             w.into_bytes(),
             [
-                b'S', b'H', 3, 0, 9, // magic, version 3, kind 9
+                b'S', b'H', 4, 0, 9, // magic, version 4, kind 9
                 2, 1, 0, 0, 0, 0, 0, 0, // seq
                 3, 0, 0, 0, 0, 0, 0, 0, // frontier
                 1, 0, 0, 0, // phase

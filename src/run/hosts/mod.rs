@@ -29,6 +29,9 @@
 //! [`crate::wire::host::Down::Estimates`]; B's daemon writes them into `agent/<i>/replay` and
 //! wakes i. Records go up in batches whenever an agent notifies `done` (half a window
 //! before the frontier, and at the end), as the supervisor takes them on one machine.
+//! On the shared medium (decision B29) the supervisor, the ocean, sends an agent its
+//! round's fates with its wakeup as one [`crate::wire::host::Down::Medium`]; the host writes
+//! them into `agent/<i>/medium` and wakes i.
 //!
 //! # Order
 //!

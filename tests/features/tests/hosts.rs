@@ -859,3 +859,90 @@ fn agents_killed_on_a_remote_host_are_restarted_there_with_the_in_process_bits()
         assert_eq!(l.matches("ended").count(), 1, "{l}");
     }
 }
+
+/// The shared medium across hosts (issue 35): the supervisor is the ocean, its fates go down
+/// to each agent's host. ALOHA with the event trigger (so who sent, and every position,
+/// decides what arrives), learning and then recalling with agents killed on either host:
+/// the in-process bits, the same medium figures and links.csv, nothing left.
+#[test]
+fn the_shared_medium_across_two_hosts_gives_the_in_process_bits_with_restarts() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut hosts = [
+        Host::start("medium", "a", None),
+        Host::start("medium", "b", None),
+    ];
+    let file = hosts_file(tmp.path(), &[(&hosts[0], Some(&[1, 2])), (&hosts[1], None)]);
+    let scenario = root().join("scenarios/acoustic-shared.toml");
+    let medium = [
+        "--scenario",
+        scenario.to_str().unwrap(),
+        "--set",
+        "channel.mac=aloha",
+        "--set",
+        "channel.event_threshold=0.002",
+        "--set",
+        "channel.max_silence_s=4",
+    ];
+    let same = |a: &Path, b: &Path| {
+        assert_eq!(final_sha(a), final_sha(b));
+        let (sa, sb) = (summary_json(a), summary_json(b));
+        assert!(sa["medium"].is_object(), "{sa}");
+        assert_eq!(sa["medium"], sb["medium"]);
+        assert_eq!(sa["links"], sb["links"]);
+        let links = |d: &Path| std::fs::read(d.join("links.csv")).unwrap();
+        assert!(links(a) == links(b), "links.csv differs");
+    };
+    let reference = tmp.path().join("in-process");
+    in_process_with("topologies/ring.toml", "20", &reference, &medium);
+    let out = tmp.path().join("hosts");
+    let o = on_hosts("topologies/ring.toml", "20", &file, &out, &medium);
+    assert!(o.status.success(), "{}", stderr(&o));
+    same(&out, &reference);
+    let m = &summary_json(&out)["medium"];
+    let totals = |key: &str| {
+        m["modems"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|a| a[key].as_u64().unwrap())
+            .sum::<u64>()
+    };
+    assert!(totals("lost_collision") > 0, "ALOHA collides here: {m}");
+    assert!(totals("received") > 0, "{m}");
+    // Recall with the W-bar just learned, agents killed on both hosts.
+    let weights = out.join("weights");
+    let mut recall: Vec<&str> = medium.to_vec();
+    recall.extend([
+        "--mode",
+        "recall",
+        "--weights",
+        weights.to_str().unwrap(),
+        "--kill",
+        "3@6",
+        "--kill",
+        "1@12.3",
+    ]);
+    let reference = tmp.path().join("recall-in-process");
+    in_process_with("topologies/ring.toml", "20", &reference, &recall);
+    let out = tmp.path().join("recall-hosts");
+    let o = on_hosts("topologies/ring.toml", "20", &file, &out, &recall);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(summary_json(&out)["restarts"].as_array().unwrap().len(), 2);
+    same(&out, &reference);
+    // Host b lost as planned: its agents restart on host a, which gets their fates from then.
+    let mut lost: Vec<&str> = recall[..recall.len() - 4].to_vec();
+    lost.extend(["--kill-host", "b@9"]);
+    let out = tmp.path().join("host-lost");
+    let o = on_hosts("topologies/ring.toml", "20", &file, &out, &lost);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let kills = restarts_as_kills(&summary_json(&out), 0.1);
+    assert_eq!(kills, ["3@9", "4@9", "5@9"]);
+    let mut as_kills: Vec<&str> = recall[..recall.len() - 4].to_vec();
+    for k in &kills {
+        as_kills.extend(["--kill", k.as_str()]);
+    }
+    let reference = tmp.path().join("host-lost-in-process");
+    in_process_with("topologies/ring.toml", "20", &reference, &as_kills);
+    same(&out, &reference);
+    assert_clean(&mut hosts);
+}

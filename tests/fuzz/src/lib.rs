@@ -12,7 +12,7 @@
 //!
 //! | target | decoder | `hosts` feature |
 //! |---|---|---|
-//! | `wire_net` | [`shoal::wire::net`]'s payloads (estimate, control, record) | no |
+//! | `wire_net` | [`shoal::wire::net`]'s payloads (estimate, control, fate, record) | no |
 //! | `wire_host` | [`shoal::wire::host`]'s `Down`, `Up`, `PlanMsg`, `PlanReply`, `Hello` | yes |
 //! | `sealed` | [`shoal::wire::sealed`]: `open`, an `Inbox`, `seal`/`open` round trips | yes |
 //! | `agent_command` | the `agent` command line ([`AgentCommand::parse_from`]) | no |
@@ -34,7 +34,7 @@ use shoal::wire::net::{Encode, Reader, Writer};
 use shoal::wire::ros2::cdr;
 use shoal::wire::ros2::messages::decode_wrench_stamped;
 use shoal::wire::ros2::rmw::Attachment;
-use shoal::wire::{AgentCommand, Control, EstimateMsg, Record};
+use shoal::wire::{AgentCommand, Control, EstimateMsg, FateMsg, Record};
 use shoal::world::topology::{Generated, Topology};
 use std::path::Path;
 
@@ -119,12 +119,14 @@ fn round_trip<T: Encode>(data: &[u8]) -> Outcome {
     Ok(())
 }
 
-/// [`shoal::wire::net`]: the bytes as an estimate, a control state and a record; what
+/// [`shoal::wire::net`]: the bytes as an estimate, a control state, a medium's fate and a
+/// record; what
 /// decodes re-encodes to the same bytes.
 pub fn wire_net(data: &[u8]) -> Outcome {
     let results = [
         round_trip::<EstimateMsg>(data),
         round_trip::<Control>(data),
+        round_trip::<FateMsg>(data),
         round_trip::<Record>(data),
     ];
     results.into_iter().find(Result::is_ok).unwrap_or_else(|| {

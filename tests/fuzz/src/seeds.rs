@@ -161,6 +161,11 @@ pub fn seeds() -> Vec<Seed> {
                 },
             ),
         ),
+        (
+            "wire_net",
+            "fate",
+            frame(4, &shoal::wire::FateMsg::end(12, 20)),
+        ),
         ("wire_net", "record", frame(3, &record())),
         ("agent_command", "first", command(None)),
         ("agent_command", "rejoin", command(Some(rejoin()))),
@@ -310,6 +315,24 @@ fn down_seeds() -> Vec<Seed> {
             "wire_host",
             "stop",
             Down::StopAll { grace_ms: 500 }.to_bytes(),
+        ),
+        (
+            "wire_host",
+            "medium",
+            Down::Medium {
+                to: 2,
+                fates: vec![
+                    shoal::wire::FateMsg {
+                        round: 30,
+                        step: 28,
+                        arrival: 33,
+                        from: 1,
+                        kind: shoal::wire::fate_kind::FATE,
+                    },
+                    shoal::wire::FateMsg::end(30, 40),
+                ],
+            }
+            .to_bytes(),
         ),
     ]
 }

@@ -27,6 +27,7 @@ use crate::run::ipc::service::{Existing, IpcOptions, iox};
 use crate::wire::host::{Down, PlanMsg, Up};
 use crate::wire::sealed::Inbox;
 use crate::wire::{AgentCommand, Control, phase, record_kind};
+use crate::world::modem::Medium;
 use crate::world::topology::Topology;
 
 /// How often the daemon looks for agent processes that have gone and sends up the records
@@ -132,7 +133,7 @@ fn setup(
         .position(|h| *h == plan.host)
         .ok_or_else(|| HostsError::Setup(format!("host {} is not in the plan", plan.host)))?;
     let (resolved, weights) = write_run_dir(dir, &plan)?;
-    let topology = load_topology(&resolved, &plan)?;
+    let (topology, shared) = load_topology(&resolved, &plan)?;
     let ipc = IpcOptions {
         run_id: plan.run_id.clone(),
         prefix: o.iox_prefix.clone(),
@@ -141,7 +142,7 @@ fn setup(
     let sizes = Sizes::new(plan.window);
     // What the run must leave: looked at before it makes anything under the root.
     let before = ipc.existing();
-    let (children, nodes, ports) = create_services(o, &ipc, &topology, sizes)?;
+    let (children, nodes, ports) = create_services(o, &ipc, (&topology, shared), sizes)?;
     let local: Vec<u32> = (1..=topology.agents())
         .filter(|&i| plan.host_of[i as usize - 1] as usize == me)
         .collect();
@@ -205,9 +206,11 @@ fn write_run_dir(dir: &Path, plan: &PlanMsg) -> Result<(PathBuf, Option<PathBuf>
     Ok((resolved, weights))
 }
 
-/// The run's topology, from its `resolved.toml`, if `plan` places every agent of it.
-fn load_topology(resolved: &Path, plan: &PlanMsg) -> Result<Topology, HostsError> {
-    let (_, topology) = Resolved::load(resolved).map_err(|e| HostsError::Setup(e.to_string()))?;
+/// The run's topology, from its `resolved.toml`, if `plan` places every agent of it, and
+/// whether its vehicles share one medium (the host then makes every agent's medium service).
+fn load_topology(resolved: &Path, plan: &PlanMsg) -> Result<(Topology, bool), HostsError> {
+    let (r, topology) = Resolved::load(resolved).map_err(|e| HostsError::Setup(e.to_string()))?;
+    let shared = r.scenario.channel.modem.medium() == Medium::Shared;
     // (Resolved::load checked the scenario, topology and size before anything starts: the
     // plan came from outside this process.)
     let n = topology.agents();
@@ -217,15 +220,16 @@ fn load_topology(resolved: &Path, plan: &PlanMsg) -> Result<Topology, HostsError
             plan.host_of.len()
         )));
     }
-    Ok(topology)
+    Ok((topology, shared))
 }
 
 /// The run's iceoryx2 side on this host: the agents' processes (none started yet), the
-/// daemon's nodes and every service of the run, created with these buffer sizes.
+/// daemon's nodes and every service of the run (with `shared`, the medium's too), created
+/// with these buffer sizes.
 fn create_services(
     o: &DaemonOptions,
     ipc: &IpcOptions,
-    topology: &Topology,
+    (topology, shared): (&Topology, bool),
     sizes: Sizes,
 ) -> Result<(Children, Nodes, SupervisorPorts), HostsError> {
     let ipc_err = |e: BackendError| HostsError::Setup(e.to_string());
@@ -238,8 +242,7 @@ fn create_services(
     );
     children.sweep_dead_nodes();
     let nodes = Nodes::create(ipc, "shoal-host", false).map_err(ipc_err)?;
-    // (The shared medium runs on one machine only for now: `Run::new` refuses it here.)
-    let ports = SupervisorPorts::create(&nodes, ipc, topology, sizes, false).map_err(ipc_err)?;
+    let ports = SupervisorPorts::create(&nodes, ipc, topology, sizes, shared).map_err(ipc_err)?;
     Ok((children, nodes, ports))
 }
 
@@ -379,6 +382,15 @@ impl HostRun {
                 send(p, m, "replayed estimate").map_err(ipc)?;
             }
             Down::Wake(id) => self.wake(id)?,
+            Down::Medium { to, fates } => {
+                // (Fates come only in a run on the shared medium, whose services this host
+                // made.)
+                let p = self.ports.medium.get(to as usize - 1).ok_or_else(|| bad(to))?;
+                for f in fates {
+                    send(p, f, "medium fate").map_err(ipc)?;
+                }
+                self.wake(to)?;
+            }
             Down::Spawn {
                 id,
                 incarnation,

@@ -88,6 +88,10 @@ impl Agents for RemoteAgents {
     }
 
     fn control(&mut self, c: Control) -> Result<(), BackendError> {
+        // (A control state wakes every agent: the fates it may wait for go first.)
+        for id in 1..=self.fates.len() as u32 {
+            self.send_fates(id)?;
+        }
         for h in 0..self.downs.len() {
             if !self.lost[h] {
                 self.send(h, &Down::Control(c))?;
@@ -107,15 +111,16 @@ impl Agents for RemoteAgents {
         self.send(self.host_of[to as usize - 1], &Down::Replay { to, m })
     }
 
-    fn medium(&mut self, _to: u32, _f: FateMsg) -> Result<(), BackendError> {
-        // `Run::new` refuses the shared medium across hosts: its fates do not travel to the
-        // daemons yet.
-        Err(BackendError::Driver(
-            "channel.medium = \"shared\" does not run across hosts yet".into(),
-        ))
+    fn medium(&mut self, to: u32, f: FateMsg) -> Result<(), BackendError> {
+        // Held until the agent is woken: a round goes down as one message.
+        self.fates[to as usize - 1].push(f);
+        Ok(())
     }
 
     fn wake(&mut self, id: u32) -> Result<(), BackendError> {
+        if self.send_fates(id)? {
+            return Ok(());
+        }
         self.send(self.host_of[id as usize - 1], &Down::Wake(id))
     }
 
@@ -204,6 +209,18 @@ impl Agents for RemoteAgents {
 }
 
 impl RemoteAgents {
+    /// Sends agent `id`'s held fates to its host (which then wakes it); whether there were
+    /// any.
+    fn send_fates(&mut self, id: u32) -> Result<bool, BackendError> {
+        let fates = std::mem::take(&mut self.fates[id as usize - 1]);
+        if fates.is_empty() {
+            return Ok(false);
+        }
+        let h = self.host_of[id as usize - 1];
+        self.send(h, &Down::Medium { to: id, fates })?;
+        Ok(true)
+    }
+
     /// Starts `start` on its agent's host.
     pub(super) fn send_spawn(&mut self, start: &AgentStart) -> Result<(), BackendError> {
         let h = self.host_of[start.id as usize - 1];

@@ -26,7 +26,7 @@ use crate::config::plan::{Plan, Resolved};
 use crate::run::coordinator::{AgentStart, Coordinator, CoordinatorOptions, Gone};
 use crate::run::error::{BackendError, StepError};
 use crate::run::signals::Watch;
-use crate::wire::Record;
+use crate::wire::{FateMsg, Record};
 use crate::wire::sealed::{Inbox, Key, random};
 use crate::world::topology::Topology;
 use crate::world::topology::partition::{Partition, partition};
@@ -85,6 +85,9 @@ pub struct RemoteAgents {
     pending: Vec<Pending>,
     /// Starts held back until a planned loss has moved their agents.
     deferred: Vec<AgentStart>,
+    /// The shared medium's fates for agent i at i − 1 not sent yet: they go down in one
+    /// message with its next wakeup (or before the next control state).
+    fates: Vec<Vec<FateMsg>>,
     quiet: bool,
 }
 
@@ -180,6 +183,7 @@ impl RemoteAgents {
                 .collect(),
             pending: mh.losses.iter().map(Pending::new).collect(),
             deferred: Vec::new(),
+            fates: vec![Vec::new(); n],
             quiet: mh.quiet,
         }
     }
