@@ -385,7 +385,11 @@ impl HostRun {
             Down::Medium { to, fates } => {
                 // (Fates come only in a run on the shared medium, whose services this host
                 // made.)
-                let p = self.ports.medium.get(to as usize - 1).ok_or_else(|| bad(to))?;
+                let p = self
+                    .ports
+                    .medium
+                    .get(to as usize - 1)
+                    .ok_or_else(|| bad(to))?;
                 for f in fates {
                     send(p, f, "medium fate").map_err(ipc)?;
                 }

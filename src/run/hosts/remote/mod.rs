@@ -26,8 +26,8 @@ use crate::config::plan::{Plan, Resolved};
 use crate::run::coordinator::{AgentStart, Coordinator, CoordinatorOptions, Gone};
 use crate::run::error::{BackendError, StepError};
 use crate::run::signals::Watch;
-use crate::wire::{FateMsg, Record};
 use crate::wire::sealed::{Inbox, Key, random};
+use crate::wire::{FateMsg, Record};
 use crate::world::topology::Topology;
 use crate::world::topology::partition::{Partition, partition};
 
