@@ -260,7 +260,10 @@ impl Recorder {
         if transmissions.is_empty() && decisions.is_empty() {
             return Ok(());
         }
-        self.each_sink(|s| s.medium(k, transmissions, decisions))
+        let positions = std::mem::take(&mut self.positions);
+        let done = self.each_sink(|s| s.medium(k, &positions, transmissions, decisions));
+        self.positions = positions;
+        done
     }
 
     /// Every node's true (x, y) at t_k of the last [`Recorder::step`] and whether its t_k

@@ -169,11 +169,13 @@ pub trait Sink: Send {
     ) -> Result<(), OutputError> {
         Ok(())
     }
-    /// Step k on the shared medium: the transmissions that started in it and the fates
-    /// decided after it ([`crate::world::medium`]).
+    /// Step k on the shared medium: every node's true (x, y) at t_k (index = node, 0 the
+    /// leader), the transmissions that started in it and the fates decided after it
+    /// ([`crate::world::medium`]).
     fn medium(
         &mut self,
         _k: u64,
+        _positions: &[[f64; 2]],
         _transmissions: &[crate::world::medium::Transmission],
         _decisions: &[crate::world::medium::Decision],
     ) -> Result<(), OutputError> {

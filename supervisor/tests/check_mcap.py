@@ -87,6 +87,12 @@ def main():
         poses = {i: [] for i in agents}
         telemetry = {i: [] for i in agents}
         logs = []
+        medium, medium_scene = [], []
+        shared = sc.get("channel", {}).get("medium") == "shared"
+        if shared:
+            for topic, schema in [("/medium", "shoal.Medium"), ("/medium/scene", "foxglove.SceneUpdate")]:
+                if topic not in channels or schemas[channels[topic].schema_id].name != schema:
+                    fail(f"a run on the shared medium has no {topic} of {schema}")
         for schema, channel, message, proto in reader.iter_decoded_messages():
             if message.log_time % dt_ns != 0:
                 fail(f"{channel.topic}: log time {message.log_time} ns is not a multiple of h")
@@ -99,6 +105,10 @@ def main():
                     telemetry[i].append((message.log_time, proto))
             elif channel.topic == "/log":
                 logs.append(proto.message)
+            elif channel.topic == "/medium":
+                medium.append(proto)
+            elif channel.topic == "/medium/scene":
+                medium_scene.extend(e.id for e in proto.entities)
         metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
         attachments = {a.name: a.data for a in reader.iter_attachments()}
 
@@ -121,9 +131,38 @@ def main():
     if last is not None:
         check_last(a, last, poses, telemetry)
     check_rest(args, run, sc, n, metadata, attachments, logs, resolved_text)
+    said = ""
+    if shared and args.status == "completed":
+        said = check_medium(run, medium, medium_scene)
     print(f"ok: {n} agents, {len(poses[a]) if n else 0} poses each, "
           f"last at step {poses[a][-1][0] // dt_ns if n else None}, "
-          f"result {metadata.get('result', {}).get('status')}, last log: {logs[-1] if logs else None}")
+          f"result {metadata.get('result', {}).get('status')}, last log: {logs[-1] if logs else None}{said}")
+
+
+def check_medium(run, medium, medium_scene):
+    """/medium's transmissions and fates against summary.json's counts per modem, and
+    /medium/scene: an entity for each of them."""
+    modems = json.loads((run / "summary.json").read_text())["medium"]["modems"]
+    got = {m["node"]: {"sent": 0, "received": 0, "snr": 0, "collision": 0, "half_duplex": 0} for m in modems}
+    fates = 0
+    for m in medium:
+        for t in m.transmissions:
+            got[t.node]["sent"] += 1
+        for r in m.receptions:
+            got[r.to][r.fate] += 1
+            fates += 1
+    for m in modems:
+        want = {"sent": m["sent"], "received": m["received"], "snr": m["lost_snr"],
+                "collision": m["lost_collision"], "half_duplex": m["lost_half_duplex"]}
+        if got[m["node"]] != want:
+            fail(f"/medium of node {m['node']}: {got[m['node']]}, summary.json {want}")
+    sent = sum(m["sent"] for m in modems)
+    drawn_tx = sum(1 for e in medium_scene if e.startswith("transmission/"))
+    drawn_fates = sum(1 for e in medium_scene if e.startswith("fate/"))
+    if (drawn_tx, drawn_fates) != (sent, fates):
+        fail(f"/medium/scene draws {drawn_tx} transmissions and {drawn_fates} fates, /medium has {sent} and {fates}")
+    return f", medium: {sent} transmissions, {fates} fates"
+
 
 
 def check_last(a, last, poses, telemetry):

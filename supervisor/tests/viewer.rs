@@ -65,6 +65,44 @@ fn a_lossy_channel_logs_its_links_and_the_file_stays_small() {
     assert!(ratio <= 0.25, "run.mcap is {ratio:.3} of telemetry.csv");
 }
 
+/// The shared medium (issue 35): `/medium` holds every transmission and fate that
+/// summary.json counts, `/medium/scene` draws each (tests/check_mcap.py), and either runner
+/// writes the same file.
+#[test]
+fn the_shared_medium_logs_and_draws_every_transmission_and_fate_in_either_runner() {
+    let dir = tempfile::tempdir().unwrap();
+    let args = [
+        "--scenario",
+        "scenarios/acoustic-shared.toml",
+        "--set",
+        "channel.mac=aloha",
+    ];
+    let inp = dir.path().join("in");
+    let o = cli::run(&[&args[..], &["--in-process"]].concat(), "20", &inp);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let said = check_mcap(&inp, &[]);
+    let counted = said
+        .split("medium: ")
+        .nth(1)
+        .and_then(|r| r.split(' ').next())
+        .and_then(|n| n.parse::<u32>().ok())
+        .unwrap_or_else(|| panic!("no medium counts in {said}"));
+    assert!(counted > 0, "{said}");
+    let mp = dir.path().join("mp");
+    Args::ring(&mp)
+        .duration_s("20")
+        .with(&args)
+        .quiet()
+        .iox(GROUP, "medium", dir.path())
+        .succeed();
+    assert_eq!(check_mcap(&mp, &[]), said);
+    assert!(
+        std::fs::read(inp.join("run.mcap")).unwrap() == std::fs::read(mp.join("run.mcap")).unwrap(),
+        "run.mcap differs between the in-process and the multi-process run"
+    );
+    cli::assert_left_nothing(GROUP, "medium");
+}
+
 #[test]
 fn a_run_stopped_by_sigint_leaves_a_finished_log_up_to_its_last_row() {
     for (tag, extra) in [("in", vec!["--in-process"]), ("mp", vec![])] {

@@ -23,6 +23,7 @@
 //! | `/auv_<i>/telemetry` | `shoal.Telemetry` | every column of its telemetry.csv row ([`schema`]) |
 //! | `/auv_<i>/links` | `shoal.Links` | its links of the epoch, as links.csv (only on a channel that is not ideal) |
 //! | `/medium` | `shoal.Medium` | the shared medium (`[channel] medium = "shared"` only): every step's transmissions and the fates decided after it ([`schema::medium_descriptor`]), every step that has any |
+//! | `/medium/scene` | `foxglove.SceneUpdate` | the same drawn for the 3D panel: a sphere at each transmitting modem for its airtime, a line per fate coloured by it ([`scene`]) |
 //! | `/leader/pose` | `foxglove.PoseInFrame` | the leader's η₀ |
 //! | `/tf` | `foxglove.FrameTransforms` | `enu` → `world`, `world` → `auv_<i>` for every agent, `world` → `leader` |
 //! | `/scene` | `foxglove.SceneUpdate` | vehicles, leader, references, graph ([`scene`]); each recorded step |
@@ -157,8 +158,8 @@ pub struct Viewer {
     references: Vec<Channel<PoseInFrame>>,
     telemetry: Vec<Arc<RawChannel>>,
     links: Vec<Arc<RawChannel>>,
-    /// `/medium` (the shared medium only).
-    medium: Option<Arc<RawChannel>>,
+    /// `/medium` and `/medium/scene` (the shared medium only).
+    medium: Option<(Arc<RawChannel>, Channel<SceneUpdate>)>,
     leader: Channel<PoseInFrame>,
     tf: Channel<FrameTransforms>,
     scene_ch: Channel<SceneUpdate>,
@@ -305,7 +306,8 @@ impl Viewer {
                 false => Vec::new(),
             },
             medium: plan.modems.shared.is_some().then(|| {
-                ctx.channel_builder("/medium")
+                let raw = ctx
+                    .channel_builder("/medium")
                     .message_encoding("protobuf")
                     .schema(Schema::new(
                         schema::MEDIUM,
@@ -313,7 +315,8 @@ impl Viewer {
                         schema::medium_descriptor(),
                     ))
                     .build_raw()
-                    .expect("a new topic of a new context")
+                    .expect("a new topic of a new context");
+                (raw, ctx.channel_builder("/medium/scene").build())
             }),
             leader: ctx.channel_builder("/leader/pose").build(),
             tf: ctx.channel_builder("/tf").build(),
@@ -613,12 +616,18 @@ impl Sink for Viewer {
     fn medium(
         &mut self,
         k: u64,
+        positions: &[[f64; 2]],
         transmissions: &[crate::world::medium::Transmission],
         decisions: &[crate::world::medium::Decision],
     ) -> Result<(), OutputError> {
-        let Some(ch) = self.medium.as_ref().filter(|_| !self.closed) else {
+        let Some((ch, scene)) = self.medium.as_ref().filter(|_| !self.closed) else {
             return Ok(());
         };
+        let ns = k * self.dt_ns;
+        let u = self
+            .scene
+            .medium(stamp(ns), k, positions, transmissions, decisions);
+        scene.log_with_time(&u, ns);
         let dt = self.dt_ns as f64 * 1e-9;
         let msg = schema::MediumMsg {
             t_s: Some(k as f64 * dt),

@@ -10,6 +10,12 @@
 //!   communication graph's links j → i of the step's epoch (one line each, from j to i,
 //!   coloured by the age of the estimate i holds from j: grey when fresh, orange when older
 //!   than one step, red when none has arrived) are in `world` and sent every scene step.
+//! * On the shared medium, `/medium/scene` ([`Scene::medium`]): each transmission a
+//!   translucent sphere of [`TX_DIAMETER_M`] in its node's colour at the node, for its airtime
+//!   (`transmission/<node>/<k>`), and each fate decided a line from sender to receiver
+//!   for [`FATE_SHOWN_S`] (`fate/<from>/<to>/<send step>`): green received, red lost to a
+//!   collision, orange to half-duplex, grey to the SNR. Positions are the nodes' at the step
+//!   it is logged in.
 
 use foxglove::messages::{
     ArrowPrimitive, Color, Duration, FrameTransform, LinePrimitive, Point3, Pose, Quaternion,
@@ -122,6 +128,32 @@ fn rgb(r: f64, g: f64, b: f64) -> Color {
 
 /// A scene entity's lifetime, s: 0, which Foxglove reads as until it is replaced or deleted.
 const ENTITY_LIFETIME_S: i32 = 0;
+
+/// The drawn size of a transmitting modem, m.
+pub const TX_DIAMETER_M: f64 = 4.0;
+
+/// How long a fate's line is shown, s of simulated time.
+pub const FATE_SHOWN_S: f64 = 1.0;
+
+/// `s` seconds as a lifetime (at least 1 ns: 0 would be for ever).
+fn lifetime(s: f64) -> Duration {
+    let ns = libm::ceil(s.max(0.0) * 1e9).max(1.0) as u64;
+    Duration::new(
+        (ns / 1_000_000_000).min(i32::MAX as u64) as i32,
+        (ns % 1_000_000_000) as u32,
+    )
+}
+
+/// A fate's colour.
+fn fate_colour(f: crate::world::medium::Fate) -> Color {
+    use crate::world::medium::{Fate, Loss};
+    match f {
+        Fate::Arrives(_) => rgb(0.1, 0.65, 0.2),
+        Fate::Lost(Loss::Collision) => rgb(0.85, 0.1, 0.1),
+        Fate::Lost(Loss::HalfDuplex) => rgb(1.0, 0.55, 0.0),
+        Fate::Lost(Loss::Snr) => rgb(0.5, 0.5, 0.5),
+    }
+}
 
 /// The scene of one run: hull sizes and reference offsets, from which each step's update is
 /// built.
@@ -266,6 +298,72 @@ impl Scene {
         }
         g.lines.push(line);
         entities.push(g);
+        SceneUpdate {
+            deletions: Vec::new(),
+            entities,
+        }
+    }
+
+    /// The shared medium at step k (module docs): the transmissions that started in it and
+    /// the fates decided after it, between `positions` (index = node, 0 the leader).
+    pub fn medium(
+        &self,
+        ts: Timestamp,
+        k: u64,
+        positions: &[[f64; 2]],
+        transmissions: &[crate::world::medium::Transmission],
+        decisions: &[crate::world::medium::Decision],
+    ) -> SceneUpdate {
+        let at = |n: u32| {
+            let p = positions[n as usize];
+            Point3 {
+                x: p[0],
+                y: p[1],
+                z: 0.0,
+            }
+        };
+        let mut entities = Vec::with_capacity(transmissions.len() + decisions.len());
+        for t in transmissions {
+            let mut e = Self::entity(ts, "world", &format!("transmission/{}/{k}", t.node));
+            e.frame_locked = false;
+            e.lifetime = Some(lifetime(t.airtime_s.max(self.dt)));
+            let p = at(t.node);
+            e.spheres.push(SpherePrimitive {
+                pose: Some(pose(p.x, p.y, 0.0)),
+                size: Some(Vector3 {
+                    x: TX_DIAMETER_M,
+                    y: TX_DIAMETER_M,
+                    z: TX_DIAMETER_M,
+                }),
+                color: Some(if t.node == 0 {
+                    Color {
+                        r: 0.2,
+                        g: 0.2,
+                        b: 0.2,
+                        a: 0.35,
+                    }
+                } else {
+                    colour(t.node, 0.35)
+                }),
+            });
+            entities.push(e);
+        }
+        for d in decisions {
+            let id = format!("fate/{}/{}/{}", d.from, d.to, d.step);
+            let mut e = Self::entity(ts, "world", &id);
+            e.frame_locked = false;
+            e.lifetime = Some(lifetime(FATE_SHOWN_S));
+            e.lines.push(LinePrimitive {
+                r#type: line_primitive::Type::LineList as i32,
+                pose: Some(pose(0.0, 0.0, 0.0)),
+                thickness: 3.0,
+                scale_invariant: true,
+                points: vec![at(d.from), at(d.to)],
+                color: Some(fate_colour(d.fate)),
+                ..Default::default()
+            });
+            entities.push(e);
+        }
         SceneUpdate {
             deletions: Vec::new(),
             entities,
