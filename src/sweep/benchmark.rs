@@ -85,7 +85,7 @@ fn sig(v: f64) -> String {
 }
 
 /// A cell: `mean ± hw` over the finite values, and how many were not finite.
-fn cell(vals: &[f64]) -> String {
+pub(super) fn cell(vals: &[f64]) -> String {
     let finite: Vec<f64> = vals.iter().copied().filter(|v| v.is_finite()).collect();
     let never = vals.len() - finite.len();
     let mut s = match finite.len() {
@@ -170,9 +170,9 @@ const COLUMNS: [Column; 11] = [
 ];
 
 /// One table: its name, and its rows (name, runs).
-struct Table<'a> {
-    name: String,
-    rows: Vec<(String, Vec<&'a RunResult>)>,
+pub(super) struct Table<'a> {
+    pub(super) name: String,
+    pub(super) rows: Vec<(String, Vec<&'a RunResult>)>,
 }
 
 /// The tables of `outcomes` by `spec` (in order of first appearance).
@@ -251,10 +251,14 @@ pub fn write(
         }
         document(&mut doc, sweep, spec, &tables, missing, &folder);
         for t in &tables {
-            let figure = ErrorFigure::of(t);
-            let drawn = render_files(&figure, &stem(&t.name), (1100, 620), &stem_dir)
-                .map_err(|e| figure_error(e, &stem_dir))?;
-            files.extend(drawn);
+            let drawn = match &spec.least {
+                Some(least) => {
+                    let figure = super::least::LeastFigure::of(sweep, least, t);
+                    render_files(&figure, &stem(&t.name), figure.size_px(), &stem_dir)
+                }
+                None => render_files(&ErrorFigure::of(t), &stem(&t.name), (1100, 620), &stem_dir),
+            };
+            files.extend(drawn.map_err(|e| figure_error(e, &stem_dir))?);
         }
         write_atomic(&md, doc.as_bytes()).map_err(|source| SweepError::Output {
             file: md.clone(),
@@ -293,6 +297,10 @@ fn document(
             missing.len(),
             super::select::ranges(missing)
         );
+    }
+    if let Some(least) = &spec.least {
+        super::least::document(doc, sweep, spec, least, tables, folder);
+        return;
     }
     let _ = writeln!(
         doc,

@@ -14,7 +14,7 @@ use crate::output::figures::FigureError;
 use crate::output::figures::chart::agent_color;
 use crate::output::figures::draw::{Drawable, draw_legend};
 use crate::output::figures::image::render_files;
-use crate::output::figures::ticks::tick;
+use crate::output::figures::ticks::{log_tick, tick};
 
 /// Lines per panel before the other axes are pooled.
 pub const MAX_LINES: usize = 8;
@@ -134,26 +134,35 @@ pub fn draw_all(
     Ok(files)
 }
 
+/// Whether axis `b` makes lines of their own in a figure against axis `a`: every other
+/// group, and in `a`'s zip the keys that are not numbers (a MAC zipped with its bit rates is
+/// a line per MAC; the numbers zipped with `a` move with it).
+fn splits(sweep: &Sweep, a: usize, b: usize) -> bool {
+    let (x, y) = (&sweep.axes[a], &sweep.axes[b]);
+    b != a && (y.group != x.group || !y.is_numeric())
+}
+
 /// The lines of KPI `c` against axis `a`.
 fn lines(sweep: &Sweep, a: usize, ok: &[&RunResult], c: usize) -> Vec<Line> {
-    let xs: Vec<(String, f64)> = sweep.axes[a]
-        .values
-        .iter()
-        .map(|v| {
-            (
-                show(v),
-                v.as_float()
-                    .or(v.as_integer().map(|i| i as f64))
-                    .unwrap_or(f64::NAN),
-            )
-        })
-        .collect();
+    // Each value once (a zipped axis repeats its values), in increasing order.
+    let mut xs: Vec<(String, f64)> = Vec::new();
+    for v in &sweep.axes[a].values {
+        let shown = show(v);
+        if xs.iter().all(|(s, _)| *s != shown) {
+            let x = v
+                .as_float()
+                .or(v.as_integer().map(|i| i as f64))
+                .unwrap_or(f64::NAN);
+            xs.push((shown, x));
+        }
+    }
+    xs.sort_by(|p, q| p.1.total_cmp(&q.1));
     // The other axes' combinations, in order of first appearance.
     let others = |o: &RunResult| -> Vec<String> {
         o.params
             .iter()
             .enumerate()
-            .filter(|(b, _)| sweep.axes[*b].group != sweep.axes[a].group)
+            .filter(|(b, _)| splits(sweep, a, *b))
             .map(|(_, p)| p.clone())
             .collect()
     };
@@ -164,11 +173,9 @@ fn lines(sweep: &Sweep, a: usize, ok: &[&RunResult], c: usize) -> Vec<Line> {
             combos.push(k);
         }
     }
-    let names: Vec<&str> = sweep
-        .axes
-        .iter()
-        .filter(|x| x.group != sweep.axes[a].group)
-        .map(|x| x.key.as_str())
+    let names: Vec<&str> = (0..sweep.axes.len())
+        .filter(|&b| splits(sweep, a, b))
+        .map(|b| sweep.axes[b].key.as_str())
         .collect();
     let pooled = combos.len() > MAX_LINES;
     let groups: Vec<Option<Vec<String>>> = if pooled || combos.len() <= 1 {
@@ -306,6 +313,11 @@ impl Scale {
         Self {
             log: log && lo > 0.0 && hi > 10.0 * lo,
         }
+    }
+
+    /// Whether it is a log scale.
+    pub(super) fn is_log(self) -> bool {
+        self.log
     }
 
     /// A value in the chart's y units.
@@ -527,11 +539,7 @@ where
     }
     mesh.x_label_formatter(x_fmt)
         .y_label_formatter(&|v| {
-            if log {
-                tick(libm::pow(10.0, *v))
-            } else {
-                tick(*v)
-            }
+            if log { log_tick(*v) } else { tick(*v) }
         })
         .x_desc(labels.x)
         .y_desc(y_desc)

@@ -53,11 +53,13 @@
 //! `inf` where an agent never converged, empty where a run did not complete),
 //! `DIR/figures/` ([`figures`]) and `DIR/report.md` ([`report`]); with a `[benchmark]` table,
 //! `DIR/benchmark.md`, tables of the KPIs with confidence intervals and figures of the error
-//! over time ([`benchmark`], `docs/benchmark.md`).
+//! over time ([`benchmark`], `docs/benchmark.md`), or with `[benchmark.least]` the smallest
+//! value of an axis from which on each row meets bounds ([`least`], `docs/acoustic-study.md`).
 
 pub mod benchmark;
 pub mod error;
 pub mod figures;
+pub mod least;
 pub mod progress;
 pub mod report;
 pub mod runner;

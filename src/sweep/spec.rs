@@ -98,11 +98,82 @@ pub struct BenchmarkSpec {
     /// Whether each table names its tuned row.
     #[serde(default)]
     pub tuned: bool,
+    /// Instead of the KPIs per row: the smallest value of an axis at which a row meets
+    /// bounds ([`super::least`]).
+    #[serde(default)]
+    pub least: Option<LeastSpec>,
+}
+
+/// `[benchmark.least]`: per row, the smallest value of a numeric axis from which on every
+/// run meets every bound ([`super::least`]).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LeastSpec {
+    /// The numeric axis searched (neither `tables` nor one of `rows`).
+    pub axis: String,
+    /// KPI column (of `sweep.csv`) → the largest value that meets the bound.
+    pub below: std::collections::BTreeMap<String, f64>,
+    /// KPI columns shown at that value besides the bounded ones. Default: none.
+    #[serde(default)]
+    pub show: Vec<String>,
+}
+
+impl LeastSpec {
+    /// Its problems against the sweep's axes and KPI columns, each naming the key.
+    fn check(&self, spec: &BenchmarkSpec, axes: &[Axis], problems: &mut Vec<String>) {
+        let kpis: Vec<&str> = super::table::KPI_COLUMNS.iter().map(|c| c.0).collect();
+        match axes.iter().find(|a| a.key == self.axis) {
+            None => problems.push(format!(
+                "benchmark.least.axis = {:?} is not an axis of the sweep",
+                self.axis
+            )),
+            Some(a) if !a.is_numeric() => problems.push(format!(
+                "benchmark.least.axis = {:?} is not numeric (its values: {})",
+                self.axis,
+                a.values.iter().map(show).collect::<Vec<_>>().join(", ")
+            )),
+            Some(_) => {}
+        }
+        if spec.tables.as_ref() == Some(&self.axis) || spec.rows.contains(&self.axis) {
+            problems.push(format!(
+                "benchmark.least.axis = {:?} is also benchmark.tables or one of benchmark.rows",
+                self.axis
+            ));
+        }
+        if self.below.is_empty() {
+            problems.push("benchmark.least.below names no KPI".into());
+        }
+        for (k, v) in &self.below {
+            if !kpis.contains(&k.as_str()) {
+                problems.push(format!(
+                    "benchmark.least.below.{k}: not a KPI column (one of {})",
+                    kpis.join(", ")
+                ));
+            } else if !v.is_finite() {
+                problems.push(format!(
+                    "benchmark.least.below.{k} = {v}: a bound must be finite"
+                ));
+            }
+        }
+        for k in &self.show {
+            if !kpis.contains(&k.as_str()) {
+                problems.push(format!(
+                    "benchmark.least.show: {k:?} is not a KPI column (one of {})",
+                    kpis.join(", ")
+                ));
+            }
+        }
+    }
 }
 
 impl BenchmarkSpec {
-    /// Its problems against the sweep's axes (`axes`: their keys), each naming the key.
-    pub fn check(&self, axes: &[String], dir: &Path, problems: &mut Vec<String>) {
+    /// Its problems against the sweep's axes, each naming the key.
+    pub fn check(&self, all: &[Axis], dir: &Path, problems: &mut Vec<String>) {
+        let axes: Vec<String> = all.iter().map(|a| a.key.clone()).collect();
+        let axes = &axes[..];
+        if let Some(l) = &self.least {
+            l.check(self, all, problems);
+        }
         if let Some(t) = &self.tables
             && !axes.contains(t)
         {
@@ -422,8 +493,7 @@ impl Sweep {
             benchmark: f.benchmark.clone(),
         };
         if let Some(b) = &sweep.benchmark {
-            let keys: Vec<String> = sweep.axes.iter().map(|a| a.key.clone()).collect();
-            b.check(&keys, &dir, &mut problems);
+            b.check(&sweep.axes, &dir, &mut problems);
         }
         if !problems.is_empty() {
             return Err(invalid(problems));

@@ -31,8 +31,8 @@ impl Status {
     }
 }
 
-/// A run's KPIs, over its agents.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+/// A run's KPIs, over its agents (`Default`: all zero).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct Kpi {
     /// N.
     pub agents: u32,

@@ -455,3 +455,99 @@ fn a_benchmark_sweep_writes_its_tables_with_confidence_intervals_and_a_figure_pe
     );
     assert!(!dir.path().join("bad-out").exists());
 }
+
+/// `[benchmark.least]` (issue 35): per row the smallest value of an axis from which on
+/// every run meets the bounds, computed again here from sweep.csv; bad keys refused.
+#[test]
+fn a_least_sweep_names_per_row_the_value_from_which_on_every_run_meets_its_bounds() {
+    let dir = tempfile::tempdir().unwrap();
+    // Layer 1 starts 80 away from the leader: after 3 s more gain has come nearer.
+    let bound = 50.0;
+    let file = sweep_file(
+        dir.path(),
+        "least",
+        &format!(
+            "name = \"least\"\nseeds = [1, 2]\ntopology = \"@root/topologies/ring.toml\"\n\
+             [set]\nduration_s = 3.0\n\
+             [axes]\n\"observer.beta2\" = [1.0, 4.0]\n\
+             [[zip]]\n\"observer.beta1\" = [0.05, 0.5, 2.0, 8.0]\nlabel = [\"a\", \"a\", \"a\", \"a\"]\n\
+             [benchmark]\nrows = [\"observer.beta2\"]\n\
+             [benchmark.least]\naxis = \"observer.beta1\"\nshow = [\"messages_sent\"]\n\
+             [benchmark.least.below]\nobserver_error_final_max = {bound}\n"
+        ),
+    );
+    let out = dir.path().join("out");
+    let o = sweep::run(&file, &out, &["-j", "2"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let doc = std::fs::read_to_string(out.join("benchmark.md")).unwrap();
+    assert!(out.join("benchmark/least.png").is_file());
+    let rows = rows_without_wall_time(&out);
+    let header: Vec<&str> = rows[0].split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let (b1, b2, err) = (
+        col("observer.beta1"),
+        col("observer.beta2"),
+        col("observer_error_final_max"),
+    );
+    let runs: Vec<Vec<&str>> = rows[1..].iter().map(|r| r.split(',').collect()).collect();
+    let mut found = 0;
+    for beta2 in ["1.0", "4.0"] {
+        let meets = |x: f64| {
+            runs.iter()
+                .filter(|f| f[b2] == beta2 && f[b1].parse::<f64>().unwrap() >= x)
+                .all(|f| f[err].parse::<f64>().is_ok_and(|e| e <= bound))
+        };
+        let want = [0.05, 0.5, 2.0, 8.0].into_iter().find(|&x| meets(x));
+        let row = doc
+            .lines()
+            .find(|l| l.starts_with(&format!("| `{beta2}` |")))
+            .unwrap_or_else(|| panic!("no row {beta2} in {doc}"));
+        match want {
+            Some(0.05) => assert!(row.contains("| ≤ 0.05 |"), "{row}"),
+            Some(x) => {
+                found += 1;
+                assert!(row.contains(&format!("| {x:?} |")), "{x}: {row}")
+            }
+            None => assert!(row.contains("over the grid (> 8.0)"), "{row}"),
+        }
+    }
+    // The grid is made to cross the bound: the observer needs a gain.
+    assert_eq!(
+        found, 2,
+        "a row does not cross the bound between its values: {doc}"
+    );
+    for (least, want) in [
+        (
+            "axis = \"label\"\n[benchmark.least.below]\nobserver_error_final_max = 0.1\n",
+            "benchmark.least.axis = \"label\" is not numeric",
+        ),
+        (
+            "axis = \"observer.beta1\"\n[benchmark.least.below]\nrms = 0.1\n",
+            "benchmark.least.below.rms: not a KPI column",
+        ),
+        (
+            "axis = \"observer.beta1\"\n[benchmark.least.below]\nobserver_error_final_max = nan\n",
+            "benchmark.least.below.observer_error_final_max = NaN: a bound must be finite",
+        ),
+        (
+            "axis = \"observer.beta2\"\n[benchmark.least.below]\nobserver_error_final_max = 0.1\n",
+            "is also benchmark.tables or one of benchmark.rows",
+        ),
+        (
+            "axis = \"observer.beta1\"\nbelow = {}\n",
+            "benchmark.least.below names no KPI",
+        ),
+    ] {
+        let text = std::fs::read_to_string(&file).unwrap();
+        let text = &text[..text.find("[benchmark.least]").unwrap()];
+        let bad = sweep_file(
+            dir.path(),
+            "bad",
+            &format!("{text}[benchmark.least]\n{least}"),
+        );
+        let o = sweep::run(&bad, &dir.path().join("bad-out"), &[]);
+        assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+        assert!(stderr(&o).contains(want), "want {want:?}: {}", stderr(&o));
+        assert!(!dir.path().join("bad-out").exists());
+    }
+}
