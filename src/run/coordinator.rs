@@ -299,6 +299,9 @@ pub struct Coordinator<'p, A: Agents> {
     /// own record; an earlier one has nothing for it, whose every message is from its
     /// boundary on).
     last_round: Vec<Vec<FateMsg>>,
+    /// On the shared medium: per agent index, the step after the last whose record it was
+    /// asked to give notice of ([`crate::wire::fate_kind::NOTICE`]); empty otherwise.
+    asked: Vec<u64>,
 }
 
 impl<'p, A: Agents> Coordinator<'p, A> {
@@ -365,6 +368,10 @@ impl<'p, A: Agents> Coordinator<'p, A> {
             checked_at: Instant::now(),
             done: false,
             last_round: vec![Vec::new(); n as usize],
+            asked: match plan.modems.shared {
+                Some(_) => vec![0; n as usize],
+                None => Vec::new(),
+            },
         };
         for id in 1..=n {
             sup.io.spawn(&AgentStart {
@@ -922,8 +929,29 @@ impl<'p, A: Agents> Coordinator<'p, A> {
                 self.advance_restarts()?;
             }
             self.check_stall()?;
+            if self.ask_notice()? {
+                // (What arrived before the notices went out is taken first.)
+                continue;
+            }
             self.wait()?;
         }
+    }
+
+    /// On the shared medium: asks every running agent whose record of step `next` is not
+    /// in to notify once it is (the round of that step waits for it, and an agent that needs
+    /// nothing does not notify on its own); whether it asked any.
+    fn ask_notice(&mut self) -> Result<bool, BackendError> {
+        let k = self.next;
+        let mut any = false;
+        for idx in 0..self.asked.len() {
+            let a = &self.slots[idx];
+            if matches!(a.life, Life::Up) && a.next_record <= k && self.asked[idx] <= k {
+                self.asked[idx] = k + 1;
+                self.io.medium(idx as u32 + 1, FateMsg::notice(k))?;
+                any = true;
+            }
+        }
+        Ok(any)
     }
 
     /// Forgets what no replay or rejoin can need any more.

@@ -347,7 +347,10 @@ impl Telemetry {
 /// k, the supervisor sends agent i the fate of every message it decided for i then (kind
 /// [`fate_kind::FATE`]), then the end of round k ([`fate_kind::END`]) with the last step the
 /// agent may take before it needs another round (in `arrival`: at least k + 1, and more when
-/// nothing it hears can arrive sooner, [`crate::world::medium::Ocean::horizon`]).
+/// nothing it hears can arrive sooner, [`crate::world::medium::Ocean::horizon`]). A round
+/// waits for every agent's record of step k; to an agent whose record it lacks the supervisor
+/// sends [`fate_kind::NOTICE`]: notify `done` once that step's record is out (an agent notifies
+/// only when it needs something, and the one that holds a round up needs nothing).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
 #[repr(C)]
 #[type_name("shoal::Fate")]
@@ -371,6 +374,8 @@ pub mod fate_kind {
     pub const END: u32 = 0;
     /// A message's fate.
     pub const FATE: u32 = 1;
+    /// Notify the supervisor once the record of step `arrival` is sent.
+    pub const NOTICE: u32 = 2;
 }
 
 impl FateMsg {
@@ -396,6 +401,17 @@ impl FateMsg {
             arrival: horizon,
             from: 0,
             kind: fate_kind::END,
+        }
+    }
+
+    /// Asks for a notice once the record of step k is sent ([`fate_kind::NOTICE`]).
+    pub fn notice(k: u64) -> Self {
+        Self {
+            round: k,
+            step: k,
+            arrival: k,
+            from: 0,
+            kind: fate_kind::NOTICE,
         }
     }
 

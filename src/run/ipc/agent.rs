@@ -242,6 +242,7 @@ pub fn run_agent_process(cmd: &AgentCommand) -> Result<(), AgentProcessError> {
         hears,
         control: None,
         clear_through: 0,
+        notice_at: None,
         k: start,
         steps: s.steps(),
         stop_at,
@@ -289,6 +290,9 @@ struct Process<'a> {
     control: Option<Control>,
     /// On the shared medium: the last step it may take with the fates it has.
     clear_through: u64,
+    /// On the shared medium: the step whose record the supervisor waits for, to be told
+    /// when it is out ([`fate_kind::NOTICE`]).
+    notice_at: Option<u64>,
     /// Its boundary: the next step.
     k: u64,
     steps: u64,
@@ -346,11 +350,21 @@ impl Process<'_> {
             let cache = &mut self.caches[pos];
             take(sub, &mut self.flaky[pos], |m| cache.put(m))?;
         }
+        self.take_medium()
+    }
+
+    /// What the supervisor sent on the shared medium: fates, rounds' ends, notices asked
+    /// for.
+    fn take_medium(&mut self) -> Result<(), BackendError> {
         if let Some(sub) = &self.p.medium {
             while let Some(f) = sub.receive().map_err(iox("receive a fate"))? {
                 let f: FateMsg = *f;
                 match f.kind {
                     fate_kind::FATE => self.agent.medium(f.from, f.step, f.arrival()),
+                    fate_kind::NOTICE => {
+                        self.notice_at =
+                            Some(self.notice_at.map_or(f.arrival, |a| a.min(f.arrival)));
+                    }
                     _ => self.clear_through = self.clear_through.max(f.arrival),
                 }
             }
@@ -474,11 +488,19 @@ impl Process<'_> {
         // agent has no fates for its next step (the round it waits for needs the records of
         // every agent, which the supervisor then takes all of; notifying at every step cost
         // as much wall and more CPU, BENCHMARKS.md).
+        // (A notice asked for the record just sent is read after sending it: whichever came
+        // first, the supervisor sees the record or the agent the notice.)
+        self.take_medium()?;
+        let noticed = self.notice_at.is_some_and(|s| s < k);
         if k == self.steps
             || k + self.half_window == frontier
             || k + 1 >= frontier
             || (self.p.medium.is_some() && k + 1 > self.clear_through)
+            || noticed
         {
+            if noticed {
+                self.notice_at = None;
+            }
             self.notify_supervisor()?;
         }
         Ok(())

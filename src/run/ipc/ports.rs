@@ -134,7 +134,8 @@ impl Sizes {
     /// round only after the agent's record of its step, and the agent takes a round before
     /// its next step, so at most two rounds are unread (and a restart's replay of one); a
     /// round has the end and at most two fates per in-neighbour (a sender transmits at most
-    /// once per step; two receptions of it may end in one step when its range changes).
+    /// once per step; two receptions of it may end in one step when its range changes); a
+    /// notice is asked for only of the record the supervisor waits for, so one is unread.
     pub fn medium(in_degree: usize) -> usize {
         4 * (2 * in_degree + 1) + 8
     }

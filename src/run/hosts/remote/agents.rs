@@ -112,8 +112,12 @@ impl Agents for RemoteAgents {
     }
 
     fn medium(&mut self, to: u32, f: FateMsg) -> Result<(), BackendError> {
-        // Held until the agent is woken: a round goes down as one message.
+        // Held until the agent is woken: a round goes down as one message; a notice asked
+        // for goes at once (with what is held).
         self.fates[to as usize - 1].push(f);
+        if f.kind == crate::wire::fate_kind::NOTICE {
+            self.send_fates(to)?;
+        }
         Ok(())
     }
 
