@@ -29,6 +29,7 @@
 //! (vehicles driven from outside: the stepping [`stepping::Sim`] and `--ros2-external`),
 //! [`signals`] (SIGINT/SIGTERM as a stop request at the next step) and [`error`].
 
+pub mod batch;
 pub mod coordinator;
 pub mod error;
 pub mod external;

@@ -22,7 +22,7 @@ use crate::run::lockstep::Loop;
 use crate::run::signals::{StopFlag, Watch};
 use crate::run::{Outcome, stopped};
 
-pub use crate::run::external::State;
+pub use crate::run::external::{State, StateRows};
 
 /// An in-process run stepped by its caller (module docs).
 pub struct Sim {
@@ -41,8 +41,19 @@ impl Sim {
     /// `external` driven by the caller (τ = 0 until told otherwise), their τ added to their
     /// controller's if `residual`.
     pub fn new(plan: Plan, external: &[u32], residual: bool) -> Result<Self, RunError> {
+        Self::with_outputs(plan, external, residual, &Outputs::memory())
+    }
+
+    /// As [`Sim::new`], with these outputs (a batch's environments keep none,
+    /// [`crate::run::batch`]).
+    pub fn with_outputs(
+        plan: Plan,
+        external: &[u32],
+        residual: bool,
+        outputs: &Outputs,
+    ) -> Result<Self, RunError> {
         let external = External::new(&plan, external, residual)?;
-        let recorder = Recorder::create(&plan, &Outputs::memory())?;
+        let recorder = Recorder::create(&plan, outputs)?;
         // The caller watches for Ctrl-C itself between steps; nothing raises this flag.
         let lp = Loop::new(&plan, recorder, Watch::Flag(StopFlag::new()));
         let plan = Arc::new(plan);
@@ -170,6 +181,11 @@ impl Sim {
     /// Every agent at the current time (before the next step).
     pub fn state(&self) -> State {
         State::of(&self.backend, self.lp.next_step(), self.plan.scenario.dt_s)
+    }
+
+    /// [`Sim::state`]'s arrays written into `rows`, without allocating.
+    pub fn write_state(&self, rows: &mut StateRows<'_>) {
+        rows.write(&self.backend);
     }
 
     /// After the last step: the outcome, as [`crate::run::Run::execute`] returns it (the

@@ -56,42 +56,88 @@ pub struct State {
 impl State {
     /// The nodes of `backend` before step k of steps of `dt_s`.
     pub fn of(backend: &InProcess, k: u64, dt_s: f64) -> Self {
-        let ls = backend.lockstep();
-        let agents = ls.agents();
-        let n = agents.len();
-        let chi0 = *ls.leader().state();
-        let leader_eta = chi0.fixed_rows::<3>(0).into_owned();
+        let n = backend.lockstep().agents().len();
         let mut s = State {
             step: k,
             t_s: k as f64 * dt_s,
-            eta: Vec::with_capacity(3 * n),
-            nu: Vec::with_capacity(3 * n),
-            chi_hat: Vec::with_capacity(6 * n),
-            a_hat: Vec::with_capacity(36 * n),
-            eta_ref: Vec::with_capacity(3 * n),
-            reference: Vec::with_capacity(3 * n),
+            eta: vec![0.0; 3 * n],
+            nu: vec![0.0; 3 * n],
+            chi_hat: vec![0.0; 6 * n],
+            a_hat: vec![0.0; 36 * n],
+            eta_ref: vec![0.0; 3 * n],
+            reference: vec![0.0; 3 * n],
             tau: vec![0.0; 3 * n],
-            tracking_error: Vec::with_capacity(n),
-            leader: chi0.iter().copied().collect(),
+            tracking_error: vec![0.0; n],
+            leader: vec![0.0; 6],
         };
-        for a in agents {
-            let (eta, offset, est) = (a.eta(), a.offset(), a.estimate());
-            s.eta.extend(eta.iter());
-            s.nu.extend(a.nu().iter());
-            s.chi_hat.extend(est.chi.iter());
-            for r in 0..6 {
-                s.a_hat.extend((0..6).map(|c| est.a[(r, c)]));
-            }
-            s.eta_ref
-                .extend((est.chi.fixed_rows::<3>(0).into_owned() + offset).iter());
-            s.reference.extend((leader_eta + offset).iter());
-            s.tracking_error
-                .push(planar_error(&eta, &leader_eta, &offset));
-        }
-        for (i, r) in backend.reports().iter().enumerate() {
-            s.tau[3 * i..3 * i + 3].copy_from_slice(r.tau.as_slice());
-        }
+        let mut rows = StateRows {
+            eta: &mut s.eta,
+            nu: &mut s.nu,
+            chi_hat: &mut s.chi_hat,
+            a_hat: &mut s.a_hat,
+            eta_ref: &mut s.eta_ref,
+            reference: &mut s.reference,
+            tau: &mut s.tau,
+            tracking_error: &mut s.tracking_error,
+            leader: &mut s.leader,
+        };
+        rows.write(backend);
         s
+    }
+}
+
+/// Where one run's [`State`] arrays go, without allocating: slices of the shapes of
+/// [`State`]'s fields ((N, 3), (N, 6), (N, 36), (N,), (6,)), e.g. one environment's rows of a
+/// batch's buffers ([`crate::run::batch`]).
+#[derive(Debug)]
+pub struct StateRows<'a> {
+    /// η, (N, 3).
+    pub eta: &'a mut [f64],
+    /// ν, (N, 3).
+    pub nu: &'a mut [f64],
+    /// χ̂, (N, 6).
+    pub chi_hat: &'a mut [f64],
+    /// Â, (N, 6, 6).
+    pub a_hat: &'a mut [f64],
+    /// η̂ᵢ + dᵢ*, (N, 3).
+    pub eta_ref: &'a mut [f64],
+    /// η₀ + dᵢ*, (N, 3).
+    pub reference: &'a mut [f64],
+    /// The τ commanded over the last step, (N, 3).
+    pub tau: &'a mut [f64],
+    /// The planar tracking error, m, (N,).
+    pub tracking_error: &'a mut [f64],
+    /// χ₀, (6,).
+    pub leader: &'a mut [f64],
+}
+
+impl StateRows<'_> {
+    /// Writes the nodes of `backend` at its current time (the τ of its last step).
+    pub fn write(&mut self, backend: &InProcess) {
+        let ls = backend.lockstep();
+        let chi0 = *ls.leader().state();
+        let leader_eta = chi0.fixed_rows::<3>(0).into_owned();
+        self.leader.copy_from_slice(chi0.as_slice());
+        for (i, a) in ls.agents().iter().enumerate() {
+            let (eta, offset, est) = (a.eta(), a.offset(), a.estimate());
+            self.eta[3 * i..3 * i + 3].copy_from_slice(eta.as_slice());
+            self.nu[3 * i..3 * i + 3].copy_from_slice(a.nu().as_slice());
+            self.chi_hat[6 * i..6 * i + 6].copy_from_slice(est.chi.as_slice());
+            for r in 0..6 {
+                for c in 0..6 {
+                    self.a_hat[36 * i + 6 * r + c] = est.a[(r, c)];
+                }
+            }
+            let eta_ref = est.chi.fixed_rows::<3>(0).into_owned() + offset;
+            self.eta_ref[3 * i..3 * i + 3].copy_from_slice(eta_ref.as_slice());
+            let reference = leader_eta + offset;
+            self.reference[3 * i..3 * i + 3].copy_from_slice(reference.as_slice());
+            self.tracking_error[i] = planar_error(&eta, &leader_eta, &offset);
+        }
+        self.tau.fill(0.0);
+        for (i, r) in backend.reports().iter().enumerate() {
+            self.tau[3 * i..3 * i + 3].copy_from_slice(r.tau.as_slice());
+        }
     }
 }
 
