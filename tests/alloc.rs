@@ -70,3 +70,35 @@ fn lockstep_steps_do_not_allocate() {
         );
     }
 }
+
+/// A batch's step on one thread (issue 36): the environments' steps, the τ read and the
+/// state rows written allocate nothing once the first steps have sized what they keep.
+#[test]
+fn a_batch_step_on_one_thread_does_not_allocate() {
+    use shoal::run::batch::Batch;
+    use std::sync::Arc;
+    let mut s =
+        Scenario::load(&shoal_test_support::root().join("scenarios/acoustic.toml")).unwrap();
+    s.duration_s = 1e4;
+    let plans: shoal::run::batch::PlanFor = Arc::new(move |b, _| {
+        let mut s = s.clone();
+        s.seed = b as u64;
+        Ok(shoal_test_support::learn_plan(s, "ring"))
+    });
+    let mut batch = Batch::new(4, plans, &[2], false, 1).unwrap();
+    let tau = vec![1.0; 4 * 3];
+    for _ in 0..50 {
+        batch.step(&tau).unwrap();
+    }
+    let before = ALLOCATIONS.load(Ordering::Relaxed);
+    COUNTING.with(|c| c.set(true));
+    for _ in 0..100 {
+        batch.step(&tau).unwrap();
+    }
+    COUNTING.with(|c| c.set(false));
+    let during = ALLOCATIONS.load(Ordering::Relaxed) - before;
+    assert_eq!(
+        during, 0,
+        "{during} allocations in 100 batch steps of 4 environments"
+    );
+}

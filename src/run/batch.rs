@@ -2,7 +2,8 @@
 //! in-process run of its own plan ([`crate::run::stepping::Sim`]: the same plan, the same
 //! run loop, the same `Agent::step`), together across threads, the caller's τ for the
 //! external vehicles read from one (B, E, 3) buffer and every environment's state written
-//! into preallocated (B, N, ·) buffers ([`Buffers`]).
+//! into preallocated (B, N, ·) buffers ([`Buffers`]). On one thread a step allocates nothing
+//! (tests/alloc.rs); on more, each step spawns its scoped threads.
 //!
 //! **Environments.** Environment b's plan for its episode e comes from the caller's
 //! [`PlanFor`] (its seed and parameters are the caller's to choose, e.g. keyed by b and e),
@@ -238,7 +239,6 @@ impl Batch {
         let n = self.agents;
         let (plan_for, external, residual) = (&self.plan_for, &self.external[..], self.residual);
         let b = &mut self.buffers;
-        let mut chunks: Vec<Chunk<'_>> = Vec::with_capacity(self.threads);
         let mut rest = Rows {
             eta: &mut b.eta,
             nu: &mut b.nu,
@@ -252,6 +252,17 @@ impl Batch {
             step: &mut b.step,
             episode: &mut b.episode,
         };
+        if self.threads == 1 {
+            // One thread: no spawn, nothing allocated.
+            let mut all = Chunk {
+                first: 0,
+                envs: &mut self.envs[..],
+                rows: rest,
+                tau,
+            };
+            return step_chunk(&mut all, plan_for, external, residual, n);
+        }
+        let mut chunks: Vec<Chunk<'_>> = Vec::with_capacity(self.threads);
         let mut envs = &mut self.envs[..];
         let mut taus = tau;
         let mut first = 0;
@@ -271,38 +282,10 @@ impl Batch {
             taus = t_later;
             first += m;
         }
-        let step_chunk = |c: &mut Chunk<'_>| -> Result<(), RunError> {
-            for (j, env) in c.envs.iter_mut().enumerate() {
-                let b = c.first + j;
-                if env.ended.ended() {
-                    env.episode += 1;
-                    env.sim = start(plan_for, b, env.episode, external, residual)?;
-                    env.ended = Ended::Reset;
-                } else {
-                    for (x, (_, t)) in env.tau.iter_mut().enumerate() {
-                        let at = (j * external.len() + x) * 3;
-                        *t = Vec3::new(c.tau[at], c.tau[at + 1], c.tau[at + 2]);
-                    }
-                    env.ended = match env.sim.step(1, &env.tau) {
-                        Ok(()) if env.sim.steps_left() == 0 => Ended::Truncated,
-                        Ok(()) => Ended::No,
-                        Err(RunError::Diverged { source, .. }) => {
-                            Ended::Diverged(source.to_string())
-                        }
-                        Err(e) => return Err(e),
-                    };
-                }
-                c.rows.write(j, n, env);
-            }
-            Ok(())
-        };
-        if chunks.len() == 1 {
-            return step_chunk(&mut chunks[0]);
-        }
         std::thread::scope(|s| {
             let handles: Vec<_> = chunks
                 .iter_mut()
-                .map(|c| s.spawn(move || step_chunk(c)))
+                .map(|c| s.spawn(move || step_chunk(c, plan_for, external, residual, n)))
                 .collect();
             let mut result = Ok(());
             for h in handles {
@@ -336,6 +319,37 @@ impl Batch {
             rows.write(j, n, env);
         }
     }
+}
+
+/// Steps (or resets) one thread's environments and writes their rows.
+fn step_chunk(
+    c: &mut Chunk<'_>,
+    plan_for: &PlanFor,
+    external: &[u32],
+    residual: bool,
+    n: usize,
+) -> Result<(), RunError> {
+    for (j, env) in c.envs.iter_mut().enumerate() {
+        let b = c.first + j;
+        if env.ended.ended() {
+            env.episode += 1;
+            env.sim = start(plan_for, b, env.episode, external, residual)?;
+            env.ended = Ended::Reset;
+        } else {
+            for (x, (_, t)) in env.tau.iter_mut().enumerate() {
+                let at = (j * external.len() + x) * 3;
+                *t = Vec3::new(c.tau[at], c.tau[at + 1], c.tau[at + 2]);
+            }
+            env.ended = match env.sim.step(1, &env.tau) {
+                Ok(()) if env.sim.steps_left() == 0 => Ended::Truncated,
+                Ok(()) => Ended::No,
+                Err(RunError::Diverged { source, .. }) => Ended::Diverged(source.to_string()),
+                Err(e) => return Err(e),
+            };
+        }
+        c.rows.write(j, n, env);
+    }
+    Ok(())
 }
 
 /// Environment b's run for episode e, keeping no outputs.

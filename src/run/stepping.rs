@@ -32,6 +32,8 @@ pub struct Sim {
     external: External,
     /// The τ of the external vehicles for the next steps.
     given: Given,
+    /// The storage of [`Driven`]'s τ, kept from step to step.
+    scratch: Vec<(u32, Vec3)>,
     /// Set once the run can take no more steps (finished, diverged or stopped).
     ended: bool,
 }
@@ -70,6 +72,7 @@ impl Sim {
             backend,
             lp,
             external,
+            scratch: Vec::with_capacity(given.0.len()),
             given,
             ended: false,
         })
@@ -118,13 +121,16 @@ impl Sim {
         for (id, t) in &mut self.given.0 {
             *t = tau.iter().find(|(j, _)| j == id).expect("checked").1;
         }
-        let mut driven = Driven::new(&mut self.backend, &self.external, &mut self.given);
+        let scratch = std::mem::take(&mut self.scratch);
+        let mut driven =
+            Driven::reusing(&mut self.backend, &self.external, &mut self.given, scratch);
         for _ in 0..n {
             if let Err(e) = self.lp.step(&mut driven, &mut |_| {}) {
                 self.ended = true;
                 return Err(stopped(self.lp.take_recorder(), e, None));
             }
         }
+        self.scratch = driven.into_scratch();
         Ok(())
     }
 

@@ -224,13 +224,30 @@ pub struct Driven<'a, C: Commands> {
 impl<'a, C: Commands> Driven<'a, C> {
     /// `backend` with `external` driven by `source`.
     pub fn new(backend: &'a mut InProcess, external: &'a External, source: &'a mut C) -> Self {
-        let tau = external.ids.iter().map(|&id| (id, Vec3::zeros())).collect();
+        Self::reusing(backend, external, source, Vec::new())
+    }
+
+    /// As [`Driven::new`], its τ kept in `scratch` (a stepping `Sim` hands the same one to
+    /// every call: no allocation per step; [`Driven::into_scratch`] gives it back).
+    pub fn reusing(
+        backend: &'a mut InProcess,
+        external: &'a External,
+        source: &'a mut C,
+        mut scratch: Vec<(u32, Vec3)>,
+    ) -> Self {
+        scratch.clear();
+        scratch.extend(external.ids.iter().map(|&id| (id, Vec3::zeros())));
         Self {
             backend,
             external,
             source,
-            tau,
+            tau: scratch,
         }
+    }
+
+    /// Its τ's storage, for the next [`Driven::reusing`].
+    pub fn into_scratch(self) -> Vec<(u32, Vec3)> {
+        self.tau
     }
 }
 
