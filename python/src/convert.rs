@@ -61,13 +61,28 @@ pub(crate) fn to_toml(v: &Bound<'_, PyAny>, key: &str) -> PyResult<toml::Value> 
     )))
 }
 
+/// A seed argument `name`: an int from 0 to 2⁶⁴ − 1, else `InputError` naming it and the
+/// value (not the bare `OverflowError` of a conversion).
+pub(crate) fn seed_of(v: &Bound<'_, PyAny>, name: &str) -> PyResult<u64> {
+    let refuse = || {
+        let shown = v.repr().map_or_else(|_| "?".to_string(), |r| r.to_string());
+        InputError::new_err(format!(
+            "{name} = {shown}: a seed is an int from 0 to 2**64 - 1"
+        ))
+    };
+    if v.is_instance_of::<PyBool>() || !v.is_instance_of::<PyInt>() {
+        return Err(refuse());
+    }
+    v.extract::<u64>().map_err(|_| refuse())
+}
+
 /// The inputs every run takes, as `shoal.run` and `shoal.Sim` pass them.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn request(
     topology: String,
     scenario: Option<PathBuf>,
     duration_s: Option<f64>,
-    seed: Option<u64>,
+    seed: Option<&Bound<'_, PyAny>>,
     set: Option<&Bound<'_, PyDict>>,
     controller: Option<&str>,
     mode: &str,
@@ -77,7 +92,7 @@ pub(crate) fn request(
     let mut r = Request::new(topology);
     r.scenario = scenario;
     r.duration_s = duration_s;
-    r.seed = seed;
+    r.seed = seed.map(|s| seed_of(s, "seed")).transpose()?;
     r.controller = controller
         .map(|k| Kind::parse(k).map_err(|e| InputError::new_err(format!("controller: {e}"))))
         .transpose()?;

@@ -225,7 +225,7 @@ pub(crate) fn run(
     topology: String,
     scenario: Option<PathBuf>,
     duration_s: Option<f64>,
-    seed: Option<u64>,
+    seed: Option<&Bound<'_, PyAny>>,
     set: Option<&Bound<'_, PyDict>>,
     controller: Option<&str>,
     mode: &str,

@@ -45,7 +45,7 @@ impl NativeSim {
         topology: String,
         scenario: Option<PathBuf>,
         duration_s: Option<f64>,
-        seed: Option<u64>,
+        seed: Option<&Bound<'_, PyAny>>,
         set: Option<&Bound<'_, PyDict>>,
         controller: Option<&str>,
         mode: &str,

@@ -131,6 +131,11 @@ def test_to_pandas_has_a_row_per_step_and_agent():
         ({"backend": "gpu"}, r"gpu"),
         ({"kill": ["3@oops"]}, r"3@oops"),
         ({"backend": "multi-process", "iox_root": "/tmp/" + "r" * 80}, r"too long together"),
+        ({"seed": -1}, r"seed = -1: a seed is an int from 0 to 2\*\*64 - 1"),
+        ({"seed": 2**64}, r"seed = 18446744073709551616: a seed"),
+        ({"seed": "3"}, r"seed = '3': a seed"),
+        ({"seed": True}, r"seed = True: a seed"),
+        ({"seed": 2.0}, r"seed = 2.0: a seed"),
     ],
 )
 def test_bad_inputs_raise_input_error_naming_key_and_value(kwargs, pattern, tmp_path):

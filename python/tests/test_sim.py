@@ -146,3 +146,11 @@ def test_bad_external_inputs_are_refused_naming_the_vehicle():
     with pytest.raises(shoal.InputError, match="finite"):
         sim.step(tau={2: [0, float("nan"), 0]})
     assert sim.next_step == 0
+
+
+@pytest.mark.parametrize("seed", [-1, 2**64])
+def test_a_sim_refuses_a_seed_out_of_range_naming_it(seed):
+    with pytest.raises(shoal.InputError, match=f"seed = {seed}: a seed is an int"):
+        shoal.Sim(str(ROOT / "topologies/ring.toml"), duration_s=1.0, seed=seed)
+    # The largest seed is one.
+    shoal.Sim(str(ROOT / "topologies/ring.toml"), duration_s=0.1, seed=2**64 - 1)
