@@ -140,6 +140,74 @@ fn set_segs(cur: &mut Value, segs: &[Seg], walked: String, v: Value) -> Result<(
     Ok(())
 }
 
+/// Every number at `path` of `root`: one (concrete path, value) per element a `[*]` stands
+/// for, in order; refused, named, where the path is missing or holds anything but a number
+/// (an integer is read as a float).
+pub fn leaves(root: &Value, path: &str) -> Result<Vec<(String, f64)>, KeyError> {
+    let mut out = Vec::new();
+    leaves_of(root, &segments(path)?, String::new(), &mut out)?;
+    Ok(out)
+}
+
+fn leaves_of(
+    cur: &Value,
+    segs: &[Seg],
+    walked: String,
+    out: &mut Vec<(String, f64)>,
+) -> Result<(), KeyError> {
+    let Some((seg, rest)) = segs.split_first() else {
+        return match cur {
+            Value::Float(f) => {
+                out.push((walked, *f));
+                Ok(())
+            }
+            Value::Integer(i) => {
+                out.push((walked, *i as f64));
+                Ok(())
+            }
+            other => Err(KeyError(format!(
+                "`{walked}` is {}, not a number",
+                other.type_str()
+            ))),
+        };
+    };
+    match seg {
+        Seg::Key(k) => {
+            let next = match cur {
+                Value::Table(t) => t.get(k),
+                _ => None,
+            };
+            let here = if walked.is_empty() {
+                k.clone()
+            } else {
+                format!("{walked}.{k}")
+            };
+            let next = next.ok_or_else(|| KeyError(format!("`{here}`: no such key")))?;
+            leaves_of(next, rest, here, out)
+        }
+        Seg::Index(i) => {
+            let Value::Array(a) = cur else {
+                return Err(KeyError(format!(
+                    "`{walked}` is not a list, it has no [{i}]"
+                )));
+            };
+            let next = a
+                .get(*i)
+                .ok_or_else(|| KeyError(format!("`{walked}` has {} entries, no [{i}]", a.len())))?;
+            leaves_of(next, rest, format!("{walked}[{i}]"), out)
+        }
+        Seg::All => {
+            let Value::Array(a) = cur else {
+                return Err(KeyError(format!("`{walked}` is not a list, it has no [*]")));
+            };
+            for (i, next) in a.iter().enumerate() {
+                leaves_of(next, rest, format!("{walked}[{i}]"), out)?;
+            }
+            Ok(())
+        }
+    }
+}
+
 /// The scenario a TOML value with overrides describes.
 pub fn scenario_of(v: Value) -> Result<Scenario, KeyError> {
     Scenario::deserialize(v).map_err(|e| {

@@ -9,6 +9,7 @@ pub mod faults;
 pub mod fleet;
 pub mod keys;
 pub mod plan;
+pub mod randomize;
 pub mod request;
 pub mod scenario;
 pub mod start;

@@ -35,6 +35,9 @@ pub enum Purpose {
     /// Whether a reception on the shared medium survives its SNR (id: [`edge_id`], step:
     /// the send step; [`crate::world::medium`]).
     Medium = 7,
+    /// A randomised world's parameter (id: the draw's index in its list · 2³² + the element
+    /// a `[*]` stands for, step 0; [`crate::config::randomize`]).
+    Randomize = 8,
 }
 
 /// The id of the link `from → to` in a draw's key.
