@@ -238,20 +238,7 @@ impl Batch {
         let per = self.envs.len().div_ceil(self.threads);
         let n = self.agents;
         let (plan_for, external, residual) = (&self.plan_for, &self.external[..], self.residual);
-        let b = &mut self.buffers;
-        let mut rest = Rows {
-            eta: &mut b.eta,
-            nu: &mut b.nu,
-            chi_hat: &mut b.chi_hat,
-            a_hat: &mut b.a_hat,
-            eta_ref: &mut b.eta_ref,
-            reference: &mut b.reference,
-            tau: &mut b.tau,
-            tracking_error: &mut b.tracking_error,
-            leader: &mut b.leader,
-            step: &mut b.step,
-            episode: &mut b.episode,
-        };
+        let mut rest = Rows::of(&mut self.buffers);
         if self.threads == 1 {
             // One thread: no spawn, nothing allocated.
             let mut all = Chunk {
@@ -301,20 +288,7 @@ impl Batch {
     /// Writes every environment's rows.
     fn write_all(&mut self) {
         let n = self.agents;
-        let b = &mut self.buffers;
-        let mut rows = Rows {
-            eta: &mut b.eta,
-            nu: &mut b.nu,
-            chi_hat: &mut b.chi_hat,
-            a_hat: &mut b.a_hat,
-            eta_ref: &mut b.eta_ref,
-            reference: &mut b.reference,
-            tau: &mut b.tau,
-            tracking_error: &mut b.tracking_error,
-            leader: &mut b.leader,
-            step: &mut b.step,
-            episode: &mut b.episode,
-        };
+        let mut rows = Rows::of(&mut self.buffers);
         for (j, env) in self.envs.iter().enumerate() {
             rows.write(j, n, env);
         }
@@ -384,6 +358,23 @@ struct Rows<'a> {
 }
 
 impl<'a> Rows<'a> {
+    /// Every environment's rows.
+    fn of(b: &'a mut Buffers) -> Self {
+        Rows {
+            eta: &mut b.eta,
+            nu: &mut b.nu,
+            chi_hat: &mut b.chi_hat,
+            a_hat: &mut b.a_hat,
+            eta_ref: &mut b.eta_ref,
+            reference: &mut b.reference,
+            tau: &mut b.tau,
+            tracking_error: &mut b.tracking_error,
+            leader: &mut b.leader,
+            step: &mut b.step,
+            episode: &mut b.episode,
+        }
+    }
+
     /// The rows of the first `m` environments (of N agents) and those of the rest.
     fn split(self, m: usize, n: usize) -> (Rows<'a>, Rows<'a>) {
         let (eta, eta2) = self.eta.split_at_mut(m * n * 3);
