@@ -1,6 +1,6 @@
 //! One step of a batch of B fleets (issue 36, `shoal::run::batch`): the acoustic scenario's
 //! five vehicles (dt 0.1 s, ten RK4 substeps, 8³ neurons), vehicle 2 driven by the caller,
-//! the others learning with the paper's law, for B ∈ {1, 16, 256} on one and two threads
+//! the others learning with the paper's law, for B ∈ {1, 16, 64, 256} on one and two threads
 //! (`cargo bench -p shoal-benches --bench batch`). Agent-steps per second = 5 B / time; the
 //! two-thread figure against the one-thread one is the batch's scaling on this machine.
 
@@ -25,7 +25,7 @@ fn plans() -> PlanFor {
 fn bench(c: &mut Criterion) {
     let mut g = c.benchmark_group("batch-step");
     g.sample_size(20);
-    for b in [1usize, 16, 256] {
+    for b in [1usize, 16, 64, 256] {
         for threads in [1usize, 2] {
             let mut batch = Batch::new(b, plans(), &[2], false, threads).expect("a batch");
             let tau = vec![1.0; b * 3];
