@@ -42,6 +42,7 @@ __all__ = [
     "Sim",
     "State",
     "SweepPoint",
+    "VecSim",
     "load",
     "run",
     "run_point",
@@ -619,3 +620,108 @@ class Sim:
 
     def __repr__(self) -> str:
         return f"<shoal.Sim {self.agents} agents, k={self.next_step}, {self.steps_left} steps left>"
+
+
+class VecSim:
+    """B in-process runs of one topology and scenario stepped together across the machine's
+    cores (the library's ``run::batch::Batch``): the first step towards thousands of fleets
+    per call (issue 36).
+
+    ``VecSim(num_envs, topology, ...)`` takes :class:`Sim`'s inputs and ``threads`` (default:
+    every core). Environment b's episode e runs with seed ``seed + b + e * num_envs``
+    (``seed`` defaults to the scenario's), so each is the run a :class:`Sim` with that seed
+    gives, bit for bit. :attr:`state` holds numpy arrays of shape (B, N, ·) (``eta``,
+    ``nu``, ``chi_hat``, ``a_hat`` (B, N, 6, 6), ``eta_ref``, ``reference``, ``tau``,
+    ``tracking_error`` (B, N), ``leader`` (B, 6)) that share the batch's memory: no copy,
+    updated in place by every :meth:`step`, valid as long as the VecSim (read them, or copy
+    what you keep).
+
+    An environment that takes its last step or diverges is reported by :meth:`ended`
+    (``"truncated"``, ``"diverged"`` with why); at the next :meth:`step` it is reset to its
+    next episode instead of stepped (its τ ignored, ``"reset"``), as Gymnasium 1.x's
+    next-step autoreset does. Bad input (``num_envs`` not an int of at least 1, a seed
+    outside 0..2**64 - 1, a τ of another shape or with a value that is not finite) raises
+    :class:`InputError` naming it.
+    """
+
+    def __init__(
+        self,
+        num_envs: int,
+        topology: PathLike,
+        *,
+        scenario: Optional[PathLike] = None,
+        duration_s: Optional[float] = None,
+        seed: Optional[int] = None,
+        set: Optional[Mapping[str, Any]] = None,
+        controller: Optional[str] = None,
+        mode: str = "learn",
+        weights: Optional[PathLike] = None,
+        external: Sequence[int] = (),
+        residual: bool = False,
+        threads: Optional[int] = None,
+    ) -> None:
+        self._native = _shoal.NativeVecSim(
+            num_envs,
+            os.fspath(topology),
+            scenario=_path(scenario),
+            duration_s=duration_s,
+            seed=seed,
+            set=dict(set) if set is not None else None,
+            controller=controller,
+            mode=mode,
+            weights=_path(weights),
+            external=[int(i) for i in external],
+            residual=residual,
+            threads=threads,
+        )
+        #: The (B, N, ·) arrays, shared with the batch (class docs).
+        self.state: Dict[str, Any] = self._native.views()
+        for a in self.state.values():
+            a.flags.writeable = False
+
+    def step(self, tau: Any) -> None:
+        """One step of every environment; ``tau`` is (B, E, 3), the external vehicles' τ in
+        the order of :attr:`external` (E = 0: an empty (B, 0, 3) array)."""
+        import numpy as np
+
+        self._native.step(np.asarray(tau, dtype=np.float64))
+
+    def ended(self) -> List[Tuple[str, str]]:
+        """Per environment, what the last step did: ``("no", "")``, ``("truncated", "")``,
+        ``("diverged", why)`` or ``("reset", "")``."""
+        return self._native.ended()
+
+    @property
+    def steps(self) -> List[int]:
+        """Each environment's next step k."""
+        return self._native.steps()[0]
+
+    @property
+    def episodes(self) -> List[int]:
+        """Each environment's episode."""
+        return self._native.steps()[1]
+
+    @property
+    def num_envs(self) -> int:
+        """B."""
+        return self._native.num_envs
+
+    @property
+    def agents(self) -> int:
+        """N, the agents of each environment."""
+        return self._native.agents
+
+    @property
+    def external(self) -> List[int]:
+        """The external vehicles, ascending."""
+        return self._native.external
+
+    @property
+    def threads(self) -> int:
+        """The threads it steps on."""
+        return self._native.threads
+
+    @property
+    def dt_s(self) -> float:
+        """The communication step h, s."""
+        return self._native.dt_s

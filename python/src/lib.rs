@@ -16,6 +16,7 @@ mod convert;
 mod errors;
 mod runs;
 mod sim;
+mod vecsim;
 
 use std::time::Duration;
 
@@ -60,6 +61,7 @@ fn _shoal(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(runs::sweep_collect, m)?)?;
     m.add_function(wrap_pyfunction!(runs::agent_main, m)?)?;
     m.add_class::<sim::NativeSim>()?;
+    m.add_class::<vecsim::NativeVecSim>()?;
     m.add("HOSTS", cfg!(feature = "hosts"))?;
     m.add("GROUPS", shoal::output::memory::GROUPS.to_vec())?;
     Ok(())
