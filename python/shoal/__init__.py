@@ -642,6 +642,13 @@ class VecSim:
     next-step autoreset does. Bad input (``num_envs`` not an int of at least 1, a seed
     outside 0..2**64 - 1, a τ of another shape or with a value that is not finite) raises
     :class:`InputError` naming it.
+
+    ``randomize`` draws scenario keys per environment from its seed (the library's
+    ``config::randomize``): ``{"vehicles[*].mass_kg": ("uniform", 0.8, 1.2, "scale"),
+    "environment.current_m_s[0]": ("normal", 0.2, 0.05, "set")}``, a distribution
+    (``"uniform"`` a ≤ b, ``"normal"`` mean a and deviation b, ``"loguniform"`` 0 < a ≤ b) and
+    how the number enters (``"set"``, ``"scale"`` the key's value, ``"add"`` to it); a
+    ``[*]`` draws once per element. :meth:`drawn` says what an environment got.
     """
 
     def __init__(
@@ -659,6 +666,7 @@ class VecSim:
         external: Sequence[int] = (),
         residual: bool = False,
         threads: Optional[int] = None,
+        randomize: Optional[Mapping[str, Tuple[str, float, float, str]]] = None,
     ) -> None:
         self._native = _shoal.NativeVecSim(
             num_envs,
@@ -673,6 +681,7 @@ class VecSim:
             external=[int(i) for i in external],
             residual=residual,
             threads=threads,
+            randomize=dict(randomize) if randomize is not None else None,
         )
         #: The (B, N, ·) arrays, shared with the batch (class docs).
         self.state: Dict[str, Any] = self._native.views()
@@ -685,6 +694,11 @@ class VecSim:
         import numpy as np
 
         self._native.step(np.asarray(tau, dtype=np.float64))
+
+    def drawn(self, env: int) -> Tuple[int, List[Tuple[str, float]]]:
+        """Environment ``env``'s seed in its current episode and the values its randomised
+        keys were drawn (``Sim(seed=seed, set=dict(values))`` is the same run)."""
+        return self._native.drawn(env)
 
     def ended(self) -> List[Tuple[str, str]]:
         """Per environment, what the last step did: ``("no", "")``, ``("truncated", "")``,

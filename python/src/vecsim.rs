@@ -9,6 +9,7 @@ use numpy::{PyArray, PyReadonlyArrayDyn, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyDict, PyInt, PyList};
 
+use shoal::config::randomize::{Apply, Draw, Kind, Randomize};
 use shoal::run::batch::{Batch, Ended, PlanFor};
 use shoal::run::error::RunError;
 
@@ -22,6 +23,9 @@ pub(crate) struct NativeVecSim {
     /// (A mutex so that the class is Sync; stepping takes `&mut self` without locking.)
     batch: std::sync::Mutex<Batch>,
     dt_s: f64,
+    /// The randomised keys, if any, and the seed of environment b's episode e.
+    randomize: Option<Randomize>,
+    seed_of: Arc<dyn Fn(usize, u64) -> u64 + Send + Sync>,
 }
 
 impl NativeVecSim {
@@ -49,10 +53,43 @@ fn count_of(v: &Bound<'_, PyAny>) -> PyResult<usize> {
     }
 }
 
+/// `randomize={key: (distribution, a, b, how)}` as draws, or `InputError` naming the key.
+fn draws_of(d: &Bound<'_, PyDict>) -> PyResult<Vec<Draw>> {
+    let mut out = Vec::new();
+    for (k, v) in d.iter() {
+        let key: String = k
+            .extract()
+            .map_err(|_| InputError::new_err(format!("randomize: the key {k} is not a str")))?;
+        let bad = |why: &str| {
+            InputError::new_err(format!(
+                "randomize {key}: {why} (give (\"uniform\" | \"normal\" | \"loguniform\", a, b, \"set\" | \"scale\" | \"add\"))"
+            ))
+        };
+        let (kind, a, b, how): (String, f64, f64, String) = v.extract().map_err(|_| {
+            bad(&format!(
+                "{} is not a distribution",
+                v.repr().map_or("?".into(), |r| r.to_string())
+            ))
+        })?;
+        let kind =
+            Kind::parse(&kind).ok_or_else(|| bad(&format!("unknown distribution {kind:?}")))?;
+        let apply =
+            Apply::parse(&how).ok_or_else(|| bad(&format!("unknown way to apply it {how:?}")))?;
+        out.push(Draw {
+            key,
+            kind,
+            a,
+            b,
+            apply,
+        });
+    }
+    Ok(out)
+}
+
 #[pymethods]
 impl NativeVecSim {
     #[new]
-    #[pyo3(signature = (num_envs, topology, *, scenario=None, duration_s=None, seed=None, set=None, controller=None, mode="learn", weights=None, external=Vec::new(), residual=false, threads=None))]
+    #[pyo3(signature = (num_envs, topology, *, scenario=None, duration_s=None, seed=None, set=None, controller=None, mode="learn", weights=None, external=Vec::new(), residual=false, threads=None, randomize=None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
@@ -68,6 +105,7 @@ impl NativeVecSim {
         external: Vec<u32>,
         residual: bool,
         threads: Option<usize>,
+        randomize: Option<&Bound<'_, PyDict>>,
     ) -> PyResult<Self> {
         let b = count_of(num_envs)?;
         let seed = seed.map(|s| seed_of(s, "seed")).transpose()?;
@@ -95,15 +133,33 @@ impl NativeVecSim {
             .detach(|| req.plan())
             .map_err(|e| InputError::new_err(e.to_string()))?;
         let dt_s = first.scenario.dt_s;
-        // Environment b's episode e runs with seed + b + e·B: every run of the batch its own.
+        let randomize = randomize
+            .map(|d| {
+                Randomize::new(&first.scenario, draws_of(d)?)
+                    .map_err(|e| InputError::new_err(e.to_string()))
+            })
+            .transpose()?;
+        // Environment b's episode e runs with seed + b + e·B: every run of the batch its own,
+        // its randomised keys drawn with that seed.
         let base = seed.unwrap_or(first.scenario.seed);
         let n = b as u64;
+        let seed_of: Arc<dyn Fn(usize, u64) -> u64 + Send + Sync> =
+            Arc::new(move |env, episode| {
+                base.wrapping_add(env as u64)
+                    .wrapping_add(episode.wrapping_mul(n))
+            });
+        let (drawn, seeds) = (randomize.clone(), seed_of.clone());
         let plan_for: PlanFor = Arc::new(move |env, episode| {
             let mut r = req.clone();
-            r.seed = Some(
-                base.wrapping_add(env as u64)
-                    .wrapping_add(episode.wrapping_mul(n)),
-            );
+            let s = seeds(env, episode);
+            r.seed = Some(s);
+            if let Some(d) = &drawn {
+                r.set.extend(
+                    d.values(s)
+                        .into_iter()
+                        .map(|(k, v)| (k, toml::Value::Float(v))),
+                );
+            }
             r.plan().map_err(|e| RunError::usage(e.to_string()))
         });
         let batch = py
@@ -112,7 +168,28 @@ impl NativeVecSim {
         Ok(Self {
             batch: std::sync::Mutex::new(batch),
             dt_s,
+            randomize,
+            seed_of,
         })
+    }
+
+    /// Environment b's seed and randomised keys (key, value) in its current episode.
+    fn drawn(&self, b: usize) -> PyResult<(u64, Vec<(String, f64)>)> {
+        let batch = self.batch();
+        if b >= batch.len() {
+            return Err(InputError::new_err(format!(
+                "environment {b}: the batch has {} (0..{})",
+                batch.len(),
+                batch.len()
+            )));
+        }
+        let s = (self.seed_of)(b, batch.buffers().episode[b]);
+        Ok((
+            s,
+            self.randomize
+                .as_ref()
+                .map_or_else(Vec::new, |r| r.values(s)),
+        ))
     }
 
     /// One step of every environment, `tau` (B, E, 3) float64.

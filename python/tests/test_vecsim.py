@@ -86,3 +86,42 @@ def test_a_bad_tau_is_refused_naming_it_and_nothing_is_done():
     with pytest.raises(shoal.InputError, match=r"tau\[1, 0, 2\] = NaN.*environment 1, vehicle 2"):
         v.step(bad)
     assert np.array_equal(v.state["eta"], before) and v.steps == [0, 0]
+
+
+RANDOM = {
+    "vehicles[*].mass_kg": ("uniform", 0.8, 1.2, "scale"),
+    "environment.current_m_s[0]": ("normal", 0.2, 0.05, "set"),
+}
+
+
+def test_a_randomised_environment_is_the_sim_of_its_seed_and_draws():
+    v = shoal.VecSim(3, RING, scenario=ACOUSTIC, duration_s=2.0, seed=7, randomize=RANDOM, threads=2)
+    for _ in range(6):
+        v.step(np.zeros((3, 0, 3)))
+    drawn = [v.drawn(b) for b in range(3)]
+    assert [s for s, _ in drawn] == [7, 8, 9]
+    keys = [k for k, _ in drawn[0][1]]
+    assert keys == [f"vehicles[{i}].mass_kg" for i in range(5)] + ["environment.current_m_s[0]"]
+    assert drawn[0][1] != drawn[1][1]
+    for b, (seed, values) in enumerate(drawn):
+        sim = shoal.Sim(RING, scenario=ACOUSTIC, duration_s=2.0, seed=seed, set=dict(values))
+        sim.step(6)
+        assert np.array_equal(v.state["eta"][b], sim.state().eta), b
+    # The same seeds draw the same worlds.
+    again = shoal.VecSim(3, RING, scenario=ACOUSTIC, duration_s=2.0, seed=7, randomize=RANDOM)
+    assert [again.drawn(b) for b in range(3)] == drawn
+
+
+@pytest.mark.parametrize(
+    "randomize, pattern",
+    [
+        ({"vehicles[*].mas": ("uniform", 0.8, 1.2, "scale")}, r"randomize vehicles\[\*\]\.mas: .*no such key"),
+        ({"channel.loss": ("uniform", 0.5, 0.1, "set")}, r"randomize channel.loss: uniform needs a <= b"),
+        ({"dt_s": ("beta", 1.0, 2.0, "set")}, r'randomize dt_s: unknown distribution "beta"'),
+        ({"dt_s": ("uniform", 1.0, 2.0, "times")}, r'randomize dt_s: unknown way to apply it "times"'),
+        ({"dt_s": 0.5}, r"randomize dt_s: 0.5 is not a distribution"),
+    ],
+)
+def test_a_bad_randomisation_is_refused_naming_the_key(randomize, pattern):
+    with pytest.raises(shoal.InputError, match=pattern):
+        shoal.VecSim(2, RING, scenario=ACOUSTIC, duration_s=1.0, randomize=randomize)
