@@ -29,15 +29,17 @@ import numpy as np
 
 try:
     from gymnasium import spaces
+    from gymnasium.vector import AutoresetMode, VectorEnv
+    from gymnasium.vector.utils import batch_space
     from pettingzoo import ParallelEnv
 except ImportError as e:  # pragma: no cover - depends on the environment
     raise ImportError(
         "shoal.env needs pettingzoo and gymnasium: pip install pettingzoo gymnasium"
     ) from e
 
-from . import Sim
+from . import Sim, VecSim
 
-__all__ = ["FormationEnv"]
+__all__ = ["FormationEnv", "FormationVecEnv"]
 
 
 class FormationEnv(ParallelEnv):
@@ -172,3 +174,123 @@ class FormationEnv(ParallelEnv):
     def sim(self) -> Optional[Sim]:
         """The episode's :class:`shoal.Sim` (``None`` before :meth:`reset`)."""
         return self._sim
+
+
+class FormationVecEnv(VectorEnv):
+    """B formations as one Gymnasium vector environment (``gymnasium.vector.VectorEnv``),
+    stepped together by :class:`shoal.VecSim`: every vehicle of every environment external,
+    one shared policy's (B, N, 3) actions in, (B, N, 9) observations out.
+
+    Spaces: ``single_observation_space`` ``Box(-inf, inf, (N, 9))`` (per vehicle η, ν and its
+    layer-1 reference η̂ᵢ + dᵢ*, as :class:`FormationEnv`'s), ``single_action_space``
+    ``Box(-b, b, (N, 3))`` (τ in the body frame, b as :class:`FormationEnv`'s), and their
+    batched ``observation_space`` and ``action_space``. Reward per environment: −(the mean
+    over its vehicles of the tracking error, m) after the step. An environment is truncated
+    after ``duration_s`` of steps and terminated when it diverges (``infos["diverged"]`` says
+    why); Gymnasium 1.x's next-step autoreset: the step after that resets it (its action
+    ignored, reward 0, neither terminated nor truncated) and returns its new episode's first
+    observation. Environment b's episode e has seed ``seed + b + e·B``; ``randomize`` as
+    :class:`shoal.VecSim`'s.
+    """
+
+    metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
+
+    def __init__(
+        self,
+        num_envs: int,
+        topology: str = "ring:5",
+        *,
+        scenario: Optional[str] = None,
+        duration_s: float = 60.0,
+        set: Optional[Mapping[str, Any]] = None,
+        mode: str = "learn",
+        weights: Optional[str] = None,
+        residual: bool = False,
+        action_bound: Optional[Sequence[float]] = None,
+        seed: Optional[int] = None,
+        randomize: Optional[Mapping[str, Tuple[str, float, float, str]]] = None,
+        threads: Optional[int] = None,
+    ) -> None:
+        self._kw = dict(
+            scenario=scenario,
+            duration_s=duration_s,
+            set=set,
+            mode=mode,
+            weights=weights,
+            residual=residual,
+            randomize=randomize,
+            threads=threads,
+        )
+        self._topology = topology
+        self._seed = seed
+        probe = Sim(topology, scenario=scenario, duration_s=duration_s, set=set, mode=mode, weights=weights)
+        n = probe.agents
+        bounds = []
+        for lim in probe.tau_limits():
+            if action_bound is not None:
+                b = np.broadcast_to(np.asarray(action_bound, dtype=np.float64), (3,)).copy()
+            elif lim is not None and all(np.isfinite(lim)):
+                b = np.asarray(lim, dtype=np.float64)
+            else:
+                b = np.full(3, 50.0)
+            bounds.append(b)
+        high = np.stack(bounds)
+        self.num_envs = int(num_envs)
+        self.single_observation_space = spaces.Box(-np.inf, np.inf, shape=(n, 9), dtype=np.float64)
+        self.single_action_space = spaces.Box(-high, high, shape=(n, 3), dtype=np.float64)
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self._agents = n
+        self._vec: Optional[VecSim] = None
+
+    def _obs(self) -> np.ndarray:
+        assert self._vec is not None
+        s = self._vec.state
+        return np.concatenate([s["eta"], s["nu"], s["eta_ref"]], axis=2)
+
+    def reset(
+        self, *, seed: Optional[int] = None, options: Optional[dict] = None
+    ) -> Tuple[np.ndarray, Dict[str, Any]]:
+        """Every environment at the start of its episode 0 (``seed``: the batch's base seed)."""
+        if seed is None:
+            seed = self._seed
+        self._vec = VecSim(
+            self.num_envs,
+            self._topology,
+            seed=seed,
+            external=list(range(1, self._agents + 1)),
+            **self._kw,
+        )
+        if seed is not None:
+            self.action_space.seed(seed)
+            self.observation_space.seed(seed)
+        return self._obs(), {"episode": np.array(self._vec.episodes)}
+
+    def step(
+        self, actions: Any
+    ) -> Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, Dict[str, Any]]:
+        if self._vec is None:
+            raise RuntimeError("FormationVecEnv.step() before reset()")
+        a = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, self._agents, 3)
+        a = np.clip(a, self.single_action_space.low, self.single_action_space.high)
+        self._vec.step(a)
+        ended = self._vec.ended()
+        kinds = np.array([k for k, _ in ended])
+        reward = -self._vec.state["tracking_error"].mean(axis=1)
+        reward = np.where(kinds == "reset", 0.0, reward)
+        terminated = kinds == "diverged"
+        truncated = kinds == "truncated"
+        infos = {
+            "episode": np.array(self._vec.episodes),
+            "diverged": np.array([why for _, why in ended], dtype=object),
+        }
+        return self._obs(), reward, terminated, truncated, infos
+
+    def close(self, **kwargs: Any) -> None:
+        self._vec = None
+
+    @property
+    def vec(self) -> Optional[VecSim]:
+        """The batch (``None`` before :meth:`reset`)."""
+        return self._vec
+

@@ -44,3 +44,45 @@ def test_residual_actions_of_zero_give_the_papers_run():
     got = env.sim.finish()
     ref = shoal.run(topology="ring:5", duration_s=1.0)
     assert got.summary["final_state_sha256"] == ref.summary["final_state_sha256"]
+
+
+def test_the_vector_env_is_gymnasiums_with_next_step_autoreset_and_seeds_reproduce():
+    import gymnasium
+    from gymnasium.vector import AutoresetMode
+
+    from conftest import ROOT
+    from shoal.env import FormationVecEnv
+
+    env = FormationVecEnv(3, str(ROOT / "topologies/ring.toml"), duration_s=0.1, seed=11)
+    assert isinstance(env, gymnasium.vector.VectorEnv)
+    assert env.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
+    obs, info = env.reset(seed=11)
+    assert obs.shape == (3, 5, 9) and env.observation_space.contains(obs)
+    assert env.action_space.shape == (3, 5, 3)
+    steps = round(0.1 / env.vec.dt_s)
+    actions = [env.action_space.sample() for _ in range(steps + 2)]
+    trace = []
+    for k in range(steps + 1):
+        obs, reward, terminated, truncated, info = env.step(actions[k])
+        trace.append(obs.copy())
+        assert obs.shape == (3, 5, 9) and reward.shape == (3,)
+        assert not terminated.any()
+        if k < steps - 1:
+            assert not truncated.any() and (reward < 0).all()
+        elif k == steps - 1:
+            assert truncated.all(), "the episode's last step truncates every env"
+        else:
+            # The next step resets: reward 0, neither flag, the new episode's first obs.
+            assert not truncated.any() and (reward == 0).all()
+            assert (info["episode"] == 1).all()
+    # The reset observation is episode 1's start: environment b's episode 1 runs seed
+    # 11 + b + 3, which a fresh batch with base seed 14 runs as its episode 0.
+    fresh = FormationVecEnv(3, str(ROOT / "topologies/ring.toml"), duration_s=0.1, seed=14)
+    first, _ = fresh.reset(seed=14)
+    assert np.array_equal(trace[-1], first)
+    # The same seed and actions reproduce the episode.
+    again = FormationVecEnv(3, str(ROOT / "topologies/ring.toml"), duration_s=0.1, seed=11)
+    again.reset(seed=11)
+    for k in range(steps + 1):
+        obs, *_ = again.step(actions[k])
+        assert np.array_equal(obs, trace[k]), k
