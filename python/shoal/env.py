@@ -42,6 +42,21 @@ from . import Sim, VecSim
 __all__ = ["FormationEnv", "FormationVecEnv"]
 
 
+def _bounds(probe: Sim, action_bound: Optional[Sequence[float]]) -> List[np.ndarray]:
+    """Each vehicle's action half-width: ``action_bound`` (one number or three), else its
+    thrust limits, else 50 in every component."""
+    out = []
+    for lim in probe.tau_limits():
+        if action_bound is not None:
+            b = np.broadcast_to(np.asarray(action_bound, dtype=np.float64), (3,)).copy()
+        elif lim is not None and all(np.isfinite(lim)):
+            b = np.asarray(lim, dtype=np.float64)
+        else:
+            b = np.full(3, 50.0)
+        out.append(b)
+    return out
+
+
 class FormationEnv(ParallelEnv):
     """The formation as a PettingZoo parallel environment (module docs).
 
@@ -83,16 +98,10 @@ class FormationEnv(ParallelEnv):
         n = probe.agents
         self.possible_agents: List[str] = [f"auv_{i}" for i in range(1, n + 1)]
         self.agents: List[str] = []
-        limits = probe.tau_limits()
-        self._action_spaces: Dict[str, spaces.Box] = {}
-        for name, lim in zip(self.possible_agents, limits):
-            if action_bound is not None:
-                b = np.broadcast_to(np.asarray(action_bound, dtype=np.float64), (3,)).copy()
-            elif lim is not None and all(np.isfinite(lim)):
-                b = np.asarray(lim, dtype=np.float64)
-            else:
-                b = np.full(3, 50.0)
-            self._action_spaces[name] = spaces.Box(-b, b, shape=(3,), dtype=np.float64)
+        self._action_spaces: Dict[str, spaces.Box] = {
+            name: spaces.Box(-b, b, shape=(3,), dtype=np.float64)
+            for name, b in zip(self.possible_agents, _bounds(probe, action_bound))
+        }
         self._observation_spaces = {
             name: spaces.Box(-np.inf, np.inf, shape=(9,), dtype=np.float64)
             for name in self.possible_agents
@@ -225,16 +234,7 @@ class FormationVecEnv(VectorEnv):
         self._seed = seed
         probe = Sim(topology, scenario=scenario, duration_s=duration_s, set=set, mode=mode, weights=weights)
         n = probe.agents
-        bounds = []
-        for lim in probe.tau_limits():
-            if action_bound is not None:
-                b = np.broadcast_to(np.asarray(action_bound, dtype=np.float64), (3,)).copy()
-            elif lim is not None and all(np.isfinite(lim)):
-                b = np.asarray(lim, dtype=np.float64)
-            else:
-                b = np.full(3, 50.0)
-            bounds.append(b)
-        high = np.stack(bounds)
+        high = np.stack(_bounds(probe, action_bound))
         self.num_envs = int(num_envs)
         self.single_observation_space = spaces.Box(-np.inf, np.inf, shape=(n, 9), dtype=np.float64)
         self.single_action_space = spaces.Box(-high, high, shape=(n, 3), dtype=np.float64)

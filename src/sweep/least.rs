@@ -21,7 +21,7 @@
 //! low value by luck and fails above it has not found its threshold. A row that meets them
 //! nowhere reads "over the grid" (with its largest value), one that meets them everywhere
 //! "≤" its smallest. Cells are the mean over the runs at that value ± the 95 % half-width
-//! ([`super::benchmark::mean_ci`]). Each table's figure: a panel per bounded KPI against the
+//! ([`super::rows::mean_ci`]). Each table's figure: a panel per bounded KPI against the
 //! axis (log scales where the values span more than a decade), a line per row (the mean over
 //! its runs, a whisker from min to max), the bound dashed.
 
@@ -29,29 +29,23 @@ use std::fmt::Write as _;
 
 use plotters::prelude::*;
 
-use super::benchmark::{Table, cell};
 use super::figures::{Labels, Scale, panel_chart, range, stem};
+use super::rows::{Table, cell};
 use super::spec::{BenchmarkSpec, LeastSpec, Sweep};
 use super::table::{KPI_COLUMNS, RunResult, Status};
+use crate::output::figures::chart::PALETTE;
 use crate::output::figures::draw::{Drawable, draw_legend};
 use crate::output::figures::ticks::{log_tick, tick};
 
-/// The colours of a figure's rows (tab10 and two more); a thirteenth row takes the first
-/// again.
-const COLOURS: [RGBColor; 12] = [
-    RGBColor(31, 119, 180),
-    RGBColor(255, 127, 14),
-    RGBColor(44, 160, 44),
-    RGBColor(214, 39, 40),
-    RGBColor(148, 103, 189),
-    RGBColor(140, 86, 75),
-    RGBColor(227, 119, 194),
-    RGBColor(127, 127, 127),
-    RGBColor(188, 189, 34),
-    RGBColor(23, 190, 207),
-    RGBColor(0, 0, 0),
-    RGBColor(0, 0, 128),
-];
+/// Row i's colour in a figure: the figures' ten (tab10), then black and navy; a thirteenth
+/// row takes the first again.
+fn colour(i: usize) -> RGBColor {
+    match i % 12 {
+        10 => RGBColor(0, 0, 0),
+        11 => RGBColor(0, 0, 128),
+        k => PALETTE[k],
+    }
+}
 
 /// The column of KPI `name` in [`KPI_COLUMNS`] (checked when the sweep was read).
 fn column(name: &str) -> usize {
@@ -325,7 +319,7 @@ impl Drawable for LeastFigure {
             );
             chart.draw_series(dashed).map_err(|e| text(&e))?;
             for (i, (name, points)) in rows.iter().enumerate() {
-                let color = COLOURS[i % COLOURS.len()];
+                let color = colour(i);
                 for p in points {
                     chart
                         .draw_series(std::iter::once(PathElement::new(

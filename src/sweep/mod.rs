@@ -57,11 +57,13 @@
 //! value of an axis from which on each row meets bounds ([`least`], `docs/acoustic-study.md`).
 
 pub mod benchmark;
+pub mod columns;
 pub mod error;
 pub mod figures;
 pub mod least;
 pub mod progress;
 pub mod report;
+pub mod rows;
 pub mod runner;
 pub mod select;
 pub mod spec;

@@ -121,7 +121,7 @@ pub struct LeastSpec {
 impl LeastSpec {
     /// Its problems against the sweep's axes and KPI columns, each naming the key.
     fn check(&self, spec: &BenchmarkSpec, axes: &[Axis], problems: &mut Vec<String>) {
-        let kpis: Vec<&str> = super::table::KPI_COLUMNS.iter().map(|c| c.0).collect();
+        let kpis: Vec<&str> = super::columns::KPI_COLUMNS.iter().map(|c| c.0).collect();
         match axes.iter().find(|a| a.key == self.axis) {
             None => problems.push(format!(
                 "benchmark.least.axis = {:?} is not an axis of the sweep",

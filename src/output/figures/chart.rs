@@ -57,20 +57,22 @@ pub struct Figure {
 
 /// Colour of agent i (i ≥ 1); the leader is black.
 pub fn agent_color(i: u32) -> RGBColor {
-    const C: [RGBColor; 10] = [
-        RGBColor(31, 119, 180),
-        RGBColor(255, 127, 14),
-        RGBColor(44, 160, 44),
-        RGBColor(214, 39, 40),
-        RGBColor(148, 103, 189),
-        RGBColor(140, 86, 75),
-        RGBColor(227, 119, 194),
-        RGBColor(127, 127, 127),
-        RGBColor(188, 189, 34),
-        RGBColor(23, 190, 207),
-    ];
-    C[(i as usize + 9) % C.len()]
+    PALETTE[(i as usize + 9) % PALETTE.len()]
 }
+
+/// The figures' colours (matplotlib's tab10), agent 1's first.
+pub const PALETTE: [RGBColor; 10] = [
+    RGBColor(31, 119, 180),
+    RGBColor(255, 127, 14),
+    RGBColor(44, 160, 44),
+    RGBColor(214, 39, 40),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(127, 127, 127),
+    RGBColor(188, 189, 34),
+    RGBColor(23, 190, 207),
+];
 
 /// At most [`MAX_POINTS`] points of (x, y), keeping each bucket's min and max of y.
 pub fn decimate(x: &[f64], y: &[f64]) -> Vec<(f64, f64)> {
