@@ -428,3 +428,37 @@ fn thirty_kills_at_random_moments_are_all_survived_and_take_no_bystander_down() 
     }
     assert_eq!(iox.leftovers(), Vec::<String>::new());
 }
+
+#[test]
+fn an_event_left_by_a_process_killed_while_it_created_its_listener_is_removed_by_the_run() {
+    // A listener's event exists before its node or service records it: a process killed
+    // in between (the storm above hits that once in a few hundred kills) leaves
+    // `<prefix>w<hash>_<id>.event_mgmt` in /dev/shm, which no stale-resource cleanup finds.
+    // Made here as iceoryx2 makes it, then abandoned as a SIGKILL abandons it.
+    use iceoryx2::prelude::{FileName, SemanticString};
+    use iceoryx2_cal::event::{Event, ListenerBuilder, SemaphoreShmCountingBitSet as Sem};
+    use iceoryx2_cal::named_concept::{
+        NamedConceptBuilder, NamedConceptConfiguration, NamedConceptMgmt,
+    };
+    let iox = Iox::new("orphan");
+    let wake = iox.opts.wake_config().unwrap();
+    let cfg = <Sem as NamedConceptMgmt>::Configuration::default()
+        .prefix(&wake.global.prefix)
+        .suffix(&wake.global.service.event_connection_suffix)
+        .path_hint(wake.global.root_path());
+    let name = FileName::new(b"0123456789abcdef0123456789abcdef01234567_7").unwrap();
+    let listener = <Sem as Event<_>>::ListenerBuilder::new(&name)
+        .config(&cfg)
+        .create()
+        .unwrap();
+    std::mem::forget(listener);
+    assert!(
+        iox.leftovers().iter().any(|n| n.ends_with(".event_mgmt")),
+        "the abandoned event is in /dev/shm: {:?}",
+        iox.leftovers()
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let p = paper_ring_plan(Mode::Learn, 0.2, None);
+    run_multi_process(&p, &dir.path().join("out"), &iox.mp()).unwrap();
+    assert_eq!(iox.leftovers(), Vec::<String>::new());
+}

@@ -209,6 +209,11 @@ impl IpcOptions {
             // wake prefix starts with the run's prefix).
             remove_node_files(root, &cfg.global.prefix.to_string());
         }
+        // A process killed while it created a listener leaves its event (the wake
+        // service's `<prefix>w<hash>_<id>.event_mgmt` segment) before any node or service
+        // records it, so no stale-resource cleanup finds it.
+        remove_events::<WakeService>(&wake);
+        remove_events::<Svc>(&cfg);
         // SAFETY: no node of these prefixes is alive any more, so no process uses the
         // segments.
         unsafe { iceoryx2::testing::remove_global_mgmt_segment::<Svc>(&self.config()?) }
@@ -268,6 +273,20 @@ pub(crate) fn remove_dead<S: iceoryx2::service::Service>(
     })
     .map_err(iox("list nodes"))?;
     Ok(alive)
+}
+
+/// Removes every event of `cfg`'s prefix (only once no node of it is alive).
+fn remove_events<S: iceoryx2::service::Service>(cfg: &Config) {
+    use iceoryx2_cal::named_concept::{NamedConceptConfiguration, NamedConceptMgmt};
+    // (iceoryx2's own `config_scheme::event_config`, which is crate-private.)
+    let ecfg = <<S::Event as NamedConceptMgmt>::Configuration>::default()
+        .prefix(&cfg.global.prefix)
+        .suffix(&cfg.global.service.event_connection_suffix)
+        .path_hint(cfg.global.root_path());
+    for name in <S::Event as NamedConceptMgmt>::list_cfg(&ecfg).unwrap_or_default() {
+        // SAFETY: no node of this prefix is alive, so no process uses the event.
+        let _ = unsafe { <S::Event as NamedConceptMgmt>::remove_cfg(&name, &ecfg) };
+    }
 }
 
 /// Removes the node files under `root` whose names start with `prefix`.
