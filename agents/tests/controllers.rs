@@ -234,3 +234,121 @@ fn a_baseline_has_no_recall_and_the_ddl_law_still_needs_its_weights_to_restart()
         .to_string();
     assert!(e.contains("needs --weights"), "{e}");
 }
+
+/// A policy file of a small network with fixed pseudo-random parameters, as `residual` or not.
+fn policy_file(dir: &std::path::Path, residual: bool) -> std::path::PathBuf {
+    use shoal::model::controller::policy::{FORMAT, Mlp, PolicyFile};
+    let hidden = vec![8];
+    let n = Mlp::parameters_of(&hidden);
+    // A fixed spread of small weights in ±0.05 (no generator needed).
+    let params = (0..n)
+        .map(|i| 0.05 * (((i * 37 + 11) % 101) as f64 / 50.0 - 1.0))
+        .collect();
+    let f = PolicyFile {
+        format: "shoal-policy".into(),
+        version: FORMAT,
+        network: Mlp {
+            hidden,
+            input_scale: [10.0, 10.0, 1.0, 2.0, 2.0, 0.5],
+            action_scale: [150.0, 100.0, 40.0],
+            params,
+            residual,
+        },
+        training: serde_json::Map::new(),
+    };
+    let path = dir.join(if residual {
+        "residual.json"
+    } else {
+        "replace.json"
+    });
+    std::fs::write(&path, f.to_text()).unwrap();
+    path
+}
+
+#[test]
+fn a_trained_policy_gives_the_same_bits_in_process_and_multi_process_replacing_or_on_the_ddl_law() {
+    // The acoustic world: the policy sees η and ν through its sensors' noise, its reference
+    // through the lossy channel, and its τ goes through the thrusters' limits.
+    let dir = tempfile::tempdir().unwrap();
+    let acoustic =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/acoustic.toml");
+    let mut hashes = Vec::new();
+    for residual in [false, true] {
+        let mut s = Scenario::load(&acoustic).unwrap();
+        s.duration_s = 3.0;
+        s.controller.kind = Kind::Policy;
+        s.controller.policy = Some(shoal::model::controller::policy::PolicyConfig {
+            file: Some(policy_file(dir.path(), residual).display().to_string()),
+            network: None,
+        });
+        // Replacing layer 2 the policy needs no W̄ to restart; on the DDL law it does, so
+        // that run has no kill.
+        let faults = Faults {
+            kills: if residual {
+                vec![]
+            } else {
+                vec!["3@1.5".parse().unwrap()]
+            },
+            ..Faults::default()
+        };
+        let plan = plan_on(s, "ring", Mode::Learn, None)
+            .with_faults(faults)
+            .unwrap();
+        assert_eq!(plan.learns(), residual);
+        let tag = if residual { "residual" } else { "replace" };
+        let inproc = run_in_process(&plan, &dir.path().join(format!("in-{tag}"))).unwrap();
+        let iox = Iox::new(&format!("policy_{tag}"));
+        let multi =
+            run_multi_process(&plan, &dir.path().join(format!("multi-{tag}")), &iox.mp()).unwrap();
+        assert_eq!(multi.final_state_sha256, inproc.final_state_sha256, "{tag}");
+        assert_eq!(multi.agents, inproc.agents, "{tag}: metrics");
+        assert_eq!(iox.leftovers(), Vec::<String>::new(), "{tag}: left behind");
+        hashes.push(inproc.final_state_sha256);
+    }
+    assert_ne!(hashes[0], hashes[1], "a residual is not a replacement");
+}
+
+#[test]
+fn a_policy_without_a_network_or_with_a_bad_file_is_refused_naming_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut s = paper(Kind::Policy, 1.0);
+    let (t, src) = shoal_test_support::topology("ring");
+    let plan = |s: Scenario| {
+        shoal::config::plan::Plan::new(s, "paper", t.clone(), &src, Mode::Learn, None)
+            .unwrap_err()
+            .to_string()
+    };
+    let e = plan(s.clone());
+    assert!(
+        e.contains("controller.kind = \"policy\" needs controller.policy.file"),
+        "{e}"
+    );
+    let bad = dir.path().join("bad.json");
+    std::fs::write(&bad, "{\"format\": \"shoal-policy\", \"version\": 1}").unwrap();
+    s.controller.policy = Some(shoal::model::controller::policy::PolicyConfig {
+        file: Some(bad.display().to_string()),
+        network: None,
+    });
+    let e = plan(s.clone());
+    assert!(
+        e.contains("bad.json") && e.contains("missing field `network`"),
+        "{e}"
+    );
+    // Recall under a policy that replaces the DDL law: nothing to recall.
+    s.controller.policy.as_mut().unwrap().file =
+        Some(policy_file(dir.path(), false).display().to_string());
+    let e = shoal::config::plan::Plan::new(
+        s,
+        "paper",
+        t.clone(),
+        &src,
+        Mode::Recall,
+        Some(std::path::Path::new("/nonexistent")),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        e.contains("a policy that replaces the DDL law learns nothing to recall"),
+        "{e}"
+    );
+}

@@ -30,6 +30,8 @@ import os
 from dataclasses import dataclass
 from typing import Any, Dict, Iterable, List, Mapping, Optional, Sequence, Tuple, Union
 
+import numpy as np
+
 from . import _shoal
 from ._shoal import Diverged, InputError, RunFailed
 
@@ -37,6 +39,7 @@ __all__ = [
     "Diverged",
     "InputError",
     "MissingQuantity",
+    "Policy",
     "Result",
     "RunFailed",
     "Sim",
@@ -456,6 +459,9 @@ class State:
         step: k, the next step to take.
         t: t_k, s.
         eta, nu: (N, 3) η(t_k), ν(t_k).
+        eta_sensed, nu_sensed: (N, 3) η(t_k), ν(t_k) as the vehicle's sensors give them (what
+            its layer 2 sees: with the noise of the step from t_k; η and ν in a world
+            without sensor noise).
         chi_hat: (N, 6) each agent's estimate of the leader's state.
         a_hat: (N, 6, 6) each agent's estimate of A₀.
         eta_ref: (N, 3) η̂ᵢ + dᵢ*, the reference its layer 1 gives it.
@@ -470,6 +476,8 @@ class State:
         "t",
         "eta",
         "nu",
+        "eta_sensed",
+        "nu_sensed",
         "chi_hat",
         "a_hat",
         "eta_ref",
@@ -631,7 +639,7 @@ class VecSim:
     every core). Environment b's episode e runs with seed ``seed + b + e * num_envs``
     (``seed`` defaults to the scenario's), so each is the run a :class:`Sim` with that seed
     gives, bit for bit. :attr:`state` holds numpy arrays of shape (B, N, ·) (``eta``,
-    ``nu``, ``chi_hat``, ``a_hat`` (B, N, 6, 6), ``eta_ref``, ``reference``, ``tau``,
+    ``nu``, ``eta_sensed``, ``nu_sensed`` (as :class:`State`'s), ``chi_hat``, ``a_hat`` (B, N, 6, 6), ``eta_ref``, ``reference``, ``tau``,
     ``tracking_error`` (B, N), ``leader`` (B, 6)) that share the batch's memory: no copy,
     updated in place by every :meth:`step`, valid as long as the VecSim (read them, or copy
     what you keep).
@@ -739,3 +747,96 @@ class VecSim:
     def dt_s(self) -> float:
         """The communication step h, s."""
         return self._native.dt_s
+
+
+class Policy:
+    """A trained policy's network, the one ``controller.kind = "policy"`` runs (the library's
+    ``model::controller::policy``; docs/learning.md): an MLP shared by every vehicle from six
+    features of its observation (η, ν and η̂ᵢ + dᵢ*: the position error to the reference in
+    the body frame, the heading error, ν; each divided by ``input_scale``) through tanh
+    hidden layers to ``action_scale * tanh(...)``, τ in N, N, N·m. ``residual=True``: its τ
+    adds to the DDL law's, whose network goes on learning.
+
+    :meth:`act` evaluates it natively on a batch, with its own parameters or a parameter
+    vector per environment (a population in training), and gives the bits a run with the
+    policy file gives. :meth:`save` writes the policy file (JSON, with what trained it) that
+    a scenario names as ``controller.policy.file``; :meth:`load` reads one.
+    """
+
+    def __init__(
+        self,
+        hidden: Sequence[int] = (16,),
+        *,
+        input_scale: Sequence[float] = (10.0, 10.0, 1.0, 2.0, 2.0, 0.5),
+        action_scale: Sequence[float] = (150.0, 100.0, 40.0),
+        residual: bool = False,
+        params: Optional[Sequence[float]] = None,
+        _native: Any = None,
+        _training: Optional[Dict[str, Any]] = None,
+    ) -> None:
+        if _native is None:
+            _native = _shoal.NativePolicy(
+                [int(h) for h in hidden],
+                [float(v) for v in input_scale],
+                [float(v) for v in action_scale],
+                bool(residual),
+                None if params is None else [float(v) for v in np.asarray(params, dtype=np.float64).ravel()],
+            )
+        self._native = _native
+        self.training: Dict[str, Any] = dict(_training or {})
+
+    @classmethod
+    def load(cls, path: PathLike) -> "Policy":
+        """The policy file ``path`` (``training`` holds what trained it)."""
+        native, training = _shoal.NativePolicy.load(os.fspath(path))
+        return cls(_native=native, _training=json.loads(training))
+
+    def save(self, path: PathLike, training: Optional[Mapping[str, Any]] = None) -> None:
+        """Writes the policy file ``path`` (atomically), with ``training`` (default: this
+        policy's) as what trained it."""
+        t = dict(self.training if training is None else training)
+        self._native.save(os.fspath(path), json.dumps(t))
+
+    def with_params(self, params: Sequence[float]) -> "Policy":
+        """The same network with ``params``."""
+        return Policy(
+            _native=self._native.with_params([float(v) for v in np.asarray(params, dtype=np.float64).ravel()]),
+            _training=self.training,
+        )
+
+    def act(self, obs: Any, params: Any = None) -> np.ndarray:
+        """τ (…, 3) for observations (…, 9); ``params`` (P,) replaces the policy's own, and
+        (B, P) gives each of the B leading rows of ``obs`` (B, …, 9) its own."""
+        o = np.ascontiguousarray(obs, dtype=np.float64)
+        p = None if params is None else np.ascontiguousarray(params, dtype=np.float64)
+        return self._native.act(o, p)
+
+    @property
+    def num_params(self) -> int:
+        """P, how many parameters it has."""
+        return self._native.num_params
+
+    @property
+    def params(self) -> np.ndarray:
+        """Its parameters (a copy)."""
+        return self._native.params
+
+    @property
+    def hidden(self) -> List[int]:
+        return self._native.hidden
+
+    @property
+    def input_scale(self) -> List[float]:
+        return self._native.input_scale
+
+    @property
+    def action_scale(self) -> List[float]:
+        return self._native.action_scale
+
+    @property
+    def residual(self) -> bool:
+        return self._native.residual
+
+    def __repr__(self) -> str:
+        kind = "residual" if self.residual else "replacing"
+        return f"<shoal.Policy hidden={self.hidden}, {self.num_params} parameters, {kind}>"

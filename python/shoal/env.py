@@ -199,7 +199,9 @@ class FormationVecEnv(VectorEnv):
     why); Gymnasium 1.x's next-step autoreset: the step after that resets it (its action
     ignored, reward 0, neither terminated nor truncated) and returns its new episode's first
     observation. Environment b's episode e has seed ``seed + b + e·B``; ``randomize`` as
-    :class:`shoal.VecSim`'s.
+    :class:`shoal.VecSim`'s. ``sensors=True`` observes η and ν as the vehicles' sensors give
+    them (``eta_sensed``, ``nu_sensed``: what layer 2 and a ``controller.kind = "policy"``
+    run see) instead of the truth.
     """
 
     metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
@@ -219,7 +221,9 @@ class FormationVecEnv(VectorEnv):
         seed: Optional[int] = None,
         randomize: Optional[Mapping[str, Tuple[str, float, float, str]]] = None,
         threads: Optional[int] = None,
+        sensors: bool = False,
     ) -> None:
+        self._sensors = bool(sensors)
         self._kw = dict(
             scenario=scenario,
             duration_s=duration_s,
@@ -246,6 +250,8 @@ class FormationVecEnv(VectorEnv):
     def _obs(self) -> np.ndarray:
         assert self._vec is not None
         s = self._vec.state
+        if self._sensors:
+            return np.concatenate([s["eta_sensed"], s["nu_sensed"], s["eta_ref"]], axis=2)
         return np.concatenate([s["eta"], s["nu"], s["eta_ref"]], axis=2)
 
     def reset(

@@ -14,6 +14,7 @@
 
 mod convert;
 mod errors;
+mod policy;
 mod runs;
 mod sim;
 mod vecsim;
@@ -62,6 +63,7 @@ fn _shoal(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(runs::agent_main, m)?)?;
     m.add_class::<sim::NativeSim>()?;
     m.add_class::<vecsim::NativeVecSim>()?;
+    m.add_class::<policy::NativePolicy>()?;
     m.add("HOSTS", cfg!(feature = "hosts"))?;
     m.add("GROUPS", shoal::output::memory::GROUPS.to_vec())?;
     Ok(())

@@ -132,6 +132,8 @@ impl NativeSim {
         d.set_item("t", s.t_s)?;
         d.set_item("eta", s.eta.into_pyarray(py).reshape([n, 3])?)?;
         d.set_item("nu", s.nu.into_pyarray(py).reshape([n, 3])?)?;
+        d.set_item("eta_sensed", s.eta_sensed.into_pyarray(py).reshape([n, 3])?)?;
+        d.set_item("nu_sensed", s.nu_sensed.into_pyarray(py).reshape([n, 3])?)?;
         d.set_item("chi_hat", s.chi_hat.into_pyarray(py).reshape([n, 6])?)?;
         d.set_item("a_hat", s.a_hat.into_pyarray(py).reshape([n, 6, 6])?)?;
         d.set_item("eta_ref", s.eta_ref.into_pyarray(py).reshape([n, 3])?)?;

@@ -236,6 +236,8 @@ impl NativeVecSim {
         };
         d.set_item("eta", view(&buf.eta, &[b, n, 3])?)?;
         d.set_item("nu", view(&buf.nu, &[b, n, 3])?)?;
+        d.set_item("eta_sensed", view(&buf.eta_sensed, &[b, n, 3])?)?;
+        d.set_item("nu_sensed", view(&buf.nu_sensed, &[b, n, 3])?)?;
         d.set_item("chi_hat", view(&buf.chi_hat, &[b, n, 6])?)?;
         d.set_item("a_hat", view(&buf.a_hat, &[b, n, 6, 6])?)?;
         d.set_item("eta_ref", view(&buf.eta_ref, &[b, n, 3])?)?;

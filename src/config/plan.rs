@@ -56,6 +56,9 @@ pub enum PlanError {
     /// `SHOAL_ISA` names no instruction set of the kernels.
     #[error(transparent)]
     Isa(#[from] crate::model::kernels::IsaError),
+    /// `controller.policy.file` cannot be used.
+    #[error(transparent)]
+    Policy(#[from] crate::model::controller::policy::PolicyError),
 }
 
 impl PlanError {
@@ -218,12 +221,26 @@ impl Plan {
             });
         }
         let kind = scenario.controller.kind;
-        if mode == Mode::Recall && !kind.learns() {
+        if kind == crate::model::controller::Kind::Policy
+            && let Some(p) = scenario.controller.policy.as_mut()
+        {
+            p.resolve()?;
+        }
+        let learns = scenario.controller.learns();
+        if mode == Mode::Recall && !learns {
+            let what = match kind {
+                crate::model::controller::Kind::Policy => {
+                    "a policy that replaces the DDL law learns nothing to recall (one trained as a residual on it does)".to_string()
+                }
+                _ => format!(
+                    "controller.kind = \"{kind}\" learns nothing to recall (only \"ddl\" does)"
+                ),
+            };
             return Err(PlanError::Usage(format!(
-                "--mode recall: controller.kind = \"{kind}\" learns nothing to recall (only \"ddl\" does); run it without --mode recall"
+                "--mode recall: {what}; run it without --mode recall"
             )));
         }
-        if mode == Mode::Learn && kind.learns() {
+        if mode == Mode::Learn && learns {
             let (first, last) = window_steps(scenario.learning_window_s(), scenario.dt_s);
             if first > last.min(scenario.steps()) {
                 return Err(PlanError::Usage(format!(
@@ -283,7 +300,7 @@ impl Plan {
     /// Whether the run's law learns (the DDL law's; no law of the caller's own does): what
     /// decides W̄, its window and the network's outputs.
     pub fn learns(&self) -> bool {
-        self.law.is_none() && self.scenario.controller.kind.learns()
+        self.law.is_none() && self.scenario.controller.learns()
     }
 
     /// The name of the law the agents run (`"ddl"`, `"pid"`, or a law of the caller's own).
@@ -419,7 +436,7 @@ impl Resolved {
 
     /// Whether the run's law learned ([`Plan::learns`]).
     pub fn learns(&self) -> bool {
-        self.law.is_none() && self.scenario.controller.kind.learns()
+        self.law.is_none() && self.scenario.controller.learns()
     }
 
     /// The links into agent `i` of this run (checked when it was planned).

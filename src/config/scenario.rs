@@ -272,14 +272,24 @@ impl Scenario {
         })
     }
 
-    /// Reads and parses a scenario file. Does not validate.
+    /// Reads and parses a scenario file. Does not validate. A relative
+    /// `controller.policy.file` starts at the scenario file's directory.
     pub fn load(path: &Path) -> Result<Self, ScenarioError> {
         let file = path.display().to_string();
         let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Read {
             file: file.clone(),
             source,
         })?;
-        Self::from_toml(&text, &file)
+        let mut s = Self::from_toml(&text, &file)?;
+        if let Some(f) = s.controller.policy.as_mut().and_then(|p| p.file.as_mut()) {
+            *f = path
+                .parent()
+                .unwrap_or(Path::new(""))
+                .join(&*f)
+                .display()
+                .to_string();
+        }
+        Ok(s)
     }
 
     /// The paper's scenario (`scenarios/paper.toml`, compiled in).

@@ -17,6 +17,7 @@ use sha2::Digest;
 
 use std::sync::Arc;
 
+use crate::model::controller::policy::Mlp;
 use crate::model::controller::{ControllerConfig, Gains, Law, Mode};
 use crate::model::expm::expm;
 use crate::model::integration::{self, Drive, Dynamics, LawScratch, Moment, Scratch, Small};
@@ -25,7 +26,7 @@ use crate::model::plant::{Plant, VehicleConfig};
 use crate::model::rbf::{self, Lattice, LatticeSpec, Weights};
 use crate::model::weights::{Knowledge, WindowMean};
 use crate::world::channel::{Links, LinksInto};
-use crate::world::environment::{Environment, EnvironmentConfig};
+use crate::world::environment::{Environment, EnvironmentConfig, Noise};
 use crate::world::modem::{Predict, Sender, held_as_sent};
 use crate::{Mat6, Vec3, Vec6};
 
@@ -254,6 +255,33 @@ pub struct Agent {
     sender: Sender,
     /// What it sends at the current step.
     outgoing: Message,
+    /// A trained policy that drives it (`kind = "policy"`), unless a caller does.
+    policy: Option<PolicyRun>,
+}
+
+/// A trained policy as an agent runs it: the network and its buffers.
+#[derive(Debug, Clone)]
+struct PolicyRun {
+    net: Mlp,
+    scratch: Vec<f64>,
+}
+
+impl PolicyRun {
+    /// How it drives the vehicle over the step from `x` at t_k: τ from η and ν as the sensors
+    /// give them (`noise`) and the layer-1 reference η̂ + `offset`, held over the step.
+    fn drive(&mut self, x: &Small, offset: &Vec3, noise: Option<&Noise>) -> Drive {
+        let (eta, nu) = match noise {
+            None => (x.eta, x.nu),
+            Some(n) => (x.eta + n.eta, x.nu + n.nu),
+        };
+        let eta_ref = x.est.chi.fixed_rows::<3>(0).into_owned() + offset;
+        let tau = self.net.act(&eta, &nu, &eta_ref, &mut self.scratch);
+        if self.net.residual {
+            Drive::Add(tau)
+        } else {
+            Drive::Replace(tau)
+        }
+    }
 }
 
 /// A [`Law`] as an agent runs it: the law, its state (integrated with the vehicle) and the
@@ -305,9 +333,15 @@ impl Agent {
                     .law(v, setup.dt_s / f64::from(setup.substeps))
             })
             .map(LawRun::new);
+        let replacing_policy = setup.law.is_none()
+            && setup
+                .controller
+                .trained_policy()
+                .is_some_and(|n| !n.residual);
         let (w, window) = match mode {
-            // A law other than the DDL's has no network: Ŵ stays 0 and nothing is learned.
-            _ if law.is_some() => (rbf::zero_weights(len), None),
+            // A law other than the DDL's, or a policy in its place, has no network: Ŵ stays 0
+            // and nothing is learned.
+            _ if law.is_some() || replacing_policy => (rbf::zero_weights(len), None),
             Mode::Learn => (
                 rbf::zero_weights(len),
                 Some(WindowMean::for_window(
@@ -359,6 +393,13 @@ impl Agent {
             },
             links: Links::on(links, setup.seed, setup.shared_medium),
             command: None,
+            policy: match setup.law {
+                Some(_) => None,
+                None => setup.controller.trained_policy().map(|n| PolicyRun {
+                    net: n.clone(),
+                    scratch: vec![0.0; 2 * n.widest()],
+                }),
+            },
             law,
             sender: setup.sender,
             outgoing: Message::of_leader(Estimate::zero()),
@@ -482,6 +523,15 @@ impl Agent {
         self.links.decide(from, step, arrival);
     }
 
+    /// η and ν as its sensors give them at its current time t_k (with the noise held over
+    /// the step from t_k; the truth in a world without sensor noise): what layer 2 sees.
+    pub fn sensed(&self) -> (Vec3, Vec3) {
+        match self.dynamics.env.noise_at(self.id, self.step) {
+            None => (self.x.eta, self.x.nu),
+            Some(n) => (self.x.eta + n.eta, self.x.nu + n.nu),
+        }
+    }
+
     /// Drives the vehicle from outside from its next step on, the τ held over each step
     /// and applied through the thrusters' limits: [`Drive::Replace`] instead of the
     /// controller's τ (the network neither acts nor learns: Ŵ stays as it is, no W̄ is
@@ -563,6 +613,12 @@ impl Agent {
         let h = self.dt / f64::from(self.substeps);
         let k = self.step;
         let noise = self.dynamics.env.noise_at(self.id, k);
+        // A caller's τ, else the trained policy's from the state at t_k, held over the step.
+        let drive = match (self.command, self.policy.as_mut()) {
+            (Some(d), _) => Some(d),
+            (None, Some(p)) => Some(p.drive(&self.x, &self.dynamics.offset, noise.as_ref())),
+            (None, None) => None,
+        };
         let t_k = k as f64 * self.dt;
         let before = self.x;
         let abs_before = self.w_abs_sum;
@@ -573,7 +629,7 @@ impl Agent {
         let mut first = None;
         let mut law_s = 0.0;
         if let Some(run) = self.law.as_mut() {
-            let replaced = matches!(self.command, Some(Drive::Replace(_)));
+            let replaced = matches!(drive, Some(Drive::Replace(_)));
             let every = run.law.sample_every().filter(|_| !replaced);
             let mut samples = 0u32;
             for sub in 0..self.substeps {
@@ -602,7 +658,7 @@ impl Agent {
                     Moment {
                         t: t_k + f64::from(sub) * h,
                         noise,
-                        tau: self.command,
+                        tau: drive,
                     },
                     &mut run.scratch,
                 );
@@ -621,7 +677,7 @@ impl Agent {
             // into the learning window.
             let extras = if sub + 1 == self.substeps {
                 integration::PassExtras {
-                    accumulate: match self.command {
+                    accumulate: match drive {
                         Some(Drive::Replace(_)) => None,
                         _ => self.window.as_mut().and_then(|win| win.slot(k + 1)),
                     },
@@ -639,7 +695,7 @@ impl Agent {
                 Moment {
                     t: t_k + f64::from(sub) * h,
                     noise,
-                    tau: self.command,
+                    tau: drive,
                 },
                 &mut self.scratch,
                 extras,

@@ -195,6 +195,24 @@ fn controller_rows(c: &crate::model::controller::ControllerConfig) -> Vec<(&'sta
                 ("error guard", format!("{:?}", g.error_limit)),
             ]);
         }
+        Kind::Policy => {
+            if let Some(n) = c.trained_policy() {
+                rows.push((
+                    "policy",
+                    format!(
+                        "MLP, hidden {:?}, {} parameters, τ scale {:?}, {}",
+                        n.hidden,
+                        n.params.len(),
+                        n.action_scale,
+                        if n.residual {
+                            "a residual on the DDL law"
+                        } else {
+                            "replacing the DDL law"
+                        }
+                    ),
+                ));
+            }
+        }
         Kind::Mpc => {
             let g = c.mpc.unwrap_or_default();
             rows.extend([

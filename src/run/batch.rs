@@ -57,6 +57,10 @@ pub struct Buffers {
     pub eta: Vec<f64>,
     /// ν, (B, N, 3).
     pub nu: Vec<f64>,
+    /// η as the sensors give it, (B, N, 3).
+    pub eta_sensed: Vec<f64>,
+    /// ν as the sensors give it, (B, N, 3).
+    pub nu_sensed: Vec<f64>,
     /// χ̂, (B, N, 6).
     pub chi_hat: Vec<f64>,
     /// Â, (B, N, 6, 6).
@@ -82,6 +86,8 @@ impl Buffers {
         Self {
             eta: vec![0.0; b * n * 3],
             nu: vec![0.0; b * n * 3],
+            eta_sensed: vec![0.0; b * n * 3],
+            nu_sensed: vec![0.0; b * n * 3],
             chi_hat: vec![0.0; b * n * 6],
             a_hat: vec![0.0; b * n * 36],
             eta_ref: vec![0.0; b * n * 3],
@@ -346,6 +352,8 @@ fn start(
 struct Rows<'a> {
     eta: &'a mut [f64],
     nu: &'a mut [f64],
+    eta_sensed: &'a mut [f64],
+    nu_sensed: &'a mut [f64],
     chi_hat: &'a mut [f64],
     a_hat: &'a mut [f64],
     eta_ref: &'a mut [f64],
@@ -363,6 +371,8 @@ impl<'a> Rows<'a> {
         Rows {
             eta: &mut b.eta,
             nu: &mut b.nu,
+            eta_sensed: &mut b.eta_sensed,
+            nu_sensed: &mut b.nu_sensed,
             chi_hat: &mut b.chi_hat,
             a_hat: &mut b.a_hat,
             eta_ref: &mut b.eta_ref,
@@ -379,6 +389,8 @@ impl<'a> Rows<'a> {
     fn split(self, m: usize, n: usize) -> (Rows<'a>, Rows<'a>) {
         let (eta, eta2) = self.eta.split_at_mut(m * n * 3);
         let (nu, nu2) = self.nu.split_at_mut(m * n * 3);
+        let (eta_sensed, eta_sensed2) = self.eta_sensed.split_at_mut(m * n * 3);
+        let (nu_sensed, nu_sensed2) = self.nu_sensed.split_at_mut(m * n * 3);
         let (chi_hat, chi_hat2) = self.chi_hat.split_at_mut(m * n * 6);
         let (a_hat, a_hat2) = self.a_hat.split_at_mut(m * n * 36);
         let (eta_ref, eta_ref2) = self.eta_ref.split_at_mut(m * n * 3);
@@ -392,6 +404,8 @@ impl<'a> Rows<'a> {
             Rows {
                 eta,
                 nu,
+                eta_sensed,
+                nu_sensed,
                 chi_hat,
                 a_hat,
                 eta_ref,
@@ -405,6 +419,8 @@ impl<'a> Rows<'a> {
             Rows {
                 eta: eta2,
                 nu: nu2,
+                eta_sensed: eta_sensed2,
+                nu_sensed: nu_sensed2,
                 chi_hat: chi_hat2,
                 a_hat: a_hat2,
                 eta_ref: eta_ref2,
@@ -423,6 +439,8 @@ impl<'a> Rows<'a> {
         let mut rows = StateRows {
             eta: &mut self.eta[j * n * 3..(j + 1) * n * 3],
             nu: &mut self.nu[j * n * 3..(j + 1) * n * 3],
+            eta_sensed: &mut self.eta_sensed[j * n * 3..(j + 1) * n * 3],
+            nu_sensed: &mut self.nu_sensed[j * n * 3..(j + 1) * n * 3],
             chi_hat: &mut self.chi_hat[j * n * 6..(j + 1) * n * 6],
             a_hat: &mut self.a_hat[j * n * 36..(j + 1) * n * 36],
             eta_ref: &mut self.eta_ref[j * n * 3..(j + 1) * n * 3],

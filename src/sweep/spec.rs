@@ -720,6 +720,11 @@ impl Sweep {
                     );
                 }
                 Target::TopologyKey(k) => topology_keys.push((k, v.clone())),
+                Target::Scenario(k) if k == crate::model::controller::policy::FILE_KEY => {
+                    // A path, relative to the sweep file as every path of a sweep is.
+                    let f = self.dir.join(text(key, v, "a policy file")?);
+                    set_path(&mut scenario, &k, Value::String(f.display().to_string()))?
+                }
                 Target::Scenario(k) => set_path(&mut scenario, &k, v.clone())?,
             }
         }

@@ -1,6 +1,6 @@
 //! Layer 2, the control law of one vehicle: the paper's DDL controller ([`ddl`], the default)
-//! or one of the baselines a comparison needs ([`pid`], [`smc`], [`adaptive`], [`mpc`]),
-//! chosen by `[controller] kind`.
+//! or one of the baselines a comparison needs ([`pid`], [`smc`], [`adaptive`], [`mpc`]), or a
+//! trained policy ([`policy`]), chosen by `[controller] kind`.
 //!
 //! Every law sees only what layer 2 may see under the paper's "complete uncertainty"
 //! (§2, Assumption 1): the vehicle's own η and ν (as its sensors give them) and its layer-1
@@ -24,6 +24,7 @@ pub mod adaptive;
 pub mod ddl;
 pub mod mpc;
 pub mod pid;
+pub mod policy;
 pub mod smc;
 
 pub use ddl::{Backstep, Gains, backstep, torque, weight_rate};
@@ -63,13 +64,23 @@ pub enum Kind {
     Adaptive,
     /// Linear MPC on a nominal model, a QP every `period_substeps` substeps ([`mpc`]).
     Mpc,
+    /// A trained policy, instead of the DDL law or (trained as a residual) on top of it
+    /// ([`policy`]).
+    Policy,
 }
 
 impl Kind {
     /// Every kind, in the order reports list them.
-    pub const ALL: [Kind; 5] = [Kind::Ddl, Kind::Pid, Kind::Smc, Kind::Adaptive, Kind::Mpc];
+    pub const ALL: [Kind; 6] = [
+        Kind::Ddl,
+        Kind::Pid,
+        Kind::Smc,
+        Kind::Adaptive,
+        Kind::Mpc,
+        Kind::Policy,
+    ];
 
-    /// `"ddl"`, `"pid"`, `"smc"`, `"adaptive"`, `"mpc"`.
+    /// `"ddl"`, `"pid"`, `"smc"`, `"adaptive"`, `"mpc"`, `"policy"`.
     pub fn as_str(self) -> &'static str {
         match self {
             Kind::Ddl => ddl::NAME,
@@ -77,6 +88,7 @@ impl Kind {
             Kind::Smc => "smc",
             Kind::Adaptive => "adaptive",
             Kind::Mpc => "mpc",
+            Kind::Policy => "policy",
         }
     }
 
@@ -94,7 +106,8 @@ impl Kind {
             })
     }
 
-    /// Whether the law learns, so that `--mode recall` means something (only `ddl`).
+    /// Whether the law learns, so that `--mode recall` means something (only `ddl`; a policy
+    /// trained as a residual on it too: [`ControllerConfig::learns`]).
     pub fn learns(self) -> bool {
         self == Kind::Ddl
     }
@@ -214,6 +227,10 @@ pub struct ControllerConfig {
     /// documented defaults.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub mpc: Option<mpc::MpcGains>,
+    /// `kind = "policy"`'s network, or the file holding it ([`policy::PolicyConfig`]).
+    /// Default: none (`kind = "policy"` then is refused).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub policy: Option<policy::PolicyConfig>,
 }
 
 fn default_k1() -> [f64; 3] {
@@ -245,6 +262,7 @@ impl Default for ControllerConfig {
             smc: None,
             adaptive: None,
             mpc: None,
+            policy: None,
         }
     }
 }
@@ -276,13 +294,41 @@ impl ControllerConfig {
         if let Some(g) = &self.mpc {
             g.check(&format!("{key}.mpc"), p);
         }
+        if let Some(g) = &self.policy {
+            g.check(&format!("{key}.policy"), p);
+        }
+        if self.kind == Kind::Policy
+            && self
+                .policy
+                .as_ref()
+                .is_none_or(|g| g.file.is_none() && g.network.is_none())
+        {
+            p.push(format!(
+                "{key}.kind = \"policy\" needs {key}.policy.file (a policy file) or {key}.policy.network"
+            ));
+        }
+    }
+
+    /// Whether layer 2 learns: the DDL law, alone or under a residual policy (after the
+    /// plan read its file).
+    pub fn learns(&self) -> bool {
+        self.kind.learns() || self.trained_policy().is_some_and(|n| n.residual)
+    }
+
+    /// The policy of `kind = "policy"` (after the plan read its file), or `None`.
+    pub fn trained_policy(&self) -> Option<&policy::Mlp> {
+        match self.kind {
+            Kind::Policy => self.policy.as_ref().and_then(|g| g.network.as_ref()),
+            _ => None,
+        }
     }
 
     /// The chosen law for `vehicle` (the `mpc` law's nominal model and thruster limits) with
-    /// RK4 substeps of `substep_s`, or `None` for `ddl` (whose integrator is its own).
+    /// RK4 substeps of `substep_s`, or `None` for `ddl` (whose integrator is its own) and
+    /// `policy` (which drives the vehicle as a caller's τ does, [`policy`]).
     pub fn law(&self, vehicle: &VehicleConfig, substep_s: f64) -> Option<Arc<dyn Law>> {
         match self.kind {
-            Kind::Ddl => None,
+            Kind::Ddl | Kind::Policy => None,
             Kind::Pid => Some(Arc::new(pid::Pid::new(self.pid.unwrap_or_default()))),
             Kind::Smc => Some(Arc::new(smc::Smc::new(self.smc.unwrap_or_default()))),
             Kind::Adaptive => Some(Arc::new(adaptive::Adaptive::new(

@@ -34,6 +34,11 @@ pub struct State {
     pub eta: Vec<f64>,
     /// ν(t_k), (N, 3).
     pub nu: Vec<f64>,
+    /// η(t_k) as the vehicle's sensors give it (what its layer 2 sees; η in a world without
+    /// sensor noise), (N, 3).
+    pub eta_sensed: Vec<f64>,
+    /// ν(t_k) as its sensors give it, (N, 3).
+    pub nu_sensed: Vec<f64>,
     /// χ̂(t_k), each agent's estimate of the leader's state, (N, 6).
     pub chi_hat: Vec<f64>,
     /// Â(t_k), each agent's estimate of A₀, (N, 6, 6) (row, column).
@@ -62,6 +67,8 @@ impl State {
             t_s: k as f64 * dt_s,
             eta: vec![0.0; 3 * n],
             nu: vec![0.0; 3 * n],
+            eta_sensed: vec![0.0; 3 * n],
+            nu_sensed: vec![0.0; 3 * n],
             chi_hat: vec![0.0; 6 * n],
             a_hat: vec![0.0; 36 * n],
             eta_ref: vec![0.0; 3 * n],
@@ -73,6 +80,8 @@ impl State {
         let mut rows = StateRows {
             eta: &mut s.eta,
             nu: &mut s.nu,
+            eta_sensed: &mut s.eta_sensed,
+            nu_sensed: &mut s.nu_sensed,
             chi_hat: &mut s.chi_hat,
             a_hat: &mut s.a_hat,
             eta_ref: &mut s.eta_ref,
@@ -95,6 +104,10 @@ pub struct StateRows<'a> {
     pub eta: &'a mut [f64],
     /// ν, (N, 3).
     pub nu: &'a mut [f64],
+    /// η as the sensors give it, (N, 3).
+    pub eta_sensed: &'a mut [f64],
+    /// ν as the sensors give it, (N, 3).
+    pub nu_sensed: &'a mut [f64],
     /// χ̂, (N, 6).
     pub chi_hat: &'a mut [f64],
     /// Â, (N, 6, 6).
@@ -122,6 +135,9 @@ impl StateRows<'_> {
             let (eta, offset, est) = (a.eta(), a.offset(), a.estimate());
             self.eta[3 * i..3 * i + 3].copy_from_slice(eta.as_slice());
             self.nu[3 * i..3 * i + 3].copy_from_slice(a.nu().as_slice());
+            let (se, sn) = a.sensed();
+            self.eta_sensed[3 * i..3 * i + 3].copy_from_slice(se.as_slice());
+            self.nu_sensed[3 * i..3 * i + 3].copy_from_slice(sn.as_slice());
             self.chi_hat[6 * i..6 * i + 6].copy_from_slice(est.chi.as_slice());
             for r in 0..6 {
                 for c in 0..6 {

@@ -156,7 +156,7 @@ pub fn run_agent_process(cmd: &AgentCommand) -> Result<(), AgentProcessError> {
     let knowledge = match (resolved.mode, &cmd.rejoin) {
         (Mode::Learn, None) => None,
         // A law other than the DDL's restarts from its initial state: nothing to reload.
-        (_, Some(_)) if !s.controller.kind.learns() => None,
+        (_, Some(_)) if !s.controller.learns() => None,
         _ => {
             let dir = cmd
                 .weights
@@ -510,7 +510,7 @@ impl Process<'_> {
     /// publishes the final state.
     fn finish(&mut self) -> Result<(), AgentProcessError> {
         let cmd = self.cmd;
-        let learns = self.resolved.scenario.controller.kind.learns();
+        let learns = self.resolved.scenario.controller.learns();
         if self.resolved.mode == Mode::Learn && learns && !cmd.trivial && cmd.rejoin.is_none() {
             let kn = self
                 .agent
