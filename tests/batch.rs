@@ -152,3 +152,28 @@ fn bad_batch_inputs_are_refused_naming_them() {
     );
     assert!(b.buffers() == &before, "nothing done");
 }
+
+#[test]
+fn an_environment_being_reset_ignores_its_tau_even_when_it_is_not_finite() {
+    // A policy's answer to a diverged state is often NaN: the step that resets that
+    // environment ignores its τ, so NaN there is no error; elsewhere it still is.
+    let mut batch = Batch::new(4, plans(Some(2)), &[2], false, 2).unwrap();
+    let tau = |nan_in: Option<usize>| -> Vec<f64> {
+        (0..4)
+            .flat_map(|b| {
+                if Some(b) == nan_in {
+                    vec![f64::NAN; 3]
+                } else {
+                    tau_of(b, 0).as_slice().to_vec()
+                }
+            })
+            .collect()
+    };
+    while !matches!(batch.ended()[2], Ended::Diverged(_)) {
+        batch.step(&tau(None)).unwrap();
+    }
+    let e = batch.step(&tau(Some(1))).unwrap_err().to_string();
+    assert!(e.contains("tau[1, 0, 0] = NaN"), "{e}");
+    batch.step(&tau(Some(2))).unwrap();
+    assert_eq!(batch.ended()[2], Ended::Reset);
+}

@@ -26,6 +26,9 @@ pub(crate) struct NativeVecSim {
     /// The randomised keys, if any, and the seed of environment b's episode e.
     randomize: Option<Randomize>,
     seed_of: Arc<dyn Fn(usize, u64) -> u64 + Send + Sync>,
+    /// The wall time of the last step inside the library, s (benches/vecsim.py: the call's
+    /// overhead is the rest; never in the math).
+    last_step_s: f64,
 }
 
 impl NativeVecSim {
@@ -170,6 +173,7 @@ impl NativeVecSim {
             dt_s,
             randomize,
             seed_of,
+            last_step_s: 0.0,
         })
     }
 
@@ -214,8 +218,19 @@ impl NativeVecSim {
                 &owned
             }
         };
-        py.detach(|| batch.step(values))
-            .map_err(|e| run_error(py, e, None, dt_s))
+        let (r, took) = py.detach(|| {
+            let t = std::time::Instant::now();
+            let r = batch.step(values);
+            (r, t.elapsed().as_secs_f64())
+        });
+        self.last_step_s = took;
+        r.map_err(|e| run_error(py, e, None, dt_s))
+    }
+
+    /// The library's wall time of the last step, s.
+    #[getter]
+    fn last_step_s(&self) -> f64 {
+        self.last_step_s
     }
 
     /// The buffers as numpy arrays that share their memory (module docs).

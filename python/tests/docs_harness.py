@@ -27,7 +27,7 @@ from typing import Dict, List, Optional
 ROOT = Path(__file__).resolve().parents[2]
 
 #: The checkout's folders a page's scratch directory links to.
-INPUTS = ("topologies", "scenarios", "sweeps", "examples", "python", "docs", "assets")
+INPUTS = ("topologies", "scenarios", "sweeps", "examples", "python", "docs", "assets", "policies")
 #: The binaries the workspace builds (target/release/<name>).
 BINARIES = ("supervisor", "agent", "shoal-host")
 #: The languages a block may have, and what happens to it.

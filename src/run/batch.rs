@@ -219,7 +219,7 @@ impl Batch {
     /// row-major (E = [`Batch::external`]'s length); environments that ended in the last
     /// step are reset instead (module docs). Refused, with nothing done, for a `tau` of
     /// another length or with a value that is not finite (naming the environment and
-    /// vehicle). A plan that cannot be made at a reset fails the step.
+    /// vehicle) for an environment that steps (one that is reset ignores its τ). A plan that cannot be made at a reset fails the step.
     pub fn step(&mut self, tau: &[f64]) -> Result<(), RunError> {
         let e = self.external.len();
         let want = self.envs.len() * e * 3;
@@ -230,7 +230,14 @@ impl Batch {
                 self.envs.len()
             )));
         }
-        if let Some(i) = tau.iter().position(|v| !v.is_finite()) {
+        // (An environment reset at this step ignores its τ, which may be anything: the
+        // policy's answer to a diverged state.)
+        let resets = |i: usize| self.envs[i / (3 * e)].ended.ended();
+        if let Some(i) = tau
+            .iter()
+            .enumerate()
+            .position(|(i, v)| !v.is_finite() && !resets(i))
+        {
             return Err(RunError::usage(format!(
                 "tau[{}, {}, {}] = {}: not a finite force or moment (environment {}, vehicle {})",
                 i / (3 * e),

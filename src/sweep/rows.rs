@@ -93,9 +93,11 @@ pub(super) fn tables<'a>(
     let mut out: Vec<Table> = Vec::new();
     for o in outcomes {
         let name = t.map_or_else(|| sweep.name.clone(), |t| o.params[t].clone());
+        // (An empty value, a `label` that names only some rows, adds nothing.)
         let row = rows
             .iter()
             .map(|&r| o.params[r].clone())
+            .filter(|v| !v.is_empty())
             .collect::<Vec<_>>()
             .join(", ");
         let table = match out.iter_mut().position(|x| x.name == name) {

@@ -30,6 +30,8 @@ struct SweepFile {
     axes: toml::Table,
     #[serde(default)]
     zip: Vec<toml::Table>,
+    #[serde(default)]
+    except: Vec<toml::Table>,
     benchmark: Option<BenchmarkSpec>,
 }
 
@@ -54,7 +56,8 @@ pub enum Target {
     Mode,
     /// `weights`: the W̄ directory (relative to the sweep file) for recall and restarts.
     Weights,
-    /// `label`: a name for the point in the outputs; it sets nothing.
+    /// `label` (or `label.<anything>`, more than one name): a name for the point in the
+    /// outputs; it sets nothing.
     Label,
     /// `topology.<path>`: a key of the topology file.
     TopologyKey(String),
@@ -71,6 +74,7 @@ impl Target {
             "mode" => Target::Mode,
             "weights" => Target::Weights,
             "label" => Target::Label,
+            _ if path.starts_with("label.") => Target::Label,
             _ => match path.strip_prefix("topology.") {
                 Some(rest) => Target::TopologyKey(rest.to_string()),
                 None => Target::Scenario(path.to_string()),
@@ -258,6 +262,9 @@ pub struct Sweep {
     pub seeds: Vec<u64>,
     /// The benchmark document it writes besides report.md ([`super::benchmark`]).
     pub benchmark: Option<BenchmarkSpec>,
+    /// The combinations not run (`[[except]]`): each a list of (axis, the values that match);
+    /// a point matching every entry of one is left out.
+    except: Vec<Vec<(usize, Vec<Value>)>>,
 }
 
 /// Why a point of a sweep cannot run: a key or value it cannot set, its topology, or its
@@ -386,6 +393,56 @@ fn seeds_of(
     seeds
 }
 
+/// The `[[except]]` tables of a sweep file against its axes: each key an axis, each value
+/// one of its values or a list of them (any of which matches).
+fn except_of(
+    tables: &[toml::Table],
+    axes: &[Axis],
+    problems: &mut Vec<String>,
+) -> Vec<Vec<(usize, Vec<Value>)>> {
+    let mut out = Vec::new();
+    for (i, t) in tables.iter().enumerate() {
+        if t.is_empty() {
+            problems.push(format!("except[{i}] names no axis"));
+            continue;
+        }
+        let mut entry = Vec::new();
+        for (k, v) in t {
+            let Some(a) = axes.iter().position(|a| &a.key == k) else {
+                problems.push(format!(
+                    "except[{i}].{k}: not an axis of the sweep (axes: {})",
+                    axes.iter()
+                        .map(|a| a.key.as_str())
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ));
+                continue;
+            };
+            let vs = match v {
+                Value::Array(vs) => vs.clone(),
+                one => vec![one.clone()],
+            };
+            for x in &vs {
+                if !axes[a].values.contains(x) {
+                    problems.push(format!(
+                        "except[{i}].{k} = {}: not a value of that axis ({})",
+                        show(x),
+                        axes[a]
+                            .values
+                            .iter()
+                            .map(show)
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    ));
+                }
+            }
+            entry.push((a, vs));
+        }
+        out.push(entry);
+    }
+    out
+}
+
 /// The base scenario `name` (`None` or `"paper"`: the built-in one; else a file relative to
 /// `dir`) as a TOML value, and where it came from.
 fn base_scenario(name: Option<&str>, dir: &Path) -> Result<(Value, String), String> {
@@ -474,6 +531,7 @@ impl Sweep {
                 ));
             }
         }
+        let except = except_of(&f.except, &checked, &mut problems);
         let sweep = Sweep {
             file: file.to_path_buf(),
             text: text.to_string(),
@@ -491,12 +549,18 @@ impl Sweep {
             axes: checked,
             seeds,
             benchmark: f.benchmark.clone(),
+            except,
         };
         if let Some(b) = &sweep.benchmark {
             b.check(&sweep.axes, &dir, &mut problems);
         }
         if !problems.is_empty() {
             return Err(invalid(problems));
+        }
+        if sweep.points().is_empty() {
+            return Err(invalid(vec![
+                "[[except]] leaves out every point of the sweep".into(),
+            ]));
         }
         let problems = sweep.check_values();
         if problems.is_empty() {
@@ -597,6 +661,13 @@ impl Sweep {
                 .iter()
                 .map(|a| a.values[c[a.group]].clone())
                 .collect();
+            let excepted = self
+                .except
+                .iter()
+                .any(|e| e.iter().all(|(a, vs)| vs.contains(&values[*a])));
+            if excepted {
+                continue;
+            }
             for seed in &seeds {
                 out.push(Point {
                     index: out.len(),
@@ -919,6 +990,49 @@ mod tests {
             sweep("seeds = 3\n").unwrap().points().len() * 8
         );
         assert_eq!(sweep("").unwrap().points().len(), 1);
+    }
+
+    #[test]
+    fn except_leaves_out_the_combinations_it_names_and_refuses_what_is_not_an_axis() {
+        let text = "seeds = 2\n[[zip]]\nlabel = [\"paper\", \"acoustic\"]\nscenario = [\"paper\", \"../scenarios/acoustic.toml\"]\n\
+             [axes]\n\"controller.kind\" = [\"ddl\", \"pid\", \"smc\"]\n";
+        let all = sweep(text).unwrap().points();
+        assert_eq!(all.len(), 12);
+        let s = sweep(&format!(
+            "{text}[[except]]\nlabel = \"paper\"\n\"controller.kind\" = [\"pid\", \"smc\"]\n"
+        ))
+        .unwrap();
+        let p = s.points();
+        // Paper with pid and smc (2 x 2 seeds) left out; the rest in order, indices 0.. .
+        assert_eq!(p.len(), 8);
+        assert!(p.iter().enumerate().all(|(i, x)| x.index == i));
+        let named: Vec<(String, String)> = p
+            .iter()
+            .map(|x| (show(&x.values[1]), show(&x.values[0])))
+            .collect();
+        assert!(!named.contains(&("paper".into(), "pid".into())));
+        assert!(named.contains(&("paper".into(), "ddl".into())));
+        assert!(named.contains(&("acoustic".into(), "smc".into())));
+        let bad = problems(&format!(
+            "{text}[[except]]\nlabels = \"paper\"\n\"controller.kind\" = \"mpc\"\n"
+        ));
+        assert!(
+            bad.iter()
+                .any(|p| p.starts_with("except[0].labels: not an axis")),
+            "{bad:?}"
+        );
+        assert!(
+            bad.iter()
+                .any(|p| p.contains("except[0].controller.kind = mpc: not a value")),
+            "{bad:?}"
+        );
+        let bad = problems(&format!(
+            "{text}[[except]]\n\"controller.kind\" = [\"ddl\", \"pid\", \"smc\"]\n"
+        ));
+        assert!(
+            bad.iter().any(|p| p.contains("leaves out every point")),
+            "{bad:?}"
+        );
     }
 
     #[test]
