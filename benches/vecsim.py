@@ -174,6 +174,13 @@ def main() -> None:
     ap.add_argument("--agent-steps", type=int, default=40_000, help="agent-steps per timing")
     args = ap.parse_args()
     sizes = [int(x) for x in args.sizes.split(",")]
+    # Memory first, in a process that has freed nothing yet (freed pages would be reused).
+    shoal.Sim(RING, duration_s=0.02).finish()
+    before = rss_kib()
+    v = shoal.VecSim(1024, RING, duration_s=1000.0, set=SET, seed=1, external=ALL)
+    v.step(np.zeros((1024, 5, 3)))
+    memory = (rss_kib() - before) / 1024
+    del v
     print(f"{'B':>6} {'shoal tau':>12} {'shoal DDL':>12} {'Sim loop':>12} {'numpy':>12} {'tau/numpy':>10} {'tau/loop':>9}")
     print(f"{'':>6} {'agent-steps/s (median over ' + str(args.repeats) + ' repeats, alternated)':>70}")
     for b in sizes:
@@ -193,11 +200,7 @@ def main() -> None:
         )
     for b, o in call_overhead(args.repeats).items():
         print(f"the Python call's overhead per batch step, B = {b}: {o * 1e6:.1f} us (median)")
-    before = rss_kib()
-    v = shoal.VecSim(1024, RING, duration_s=1000.0, set=SET, seed=1, external=ALL)
-    v.step(np.zeros((1024, 5, 3)))
-    after = rss_kib()
-    print(f"memory: {(after - before) / 1024:.0f} KiB per environment of five agents (RSS over a B = 1024 batch)")
+    print(f"memory: {memory:.0f} KiB per environment of five agents (RSS over a B = 1024 batch)")
 
 
 if __name__ == "__main__":

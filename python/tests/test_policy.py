@@ -76,7 +76,7 @@ def test_a_policy_file_round_trips_and_a_bad_one_is_named(tmp_path):
     text = json.loads(f.read_text())
     text["network"]["params"] = text["network"]["params"][:-1]
     (tmp_path / "short.json").write_text(json.dumps(text))
-    with pytest.raises(shoal.InputError, match=r"short.json.*params has 82 numbers; hidden = \[8\] needs 83"):
+    with pytest.raises(shoal.InputError, match=r"(?s)short.json.*params has 82 numbers; hidden = \[8\] needs 83"):
         shoal.Policy.load(tmp_path / "short.json")
     with pytest.raises(shoal.InputError, match=r"short.json"):
         shoal.run(RING, duration_s=0.1, set={"controller.kind": "policy", "controller.policy.file": str(tmp_path / "short.json")})

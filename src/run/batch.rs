@@ -282,12 +282,15 @@ impl Batch {
             taus = t_later;
             first += m;
         }
+        // The first chunk on the calling thread, the others on threads of their own (one
+        // spawn fewer a step; none for a batch that makes one chunk).
+        let (mine, others) = chunks.split_first_mut().expect("at least one environment");
         std::thread::scope(|s| {
-            let handles: Vec<_> = chunks
+            let handles: Vec<_> = others
                 .iter_mut()
                 .map(|c| s.spawn(move || step_chunk(c, plan_for, external, residual, n)))
                 .collect();
-            let mut result = Ok(());
+            let mut result = step_chunk(mine, plan_for, external, residual, n);
             for h in handles {
                 let r = h.join().unwrap_or_else(|p| std::panic::resume_unwind(p));
                 if result.is_ok() {

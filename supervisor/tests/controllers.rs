@@ -59,7 +59,7 @@ fn bad_controller_inputs_exit_2_naming_key_and_value_and_write_nothing() {
     for (extra, want) in [
         (
             &["--controller", "lqr"][..],
-            "unknown controller kind \"lqr\" (one of ddl, pid, smc, adaptive, mpc)",
+            "unknown controller kind \"lqr\" (one of ddl, pid, smc, adaptive, mpc, policy)",
         ),
         (&["--set", "controller.kind=lqr"], "unknown variant `lqr`"),
         (
