@@ -206,20 +206,25 @@ fn each_baseline_gives_the_same_bits_in_process_and_multi_process_with_a_restart
     }
 }
 
-#[test]
-fn a_baseline_has_no_recall_and_the_ddl_law_still_needs_its_weights_to_restart() {
-    let s = paper(Kind::Pid, 1.0);
+/// Why `s` on the ring cannot be planned in recall mode (with a W̄ directory that is not there).
+fn refused_in_recall(s: Scenario) -> String {
     let (t, src) = shoal_test_support::topology("ring");
-    let e = shoal::config::plan::Plan::new(
+    shoal::config::plan::Plan::new(
         s,
         "paper",
-        t.clone(),
+        t,
         &src,
         Mode::Recall,
         Some(std::path::Path::new("/nonexistent")),
     )
     .unwrap_err()
-    .to_string();
+    .to_string()
+}
+
+#[test]
+fn a_baseline_has_no_recall_and_the_ddl_law_still_needs_its_weights_to_restart() {
+    let s = paper(Kind::Pid, 1.0);
+    let e = refused_in_recall(s);
     assert!(
         e.contains("controller.kind = \"pid\" learns nothing to recall"),
         "{e}"
@@ -337,16 +342,7 @@ fn a_policy_without_a_network_or_with_a_bad_file_is_refused_naming_it() {
     // Recall under a policy that replaces the DDL law: nothing to recall.
     s.controller.policy.as_mut().unwrap().file =
         Some(policy_file(dir.path(), false).display().to_string());
-    let e = shoal::config::plan::Plan::new(
-        s,
-        "paper",
-        t.clone(),
-        &src,
-        Mode::Recall,
-        Some(std::path::Path::new("/nonexistent")),
-    )
-    .unwrap_err()
-    .to_string();
+    let e = refused_in_recall(s);
     assert!(
         e.contains("a policy that replaces the DDL law learns nothing to recall"),
         "{e}"
