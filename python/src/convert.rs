@@ -168,3 +168,11 @@ pub(crate) fn outcome_dict(py: Python<'_>, o: Outcome) -> PyResult<Py<PyDict>> {
     let memory = o.memory.unwrap_or_default();
     memory_dict(py, memory, Some(summary), o.files)
 }
+
+/// A float64 array's values in C order: its own memory when it is contiguous, else a copy.
+pub(crate) fn values<'a>(a: &'a numpy::PyReadonlyArrayDyn<'_, f64>) -> std::borrow::Cow<'a, [f64]> {
+    match a.as_slice() {
+        Ok(s) => std::borrow::Cow::Borrowed(s),
+        Err(_) => std::borrow::Cow::Owned(a.as_array().iter().copied().collect()),
+    }
+}

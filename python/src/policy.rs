@@ -13,6 +13,7 @@ use shoal::check::Problems;
 use shoal::model::controller::policy::{FEATURES, FORMAT, Mlp, PolicyFile};
 
 use crate::InputError;
+use crate::convert::values;
 
 /// A policy network (docs: `shoal.Policy`).
 #[pyclass(module = "shoal._shoal")]
@@ -145,14 +146,13 @@ impl NativePolicy {
             )));
         }
         let rows = shape[..shape.len() - 1].iter().product::<usize>();
-        let o = obs.as_array();
-        let o: Vec<f64> = o.iter().copied().collect();
+        let o = values(&obs);
         let p = self.net.parameters();
-        let (table, per): (Vec<f64>, usize) = match &params {
-            None => (self.net.params.clone(), rows.max(1)),
+        let (table, per): (std::borrow::Cow<'_, [f64]>, usize) = match &params {
+            None => ((&self.net.params[..]).into(), rows.max(1)),
             Some(a) => {
                 let s = a.shape().to_vec();
-                let v: Vec<f64> = a.as_array().iter().copied().collect();
+                let v = values(a);
                 match s.as_slice() {
                     [q] if *q == p => (v, rows.max(1)),
                     [b, q] if *q == p && shape.len() >= 2 && *b == shape[0] && *b > 0 => {

@@ -210,14 +210,8 @@ impl NativeVecSim {
                 tau.shape()
             )));
         }
-        let owned;
-        let values: &[f64] = match tau.as_slice() {
-            Ok(s) => s,
-            Err(_) => {
-                owned = tau.as_array().iter().copied().collect::<Vec<f64>>();
-                &owned
-            }
-        };
+        let values = crate::convert::values(&tau);
+        let values: &[f64] = &values;
         let (r, took) = py.detach(|| {
             let t = std::time::Instant::now();
             let r = batch.step(values);

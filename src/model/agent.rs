@@ -270,10 +270,7 @@ impl PolicyRun {
     /// How it drives the vehicle over the step from `x` at t_k: τ from η and ν as the sensors
     /// give them (`noise`) and the layer-1 reference η̂ + `offset`, held over the step.
     fn drive(&mut self, x: &Small, offset: &Vec3, noise: Option<&Noise>) -> Drive {
-        let (eta, nu) = match noise {
-            None => (x.eta, x.nu),
-            Some(n) => (x.eta + n.eta, x.nu + n.nu),
-        };
+        let (eta, nu) = integration::sensed(x, noise);
         let eta_ref = x.est.chi.fixed_rows::<3>(0).into_owned() + offset;
         let tau = self.net.act(&eta, &nu, &eta_ref, &mut self.scratch);
         if self.net.residual {
@@ -526,10 +523,10 @@ impl Agent {
     /// η and ν as its sensors give them at its current time t_k (with the noise held over
     /// the step from t_k; the truth in a world without sensor noise): what layer 2 sees.
     pub fn sensed(&self) -> (Vec3, Vec3) {
-        match self.dynamics.env.noise_at(self.id, self.step) {
-            None => (self.x.eta, self.x.nu),
-            Some(n) => (self.x.eta + n.eta, self.x.nu + n.nu),
-        }
+        integration::sensed(
+            &self.x,
+            self.dynamics.env.noise_at(self.id, self.step).as_ref(),
+        )
     }
 
     /// Drives the vehicle from outside from its next step on, the τ held over each step

@@ -81,6 +81,14 @@ fn sensed_nu(nu: &Vec3, noise: Option<&Noise>) -> Vec3 {
     }
 }
 
+/// η and ν as the sensors give them: what every law of layer 2 sees.
+pub fn sensed(x: &Small, noise: Option<&Noise>) -> (Vec3, Vec3) {
+    match noise {
+        None => (x.eta, x.nu),
+        Some(n) => (x.eta + n.eta, x.nu + n.nu),
+    }
+}
+
 /// The small part of the state: (η, ν, χ̂, Â).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Small {
@@ -156,10 +164,7 @@ fn observe(
     let eta_ref = eta_hat + d.offset;
     let eta_ref_dot = est_dot.chi.fixed_rows::<3>(0).into_owned();
     let eta_ref_ddot = est_dot.chi.fixed_rows::<3>(3).into_owned();
-    let (eta, nu) = match noise {
-        None => (x.eta, x.nu),
-        Some(n) => (x.eta + n.eta, x.nu + n.nu),
-    };
+    let (eta, nu) = sensed(x, noise);
     let obs = Observation {
         t_s: t,
         eta,

@@ -214,7 +214,8 @@ pub struct RunArgs {
     #[arg(long = "set", value_name = "KEY=VALUE", value_parser = assignment)]
     pub set: Vec<(String, toml::Value)>,
     /// Layer 2's law, overriding the scenario's controller.kind: ddl (the paper's), pid, smc,
-    /// adaptive or mpc (the baselines; their gains in [controller.KIND], docs/controllers.md).
+    /// adaptive or mpc (the baselines; their gains in [controller.KIND], docs/controllers.md),
+    /// or policy (a trained policy: --set controller.policy.file=FILE, docs/learning.md).
     #[arg(long, value_name = "KIND", value_parser = controller_kind)]
     pub controller: Option<shoal::model::controller::Kind>,
     /// Learning (DDL) or recall (constant W̄, eq. 42).
